@@ -1,0 +1,291 @@
+"""The FLTVE controller (algorithm 18) and the conventional ZND controller (algorithm 19).
+
+Both are online multistep controllers: at step k they read the desired point l_d(t_k) (never
+the future), estimate l̇_d(t_k) by the paper's backward difference, and return the next joints.
+
+FLTVE, with z = [q; γ; θ] and h = λι, ν̃ = ιν:
+
+    z_{k+1} = −7/100 z_k + 33/50 z_{k−1} + 67/100 z_{k−2} − 13/50 z_{k−3} + 111/50 W⁺(z_k) ν̃_k   (18)
+
+    ν̃ = [ ι l̇_d − h (f(q) − l_d) ;
+          ι q̇⁺ − h (q − q⁺ + γ∘γ) ;
+         −ι q̇⁻ − h (θ∘θ − q + q⁻) ;
+          ι (d − B q) ]
+
+Conventional, tracking only:
+
+    q_{k+1} = 9/4 J⁺(q_k)(ι l̇_d − h (f(q_k) − l_d)) − 1/8 q_k + 3/4 q_{k−1} + 5/8 q_{k−2} − 1/4 q_{k−3}   (19)
+
+Start-up (unstated in the paper): by default the arm is taken to be at rest before t₀, so the
+missing samples z(t₋₁), z(t₋₂), z(t₋₃) repeat z(t₀) ("rest"). The alternative "euler" builds the
+history with Euler steps z_{k+1} = z_k + ι ż_k until the formula has all its samples. Tests show
+the steady-state results do not depend on the choice: the parasitic roots (|ς| ≈ 0.91) forget it.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+
+from fltve_lab.errors import ConfigurationError, DivergenceError
+from fltve_lab.formulas import CONVENTIONAL, EULER, PAPER, Formula, get_formula
+from fltve_lab.kinematics import Kinematics
+from fltve_lab.limits import JointLimits
+from fltve_lab.paths import BackwardDifference
+from fltve_lab.solvers import assemble_w, min_norm_pinv, min_norm_structured
+from fltve_lab.tasks import LinearTask
+
+__all__ = ["MultistepController", "FltveController", "ConventionalController", "STARTUPS", "SOLVERS"]
+
+STARTUPS = ("rest", "euler")
+SOLVERS = ("structured", "pinv")
+
+EXPLOSION_LIMIT = 1e4
+"""A state entry beyond this (radians or slack units) counts as divergence."""
+
+
+def _check_positive(name: str, value: float) -> float:
+    value = float(value)
+    if not np.isfinite(value) or value <= 0:
+        raise ConfigurationError(f"{name} must be a positive finite number, got {value}")
+    return value
+
+
+class MultistepController:
+    """Shared machinery: the multistep history, the clock, the online derivative, failure checks.
+
+    Subclasses define the state layout and :meth:`_increment`, which returns ι ż_k.
+
+    Args:
+        kinematics: Forward kinematics f(q) and Jacobian J(q) of the arm.
+        initial_state: z(t₀).
+        dt: Sampling gap ι in seconds.
+        gain: h = λι (dimensionless).
+        formula: The discretisation formula (name or :class:`Formula`).
+        startup: How the missing past samples are supplied: "rest" or "euler".
+    """
+
+    def __init__(
+        self,
+        kinematics: Kinematics,
+        initial_state: np.ndarray,
+        *,
+        dt: float,
+        gain: float,
+        formula: Formula | str,
+        startup: Literal["rest", "euler"] = "rest",
+    ):
+        if startup not in STARTUPS:
+            raise ConfigurationError(f"unknown start-up {startup!r}; choose one of: {', '.join(STARTUPS)}")
+        self.kinematics = kinematics
+        self.dt = _check_positive("sampling gap ι (dt)", dt)
+        self.gain = gain
+        self.formula = get_formula(formula)
+        self.startup = startup
+        self._initial_state = np.array(initial_state, dtype=float)
+        if not np.all(np.isfinite(self._initial_state)):
+            raise ConfigurationError("initial state must be finite")
+        self.reset()
+
+    @property
+    def gain(self) -> float:
+        """h = λι; may be changed between steps (takes effect at the next step)."""
+        return self._gain
+
+    @gain.setter
+    def gain(self, value: float) -> None:
+        self._gain = _check_positive("gain h", value)
+
+    @property
+    def lam(self) -> float:
+        """λ = h/ι in 1/s."""
+        return self._gain / self.dt
+
+    def reset(self) -> None:
+        """Back to t₀ with z(t₀) and an empty path history."""
+        self.step_index = 0
+        self._history = [self._initial_state.copy() for _ in range(self.formula.steps)]
+        self._derivative = BackwardDifference(self.dt)
+
+    @property
+    def time(self) -> float:
+        """t_k = k ι in seconds, the time of the current state."""
+        return self.step_index * self.dt
+
+    @property
+    def state(self) -> np.ndarray:
+        """z(t_k) (a copy)."""
+        return self._history[0].copy()
+
+    @property
+    def q(self) -> np.ndarray:
+        """Joint angles q(t_k) in radians (a copy)."""
+        return self._history[0][: self.kinematics.n_joints].copy()
+
+    def _increment(self, state: np.ndarray, t: float, target: np.ndarray, target_rate: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def step(self, target: np.ndarray) -> np.ndarray:
+        """Advance one sampling gap towards l_d(t_k) = ``target``; returns q(t_{k+1}).
+
+        Raises:
+            DivergenceError: The new state is non-finite or exploding. The controller keeps its
+                last good state, so nothing is lost and :meth:`reset` recovers.
+        """
+        t = self.time
+        target = np.asarray(target, dtype=float)
+        if target.shape != (self.kinematics.task_dim,) or not np.all(np.isfinite(target)):
+            raise DivergenceError(self.step_index, t, f"desired point is not {self.kinematics.task_dim} finite numbers")
+        history = self._history
+        try:
+            with np.errstate(all="ignore"):
+                target_rate = self._derivative.estimate(target)
+                increment = self._increment(history[0], t, target, target_rate)
+                formula = self.formula
+                if self.startup == "euler" and self.step_index < formula.steps - 1:
+                    formula = EULER
+                new_state = formula.b * increment
+                for a, past in zip(formula.a, history):
+                    new_state += a * past
+        except np.linalg.LinAlgError as error:
+            raise DivergenceError(self.step_index, t, f"linear algebra failed: {error}") from error
+        reason = None
+        if not np.all(np.isfinite(new_state)):
+            reason = "non-finite state (NaN or inf)"
+        elif np.max(np.abs(new_state)) > EXPLOSION_LIMIT:
+            reason = f"state exploded beyond {EXPLOSION_LIMIT:g}"
+        if reason is not None:
+            low, high = self.formula.stable_h_range
+            if not low < self.gain < high:
+                reason += f"; h = {self.gain:g} is outside the stable range ({low:g}, {high:.4f}) of {self.formula.label}"
+            raise DivergenceError(self.step_index, t, reason)
+        self._derivative.push(target)
+        history.insert(0, new_state)
+        del history[self.formula.steps :]
+        self.step_index += 1
+        return new_state[: self.kinematics.n_joints].copy()
+
+
+class FltveController(MultistepController):
+    """The paper's FLTVE controller, algorithm (18), with z = [q; γ; θ].
+
+    Args:
+        kinematics: The arm (f, J); m = ``kinematics.task_dim`` tracked axes.
+        q0: q(t₀) in radians, shape (n,).
+        dt: Sampling gap ι in seconds.
+        gain: h = λι.
+        limits: Joint bands q⁻(t), q⁺(t) (layers 2, 3).
+        task: Layer-4 linear task A q̇ + B q = d, or None to switch it off.
+        slack0: γ(t₀) = θ(t₀), scalar or shape (n,) (the paper uses 1).
+        formula: Discretisation formula; the paper's by default.
+        solver: "structured" (fast, exact where W has full rank) or "pinv" (literal W⁺ν).
+        startup: "rest" or "euler", see the module docstring.
+    """
+
+    def __init__(
+        self,
+        kinematics: Kinematics,
+        q0: np.ndarray,
+        *,
+        dt: float,
+        gain: float,
+        limits: JointLimits,
+        task: LinearTask | None = None,
+        slack0: float | np.ndarray = 1.0,
+        formula: Formula | str = PAPER,
+        solver: Literal["structured", "pinv"] = "structured",
+        startup: Literal["rest", "euler"] = "rest",
+    ):
+        n = kinematics.n_joints
+        q0 = np.asarray(q0, dtype=float)
+        if q0.shape != (n,):
+            raise ConfigurationError(f"q0 must have {n} joint angles for this robot, got {q0.size}")
+        if solver not in SOLVERS:
+            raise ConfigurationError(f"unknown solver {solver!r}; choose one of: {', '.join(SOLVERS)}")
+        self.limits = limits
+        self.task = task
+        self.solver = solver
+        slack = np.broadcast_to(np.asarray(slack0, dtype=float), (n,))
+        super().__init__(
+            kinematics, np.concatenate([q0, slack, slack]), dt=dt, gain=gain, formula=formula, startup=startup
+        )
+
+    @property
+    def slack_upper(self) -> np.ndarray:
+        """γ(t_k), the upper-limit slack: q⁺ − q = γ∘γ at the ZND equilibrium."""
+        n = self.kinematics.n_joints
+        return self._history[0][n : 2 * n].copy()
+
+    @property
+    def slack_lower(self) -> np.ndarray:
+        """θ(t_k), the lower-limit slack: q − q⁻ = θ∘θ at the ZND equilibrium."""
+        n = self.kinematics.n_joints
+        return self._history[0][2 * n :].copy()
+
+    def linear_system(
+        self, state: np.ndarray, t: float, target: np.ndarray, target_rate: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The pieces of W(z) and ν̃ = ιν at z = ``state``, t = t_k (for inspection and solving).
+
+        Returns:
+            (C, γ, θ, ν̃) with C = [J(q); A(t)] and ν̃ in the row order of
+            :func:`fltve_lab.solvers.assemble_w`.
+        """
+        n = self.kinematics.n_joints
+        q, gamma, theta = state[:n], state[n : 2 * n], state[2 * n :]
+        h, dt = self.gain, self.dt
+        position, jacobian = self.kinematics.position_and_jacobian(q)
+        lower, upper = self.limits.bounds(t)
+        lower_rate, upper_rate = self.limits.rates(t)
+        rows = [jacobian]
+        parts = [dt * target_rate - h * (position - target)]
+        if self.task is not None:
+            a, b, d = self.task.matrices(t, n)
+            rows.append(a)
+            parts.append(dt * (d - b @ q))
+        parts.append(dt * upper_rate - h * (q - upper + gamma * gamma))
+        parts.append(-dt * lower_rate - h * (theta * theta - q + lower))
+        return np.vstack(rows), gamma, theta, np.concatenate(parts)
+
+    def _increment(self, state, t, target, target_rate):
+        constraint_rows, gamma, theta, nu_tilde = self.linear_system(state, t, target, target_rate)
+        if self.solver == "pinv":
+            return min_norm_pinv(assemble_w(constraint_rows, gamma, theta), nu_tilde)
+        return min_norm_structured(constraint_rows, gamma, theta, nu_tilde)
+
+
+class ConventionalController(MultistepController):
+    """The conventional ZND controller, algorithm (19): tracking only, state q.
+
+    Args:
+        kinematics: The arm (f, J).
+        q0: q(t₀) in radians, shape (n,).
+        dt: Sampling gap ι in seconds.
+        gain: h = λι.
+        formula: Discretisation formula; (19)'s own by default.
+        startup: "rest" or "euler".
+    """
+
+    def __init__(
+        self,
+        kinematics: Kinematics,
+        q0: np.ndarray,
+        *,
+        dt: float,
+        gain: float,
+        formula: Formula | str = CONVENTIONAL,
+        startup: Literal["rest", "euler"] = "rest",
+    ):
+        q0 = np.asarray(q0, dtype=float)
+        if q0.shape != (kinematics.n_joints,):
+            raise ConfigurationError(
+                f"q0 must have {kinematics.n_joints} joint angles for this robot, got {q0.size}"
+            )
+        super().__init__(kinematics, q0, dt=dt, gain=gain, formula=formula, startup=startup)
+
+    def _increment(self, state, t, target, target_rate):
+        position, jacobian = self.kinematics.position_and_jacobian(state)
+        rhs = self.dt * target_rate - self.gain * (position - target)
+        return np.linalg.lstsq(jacobian, rhs, rcond=None)[0]
+

@@ -1,0 +1,49 @@
+"""Package exceptions.
+
+Every error a user can cause derives from :class:`FltveError`, so the CLI and the lab can catch
+one type, show its message and carry on. Each message names the problem and the valid choices.
+"""
+
+from __future__ import annotations
+
+
+class FltveError(Exception):
+    """Base class of every fltve-lab error."""
+
+
+class ConfigurationError(FltveError, ValueError):
+    """A setting is out of range or of the wrong shape (bad user input)."""
+
+
+class RobotError(FltveError):
+    """A robot could not be loaded: unknown name, unparsable or unsafe URDF."""
+
+
+class FrameNotFound(RobotError):
+    """The requested end-effector frame is not in the robot model.
+
+    Attributes:
+        frame: The name that was asked for.
+        frames: The frame names the model does have.
+    """
+
+    def __init__(self, frame: str, frames: list[str]):
+        self.frame = frame
+        self.frames = list(frames)
+        super().__init__(f"frame {frame!r} not found; available frames: {', '.join(self.frames)}")
+
+
+class DivergenceError(FltveError):
+    """A controller step produced a non-finite or exploding state.
+
+    Attributes:
+        step: Index k of the step that failed.
+        time: Simulated time t_k in seconds at which the step started.
+        reason: Human-readable cause (e.g. "non-finite joint angles").
+    """
+
+    def __init__(self, step: int, time: float, reason: str):
+        self.step = step
+        self.time = time
+        self.reason = reason
+        super().__init__(f"diverged at step {step} (t = {time:.4g} s): {reason}")

@@ -1,0 +1,215 @@
+"""Desired end-effector paths l_d(t) and their online derivative.
+
+A path only answers "where should the end effector be at time t"; the controller never reads
+the future. The derivative l̇_d(t_k) that enters ν is estimated online from past samples by the
+paper's four-point backward difference (:class:`BackwardDifference`), not from a formula.
+
+Planar curves are embedded in the task space with a 2 × m ``basis`` (rows u, v), so the same
+curve serves a planar arm (m = 2, basis = I) and a spatial arm (m = 3, any plane).
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from fltve_lab.errors import ConfigurationError
+
+__all__ = [
+    "Path",
+    "PaperPath",
+    "CirclePath",
+    "TargetPath",
+    "BackwardDifference",
+    "PATH_CHOICES",
+    "make_path",
+]
+
+
+class Path(Protocol):
+    """A desired path l_d(t) in task space (metres), sampled online."""
+
+    dim: int
+
+    def position(self, t: float) -> np.ndarray:
+        """l_d(t), shape (dim,)."""
+        ...
+
+
+def _plane_basis(dim: int, basis: np.ndarray | None) -> np.ndarray:
+    if basis is None:
+        if dim < 2:
+            raise ConfigurationError(f"a planar curve needs a task space of dimension >= 2, got {dim}")
+        basis = np.eye(2, dim)
+    basis = np.asarray(basis, dtype=float)
+    if basis.shape != (2, dim):
+        raise ConfigurationError(f"path basis must have shape (2, {dim}), got {basis.shape}")
+    return basis
+
+
+@dataclass
+class PaperPath:
+    """The paper's Section V path, exactly as printed (see DESIGN.md errata).
+
+    l_d(t) = [(3 sin(πt/8) + 3 sin(πt/8)) cos(πt/12) / 10,
+              3 (sin(πt/8)/3 + sin(πt/8)) sin(πt/12) / 10] + c
+
+    The printed text repeats sin(πt/8) where two different terms were probably meant; we keep
+    it as printed. The curve is 0 at t = 0, so c = f(q(t₀)) starts the path at the end effector.
+    Its period is 48 s (lcm of 16 s and 24 s).
+
+    Args:
+        offset: c, shape (m,), metres; usually f(q(t₀)).
+        scale: Multiplies the curve (1 = the paper's size); for arms of other reach.
+        basis: 2 × m rows u, v spanning the curve's plane (default: the first two axes).
+    """
+
+    offset: np.ndarray
+    scale: float = 1.0
+    basis: np.ndarray | None = None
+    dim: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.offset = np.asarray(self.offset, dtype=float)
+        self.dim = self.offset.shape[0]
+        self.basis = _plane_basis(self.dim, self.basis)
+
+    def position(self, t: float) -> np.ndarray:
+        s8 = np.sin(np.pi * t / 8)
+        x = (3 * s8 + 3 * s8) * np.cos(np.pi * t / 12) / 10
+        y = 3 * (s8 / 3 + s8) * np.sin(np.pi * t / 12) / 10
+        return self.offset + self.scale * (x * self.basis[0] + y * self.basis[1])
+
+
+@dataclass
+class CirclePath:
+    """A circle through the start point: l_d(t) = c + r (cos(ωt) − 1) u + r sin(ωt) v.
+
+    Args:
+        offset: c, the point the circle starts at (usually f(q(t₀))), shape (m,), metres.
+        radius: r in metres.
+        period: 2π/ω in seconds.
+        basis: 2 × m rows u, v spanning the circle's plane.
+    """
+
+    offset: np.ndarray
+    radius: float = 0.5
+    period: float = 16.0
+    basis: np.ndarray | None = None
+    dim: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.offset = np.asarray(self.offset, dtype=float)
+        self.dim = self.offset.shape[0]
+        self.basis = _plane_basis(self.dim, self.basis)
+        if not self.radius > 0 or not self.period > 0:
+            raise ConfigurationError(
+                f"circle radius and period must be positive, got radius={self.radius}, period={self.period}"
+            )
+
+    def position(self, t: float) -> np.ndarray:
+        phase = 2 * np.pi * t / self.period
+        return self.offset + self.radius * (
+            (np.cos(phase) - 1) * self.basis[0] + np.sin(phase) * self.basis[1]
+        )
+
+
+class TargetPath:
+    """A target the user moves (the lab's draggable gizmo): l_d(t) is its latest position.
+
+    Thread-safe: a GUI thread calls :meth:`set_target`, the engine thread calls :meth:`position`.
+    Its derivative is estimated online like any other path's, so a jump shows up as a short
+    velocity spike the controller rides out.
+
+    Args:
+        start: Initial target, shape (m,), metres.
+    """
+
+    def __init__(self, start: np.ndarray):
+        self._target = np.array(start, dtype=float)
+        self.dim = self._target.shape[0]
+        self._lock = threading.Lock()
+
+    def set_target(self, target: np.ndarray) -> None:
+        """Move the target (metres); the shape must match the task space."""
+        target = np.asarray(target, dtype=float)
+        if target.shape != (self.dim,) or not np.all(np.isfinite(target)):
+            raise ConfigurationError(f"target must be {self.dim} finite numbers, got {target!r}")
+        with self._lock:
+            self._target = target.copy()
+
+    def position(self, t: float) -> np.ndarray:
+        with self._lock:
+            return self._target.copy()
+
+
+# Backward differences of increasing order: l̇(t_k) ≈ Σ_i c_i l(t_{k−i}) / ι.
+# The third-order one is the paper's; the lower ones serve while history is still short.
+_BACKWARD_DIFFERENCES: tuple[tuple[float, ...], ...] = (
+    (1.0, -1.0),
+    (1.5, -2.0, 0.5),
+    (11 / 6, -3.0, 1.5, -1 / 3),
+)
+
+
+class BackwardDifference:
+    """Online estimate of l̇_d(t_k) from l_d(t_k), l_d(t_{k−1}), … (the paper's formula).
+
+    l̇_d(t_k) = (11/6 l_d(t_k) − 3 l_d(t_{k−1}) + 3/2 l_d(t_{k−2}) − 1/3 l_d(t_{k−3})) / ι.
+
+    Start-up: with one sample the estimate is 0 (the path is taken to start at rest), with two
+    or three samples the first- and second-order backward differences are used.
+
+    Args:
+        dt: Sampling gap ι in seconds.
+    """
+
+    def __init__(self, dt: float):
+        if not dt > 0:
+            raise ConfigurationError(f"sampling gap must be positive, got {dt}")
+        self.dt = float(dt)
+        self._samples: list[np.ndarray] = []
+
+    def reset(self) -> None:
+        """Forget the history (the next estimate is 0 again)."""
+        self._samples.clear()
+
+    def estimate(self, sample: np.ndarray) -> np.ndarray:
+        """The estimate of l̇_d(t_k) were ``sample`` = l_d(t_k) pushed, without storing it."""
+        samples = [np.asarray(sample, dtype=float), *self._samples[:3]]
+        if len(samples) == 1:
+            return np.zeros_like(samples[0])
+        weights = _BACKWARD_DIFFERENCES[len(samples) - 2]
+        return sum(w * s for w, s in zip(weights, samples)) / self.dt
+
+    def push(self, sample: np.ndarray) -> np.ndarray:
+        """Store l_d(t_k) and return the estimate of l̇_d(t_k)."""
+        rate = self.estimate(sample)
+        self._samples.insert(0, np.array(sample, dtype=float))
+        del self._samples[3:]
+        return rate
+
+
+PATH_CHOICES: tuple[str, ...] = ("paper", "circle")
+
+
+def make_path(name: str, offset: np.ndarray, *, scale: float = 1.0, basis: np.ndarray | None = None) -> Path:
+    """Build a named path starting at ``offset`` (usually f(q(t₀))).
+
+    Args:
+        name: One of :data:`PATH_CHOICES`.
+        offset: Start point c, shape (m,), metres.
+        scale: Size factor relative to the paper's path (circle radius 0.5 m × scale).
+        basis: 2 × m plane basis for spatial arms.
+
+    Raises:
+        ConfigurationError: Unknown name (the message lists the choices).
+    """
+    if name == "paper":
+        return PaperPath(offset, scale=scale, basis=basis)
+    if name == "circle":
+        return CirclePath(offset, radius=0.5 * scale, basis=basis)
+    raise ConfigurationError(f"unknown path {name!r}; choose one of: {', '.join(PATH_CHOICES)}")

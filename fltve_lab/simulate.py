@@ -1,0 +1,385 @@
+"""Headless runs of one controller on one robot and path: traces and metrics, no GUI.
+
+A run of duration T at sampling gap ι takes K = round(T/ι) steps. After step k (k = 0 … K−1)
+the tracking error is e_k = ‖f(q(t_{k+1})) − l_d(t_{k+1})‖, the paper's Fig. 4 quantity.
+The metrics (:class:`RunMetrics`) follow issue 2's definitions:
+
+* ``steady_error_median`` / ``steady_error_max``: median and max of the last half of the K errors;
+* ``max_limit_violation``: max over k = 0 … K and joints of max(q − q⁺, q⁻ − q); positive means
+  a joint left its band, negative is the closest approach (the worst margin);
+* ``max_posture_drift``: max_k |Σq(t_k) − Σq(t₀)|, the last link's angle drift of a planar arm.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time as _time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path as FilePath
+from typing import NamedTuple
+
+import numpy as np
+
+from fltve_lab.controllers import (
+    SOLVERS,
+    STARTUPS,
+    ConventionalController,
+    FltveController,
+    MultistepController,
+)
+from fltve_lab.errors import ConfigurationError, DivergenceError
+from fltve_lab.formulas import CONVENTIONAL, PAPER, get_formula
+from fltve_lab.limits import ConstantBand
+from fltve_lab.paths import PATH_CHOICES, Path, make_path
+from fltve_lab.robots import Robot, load_robot
+from fltve_lab.tasks import PostureTask
+
+__all__ = [
+    "ALGORITHMS",
+    "RunConfig",
+    "RunMetrics",
+    "RunResult",
+    "build_controller",
+    "build_path",
+    "compute_metrics",
+    "simulate",
+    "save_trace",
+]
+
+ALGORITHMS = ("fltve", "conventional")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Settings of one run; the defaults are the paper's Section V experiment.
+
+    Args:
+        algorithm: "fltve" (algorithm 18) or "conventional" (algorithm 19).
+        dt: Sampling gap ι in seconds.
+        gain: h = λι (dimensionless); the paper uses 0.1.
+        width_deg: Half width of the joint band q(t₀) ± width, degrees (paper: 15° = π/12).
+        posture: Layer 4 on (joint sum constant) or off. FLTVE only.
+        path: Desired path name, one of :data:`fltve_lab.paths.PATH_CHOICES`.
+        duration: Run length T in seconds (paper: 80 s).
+        q0: q(t₀) in radians; None uses the robot's default (the paper's for planar6).
+        robot: Robot name or URDF path (see :func:`fltve_lab.robots.load_robot`).
+        ee_frame: End-effector frame for a URDF robot.
+        formula: Discretisation formula name; None uses the algorithm's own.
+        solver: FLTVE's W⁺ν solver, "structured" or "pinv".
+        startup: Multistep start-up, "rest" or "euler".
+        path_scale: Size of the path relative to the paper's.
+    """
+
+    algorithm: str = "fltve"
+    dt: float = 0.01
+    gain: float = 0.1
+    width_deg: float = 15.0
+    posture: bool = True
+    path: str = "paper"
+    duration: float = 80.0
+    q0: tuple[float, ...] | None = None
+    robot: str = "planar6"
+    ee_frame: str | None = None
+    formula: str | None = None
+    solver: str = "structured"
+    startup: str = "rest"
+    path_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ALGORITHMS:
+            raise ConfigurationError(
+                f"unknown algorithm {self.algorithm!r}; choose one of: {', '.join(ALGORITHMS)}"
+            )
+        for name, value in (("sampling gap --dt (s)", self.dt), ("--duration (s)", self.duration), ("gain --h", self.gain)):
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigurationError(f"{name} must be a positive number, got {value}")
+        if self.duration < self.dt:
+            raise ConfigurationError(f"--duration ({self.duration} s) must be at least one sampling gap ({self.dt} s)")
+        if not (np.isfinite(self.width_deg) and 0 <= self.width_deg <= 180):
+            raise ConfigurationError(f"--width-deg must be between 0 and 180 degrees, got {self.width_deg}")
+        if self.path not in PATH_CHOICES:
+            raise ConfigurationError(f"unknown path {self.path!r}; choose one of: {', '.join(PATH_CHOICES)}")
+        if self.solver not in SOLVERS:
+            raise ConfigurationError(f"unknown solver {self.solver!r}; choose one of: {', '.join(SOLVERS)}")
+        if self.startup not in STARTUPS:
+            raise ConfigurationError(f"unknown start-up {self.startup!r}; choose one of: {', '.join(STARTUPS)}")
+        if self.formula is not None:
+            get_formula(self.formula)
+        if self.q0 is not None:
+            q0 = np.asarray(self.q0, dtype=float)
+            if q0.ndim != 1 or not np.all(np.isfinite(q0)):
+                raise ConfigurationError("--q0 must be finite joint angles in radians")
+            object.__setattr__(self, "q0", tuple(float(v) for v in q0))
+
+    @property
+    def steps(self) -> int:
+        """K = round(T/ι)."""
+        return int(round(self.duration / self.dt))
+
+    @property
+    def formula_name(self) -> str:
+        """The formula actually used: the configured one or the algorithm's own."""
+        if self.formula is not None:
+            return self.formula
+        return PAPER.name if self.algorithm == "fltve" else CONVENTIONAL.name
+
+    def with_(self, **changes) -> "RunConfig":
+        """A copy with some settings changed (validated again)."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        """JSON-friendly settings, with λ = h/ι added."""
+        settings = asdict(self)
+        settings["lam"] = self.gain / self.dt
+        settings["formula"] = self.formula_name
+        return settings
+
+
+class RunMetrics(NamedTuple):
+    """Summary of a run (see the module docstring for definitions)."""
+
+    steps: int
+    steady_error_median: float
+    steady_error_max: float
+    max_limit_violation: float
+    max_posture_drift: float
+
+
+@dataclass
+class RunResult:
+    """Traces of a run, all sampled at t_k = k ι for k = 0 … K (errors: k = 1 … K).
+
+    Attributes:
+        config: The settings.
+        robot_name: The robot's name.
+        time: t_k, shape (K+1,), seconds.
+        q: Joint angles, shape (K+1, n), radians.
+        slack_upper: γ(t_k), shape (K+1, n), or None for the conventional controller.
+        slack_lower: θ(t_k), shape (K+1, n), or None.
+        lower: q⁻(t_k), shape (K+1, n).
+        upper: q⁺(t_k), shape (K+1, n).
+        desired: l_d(t_k), shape (K+1, m).
+        actual: f(q(t_k)), shape (K+1, m).
+        errors: e_k = ‖f(q(t_{k+1})) − l_d(t_{k+1})‖, shape (K,).
+        metrics: :class:`RunMetrics`.
+        wall_s: Wall time of the stepping loop alone, seconds.
+        step_us: Median wall time of one controller step, microseconds.
+        failure: None, or why the run stopped early (the traces end at the last good state).
+    """
+
+    config: RunConfig
+    robot_name: str
+    time: np.ndarray
+    q: np.ndarray
+    slack_upper: np.ndarray | None
+    slack_lower: np.ndarray | None
+    lower: np.ndarray
+    upper: np.ndarray
+    desired: np.ndarray
+    actual: np.ndarray
+    errors: np.ndarray
+    metrics: RunMetrics
+    wall_s: float
+    step_us: float
+    failure: str | None = None
+
+    def summary(self) -> dict:
+        """Settings and metrics as one JSON-friendly dict (the `run --json` object)."""
+        out = {"settings": self.config.to_dict(), "robot": self.robot_name}
+        out.update({k: _json_number(v) for k, v in self.metrics._asdict().items()})
+        out["wall_s"] = self.wall_s
+        out["step_us"] = self.step_us
+        out["failure"] = self.failure
+        return out
+
+
+def _json_number(value):
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    value = float(value)
+    return value if np.isfinite(value) else None
+
+
+def compute_metrics(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, errors: np.ndarray) -> RunMetrics:
+    """Metrics of a run from its traces (definitions in the module docstring).
+
+    Args:
+        q: q(t_k), shape (K+1, n).
+        lower: q⁻(t_k), shape (K+1, n).
+        upper: q⁺(t_k), shape (K+1, n).
+        errors: e_k, shape (K,).
+    """
+    steps = len(errors)
+    steady = errors[steps // 2 :] if steps else np.array([np.nan])
+    violation = np.maximum(q - upper, lower - q)
+    joint_sum = q.sum(axis=1)
+    return RunMetrics(
+        steps=steps,
+        steady_error_median=float(np.median(steady)),
+        steady_error_max=float(np.max(steady)),
+        max_limit_violation=float(np.max(violation)),
+        max_posture_drift=float(np.max(np.abs(joint_sum - joint_sum[0]))),
+    )
+
+
+def initial_joints(config: RunConfig, robot: Robot) -> np.ndarray:
+    """q(t₀): the configured one (checked against the robot) or the robot's default."""
+    if config.q0 is None:
+        return robot.q0.copy()
+    q0 = np.asarray(config.q0, dtype=float)
+    n = robot.kinematics.n_joints
+    if q0.shape != (n,):
+        raise ConfigurationError(f"--q0 needs {n} joint angles for robot {robot.name}, got {q0.size}")
+    return q0
+
+
+def build_path(config: RunConfig, robot: Robot, q0: np.ndarray) -> Path:
+    """The configured path, starting at c = f(q(t₀))."""
+    return make_path(config.path, robot.kinematics.position(q0), scale=config.path_scale)
+
+
+def build_controller(config: RunConfig, robot: Robot, q0: np.ndarray) -> MultistepController:
+    """The configured controller at q(t₀) with the band q(t₀) ± width."""
+    if config.algorithm == "conventional":
+        return ConventionalController(
+            robot.kinematics, q0, dt=config.dt, gain=config.gain, formula=config.formula_name, startup=config.startup
+        )
+    return FltveController(
+        robot.kinematics,
+        q0,
+        dt=config.dt,
+        gain=config.gain,
+        limits=ConstantBand(q0, np.deg2rad(config.width_deg)),
+        task=PostureTask() if config.posture else None,
+        formula=config.formula_name,
+        solver=config.solver,
+        startup=config.startup,
+    )
+
+
+def simulate(
+    config: RunConfig,
+    *,
+    robot: Robot | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunResult:
+    """Run one experiment headless.
+
+    Args:
+        config: The settings.
+        robot: A loaded robot (saves reloading in sweeps); by default ``load_robot(config.robot)``.
+        progress: Called as progress(k, K) every few hundred steps and at the end.
+
+    Returns:
+        The traces and metrics. A run that diverges stops there: ``failure`` says when and why
+        and the traces end at the last good state.
+    """
+    if robot is None:
+        robot = load_robot(config.robot, config.ee_frame)
+    q0 = initial_joints(config, robot)
+    controller = build_controller(config, robot, q0)
+    path = build_path(config, robot, q0)
+    band = ConstantBand(q0, np.deg2rad(config.width_deg))
+    kinematics = robot.kinematics
+    steps = config.steps
+    n, m = kinematics.n_joints, kinematics.task_dim
+    is_fltve = isinstance(controller, FltveController)
+
+    states = np.empty((steps + 1, controller.state.size))
+    desired = np.empty((steps + 1, m))
+    states[0] = controller.state
+    desired[0] = path.position(0.0)
+    step_times = np.empty(steps)
+    failure = None
+    done = 0
+    report_every = max(1, steps // 200)
+    clock = _time.perf_counter
+    loop_start = clock()
+    for k in range(steps):
+        started = clock()
+        try:
+            controller.step(desired[k])
+        except DivergenceError as error:
+            failure = str(error)
+            break
+        step_times[k] = clock() - started
+        states[k + 1] = controller.state
+        desired[k + 1] = path.position((k + 1) * config.dt)
+        done = k + 1
+        if progress is not None and (done % report_every == 0):
+            progress(done, steps)
+    wall_s = clock() - loop_start
+    if progress is not None:
+        progress(done, steps)
+
+    states = states[: done + 1]
+    desired = desired[: done + 1]
+    time = np.arange(done + 1) * config.dt
+    q = states[:, :n]
+    actual = np.array([kinematics.position(qk) for qk in q])
+    errors = np.linalg.norm(actual[1:] - desired[1:], axis=1)
+    lower = np.empty_like(q)
+    upper = np.empty_like(q)
+    for k, t in enumerate(time):
+        lower[k], upper[k] = band.bounds(t)
+    return RunResult(
+        config=config,
+        robot_name=robot.name,
+        time=time,
+        q=q,
+        slack_upper=states[:, n : 2 * n] if is_fltve else None,
+        slack_lower=states[:, 2 * n :] if is_fltve else None,
+        lower=lower,
+        upper=upper,
+        desired=desired,
+        actual=actual,
+        errors=errors,
+        metrics=compute_metrics(q, lower, upper, errors),
+        wall_s=wall_s,
+        step_us=float(np.median(step_times[:done]) * 1e6) if done else float("nan"),
+        failure=failure,
+    )
+
+
+def save_trace(result: RunResult, destination: str | FilePath) -> FilePath:
+    """Write a run's traces with its settings to .csv or .npz.
+
+    CSV: a first comment line ``# settings: {json}``, then one row per t_k with columns
+    t, q1…qn, lower1…, upper1…, desired_x…, actual_x…, error (the error of the step that
+    reached t_k; empty at t₀), and gamma1…, theta1… for FLTVE.
+
+    Raises:
+        ConfigurationError: The suffix is neither .csv nor .npz.
+    """
+    destination = FilePath(destination)
+    settings = json.dumps(result.summary())
+    n = result.q.shape[1]
+    m = result.desired.shape[1]
+    axes = "xyz"[:m] if m <= 3 else [str(i) for i in range(m)]
+    columns: dict[str, np.ndarray] = {"t": result.time}
+    for prefix, values in (("q", result.q), ("lower", result.lower), ("upper", result.upper)):
+        for i in range(n):
+            columns[f"{prefix}{i + 1}"] = values[:, i]
+    for prefix, values in (("desired_", result.desired), ("actual_", result.actual)):
+        for i in range(m):
+            columns[f"{prefix}{axes[i]}"] = values[:, i]
+    columns["error"] = np.concatenate([[np.nan], result.errors])
+    if result.slack_upper is not None:
+        for prefix, values in (("gamma", result.slack_upper), ("theta", result.slack_lower)):
+            for i in range(n):
+                columns[f"{prefix}{i + 1}"] = values[:, i]
+    if destination.suffix == ".npz":
+        np.savez_compressed(destination, settings=np.array(settings), **columns)
+    elif destination.suffix == ".csv":
+        with destination.open("w", newline="") as handle:
+            handle.write(f"# settings: {settings}\n")
+            writer = csv.writer(handle)
+            writer.writerow(columns)
+            table = np.column_stack(list(columns.values()))
+            for row in table:
+                writer.writerow(["" if np.isnan(v) else repr(float(v)) for v in row])
+    else:
+        raise ConfigurationError(f"--out must end in .csv or .npz, got {destination.name!r}")
+    return destination

@@ -1,0 +1,97 @@
+"""Minimum-norm solutions of W(z) ż = ν, the paper's (8)–(10).
+
+W has the block structure of (9)
+
+    W = [ C    0    0  ]     C = [J; A] ((m + j) × n),
+        [ I   2Λ    0  ]     Λ = diag(γ), Γ = diag(θ),
+        [−I    0   2Γ  ]
+
+(the paper orders the A rows last; we keep the equality rows together, which permutes rows of
+W and ν alike and so leaves W⁺ν unchanged).
+
+:func:`min_norm_pinv` is the literal W⁺ν by SVD, the reference. :func:`min_norm_structured`
+exploits the diagonal slack rows: with y = (W Wᵀ)⁻¹ ν and the per-joint 2 × 2 blocks
+M_i = [[1 + 4γ_i², −1], [−1, 1 + 4θ_i²]] eliminated, only the (m + j) × (m + j) Schur complement
+
+    S = C diag(w) Cᵀ,   w_i = 4γ_i²θ_i² / (γ_i² + θ_i² + 4γ_i²θ_i²)
+
+remains to be solved, and q̇ = w ∘ (Cᵀ y_C) + v with v_i = 4(θ_i² ν⁺_i − γ_i² ν⁻_i)/det M_i.
+No slack is ever divided by, so slacks at zero are fine; w_i → 0 says joint i is pinned at a limit.
+Where S is singular or ill-conditioned (a singular Jacobian, rank-deficient W, both slacks of a
+joint zero) it falls back to the literal pseudo-inverse, so both agree wherever they are defined.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["assemble_w", "min_norm_pinv", "min_norm_structured", "SCHUR_CONDITION_LIMIT"]
+
+SCHUR_CONDITION_LIMIT = 1e6
+"""Above this condition number of S the structured solver hands over to the pseudo-inverse.
+
+cond(S) = cond(C√w)², so 1e6 keeps the normal-equation solve accurate to about 1e-10.
+"""
+
+
+def assemble_w(constraint_rows: np.ndarray, slack_upper: np.ndarray, slack_lower: np.ndarray) -> np.ndarray:
+    """W(z) of (9) with the equality rows C = [J; A] first.
+
+    Args:
+        constraint_rows: C, shape (r, n) with r = m + j.
+        slack_upper: γ, shape (n,).
+        slack_lower: θ, shape (n,).
+
+    Returns:
+        W, shape (r + 2n, 3n).
+    """
+    r, n = constraint_rows.shape
+    w = np.zeros((r + 2 * n, 3 * n))
+    w[:r, :n] = constraint_rows
+    eye = np.eye(n)
+    w[r : r + n, :n] = eye
+    w[r : r + n, n : 2 * n] = 2 * np.diag(slack_upper)
+    w[r + n :, :n] = -eye
+    w[r + n :, 2 * n :] = 2 * np.diag(slack_lower)
+    return w
+
+
+def min_norm_pinv(w: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """Literal W⁺ν by SVD pseudo-inverse (the reference, any rank)."""
+    return np.linalg.pinv(w) @ nu
+
+
+def min_norm_structured(
+    constraint_rows: np.ndarray,
+    slack_upper: np.ndarray,
+    slack_lower: np.ndarray,
+    nu: np.ndarray,
+) -> np.ndarray:
+    """W⁺ν using the slack structure: O(n) work plus an (m + j) × (m + j) solve.
+
+    Args:
+        constraint_rows: C = [J; A], shape (r, n).
+        slack_upper: γ, shape (n,).
+        slack_lower: θ, shape (n,).
+        nu: ν = [ν_C; ν⁺; ν⁻], shape (r + 2n,), in the row order of :func:`assemble_w`.
+
+    Returns:
+        ż = [q̇; γ̇; θ̇], shape (3n,), equal to :func:`min_norm_pinv` of the same system.
+    """
+    r, n = constraint_rows.shape
+    nu_c, nu_upper, nu_lower = nu[:r], nu[r : r + n], nu[r + n :]
+    g2 = slack_upper * slack_upper
+    t2 = slack_lower * slack_lower
+    det = 4 * g2 + 4 * t2 + 16 * g2 * t2
+    if np.any(det <= 1e-300):
+        return min_norm_pinv(assemble_w(constraint_rows, slack_upper, slack_lower), nu)
+    weight = 16 * g2 * t2 / det
+    v = 4 * (t2 * nu_upper - g2 * nu_lower) / det
+    schur = (constraint_rows * weight) @ constraint_rows.T
+    if not np.all(np.isfinite(schur)) or np.linalg.cond(schur) > SCHUR_CONDITION_LIMIT:
+        return min_norm_pinv(assemble_w(constraint_rows, slack_upper, slack_lower), nu)
+    multiplier = np.linalg.solve(schur, nu_c - constraint_rows @ v)
+    c = constraint_rows.T @ multiplier
+    y_upper = ((1 + 4 * t2) * (nu_upper - c) + (nu_lower + c)) / det
+    y_lower = ((nu_upper - c) + (1 + 4 * g2) * (nu_lower + c)) / det
+    return np.concatenate([weight * c + v, 2 * slack_upper * y_upper, 2 * slack_lower * y_lower])
