@@ -1,0 +1,378 @@
+"""Forward kinematics f(q) and Jacobians J(q) = ∂f/∂q for the tracking layer of the FLTVE.
+
+The controllers only need the :class:`Kinematics` protocol: the tracked end-effector position
+f(q) (paper's f(η), first layer of (1)) and its Jacobian J(q) (first block row of W in (8)).
+Two implementations:
+
+* :class:`PlanarArm`: closed-form planar N-link arm (the paper's Section V robot), fast.
+* :class:`UrdfKinematics`: a pinocchio model built from any URDF, with a named end-effector
+  frame and a chosen subset of world axes to track.
+
+:func:`planar_urdf` writes the URDF of the planar arm, for rendering and as a cross-check of
+the two implementations.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Protocol, Sequence, runtime_checkable
+
+import numpy as np
+import pinocchio as pin
+
+from fltve_lab.errors import ConfigurationError, FrameNotFound, RobotError
+from fltve_lab.urdf_safety import check_urdf_text
+
+_AXES = "xyz"
+
+
+@runtime_checkable
+class Kinematics(Protocol):
+    """What the controllers need from a robot.
+
+    Attributes:
+        n_joints: Number of joints n (length of q).
+        task_dim: Number of tracked position axes m (length of f(q)).
+        joint_names: Names of the n joints, in the order of q (match the URDF joint names).
+    """
+
+    n_joints: int
+    task_dim: int
+    joint_names: tuple[str, ...]
+
+    def position(self, q: np.ndarray) -> np.ndarray:
+        """End-effector position f(q), shape (m,), in metres."""
+        ...
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Jacobian J(q) = ∂f/∂q, shape (m, n), in metres per radian (or per metre)."""
+        ...
+
+    def position_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Both f(q) and J(q), computed in one pass."""
+        ...
+
+    def link_points(self, q: np.ndarray) -> np.ndarray:
+        """Joint origins then the end effector, shape (n + 1, 3), world frame, metres."""
+        ...
+
+
+def _as_joints(q: np.ndarray, n: int) -> np.ndarray:
+    """Return q as a float array of shape (n,) or raise ConfigurationError."""
+    q = np.asarray(q, dtype=float)
+    if q.shape != (n,):
+        raise ConfigurationError(f"joint vector q must have shape ({n},), got {q.shape}")
+    return q
+
+
+class PlanarArm:
+    """Planar N-link arm, all joints about z, links along x, base at the origin.
+
+    With absolute link angles φ_i = Σ_{j≤i} q_j (radians) and link lengths l_i (metres):
+    f(q) = [Σ l_i cos φ_i, Σ l_i sin φ_i] and
+    J[:, j] = [−Σ_{i≥j} l_i sin φ_i, Σ_{i≥j} l_i cos φ_i].
+
+    Args:
+        link_lengths: Lengths l_1..l_N of the links in metres (N ≥ 2, all positive).
+
+    Raises:
+        ConfigurationError: If fewer than two links or a length is not positive and finite.
+    """
+
+    task_dim = 2
+
+    def __init__(self, link_lengths: Sequence[float]):
+        lengths = np.array(link_lengths, dtype=float).reshape(-1)
+        if lengths.size < 2:
+            raise ConfigurationError(f"a planar arm needs at least 2 links, got {lengths.size}")
+        if not np.all(np.isfinite(lengths) & (lengths > 0)):
+            raise ConfigurationError(f"link lengths must be positive and finite, got {lengths.tolist()}")
+        lengths.setflags(write=False)
+        self.link_lengths: np.ndarray = lengths
+        self.n_joints: int = int(lengths.size)
+        self.joint_names: tuple[str, ...] = tuple(f"joint{i + 1}" for i in range(self.n_joints))
+
+    def _components(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-link x and y extents l_i cos φ_i, l_i sin φ_i."""
+        phi = np.cumsum(_as_joints(q, self.n_joints))
+        return self.link_lengths * np.cos(phi), self.link_lengths * np.sin(phi)
+
+    def position(self, q: np.ndarray) -> np.ndarray:
+        """End-effector position f(q) = [x, y] in metres for joint angles q (radians)."""
+        dx, dy = self._components(q)
+        return np.array([dx.sum(), dy.sum()])
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Jacobian ∂f/∂q, shape (2, n), metres per radian."""
+        return self.position_and_jacobian(q)[1]
+
+    def position_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """f(q) (metres) and J(q) (metres per radian) from one evaluation of the link angles."""
+        dx, dy = self._components(q)
+        tail_x = np.cumsum(dx[::-1])[::-1]  # Σ_{i≥j} l_i cos φ_i
+        tail_y = np.cumsum(dy[::-1])[::-1]
+        return np.array([tail_x[0], tail_y[0]]), np.vstack([-tail_y, tail_x])
+
+    def link_points(self, q: np.ndarray) -> np.ndarray:
+        """Base, joint 2..N origins and end effector, shape (n + 1, 3), metres (z = 0)."""
+        dx, dy = self._components(q)
+        points = np.zeros((self.n_joints + 1, 3))
+        points[1:, 0] = np.cumsum(dx)
+        points[1:, 1] = np.cumsum(dy)
+        return points
+
+
+def parse_axes(axes: str) -> list[int]:
+    """Indices of tracked world axes.
+
+    Args:
+        axes: A non-empty subset of "xyz" in order, e.g. "xy", "xz", "xyz".
+
+    Returns:
+        The axis indices, e.g. [0, 1] for "xy".
+
+    Raises:
+        ConfigurationError: If ``axes`` is empty, repeats or reorders axes, or has other letters.
+    """
+    indices = [_AXES.find(axis) for axis in axes] if isinstance(axes, str) else [-1]
+    if not indices or -1 in indices or indices != sorted(set(indices)):
+        raise ConfigurationError(f"axes must be a non-empty subset of 'xyz' in order (e.g. 'xy', 'xyz'), got {axes!r}")
+    return indices
+
+
+class UrdfKinematics:
+    """Kinematics of a URDF robot via pinocchio, tracking a frame's position on chosen axes.
+
+    f(q) is the translation of ``ee_frame`` in the model's world (the URDF root link) on the
+    tracked axes; J(q) is the matching rows of the translational part of the frame Jacobian in
+    pinocchio's LOCAL_WORLD_ALIGNED convention (world axes, origin at the frame), which is
+    exactly ∂f/∂q.
+
+    Only joints that move ``ee_frame`` (its supporting chain) are kept; any other joint (e.g.
+    gripper fingers) is locked at 0 clipped into its limits, see ``locked_joints``. Continuous
+    joints take an angle in radians like revolute ones.
+
+    Args:
+        urdf: URDF text, or a path to a ``.urdf`` file. The text is checked by
+            :func:`fltve_lab.urdf_safety.check_urdf_text` first; meshes are never read.
+        ee_frame: Name of the end-effector frame (a link or joint name of the URDF).
+        axes: Tracked world axes, a non-empty subset of "xyz" in order.
+
+    Attributes:
+        lower_limits: Joint lower limits from the URDF, radians or metres (−inf if none).
+        upper_limits: Joint upper limits from the URDF (+inf if none, e.g. continuous joints).
+        locked_joints: Names of URDF joints removed from the model because they do not move
+            the end effector.
+        model: The (reduced) pinocchio model.
+
+    Raises:
+        RobotError: If the URDF cannot be read or built, or has unsupported joints.
+        FrameNotFound: If ``ee_frame`` is not a frame of the model (lists the frames).
+        ConfigurationError: If ``axes`` is invalid.
+    """
+
+    def __init__(self, urdf: str | Path, ee_frame: str, axes: str = "xy"):
+        self._axes = parse_axes(axes)
+        full = build_model(_read_urdf(urdf))
+        if not full.existFrame(ee_frame):
+            raise FrameNotFound(ee_frame, [frame.name for frame in full.frames])
+        self.model, self.locked_joints = _reduce_to_chain(full, ee_frame)
+        self._check_joint_types()
+        self.data = self.model.createData()
+        self._frame_id = self.model.getFrameId(ee_frame)
+        self.ee_frame = ee_frame
+        self.n_joints: int = int(self.model.nv)
+        self.task_dim: int = len(self._axes)
+        self.joint_names: tuple[str, ...] = tuple(self.model.names[1:])
+        self._rows = np.array(self._axes)
+        self._unbounded = [j.idx_q for j in self.model.joints[1:] if j.nq == 2]
+        self._config = pin.neutral(self.model)
+        self.lower_limits, self.upper_limits = self._limits()
+
+    def _check_joint_types(self) -> None:
+        for name, joint in zip(self.model.names[1:], self.model.joints[1:]):
+            if joint.nv != 1 or joint.nq not in (1, 2):
+                raise RobotError(
+                    f"joint {name!r} is of type {joint.shortname()}; only revolute, continuous and prismatic joints are supported"
+                )
+
+    def _limits(self) -> tuple[np.ndarray, np.ndarray]:
+        lower = np.full(self.n_joints, -np.inf)
+        upper = np.full(self.n_joints, np.inf)
+        for joint in self.model.joints[1:]:
+            if joint.nq == 1:
+                lower[joint.idx_v] = self.model.lowerPositionLimit[joint.idx_q]
+                upper[joint.idx_v] = self.model.upperPositionLimit[joint.idx_q]
+        lower[np.abs(lower) >= 1e300] = -np.inf
+        upper[np.abs(upper) >= 1e300] = np.inf
+        lower.setflags(write=False)
+        upper.setflags(write=False)
+        return lower, upper
+
+    def configuration(self, q: np.ndarray) -> np.ndarray:
+        """Pinocchio configuration vector for joint values q (cos/sin pairs for continuous joints)."""
+        q = _as_joints(q, self.n_joints)
+        if not self._unbounded:
+            return q
+        config = self._config
+        for joint in self.model.joints[1:]:
+            angle = q[joint.idx_v]
+            if joint.nq == 2:
+                config[joint.idx_q] = math.cos(angle)
+                config[joint.idx_q + 1] = math.sin(angle)
+            else:
+                config[joint.idx_q] = angle
+        return config
+
+    def position(self, q: np.ndarray) -> np.ndarray:
+        """End-effector position on the tracked axes, shape (m,), metres, world frame."""
+        pin.forwardKinematics(self.model, self.data, self.configuration(q))
+        placement = pin.updateFramePlacement(self.model, self.data, self._frame_id)
+        return placement.translation[self._rows]
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Jacobian ∂f/∂q, shape (m, n), LOCAL_WORLD_ALIGNED translational rows."""
+        return self.position_and_jacobian(q)[1]
+
+    def position_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """f(q) and J(q) from one kinematic pass along the end effector's chain.
+
+        ``computeFrameJacobian`` runs the forward pass over the frame's supporting joints and
+        updates ``data.oMf`` for the frame, so the position comes for free.
+        """
+        jac6 = pin.computeFrameJacobian(
+            self.model, self.data, self.configuration(q), self._frame_id, pin.LOCAL_WORLD_ALIGNED
+        )
+        return self.data.oMf[self._frame_id].translation[self._rows], jac6[self._rows]
+
+    def link_points(self, q: np.ndarray) -> np.ndarray:
+        """Joint origins (model order) then the end-effector frame, shape (n + 1, 3), metres."""
+        pin.forwardKinematics(self.model, self.data, self.configuration(q))
+        placement = pin.updateFramePlacement(self.model, self.data, self._frame_id)
+        points = [self.data.oMi[i].translation for i in range(1, self.model.njoints)]
+        return np.array(points + [placement.translation]).reshape(self.n_joints + 1, 3)
+
+
+def build_model(text: str) -> pin.Model:
+    """Pinocchio model (no geometry, so no mesh is read) of checked URDF text.
+
+    Args:
+        text: URDF document; checked by :func:`fltve_lab.urdf_safety.check_urdf_text` first.
+
+    Raises:
+        RobotError: With a one-line reason if the text is refused or pinocchio rejects it.
+    """
+    check_urdf_text(text)
+    try:
+        return pin.buildModelFromXML(text)
+    except (ValueError, RuntimeError) as err:
+        lines = str(err).strip().splitlines() or [type(err).__name__]
+        raise RobotError(f"URDF could not be built into a pinocchio model: {lines[0]}") from None
+
+
+def _read_urdf(urdf: str | Path) -> str:
+    """URDF text from text or a file path."""
+    if isinstance(urdf, Path) or (isinstance(urdf, str) and "<" not in urdf):
+        path = Path(urdf)
+        try:
+            return path.read_text(encoding="utf-8-sig")
+        except (OSError, UnicodeDecodeError) as err:
+            raise RobotError(f"cannot read URDF file {path}: {err}") from None
+    return urdf
+
+
+def _reduce_to_chain(model: pin.Model, ee_frame: str) -> tuple[pin.Model, tuple[str, ...]]:
+    """Lock every joint that does not support ``ee_frame``; return the model and locked names."""
+    parent = model.frames[model.getFrameId(ee_frame)].parentJoint
+    support = set(model.supports[parent])
+    locked = [j for j in range(1, model.njoints) if j not in support]
+    if not locked:
+        return model, ()
+    reference = pin.neutral(model)
+    for j in locked:
+        joint = model.joints[j]
+        if joint.nq == 1:
+            lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
+            reference[joint.idx_q] = min(max(0.0, lo), hi)
+    reduced = pin.buildReducedModel(model, locked, reference)
+    return reduced, tuple(model.names[j] for j in locked)
+
+
+_PALETTE = (
+    ("link_a", "0.20 0.45 0.80 1"),
+    ("link_b", "0.95 0.55 0.15 1"),
+    ("joint", "0.15 0.15 0.18 1"),
+    ("base", "0.55 0.57 0.60 1"),
+    ("tip", "0.85 0.15 0.20 1"),
+)
+
+
+def _num(value: float) -> str:
+    return format(value, ".12g")
+
+
+def planar_urdf(n: int, link_length: float = 1.0) -> str:
+    """URDF text of a planar n-link arm matching :class:`PlanarArm` ([link_length] * n).
+
+    Revolute joints "joint1".."jointN" about z, links of ``link_length`` metres along x
+    (a box per link, a dark cylinder at each joint, alternating link colours), a fixed joint
+    "ee_joint" to the end-effector link "ee" at the tip. URDF joint limits are ±2π radians;
+    the controller's limits are its own.
+
+    Args:
+        n: Number of links/joints, n ≥ 2.
+        link_length: Length of every link in metres (> 0).
+
+    Returns:
+        The URDF document as a string (deterministic, ends with a newline).
+
+    Raises:
+        ConfigurationError: If n < 2 or link_length is not positive and finite.
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+        raise ConfigurationError(f"a planar arm needs an integer n >= 2 links, got {n!r}")
+    if not (math.isfinite(link_length) and link_length > 0):
+        raise ConfigurationError(f"link_length must be positive and finite, got {link_length!r}")
+    length, half = _num(link_length), _num(link_length / 2)
+    width, radius = _num(0.08 * link_length), _num(0.07 * link_length)
+    limit = _num(2 * math.pi)
+    lines = [
+        '<?xml version="1.0"?>',
+        f"<!-- Planar {n}-link arm, generated by fltve_lab.kinematics.planar_urdf({n}, {length}). -->",
+        f'<robot name="planar{n}">',
+    ]
+    lines += [f'  <material name="{name}"><color rgba="{rgba}"/></material>' for name, rgba in _PALETTE]
+    lines += [
+        '  <link name="base">',
+        f'    <visual><geometry><box size="{_num(0.3 * link_length)} {_num(0.3 * link_length)} {_num(0.06 * link_length)}"/></geometry>'
+        '<material name="base"/></visual>',
+        "  </link>",
+    ]
+    for i in range(1, n + 1):
+        parent = "base" if i == 1 else f"link{i - 1}"
+        origin = "0 0 0" if i == 1 else f"{length} 0 0"
+        colour = "link_a" if i % 2 else "link_b"
+        lines += [
+            f'  <link name="link{i}">',
+            f'    <visual><origin xyz="{half} 0 0"/><geometry><box size="{length} {width} {width}"/></geometry>'
+            f'<material name="{colour}"/></visual>',
+            f'    <visual><geometry><cylinder radius="{radius}" length="{_num(0.12 * link_length)}"/></geometry>'
+            '<material name="joint"/></visual>',
+            "  </link>",
+            f'  <joint name="joint{i}" type="revolute">',
+            f'    <parent link="{parent}"/><child link="link{i}"/>',
+            f'    <origin xyz="{origin}"/><axis xyz="0 0 1"/>',
+            f'    <limit lower="-{limit}" upper="{limit}" effort="100" velocity="10"/>',
+            "  </joint>",
+        ]
+    lines += [
+        '  <link name="ee">',
+        f'    <visual><geometry><sphere radius="{_num(0.06 * link_length)}"/></geometry><material name="tip"/></visual>',
+        "  </link>",
+        '  <joint name="ee_joint" type="fixed">',
+        f'    <parent link="link{n}"/><child link="ee"/><origin xyz="{length} 0 0"/>',
+        "  </joint>",
+        "</robot>",
+    ]
+    return "\n".join(lines) + "\n"

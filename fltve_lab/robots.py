@@ -1,0 +1,270 @@
+"""Robots by name: kinematics, URDF for rendering, end-effector frame and initial joints.
+
+``load_robot`` understands:
+
+* ``"planar6"``: the paper's six-link planar arm (1 m links, Section V initial joints);
+* ``"planar<N>"``, 2 ≤ N ≤ 500: the same arm with N links, starting in a gentle curl;
+* ``"arm7"``: a 7-DOF spatial arm with KUKA LBR iiwa 7 R800 dimensions (shipped asset);
+* arms of the optional ``example-robot-data`` package (``pip install "fltve-lab[robots]"``):
+  ``"panda"``, ``"ur3"``, ``"ur5"``, ``"ur10"``, ``"kinova"``, ``"xarm7"``, ``"z1"``;
+* a path to a ``.urdf`` file, checked by :mod:`fltve_lab.urdf_safety` before any parser
+  sees it.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from fltve_lab.errors import RobotError
+from fltve_lab.kinematics import Kinematics, PlanarArm, UrdfKinematics, build_model, planar_urdf
+from fltve_lab.urdf_safety import read_urdf_file
+
+ASSETS = Path(__file__).resolve().parent / "assets"
+
+#: The paper's initial joint angles (Section V), radians.
+PAPER_Q0 = np.array([3 * math.pi / 4, -math.pi / 2, -math.pi / 4, math.pi / 6, math.pi / 3, -math.pi / 6])
+
+#: Initial joints of arm7, radians: shoulder and elbow bent, wrist tilted (far from singular).
+ARM7_Q0 = np.array([0.3, 0.6, -0.2, 1.2, 0.3, -0.9, 0.0])
+
+MAX_PLANAR_LINKS = 500
+
+# example-robot-data arms: URDF path under ``robots/``, preferred end-effector frames, q0.
+_ERD_ARMS: dict[str, tuple[str, tuple[str, ...], tuple[float, ...] | None]] = {
+    "panda": (
+        "panda_description/urdf/panda.urdf",
+        ("panda_hand_tcp", "panda_hand"),
+        (0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4),
+    ),
+    "ur3": ("ur_description/urdf/ur3_robot.urdf", ("tool0",), (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)),
+    "ur5": ("ur_description/urdf/ur5_robot.urdf", ("tool0",), (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)),
+    "ur10": ("ur_description/urdf/ur10_robot.urdf", ("tool0",), (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)),
+    "kinova": ("kinova_description/robots/kinova.urdf", ("j2s6s200_end_effector",), None),
+    "xarm7": ("xarm_description/urdf/xarm7.urdf", ("link_eef",), None),
+    "z1": ("z1_description/urdf/z1.urdf", ("link06",), None),
+}
+
+ROBOT_CHOICES: tuple[str, ...] = ("planar6", "planarN", "arm7", *_ERD_ARMS, "PATH.urdf")
+
+
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """A robot ready for the controllers and the lab.
+
+    Attributes:
+        name: "planar6", "planar12", "arm7", "panda", ... or the URDF path as given.
+        kinematics: f(q) and J(q); analytic :class:`PlanarArm` for planar arms.
+        urdf_text: URDF for rendering (e.g. with yourdfpy), already safety-checked.
+        urdf_dir: Folder that mesh paths resolve against (None for generated text).
+        ee_frame: End-effector frame name in ``urdf_text``.
+        q0: Default initial joints, radians (read-only array of length n).
+        axes: Tracked world axes, "xy" for planar arms, "xyz" for spatial ones.
+        description: One line for help text and the lab.
+    """
+
+    name: str
+    kinematics: Kinematics
+    urdf_text: str
+    urdf_dir: Path | None
+    ee_frame: str
+    q0: np.ndarray
+    axes: str
+    description: str
+
+
+def planar_q0(n: int) -> np.ndarray:
+    """Initial joints of an n-link planar arm, radians.
+
+    The paper's Section V angles for n = 6; otherwise a gentle curl: the first link points
+    up (π/2) and the arm bends right by π/2 in total, spread evenly over joints 2..n. The link
+    directions all differ, so the 2×n Jacobian has full rank (the arm is not stretched).
+
+    Args:
+        n: Number of joints, n ≥ 2.
+    """
+    if n == 6:
+        return PAPER_Q0.copy()
+    q0 = np.full(n, -math.pi / (2 * (n - 1)))
+    q0[0] = math.pi / 2
+    return q0
+
+
+def load_robot(name: str, ee_frame: str | None = None, axes: str | None = None) -> Robot:
+    """Load a robot by name or URDF path.
+
+    Args:
+        name: One of :data:`ROBOT_CHOICES` ("planar<N>" for any 2 ≤ N ≤ 500) or a path to a
+            ``.urdf`` file.
+        ee_frame: End-effector frame; default "ee" for planar arms and arm7, the usual tool
+            frame for example-robot-data arms, the last frame of the model for a URDF path.
+        axes: Tracked world axes (subset of "xyz" in order); default "xy" for planar arms,
+            "xyz" otherwise. A planar arm with other axes or frame uses the URDF model.
+
+    Returns:
+        The robot.
+
+    Raises:
+        RobotError: Unknown name (the message lists the choices), missing optional package,
+            unparsable or unsafe URDF.
+        FrameNotFound: If ``ee_frame`` is not in the model (the message lists the frames).
+        ConfigurationError: If ``axes`` is invalid.
+    """
+    match = re.fullmatch(r"planar(\d+)", name)
+    if match:
+        return _planar(int(match.group(1)), ee_frame, axes)
+    if name == "arm7":
+        return _from_file(name, ASSETS / "arm7.urdf", ee_frame or "ee", axes, ARM7_Q0, _ARM7_DESCRIPTION, trusted=True)
+    if name in _ERD_ARMS:
+        return _erd_robot(name, ee_frame, axes)
+    if name.lower().endswith(".urdf") or Path(name).is_file():
+        return _from_file(name, Path(name), ee_frame, axes, None, f"URDF robot from {name}", trusted=False)
+    raise RobotError(f"unknown robot {name!r}; choose one of: {', '.join(ROBOT_CHOICES)}")
+
+
+_ARM7_DESCRIPTION = "7-DOF spatial arm with KUKA LBR iiwa 7 R800 dimensions (0.34/0.4/0.4/0.126 m)"
+
+
+def _planar(n: int, ee_frame: str | None, axes: str | None) -> Robot:
+    if not 2 <= n <= MAX_PLANAR_LINKS:
+        raise RobotError(f"planar<N> needs 2 <= N <= {MAX_PLANAR_LINKS}, got planar{n}")
+    text = planar_urdf(n)
+    frame, chosen_axes = ee_frame or "ee", axes or "xy"
+    if frame == "ee" and chosen_axes == "xy":
+        kinematics: Kinematics = PlanarArm([1.0] * n)
+    else:
+        kinematics = UrdfKinematics(text, frame, chosen_axes)
+    origin = "the paper's Section V arm and initial joints" if n == 6 else "starting in a gentle curl"
+    return Robot(
+        name=f"planar{n}",
+        kinematics=kinematics,
+        urdf_text=text,
+        urdf_dir=None,
+        ee_frame=frame,
+        q0=_frozen(planar_q0(n)),
+        axes=chosen_axes,
+        description=f"planar {n}-link arm, 1 m links, {origin}",
+    )
+
+
+def _from_file(
+    name: str,
+    path: Path,
+    ee_frame: str | None,
+    axes: str | None,
+    q0: np.ndarray | None,
+    description: str,
+    trusted: bool,
+    folder: Path | None = None,
+) -> Robot:
+    """Robot from a URDF file; untrusted files get every check of urdf_safety."""
+    if trusted:
+        text = path.read_text(encoding="utf-8")
+    else:
+        text = read_urdf_file(path)
+    chosen_axes = axes or "xyz"
+    frame = ee_frame or _last_frame(text)
+    kinematics = UrdfKinematics(text, frame, chosen_axes)
+    if q0 is None or len(q0) != kinematics.n_joints:
+        q0 = default_q0(kinematics)
+    return Robot(
+        name=name,
+        kinematics=kinematics,
+        urdf_text=text,
+        urdf_dir=(folder or path.parent).resolve(),
+        ee_frame=frame,
+        q0=_frozen(np.asarray(q0, dtype=float)),
+        axes=chosen_axes,
+        description=description,
+    )
+
+
+def _last_frame(text: str) -> str:
+    """Name of the last frame pinocchio builds from the URDF (the tip of the last branch)."""
+    model = build_model(text)
+    return model.frames[len(model.frames) - 1].name
+
+
+def example_robot_data_root() -> Path | None:
+    """Folder ``share/example-robot-data`` of the installed example-robot-data, or None."""
+    candidates = []
+    try:
+        dist = metadata.distribution("example-robot-data")
+        candidates.append(Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data"))))
+    except metadata.PackageNotFoundError:
+        pass
+    candidates.append(Path(sys.prefix) / "share" / "example-robot-data")
+    return next((c for c in candidates if (c / "robots").is_dir()), None)
+
+
+def _erd_robot(name: str, ee_frame: str | None, axes: str | None) -> Robot:
+    root = example_robot_data_root()
+    if root is None:
+        raise RobotError(
+            f"robot {name!r} needs the optional example-robot-data package: pip install \"fltve-lab[robots]\""
+        )
+    subpath, frames, q0 = _ERD_ARMS[name]
+    path = root / "robots" / subpath
+    if not path.is_file():
+        raise RobotError(f"robot {name!r}: {subpath} is not in the installed example-robot-data")
+    if ee_frame is None:
+        text = path.read_text(encoding="utf-8")
+        ee_frame = next((f for f in frames if f'name="{f}"' in text), None)
+    description = f"{name} from example-robot-data ({subpath})"
+    q0_array = None if q0 is None else np.array(q0)
+    return _from_file(name, path, ee_frame, axes, q0_array, description, trusted=True, folder=root)
+
+
+def default_q0(kinematics: Kinematics, tries: int = 64) -> np.ndarray:
+    """Joints at the midpoint of finite limits (0 where unlimited), nudged off singularity.
+
+    If the Jacobian there is rank-deficient (σ_min < 0.05 σ_max), deterministic random
+    nudges of up to ±0.5 rad (seeded RNG, kept inside the limits) are tried and the best
+    conditioned one is returned.
+
+    Args:
+        kinematics: The robot's kinematics (uses ``lower_limits``/``upper_limits`` if present).
+        tries: Number of nudges to try.
+
+    Returns:
+        Initial joints, radians (or metres for prismatic joints).
+    """
+    n = kinematics.n_joints
+    lower = np.asarray(getattr(kinematics, "lower_limits", np.full(n, -np.inf)), dtype=float)
+    upper = np.asarray(getattr(kinematics, "upper_limits", np.full(n, np.inf)), dtype=float)
+    finite = np.isfinite(lower) & np.isfinite(upper)
+    q = np.where(finite, 0.5 * (np.where(finite, lower, 0.0) + np.where(finite, upper, 0.0)), 0.0)
+    q = np.clip(q, lower, upper)
+    best, best_ratio = q, _conditioning(kinematics, q)
+    rng = np.random.default_rng(0)
+    span = np.where(finite, upper - lower, 2 * math.pi)
+    for _ in range(tries):
+        if best_ratio >= 0.05:
+            break
+        candidate = q + rng.uniform(-0.5, 0.5, n) * np.minimum(1.0, 0.5 * span)
+        candidate = np.clip(candidate, lower + 0.05 * span, upper - 0.05 * span)
+        ratio = _conditioning(kinematics, candidate)
+        if ratio > best_ratio:
+            best, best_ratio = candidate, ratio
+    return best
+
+
+def _conditioning(kinematics: Kinematics, q: np.ndarray) -> float:
+    """σ_min / σ_max of J(q) (0 for a zero Jacobian)."""
+    sigma = np.linalg.svd(kinematics.jacobian(q), compute_uv=False)
+    return float(sigma[-1] / sigma[0]) if sigma[0] > 0 else 0.0
+
+
+def _frozen(q: np.ndarray) -> np.ndarray:
+    q = np.array(q, dtype=float)
+    q.setflags(write=False)
+    return q
+
+
+__all__ = ["ROBOT_CHOICES", "Robot", "default_q0", "example_robot_data_root", "load_robot", "planar_q0"]
