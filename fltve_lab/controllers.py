@@ -44,6 +44,13 @@ SOLVERS = ("structured", "pinv")
 EXPLOSION_LIMIT = 1e4
 """A state entry beyond this (radians or slack units) counts as divergence."""
 
+MAX_STEP_CHANGE = np.pi
+"""A state entry changing by more than half a turn in one sampling gap counts as divergence.
+
+Legitimate motion moves a joint by ι·q̇ per step (≈0.1 rad at ι = 0.1 s on the paper's path);
+an unstable gain grows an oscillation by the spectral radius every step and crosses this fast.
+"""
+
 
 def _check_positive(name: str, value: float) -> float:
     value = float(value)
@@ -155,6 +162,8 @@ class MultistepController:
             reason = "non-finite state (NaN or inf)"
         elif np.max(np.abs(new_state)) > EXPLOSION_LIMIT:
             reason = f"state exploded beyond {EXPLOSION_LIMIT:g}"
+        elif np.max(np.abs(new_state - history[0])) > MAX_STEP_CHANGE:
+            reason = f"the state jumped by more than {MAX_STEP_CHANGE:.4g} in one step (exploding oscillation)"
         if reason is not None:
             low, high = self.formula.stable_h_range
             if not low < self.gain < high:

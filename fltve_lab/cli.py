@@ -1,0 +1,238 @@
+"""The `fltve-lab` command: serve the lab, run one experiment, reproduce the paper, sweep.
+
+Bad input gets one line naming the problem and the valid choices, and exit status 2; a run
+that diverges says when and why on stderr and exits 1. Heavy modules (viser, matplotlib) are
+imported only by the subcommand that needs them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from fltve_lab import __version__
+from fltve_lab.errors import FltveError
+
+EXIT_BAD_INPUT = 2
+EXIT_DIVERGED = 1
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (no usage dump) with exit status 2."""
+
+    def error(self, message: str) -> None:  # noqa: D102 - argparse hook
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _fail(prog: str, message: str, status: int = EXIT_BAD_INPUT) -> int:
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    return status
+
+
+def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags shared by `run` (and mirrored by the lab's controls)."""
+    from fltve_lab.paths import PATH_CHOICES
+    from fltve_lab.robots import ROBOT_CHOICES
+    from fltve_lab.simulate import ALGORITHMS
+    from fltve_lab.formulas import FORMULAS
+
+    parser.add_argument("--algorithm", choices=ALGORITHMS, default="fltve",
+                        help="fltve = algorithm (18), conventional = algorithm (19) (default: %(default)s)")
+    parser.add_argument("--dt", type=float, default=0.01, metavar="SECONDS",
+                        help="sampling gap ι in seconds (default: %(default)s)")
+    gains = parser.add_mutually_exclusive_group()
+    gains.add_argument("--h", type=float, default=None, metavar="H",
+                       help="gain h = λι, dimensionless (default: 0.1, the paper's)")
+    gains.add_argument("--lam", type=float, default=None, metavar="LAMBDA",
+                       help="λ in 1/s; sets h = λι instead of --h")
+    parser.add_argument("--width-deg", type=float, default=15.0, metavar="DEG",
+                        help="joint band q(t₀) ± width in degrees (default: %(default)s = π/12)")
+    parser.add_argument("--posture", action=argparse.BooleanOptionalAction, default=True,
+                        help="layer 4: keep the joint sum (last link's angle) constant (default: on; FLTVE only)")
+    parser.add_argument("--path", choices=PATH_CHOICES, default="paper",
+                        help="desired path; 'paper' is Section V's exactly as printed (default: %(default)s)")
+    parser.add_argument("--duration", type=float, default=80.0, metavar="SECONDS",
+                        help="run length in seconds (default: %(default)s)")
+    parser.add_argument("--q0", type=float, nargs="+", default=None, metavar="Q",
+                        help="initial joints q(t₀) in radians, space separated; limits and path offset follow it")
+    parser.add_argument("--robot", default="planar6", metavar="ROBOT",
+                        help=f"robot: {' | '.join(ROBOT_CHOICES)} (default: %(default)s)")
+    parser.add_argument("--ee-frame", default=None, metavar="NAME", help="end-effector frame of a URDF robot")
+    parser.add_argument("--formula", choices=tuple(FORMULAS), default=None,
+                        help="discretisation formula (default: the algorithm's own)")
+    parser.add_argument("--solver", choices=("structured", "pinv"), default="structured",
+                        help="FLTVE's W⁺ν: structured (fast) or literal pinv (default: %(default)s)")
+    parser.add_argument("--startup", choices=("rest", "euler"), default="rest",
+                        help="multistep start-up: arm at rest before t₀, or Euler steps (default: %(default)s)")
+
+
+def _config_from(args: argparse.Namespace):
+    from fltve_lab.simulate import RunConfig
+
+    if args.lam is not None:
+        gain = args.lam * args.dt
+    else:
+        gain = 0.1 if args.h is None else args.h
+    return RunConfig(
+        algorithm=args.algorithm,
+        dt=args.dt,
+        gain=gain,
+        width_deg=args.width_deg,
+        posture=args.posture,
+        path=args.path,
+        duration=args.duration,
+        q0=tuple(args.q0) if args.q0 is not None else None,
+        robot=args.robot,
+        ee_frame=args.ee_frame,
+        formula=args.formula,
+        solver=args.solver,
+        startup=args.startup,
+    )
+
+
+def _warn_if_unstable(config) -> None:
+    from fltve_lab.formulas import get_formula
+
+    formula = get_formula(config.formula_name)
+    low, high = formula.stable_h_range
+    if not low < config.gain < high:
+        print(
+            f"warning: h = {config.gain:g} is outside the stable range {low:g} < h < {high:.4f} "
+            f"of the {formula.label}; the run will likely diverge",
+            file=sys.stderr,
+        )
+
+
+def _progress_bar(description: str):
+    """A rich progress bar on stderr; returns (context manager, callback(done, total))."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    progress = Progress(
+        TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+        TimeRemainingColumn(), console=Console(stderr=True), transient=True,
+    )
+    task = progress.add_task(description, total=None)
+
+    def update(done: int, total: int) -> None:
+        progress.update(task, completed=done, total=total)
+
+    return progress, update
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from fltve_lab.simulate import save_trace, simulate
+
+    config = _config_from(args)
+    _warn_if_unstable(config)
+    progress, update = _progress_bar(f"{config.algorithm} ι={config.dt:g} s")
+    with progress:
+        result = simulate(config, progress=update)
+    if result.failure is not None:
+        return _fail(args.prog, f"run stopped: {result.failure}", EXIT_DIVERGED)
+    if args.out is not None:
+        save_trace(result, args.out)
+    if args.json:
+        print(json.dumps(result.summary()))
+        return 0
+    metrics = result.metrics
+    lines = [
+        f"robot {result.robot_name}, {config.algorithm}, ι = {config.dt:g} s, h = {config.gain:g} "
+        f"(λ = {config.gain / config.dt:g}/s), width ±{config.width_deg:g}°, posture {'on' if config.posture else 'off'}, "
+        f"path {config.path}, {config.duration:g} s",
+        f"  steps                {metrics.steps}",
+        f"  steady error median  {metrics.steady_error_median:.3e} m",
+        f"  steady error max     {metrics.steady_error_max:.3e} m",
+        f"  max limit violation  {metrics.max_limit_violation:+.3e} rad ({'left its band' if metrics.max_limit_violation > 0 else 'inside; worst margin'})",
+        f"  max posture drift    {metrics.max_posture_drift:.3e} rad",
+        f"  stepping loop        {result.wall_s:.3f} s, {result.step_us:.1f} µs/step (median)",
+    ]
+    if args.out is not None:
+        lines.append(f"  trace written to     {args.out}")
+    print("\n".join(lines))
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from fltve_lab.experiments import reproduce
+
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    progress = Progress(TextColumn("{task.description:<40}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                        TimeElapsedColumn(), console=Console(stderr=True))
+    tasks: dict[str, int] = {}
+
+    def update(description: str, done: int, total: int) -> None:
+        if description not in tasks:
+            tasks[description] = progress.add_task(description, total=total)
+        progress.update(tasks[description], completed=done, total=total)
+
+    with progress:
+        reproduce(Path(args.out), progress=update, quick=args.quick)
+    print(f"wrote {args.out}/report.md, results.json and figures")
+    return 0
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from fltve_lab.lab.app import serve
+
+    serve(robot=args.robot, host=args.host, port=args.port)
+    return 0
+
+
+def _cmd_formulas(args: argparse.Namespace) -> int:
+    from fltve_lab.formulas import FORMULAS
+
+    for formula in FORMULAS.values():
+        roots = ", ".join(f"{abs(r):.4f}" for r in formula.characteristic_roots())
+        print(f"{formula.name:<13} {formula.describe()}; |roots of ρ| = {roots}; zero-stable: {formula.zero_stable}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full command-line parser (exposed for tests and docs)."""
+    parser = _Parser(prog="fltve-lab", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"fltve-lab {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    serve = commands.add_parser("serve", help="open the live lab in the browser (viser)")
+    serve.add_argument("--host", default="127.0.0.1", help="address to bind; 0.0.0.0 exposes the lab on the network (default: %(default)s)")
+    serve.add_argument("--port", type=int, default=8080, help="TCP port (default: %(default)s); refused if in use")
+    serve.add_argument("--robot", default="planar6", help="robot to load (as in `run`)")
+    serve.set_defaults(handler=_cmd_serve)
+
+    run = commands.add_parser("run", help="run one experiment headless (defaults: the paper's Section V)")
+    _add_experiment_arguments(run)
+    run.add_argument("--out", type=Path, default=None, metavar="FILE", help="write the trace (.csv or .npz)")
+    run.add_argument("--json", action="store_true", help="print exactly one JSON object (settings and metrics)")
+    run.set_defaults(handler=_cmd_run)
+
+    reproduce = commands.add_parser("reproduce", help="rerun Section V: Figs. 1–4, report.md, results.json")
+    reproduce.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
+    reproduce.add_argument("--quick", action="store_true", help="short runs (for a smoke test), not the paper's 80 s")
+    reproduce.set_defaults(handler=_cmd_reproduce)
+
+    formulas = commands.add_parser("formulas", help="list the discretisation formulas: order, zero-stability, stable h")
+    formulas.set_defaults(handler=_cmd_formulas)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `fltve-lab` console script; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    args.prog = f"fltve-lab {args.command}"
+    try:
+        return args.handler(args)
+    except FltveError as error:
+        return _fail(args.prog, str(error))
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
