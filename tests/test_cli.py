@@ -1,0 +1,76 @@
+"""The command-line contract: `fltve-lab run` flags, JSON output, one-line errors with exit 2."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fltve_lab.cli import main
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "fltve_lab.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_run_json_is_exactly_one_object_with_the_contracted_keys():
+    done = run_cli("run", "--json", "--duration", "4")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    for key in ("settings", "steps", "steady_error_median", "steady_error_max", "max_limit_violation",
+                "max_posture_drift", "wall_s", "step_us"):
+        assert key in summary
+    assert summary["steps"] == 400
+    settings = summary["settings"]
+    assert (settings["algorithm"], settings["dt"], settings["gain"], settings["width_deg"]) == ("fltve", 0.01, 0.1, 15.0)
+    assert settings["posture"] is True and settings["path"] == "paper" and settings["robot"] == "planar6"
+
+
+def test_flags_reach_the_run(capsys, tmp_path):
+    q0 = ["2.0", "-1.0", "-0.5", "0.5", "1.0", "-0.5"]
+    status = main(["run", "--json", "--algorithm", "conventional", "--dt", "0.02", "--lam", "4", "--no-posture",
+                   "--width-deg", "30", "--path", "circle", "--duration", "2", "--q0", *q0,
+                   "--out", str(tmp_path / "t.npz")])
+    assert status == 0
+    summary = json.loads(capsys.readouterr().out)
+    settings = summary["settings"]
+    np.testing.assert_allclose(settings["gain"], 0.08)  # h = λι
+    assert settings["algorithm"] == "conventional" and settings["path"] == "circle" and settings["posture"] is False
+    assert summary["steps"] == 100
+    data = np.load(tmp_path / "t.npz")
+    np.testing.assert_allclose(data["q1"][0], 2.0)
+    np.testing.assert_allclose(data["upper2"][0] - data["lower2"][0], np.deg2rad(60))
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--dt", "0"], "sampling gap --dt (s) must be a positive number"),
+        (["--duration", "-3"], "--duration (s) must be a positive number"),
+        (["--robot", "nonesuch"], "unknown robot 'nonesuch'; choose one of:"),
+        (["--q0", "1", "2"], "--q0 needs 6 joint angles for robot planar6, got 2"),
+        (["--robot", "/nonexistent/robot.urdf"], "robot.urdf"),
+        (["--path", "spiral"], "invalid choice: 'spiral'"),
+        (["--h", "0.1", "--lam", "3"], "not allowed with argument"),
+    ],
+)
+def test_bad_input_gets_one_line_and_exit_2(args, fragment):
+    done = run_cli("run", "--duration", "1", *args) if "--duration" not in args else run_cli("run", *args)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert fragment in lines[0] and "Traceback" not in done.stderr
+
+
+def test_unstable_gain_warns_and_divergence_exits_1():
+    done = run_cli("run", "--h", "0.3", "--duration", "20")
+    assert "warning: h = 0.3 is outside the stable range 0 < h < 0.2397" in done.stderr
+    assert done.returncode == 1
+    assert "run stopped: diverged at step" in done.stderr and done.stdout == ""
+
+
+def test_formulas_lists_orders_and_ranges(capsys):
+    assert main(["formulas"]) == 0
+    out = capsys.readouterr().out
+    assert "order 3, stable for 0 < h < 0.2397" in out and "order 1, stable for 0 < h < 2.0000" in out
