@@ -167,7 +167,8 @@ class UrdfKinematics:
         model: The (reduced) pinocchio model.
 
     Raises:
-        RobotError: If the URDF cannot be read or built, or has unsupported joints.
+        RobotError: If the URDF cannot be read or built, has unsupported joints, or no joint
+            moves ``ee_frame``.
         FrameNotFound: If ``ee_frame`` is not a frame of the model (lists the frames).
         ConfigurationError: If ``axes`` is invalid.
     """
@@ -178,6 +179,8 @@ class UrdfKinematics:
         if not full.existFrame(ee_frame):
             raise FrameNotFound(ee_frame, [frame.name for frame in full.frames])
         self.model, self.locked_joints = _reduce_to_chain(full, ee_frame)
+        if self.model.nv == 0:
+            raise RobotError(f"no movable joint moves frame {ee_frame!r}; choose a frame further along the arm")
         self._check_joint_types()
         self.data = self.model.createData()
         self._frame_id = self.model.getFrameId(ee_frame)
@@ -244,6 +247,7 @@ class UrdfKinematics:
         jac6 = pin.computeFrameJacobian(
             self.model, self.data, self.configuration(q), self._frame_id, pin.LOCAL_WORLD_ALIGNED
         )
+        jac6 = np.reshape(jac6, (6, self.n_joints))  # eigenpy returns 1-D for n = 1
         return self.data.oMf[self._frame_id].translation[self._rows], jac6[self._rows]
 
     def link_points(self, q: np.ndarray) -> np.ndarray:

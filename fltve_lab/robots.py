@@ -147,7 +147,7 @@ def _planar(n: int, ee_frame: str | None, axes: str | None) -> Robot:
         urdf_text=text,
         urdf_dir=None,
         ee_frame=frame,
-        q0=_frozen(planar_q0(n)),
+        q0=_frozen(planar_q0(n)[[int(name[5:]) - 1 for name in kinematics.joint_names]]),
         axes=chosen_axes,
         description=f"planar {n}-link arm, 1 m links, {origin}",
     )
@@ -224,9 +224,10 @@ def _erd_robot(name: str, ee_frame: str | None, axes: str | None) -> Robot:
 def default_q0(kinematics: Kinematics, tries: int = 64) -> np.ndarray:
     """Joints at the midpoint of finite limits (0 where unlimited), nudged off singularity.
 
-    If the Jacobian there is rank-deficient (σ_min < 0.05 σ_max), deterministic random
-    nudges of up to ±0.5 rad (seeded RNG, kept inside the limits) are tried and the best
-    conditioned one is returned.
+    If the Jacobian there is badly conditioned (σ_min < 0.05 σ_max, leaving out rows that
+    vanish at 8 sampled configurations, such as z of a planar arm tracked in "xyz"),
+    deterministic random nudges of up to ±0.5 rad (seeded RNG, kept inside the limits) are
+    tried and the best conditioned one is returned.
 
     Args:
         kinematics: The robot's kinematics (uses ``lower_limits``/``upper_limits`` if present).
@@ -241,23 +242,32 @@ def default_q0(kinematics: Kinematics, tries: int = 64) -> np.ndarray:
     finite = np.isfinite(lower) & np.isfinite(upper)
     q = np.where(finite, 0.5 * (np.where(finite, lower, 0.0) + np.where(finite, upper, 0.0)), 0.0)
     q = np.clip(q, lower, upper)
-    best, best_ratio = q, _conditioning(kinematics, q)
     rng = np.random.default_rng(0)
     span = np.where(finite, upper - lower, 2 * math.pi)
+    inner_lo, inner_hi = lower + 0.05 * span, upper - 0.05 * span
+    samples = np.clip(q + rng.uniform(-1, 1, (8, n)) * np.minimum(1.0, 0.5 * span), inner_lo, inner_hi)
+    active = np.zeros(kinematics.task_dim, dtype=bool)
+    for sample in samples:
+        active |= np.linalg.norm(kinematics.jacobian(sample), axis=1) > 1e-12
+    best, best_ratio = q, _conditioning(kinematics, q, active)
     for _ in range(tries):
         if best_ratio >= 0.05:
             break
-        candidate = q + rng.uniform(-0.5, 0.5, n) * np.minimum(1.0, 0.5 * span)
-        candidate = np.clip(candidate, lower + 0.05 * span, upper - 0.05 * span)
-        ratio = _conditioning(kinematics, candidate)
+        candidate = np.clip(q + rng.uniform(-0.5, 0.5, n) * np.minimum(1.0, 0.5 * span), inner_lo, inner_hi)
+        ratio = _conditioning(kinematics, candidate, active)
         if ratio > best_ratio:
             best, best_ratio = candidate, ratio
     return best
 
 
-def _conditioning(kinematics: Kinematics, q: np.ndarray) -> float:
-    """σ_min / σ_max of J(q) (0 for a zero Jacobian)."""
-    sigma = np.linalg.svd(kinematics.jacobian(q), compute_uv=False)
+def _conditioning(kinematics: Kinematics, q: np.ndarray, rows: np.ndarray | None = None) -> float:
+    """σ_min / σ_max of the chosen rows of J(q) (all rows by default); 0 if they are all zero."""
+    jac = kinematics.jacobian(q)
+    if rows is not None:
+        jac = jac[rows]
+    if jac.size == 0:
+        return 0.0
+    sigma = np.linalg.svd(jac, compute_uv=False)
     return float(sigma[-1] / sigma[0]) if sigma[0] > 0 else 0.0
 
 
