@@ -93,33 +93,38 @@ class PlanarArm:
         self.n_joints: int = int(lengths.size)
         self.joint_names: tuple[str, ...] = tuple(f"joint{i + 1}" for i in range(self.n_joints))
 
-    def _components(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-link x and y extents l_i cos φ_i, l_i sin φ_i."""
+    def _links(self, q: np.ndarray) -> np.ndarray:
+        """Link vectors as complex numbers l_i e^{iφ_i} (x + iy, metres)."""
         phi = np.cumsum(_as_joints(q, self.n_joints))
-        return self.link_lengths * np.cos(phi), self.link_lengths * np.sin(phi)
+        return self.link_lengths * np.exp(1j * phi)
 
     def position(self, q: np.ndarray) -> np.ndarray:
         """End-effector position f(q) = [x, y] in metres for joint angles q (radians)."""
-        dx, dy = self._components(q)
-        return np.array([dx.sum(), dy.sum()])
+        tip = self._links(q).sum()
+        return np.array([tip.real, tip.imag])
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """Jacobian ∂f/∂q, shape (2, n), metres per radian."""
         return self.position_and_jacobian(q)[1]
 
     def position_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """f(q) (metres) and J(q) (metres per radian) from one evaluation of the link angles."""
-        dx, dy = self._components(q)
-        tail_x = np.cumsum(dx[::-1])[::-1]  # Σ_{i≥j} l_i cos φ_i
-        tail_y = np.cumsum(dy[::-1])[::-1]
-        return np.array([tail_x[0], tail_y[0]]), np.vstack([-tail_y, tail_x])
+        """f(q) (metres) and J(q) (metres per radian) from one evaluation of the link angles.
+
+        Column j of J is the tip as seen from joint j, turned by +π/2:
+        tail_j = Σ_{i≥j} l_i e^{iφ_i}, J[:, j] = [−Im tail_j, Re tail_j].
+        """
+        tail = np.cumsum(self._links(q)[::-1])[::-1]
+        jacobian = np.empty((2, self.n_joints))
+        jacobian[0] = -tail.imag
+        jacobian[1] = tail.real
+        return np.array([tail[0].real, tail[0].imag]), jacobian
 
     def link_points(self, q: np.ndarray) -> np.ndarray:
         """Base, joint 2..N origins and end effector, shape (n + 1, 3), metres (z = 0)."""
-        dx, dy = self._components(q)
+        heads = np.cumsum(self._links(q))
         points = np.zeros((self.n_joints + 1, 3))
-        points[1:, 0] = np.cumsum(dx)
-        points[1:, 1] = np.cumsum(dy)
+        points[1:, 0] = heads.real
+        points[1:, 1] = heads.imag
         return points
 
 

@@ -7,8 +7,10 @@
 * ``"arm7"``: a 7-DOF spatial arm with KUKA LBR iiwa 7 R800 dimensions (shipped asset);
 * arms of the optional ``example-robot-data`` package (``pip install "fltve-lab[robots]"``):
   ``"panda"``, ``"ur3"``, ``"ur5"``, ``"ur10"``, ``"kinova"``, ``"xarm7"``, ``"z1"``;
-* a path to a ``.urdf`` file, checked by :mod:`fltve_lab.urdf_safety` before any parser
-  sees it.
+* a path to a ``.urdf`` file.
+
+Every URDF file, shipped or not, is checked by :mod:`fltve_lab.urdf_safety` before any
+parser sees it.
 """
 
 from __future__ import annotations
@@ -120,11 +122,11 @@ def load_robot(name: str, ee_frame: str | None = None, axes: str | None = None) 
     if match:
         return _planar(int(match.group(1)), ee_frame, axes)
     if name == "arm7":
-        return _from_file(name, ASSETS / "arm7.urdf", ee_frame or "ee", axes, ARM7_Q0, _ARM7_DESCRIPTION, trusted=True)
+        return _from_file(name, ASSETS / "arm7.urdf", ee_frame or "ee", axes, ARM7_Q0, _ARM7_DESCRIPTION)
     if name in _ERD_ARMS:
         return _erd_robot(name, ee_frame, axes)
     if name.lower().endswith(".urdf") or Path(name).is_file():
-        return _from_file(name, Path(name), ee_frame, axes, None, f"URDF robot from {name}", trusted=False)
+        return _from_file(name, Path(name), ee_frame, axes, None, f"URDF robot from {name}")
     raise RobotError(f"unknown robot {name!r}; choose one of: {', '.join(ROBOT_CHOICES)}")
 
 
@@ -160,35 +162,35 @@ def _from_file(
     axes: str | None,
     q0: np.ndarray | None,
     description: str,
-    trusted: bool,
     folder: Path | None = None,
 ) -> Robot:
-    """Robot from a URDF file; untrusted files get every check of urdf_safety."""
-    if trusted:
-        text = path.read_text(encoding="utf-8")
-    else:
-        text = read_urdf_file(path)
+    """Robot from a URDF file, after every check of urdf_safety (meshes must stay in folder).
+
+    ``q0`` lists values for the first movable joints of the URDF in file order; joints locked
+    by the choice of ``ee_frame`` are dropped from it. Without a value for every joint of the
+    chain, :func:`default_q0` is used.
+    """
+    folder = (folder or path.parent).resolve()
+    text = read_urdf_file(path, folder)
+    full = build_model(text)
+    frame = ee_frame or full.frames[len(full.frames) - 1].name
     chosen_axes = axes or "xyz"
-    frame = ee_frame or _last_frame(text)
     kinematics = UrdfKinematics(text, frame, chosen_axes)
-    if q0 is None or len(q0) != kinematics.n_joints:
+    given = {} if q0 is None else dict(zip(list(full.names)[1:], np.asarray(q0, dtype=float)))
+    if all(joint in given for joint in kinematics.joint_names):
+        q0 = np.array([given[joint] for joint in kinematics.joint_names])
+    else:
         q0 = default_q0(kinematics)
     return Robot(
         name=name,
         kinematics=kinematics,
         urdf_text=text,
-        urdf_dir=(folder or path.parent).resolve(),
+        urdf_dir=folder,
         ee_frame=frame,
         q0=_frozen(np.asarray(q0, dtype=float)),
         axes=chosen_axes,
         description=description,
     )
-
-
-def _last_frame(text: str) -> str:
-    """Name of the last frame pinocchio builds from the URDF (the tip of the last branch)."""
-    model = build_model(text)
-    return model.frames[len(model.frames) - 1].name
 
 
 def example_robot_data_root() -> Path | None:
@@ -218,7 +220,7 @@ def _erd_robot(name: str, ee_frame: str | None, axes: str | None) -> Robot:
         ee_frame = next((f for f in frames if f'name="{f}"' in text), None)
     description = f"{name} from example-robot-data ({subpath})"
     q0_array = None if q0 is None else np.array(q0)
-    return _from_file(name, path, ee_frame, axes, q0_array, description, trusted=True, folder=root)
+    return _from_file(name, path, ee_frame, axes, q0_array, description, folder=root)
 
 
 def default_q0(kinematics: Kinematics, tries: int = 64) -> np.ndarray:

@@ -173,11 +173,12 @@ def check_resources(root: ET.Element, folder: Path | None) -> None:
         resolve_resource(filename, folder)
 
 
-def read_urdf_file(path: str | Path) -> str:
+def read_urdf_file(path: str | Path, folder: Path | None = None) -> str:
     """Read and fully check a URDF file, including its mesh paths.
 
     Args:
-        path: Path of the ``.urdf`` file. Mesh paths are resolved against its folder.
+        path: Path of the ``.urdf`` file.
+        folder: The robot's folder that mesh paths must stay in; default the file's folder.
 
     Returns:
         The URDF text, safe to hand to pinocchio or yourdfpy.
@@ -196,5 +197,5 @@ def read_urdf_file(path: str | Path) -> str:
     except UnicodeDecodeError as err:
         raise RobotError(f"URDF {path} is not UTF-8 text: {err.reason} at byte {err.start}") from None
     root = check_urdf_text(text)
-    check_resources(root, path.parent)
+    check_resources(root, path.parent if folder is None else folder)
     return text

@@ -78,6 +78,13 @@ def test_arm7():
     assert "KUKA LBR iiwa 7 R800" in robot.urdf_text
 
 
+def test_arm7_other_frame_keeps_its_start_pose():
+    robot = load_robot("arm7", ee_frame="link5", axes="xz")
+    assert robot.kinematics.joint_names == ("joint1", "joint2", "joint3", "joint4", "joint5")
+    np.testing.assert_array_equal(robot.q0, robots.ARM7_Q0[:5])
+    assert robot.kinematics.locked_joints == ("joint6", "joint7")
+
+
 @pytest.mark.parametrize("name", ["planar6", "arm7"])
 def test_yourdfpy_agrees_with_kinematics(name):
     """yourdfpy's own forward kinematics is an independent check of ours and of the URDF."""
