@@ -158,6 +158,9 @@ class UrdfKinematics:
     gripper fingers) is locked at 0 clipped into its limits, see ``locked_joints``. Continuous
     joints take an angle in radians like revolute ones.
 
+    Not thread-safe: each call reuses one preallocated pinocchio ``Data``. A thread that
+    evaluates kinematics beside the engine (e.g. for display) needs its own instance.
+
     Args:
         urdf: URDF text, or a path to a ``.urdf`` file. The text is checked by
             :func:`fltve_lab.urdf_safety.check_urdf_text` first; meshes are never read.
@@ -202,7 +205,8 @@ class UrdfKinematics:
         for name, joint in zip(self.model.names[1:], self.model.joints[1:]):
             if joint.nv != 1 or joint.nq not in (1, 2):
                 raise RobotError(
-                    f"joint {name!r} is of type {joint.shortname()}; only revolute, continuous and prismatic joints are supported"
+                    f"joint {name!r} is of type {joint.shortname()}; "
+                    "only revolute, continuous and prismatic joints are supported"
                 )
 
     def _limits(self) -> tuple[np.ndarray, np.ndarray]:
@@ -219,7 +223,10 @@ class UrdfKinematics:
         return lower, upper
 
     def configuration(self, q: np.ndarray) -> np.ndarray:
-        """Pinocchio configuration vector for joint values q (cos/sin pairs for continuous joints)."""
+        """Pinocchio configuration for joint values q (cos/sin pairs for continuous joints).
+
+        The returned array may be an internal buffer, overwritten by the next call.
+        """
         q = _as_joints(q, self.n_joints)
         if not self._unbounded:
             return q
@@ -343,7 +350,7 @@ def planar_urdf(n: int, link_length: float = 1.0) -> str:
         raise ConfigurationError(f"a planar arm needs an integer n >= 2 links, got {n!r}")
     if not (math.isfinite(link_length) and link_length > 0):
         raise ConfigurationError(f"link_length must be positive and finite, got {link_length!r}")
-    length, half = _num(link_length), _num(link_length / 2)
+    length, half, base = _num(link_length), _num(link_length / 2), _num(0.3 * link_length)
     width, radius = _num(0.08 * link_length), _num(0.07 * link_length)
     limit = _num(2 * math.pi)
     lines = [
@@ -354,7 +361,7 @@ def planar_urdf(n: int, link_length: float = 1.0) -> str:
     lines += [f'  <material name="{name}"><color rgba="{rgba}"/></material>' for name, rgba in _PALETTE]
     lines += [
         '  <link name="base">',
-        f'    <visual><geometry><box size="{_num(0.3 * link_length)} {_num(0.3 * link_length)} {_num(0.06 * link_length)}"/></geometry>'
+        f'    <visual><geometry><box size="{base} {base} {_num(0.06 * link_length)}"/></geometry>'
         '<material name="base"/></visual>',
         "  </link>",
     ]
@@ -377,7 +384,8 @@ def planar_urdf(n: int, link_length: float = 1.0) -> str:
         ]
     lines += [
         '  <link name="ee">',
-        f'    <visual><geometry><sphere radius="{_num(0.06 * link_length)}"/></geometry><material name="tip"/></visual>',
+        f'    <visual><geometry><sphere radius="{_num(0.06 * link_length)}"/></geometry>'
+        '<material name="tip"/></visual>',
         "  </link>",
         '  <joint name="ee_joint" type="fixed">',
         f'    <parent link="link{n}"/><child link="ee"/><origin xyz="{length} 0 0"/>',

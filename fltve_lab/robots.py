@@ -38,6 +38,9 @@ ARM7_Q0 = np.array([0.3, 0.6, -0.2, 1.2, 0.3, -0.9, 0.0])
 
 MAX_PLANAR_LINKS = 500
 
+# UR "up" pose (shoulder lifted, elbow and wrists at right angles), radians.
+_UR_HOME = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
+
 # example-robot-data arms: URDF path under ``robots/``, preferred end-effector frames, q0.
 _ERD_ARMS: dict[str, tuple[str, tuple[str, ...], tuple[float, ...] | None]] = {
     "panda": (
@@ -45,9 +48,9 @@ _ERD_ARMS: dict[str, tuple[str, tuple[str, ...], tuple[float, ...] | None]] = {
         ("panda_hand_tcp", "panda_hand"),
         (0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4),
     ),
-    "ur3": ("ur_description/urdf/ur3_robot.urdf", ("tool0",), (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)),
-    "ur5": ("ur_description/urdf/ur5_robot.urdf", ("tool0",), (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)),
-    "ur10": ("ur_description/urdf/ur10_robot.urdf", ("tool0",), (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)),
+    "ur3": ("ur_description/urdf/ur3_robot.urdf", ("tool0",), _UR_HOME),
+    "ur5": ("ur_description/urdf/ur5_robot.urdf", ("tool0",), _UR_HOME),
+    "ur10": ("ur_description/urdf/ur10_robot.urdf", ("tool0",), _UR_HOME),
     "kinova": ("kinova_description/robots/kinova.urdf", ("j2s6s200_end_effector",), None),
     "xarm7": ("xarm_description/urdf/xarm7.urdf", ("link_eef",), None),
     "z1": ("z1_description/urdf/z1.urdf", ("link06",), None),
