@@ -36,8 +36,10 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags shared by `run` (and mirrored by the lab's controls)."""
     from fltve_lab.paths import PATH_CHOICES
     from fltve_lab.robots import ROBOT_CHOICES
-    from fltve_lab.simulate import ALGORITHMS
     from fltve_lab.formulas import FORMULAS
+    from fltve_lab.limits import LIMIT_CHOICES
+    from fltve_lab.simulate import ALGORITHMS
+    from fltve_lab.tasks import TASK_CHOICES
 
     parser.add_argument("--algorithm", choices=ALGORITHMS, default="fltve",
                         help="fltve = algorithm (18), conventional = algorithm (19) (default: %(default)s)")
@@ -67,6 +69,25 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
                         help="FLTVE's W⁺ν: structured (fast) or literal pinv (default: %(default)s)")
     parser.add_argument("--startup", choices=("rest", "euler"), default="rest",
                         help="multistep start-up: arm at rest before t₀, or Euler steps (default: %(default)s)")
+    parser.add_argument("--path-scale", type=float, default=1.0, metavar="S",
+                        help="path size relative to the paper's (spatial arms are also scaled to reach) (default: %(default)s)")
+    parser.add_argument("--axes", default=None, metavar="AXES",
+                        help="tracked axes of a URDF robot, e.g. xy or xyz (default: the robot's)")
+    beyond = parser.add_argument_group("beyond the paper")
+    beyond.add_argument("--task", default=None, metavar="TASK",
+                        help=f"layer-4 preset: {' | '.join(TASK_CHOICES)} (1-based joints); overrides --posture")
+    beyond.add_argument("--limits", choices=LIMIT_CHOICES, default="constant",
+                        help="band shape: constant q(t₀)±w; shrinking to ±w/2 (τ = 10 s); "
+                             "oscillating centre ±w/3, 20 s period (default: %(default)s)")
+    beyond.add_argument("--joint-noise", type=float, default=0.0, metavar="RAD",
+                        help="σ of Gaussian noise on the measured joints, radians")
+    beyond.add_argument("--nu-noise", type=float, default=0.0, metavar="SIGMA",
+                        help="σ of Gaussian noise added to every row of ν")
+    beyond.add_argument("--nu-constant", type=float, default=0.0, metavar="C",
+                        help="constant disturbance added to every row of ν")
+    beyond.add_argument("--nu-periodic", type=float, nargs=2, default=(0.0, 10.0), metavar=("AMPLITUDE", "PERIOD"),
+                        help="sinusoidal disturbance on ν: amplitude and period in seconds")
+    beyond.add_argument("--seed", type=int, default=0, help="seed of the noise (default: %(default)s)")
 
 
 def _config_from(args: argparse.Namespace):
@@ -90,6 +111,16 @@ def _config_from(args: argparse.Namespace):
         formula=args.formula,
         solver=args.solver,
         startup=args.startup,
+        path_scale=args.path_scale,
+        axes=args.axes,
+        task=args.task,
+        limits=args.limits,
+        joint_noise_std=args.joint_noise,
+        nu_noise_std=args.nu_noise,
+        nu_constant=args.nu_constant,
+        nu_periodic_amplitude=args.nu_periodic[0],
+        nu_periodic_period=args.nu_periodic[1],
+        seed=args.seed,
     )
 
 
@@ -141,7 +172,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     metrics = result.metrics
     lines = [
         f"robot {result.robot_name}, {config.algorithm}, ι = {config.dt:g} s, h = {config.gain:g} "
-        f"(λ = {config.gain / config.dt:g}/s), width ±{config.width_deg:g}°, posture {'on' if config.posture else 'off'}, "
+        f"(λ = {config.gain / config.dt:g}/s), {config.limits} band ±{config.width_deg:g}°, task {config.task_name}, "
         f"path {config.path}, {config.duration:g} s",
         f"  steps                {metrics.steps}",
         f"  steady error median  {metrics.steady_error_median:.3e} m",

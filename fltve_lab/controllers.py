@@ -28,6 +28,7 @@ from typing import Literal
 
 import numpy as np
 
+from fltve_lab.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.formulas import CONVENTIONAL, EULER, PAPER, Formula, get_formula
 from fltve_lab.kinematics import Kinematics
@@ -40,6 +41,8 @@ __all__ = ["MultistepController", "FltveController", "ConventionalController", "
 
 STARTUPS = ("rest", "euler")
 SOLVERS = ("structured", "pinv")
+BACKENDS = ("fast", "numpy")
+"""Step back ends: "fast" (compiled, :mod:`fltve_lab.fast`, same results) or "numpy"."""
 
 EXPLOSION_LIMIT = 1e4
 """A state entry beyond this (radians or slack units) counts as divergence."""
@@ -50,6 +53,12 @@ MAX_STEP_CHANGE = np.pi
 Legitimate motion moves a joint by ι·q̇ per step (≈0.1 rad at ι = 0.1 s on the paper's path);
 an unstable gain grows an oscillation by the spectral radius every step and crosses this fast.
 """
+
+
+def _check_backend(backend: str) -> str:
+    if backend not in BACKENDS:
+        raise ConfigurationError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
+    return backend
 
 
 def _check_positive(name: str, value: float) -> float:
@@ -71,6 +80,7 @@ class MultistepController:
         gain: h = λι (dimensionless).
         formula: The discretisation formula (name or :class:`Formula`).
         startup: How the missing past samples are supplied: "rest" or "euler".
+        disturbance: Measurement noise and disturbances on ν, or None.
     """
 
     def __init__(
@@ -82,6 +92,7 @@ class MultistepController:
         gain: float,
         formula: Formula | str,
         startup: Literal["rest", "euler"] = "rest",
+        disturbance: Disturbance | None = None,
     ):
         if startup not in STARTUPS:
             raise ConfigurationError(f"unknown start-up {startup!r}; choose one of: {', '.join(STARTUPS)}")
@@ -90,6 +101,7 @@ class MultistepController:
         self.gain = gain
         self.formula = get_formula(formula)
         self.startup = startup
+        self.disturbance = disturbance
         self._initial_state = np.array(initial_state, dtype=float)
         if not np.all(np.isfinite(self._initial_state)):
             raise ConfigurationError("initial state must be finite")
@@ -114,6 +126,37 @@ class MultistepController:
         self.step_index = 0
         self._history = [self._initial_state.copy() for _ in range(self.formula.steps)]
         self._derivative = BackwardDifference(self.dt)
+        if self.disturbance is not None:
+            self.disturbance.reset()
+        # backend="fast": the compiled engine owns the history; _history then holds views of it.
+        self._fast = self._fast_engine()
+        if self._fast is not None:
+            self._history = self._fast.reset(self._initial_state)
+
+    def _fast_engine(self):
+        """The compiled engine of :mod:`fltve_lab.fast` for this controller, or None for numpy."""
+        if getattr(self, "backend", "numpy") != "fast":
+            return None
+        try:
+            from fltve_lab.fast.engine import for_controller
+        except ImportError:  # numba missing or broken: the numpy path gives the same results
+            return None
+        return for_controller(self, getattr(self, "_fast", None))
+
+    def _measured(self, state: np.ndarray) -> np.ndarray:
+        """The state as the controller sees it: joints with measurement noise, if any."""
+        if self.disturbance is None or self.disturbance.joint_noise_std == 0:
+            return state
+        n = self.kinematics.n_joints
+        measured = state.copy()
+        measured[:n] = self.disturbance.measure(state[:n])
+        return measured
+
+    def _disturb_nu(self, nu_tilde: np.ndarray, t: float) -> np.ndarray:
+        """ν̃ + ι w(t) when a disturbance is set."""
+        if self.disturbance is None:
+            return nu_tilde
+        return nu_tilde + self.dt * self.disturbance.on_nu(t, nu_tilde.size)
 
     @property
     def time(self) -> float:
@@ -140,6 +183,8 @@ class MultistepController:
             DivergenceError: The new state is non-finite or exploding. The controller keeps its
                 last good state, so nothing is lost and :meth:`reset` recovers.
         """
+        if self._fast is not None:
+            return self._fast.step(self, target)
         t = self.time
         target = np.asarray(target, dtype=float)
         if target.shape != (self.kinematics.task_dim,) or not np.all(np.isfinite(target)):
@@ -148,7 +193,7 @@ class MultistepController:
         try:
             with np.errstate(all="ignore"):
                 target_rate = self._derivative.estimate(target)
-                increment = self._increment(history[0], t, target, target_rate)
+                increment = self._increment(self._measured(history[0]), t, target, target_rate)
                 formula = self.formula
                 if self.startup == "euler" and self.step_index < formula.steps - 1:
                     formula = EULER
@@ -190,6 +235,10 @@ class FltveController(MultistepController):
         formula: Discretisation formula; the paper's by default.
         solver: "structured" (fast, exact where W has full rank) or "pinv" (literal W⁺ν).
         startup: "rest" or "euler", see the module docstring.
+        disturbance: Measurement noise and disturbances on ν, or None.
+        backend: "fast" (default: compiled step, :mod:`fltve_lab.fast`) or "numpy". Both give
+            the same trajectories (to 1e-10 over the paper's run); "fast" hands over to numpy
+            for solver="pinv" and active disturbances.
     """
 
     def __init__(
@@ -205,6 +254,8 @@ class FltveController(MultistepController):
         formula: Formula | str = PAPER,
         solver: Literal["structured", "pinv"] = "structured",
         startup: Literal["rest", "euler"] = "rest",
+        disturbance: Disturbance | None = None,
+        backend: Literal["fast", "numpy"] = "fast",
     ):
         n = kinematics.n_joints
         q0 = np.asarray(q0, dtype=float)
@@ -212,12 +263,19 @@ class FltveController(MultistepController):
             raise ConfigurationError(f"q0 must have {n} joint angles for this robot, got {q0.size}")
         if solver not in SOLVERS:
             raise ConfigurationError(f"unknown solver {solver!r}; choose one of: {', '.join(SOLVERS)}")
+        self.backend = _check_backend(backend)
         self.limits = limits
         self.task = task
         self.solver = solver
         slack = np.broadcast_to(np.asarray(slack0, dtype=float), (n,))
         super().__init__(
-            kinematics, np.concatenate([q0, slack, slack]), dt=dt, gain=gain, formula=formula, startup=startup
+            kinematics,
+            np.concatenate([q0, slack, slack]),
+            dt=dt,
+            gain=gain,
+            formula=formula,
+            startup=startup,
+            disturbance=disturbance,
         )
 
     @property
@@ -259,6 +317,7 @@ class FltveController(MultistepController):
 
     def _increment(self, state, t, target, target_rate):
         constraint_rows, gamma, theta, nu_tilde = self.linear_system(state, t, target, target_rate)
+        nu_tilde = self._disturb_nu(nu_tilde, t)
         if self.solver == "pinv":
             return min_norm_pinv(assemble_w(constraint_rows, gamma, theta), nu_tilde)
         return min_norm_structured(constraint_rows, gamma, theta, nu_tilde)
@@ -274,6 +333,8 @@ class ConventionalController(MultistepController):
         gain: h = λι.
         formula: Discretisation formula; (19)'s own by default.
         startup: "rest" or "euler".
+        disturbance: Measurement noise and disturbances on ν, or None.
+        backend: "fast" (default, compiled) or "numpy"; same trajectories.
     """
 
     def __init__(
@@ -285,16 +346,21 @@ class ConventionalController(MultistepController):
         gain: float,
         formula: Formula | str = CONVENTIONAL,
         startup: Literal["rest", "euler"] = "rest",
+        disturbance: Disturbance | None = None,
+        backend: Literal["fast", "numpy"] = "fast",
     ):
+        self.backend = _check_backend(backend)
         q0 = np.asarray(q0, dtype=float)
         if q0.shape != (kinematics.n_joints,):
             raise ConfigurationError(
                 f"q0 must have {kinematics.n_joints} joint angles for this robot, got {q0.size}"
             )
-        super().__init__(kinematics, q0, dt=dt, gain=gain, formula=formula, startup=startup)
+        super().__init__(
+            kinematics, q0, dt=dt, gain=gain, formula=formula, startup=startup, disturbance=disturbance
+        )
 
     def _increment(self, state, t, target, target_rate):
         position, jacobian = self.kinematics.position_and_jacobian(state)
-        rhs = self.dt * target_rate - self.gain * (position - target)
+        rhs = self._disturb_nu(self.dt * target_rate - self.gain * (position - target), t)
         return np.linalg.lstsq(jacobian, rhs, rcond=None)[0]
 

@@ -23,6 +23,8 @@ __all__ = [
     "PaperPath",
     "CirclePath",
     "TargetPath",
+    "SpatialCurvePath",
+    "spatial_plane",
     "BackwardDifference",
     "PATH_CHOICES",
     "make_path",
@@ -117,6 +119,59 @@ class CirclePath:
         )
 
 
+@dataclass
+class SpatialCurvePath:
+    """A 3-D curve through the start point: a figure eight that also rises and falls.
+
+    l_d(t) = c + a (sin(ωt) u + ½ sin(2ωt) v + ½ (1 − cos(ωt)) w),  w = u × v,  a = 0.5 m × scale.
+
+    Args:
+        offset: c, shape (3,), metres.
+        scale: a / 0.5 m.
+        period: 2π/ω in seconds.
+        basis: 2 × 3 rows u, v (orthonormal); w completes a right-handed frame.
+    """
+
+    offset: np.ndarray
+    scale: float = 1.0
+    period: float = 16.0
+    basis: np.ndarray | None = None
+    dim: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.offset = np.asarray(self.offset, dtype=float)
+        self.dim = self.offset.shape[0]
+        if self.dim != 3:
+            raise ConfigurationError(
+                f"path 'curve3d' needs a spatial robot with 3 tracked axes, this one tracks {self.dim}"
+            )
+        self.basis = _plane_basis(3, self.basis)
+        self._normal = np.cross(self.basis[0], self.basis[1])
+
+    def position(self, t: float) -> np.ndarray:
+        phase = 2 * np.pi * t / self.period
+        amplitude = 0.5 * self.scale
+        return self.offset + amplitude * (
+            np.sin(phase) * self.basis[0]
+            + 0.5 * np.sin(2 * phase) * self.basis[1]
+            + 0.5 * (1 - np.cos(phase)) * self._normal
+        )
+
+
+def spatial_plane(position: np.ndarray) -> np.ndarray:
+    """The vertical plane facing the robot's base at ``position``, as a 2 × 3 basis.
+
+    u is horizontal and perpendicular to the base-to-point direction, v is vertical (z): a path
+    drawn in this plane sweeps sideways and up and down in front of the arm, within its reach.
+    """
+    radial = np.array([position[0], position[1], 0.0])
+    if np.linalg.norm(radial) < 1e-9:
+        radial = np.array([1.0, 0.0, 0.0])
+    radial /= np.linalg.norm(radial)
+    up = np.array([0.0, 0.0, 1.0])
+    return np.vstack([np.cross(up, radial), up])
+
+
 class TargetPath:
     """A target the user moves (the lab's draggable gizmo): l_d(t) is its latest position.
 
@@ -193,7 +248,7 @@ class BackwardDifference:
         return rate
 
 
-PATH_CHOICES: tuple[str, ...] = ("paper", "circle")
+PATH_CHOICES: tuple[str, ...] = ("paper", "circle", "curve3d")
 
 
 def make_path(name: str, offset: np.ndarray, *, scale: float = 1.0, basis: np.ndarray | None = None) -> Path:
@@ -202,8 +257,8 @@ def make_path(name: str, offset: np.ndarray, *, scale: float = 1.0, basis: np.nd
     Args:
         name: One of :data:`PATH_CHOICES`.
         offset: Start point c, shape (m,), metres.
-        scale: Size factor relative to the paper's path (circle radius 0.5 m × scale).
-        basis: 2 × m plane basis for spatial arms.
+        scale: Size factor relative to the paper's path (circle radius and curve3d amplitude 0.5 m × scale).
+        basis: 2 × m plane basis for spatial arms (see :func:`spatial_plane`).
 
     Raises:
         ConfigurationError: Unknown name (the message lists the choices).
@@ -212,4 +267,6 @@ def make_path(name: str, offset: np.ndarray, *, scale: float = 1.0, basis: np.nd
         return PaperPath(offset, scale=scale, basis=basis)
     if name == "circle":
         return CirclePath(offset, radius=0.5 * scale, basis=basis)
+    if name == "curve3d":
+        return SpatialCurvePath(offset, scale=scale, basis=basis)
     raise ConfigurationError(f"unknown path {name!r}; choose one of: {', '.join(PATH_CHOICES)}")

@@ -29,12 +29,13 @@ from fltve_lab.controllers import (
     FltveController,
     MultistepController,
 )
+from fltve_lab.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.formulas import CONVENTIONAL, PAPER, get_formula
-from fltve_lab.limits import ConstantBand
-from fltve_lab.paths import PATH_CHOICES, Path, make_path
+from fltve_lab.limits import LIMIT_CHOICES, JointLimits, make_limits
+from fltve_lab.paths import PATH_CHOICES, Path, make_path, spatial_plane
 from fltve_lab.robots import Robot, load_robot
-from fltve_lab.tasks import PostureTask
+from fltve_lab.tasks import LinearTask, make_task
 
 __all__ = [
     "ALGORITHMS",
@@ -69,7 +70,16 @@ class RunConfig:
         formula: Discretisation formula name; None uses the algorithm's own.
         solver: FLTVE's W⁺ν solver, "structured" or "pinv".
         startup: Multistep start-up, "rest" or "euler".
-        path_scale: Size of the path relative to the paper's.
+        path_scale: Size of the path relative to the paper's (spatial arms: also scaled to reach).
+        task: Layer-4 preset ("posture", "lock:K", "couple:I,J", "none"); None follows ``posture``.
+        limits: Band shape, one of :data:`fltve_lab.limits.LIMIT_CHOICES`.
+        axes: Tracked axes of a URDF robot ("xy", "xyz", ...); None: the robot's default.
+        joint_noise_std: σ_q of measurement noise on the joints, radians.
+        nu_noise_std: σ_ν of white noise on ν.
+        nu_constant: Constant disturbance added to ν.
+        nu_periodic_amplitude: Amplitude of a sinusoidal disturbance on ν.
+        nu_periodic_period: Its period, seconds.
+        seed: Seed of the noise.
     """
 
     algorithm: str = "fltve"
@@ -86,6 +96,15 @@ class RunConfig:
     solver: str = "structured"
     startup: str = "rest"
     path_scale: float = 1.0
+    task: str | None = None
+    limits: str = "constant"
+    axes: str | None = None
+    joint_noise_std: float = 0.0
+    nu_noise_std: float = 0.0
+    nu_constant: float = 0.0
+    nu_periodic_amplitude: float = 0.0
+    nu_periodic_period: float = 10.0
+    seed: int = 0
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
@@ -107,6 +126,12 @@ class RunConfig:
             raise ConfigurationError(f"unknown start-up {self.startup!r}; choose one of: {', '.join(STARTUPS)}")
         if self.formula is not None:
             get_formula(self.formula)
+        if self.limits not in LIMIT_CHOICES:
+            raise ConfigurationError(f"unknown limits {self.limits!r}; choose one of: {', '.join(LIMIT_CHOICES)}")
+        if not (np.isfinite(self.path_scale) and self.path_scale > 0):
+            raise ConfigurationError(f"--path-scale must be positive, got {self.path_scale}")
+        make_task(self.task_name)
+        self.disturbance()
         if self.q0 is not None:
             q0 = np.asarray(self.q0, dtype=float)
             if q0.ndim != 1 or not np.all(np.isfinite(q0)):
@@ -125,6 +150,25 @@ class RunConfig:
             return self.formula
         return PAPER.name if self.algorithm == "fltve" else CONVENTIONAL.name
 
+    @property
+    def task_name(self) -> str:
+        """The layer-4 preset actually used."""
+        if self.task is not None:
+            return self.task
+        return "posture" if self.posture else "none"
+
+    def disturbance(self) -> Disturbance | None:
+        """A fresh :class:`Disturbance` for these settings, or None when there is none."""
+        disturbance = Disturbance(
+            joint_noise_std=self.joint_noise_std,
+            nu_noise_std=self.nu_noise_std,
+            nu_constant=self.nu_constant,
+            nu_periodic_amplitude=self.nu_periodic_amplitude,
+            nu_periodic_period=self.nu_periodic_period,
+            seed=self.seed,
+        )
+        return disturbance if disturbance.active else None
+
     def with_(self, **changes) -> "RunConfig":
         """A copy with some settings changed (validated again)."""
         return replace(self, **changes)
@@ -134,6 +178,7 @@ class RunConfig:
         settings = asdict(self)
         settings["lam"] = self.gain / self.dt
         settings["formula"] = self.formula_name
+        settings["task"] = self.task_name
         return settings
 
 
@@ -235,27 +280,62 @@ def initial_joints(config: RunConfig, robot: Robot) -> np.ndarray:
     return q0
 
 
+def reach(robot: Robot, q0: np.ndarray) -> float:
+    """Length of the kinematic chain at q0 (sum of the link-point distances), metres."""
+    points = robot.kinematics.link_points(q0)
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+
+
 def build_path(config: RunConfig, robot: Robot, q0: np.ndarray) -> Path:
-    """The configured path, starting at c = f(q(t₀))."""
-    return make_path(config.path, robot.kinematics.position(q0), scale=config.path_scale)
+    """The configured path, starting at c = f(q(t₀)).
+
+    For a spatial arm (3 tracked axes) the curve lies in the vertical plane facing the base
+    (:func:`fltve_lab.paths.spatial_plane`) and is scaled by reach/6 m, so that the paper's
+    path keeps the proportion it has for the 6 m planar arm.
+    """
+    start = robot.kinematics.position(q0)
+    if robot.kinematics.task_dim == 3:
+        scale = config.path_scale * reach(robot, q0) / 6.0
+        return make_path(config.path, start, scale=scale, basis=spatial_plane(start))
+    return make_path(config.path, start, scale=config.path_scale)
+
+
+def build_limits(config: RunConfig, q0: np.ndarray) -> JointLimits:
+    """The configured band around q(t₀) with half width ``width_deg``."""
+    return make_limits(config.limits, q0, np.deg2rad(config.width_deg))
+
+
+def build_task(config: RunConfig, robot: Robot) -> LinearTask | None:
+    """The configured layer-4 task, checked against the robot's joint count."""
+    task = make_task(config.task_name)
+    if task is not None:
+        task.matrices(0.0, robot.kinematics.n_joints)
+    return task
 
 
 def build_controller(config: RunConfig, robot: Robot, q0: np.ndarray) -> MultistepController:
-    """The configured controller at q(t₀) with the band q(t₀) ± width."""
+    """The configured controller at q(t₀)."""
     if config.algorithm == "conventional":
         return ConventionalController(
-            robot.kinematics, q0, dt=config.dt, gain=config.gain, formula=config.formula_name, startup=config.startup
+            robot.kinematics,
+            q0,
+            dt=config.dt,
+            gain=config.gain,
+            formula=config.formula_name,
+            startup=config.startup,
+            disturbance=config.disturbance(),
         )
     return FltveController(
         robot.kinematics,
         q0,
         dt=config.dt,
         gain=config.gain,
-        limits=ConstantBand(q0, np.deg2rad(config.width_deg)),
-        task=PostureTask() if config.posture else None,
+        limits=build_limits(config, q0),
+        task=build_task(config, robot),
         formula=config.formula_name,
         solver=config.solver,
         startup=config.startup,
+        disturbance=config.disturbance(),
     )
 
 
@@ -277,11 +357,11 @@ def simulate(
         and the traces end at the last good state.
     """
     if robot is None:
-        robot = load_robot(config.robot, config.ee_frame)
+        robot = load_robot(config.robot, config.ee_frame, config.axes)
     q0 = initial_joints(config, robot)
     controller = build_controller(config, robot, q0)
     path = build_path(config, robot, q0)
-    band = ConstantBand(q0, np.deg2rad(config.width_deg))
+    band = build_limits(config, q0)
     kinematics = robot.kinematics
     steps = config.steps
     n, m = kinematics.n_joints, kinematics.task_dim

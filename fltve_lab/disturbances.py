@@ -1,0 +1,77 @@
+"""Disturbances and noise, the paper's stated future work (Section VI).
+
+Two entry points, both seeded so runs repeat exactly:
+
+* measurement noise: the controller evaluates f, J and the limit rows at q̂_k = q_k + n_k,
+  n_k ~ N(0, σ_q² I), while its multistep history keeps the commanded joints;
+* a disturbance on ν: ν_k ← ν_k + w_k with w_k = c + a sin(2π t_k / P) + N(0, σ_ν² I)
+  (units of ν: m/s in the tracking rows, rad/s in the others), so ν̃_k gains ι w_k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fltve_lab.errors import ConfigurationError
+
+__all__ = ["Disturbance"]
+
+
+@dataclass
+class Disturbance:
+    """Seeded measurement noise and additive disturbances on ν.
+
+    Args:
+        joint_noise_std: σ_q, standard deviation of the noise on measured joints, radians.
+        nu_noise_std: σ_ν, standard deviation of white noise added to every row of ν.
+        nu_constant: c, a constant added to every row of ν.
+        nu_periodic_amplitude: a, amplitude of a sinusoid added to every row of ν.
+        nu_periodic_period: P, its period in seconds.
+        seed: Seed of the noise generator (reset() restarts the same sequence).
+    """
+
+    joint_noise_std: float = 0.0
+    nu_noise_std: float = 0.0
+    nu_constant: float = 0.0
+    nu_periodic_amplitude: float = 0.0
+    nu_periodic_period: float = 10.0
+    seed: int = 0
+    _rng: np.random.Generator = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in ("joint_noise_std", "nu_noise_std"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ConfigurationError(f"{name} must be a finite number >= 0, got {value}")
+        for name in ("nu_constant", "nu_periodic_amplitude"):
+            if not np.isfinite(getattr(self, name)):
+                raise ConfigurationError(f"{name} must be finite, got {getattr(self, name)}")
+        if not (np.isfinite(self.nu_periodic_period) and self.nu_periodic_period > 0):
+            raise ConfigurationError(f"nu_periodic_period must be positive seconds, got {self.nu_periodic_period}")
+        self.reset()
+
+    @property
+    def active(self) -> bool:
+        """Whether anything is added at all."""
+        return any((self.joint_noise_std, self.nu_noise_std, self.nu_constant, self.nu_periodic_amplitude))
+
+    def reset(self) -> None:
+        """Restart the seeded noise sequence."""
+        self._rng = np.random.default_rng(self.seed)
+
+    def measure(self, q: np.ndarray) -> np.ndarray:
+        """q̂ = q + n, the joints as the controller measures them."""
+        if self.joint_noise_std == 0:
+            return q
+        return q + self._rng.normal(0.0, self.joint_noise_std, size=q.shape)
+
+    def on_nu(self, t: float, size: int) -> np.ndarray | float:
+        """w(t), added to ν (shape (size,), or the scalar 0 when there is none)."""
+        w: np.ndarray | float = self.nu_constant
+        if self.nu_periodic_amplitude:
+            w = w + self.nu_periodic_amplitude * np.sin(2 * np.pi * t / self.nu_periodic_period)
+        if self.nu_noise_std:
+            w = w + self._rng.normal(0.0, self.nu_noise_std, size=size)
+        return w
