@@ -1,0 +1,647 @@
+"""The lab's engine: one thread that owns both controllers and the simulated clock.
+
+Concurrency model (DESIGN.md): nothing but the engine thread touches a controller, a path or
+the kinematics. Other threads (viser's callback pool, the display thread, tests) call the
+public methods, which only store a new :class:`~fltve_lab.lab.settings.LabSettings` or a
+command under a lock and wake the engine; the engine applies them between two steps and
+publishes an immutable :class:`~fltve_lab.lab.snapshot.LabSnapshot`.
+
+Pacing: every tick (about 50 Hz) the engine owes ``speed × Δwall / ι`` steps and runs them in
+one batch, but stops stepping after :data:`STEP_BUDGET` of the tick so the GIL is left to the
+web server and the display. Debt beyond :data:`MAX_LAG_S` of wall time is dropped rather than
+caught up in a burst, and the measured ratio of simulated to wall time says honestly whether it
+keeps up ("behind real time" in the page). When paused it sleeps on an event: no busy loop.
+
+A step that raises (``DivergenceError`` from ``controller.step``, or anything unexpected)
+pauses that controller only, keeping its last good state; the other carries on. Reset (or any
+restart) recovers.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time as _time
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future
+from typing import cast
+
+import numpy as np
+
+from fltve_lab.controllers import FltveController, MultistepController
+from fltve_lab.errors import ConfigurationError, DivergenceError
+from fltve_lab.kinematics import parse_axes
+from fltve_lab.lab.ring import RingBuffer
+from fltve_lab.lab.settings import TARGET_PATH, LabSettings
+from fltve_lab.lab.snapshot import (
+    ArmHistory,
+    ArmRecord,
+    ArmView,
+    History,
+    LabSnapshot,
+    RealTimeStats,
+    RecordedRun,
+)
+from fltve_lab.limits import ConstantBand
+from fltve_lab.paths import Path, TargetPath
+from fltve_lab.robots import Robot
+from fltve_lab.simulate import RunConfig, build_controller, build_path, build_task, compute_metrics
+
+__all__ = ["LabEngine", "TICK_S", "STEP_BUDGET", "MAX_LAG_S", "RECORD_PERIOD_S", "WINDOW_S", "ARM_LABELS"]
+
+TICK_S = 0.02
+"""Engine tick (s): steps are batched per tick; parameters apply at tick boundaries."""
+
+STEP_BUDGET = 0.7
+"""Fraction of a tick the engine may spend stepping; the rest is left to the server."""
+
+MAX_LAG_S = 0.25
+"""Wall-time debt (s) beyond which owed steps are dropped instead of caught up."""
+
+RECORD_PERIOD_S = 0.01
+"""Recorded samples are max(ι, this) simulated seconds apart (plots, traces, download)."""
+
+WINDOW_S = 60.0
+"""Simulated seconds of history kept in the ring buffers."""
+
+DISPLAY_POINTS = 600
+"""At most this many points per series go to the page (decimated from the rings)."""
+
+ARM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)"}
+
+_RATE_WINDOW_S = 2.0
+
+
+def limit_tolerance(half_width: float) -> float:
+    """Distance from a limit (rad) within which a joint counts as "at the limit" in the scene.
+
+    One degree, or a tenth of the half width for narrow bands, so FLTVE pressing on a limit
+    shows up while a joint merely near the middle does not.
+    """
+    return min(math.radians(1.0), 0.1 * half_width)
+
+
+class _Arm:
+    """Engine-private runtime of one controller (touched by the engine thread only)."""
+
+    def __init__(self, name: str, controller: MultistepController, q0: np.ndarray, batch: int):
+        self.name = name
+        self.controller = controller
+        self.failure: str | None = None
+        self.q0_sum = float(np.sum(q0))
+        self.batch = np.empty((batch, q0.size))
+        self.batch_count = 0
+        self.max_violation = -math.inf
+        self.max_drift = 0.0
+
+    @property
+    def alive(self) -> bool:
+        return self.failure is None
+
+
+class LabEngine:
+    """Both controllers, the clock and the history, driven by one background thread.
+
+    Args:
+        robot: The arm (kinematics, q(t₀)); see :func:`fltve_lab.robots.load_robot`.
+        settings: Initial settings.
+        path_scale: Size of the paper's path and the circle relative to the paper's.
+        clock: Wall clock in seconds (injectable for tests).
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        settings: LabSettings | None = None,
+        *,
+        path_scale: float = 1.0,
+        clock: Callable[[], float] = _time.perf_counter,
+    ):
+        if not (math.isfinite(path_scale) and path_scale > 0):
+            raise ConfigurationError(f"path scale must be a positive number, got {path_scale}")
+        self.robot = robot
+        self.path_scale = float(path_scale)
+        self._clock = clock
+        self._kinematics = robot.kinematics
+        self._q0 = np.array(robot.q0, dtype=float)
+        self._axes = parse_axes(robot.axes)
+        # Untracked scene axes of l_d(t) are filled from the end effector at q(t₀).
+        self._scene_base = self._kinematics.link_points(self._q0)[-1].copy()
+
+        self._lock = threading.Lock()
+        self._published = threading.Condition(self._lock)
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._requested = settings or LabSettings()
+        self._reset_requests = 0
+        self._pending_steps = 0
+        self._exports: list[Future] = []
+        self._thread: threading.Thread | None = None
+        self._snapshot: LabSnapshot | None = None
+
+        # Engine-thread state (built here before the thread exists, then only there).
+        self._settings = self._requested
+        self._applied_resets = 0
+        self._epoch = 0
+        self._version = 0
+        self._message: str | None = None
+        self._tick_ms = RingBuffer(500, 1)
+        self._rate_window: deque[tuple[float, float, int]] = deque()
+        self._dropped_s = 0.0
+        self._rebuild(self._settings)
+        self._warm_up()
+        self._publish()
+
+    # ----------------------------------------------------------------- thread-safe API
+
+    def start(self) -> "LabEngine":
+        """Start the engine thread (idempotent); returns self."""
+        with self._lock:
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="fltve-lab-engine", daemon=True)
+                self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the engine thread and wait for it (at most ``timeout`` seconds)."""
+        self._stop.set()
+        self._wake.set()
+        thread = self._thread
+        if thread is not None:
+            thread.join(timeout)
+
+    @property
+    def running(self) -> bool:
+        """Whether the engine thread is alive."""
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def settings(self) -> LabSettings:
+        """The latest requested settings (applied at the engine's next tick)."""
+        with self._lock:
+            return self._requested
+
+    def update(self, **changes) -> LabSettings:
+        """Request new settings; fields of :data:`~fltve_lab.lab.settings.RESTART_FIELDS`
+        restart from q(t₀), the others apply at the next step.
+
+        Returns:
+            The validated requested settings.
+
+        Raises:
+            ConfigurationError: Unknown field or invalid value (nothing is changed).
+        """
+        with self._lock:
+            self._requested = self._requested.with_(**changes)
+            requested = self._requested
+        self._wake.set()
+        return requested
+
+    def play(self) -> None:
+        """Let simulated time advance with the wall clock (× speed)."""
+        self.update(playing=True)
+
+    def pause(self) -> None:
+        """Stop simulated time; the engine thread sleeps."""
+        self.update(playing=False)
+
+    def step(self, count: int = 1) -> None:
+        """Pause and advance ``count`` sampling gaps ι."""
+        if count < 1:
+            raise ConfigurationError(f"step count must be >= 1, got {count}")
+        with self._lock:
+            self._requested = self._requested.with_(playing=False)
+            self._pending_steps += int(count)
+        self._wake.set()
+
+    def reset(self) -> None:
+        """Restart both controllers from q(t₀) with the requested settings (clears failures)."""
+        with self._lock:
+            self._reset_requests += 1
+        self._wake.set()
+
+    def set_target(self, point: np.ndarray) -> None:
+        """Move the draggable target to ``point`` (scene coordinates, 3 numbers, metres).
+
+        Only the tracked axes are used. Ignored unless the path is "target". Thread-safe: the
+        target path holds its own lock, so the engine reads it at its next step.
+        """
+        point = np.asarray(point, dtype=float).reshape(-1)
+        if point.shape != (3,) or not np.all(np.isfinite(point)):
+            raise ConfigurationError(f"target must be 3 finite numbers (x, y, z in metres), got {point!r}")
+        path = self._path
+        if isinstance(path, TargetPath):
+            path.set_target(point[self._axes])
+
+    def request_export(self) -> Future:
+        """Ask for the recorded window at full resolution; the engine fulfils it next tick.
+
+        Returns:
+            A future resolving to a :class:`~fltve_lab.lab.snapshot.RecordedRun`.
+        """
+        future: Future = Future()
+        with self._lock:
+            self._exports.append(future)
+        self._wake.set()
+        if not self.running:
+            # No engine thread (e.g. a headless caller): the caller's thread is the owner.
+            self._serve_exports()
+        return future
+
+    @property
+    def latest(self) -> LabSnapshot:
+        """The most recently published snapshot."""
+        with self._lock:
+            assert self._snapshot is not None  # set in __init__
+            return self._snapshot
+
+    def wait_for(
+        self, predicate: Callable[[LabSnapshot], bool], timeout: float = 10.0
+    ) -> LabSnapshot:
+        """Block until a published snapshot satisfies ``predicate``.
+
+        Raises:
+            TimeoutError: Not within ``timeout`` seconds (the message shows the last step).
+        """
+        deadline = _time.monotonic() + timeout
+        with self._published:
+            while not predicate(self._snapshot):
+                left = deadline - _time.monotonic()
+                if left <= 0:
+                    snap = self._snapshot
+                    raise TimeoutError(f"lab state not reached within {timeout} s (step {snap.step}, t = {snap.time:.4g} s)")
+                self._published.wait(left)
+            return self._snapshot
+
+    def wait_newer(self, version: int, timeout: float) -> LabSnapshot:
+        """The latest snapshot once its version exceeds ``version``, or after ``timeout`` s."""
+        with self._published:
+            if self._snapshot.version <= version:
+                self._published.wait(timeout)
+            return self._snapshot
+
+    # --------------------------------------------------------------- engine thread
+
+    def _run(self) -> None:
+        last_wall = self._clock()
+        debt = 0.0
+        was_playing = False
+        while not self._stop.is_set():
+            started = self._clock()
+            try:
+                changed = self._apply_requests()
+                playing = self._settings.playing and self._any_alive()
+                if playing and not was_playing:
+                    last_wall, debt = started, 0.0  # owe nothing for the time spent paused
+                    self._rate_window.clear()
+                deadline = started + STEP_BUDGET * TICK_S
+                done = 0
+                if playing:
+                    dt = self._settings.dt
+                    debt += self._settings.speed * (started - last_wall) / dt
+                    done = self._advance(int(debt), deadline)
+                    debt -= done
+                    cap = self._settings.speed * MAX_LAG_S / dt
+                    if debt > cap:  # cannot keep up: skip ahead rather than burst, and say so
+                        self._dropped_s += (debt - cap) * dt
+                        debt = cap
+                    self._note_rate(started)
+                else:
+                    pending = self._take_pending_steps()
+                    if pending:
+                        done = self._advance(pending, deadline)
+                        if done < pending and self._any_alive():
+                            self._return_pending_steps(pending - done)
+                if self._settings.playing and not self._any_alive():
+                    self._force_pause()  # both controllers failed: nothing left to play
+                    changed = True
+                last_wall, was_playing = started, playing
+                if done or changed:
+                    self._publish()
+                self._serve_exports()
+            except Exception as error:  # a bug must not kill the lab: pause and say why
+                self._message = f"engine error, paused: {type(error).__name__}: {error}"
+                self._force_pause()
+                was_playing = False
+                self._publish()
+            work = self._clock() - started
+            if was_playing:
+                self._tick_ms.append(np.array([work * 1e3]))
+            if self._has_requests():
+                continue
+            # Sleep to the next tick when playing; until woken (a request or stop) when paused.
+            self._wake.wait(max(0.0, TICK_S - work) if was_playing else None)
+            self._wake.clear()
+
+    def _any_alive(self) -> bool:
+        return any(arm.alive for arm in self._arms)
+
+    def _has_requests(self) -> bool:
+        with self._lock:
+            return bool(
+                self._pending_steps
+                or self._exports
+                or self._requested != self._settings
+                or self._reset_requests != self._applied_resets
+            )
+
+    def _take_pending_steps(self) -> int:
+        with self._lock:
+            pending, self._pending_steps = self._pending_steps, 0
+        return pending
+
+    def _return_pending_steps(self, count: int) -> None:
+        with self._lock:
+            self._pending_steps += count
+
+    def _force_pause(self) -> None:
+        with self._lock:
+            self._requested = self._requested.with_(playing=False)
+        self._settings = self._settings.with_(playing=False)
+
+    def _apply_requests(self) -> bool:
+        """Bring the active settings to the requested ones, between steps. True if changed."""
+        with self._lock:
+            requested = self._requested
+            resets = self._reset_requests
+        changed = False
+        if resets != self._applied_resets or self._settings.needs_restart(requested):
+            self._applied_resets = resets
+            self._rebuild(requested)
+            changed = True
+        elif requested != self._settings:
+            self._configs = {name: self._run_config(name, requested) for name in self._configs}
+            if requested.lam != self._settings.lam:
+                for arm in self._arms:
+                    arm.controller.gain = requested.gain
+            if requested.posture != self._settings.posture:
+                self._fltve.task = build_task(self._configs["fltve"], self.robot)
+            if requested.speed != self._settings.speed:
+                self._rate_window.clear()
+            self._settings = requested
+            changed = True
+        return changed
+
+    def _run_config(self, algorithm: str, settings: LabSettings) -> RunConfig:
+        """The headless :class:`RunConfig` equivalent to the lab settings for one controller.
+
+        The draggable target is an online path the headless runner cannot replay; its config
+        says "paper" (the controllers never read the path) and the download corrects the label.
+        """
+        return RunConfig(
+            algorithm=algorithm,
+            dt=settings.dt,
+            gain=settings.gain,
+            width_deg=settings.width_deg,
+            posture=settings.posture,
+            path="paper" if settings.path == TARGET_PATH else settings.path,
+            duration=max(80.0, settings.dt),
+            q0=tuple(self._q0),
+            robot=self.robot.name,
+            ee_frame=self.robot.ee_frame,
+            axes=self.robot.axes,
+            path_scale=self.path_scale,
+        )
+
+    def _rebuild(self, settings: LabSettings) -> None:
+        """Restart from q(t₀): new controllers, path, band and empty history."""
+        q0, kin = self._q0, self._kinematics
+        self._configs = {name: self._run_config(name, settings) for name in ("fltve", "conventional")}
+        batch = int(TICK_S / settings.dt * 4 * max(1.0, settings.speed)) + 16
+        self._arms = [
+            _Arm(name, build_controller(config, self.robot, q0), q0, batch)
+            for name, config in self._configs.items()
+        ]
+        self._fltve = cast(FltveController, self._arms[0].controller)
+        self._band = ConstantBand(q0, math.radians(settings.width_deg))
+        self._lower, self._upper = self._band.bounds(0.0)
+        self._tolerance = limit_tolerance(math.radians(settings.width_deg))
+        if settings.path == TARGET_PATH:
+            self._path: Path = TargetPath(kin.position(q0))
+        else:
+            self._path = build_path(self._configs["fltve"], self.robot, q0)
+        self._record_every = max(1, round(RECORD_PERIOD_S / settings.dt))
+        capacity = int(math.ceil(WINDOW_S / (self._record_every * settings.dt)))
+        m, n = kin.task_dim, kin.n_joints
+        self._shared_ring = RingBuffer(capacity, 1 + m + 3)
+        self._arm_rings = [RingBuffer(capacity, 3 * n + m + 4) for _ in self._arms]
+        self._path_curve = self._sample_curve(self._path)
+        self._step = 0
+        self._stepping_s = 0.0
+        self._epoch += 1
+        self._dropped_s = 0.0
+        self._rate_window.clear()
+        self._message = None
+        self._settings = settings
+
+    def _warm_up(self) -> None:
+        """Step throwaway copies of both controllers once, so a compiled back end (numba)
+        compiles now, before anyone watches, not on the first Play."""
+        target = self._path.position(0.0)
+        for config in self._configs.values():
+            build_controller(config, self.robot, self._q0).step(target)
+
+    def _sample_curve(self, path: Path) -> np.ndarray | None:
+        """The whole fixed path in the scene (one period), or None for the target."""
+        if isinstance(path, TargetPath):
+            return None
+        period = float(getattr(path, "period", 48.0))  # the paper's path repeats every 48 s
+        times = np.linspace(0.0, period, 961)
+        return np.array([self._to_scene(path.position(t)) for t in times])
+
+    def _to_scene(self, point: np.ndarray) -> np.ndarray:
+        scene = self._scene_base.copy()
+        scene[self._axes] = point
+        return scene
+
+    def _advance(self, count: int, deadline: float) -> int:
+        """Run up to ``count`` steps of both live controllers; stop early at ``deadline``."""
+        path, dt, clock = self._path, self._settings.dt, self._clock
+        arms = [arm for arm in self._arms if arm.alive]
+        done = 0
+        started = clock()
+        while done < count and arms:
+            k = self._step
+            target = path.position(k * dt)
+            if k % self._record_every == 0:
+                self._record(k * dt, target)
+            for arm in arms:
+                if arm.batch_count == arm.batch.shape[0]:
+                    self._fold(arm)
+                try:
+                    arm.batch[arm.batch_count] = arm.controller.step(target)
+                    arm.batch_count += 1
+                except DivergenceError as error:
+                    arm.failure = f"{ARM_LABELS[arm.name]} paused: {error}"
+                except Exception as error:  # e.g. a kinematics bug: pause this arm, keep serving
+                    arm.failure = f"{ARM_LABELS[arm.name]} paused: {type(error).__name__}: {error}"
+            arms = [arm for arm in arms if arm.alive]
+            if not arms:
+                break  # both paused: the clock stops at the last step either could take
+            self._step += 1
+            done += 1
+            if done % 8 == 0 and clock() > deadline:
+                break
+        self._stepping_s += clock() - started
+        for arm in self._arms:
+            self._fold(arm)
+        return done
+
+    def _fold(self, arm: _Arm) -> None:
+        """Fold the batch of q(t_k) into the run's worst margin and drift (every step counts)."""
+        count = arm.batch_count
+        if count == 0:
+            return
+        # compute_metrics measures drift from the first row, so q(t₀) heads the batch; its own
+        # violation (−width) never exceeds the batch's, so the maxima are those of the steps.
+        q = np.vstack([self._q0, arm.batch[:count]])
+        metrics = compute_metrics(q, np.broadcast_to(self._lower, q.shape), np.broadcast_to(self._upper, q.shape), np.empty(0))
+        arm.max_violation = max(arm.max_violation, metrics.max_limit_violation)
+        arm.max_drift = max(arm.max_drift, metrics.max_posture_drift)
+        arm.batch_count = 0
+
+    def _record(self, t: float, target: np.ndarray) -> None:
+        """Append one sample of both controllers at t (the state before the step from t)."""
+        kin, n = self._kinematics, self._kinematics.n_joints
+        self._shared_ring.append(np.concatenate([[t], target, self._to_scene(target)]))
+        for arm, ring in zip(self._arms, self._arm_rings):
+            state = arm.controller.state
+            q = state[:n]
+            slack = state[n:] if state.size == 3 * n else np.full(2 * n, np.nan)
+            position = kin.position(q)
+            error = float(np.linalg.norm(position - target))
+            ring.append(np.concatenate([q, slack, position, kin.link_points(q)[-1], [error]]))
+
+    def _note_rate(self, now: float) -> None:
+        window = self._rate_window
+        window.append((now, self._step * self._settings.dt, self._step))
+        while len(window) > 2 and now - window[0][0] > _RATE_WINDOW_S:
+            window.popleft()
+
+    def _stats(self) -> RealTimeStats:
+        window = self._rate_window
+        ratio, steps_per_s = math.nan, 0.0
+        if self._settings.playing and len(window) >= 2 and window[-1][0] > window[0][0]:
+            span = window[-1][0] - window[0][0]
+            ratio = (window[-1][1] - window[0][1]) / (self._settings.speed * span)
+            steps_per_s = (window[-1][2] - window[0][2]) / span
+        ticks = self._tick_ms.view()[:, 0]
+        behind = bool(self._settings.playing and self._any_alive() and len(window) >= 2
+                      and window[-1][0] - window[0][0] >= 0.5 and ratio < 0.95)
+        return RealTimeStats(
+            ratio=ratio,
+            behind=behind,
+            steps_per_s=steps_per_s,
+            tick_median_ms=float(np.median(ticks)) if ticks.size else math.nan,
+            tick_p95_ms=float(np.percentile(ticks, 95)) if ticks.size else math.nan,
+            dropped_s=self._dropped_s,
+        )
+
+    def _arm_view(self, arm: _Arm, target: np.ndarray) -> ArmView:
+        kin = self._kinematics
+        controller = arm.controller
+        q = controller.q
+        position = kin.position(q)
+        violation = np.maximum(q - self._upper, self._lower - q)
+        margin = float(np.max(violation))
+        drift = abs(float(np.sum(q)) - arm.q0_sum)
+        return ArmView(
+            name=arm.name,
+            label=ARM_LABELS[arm.name],
+            state=controller.state,
+            q=q,
+            link_points=kin.link_points(q),
+            position=position,
+            error=float(np.linalg.norm(position - target)),
+            margin=margin,
+            drift=drift,
+            max_violation=max(arm.max_violation, margin),
+            max_drift=max(arm.max_drift, drift),
+            at_limit=violation > -self._tolerance,
+            beyond=violation > 0,
+            steps=controller.step_index,
+            failure=arm.failure,
+        )
+
+    def _history(self) -> History:
+        n, m = self._kinematics.n_joints, self._kinematics.task_dim
+        stride = max(1, math.ceil(len(self._shared_ring) / DISPLAY_POINTS))
+        picked = self._shared_ring.indices(stride)
+        shared = self._shared_ring.rows(picked)
+        arms = []
+        for ring in self._arm_rings:
+            rows = ring.rows(picked)
+            q = rows[:, :n]
+            arms.append(ArmHistory(q=q, ee=rows[:, 3 * n + m : 3 * n + m + 3], error=rows[:, -1], joint_sum=q.sum(axis=1)))
+        return History(time=shared[:, 0], desired=shared[:, 1 + m :], arms=tuple(arms))
+
+    def _publish(self) -> None:
+        """Build an immutable snapshot and hand it to readers."""
+        t = self._step * self._settings.dt
+        target = self._path.position(t)
+        self._version += 1
+        snapshot = LabSnapshot(
+            version=self._version,
+            epoch=self._epoch,
+            settings=self._settings,
+            step=self._step,
+            time=t,
+            target=target,
+            target_scene=self._to_scene(target),
+            lower=self._lower.copy(),
+            upper=self._upper.copy(),
+            arms=tuple(self._arm_view(arm, target) for arm in self._arms),
+            history=self._history(),
+            path_curve=self._path_curve,
+            stats=self._stats(),
+            message=self._message,
+        )
+        with self._published:
+            self._snapshot = snapshot
+            self._published.notify_all()
+
+    def _serve_exports(self) -> None:
+        with self._lock:
+            futures, self._exports = self._exports, []
+        if not futures:
+            return
+        run = self._recorded_run()
+        for future in futures:
+            future.set_result(run)
+
+    def _recorded_run(self) -> RecordedRun:
+        n, m = self._kinematics.n_joints, self._kinematics.task_dim
+        shared = self._shared_ring.view()
+        records = []
+        for arm, ring in zip(self._arms, self._arm_rings):
+            rows = ring.view()
+            is_fltve = arm.name == "fltve"
+            records.append(
+                ArmRecord(
+                    name=arm.name,
+                    q=rows[:, :n],
+                    slack_upper=rows[:, n : 2 * n] if is_fltve else None,
+                    slack_lower=rows[:, 2 * n : 3 * n] if is_fltve else None,
+                    actual=rows[:, 3 * n : 3 * n + m],
+                    error=rows[:, -1],
+                    steps=arm.controller.step_index,
+                    max_violation=arm.max_violation,
+                    max_drift=arm.max_drift,
+                    failure=arm.failure,
+                    config=self._configs[arm.name],
+                )
+            )
+        return RecordedRun(
+            settings=self._settings,
+            steps=self._step,
+            stepping_s=self._stepping_s,
+            robot_name=self.robot.name,
+            path_scale=self.path_scale,
+            q0=self._q0.copy(),
+            time=shared[:, 0],
+            desired=shared[:, 1 : 1 + m],
+            lower=self._lower.copy(),
+            upper=self._upper.copy(),
+            arms=tuple(records),
+        )

@@ -1,0 +1,100 @@
+""""Download run": the recorded window of both controllers as CSV, in the headless format.
+
+The download is a zip of ``fltve.csv`` and ``conventional.csv``, each written by
+:func:`fltve_lab.simulate.save_trace` (its ``# settings: {json}`` line, then one row per sample),
+so a lab run and a ``fltve-lab run`` trace read the same way, plus ``lab.json`` with the lab's
+own settings. Differences from a headless trace, stated in ``lab.json``:
+
+* rows are the recorded samples, every max(ι, 0.01 s), of the last 60 s of simulated time;
+* the ``error`` column is ‖f(q(t)) − l_d(t)‖ at each row (empty on the first kept row);
+* ``max_limit_violation`` and ``max_posture_drift`` cover every step since t₀, the steady
+  errors only the recorded samples (last half of them), ``steps`` counts every step.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import tempfile
+import zipfile
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from fltve_lab.lab.settings import TARGET_PATH
+from fltve_lab.lab.snapshot import ArmRecord, RecordedRun
+from fltve_lab.simulate import RunMetrics, RunResult, compute_metrics, save_trace
+
+__all__ = ["run_result", "export_zip", "EXPORT_NAME"]
+
+EXPORT_NAME = "fltve-lab-run.zip"
+
+_NOTES = (
+    "Rows are recorded samples every max(dt, 0.01 s) over the last 60 s of simulated time. "
+    "'error' is |f(q(t)) - l_d(t)| at each row (empty on the first row). "
+    "max_limit_violation and max_posture_drift cover every step since t0; "
+    "the steady errors cover the last half of the recorded samples."
+)
+
+
+def run_result(run: RecordedRun, arm: ArmRecord) -> RunResult:
+    """One controller's recorded window as a :class:`RunResult` (for ``save_trace``)."""
+    rows = run.time.shape[0]
+    lower = np.broadcast_to(run.lower, (rows, run.lower.size))
+    upper = np.broadcast_to(run.upper, (rows, run.upper.size))
+    errors = arm.error[1:]
+    sampled = compute_metrics(arm.q, lower, upper, errors) if rows else None
+    metrics = RunMetrics(
+        steps=arm.steps,
+        steady_error_median=sampled.steady_error_median if sampled else math.nan,
+        steady_error_max=sampled.steady_error_max if sampled else math.nan,
+        max_limit_violation=arm.max_violation,
+        max_posture_drift=arm.max_drift,
+    )
+    config = arm.config
+    if run.settings.path == TARGET_PATH:
+        # The config had to name a core path to be built; the record says what it really was.
+        config = arm.config.with_()  # a private copy: the engine's config keeps its core path
+        object.__setattr__(config, "path", TARGET_PATH)
+    steps = max(run.steps, 1)
+    return RunResult(
+        config=config,
+        robot_name=run.robot_name,
+        time=run.time,
+        q=arm.q,
+        slack_upper=arm.slack_upper,
+        slack_lower=arm.slack_lower,
+        lower=lower,
+        upper=upper,
+        desired=run.desired,
+        actual=arm.actual,
+        errors=errors,
+        metrics=metrics,
+        wall_s=run.stepping_s,
+        step_us=run.stepping_s / steps * 1e6,
+        failure=arm.failure,
+    )
+
+
+def export_zip(run: RecordedRun) -> bytes:
+    """The zip the page offers: ``fltve.csv``, ``conventional.csv`` and ``lab.json``."""
+    buffer = io.BytesIO()
+    with tempfile.TemporaryDirectory(prefix="fltve-lab-") as folder, zipfile.ZipFile(
+        buffer, "w", compression=zipfile.ZIP_DEFLATED
+    ) as archive:
+        for arm in run.arms:
+            path = save_trace(run_result(run, arm), Path(folder) / f"{arm.name}.csv")
+            archive.write(path, arcname=path.name)
+        lab = {
+            "lab_settings": asdict(run.settings),
+            "h": run.settings.gain,
+            "robot": run.robot_name,
+            "path_scale": run.path_scale,
+            "q0": run.q0.tolist(),
+            "time": run.steps * run.settings.dt,
+            "notes": _NOTES,
+        }
+        archive.writestr("lab.json", json.dumps(lab, indent=2))
+    return buffer.getvalue()
