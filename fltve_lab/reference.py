@@ -1,0 +1,164 @@
+"""The continuous-time solution (10), ż = W⁺(z) ν(z, t), integrated by an ODE solver.
+
+This is the reference the discrete algorithm (18) approximates. It is built from the same
+pieces as :class:`fltve_lab.controllers.FltveController` (same kinematics, joint band, layer-4
+task and W⁺ν solver, via :meth:`~fltve_lab.controllers.FltveController.linear_system` and
+:mod:`fltve_lab.solvers`), with two differences that make it the *continuous* solution:
+
+* ν itself rather than ν̃ = ιν: ``linear_system`` returns ν̃ = ι ν with h = λι in place of λ,
+  so a controller built with ι = 1 s and h = λ returns ν exactly;
+* the exact path derivative l̇_d(t) (a fourth-order central difference of l_d with a small step,
+  accurate to ~1e-12 m/s on the paper's path) instead of the online backward difference.
+
+It starts from z(t₀) = [q(t₀); γ(t₀); θ(t₀)] (no start-up question arises) and is integrated by
+scipy's ``solve_ivp`` (DOP853, rtol = atol = 1e-12 by default).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from fltve_lab.controllers import FltveController
+from fltve_lab.errors import ConfigurationError, DivergenceError
+from fltve_lab.paths import Path
+from fltve_lab.robots import Robot, load_robot
+from fltve_lab.simulate import RunConfig, build_controller, build_path, initial_joints
+from fltve_lab.solvers import assemble_w, min_norm_pinv, min_norm_structured
+
+__all__ = ["ContinuousSystem", "continuous_reference", "path_rate"]
+
+RATE_STEP = 2e-3
+"""Step δ (s) of the central difference for l̇_d: truncation δ⁴|l_d⁽⁵⁾|/30 and round-off
+ε|l_d|/δ balance near a few ms on the paper's path (both ≲ 1e-12 m/s)."""
+
+
+def path_rate(path: Path, t: float, step: float = RATE_STEP) -> np.ndarray:
+    """l̇_d(t) by the fourth-order central difference of the path's position.
+
+    l̇_d(t) ≈ [8 (l_d(t+δ) − l_d(t−δ)) − (l_d(t+2δ) − l_d(t−2δ))] / (12 δ), error O(δ⁴).
+    This reads the path's future: it is for the reference only, never for a controller.
+
+    Args:
+        path: The desired path l_d(t), metres.
+        t: Time in seconds.
+        step: δ in seconds.
+
+    Returns:
+        l̇_d(t), shape (m,), m/s.
+    """
+    near = path.position(t + step) - path.position(t - step)
+    far = path.position(t + 2 * step) - path.position(t - 2 * step)
+    return (8 * near - far) / (12 * step)
+
+
+class ContinuousSystem:
+    """The right-hand side of (10), ż = W⁺(z) ν(z, t), for one run configuration.
+
+    Args:
+        config: Run settings; ``algorithm`` must be "fltve". The band, layer-4 task, solver,
+            path and q(t₀) are taken from it exactly as :func:`fltve_lab.simulate.simulate` does.
+        lam: λ in 1/s; by default the configuration's h/ι.
+        robot: A loaded robot; by default ``load_robot(config.robot, config.ee_frame, config.axes)``.
+        slack0: γ(t₀) = θ(t₀) (the paper uses 1), scalar or shape (n,).
+        path: A desired path l_d(t) to use instead of the configured one (starting anywhere).
+
+    Raises:
+        ConfigurationError: The configuration is not FLTVE, has a disturbance, or λ is not positive.
+    """
+
+    def __init__(
+        self,
+        config: RunConfig,
+        *,
+        lam: float | None = None,
+        robot: Robot | None = None,
+        slack0: float | np.ndarray = 1.0,
+        path: Path | None = None,
+    ):
+        if config.algorithm != "fltve":
+            raise ConfigurationError(
+                f"the continuous reference is the FLTVE solution (10); got algorithm {config.algorithm!r}, use 'fltve'"
+            )
+        if config.disturbance() is not None:
+            raise ConfigurationError("the continuous reference is noise-free; set every noise and disturbance to 0")
+        self.lam = float(config.gain / config.dt if lam is None else lam)
+        if not (np.isfinite(self.lam) and self.lam > 0):
+            raise ConfigurationError(f"λ must be a positive number (1/s), got {lam}")
+        self.robot = robot if robot is not None else load_robot(config.robot, config.ee_frame, config.axes)
+        q0 = initial_joints(config, self.robot)
+        configured = build_controller(config, self.robot, q0)
+        # ι = 1 s and h = λ turn the controller's ν̃ = ιν into ν; its formula is never used.
+        self.controller = FltveController(
+            self.robot.kinematics,
+            q0,
+            dt=1.0,
+            gain=self.lam,
+            limits=configured.limits,
+            task=configured.task,
+            slack0=slack0,
+            solver=configured.solver,
+        )
+        self.path = path if path is not None else build_path(config, self.robot, q0)
+        self.initial_state = self.controller.state
+        self.n = self.robot.kinematics.n_joints
+
+    def nu(self, t: float, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(C, γ, θ, ν) at (t, z): C = [J(q); A(t)] and ν of (9) in the solver's row order."""
+        return self.controller.linear_system(z, t, self.path.position(t), path_rate(self.path, t))
+
+    def rate(self, t: float, z: np.ndarray) -> np.ndarray:
+        """ż = W⁺(z) ν(z, t), shape (3n,)."""
+        constraint_rows, gamma, theta, nu = self.nu(t, z)
+        if self.controller.solver == "pinv":
+            return min_norm_pinv(assemble_w(constraint_rows, gamma, theta), nu)
+        return min_norm_structured(constraint_rows, gamma, theta, nu)
+
+    def tracking_error(self, t: float, z: np.ndarray) -> float:
+        """‖f(q) − l_d(t)‖ in metres."""
+        return float(np.linalg.norm(self.robot.kinematics.position(z[: self.n]) - self.path.position(t)))
+
+
+def continuous_reference(
+    config: RunConfig,
+    times: np.ndarray,
+    *,
+    lam: float | None = None,
+    robot: Robot | None = None,
+    slack0: float | np.ndarray = 1.0,
+    path: Path | None = None,
+    rtol: float = 1e-12,
+    atol: float = 1e-12,
+) -> np.ndarray:
+    """Integrate (10) from z(t₀) and sample it at ``times``.
+
+    Args:
+        config: Run settings (FLTVE); ι and h only matter through λ = h/ι when ``lam`` is None.
+        times: Increasing sample times t ≥ 0 in seconds, shape (T,).
+        lam: λ in 1/s; by default ``config.gain / config.dt``.
+        robot: A loaded robot (saves reloading).
+        slack0: γ(t₀) = θ(t₀).
+        path: A desired path to use instead of the configured one.
+        rtol: Relative tolerance of DOP853.
+        atol: Absolute tolerance of DOP853.
+
+    Returns:
+        z(t) = [q; γ; θ] at ``times``, shape (T, 3n); q in radians.
+
+    Raises:
+        ConfigurationError: Bad ``times`` or configuration.
+        DivergenceError: The integrator failed (e.g. the state left every bound).
+    """
+    times = np.asarray(times, dtype=float)
+    if times.ndim != 1 or times.size == 0 or times[0] < 0 or np.any(np.diff(times) < 0):
+        raise ConfigurationError("times must be a non-empty increasing 1-D array of seconds >= 0")
+    system = ContinuousSystem(config, lam=lam, robot=robot, slack0=slack0, path=path)
+    end = float(times[-1])
+    if end == 0.0:
+        return np.tile(system.initial_state, (times.size, 1))
+    solution = solve_ivp(
+        system.rate, (0.0, end), system.initial_state, method="DOP853", t_eval=times, rtol=rtol, atol=atol
+    )
+    if not solution.success:
+        raise DivergenceError(0, float(solution.t[-1]), f"continuous reference (10) failed: {solution.message}")
+    return solution.y.T
