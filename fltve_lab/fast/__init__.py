@@ -1,0 +1,39 @@
+"""Compiled (numba) fast paths of the controllers and of batched sweeps.
+
+* :mod:`fltve_lab.fast.kernels`: the step kernels (planar kinematics, ν̃ of (18), the Schur
+  complement solve of :func:`fltve_lab.solvers.min_norm_structured` with the same fallback rule,
+  the multistep update and the backward difference), in place on preallocated buffers;
+* :mod:`fltve_lab.fast.engine`: the Python half that :class:`~fltve_lab.controllers.FltveController`
+  and :class:`~fltve_lab.controllers.ConventionalController` use with ``backend="fast"`` (default);
+* :mod:`fltve_lab.fast.runs`: whole runs compiled end to end, parallel over configurations
+  (what :func:`fltve_lab.sweep.run_sweep` uses).
+
+Kernels are compiled on first use and cached on disk by numba (``cache=True``; see
+:mod:`fltve_lab.fast._jit` for read-only installs). :func:`warmup` compiles or loads them all.
+"""
+
+from __future__ import annotations
+
+import time
+
+__all__ = ["warmup"]
+
+
+def warmup() -> float:
+    """Compile (first time) or load from numba's cache every step kernel; returns seconds taken."""
+    import numpy as np
+
+    from fltve_lab.controllers import ConventionalController, FltveController
+    from fltve_lab.kinematics import PlanarArm
+    from fltve_lab.limits import ConstantBand
+    from fltve_lab.tasks import PostureTask
+
+    started = time.perf_counter()
+    arm = PlanarArm([1.0, 1.0, 1.0])
+    q0 = np.array([0.3, -0.4, 0.5])
+    band = ConstantBand(q0, 0.2)
+    target = arm.position(q0)
+    for task in (PostureTask(), None):
+        FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=task).step(target)
+    ConventionalController(arm, q0, dt=0.01, gain=0.1).step(target)
+    return time.perf_counter() - started
