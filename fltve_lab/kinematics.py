@@ -119,6 +119,14 @@ class PlanarArm:
         jacobian[1] = tail.real
         return np.array([tail[0].real, tail[0].imag]), jacobian
 
+    def positions(self, qs: np.ndarray) -> np.ndarray:
+        """f(q) for many configurations at once: qs of shape (K, n) → (K, 2), metres."""
+        qs = np.asarray(qs, dtype=float)
+        if qs.ndim != 2 or qs.shape[1] != self.n_joints:
+            raise ConfigurationError(f"joint trajectory must have shape (K, {self.n_joints}), got {qs.shape}")
+        tips = (self.link_lengths * np.exp(1j * np.cumsum(qs, axis=1))).sum(axis=1)
+        return np.column_stack([tips.real, tips.imag])
+
     def link_points(self, q: np.ndarray) -> np.ndarray:
         """Base, joint 2..N origins and end effector, shape (n + 1, 3), metres (z = 0)."""
         heads = np.cumsum(self._links(q))

@@ -32,7 +32,7 @@ from fltve_lab.controllers import (
 from fltve_lab.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.formulas import CONVENTIONAL, PAPER, get_formula
-from fltve_lab.limits import LIMIT_CHOICES, JointLimits, make_limits
+from fltve_lab.limits import LIMIT_CHOICES, ConstantBand, JointLimits, make_limits
 from fltve_lab.paths import PATH_CHOICES, Path, make_path, spatial_plane
 from fltve_lab.robots import Robot, load_robot
 from fltve_lab.tasks import LinearTask, make_task
@@ -80,6 +80,7 @@ class RunConfig:
         nu_periodic_amplitude: Amplitude of a sinusoidal disturbance on ν.
         nu_periodic_period: Its period, seconds.
         seed: Seed of the noise.
+        slack0: γ(t₀) = θ(t₀) of the FLTVE slacks (the paper: 1).
     """
 
     algorithm: str = "fltve"
@@ -105,6 +106,7 @@ class RunConfig:
     nu_periodic_amplitude: float = 0.0
     nu_periodic_period: float = 10.0
     seed: int = 0
+    slack0: float = 1.0
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
@@ -128,6 +130,8 @@ class RunConfig:
             get_formula(self.formula)
         if self.limits not in LIMIT_CHOICES:
             raise ConfigurationError(f"unknown limits {self.limits!r}; choose one of: {', '.join(LIMIT_CHOICES)}")
+        if not np.isfinite(self.slack0):
+            raise ConfigurationError(f"slack0 must be finite, got {self.slack0}")
         if not (np.isfinite(self.path_scale) and self.path_scale > 0):
             raise ConfigurationError(f"--path-scale must be positive, got {self.path_scale}")
         make_task(self.task_name)
@@ -336,7 +340,27 @@ def build_controller(config: RunConfig, robot: Robot, q0: np.ndarray) -> Multist
         solver=config.solver,
         startup=config.startup,
         disturbance=config.disturbance(),
+        slack0=config.slack0,
     )
+
+
+def end_effector_positions(kinematics, q: np.ndarray) -> np.ndarray:
+    """f(q(t_k)) for a whole trajectory q of shape (K, n); batched where the model allows."""
+    if hasattr(kinematics, "positions"):
+        return kinematics.positions(q)
+    return np.array([kinematics.position(qk) for qk in q])
+
+
+def sample_bounds(limits: JointLimits, times: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(q⁻(t_k), q⁺(t_k)) for all t_k, each of shape (K, n); a constant band is broadcast."""
+    if isinstance(limits, ConstantBand):
+        lower, upper = limits.bounds(0.0)
+        return np.broadcast_to(lower, (times.size, n)).copy(), np.broadcast_to(upper, (times.size, n)).copy()
+    lower = np.empty((times.size, n))
+    upper = np.empty((times.size, n))
+    for k, t in enumerate(times):
+        lower[k], upper[k] = limits.bounds(t)
+    return lower, upper
 
 
 def simulate(
@@ -398,12 +422,9 @@ def simulate(
     desired = desired[: done + 1]
     time = np.arange(done + 1) * config.dt
     q = states[:, :n]
-    actual = np.array([kinematics.position(qk) for qk in q])
+    actual = end_effector_positions(kinematics, q)
     errors = np.linalg.norm(actual[1:] - desired[1:], axis=1)
-    lower = np.empty_like(q)
-    upper = np.empty_like(q)
-    for k, t in enumerate(time):
-        lower[k], upper[k] = band.bounds(t)
+    lower, upper = sample_bounds(band, time, n)
     return RunResult(
         config=config,
         robot_name=robot.name,
