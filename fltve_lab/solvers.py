@@ -17,20 +17,35 @@ M_i = [[1 + 4γ_i², −1], [−1, 1 + 4θ_i²]] eliminated, only the (m + j) ×
 
 remains to be solved, and q̇ = w ∘ (Cᵀ y_C) + v with v_i = 4(θ_i² ν⁺_i − γ_i² ν⁻_i)/det M_i.
 No slack is ever divided by, so slacks at zero are fine; w_i → 0 says joint i is pinned at a limit.
-Where S is singular or ill-conditioned (a singular Jacobian, rank-deficient W, both slacks of a
-joint zero) it falls back to the literal pseudo-inverse, so both agree wherever they are defined.
+
+It falls back to the literal pseudo-inverse wherever the two could differ, so both agree wherever
+the structured one is used:
+
+* a joint with both slacks zero (det M_i ≤ 1e-300);
+* S not finite, or cond(S) > :data:`SCHUR_CONDITION_LIMIT` (a singular Jacobian, rank-deficient C);
+* W numerically rank deficient at its own scale, min(λ_min(S), min_i λ_min(M_i)) <
+  :data:`W_EIGEN_FLOOR` ‖W‖_F² (cond(W) ≳ 1e6; e.g. slacks near zero: S may be tiny yet perfectly
+  conditioned, while pinv's cutoff already discards that direction). λ_min(WWᵀ) is at most both
+  λ_min(S) and λ_min(M_i) (interlacing; S⁻¹ is a block of (WWᵀ)⁻¹), so this never keeps a W
+  that pinv would truncate.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["assemble_w", "min_norm_pinv", "min_norm_structured", "SCHUR_CONDITION_LIMIT"]
+__all__ = ["assemble_w", "min_norm_pinv", "min_norm_structured", "SCHUR_CONDITION_LIMIT", "W_EIGEN_FLOOR"]
 
 SCHUR_CONDITION_LIMIT = 1e6
 """Above this condition number of S the structured solver hands over to the pseudo-inverse.
 
 cond(S) = cond(C√w)², so 1e6 keeps the normal-equation solve accurate to about 1e-10.
+"""
+
+W_EIGEN_FLOOR = 1e-12
+"""Below this fraction of ‖W‖_F², λ_min(S) or λ_min(M_i) hands over to the pseudo-inverse.
+
+It bounds cond(W)² ≳ 1e12 from below: there the exact solve and pinv (cutoff 1e-15 σ_max) part.
 """
 
 
@@ -88,7 +103,14 @@ def min_norm_structured(
     weight = 16 * g2 * t2 / det
     v = 4 * (t2 * nu_upper - g2 * nu_lower) / det
     schur = (constraint_rows * weight) @ constraint_rows.T
-    if not np.all(np.isfinite(schur)) or np.linalg.cond(schur) > SCHUR_CONDITION_LIMIT:
+    if not np.all(np.isfinite(schur)):
+        return min_norm_pinv(assemble_w(constraint_rows, slack_upper, slack_lower), nu)
+    singular = np.linalg.svd(schur, compute_uv=False)  # what np.linalg.cond uses
+    condition = singular[0] / singular[-1] if singular[-1] > 0 else np.inf
+    # λ_min(M_i) = det M_i / λ_max(M_i), λ_max(M_i) = 1 + 2(γ² + θ²) + √(4(γ² − θ²)² + 1)
+    block_floor = np.min(det / (1 + 2 * (g2 + t2) + np.sqrt(4 * (g2 - t2) ** 2 + 1)))
+    frobenius2 = np.sum(constraint_rows**2) + 2 * n + 4 * np.sum(g2 + t2)
+    if not condition <= SCHUR_CONDITION_LIMIT or not min(singular[-1], block_floor) >= W_EIGEN_FLOOR * frobenius2:
         return min_norm_pinv(assemble_w(constraint_rows, slack_upper, slack_lower), nu)
     multiplier = np.linalg.solve(schur, nu_c - constraint_rows @ v)
     c = constraint_rows.T @ multiplier

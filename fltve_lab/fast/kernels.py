@@ -40,6 +40,7 @@ BAD_TARGET = 5
 JUMPED = 6
 
 SCHUR_CONDITION_LIMIT = 1e6  # must equal fltve_lab.solvers.SCHUR_CONDITION_LIMIT (tests check)
+W_EIGEN_FLOOR = 1e-12  # must equal fltve_lab.solvers.W_EIGEN_FLOOR (tests check)
 EXPLOSION_LIMIT = 1e4  # must equal fltve_lab.controllers.EXPLOSION_LIMIT (tests check)
 MAX_STEP_CHANGE = math.pi  # must equal fltve_lab.controllers.MAX_STEP_CHANGE (tests check)
 
@@ -133,7 +134,7 @@ def backward_difference(target, samples, count, dt, rate):
 
 
 @jit
-def _jacobi_condition(s, r, work):
+def _jacobi_extremes(s, r, work):
     for a in range(r * r):
         work[a] = s[a]
     for _sweep in range(60):
@@ -179,7 +180,7 @@ def _jacobi_condition(s, r, work):
         value = abs(work[a * r + a])
         largest = max(largest, value)
         smallest = min(smallest, value)
-    return _ratio(largest, smallest)
+    return largest, smallest
 
 
 @jit(inline="always")
@@ -192,16 +193,16 @@ def _ratio(largest, smallest):
 
 
 @jit
-def symmetric_condition(s, r, work):
-    """2-norm condition number max|λ| / min|λ| of a symmetric r × r matrix (flat), like ``np.linalg.cond``.
+def symmetric_extremes(s, r, work):
+    """Largest and smallest |λ| of a symmetric r × r matrix (flat), i.e. its extreme singular values.
 
-    r ≤ 3 in closed form (the trigonometric solution of the characteristic cubic, ~0.1 µs), r > 3
-    and r = 3 results near the 1e6 threshold (within a factor 10, where the closed form can lose
-    digits for clustered eigenvalues) by cyclic Jacobi. inf when singular, nan when s = 0, as
-    numpy. ``work`` (r × r) is scratch.
+    r ≤ 3 in closed form (the trigonometric solution of the characteristic cubic, ~0.1 µs); r > 3,
+    and r = 3 results whose ratio is within a factor 10 of the 1e6 condition limit (where the
+    closed form can lose digits for clustered eigenvalues), by cyclic Jacobi. ``work`` (r × r)
+    is scratch. The ratio is ``np.linalg.cond`` of a symmetric matrix.
     """
     if r == 1:
-        return _ratio(abs(s[0]), abs(s[0]))
+        return abs(s[0]), abs(s[0])
     if r == 2:
         a = s[0]
         b = 0.5 * (s[1] + s[2])
@@ -210,9 +211,9 @@ def symmetric_condition(s, r, work):
         radius = math.sqrt(0.25 * (a - d) * (a - d) + b * b)
         big = half_trace + radius if half_trace >= 0.0 else half_trace - radius
         if big == 0.0:
-            return _ratio(0.0, 0.0)
-        small = (a * d - b * b) / big
-        return _ratio(abs(big), abs(small))
+            return 0.0, 0.0
+        # the small root from the determinant, not from a cancelling difference
+        return abs(big), abs((a * d - b * b) / big)
     if r == 3:
         a = s[0]
         b = s[4]
@@ -231,8 +232,6 @@ def symmetric_condition(s, r, work):
             bb = b - mean
             cc = c - mean
             spread = math.sqrt((aa * aa + bb * bb + cc * cc + 2.0 * off) / 6.0)
-            if spread == 0.0:
-                return _ratio(abs(mean), abs(mean))
             aa /= spread
             bb /= spread
             cc /= spread
@@ -247,10 +246,19 @@ def symmetric_condition(s, r, work):
             l2 = 3.0 * mean - l1 - l3
         largest = max(abs(l1), max(abs(l2), abs(l3)))
         smallest = min(abs(l1), min(abs(l2), abs(l3)))
-        cond = _ratio(largest, smallest)
-        if not (0.1 * SCHUR_CONDITION_LIMIT < cond < 10.0 * SCHUR_CONDITION_LIMIT):
-            return cond
-    return _jacobi_condition(s, r, work)
+        if not (0.1 * SCHUR_CONDITION_LIMIT * smallest < largest < 10.0 * SCHUR_CONDITION_LIMIT * smallest):
+            return largest, smallest
+    return _jacobi_extremes(s, r, work)
+
+
+@jit
+def symmetric_condition(s, r, work):
+    """2-norm condition number max|λ| / min|λ| of a symmetric matrix, like ``np.linalg.cond``.
+
+    inf when singular, nan when s = 0 (as numpy).
+    """
+    largest, smallest = symmetric_extremes(s, r, work)
+    return _ratio(largest, smallest)
 
 
 @jit
@@ -296,16 +304,24 @@ def structured_min_norm(c, r, n, gamma, theta, nu, out, weight, v, schur, eig, r
     C = [J; A] is r × n flat, ν̃ = [ν_C; ν⁺; ν⁻]. Same formulas and fallback rule: returns
     FALLBACK (``out`` untouched) when a joint has det M_i ≤ 1e-300 (both slacks at zero), S is
     not finite, or cond(S) > 1e6 or undefined; SINGULAR on an exactly zero LU pivot; OK with
-    ż = [q̇; γ̇; θ̇] (3n) in ``out`` otherwise.
+    ż = [q̇; γ̇; θ̇] (3n) in ``out`` otherwise. Also FALLBACK when W is numerically rank
+    deficient at its own scale: min(λ_min(S), min_i λ_min(M_i)) < 1e-12 ‖W‖_F².
     """
+    frobenius2 = 2.0 * n
+    block_floor = math.inf
     for i in range(n):
         g2 = gamma[i] * gamma[i]
         t2 = theta[i] * theta[i]
         det = 4.0 * g2 + 4.0 * t2 + 16.0 * g2 * t2
         if det <= 1e-300:
             return FALLBACK
+        frobenius2 += 4.0 * (g2 + t2)
+        spread = 2.0 * (g2 - t2)
+        block_floor = min(block_floor, det / (1.0 + 2.0 * (g2 + t2) + math.sqrt(spread * spread + 1.0)))
         weight[i] = 16.0 * g2 * t2 / det
         v[i] = 4.0 * (t2 * nu[r + i] - g2 * nu[r + n + i]) / det
+    for a in range(r * n):
+        frobenius2 += c[a] * c[a]
     for a in range(r):
         for b in range(r):
             acc = 0.0
@@ -314,8 +330,10 @@ def structured_min_norm(c, r, n, gamma, theta, nu, out, weight, v, schur, eig, r
             if not math.isfinite(acc):
                 return FALLBACK
             schur[a * r + b] = acc
-    cond = symmetric_condition(schur, r, eig)
-    if not cond <= SCHUR_CONDITION_LIMIT:
+    largest, smallest = symmetric_extremes(schur, r, eig)
+    if not _ratio(largest, smallest) <= SCHUR_CONDITION_LIMIT:
+        return FALLBACK
+    if not min(smallest, block_floor) >= W_EIGEN_FLOOR * frobenius2:
         return FALLBACK
     for a in range(r):
         acc = 0.0
