@@ -1,0 +1,210 @@
+"""`fltve-lab serve`: the viser page that shows FLTVE (18) and the conventional (19) live.
+
+Threads: the engine thread steps the controllers (:mod:`fltve_lab.lab.engine`); one display
+thread pushes scene, charts and readouts at :data:`DISPLAY_HZ` inside ``server.atomic()``,
+whatever ι is; viser's own threads run the web server and the GUI callbacks, which only
+submit settings. Every tab sees the same lab (all elements are server-wide); a tab closing
+changes nothing.
+"""
+
+from __future__ import annotations
+
+import errno
+import socket
+import threading
+import time as _time
+from collections import deque
+
+import viser
+
+from fltve_lab.errors import ConfigurationError
+from fltve_lab.lab.engine import LabEngine
+from fltve_lab.lab.gui import LabGui
+from fltve_lab.lab.plots import LabPlots
+from fltve_lab.lab.scene import LabScene
+from fltve_lab.lab.settings import LabSettings
+from fltve_lab.robots import Robot, load_robot
+
+__all__ = ["serve", "LabServer", "PortInUseError", "DISPLAY_HZ"]
+
+DISPLAY_HZ = 25.0
+"""Scene, chart and readout refresh rate (Hz), independent of the control rate 1/ι."""
+
+_IDLE_WAIT_S = 0.2  # when nothing changes the display thread wakes this often, no more
+
+
+class PortInUseError(ConfigurationError):
+    """The requested port is taken (viser would silently pick the next one; we refuse).
+
+    Attributes:
+        host: The interface asked for.
+        port: The port asked for.
+    """
+
+    def __init__(self, host: str, port: int):
+        self.host = host
+        self.port = port
+        super().__init__(
+            f"port {port} on {host} is already in use; stop the other server or choose another port "
+            f"(e.g. fltve-lab serve --port {port + 1})"
+        )
+
+
+def _check_port_free(host: str, port: int) -> None:
+    """Raise :class:`PortInUseError` if nothing could listen on (host, port) now."""
+    if port == 0:
+        return  # the OS picks a free port
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        # Same option asyncio's server sets: a port in TIME_WAIT is free, a listener is not.
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError as error:
+            if error.errno in (errno.EADDRINUSE, errno.EACCES):
+                raise PortInUseError(host, port) from None
+            raise ConfigurationError(f"cannot listen on {host}:{port}: {error.strerror}") from None
+
+
+def _url(host: str, port: int) -> str:
+    shown = "localhost" if host in ("0.0.0.0", "::", "") else host
+    return f"http://{shown}:{port}/"
+
+
+class LabServer:
+    """A running lab: the viser server, the engine and the display thread.
+
+    Build it with :func:`serve`. Attributes are for tests and embedding; ``stop`` ends all.
+
+    Attributes:
+        server: The viser server.
+        engine: The lab engine.
+        scene: The 3-D scene.
+        gui: The control panel.
+        plots: The charts.
+        url: Where the page is served.
+    """
+
+    def __init__(self, robot: Robot, host: str, port: int, settings: LabSettings, path_scale: float):
+        _check_port_free(host, port)
+        self.robot = robot
+        self.engine = LabEngine(robot, settings, path_scale=path_scale)
+        self.server = viser.ViserServer(host=host, port=port, label="fltve-lab", verbose=False)
+        if port != 0 and self.server.get_port() != port:  # lost a race for the port: refuse
+            self.server.stop()
+            raise PortInUseError(host, port)
+        self.port = self.server.get_port()
+        self.url = _url(host, self.port)
+        self._frames: deque[float] = deque(maxlen=int(2 * DISPLAY_HZ))
+        self._stop = threading.Event()
+        self._build()
+        self.engine.start()
+        self._display = threading.Thread(target=self._display_loop, name="fltve-lab-display", daemon=True)
+        self._display.start()
+
+    def _build(self) -> None:
+        server = self.server
+        server.gui.configure_theme(show_share_button=False, control_width="medium", brand_color=(31, 119, 180))
+        server.scene.set_up_direction("+z")
+        snapshot = self.engine.latest
+        self.scene = LabScene(server, self.robot, snapshot, on_target=self.engine.set_target)
+        server.gui.main_panel.dock_left()
+        server.gui.main_panel.set_width(360)
+        self.gui = LabGui(server, self.engine, f"{self.robot.name}: {self.robot.description}",
+                          on_baseline=self._set_baseline, display_rate=self.display_rate)
+        self._plot_panel = server.gui.add_panel()
+        with self._plot_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
+            self.plots = LabPlots(server, tuple(self.robot.kinematics.joint_names), snapshot)
+        self._plot_panel.dock_right()
+        self._plot_panel.set_width(440)
+
+    def _set_baseline(self, visible: bool) -> None:
+        self.scene.set_baseline_visible(visible)
+        self.plots.set_baseline_visible(visible)
+
+    def display_rate(self) -> float:
+        """Measured refresh rate of the page (Hz) over the last ~2 s; 0 when idle."""
+        frames = list(self._frames)
+        if len(frames) < 2 or _time.monotonic() - frames[-1] > 1.0:
+            return 0.0
+        return (len(frames) - 1) / (frames[-1] - frames[0])
+
+    def _display_loop(self) -> None:
+        period = 1.0 / DISPLAY_HZ
+        version = -1
+        pushed_wishes = None
+        while not self._stop.is_set():
+            started = _time.monotonic()
+            snapshot = self.engine.wait_newer(version, _IDLE_WAIT_S)
+            wishes = (self.scene._wanted_baseline, self.plots._wanted)
+            if snapshot.version != version or wishes != pushed_wishes:
+                try:
+                    with self.server.atomic():
+                        self.scene.update(snapshot)
+                        self.plots.update(snapshot)
+                        self.gui.update(snapshot)
+                except RuntimeError:
+                    if self._stop.is_set():
+                        return  # handles removed while stopping
+                    raise
+                version, pushed_wishes = snapshot.version, wishes
+                self._frames.append(_time.monotonic())
+            # A fixed display rate: never faster than DISPLAY_HZ, however fast the engine.
+            self._stop.wait(max(0.0, period - (_time.monotonic() - started)))
+
+    def stop(self) -> None:
+        """Stop the display thread, the engine and the web server (frees the port)."""
+        self._stop.set()
+        self.engine.stop()
+        self._display.join(timeout=5.0)
+        self.server.stop()
+
+    def __enter__(self) -> "LabServer":
+        return self
+
+    def __exit__(self, *args) -> None:
+        self.stop()
+
+
+def serve(
+    robot: str | Robot = "planar6",
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    *,
+    ee_frame: str | None = None,
+    path_scale: float = 1.0,
+    settings: LabSettings | None = None,
+    block: bool = True,
+) -> LabServer:
+    """Serve the lab and print its URL.
+
+    Args:
+        robot: Robot name or URDF path (as ``fltve-lab run --robot``), or a loaded robot.
+        host: Interface to bind; 127.0.0.1 by default (use 0.0.0.0 to serve the network).
+        port: TCP port; 0 lets the OS choose. A port in use is refused, never silently moved.
+        ee_frame: End-effector frame for a URDF robot.
+        path_scale: Size of the paths relative to the paper's.
+        settings: Initial lab settings (default: the paper's h = 0.1 at ι = 0.01 s, paused).
+        block: Serve until Ctrl+C, then stop and return; False returns at once (tests).
+
+    Returns:
+        The running (``block=False``) or stopped (``block=True``) :class:`LabServer`.
+
+    Raises:
+        PortInUseError: The port is taken.
+        RobotError: The robot cannot be loaded.
+        ConfigurationError: Invalid settings or address.
+    """
+    loaded = load_robot(robot, ee_frame) if isinstance(robot, str) else robot
+    lab = LabServer(loaded, host, port, settings or LabSettings(), path_scale)
+    print(f"fltve-lab: the lab is at {lab.url}  (robot {loaded.name}; Ctrl+C stops)", flush=True)
+    if not block:
+        return lab
+    try:
+        while True:
+            _time.sleep(3600)
+    except KeyboardInterrupt:
+        print("fltve-lab: stopping", flush=True)
+    finally:
+        lab.stop()
+    return lab

@@ -1,0 +1,193 @@
+"""The control panel: grouped controls with the paper's symbols and units, and the readouts.
+
+Callbacks never touch a controller: each one submits new settings to the engine
+(:meth:`~fltve_lab.lab.engine.LabEngine.update`), which applies them between steps. The
+readouts are rewritten by the display thread from published snapshots (:meth:`LabGui.update`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import viser
+
+from fltve_lab.errors import FltveError
+from fltve_lab.formulas import CONVENTIONAL, PAPER
+from fltve_lab.lab.engine import LabEngine
+from fltve_lab.lab.export import EXPORT_NAME, export_zip
+from fltve_lab.lab.settings import DT_CHOICES, TARGET_PATH, LabSettings
+from fltve_lab.lab.snapshot import ArmView, LabSnapshot
+
+__all__ = ["LabGui", "PATH_LABELS", "LAM_RANGE", "WIDTH_RANGE_DEG", "SPEED_RANGE", "h_status"]
+
+PATH_LABELS = {"paper": "paper's path (as printed)", "circle": "circle (r = 0.5 m)", TARGET_PATH: "drag target (gizmo)"}
+"""Page labels of the lab paths."""
+
+LAM_RANGE = (0.5, 300.0, 0.5)
+"""λ slider (min, max, step) in 1/s; h = λι is what the formulas see."""
+
+WIDTH_RANGE_DEG = (1.0, 90.0, 1.0)
+"""Limit half-width slider (min, max, step) in degrees: band q(t₀) ± width."""
+
+SPEED_RANGE = (0.05, 4.0, 0.05)
+"""Playback speed slider (min, max, step): simulated seconds per wall second."""
+
+RUN_BUTTONS = ("Play", "Pause", "Step", "Reset")
+
+HELP = (
+    "**What a change does.** λ and the posture task apply at the next step "
+    "(`controller.gain = λι`, `controller.task`); so do playback speed and the view. "
+    "A new **ι**, **limit width** or **path** restarts both controllers from q(t₀). "
+    "**Step** pauses and advances one sampling gap ι. A controller whose step fails "
+    "(e.g. h beyond its stable range) pauses with the reason shown here; **Reset** recovers."
+)
+
+
+def _dt_label(dt: float) -> str:
+    return f"{dt:g}"
+
+
+def h_status(settings: LabSettings) -> tuple[str, bool]:
+    """A line about h = λι against both formulas' stable ranges, and whether it warns."""
+    h = settings.gain
+    unstable = [f.label.split(" / ")[-1].replace("conventional formula of ", "") + f" (h < {f.stable_h_range[1]:.4f})"
+                for f in (PAPER, CONVENTIONAL) if not f.is_stable_gain(h)]
+    line = f"**h = λι = {settings.lam:g} × {settings.dt:g} = {h:.4g}**"
+    if unstable:
+        return f"{line}  \n{_red('outside the stable range')} of {' and '.join(unstable)}: expect divergence.", True
+    return (f"{line}  \nstable for both: h < {PAPER.stable_h_range[1]:.4f} (18), "
+            f"h < {CONVENTIONAL.stable_h_range[1]:.4f} (19)."), False
+
+
+def _red(text: str) -> str:
+    return f'<span style="color:#c81e1e"><b>{text}</b></span>'
+
+
+def _ms(value: float) -> str:
+    return f"{value:.2f}" if math.isfinite(value) else "–"
+
+
+def _margin(value: float) -> str:
+    """max(q − q⁺, q⁻ − q) in degrees: negative inside the band, positive (red) outside."""
+    text = f"{math.degrees(value):+.2f}°"
+    return _red(text + " out") if value > 0 else text
+
+
+def _arm_rows(arms: tuple[ArmView, ...]) -> str:
+    rows = [
+        ("error e", [f"{a.error:.2e} m" for a in arms]),
+        ("margin now", [_margin(a.margin) for a in arms]),
+        ("margin, run", [_margin(a.max_violation) for a in arms]),
+        ("Σq drift, run", [f"{a.max_drift:.2e} rad" for a in arms]),
+        ("state", [_red("paused") if a.failure else "running" for a in arms]),
+    ]
+    lines = ["| | FLTVE (18) | conventional (19) |", "|:--|--:|--:|"]
+    lines += [f"| {name} | {values[0]} | {values[1]} |" for name, values in rows]
+    return "\n".join(lines)
+
+
+class LabGui:
+    """Builds the control panel and keeps its readouts current.
+
+    Args:
+        server: The viser server.
+        engine: The lab engine (callbacks submit settings to it).
+        title: One line about the robot, shown at the top.
+        on_baseline: Called with the "show baseline" checkbox's value.
+        display_rate: Returns the measured display refresh rate (Hz) for the status line.
+    """
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        engine: LabEngine,
+        title: str,
+        on_baseline: Callable[[bool], None],
+        display_rate: Callable[[], float],
+    ):
+        self._engine = engine
+        self._display_rate = display_rate
+        self._error: str | None = None
+        settings = engine.settings
+        gui = server.gui
+        gui.add_markdown(f"**FLTVE lab** · {title}")
+        with gui.add_folder("Run"):
+            self.run_buttons = gui.add_button_group("Simulation", RUN_BUTTONS, hint="Play / Pause the clock, Step one ι, Reset to q(t₀)")
+            self.speed = gui.add_slider("Speed (sim s / wall s)", *SPEED_RANGE[:2], SPEED_RANGE[2], settings.speed,
+                                        hint="Playback speed: simulated seconds per wall-clock second")
+            self.status = gui.add_markdown("")
+            self.alert = gui.add_markdown("", visible=False)
+            self.readouts = gui.add_markdown("")
+        with gui.add_folder("Controller · applies at once"):
+            self.lam = gui.add_slider("λ (1/s)", *LAM_RANGE[:2], LAM_RANGE[2], settings.lam,
+                                      hint="ZND gain λ; the discrete algorithms use h = λι")
+            self.h_line = gui.add_markdown(h_status(settings)[0])
+            self.posture = gui.add_checkbox("Posture task Σq̇ = 0 (layer 4)", settings.posture,
+                                            hint="FLTVE layer 4: A = [1 … 1], B = 0, d = 0 keeps the joint sum (last link's angle)")
+        with gui.add_folder("Restarts from q(t₀)"):
+            self.dt = gui.add_dropdown("ι (sampling gap, s)", tuple(_dt_label(v) for v in DT_CHOICES),
+                                       initial_value=_dt_label(settings.dt), hint="The paper uses 0.1, 0.01 and 0.001 s")
+            self.width = gui.add_slider("Limit width ± (°)", *WIDTH_RANGE_DEG[:2], WIDTH_RANGE_DEG[2], settings.width_deg,
+                                        hint="Joint band q(t₀) ± width; the paper uses 15° (π/12)")
+            self.path = gui.add_dropdown("Path l_d(t)", tuple(PATH_LABELS.values()), initial_value=PATH_LABELS[settings.path],
+                                         hint="Drag target: move the gizmo in the scene; its position is l_d(t)")
+        with gui.add_folder("View & data"):
+            self.baseline = gui.add_checkbox("Show baseline (19)", True, hint="The conventional controller's ghost, trace and plot lines")
+            self.download = gui.add_button("Download run (CSV)", icon=viser.Icon.DOWNLOAD,
+                                           hint="Zip of fltve.csv and conventional.csv (save_trace format) with the settings")
+        gui.add_markdown(HELP)
+        self._connect(on_baseline)
+
+    def _submit(self, **changes) -> None:
+        try:
+            self._engine.update(**changes)
+            self._error = None
+        except FltveError as error:  # out-of-range input: say so in the page, change nothing
+            self._error = str(error)
+
+    def _connect(self, on_baseline: Callable[[bool], None]) -> None:
+        engine = self._engine
+        actions = {"Play": engine.play, "Pause": engine.pause, "Step": engine.step, "Reset": engine.reset}
+        labels = {label: key for key, label in PATH_LABELS.items()}
+        self.run_buttons.on_click(lambda event: actions[event.target.value]())
+        self.speed.on_update(lambda _: self._submit(speed=float(self.speed.value)))
+        self.lam.on_update(lambda _: self._submit(lam=float(self.lam.value)))
+        self.posture.on_update(lambda _: self._submit(posture=bool(self.posture.value)))
+        self.dt.on_update(lambda _: self._submit(dt=float(self.dt.value)))
+        self.width.on_update(lambda _: self._submit(width_deg=float(self.width.value)))
+        self.path.on_update(lambda _: self._submit(path=labels[self.path.value]))
+        self.baseline.on_update(lambda _: on_baseline(bool(self.baseline.value)))
+
+        @self.download.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if event.client is None:
+                return
+            run = engine.request_export().result(timeout=10.0)
+            event.client.send_file_download(EXPORT_NAME, export_zip(run), save_immediately=True)
+
+    def update(self, snapshot: LabSnapshot) -> None:
+        """Rewrite status, alerts and readouts from ``snapshot`` (display thread only)."""
+        stats = snapshot.stats
+        if snapshot.playing:
+            pace = f"×{stats.ratio:.2f} of real time" if math.isfinite(stats.ratio) else "starting"
+            state = f"playing, {pace}"
+        else:
+            state = "paused"
+        self.status.content = (
+            f"**t = {snapshot.time:.3f} s** · step k = {snapshot.step} · {state}  \n"
+            f"<small>engine tick {_ms(stats.tick_median_ms)} ms (p95 {_ms(stats.tick_p95_ms)}) · "
+            f"{stats.steps_per_s:.0f} steps/s · display {self._display_rate():.0f} Hz</small>"
+        )
+        alerts = [arm.failure for arm in snapshot.arms if arm.failure]
+        if stats.behind:
+            alerts.append(f"**Behind real time**: ×{stats.ratio:.2f} of the requested speed "
+                          f"({stats.steps_per_s:.0f} steps/s); {stats.dropped_s:.2f} s of simulated time skipped.")
+        if snapshot.message:
+            alerts.append(snapshot.message)
+        if self._error:
+            alerts.append(self._error)
+        self.alert.content = "  \n".join(_red("!") + " " + text for text in alerts)
+        self.alert.visible = bool(alerts)
+        self.readouts.content = _arm_rows(snapshot.arms)
+        self.h_line.content = h_status(self._engine.settings)[0]

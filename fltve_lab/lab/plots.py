@@ -1,0 +1,190 @@
+"""Live uPlot charts, both algorithms on the same axes: log₁₀ error, joints vs band, joint sum.
+
+All three are drawn from the snapshot's decimated history (at most a few hundred points per
+series), so one refresh costs the same whatever ι is.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import viser
+
+from fltve_lab.lab.scene import COLORS
+from fltve_lab.lab.snapshot import LabSnapshot
+
+__all__ = ["LabPlots", "ALL_JOINTS", "ERROR_FLOOR", "log_error", "normalised_joints"]
+
+ALL_JOINTS = "all joints (normalised)"
+"""Joint-plot choice showing every joint as s = (2q − q⁺ − q⁻)/(q⁺ − q⁻): the band is [−1, 1]."""
+
+ERROR_FLOOR = 1e-16
+"""Errors are drawn no lower than this (a log axis cannot show 0; doubles stop near 1e-16 m)."""
+
+_CLIP = 3.0  # normalised joints are clipped to ±3 so a diverged arm does not flatten the rest
+
+
+def _rgb(name: str, alpha: float = 1.0) -> str:
+    r, g, b = COLORS[name]
+    return f"rgba({r}, {g}, {b}, {alpha})"
+
+
+def log_error(error: np.ndarray) -> np.ndarray:
+    """log₁₀ e, floored at :data:`ERROR_FLOOR`.
+
+    The chart plots log₁₀ e on a linear axis rather than e on uPlot's log axis: viser can only
+    pass JSON options, and uPlot's default tick labels on a log axis print 1e-9 as "0".
+    """
+    return np.log10(np.maximum(error, ERROR_FLOOR))
+
+
+def normalised_joints(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """s = (2q − q⁺ − q⁻)/(q⁺ − q⁻), so −1 and +1 are the limits (k × n in, k × n out)."""
+    return (2 * q - upper - lower) / (upper - lower)
+
+
+def _x_axis() -> dict:
+    return {"label": "t (s)", "size": 34, "labelSize": 16}
+
+
+def _y_axis(label: str, size: int = 56) -> dict:
+    return {"label": label, "size": size, "labelSize": 16}
+
+
+class LabPlots:
+    """The three charts and the joint selector; call :meth:`update` with each snapshot.
+
+    Args:
+        server: The viser server (charts are added to the current GUI container).
+        joint_names: Joint labels for the selector, in the order of q.
+        snapshot: The first snapshot.
+    """
+
+    def __init__(self, server: viser.ViserServer, joint_names: tuple[str, ...], snapshot: LabSnapshot):
+        self._n = len(joint_names)
+        self._show_baseline = True
+        self._choice = ALL_JOINTS
+        self._lock = threading.Lock()
+        self._wanted = (self._choice, self._show_baseline)
+        choices = (ALL_JOINTS, *[f"q{i + 1} ({name})" for i, name in enumerate(joint_names)])
+        self._choices = choices
+        empty = (np.zeros(1), np.ones(1), np.ones(1))
+        self.error = server.gui.add_uplot(
+            empty,
+            self._pair_series(),
+            title="Tracking error, log₁₀ e (e in m)",
+            scales={"x": {"time": False}},
+            axes=(_x_axis(), _y_axis("log₁₀ ‖f(q) − l_d‖")),
+            height=210,
+        )
+        self.joint_selector = server.gui.add_dropdown("Joints shown", choices, initial_value=ALL_JOINTS,
+                                                      hint="All joints normalised to their band (±1 = limits), or one joint in radians")
+        self.joints = server.gui.add_uplot(
+            self._joint_data(snapshot),
+            self._joint_series(),
+            title="Joints against their limits",
+            scales={"x": {"time": False}},
+            axes=(_x_axis(), _y_axis("s = (2q − q⁺ − q⁻)/(q⁺ − q⁻)")),
+            legend={"show": False},
+            height=230,
+        )
+        self.joint_sum = server.gui.add_uplot(
+            empty,
+            self._pair_series(),
+            title="Joint sum Σq (last link's angle)",
+            scales={"x": {"time": False}},
+            axes=(_x_axis(), _y_axis("Σq (rad)")),
+            height=190,
+        )
+        self.joint_caption = server.gui.add_markdown(self._caption())
+
+        @self.joint_selector.on_update
+        def _(_: viser.GuiEvent) -> None:
+            # Only the display thread writes to the charts; a callback just leaves a wish.
+            with self._lock:
+                self._wanted = (self.joint_selector.value, self._wanted[1])
+
+        self._last = snapshot
+        self.update(snapshot)
+
+    def _pair_series(self) -> tuple[dict, ...]:
+        return (
+            {"label": "t (s)"},
+            {"label": "FLTVE (18)", "stroke": _rgb("fltve"), "width": 2},
+            {"label": "conventional (19)", "stroke": _rgb("conventional"), "width": 2, "dash": [6, 4],
+             "show": self._show_baseline},
+        )
+
+    def _joint_index(self) -> int | None:
+        if self._choice == ALL_JOINTS:
+            return None
+        return self._choices.index(self._choice) - 1
+
+    def _joint_series(self) -> tuple[dict, ...]:
+        band = {"stroke": "rgba(200, 30, 30, 0.8)", "width": 1.5, "dash": [3, 3]}
+        if self._joint_index() is None:
+            fltve = [{"label": f"q{i + 1} FLTVE", "stroke": _rgb("fltve", 0.9), "width": 1.5} for i in range(self._n)]
+            conv = [{"label": f"q{i + 1} conventional", "stroke": _rgb("conventional", 0.8), "width": 1.2,
+                     "dash": [6, 4], "show": self._show_baseline} for i in range(self._n)]
+            limits = [{**band, "label": "−1 (q⁻)"}, {**band, "label": "+1 (q⁺)"}]
+        else:
+            i = self._joint_index() + 1
+            fltve = [{"label": f"q{i} FLTVE (rad)", "stroke": _rgb("fltve"), "width": 2}]
+            conv = [{"label": f"q{i} conventional (rad)", "stroke": _rgb("conventional"), "width": 2, "dash": [6, 4],
+                     "show": self._show_baseline}]
+            limits = [{**band, "label": f"q{i}⁻"}, {**band, "label": f"q{i}⁺"}]
+        return ({"label": "t (s)"}, *limits, *fltve, *conv)
+
+    def _joint_data(self, snapshot: LabSnapshot) -> tuple[np.ndarray, ...]:
+        history = snapshot.history
+        t = history.time if history.time.size else np.array([snapshot.time])
+        ones = np.ones_like(t)
+        qs = [arm.q if arm.q.size else view.q[None] for arm, view in zip(history.arms, snapshot.arms)]
+        joint = self._joint_index()
+        if joint is None:
+            lower, upper = -ones, ones
+            columns = [np.clip(normalised_joints(q, snapshot.lower, snapshot.upper), -_CLIP, _CLIP) for q in qs]
+            series = [c[:, i] for c in columns for i in range(self._n)]
+        else:
+            lower, upper = snapshot.lower[joint] * ones, snapshot.upper[joint] * ones
+            series = [q[:, joint] for q in qs]
+        return (t, lower, upper, *series)
+
+    def _caption(self) -> str:
+        if self._joint_index() is None:
+            return ("<small>Solid blue: FLTVE (18); dashed purple: conventional (19); "
+                    "red dashes ±1: the limits q⁻, q⁺. A line outside ±1 is a joint outside its band.</small>")
+        return "<small>Joint angle in radians between its limits q⁻, q⁺ (red dashes).</small>"
+
+    def _restyle(self) -> None:
+        all_joints = self._joint_index() is None
+        self.joints.series = self._joint_series()
+        self.joints.data = self._joint_data(self._last)
+        self.joints.legend = {"show": not all_joints}
+        self.joints.axes = (_x_axis(), _y_axis("s = (2q − q⁺ − q⁻)/(q⁺ − q⁻)" if all_joints else "q (rad)"))
+        self.joint_caption.content = self._caption()
+        self.error.series = self._pair_series()
+        self.joint_sum.series = self._pair_series()
+
+    def set_baseline_visible(self, visible: bool) -> None:
+        """Show or hide the conventional series in every chart (applied at the next update)."""
+        with self._lock:
+            self._wanted = (self._wanted[0], bool(visible))
+
+    def update(self, snapshot: LabSnapshot) -> None:
+        """Push the snapshot's history to the charts (call inside ``server.atomic()``)."""
+        self._last = snapshot
+        with self._lock:
+            wanted = self._wanted
+        if wanted != (self._choice, self._show_baseline):
+            self._choice, self._show_baseline = wanted
+            self._restyle()
+        history = snapshot.history
+        if history.time.size == 0:
+            return
+        t = history.time
+        fltve, conv = history.arms
+        self.error.data = (t, log_error(fltve.error), log_error(conv.error))
+        self.joints.data = self._joint_data(snapshot)
+        self.joint_sum.data = (t, fltve.joint_sum, conv.joint_sum)

@@ -1,0 +1,223 @@
+"""The 3-D scene: both arms from the robot's URDF, the desired path, traces, target, limit marks.
+
+The FLTVE arm keeps its URDF colours; the conventional baseline is the same URDF as a
+translucent purple ghost overlaid on it (both start at q(t₀) and track the same l_d(t), so the
+difference is what the eye should catch). Joints at a limit get an orange sphere, joints beyond
+it a red one. Everything is drawn from a published :class:`~fltve_lab.lab.snapshot.LabSnapshot`;
+the scene never asks the engine anything.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Callable
+from functools import partial
+
+import numpy as np
+import viser
+import yourdfpy
+from viser.extras import ViserUrdf
+
+from fltve_lab.kinematics import parse_axes
+from fltve_lab.lab.settings import TARGET_PATH
+from fltve_lab.lab.snapshot import LabSnapshot
+from fltve_lab.robots import Robot
+
+__all__ = ["LabScene", "COLORS", "urdf_model", "camera_pose"]
+
+COLORS = {
+    "fltve": (31, 119, 180),
+    "conventional": (148, 103, 189),
+    "desired": (44, 160, 44),
+    "at_limit": (255, 150, 0),
+    "beyond": (220, 20, 20),
+}
+"""RGB colours shared by the scene and the plots (FLTVE blue, baseline purple, l_d green)."""
+
+GHOST_OPACITY = 0.4
+TRACE_SECONDS = 30.0
+"""Only the last this many simulated seconds of the end-effector traces are drawn."""
+
+
+def urdf_model(robot: Robot) -> yourdfpy.URDF:
+    """A yourdfpy model of the robot's (already safety-checked) URDF, meshes resolved."""
+    handler = None
+    if robot.urdf_dir is not None:
+        handler = partial(yourdfpy.filename_handler_magic, dir=str(robot.urdf_dir))
+    return yourdfpy.URDF.load(
+        io.BytesIO(robot.urdf_text.encode("utf-8")),  # lxml refuses str with an encoding line
+        build_scene_graph=True,
+        load_meshes=True,
+        filename_handler=handler,
+        mesh_dir=str(robot.urdf_dir or ""),
+    )
+
+
+def camera_pose(points: np.ndarray, planar: bool, fov: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(position, look_at, up) that frames ``points`` (k × 3, metres).
+
+    A planar arm lies in the x–y plane: look down on it from +z, tilted 20° towards −y so the
+    page reads like a table seen from the front. A spatial arm is seen from the front-right.
+    """
+    low, high = points.min(axis=0), points.max(axis=0)
+    center = 0.5 * (low + high)
+    radius = max(0.5 * float(np.linalg.norm(high - low)), 0.5)
+    distance = 1.15 * radius / math.tan(0.5 * fov)
+    if planar:
+        tilt = math.radians(20.0)
+        direction = np.array([0.0, -math.sin(tilt), math.cos(tilt)])
+    else:
+        direction = np.array([1.0, -0.8, 0.6]) / np.linalg.norm([1.0, -0.8, 0.6])
+    return center + distance * direction, center, np.array([0.0, 0.0, 1.0])
+
+
+def _segments(points: np.ndarray) -> np.ndarray:
+    """Consecutive pairs of a polyline (k × 3) as line segments ((k−1) × 2 × 3), float32."""
+    if points.shape[0] < 2:
+        points = np.vstack([points, points]) if points.shape[0] else np.zeros((2, 3))
+    return np.stack([points[:-1], points[1:]], axis=1).astype(np.float32)
+
+
+def _clip_zero(lower: float | None, upper: float | None) -> float:
+    """0 clipped into [lower, upper] (either may be missing)."""
+    value = 0.0 if lower is None else max(0.0, lower)
+    return value if upper is None else min(value, upper)
+
+
+class _Arm:
+    """One rendered arm: its URDF, joint mapping and limit spheres."""
+
+    def __init__(self, server: viser.ViserServer, robot: Robot, name: str, ghost: bool):
+        self.root = server.scene.add_frame(f"/{name}", show_axes=False)
+        override = (*[c / 255 for c in COLORS[name]], GHOST_OPACITY) if ghost else None
+        self.urdf = ViserUrdf(server, urdf_model(robot), root_node_name=f"/{name}", mesh_color_override=override)
+        actuated = self.urdf.get_actuated_joint_names()
+        names = list(robot.kinematics.joint_names)
+        # The URDF may have joints the controller does not drive (locked, e.g. fingers): they
+        # stay at 0 clipped into their limits, as the kinematics locked them.
+        limits = self.urdf.get_actuated_joint_limits()
+        self._config = np.array([_clip_zero(*limits[j]) for j in actuated])
+        self._slots = np.array([actuated.index(j) for j in names if j in actuated], dtype=int)
+        self._joints = np.array([names.index(j) for j in names if j in actuated], dtype=int)
+        size = 0.09 * self._scale(robot)
+        self.marks = [
+            server.scene.add_icosphere(f"/marks/{name}/{i}", radius=size, color=COLORS["at_limit"], visible=False)
+            for i in range(robot.kinematics.n_joints)
+        ]
+        self._state: list[tuple[bool, bool]] = [(False, False)] * len(self.marks)
+
+    @staticmethod
+    def _scale(robot: Robot) -> float:
+        points = robot.kinematics.link_points(np.asarray(robot.q0))
+        return float(np.mean(np.linalg.norm(np.diff(points, axis=0), axis=1))) or 1.0
+
+    def update(self, q: np.ndarray, joints: np.ndarray, at_limit: np.ndarray, beyond: np.ndarray, show: bool) -> None:
+        self._config[self._slots] = q[self._joints]
+        self.urdf.update_cfg(self._config)
+        for i, mark in enumerate(self.marks):
+            state = (bool(at_limit[i]) and show, bool(beyond[i]))
+            if state[0]:
+                mark.position = joints[i]
+            if state != self._state[i]:
+                mark.visible = state[0]
+                mark.color = COLORS["beyond"] if state[1] else COLORS["at_limit"]
+                self._state[i] = state
+
+
+class LabScene:
+    """Builds the scene once and redraws it from snapshots.
+
+    Args:
+        server: The viser server (scene is server-wide: every tab sees the same lab).
+        robot: The robot (its URDF is rendered twice).
+        snapshot: The first snapshot (sets the camera and the path).
+        on_target: Called with the gizmo's position (3 numbers, metres) when a user drags it.
+    """
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        robot: Robot,
+        snapshot: LabSnapshot,
+        on_target: Callable[[np.ndarray], None],
+    ):
+        self._server = server
+        self._planar = robot.axes == "xy" and bool(np.allclose(robot.kinematics.link_points(np.asarray(robot.q0))[:, 2], 0.0))
+        scale = _Arm._scale(robot)
+        server.scene.add_grid("/grid", width=40 * scale, height=40 * scale, cell_size=0.5 * scale, section_size=scale,
+                              plane="xy", position=(0.0, 0.0, -0.06 * scale))
+        self._arms = [_Arm(server, robot, "fltve", ghost=False), _Arm(server, robot, "conventional", ghost=True)]
+        thin = 3.0
+        self._desired = server.scene.add_line_segments("/path/desired", _segments(snapshot.target_scene[None]),
+                                                       COLORS["desired"], thickness=thin, thickness_units="screen")
+        self._traces = [
+            server.scene.add_line_segments(f"/path/{arm.name}", _segments(snapshot.target_scene[None]), COLORS[arm.name],
+                                           thickness=thin, thickness_units="screen")
+            for arm in snapshot.arms
+        ]
+        self._target = server.scene.add_icosphere("/path/target", radius=0.06 * scale, color=COLORS["desired"],
+                                                  position=snapshot.target_scene)
+        tracked = parse_axes(robot.axes)
+        self._gizmo = server.scene.add_transform_controls(
+            "/target_gizmo",
+            scale=0.8 * scale,
+            disable_rotations=True,
+            active_axes=tuple(i in tracked for i in range(3)),
+            position=snapshot.target_scene,
+            visible=False,
+        )
+
+        @self._gizmo.on_update
+        def _(event: viser.TransformControlsEvent) -> None:
+            on_target(np.asarray(event.target.position, dtype=float))
+
+        self._show_baseline = self._wanted_baseline = True
+        self._epoch = -1
+        self._reach_points = np.vstack([robot.kinematics.link_points(np.asarray(robot.q0)), snapshot.path_curve
+                                        if snapshot.path_curve is not None else snapshot.target_scene[None]])
+        self.set_camera()
+        self.update(snapshot)
+
+    @property
+    def gizmo(self) -> viser.TransformControlsHandle:
+        """The draggable target (visible for the "target" path)."""
+        return self._gizmo
+
+    def set_camera(self) -> None:
+        """Frame the arm and its path for new tabs and for "reset view"."""
+        fov = math.radians(50.0)
+        position, look_at, up = camera_pose(self._reach_points, self._planar, fov)
+        camera = self._server.initial_camera
+        camera.fov = fov
+        camera.look_at = tuple(look_at)
+        camera.position = tuple(position)
+        camera.up = tuple(up)
+
+    def set_baseline_visible(self, visible: bool) -> None:
+        """Show or hide the conventional ghost, its trace and its limit marks (next update)."""
+        self._wanted_baseline = bool(visible)  # a plain attribute write: the display thread applies it
+
+    def update(self, snapshot: LabSnapshot) -> None:
+        """Redraw from ``snapshot`` (call inside ``server.atomic()``)."""
+        target_mode = snapshot.settings.path == TARGET_PATH
+        if self._wanted_baseline != self._show_baseline:
+            self._show_baseline = self._wanted_baseline
+            self._arms[1].root.visible = self._show_baseline
+            self._traces[1].visible = self._show_baseline
+        if snapshot.epoch != self._epoch:
+            self._epoch = snapshot.epoch
+            self._gizmo.visible = target_mode
+            if target_mode:
+                self._gizmo.position = tuple(snapshot.target_scene)
+            if snapshot.path_curve is not None:
+                self._desired.points = _segments(snapshot.path_curve)
+        history = snapshot.history
+        keep = history.time >= snapshot.time - TRACE_SECONDS
+        if target_mode:
+            self._desired.points = _segments(history.desired[keep])
+        for i, (arm, view) in enumerate(zip(self._arms, snapshot.arms)):
+            show = i == 0 or self._show_baseline
+            arm.update(view.q, view.link_points[:-1], view.at_limit, view.beyond, show)
+            self._traces[i].points = _segments(history.arms[i].ee[keep])
+        self._target.position = tuple(snapshot.target_scene)

@@ -1,0 +1,305 @@
+"""The lab engine without any web server: it runs what a headless controller runs, applies
+settings between steps, pauses a failing controller with the reason, and keeps memory flat."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+import zipfile
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fltve_lab.controllers import ConventionalController, FltveController
+from fltve_lab.errors import ConfigurationError
+from fltve_lab.lab.engine import LabEngine
+from fltve_lab.lab.export import export_zip
+from fltve_lab.lab.ring import RingBuffer
+from fltve_lab.lab.settings import LabSettings
+from fltve_lab.limits import ConstantBand
+from fltve_lab.paths import CirclePath, PaperPath
+from fltve_lab.robots import load_robot
+from fltve_lab.tasks import PostureTask
+
+
+@pytest.fixture(scope="module")
+def planar6():
+    return load_robot("planar6")
+
+
+@pytest.fixture
+def make_engine(planar6):
+    engines: list[LabEngine] = []
+
+    def make(robot=None, **settings) -> LabEngine:
+        engine = LabEngine(robot or planar6, LabSettings(**settings)).start()
+        engines.append(engine)
+        return engine
+
+    yield make
+    for engine in engines:
+        engine.stop()
+
+
+def headless_pair(robot, dt=0.01, gain=0.1, width_deg=15.0, posture=True):
+    """FLTVE (18) and conventional (19) built from the core classes directly, and the paper's path."""
+    q0 = np.array(robot.q0)
+    kin = robot.kinematics
+    fltve = FltveController(kin, q0, dt=dt, gain=gain, limits=ConstantBand(q0, math.radians(width_deg)),
+                            task=PostureTask() if posture else None)
+    conv = ConventionalController(kin, q0, dt=dt, gain=gain)
+    return fltve, conv, PaperPath(kin.position(q0))
+
+
+def step_headless(controllers, path, start, count, dt):
+    for k in range(start, start + count):
+        target = path.position(k * dt)
+        for controller in controllers:
+            controller.step(target)
+
+
+def steps_done(engine: LabEngine, count: int, timeout: float = 30.0):
+    return engine.wait_for(lambda s: s.step == count, timeout)
+
+
+def test_engine_state_equals_headless_controllers_after_n_steps(make_engine, planar6):
+    engine = make_engine(dt=0.01, lam=10.0)
+    engine.step(400)
+    snapshot = steps_done(engine, 400)
+    fltve, conv, path = headless_pair(planar6)
+    step_headless((fltve, conv), path, 0, 400, 0.01)
+    np.testing.assert_allclose(snapshot.arms[0].state, fltve.state, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(snapshot.arms[1].state, conv.state, rtol=0, atol=1e-12)
+    assert snapshot.time == pytest.approx(4.0)
+    # The readouts are the core's quantities at t_k.
+    target = path.position(4.0)
+    np.testing.assert_allclose(snapshot.target, target, rtol=0, atol=1e-15)
+    assert snapshot.arms[0].error == pytest.approx(np.linalg.norm(planar6.kinematics.position(fltve.q) - target), rel=1e-9)
+
+
+def test_lambda_and_posture_apply_between_steps_without_restart(make_engine, planar6):
+    engine = make_engine(dt=0.01, lam=10.0)
+    engine.step(150)
+    steps_done(engine, 150)
+    engine.update(lam=5.0, posture=False)
+    engine.step(150)
+    snapshot = steps_done(engine, 300)
+    assert snapshot.epoch == 1, "λ and posture must not restart the run"
+    fltve, conv, path = headless_pair(planar6)
+    step_headless((fltve, conv), path, 0, 150, 0.01)
+    fltve.gain = conv.gain = 0.05
+    fltve.task = None
+    step_headless((fltve, conv), path, 150, 150, 0.01)
+    np.testing.assert_allclose(snapshot.arms[0].state, fltve.state, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(snapshot.arms[1].state, conv.state, rtol=0, atol=1e-12)
+    # With the posture task off FLTVE's joint sum is no longer held.
+    assert snapshot.arms[0].max_drift > 1e-4
+
+
+@pytest.mark.parametrize("change", [{"dt": 0.001}, {"width_deg": 10.0}, {"path": "circle"}])
+def test_restart_fields_restart_from_q0(make_engine, planar6, change):
+    engine = make_engine(dt=0.01)
+    engine.step(50)
+    steps_done(engine, 50)
+    engine.update(**change)
+    snapshot = engine.wait_for(lambda s: s.epoch == 2)
+    assert snapshot.step == 0 and snapshot.time == 0.0
+    np.testing.assert_allclose(snapshot.arms[0].q, planar6.q0, rtol=0, atol=0)
+    settings = replace(LabSettings(dt=0.01), **change)
+    np.testing.assert_allclose(snapshot.lower, planar6.q0 - math.radians(settings.width_deg), rtol=0, atol=1e-15)
+    engine.step(20)
+    snapshot = steps_done(engine, 20)
+    assert snapshot.time == pytest.approx(20 * settings.dt)
+
+
+def test_circle_path_runs_the_core_circle(make_engine, planar6):
+    engine = make_engine(dt=0.01, path="circle")
+    engine.step(100)
+    snapshot = steps_done(engine, 100)
+    circle = CirclePath(planar6.kinematics.position(np.array(planar6.q0)), radius=0.5)
+    np.testing.assert_allclose(snapshot.target, circle.position(1.0), rtol=0, atol=1e-15)
+    assert snapshot.path_curve is not None
+    np.testing.assert_allclose(snapshot.path_curve[0, :2], circle.position(0.0), atol=1e-15)
+
+
+def test_unstable_h_pauses_only_that_controller_and_reset_recovers(make_engine):
+    # h = 0.26 lies between the stable limits of (18) (0.2397) and (19) (0.2808).
+    engine = make_engine(dt=0.01, lam=26.0)
+    engine.step(600)
+    snapshot = steps_done(engine, 600)
+    fltve, conv = snapshot.arms
+    assert fltve.failure is not None and "outside the stable range (0, 0.2397)" in fltve.failure
+    assert fltve.failure.startswith("FLTVE (18) paused")
+    assert conv.failure is None and conv.steps == 600
+    assert fltve.steps < 600, "the failed controller keeps its last good state"
+    np.testing.assert_array_equal(np.isfinite(fltve.state), True)
+    engine.update(lam=10.0)
+    engine.reset()
+    snapshot = engine.wait_for(lambda s: s.epoch == 2)
+    assert [arm.failure for arm in snapshot.arms] == [None, None]
+    engine.step(100)
+    snapshot = steps_done(engine, 100)
+    assert snapshot.arms[0].steps == 100 and snapshot.arms[0].error < 1e-4
+
+
+def test_both_failing_stops_the_clock_and_pauses(make_engine):
+    engine = make_engine(dt=0.1, lam=10.0, playing=True)  # h = 1: both formulas unstable
+    snapshot = engine.wait_for(lambda s: all(arm.failure for arm in s.arms) and not s.playing, timeout=30)
+    assert not engine.settings.playing
+    step = snapshot.step
+    time.sleep(0.2)
+    assert engine.latest.step == step
+
+
+class _FailingKinematics:
+    """Wraps a robot's kinematics and raises after a number of Jacobian evaluations."""
+
+    def __init__(self, inner, fail_after: int):
+        self._inner, self.fail_after, self.calls = inner, fail_after, 0
+        self.n_joints, self.task_dim, self.joint_names = inner.n_joints, inner.task_dim, inner.joint_names
+
+    def position(self, q):
+        return self._inner.position(q)
+
+    def jacobian(self, q):
+        return self.position_and_jacobian(q)[1]
+
+    def position_and_jacobian(self, q):
+        self.calls += 1
+        if self.calls > self.fail_after:
+            raise RuntimeError("injected kinematics failure")
+        return self._inner.position_and_jacobian(q)
+
+    def link_points(self, q):
+        return self._inner.link_points(q)
+
+
+def test_injected_exception_pauses_with_message(make_engine, planar6):
+    kinematics = _FailingKinematics(planar6.kinematics, fail_after=10**9)
+    robot = replace(planar6, kinematics=kinematics)
+    engine = make_engine(robot=robot, dt=0.01)
+    kinematics.calls, kinematics.fail_after = 0, 60  # warm-up done; fail during the 31st step pair
+    engine.step(100)
+    snapshot = engine.wait_for(lambda s: all(arm.failure for arm in s.arms))
+    for arm in snapshot.arms:
+        assert "RuntimeError: injected kinematics failure" in arm.failure
+    assert snapshot.step == 30
+    assert engine.running, "the engine thread survives"
+
+
+def test_target_path_follows_set_target(make_engine, planar6):
+    engine = make_engine(dt=0.01, path="target")
+    start = engine.latest.target.copy()
+    np.testing.assert_allclose(start, planar6.kinematics.position(np.array(planar6.q0)), atol=1e-15)
+    goal = start + np.array([-0.3, 0.2])
+    engine.set_target(np.array([goal[0], goal[1], 0.0]))
+    engine.step(500)
+    snapshot = steps_done(engine, 500)
+    np.testing.assert_allclose(snapshot.target, goal, rtol=0, atol=1e-15)
+    assert snapshot.arms[0].error < 1e-6 < 0.3
+    assert snapshot.path_curve is None
+    np.testing.assert_allclose(snapshot.history.desired[-1, :2], goal, atol=1e-15)
+
+
+def test_settings_are_validated_with_clear_messages():
+    with pytest.raises(ConfigurationError, match=r"λ \(1/s\) must be in"):
+        LabSettings(lam=-1.0)
+    with pytest.raises(ConfigurationError, match="unknown path 'spiral'; choose one of: paper, circle"):
+        LabSettings(path="spiral")
+    with pytest.raises(ConfigurationError, match=r"unknown lab setting\(s\) \['gamma'\]"):
+        LabSettings().with_(gamma=1.0)
+    assert LabSettings(lam=10.0, dt=0.01).gain == pytest.approx(0.1)
+
+
+def test_ring_buffer_is_bounded_and_ordered():
+    ring = RingBuffer(5, 2)
+    data = ring._data
+    for i in range(12):
+        ring.append(np.array([i, -i]))
+    assert len(ring) == 5 and ring.total == 12 and ring._data is data
+    np.testing.assert_array_equal(ring.view()[:, 0], [7, 8, 9, 10, 11])
+    # Decimation is aligned to the global index and always keeps the newest row.
+    np.testing.assert_array_equal(ring.indices(stride=3), [9, 11])
+    np.testing.assert_array_equal(ring.view(stride=2)[:, 0], [8, 10, 11])
+    with pytest.raises(ConfigurationError):
+        RingBuffer(0, 3)
+
+
+def test_history_memory_stays_flat_over_long_runs(make_engine):
+    engine = make_engine(dt=0.1, lam=1.0)  # record every step: 600 samples fill the 60 s window
+    engine.step(700)
+    steps_done(engine, 700)
+    rings = engine._arm_rings + [engine._shared_ring]
+    arrays = [ring._data for ring in rings]
+    sizes = [ring._data.nbytes for ring in rings]
+    engine.step(700)
+    snapshot = steps_done(engine, 1400)
+    assert all(ring._data is array for ring, array in zip(rings, arrays))
+    assert [ring._data.nbytes for ring in rings] == sizes
+    assert all(len(ring) == ring.capacity == 600 for ring in rings)
+    # Samples are taken at t_k before each step: the window holds t = 80.0 … 139.9 s.
+    assert snapshot.history.time[0] == pytest.approx(80.0)
+    assert snapshot.history.time[-1] == pytest.approx(139.9)
+    assert snapshot.history.time.size <= 601
+
+
+def test_paused_engine_does_not_spin(make_engine):
+    engine = make_engine(dt=0.001)
+    engine.step(5)
+    steps_done(engine, 5)
+    time.sleep(0.2)
+    cpu = time.process_time()
+    time.sleep(1.0)
+    used = time.process_time() - cpu
+    assert used < 0.05, f"paused lab used {used:.3f} s of CPU in 1 s"
+
+
+def test_keeps_real_time_at_dt_0001(make_engine):
+    engine = make_engine(dt=0.001, playing=True)
+    time.sleep(3.0)
+    snapshot = engine.latest
+    assert snapshot.stats.ratio > 0.95 and not snapshot.stats.behind, snapshot.stats
+    assert snapshot.time == pytest.approx(3.0, abs=0.3)
+
+
+class _SlowKinematics(_FailingKinematics):
+    def position_and_jacobian(self, q):
+        time.sleep(0.002)
+        return self._inner.position_and_jacobian(q)
+
+
+def test_reports_behind_real_time_honestly(make_engine, planar6):
+    robot = replace(planar6, kinematics=_SlowKinematics(planar6.kinematics, 0))
+    engine = make_engine(robot=robot, dt=0.001, playing=True)  # ≥ 4 ms per step pair: ≤ 250 steps/s
+    snapshot = engine.wait_for(lambda s: s.stats.behind, timeout=10)
+    assert snapshot.stats.ratio < 0.5
+    assert snapshot.stats.steps_per_s < 300
+    time.sleep(1.0)
+    assert engine.latest.stats.dropped_s > 0.3
+
+
+def test_export_writes_both_controllers_in_save_trace_format(make_engine):
+    engine = make_engine(dt=0.01, path="target", lam=8.0)
+    engine.step(300)
+    snapshot = steps_done(engine, 300)
+    archive = zipfile.ZipFile(io.BytesIO(export_zip(engine.request_export().result(5))))
+    assert sorted(archive.namelist()) == ["conventional.csv", "fltve.csv", "lab.json"]
+    for index, name in enumerate(("fltve", "conventional")):
+        text = archive.read(f"{name}.csv").decode()
+        header, body = text.split("\n", 1)
+        settings = json.loads(header.removeprefix("# settings: "))
+        assert settings["settings"]["algorithm"] == name
+        assert settings["settings"]["path"] == "target"
+        assert settings["settings"]["gain"] == pytest.approx(0.08)
+        assert settings["steps"] == 300
+        rows = list(csv.DictReader(io.StringIO(body)))
+        assert len(rows) == 300  # samples at t = 0 … 2.99 s (every ι = 0.01 s)
+        assert ("gamma1" in rows[0]) == (name == "fltve")
+        q_last = np.array([float(rows[-1][f"q{i + 1}"]) for i in range(6)])
+        np.testing.assert_allclose(q_last, snapshot.history.arms[index].q[-1], rtol=0, atol=1e-15)
+    lab = json.loads(archive.read("lab.json"))
+    assert lab["lab_settings"]["path"] == "target" and lab["h"] == pytest.approx(0.08)
