@@ -1,0 +1,90 @@
+"""End to end in Debian's headless Chromium: the page loads with its controls and charts,
+Play advances simulated time on the server, the download arrives, a screenshot is written.
+
+Needs ``pip install playwright`` and ``apt-get install chromium`` (never ``playwright install``).
+Deselect with ``-m "not browser"``.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+import shutil
+import zipfile
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.browser
+
+sync_api = pytest.importorskip("playwright.sync_api")
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    # Only the lab on localhost is reached; Chromium's own calls home go nowhere.
+    "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1, EXCLUDE localhost",
+]
+
+if shutil.which(CHROMIUM) is None:
+    pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)", allow_module_level=True)
+
+
+@pytest.fixture
+def lab():
+    from fltve_lab.lab.app import serve
+
+    server = serve("planar6", port=0, block=False)
+    yield server
+    server.stop()
+
+
+def test_page_shows_controls_and_plots_and_play_advances_server_time(lab, tmp_path: Path):
+    expect = sync_api.expect
+    with sync_api.sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900}, accept_downloads=True)
+            page.goto(lab.url)
+            play = page.get_by_role("button", name="Play", exact=True)
+            play.wait_for(timeout=60_000)
+            for text in (
+                "λ (1/s)",
+                "ι (sampling gap, s)",
+                "Limit width ± (°)",
+                "Path l_d(t)",
+                "Posture task Σq̇ = 0 (layer 4)",
+                "Show baseline (19)",
+                "Tracking error, log₁₀ e (e in m)",
+                "Joints against their limits",
+                "Joint sum Σq (last link's angle)",
+            ):
+                expect(page.get_by_text(text, exact=True).first).to_be_visible(timeout=20_000)
+            for name in ("Pause", "Step", "Reset", "Download run (CSV)"):
+                expect(page.get_by_role("button", name=name, exact=True)).to_be_visible()
+            expect(page.locator(".uplot")).to_have_count(3, timeout=20_000)
+            assert lab.engine.latest.time == 0.0
+
+            play.click()
+            snapshot = lab.engine.wait_for(lambda s: s.time > 1.5, timeout=30)
+            assert snapshot.playing
+            # The page shows the server's clock moving (status line "t = 1.234 s").
+            expect(page.get_by_text(re.compile(r"t = [1-9]\d*\.\d{3} s")).first).to_be_visible(timeout=20_000)
+
+            shot = tmp_path / "lab.png"
+            page.screenshot(path=str(shot))
+            assert shot.stat().st_size > 20_000
+
+            with page.expect_download(timeout=30_000) as download:
+                page.get_by_role("button", name="Download run (CSV)", exact=True).click()
+            data = Path(download.value.path()).read_bytes()
+            names = zipfile.ZipFile(io.BytesIO(data)).namelist()
+            assert sorted(names) == ["conventional.csv", "fltve.csv", "lab.json"]
+        finally:
+            browser.close()

@@ -1,0 +1,200 @@
+"""The lab's viser server without a browser: controls exist with their ranges and drive the
+engine, the scene follows the engine, the gizmo moves l_d(t), failures show in the page, and
+the port is refused when busy and freed on stop."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import urllib.request
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from viser import _messages
+
+from fltve_lab.lab.app import PortInUseError, serve
+from fltve_lab.lab.gui import LAM_RANGE, PATH_LABELS, RUN_BUTTONS, SPEED_RANGE, WIDTH_RANGE_DEG
+from fltve_lab.lab.plots import ALL_JOINTS
+from fltve_lab.lab.settings import DT_CHOICES
+from fltve_lab.robots import load_robot
+
+
+@pytest.fixture(scope="module")
+def planar6():
+    return load_robot("planar6")
+
+
+@pytest.fixture
+def lab(planar6):
+    server = serve(planar6, port=0, block=False)
+    yield server
+    server.stop()
+
+
+def test_serve_prints_the_url_and_binds_localhost(planar6, capsys):
+    lab = serve(planar6, port=0, block=False)
+    try:
+        assert lab.url == f"http://127.0.0.1:{lab.port}/"
+        assert lab.url in capsys.readouterr().out
+        with urllib.request.urlopen(lab.url, timeout=5) as response:
+            assert response.status == 200
+            assert b"<html" in response.read().lower()
+    finally:
+        lab.stop()
+
+
+def test_gui_elements_exist_with_their_ranges(lab):
+    gui = lab.gui
+    assert (gui.lam.min, gui.lam.max, gui.lam.step, gui.lam.value) == (*LAM_RANGE, 10.0)
+    assert (gui.width.min, gui.width.max, gui.width.step, gui.width.value) == (*WIDTH_RANGE_DEG, 15.0)
+    assert (gui.speed.min, gui.speed.max, gui.speed.step, gui.speed.value) == (*SPEED_RANGE, 1.0)
+    assert [float(v) for v in gui.dt.options] == list(DT_CHOICES) and gui.dt.value == "0.01"
+    assert tuple(gui.path.options) == tuple(PATH_LABELS.values()) and gui.path.value == PATH_LABELS["paper"]
+    assert tuple(gui.run_buttons.options) == RUN_BUTTONS == ("Play", "Pause", "Step", "Reset")
+    assert gui.posture.value is True and gui.baseline.value is True
+    assert gui.lam.label == "λ (1/s)" and gui.width.label == "Limit width ± (°)" and gui.dt.label == "ι (sampling gap, s)"
+    assert "h = λι = 10 × 0.01 = 0.1" in gui.h_line.content
+    plots = lab.plots
+    assert plots.joint_selector.options[0] == ALL_JOINTS and len(plots.joint_selector.options) == 7
+    assert len(plots.error.series) == 3 and len(plots.joint_sum.series) == 3
+    assert len(plots.joints.series) == 1 + 2 + 2 * 6  # t, ±1 band, 6 joints × 2 algorithms
+
+
+def test_controls_change_what_the_engine_runs(lab):
+    engine = lab.engine
+    lab.gui.lam.value = 4.0
+    lab.gui.posture.value = False
+    snapshot = engine.wait_for(lambda s: s.settings.lam == 4.0 and not s.settings.posture)
+    assert snapshot.epoch == 1, "λ and the posture task apply without a restart"
+    assert engine._arms[0].controller.gain == pytest.approx(0.04)
+    assert engine._arms[0].controller.task is None
+    lab.gui.dt.value = "0.001"
+    snapshot = engine.wait_for(lambda s: s.epoch == 2)
+    assert snapshot.settings.dt == 0.001 and snapshot.step == 0
+    assert engine._arms[1].controller.gain == pytest.approx(0.004)  # h = λι with the new ι
+    lab.gui.width.value = 20.0
+    snapshot = engine.wait_for(lambda s: s.epoch == 3)
+    np.testing.assert_allclose(snapshot.upper - snapshot.lower, 2 * math.radians(20.0), rtol=1e-12)
+    lab.gui.speed.value = 2.0
+    assert engine.wait_for(lambda s: s.settings.speed == 2.0).epoch == 3
+    lab.gui.lam.value = 300.0  # h = 0.3: beyond both stable ranges, the page warns
+    lab.engine.wait_for(lambda s: s.settings.lam == 300.0)
+    assert _eventually(lambda: "outside the stable range" in lab.gui.h_line.content)
+
+
+def _eventually(predicate, timeout=3.0) -> bool:
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return predicate()
+
+
+def test_play_advances_the_engine_and_the_scene_follows(lab):
+    fltve_arm = lab.scene._arms[0]
+    frames = fltve_arm.urdf._joint_frames
+    before = [np.array(frame.wxyz) for frame in frames]
+    lab.gui.run_buttons.value = "Play"
+    snapshot = lab.engine.wait_for(lambda s: s.time > 1.0, timeout=10)
+    assert snapshot.playing
+    lab.gui.run_buttons.value = "Pause"
+    paused = lab.engine.wait_for(lambda s: not s.playing)
+    assert _eventually(lambda: lab.gui.status.content.startswith(f"**t = {paused.time:.3f} s**"))
+    after = [np.array(frame.wxyz) for frame in frames]
+    assert max(np.abs(a - b).max() for a, b in zip(after, before)) > 1e-3, "the arm moved in the scene"
+    np.testing.assert_allclose(lab.scene._target.position, paused.target_scene, atol=1e-6)
+    trace = lab.scene._traces[0].points
+    assert trace.shape[0] > 10 and trace.shape[1:] == (2, 3)
+    np.testing.assert_allclose(trace[-1, 1], paused.history.arms[0].ee[-1], atol=1e-6)
+    lab.gui.run_buttons.value = "Step"
+    stepped = lab.engine.wait_for(lambda s: s.step == paused.step + 1)
+    assert stepped.time == pytest.approx(paused.time + 0.01)
+    lab.gui.run_buttons.value = "Reset"
+    assert lab.engine.wait_for(lambda s: s.epoch == 2).step == 0
+
+
+def _drag_gizmo(lab, position) -> None:
+    """Deliver the message a browser sends while dragging the gizmo, through viser's handler."""
+    message = _messages.TransformControlsUpdateMessage(
+        name=lab.scene.gizmo.name, wxyz=(1.0, 0.0, 0.0, 0.0), position=tuple(float(v) for v in position)
+    )
+    handler = lab.server.scene._handle_transform_controls_updates
+    asyncio.run_coroutine_threadsafe(handler(0, message), lab.server._event_loop).result(timeout=5)
+
+
+def test_dragging_the_gizmo_changes_the_desired_path(lab):
+    lab.gui.path.value = PATH_LABELS["target"]
+    start = lab.engine.wait_for(lambda s: s.settings.path == "target")
+    assert _eventually(lambda: lab.scene.gizmo.visible)
+    goal = start.target_scene + np.array([-0.4, 0.25, 0.0])
+    _drag_gizmo(lab, goal)
+    assert _eventually(lambda: np.allclose(lab.engine._path.position(0.0), goal[:2], atol=1e-12))
+    lab.engine.step(400)
+    snapshot = lab.engine.wait_for(lambda s: s.step == 400)
+    np.testing.assert_allclose(snapshot.target, goal[:2], rtol=0, atol=1e-12)
+    assert snapshot.arms[0].error < 1e-6, "FLTVE reached the dragged target"
+    assert _eventually(lambda: np.allclose(lab.scene._desired.points[-1, 1], goal, atol=1e-6))
+
+
+class _FailingKinematics:
+    def __init__(self, inner):
+        self._inner, self.armed = inner, False
+        self.n_joints, self.task_dim, self.joint_names = inner.n_joints, inner.task_dim, inner.joint_names
+
+    def position(self, q):
+        return self._inner.position(q)
+
+    def jacobian(self, q):
+        return self.position_and_jacobian(q)[1]
+
+    def position_and_jacobian(self, q):
+        if self.armed:
+            raise RuntimeError("injected failure")
+        return self._inner.position_and_jacobian(q)
+
+    def link_points(self, q):
+        return self._inner.link_points(q)
+
+
+def test_injected_failure_pauses_with_a_message_and_the_server_keeps_serving(planar6):
+    kinematics = _FailingKinematics(planar6.kinematics)
+    lab = serve(replace(planar6, kinematics=kinematics), port=0, block=False)
+    try:
+        lab.engine.step(20)
+        lab.engine.wait_for(lambda s: s.step == 20)
+        kinematics.armed = True
+        lab.gui.run_buttons.value = "Play"
+        snapshot = lab.engine.wait_for(lambda s: all(arm.failure for arm in s.arms))
+        assert "RuntimeError: injected failure" in snapshot.arms[0].failure
+        assert snapshot.step == 20 and not snapshot.playing
+        assert _eventually(lambda: lab.gui.alert.visible and "FLTVE (18) paused" in lab.gui.alert.content)
+        assert "paused" in lab.gui.readouts.content
+        with urllib.request.urlopen(lab.url, timeout=5) as response:
+            assert response.status == 200
+        kinematics.armed = False
+        lab.gui.run_buttons.value = "Reset"
+        recovered = lab.engine.wait_for(lambda s: s.epoch == 2)
+        assert [arm.failure for arm in recovered.arms] == [None, None]
+        assert _eventually(lambda: not lab.gui.alert.visible)
+    finally:
+        lab.stop()
+
+
+def test_a_busy_port_is_refused_and_stop_frees_the_port(planar6):
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        busy = other.getsockname()[1]
+        with pytest.raises(PortInUseError, match=f"port {busy} on 127.0.0.1 is already in use"):
+            serve(planar6, port=busy, block=False)
+    lab = serve(planar6, port=busy, block=False)
+    assert lab.port == busy
+    lab.stop()
+    assert not lab.engine.running
+    with socket.socket() as again:
+        again.bind(("127.0.0.1", busy))  # raises if the lab still held the port
