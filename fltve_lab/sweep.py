@@ -1,0 +1,329 @@
+"""Parameter sweeps of the FLTVE controller: a grid over h × width × posture (× ι), run as a batch.
+
+Each grid cell is one :class:`~fltve_lab.simulate.RunConfig` and gets the metrics of
+:func:`~fltve_lab.simulate.compute_metrics` (steady tracking error median/max over the last half,
+worst limit margin, posture drift), exactly as :func:`~fltve_lab.simulate.simulate` would report
+them. For a planar arm with the paper's path or a circle, a constant band, posture on/off and no
+disturbance, all cells run compiled and in parallel over the CPU cores
+(:func:`fltve_lab.fast.runs.sweep_planar_fltve`); anything else (URDF robots, time-variant bands,
+other tasks, disturbances, solver="pinv") runs cell by cell through :func:`simulate`. A cell that
+diverges is re-run through :func:`simulate` so its metrics cover the steps it did take, and its
+``failure`` says when and why.
+
+Outputs: ``sweep.csv`` (one row per cell) and, per posture setting and ι, a heatmap PNG of the
+steady error (log10 m) and of the worst limit margin (rad; > 0 means a joint left its band) over
+h × width. Throughput is reported in configuration-steps per second.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path as FilePath
+
+import numpy as np
+
+from fltve_lab.errors import ConfigurationError
+from fltve_lab.kinematics import PlanarArm
+from fltve_lab.paths import CirclePath, PaperPath
+from fltve_lab.robots import Robot, load_robot
+from fltve_lab.simulate import RunConfig, build_path, initial_joints, simulate
+
+__all__ = ["SweepCell", "SweepResult", "run_sweep", "CSV_COLUMNS"]
+
+CSV_COLUMNS = (
+    "robot", "path", "dt", "gain", "lam", "width_deg", "posture", "duration", "steps",
+    "steady_error_median", "steady_error_max", "max_limit_violation", "max_posture_drift",
+    "fallback_steps", "engine", "failure",
+)
+
+
+@dataclass(frozen=True)
+class SweepCell:
+    """One grid cell: its settings and metrics (the definitions of :mod:`fltve_lab.simulate`).
+
+    Attributes:
+        config: The run's settings.
+        steps: Steps actually taken (K unless it diverged).
+        steady_error_median: Median of e_k over the last half of the steps, metres.
+        steady_error_max: Max of e_k over the last half, metres.
+        max_limit_violation: max_k,i max(q − q⁺, q⁻ − q), radians (> 0: left the band).
+        max_posture_drift: max_k |Σq(t_k) − Σq(t₀)|, radians.
+        fallback_steps: Steps whose W⁺ν took the pinv fallback (compiled engine only; −1 unknown).
+        engine: "compiled" or "simulate".
+        failure: None, or why the run stopped early.
+    """
+
+    config: RunConfig
+    steps: int
+    steady_error_median: float
+    steady_error_max: float
+    max_limit_violation: float
+    max_posture_drift: float
+    fallback_steps: int
+    engine: str
+    failure: str | None
+
+    def row(self, robot_name: str) -> dict:
+        """The CSV row."""
+        c = self.config
+        return {
+            "robot": robot_name, "path": c.path, "dt": c.dt, "gain": c.gain, "lam": c.gain / c.dt,
+            "width_deg": c.width_deg, "posture": int(c.posture), "duration": c.duration, "steps": self.steps,
+            "steady_error_median": self.steady_error_median, "steady_error_max": self.steady_error_max,
+            "max_limit_violation": self.max_limit_violation, "max_posture_drift": self.max_posture_drift,
+            "fallback_steps": self.fallback_steps, "engine": self.engine, "failure": self.failure or "",
+        }
+
+
+@dataclass
+class SweepResult:
+    """The cells of a sweep, where they were written, and how fast it ran.
+
+    Attributes:
+        cells: One :class:`SweepCell` per configuration, in grid order (ι, posture, width, h).
+        robot_name: The robot.
+        wall_s: Wall time of the runs (compilation excluded when ``warm`` was done), seconds.
+        configuration_steps: Σ over cells of the steps taken.
+        csv_path: The CSV written, or None.
+        figures: The heatmap PNGs written.
+    """
+
+    cells: list[SweepCell]
+    robot_name: str
+    wall_s: float
+    configuration_steps: int
+    csv_path: FilePath | None = None
+    figures: list[FilePath] = field(default_factory=list)
+
+    @property
+    def throughput(self) -> float:
+        """Configuration-steps per second."""
+        return self.configuration_steps / self.wall_s if self.wall_s > 0 else float("nan")
+
+
+def _positive_values(name: str, values: Sequence[float]) -> tuple[float, ...]:
+    values = tuple(float(v) for v in values)
+    if not values or not all(np.isfinite(v) and v > 0 for v in values):
+        raise ConfigurationError(f"{name} must be one or more positive numbers, got {list(values)}")
+    return values
+
+
+def _compiled_path(config: RunConfig, robot: Robot, q0: np.ndarray):
+    """(kind, params) for the compiled runner, or None if this path is not one it knows."""
+    from fltve_lab.fast.runs import PATH_CIRCLE, PATH_PAPER
+
+    path = build_path(config, robot, q0)
+    if type(path) is PaperPath and path.dim == 2 and np.array_equal(path.basis, np.eye(2)):
+        return PATH_PAPER, np.array([path.offset[0], path.offset[1], path.scale, 0.0])
+    if type(path) is CirclePath and path.dim == 2 and np.array_equal(path.basis, np.eye(2)):
+        return PATH_CIRCLE, np.array([path.offset[0], path.offset[1], path.radius, path.period])
+    return None
+
+
+def _compilable(config: RunConfig, robot: Robot) -> bool:
+    return (
+        isinstance(robot.kinematics, PlanarArm)
+        and config.algorithm == "fltve"
+        and config.limits == "constant"
+        and config.task_name in ("posture", "none")
+        and config.disturbance() is None
+        and config.solver == "structured"
+        and config.formula_name in ("paper", "conventional", "euler")
+    )
+
+
+def _simulate_cell(config: RunConfig, robot: Robot) -> SweepCell:
+    result = simulate(config, robot=robot)
+    metrics = result.metrics
+    return SweepCell(
+        config, metrics.steps, metrics.steady_error_median, metrics.steady_error_max,
+        metrics.max_limit_violation, metrics.max_posture_drift, -1, "simulate", result.failure,
+    )
+
+
+def run_sweep(
+    base: RunConfig | None = None,
+    *,
+    gains: Sequence[float] = (0.02, 0.05, 0.1, 0.15, 0.2, 0.23),
+    widths_deg: Sequence[float] = (2.0, 5.0, 10.0, 15.0, 20.0, 30.0),
+    postures: Sequence[bool] = (True, False),
+    dts: Sequence[float] | None = None,
+    out_dir: str | FilePath | None = None,
+    figures: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+    robot: Robot | None = None,
+    batch_steps: int = 2_000_000,
+) -> SweepResult:
+    """Run the grid dts × postures × widths_deg × gains around ``base`` and write CSV and heatmaps.
+
+    Args:
+        base: Settings shared by every cell (robot, path, duration, q0, formula, start-up, ...);
+            the paper's Section V experiment by default. Its ``dt``, ``gain``, ``width_deg`` and
+            ``posture`` are replaced by the grid's. Must be algorithm="fltve".
+        gains: Values of h = λι.
+        widths_deg: Half widths of the band q(t₀) ± w, degrees.
+        postures: Layer 4 on (True) and/or off (False).
+        dts: Sampling gaps ι in seconds; default ``(base.dt,)``.
+        out_dir: Where to write ``sweep.csv`` and ``heatmap_*.png`` (created); None writes nothing.
+        figures: Whether to draw the heatmaps (needs ``out_dir``).
+        progress: Called as progress(done_cells, total_cells) after each batch.
+        robot: A loaded robot (default ``load_robot(base.robot, base.ee_frame, base.axes)``).
+        batch_steps: Configuration-steps per compiled batch (between progress reports).
+
+    Returns:
+        The :class:`SweepResult`; ``throughput`` is configuration-steps per second.
+
+    Raises:
+        ConfigurationError: An empty or non-positive grid axis, a conventional base, or any
+            setting RunConfig rejects (the message names it).
+    """
+    base = base or RunConfig()
+    if base.algorithm != "fltve":
+        raise ConfigurationError("a sweep runs the FLTVE controller; the base must have algorithm='fltve'")
+    gains = _positive_values("gains (h)", gains)
+    widths = tuple(float(w) for w in widths_deg)
+    if not widths or not all(np.isfinite(w) and 0 <= w <= 180 for w in widths):
+        raise ConfigurationError(f"widths must be one or more angles between 0 and 180 degrees, got {list(widths)}")
+    postures = tuple(bool(p) for p in postures)
+    if not postures:
+        raise ConfigurationError("postures must list True and/or False")
+    dts = _positive_values("dts (ι, s)", dts if dts is not None else (base.dt,))
+    configs = [
+        base.with_(dt=dt, posture=posture, width_deg=width, gain=gain)
+        for dt, posture, width, gain in itertools.product(dts, postures, widths, gains)
+    ]
+    if robot is None:
+        robot = load_robot(base.robot, base.ee_frame, base.axes)
+    q0 = initial_joints(base, robot)
+
+    cells: list[SweepCell | None] = [None] * len(configs)
+    compiled = [i for i, c in enumerate(configs) if _compilable(c, robot)]
+    path_spec = _compiled_path(base, robot, q0) if compiled else None
+    if path_spec is None:
+        compiled = []
+    started = time.perf_counter()
+    done_cells = 0
+    if compiled:
+        from fltve_lab.fast import runs
+
+        kind, params = path_spec
+        formula = configs[compiled[0]].formula_name
+        from fltve_lab.formulas import get_formula
+
+        f = get_formula(formula)
+        coef = np.concatenate([[f.b], f.a])
+        euler_steps = f.steps - 1 if base.startup == "euler" else 0
+        lengths = np.array(robot.kinematics.link_lengths, dtype=float)
+        table = np.array(
+            [[configs[i].dt, configs[i].gain, np.deg2rad(configs[i].width_deg), float(configs[i].posture)] for i in compiled]
+        )
+        steps = np.array([configs[i].steps for i in compiled], dtype=np.int64)
+        out = np.zeros((len(compiled), len(runs.OUT_FIELDS)))
+        # batches of similar cost, so progress moves and the cores stay balanced
+        start = 0
+        while start < len(compiled):
+            stop, budget = start, 0
+            while stop < len(compiled) and (stop == start or budget + steps[stop] <= batch_steps):
+                budget += steps[stop]
+                stop += 1
+            runs.sweep_planar_fltve(
+                lengths, q0, float(base.slack0), table[start:stop], steps[start:stop], kind, params, coef,
+                euler_steps, out[start:stop],
+            )
+            done_cells += stop - start
+            if progress is not None:
+                progress(done_cells, len(configs))
+            start = stop
+        for row, index in zip(out, compiled):
+            config = configs[index]
+            if int(row[5]) != 0:
+                cells[index] = _simulate_cell(config, robot)  # exact metrics of the partial run
+                continue
+            cells[index] = SweepCell(
+                config, int(row[4]), float(row[0]), float(row[1]), float(row[2]), float(row[3]), int(row[7]),
+                "compiled", None,
+            )
+    for index, config in enumerate(configs):
+        if cells[index] is None:
+            cells[index] = _simulate_cell(config, robot)
+            done_cells += 1
+            if progress is not None:
+                progress(done_cells, len(configs))
+    wall_s = time.perf_counter() - started
+    result = SweepResult(
+        cells=list(cells), robot_name=robot.name, wall_s=wall_s,
+        configuration_steps=int(sum(cell.steps for cell in cells)),
+    )
+    if out_dir is not None:
+        out_dir = FilePath(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        result.csv_path = _write_csv(result, out_dir / "sweep.csv")
+        if figures:
+            result.figures = _heatmaps(result, out_dir, gains, widths, postures, dts)
+    return result
+
+
+def _write_csv(result: SweepResult, destination: FilePath) -> FilePath:
+    with destination.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+        for cell in result.cells:
+            row = cell.row(result.robot_name)
+            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+    return destination
+
+
+def _heatmaps(result, out_dir, gains, widths, postures, dts) -> list[FilePath]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    lookup = {(c.config.dt, c.config.posture, c.config.width_deg, c.config.gain): c for c in result.cells}
+    for dt in dts:
+        for posture in postures:
+            error = np.full((len(widths), len(gains)), np.nan)
+            margin = np.full((len(widths), len(gains)), np.nan)
+            failed = np.zeros((len(widths), len(gains)), dtype=bool)
+            for a, width in enumerate(widths):
+                for b, gain in enumerate(gains):
+                    cell = lookup[(dt, posture, width, gain)]
+                    error[a, b] = np.log10(max(cell.steady_error_median, 1e-300))
+                    margin[a, b] = cell.max_limit_violation
+                    failed[a, b] = cell.failure is not None
+            figure, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+            panels = (
+                (axes[0], error, "viridis", "log₁₀ steady error median (m)"),
+                (axes[1], margin, "coolwarm", "worst limit margin max(q − q⁺, q⁻ − q) (rad)"),
+            )
+            for axis, values, cmap, title in panels:
+                kwargs = {}
+                if values is margin:
+                    bound = np.nanmax(np.abs(values)) or 1.0
+                    kwargs = dict(vmin=-bound, vmax=bound)
+                image = axis.imshow(values, origin="lower", aspect="auto", cmap=cmap, **kwargs)
+                axis.set_xticks(range(len(gains)), [f"{g:g}" for g in gains])
+                axis.set_yticks(range(len(widths)), [f"{w:g}" for w in widths])
+                axis.set_xlabel("h = λι")
+                axis.set_ylabel("band half width (deg)")
+                axis.set_title(title, fontsize=10)
+                for a, b in zip(*np.nonzero(failed)):
+                    axis.text(b, a, "✕", ha="center", va="center", color="k")
+                for a in range(values.shape[0]):
+                    for b in range(values.shape[1]):
+                        if np.isfinite(values[a, b]) and not failed[a, b]:
+                            axis.text(b, a, f"{values[a, b]:.2g}", ha="center", va="center", fontsize=7, color="w" if values is error else "k")
+                figure.colorbar(image, ax=axis)
+            figure.suptitle(
+                f"FLTVE sweep, {result.robot_name}, ι = {dt:g} s, posture {'on' if posture else 'off'} (✕: diverged)"
+            )
+            name = out_dir / f"heatmap_dt{dt:g}_posture-{'on' if posture else 'off'}.png"
+            figure.savefig(name, dpi=110)
+            plt.close(figure)
+            written.append(name)
+    return written
