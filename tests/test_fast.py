@@ -285,6 +285,24 @@ def test_settings_changed_between_steps_take_effect_identically():
     np.testing.assert_allclose(traces[0], traces[1], rtol=0, atol=1e-10)
 
 
+@pytest.mark.parametrize("kind", ["fltve", "conventional"])
+def test_disturbances_give_the_same_noisy_run_on_both_backends(kind):
+    # Same seeded generator, same draws in the same order (q̂, then w): identical runs.
+    path = PaperPath(ARM6.position(PAPER_Q0))
+    traces = []
+    for backend in ("fast", "numpy"):
+        disturbance = Disturbance(joint_noise_std=1e-4, nu_noise_std=1e-3, nu_constant=2e-3, nu_periodic_amplitude=1e-3, seed=5)
+        if kind == "fltve":
+            controller = paper_fltve(backend, disturbance=disturbance)
+        else:
+            controller = ConventionalController(ARM6, PAPER_Q0, dt=0.01, gain=0.1, disturbance=disturbance, backend=backend)
+        assert (controller._fast is not None) == (backend == "fast")
+        traces.append(run(controller, path, 1000, 0.01))
+        controller.reset()  # restarts the noise sequence too
+        np.testing.assert_allclose(run(controller, path, 1000, 0.01), traces[-1], rtol=0, atol=0)
+    np.testing.assert_allclose(traces[0], traces[1], rtol=0, atol=1e-10)
+
+
 def test_switching_to_pinv_or_a_disturbance_mid_run_hands_over_to_numpy_seamlessly():
     path = PaperPath(ARM6.position(PAPER_Q0))
     traces = []

@@ -17,6 +17,9 @@ What runs compiled, and what falls back to Python/numpy within the same step:
 * task: None and :class:`~fltve_lab.tasks.PostureTask` are constant and cached; any other
   :class:`~fltve_lab.tasks.LinearTask` is evaluated in Python every step;
 * formula and start-up: any :class:`~fltve_lab.formulas.Formula`, "rest" or "euler";
+* disturbances (:class:`~fltve_lab.disturbances.Disturbance`): the noise is drawn in Python from
+  the same generator in the same order as the numpy path (q̂, then w), the kernel evaluates f, J
+  and the ν̃ rows at q̂ and adds ι w to ν̃;
 * the solve: the Schur complement of :func:`~fltve_lab.solvers.min_norm_structured` with its
   fallback rule; when it falls back (cond(S) > 1e6, a joint with both slacks at zero) the step
   calls numpy's literal ``pinv`` (FLTVE) or ``lstsq`` (conventional) for that step only.
@@ -44,7 +47,8 @@ __all__ = ["FltveEngine", "ConventionalEngine", "for_controller", "numpy_only", 
 
 _ORDER = (
     K.O_HIST, K.O_SAMP, K.O_COEF, K.O_COEF_EULER, K.O_BAND, K.O_TASK, K.O_LEN, K.O_C, K.O_NU,
-    K.O_INC, K.O_NEW, K.O_W, K.O_V, K.O_S, K.O_A, K.O_RHS, K.O_CV, K.O_RATE, K.O_POS,
+    K.O_INC, K.O_NEW, K.O_W, K.O_V, K.O_S, K.O_A, K.O_RHS, K.O_CV, K.O_RATE, K.O_POS, K.O_QHAT,
+    K.O_WNU,
 )
 
 
@@ -55,7 +59,7 @@ def _allocate(n: int, m: int, j: int, p: int, width: int) -> tuple[np.ndarray, n
         K.O_HIST: p * width, K.O_SAMP: 3 * m, K.O_COEF: p + 1, K.O_COEF_EULER: 2, K.O_BAND: 4 * n,
         K.O_TASK: j * (2 * n + 1), K.O_LEN: n, K.O_C: r * n, K.O_NU: r + 2 * n, K.O_INC: width,
         K.O_NEW: width, K.O_W: n, K.O_V: n, K.O_S: r * r, K.O_A: r * r, K.O_RHS: r, K.O_CV: n,
-        K.O_RATE: m, K.O_POS: m,
+        K.O_RATE: m, K.O_POS: m, K.O_QHAT: n, K.O_WNU: r + 2 * n,
     }
     ibuf = np.zeros(K.I_SIZE, dtype=np.int64)
     offset = 0
@@ -106,6 +110,8 @@ class _Engine:
         self.nu = block(K.O_NU, r + 2 * n)
         self.inc = block(K.O_INC, width)
         self.new = block(K.O_NEW, width)
+        self.measured = block(K.O_QHAT, n)
+        self.nu_disturbance = block(K.O_WNU, (r + 2 * n) if self.width_factor == 3 else m)
         if keep is not None:
             (hist, samples), counters = keep
             self.hist[:] = hist
@@ -134,8 +140,22 @@ class _Engine:
             target = np.ascontiguousarray(target)
         return target
 
+    def _disturb(self, controller: "MultistepController", t: float) -> None:
+        """Draw this step's noise in the numpy path's order: q̂ first, then w on ν (same RNG)."""
+        disturbance = controller.disturbance
+        flags = 0
+        if disturbance is not None and disturbance.active:
+            if disturbance.joint_noise_std != 0:
+                self.measured[:] = disturbance.measure(self.hist[0, : self.n])
+                flags |= 1
+            w = disturbance.on_nu(t, self.nu_disturbance.size)
+            self.nu_disturbance[:] = w
+            flags |= 2
+        self.ibuf[K.I_DISTURB] = flags
+
     def _kinematics(self) -> tuple[np.ndarray, np.ndarray]:
-        position, jacobian = self.kinematics.position_and_jacobian(self.hist[0, : self.n].copy())
+        q = self.measured if self.ibuf[K.I_DISTURB] & 1 else self.hist[0, : self.n]
+        position, jacobian = self.kinematics.position_and_jacobian(q.copy())
         return (
             np.ascontiguousarray(position, dtype=np.float64),
             np.ascontiguousarray(jacobian, dtype=np.float64),
@@ -229,6 +249,7 @@ class FltveEngine(_Engine):
         # Task first: a change in its row count reallocates the buffers (and forgets the band).
         self._sync_task(controller, controller.task, t)
         self._sync_limits(controller.limits, t)
+        self._disturb(controller, t)
         h = controller._gain
         if self.planar:
             status = K.fltve_step_planar(self.fbuf, self.ibuf, target, h, controller.dt)
@@ -257,6 +278,7 @@ class ConventionalEngine(_Engine):
             hand_over(controller, self)
             return controller.step(target)
         target = self._target(controller, target)
+        self._disturb(controller, controller.time)
         h = controller._gain
         if self.planar:
             status = K.conventional_step_planar(self.fbuf, self.ibuf, target, h, controller.dt)
@@ -289,17 +311,14 @@ def _divergence_reason(controller: "MultistepController", status: int) -> str:
 
 
 def numpy_only(controller: "MultistepController") -> bool:
-    """Whether this step needs the numpy path: an active disturbance, or the literal pinv solver."""
-    disturbance = getattr(controller, "disturbance", None)
-    if disturbance is not None and disturbance.active:
-        return True
+    """Whether this step needs the numpy path: the literal pinv solver (the reference)."""
     return getattr(controller, "solver", "structured") == "pinv"
 
 
 def hand_over(controller: "MultistepController", engine: "_Engine") -> None:
     """Give the controller back to the numpy path for good, state and path history intact.
 
-    Used when a setting the kernels do not cover appears mid-run (a disturbance, solver="pinv").
+    Used when a setting the kernels do not cover appears mid-run (solver="pinv").
     """
     from fltve_lab.paths import BackwardDifference
 
@@ -313,7 +332,7 @@ def hand_over(controller: "MultistepController", engine: "_Engine") -> None:
 def for_controller(controller: "MultistepController", previous: "_Engine | None" = None) -> "_Engine | None":
     """The engine for ``controller``, or None when it must run on numpy.
 
-    numpy is used for the literal ``solver="pinv"``, an active disturbance, and subclasses that
+    numpy is used for the literal ``solver="pinv"`` and subclasses that
     override the maths (``_increment`` or ``linear_system``), which the kernels would not see.
     ``previous`` is reused when it still fits (reset keeps its buffers).
     """

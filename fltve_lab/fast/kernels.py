@@ -75,6 +75,9 @@ O_RHS = 25  # r
 O_CV = 26  # n, Cᵀ y_C
 O_RATE = 27  # m, l̇_d estimate
 O_POS = 28  # m, f(q)
+O_QHAT = 29  # n, measured joints q̂ = q + noise (used for f, J and the ν̃ rows when I_DISTURB & 1)
+O_WNU = 30  # r + 2n, disturbance w on ν (ν̃ += ι w when I_DISTURB & 2)
+I_DISTURB = 31  # bit 0: measurement noise, bit 1: ν disturbance (fltve_lab.disturbances)
 I_SIZE = 32
 
 
@@ -515,6 +518,20 @@ def commit(fbuf, ibuf, target):
     return OK
 
 
+@jit(inline="always")
+def _add_disturbance(nu, w, dt):
+    for i in range(nu.shape[0]):
+        nu[i] = nu[i] + dt * w[i]  # numpy: ν̃ + ι w
+
+
+@jit(inline="always")
+def _kinematics_joints(fbuf, ibuf, n):
+    """q̂ when measurement noise is on, else q_k: where f, J and the ν̃ rows are evaluated."""
+    if ibuf[I_DISTURB] & 1:
+        return _block(fbuf, ibuf, O_QHAT, n)
+    return _block(fbuf, ibuf, O_HIST, n)
+
+
 @jit
 def _fltve_after_kinematics(fbuf, ibuf, target, h, dt):
     n = ibuf[I_N]
@@ -523,7 +540,8 @@ def _fltve_after_kinematics(fbuf, ibuf, target, h, dt):
     r = m + j
     width = 3 * n
     hist = _block(fbuf, ibuf, O_HIST, ibuf[I_P] * width)
-    q = hist[:n]
+    disturb = ibuf[I_DISTURB]
+    q = _block(fbuf, ibuf, O_QHAT, n) if disturb & 1 else hist[:n]
     gamma = hist[n : 2 * n]
     theta = hist[2 * n : 3 * n]
     rate = _block(fbuf, ibuf, O_RATE, m)
@@ -535,6 +553,8 @@ def _fltve_after_kinematics(fbuf, ibuf, target, h, dt):
         _block(fbuf, ibuf, O_BAND, 4 * n), ibuf[I_BAND_MODE], _block(fbuf, ibuf, O_TASK, j * (2 * n + 1)),
         h, dt, c, nu,
     )
+    if disturb & 2:
+        _add_disturbance(nu, _block(fbuf, ibuf, O_WNU, r + 2 * n), dt)
     status = structured_min_norm(
         c, r, n, gamma, theta, nu, _block(fbuf, ibuf, O_INC, width), _block(fbuf, ibuf, O_W, n),
         _block(fbuf, ibuf, O_V, n), _block(fbuf, ibuf, O_S, r * r), _block(fbuf, ibuf, O_A, r * r),
@@ -552,7 +572,7 @@ def fltve_step_planar(fbuf, ibuf, target, h, dt):
         return BAD_TARGET
     n = ibuf[I_N]
     planar_kinematics(
-        _block(fbuf, ibuf, O_LEN, n), _block(fbuf, ibuf, O_HIST, n), _block(fbuf, ibuf, O_POS, 2),
+        _block(fbuf, ibuf, O_LEN, n), _kinematics_joints(fbuf, ibuf, n), _block(fbuf, ibuf, O_POS, 2),
         _block(fbuf, ibuf, O_C, 2 * n),
     )
     return _fltve_after_kinematics(fbuf, ibuf, target, h, dt)
@@ -589,6 +609,8 @@ def _conventional_after_kinematics(fbuf, ibuf, target, h, dt):
     backward_difference(target, _block(fbuf, ibuf, O_SAMP, 3 * m), ibuf[I_NSAMP], dt, rate)
     for a in range(m):
         nu[a] = dt * rate[a] - h * (pos[a] - target[a])
+    if ibuf[I_DISTURB] & 2:
+        _add_disturbance(nu, _block(fbuf, ibuf, O_WNU, m), dt)
     status = min_norm_rows(
         _block(fbuf, ibuf, O_C, m * n), m, n, nu, _block(fbuf, ibuf, O_INC, n),
         _block(fbuf, ibuf, O_S, m * m), _block(fbuf, ibuf, O_A, m * m), _block(fbuf, ibuf, O_RHS, m),
@@ -605,7 +627,7 @@ def conventional_step_planar(fbuf, ibuf, target, h, dt):
         return BAD_TARGET
     n = ibuf[I_N]
     planar_kinematics(
-        _block(fbuf, ibuf, O_LEN, n), _block(fbuf, ibuf, O_HIST, n), _block(fbuf, ibuf, O_POS, 2),
+        _block(fbuf, ibuf, O_LEN, n), _kinematics_joints(fbuf, ibuf, n), _block(fbuf, ibuf, O_POS, 2),
         _block(fbuf, ibuf, O_C, 2 * n),
     )
     return _conventional_after_kinematics(fbuf, ibuf, target, h, dt)
