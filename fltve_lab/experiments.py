@@ -1,4 +1,4 @@
-"""The paper's Section V experiment, rerun headless: Figs. 1–4, a claims table, results.json.
+"""The paper's Section V experiment, rerun headless: Figs. 1–6, a claims table, results.json.
 
 :func:`reproduce` runs FLTVE (18) and the conventional algorithm (19) on the six-link planar arm
 with the paper's settings (q(t₀) as printed, γ(t₀) = θ(t₀) = 1, band q(t₀) ± π/12, h = 0.1, the
@@ -11,6 +11,13 @@ path as printed, 80 s) at ι = 0.1, 0.01 and 0.001 s, all through
   (:mod:`fltve_lab.reference`), and FLTVE (18) started with slacks consistent with the band;
 * start-up: FLTVE at ι = 0.01 s with the "euler" start-up instead of "rest".
 
+and two studies beyond the paper:
+
+* robustness (Fig. 5), the paper's stated future work: steady error and worst limit margin of both
+  algorithms against measurement noise on the joints (σ_q) and white noise on ν (σ_ν), seeded;
+* formula orders (Fig. 6): FLTVE's steady error against ι at fixed h for the paper's, the
+  conventional and Euler's formula, with the fitted slopes (O(ι^{p+1}) for a p-th order formula).
+
 Everything measured goes to ``results.json``; ``report.md`` puts each claim of the paper next to
 the measurement with a verdict (holds / partly / does not hold) and why.
 """
@@ -18,6 +25,9 @@ the measurement with a verdict (holds / partly / does not hold) and why.
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
+import sys
 import time as _time
 from collections.abc import Callable
 from pathlib import Path
@@ -27,18 +37,28 @@ import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
-from fltve_lab.controllers import FltveController
+from fltve_lab.formulas import get_formula
 from fltve_lab.reference import continuous_reference
 from fltve_lab.robots import Robot, load_robot
-from fltve_lab.simulate import RunConfig, RunResult, build_controller, build_path, simulate
+from fltve_lab.simulate import RunConfig, RunResult, simulate
 
 __all__ = [
     "PAPER_DTS",
     "Claim",
     "ReproduceResult",
     "Progress",
+    "FORMULA_DTS",
+    "FORMULA_NAMES",
+    "JOINT_NOISE_LEVELS",
+    "NU_NOISE_LEVELS",
     "fit_order",
+    "formula_configs",
+    "formula_key",
+    "noise_key",
+    "plot_formula_orders",
+    "plot_robustness",
     "reproduce",
+    "robustness_configs",
     "run_key",
 ]
 
@@ -55,6 +75,35 @@ SENSITIVITY_DURATION = 48.0
 MAX_PLOT_POINTS = 4000
 ALGORITHM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)"}
 COLORS = {"fltve": "tab:blue", "conventional": "tab:orange"}
+
+REFERENCE_TOLERANCE = 1e-10
+"""rtol = atol of the continuous reference (10) here: its closest margin (~6e-6 rad) moves by 3e-12 rad
+against 1e-12, at three quarters of the cost."""
+
+ROBUSTNESS_DT = 0.01
+ROBUSTNESS_DURATION = 16.0
+"""Long enough to include FLTVE's closest approach to the band (joint 1, lower bound, t = 12.3 s)."""
+QUICK_ROBUSTNESS_DURATION = 4.0
+JOINT_NOISE_LEVELS: tuple[float, ...] = (0.0, 1e-7, 1e-6, 1e-5, 1e-4)
+"""σ_q, standard deviation of the measurement noise on the joints (rad)."""
+NU_NOISE_LEVELS: tuple[float, ...] = (0.0, 1e-5, 1e-4, 1e-3)
+"""σ_ν, standard deviation of white noise on every row of ν (m/s or rad/s)."""
+ROBUSTNESS_SEED = 0
+NOISE_DOMINATES = 10.0
+"""A noise level counts as noise-dominated when its steady error is this many times the noise-free one."""
+
+FORMULA_NAMES: tuple[str, ...] = ("paper", "conventional", "euler")
+FORMULA_DTS: tuple[float, ...] = (0.04, 0.02, 0.01, 0.005)
+FORMULA_DURATION = 16.0
+"""The slowest run (ι = 0.04 s, λ = 2.5/s) stays within 10× its steady median after ~6 s; the
+steady window is the last 8 s."""
+PARALLEL_FIGURES = True
+"""Render Figs. 1–4 in a forked process while the later runs go on (Linux, 2+ CPUs); False: serially."""
+FIGURE_NAMES = {
+    "fig1": "fig1_arm.png", "fig2": "fig2_joints.png", "fig3": "fig3_joint_sum.png", "fig4": "fig4_errors.png",
+    "fig5": "fig5_robustness.png", "fig6": "fig6_formula_orders.png",
+}
+FORMULA_COLORS = {"paper": "tab:blue", "conventional": "tab:orange", "euler": "tab:green"}
 
 PAPER_STEADY_ERRORS = {0.1: 1e-5, 0.01: 1e-9, 0.001: 1e-13}
 """The paper's "around 1e-5, 1e-9 and 1e-13" steady tracking errors (m), Sec. V."""
@@ -96,12 +145,14 @@ class ReproduceResult(NamedTuple):
 
     Attributes:
         out_dir: The output folder.
-        figures: Figure name ("fig1" … "fig4") to PNG path.
+        figures: Figure name ("fig1" … "fig6") to PNG path.
         report: Path of ``report.md``.
         results: Path of ``results.json``.
         claims: The claims table.
-        runs: Every simulated run, by :func:`run_key` (plus "sensitivity/…" and "startup/…").
-        diagnostics: The extra measurements the claims use (also in ``results.json``).
+        runs: Every simulated run, by :func:`run_key` (plus "sensitivity/…", "startup/…",
+            "consistent_slack/…", :func:`noise_key` and :func:`formula_key` runs).
+        diagnostics: The extra measurements (also in ``results.json``): "overshoot_at_0.1",
+            "order_fit", "robustness" (Fig. 5) and "formula_orders" (Fig. 6).
         wall_s: Wall time of the whole reproduction, seconds.
     """
 
@@ -180,55 +231,50 @@ def _worst_violation(result: RunResult) -> dict:
     return _worst(result.time, result.q, result.lower, result.upper)
 
 
-def _consistent_slack_run(config: RunConfig, robot: Robot) -> dict:
-    """Worst violation of FLTVE (18) started with γ(t₀)² = q⁺ − q(t₀), θ(t₀)² = q(t₀) − q⁻.
+def _consistent_slack_config(config: RunConfig) -> RunConfig:
+    """``config`` started with slacks consistent with the band: γ(t₀)² = q⁺ − q(t₀), θ(t₀)² = q(t₀) − q⁻.
 
-    RunConfig has no γ(t₀) setting, so this steps the controller directly (same band, task, path).
+    The band is q(t₀) ± width, so both are sqrt(width) for every joint (``RunConfig.slack0``).
     """
-    q0 = robot.q0.copy()
-    configured = build_controller(config, robot, q0)
-    controller = FltveController(
-        robot.kinematics, q0, dt=config.dt, gain=config.gain, limits=configured.limits, task=configured.task,
-        slack0=np.sqrt(np.deg2rad(config.width_deg)),
-    )
-    path = build_path(config, robot, q0)
-    q = np.empty((config.steps + 1, q0.size))
-    q[0] = q0
-    for k in range(config.steps):
-        q[k + 1] = controller.step(path.position(k * config.dt))
-    time = np.arange(config.steps + 1) * config.dt
-    bounds = [configured.limits.bounds(t) for t in time]
-    return _worst(time, q, np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds]))
+    return config.with_(slack0=float(np.sqrt(np.deg2rad(config.width_deg))))
 
 
-def _overshoot_diagnostics(coarse: RunResult, robot: Robot, progress: Progress | None) -> dict:
-    """Why FLTVE may leave the band at ι = 0.1 s: compare with (10) at the same λ, and with consistent slacks."""
+def _overshoot_diagnostics(coarse: RunResult, robot: Robot, progress: Progress | None) -> tuple[dict, RunResult]:
+    """Why FLTVE may leave the band at ι = 0.1 s: compare with (10) at the same λ, and with consistent slacks.
+
+    Returns:
+        The diagnostics, and the consistent-slack run (kept in :attr:`ReproduceResult.runs`).
+    """
     config = coarse.config
     lam = config.gain / config.dt
     worst = _worst_violation(coarse)
     description = f"continuous reference (10), λ = {lam:g}/s"
     if progress is not None:
-        progress(description, 0, 2)
-    q_ref = continuous_reference(config, coarse.time, lam=lam, robot=robot)[:, : coarse.q.shape[1]]
+        progress(description, 0, 1)
+    q_ref = continuous_reference(
+        config, coarse.time, lam=lam, robot=robot, rtol=REFERENCE_TOLERANCE, atol=REFERENCE_TOLERANCE
+    )[:, : coarse.q.shape[1]]
     reference = _worst(coarse.time, q_ref, coarse.lower, coarse.upper)
     k, j = int(round(worst["time"] / config.dt)), worst["joint"] - 1
     if progress is not None:
-        progress(description, 1, 2)
-    consistent = _consistent_slack_run(config, robot)
-    if progress is not None:
-        progress(description, 2, 2)
+        progress(description, 1, 1)
+    consistent_run = _simulate(
+        _consistent_slack_config(config), robot, f"consistent slacks, FLTVE, ι = {config.dt:g} s", progress
+    )
     width = np.deg2rad(config.width_deg)
     return {
         "lam": lam,
         "discrete_worst": worst,
         "reference_worst": reference,
+        "reference_tolerance": REFERENCE_TOLERANCE,
         "reference_margin_at_discrete_worst": float(
             max(q_ref[k, j] - coarse.upper[k, j], coarse.lower[k, j] - q_ref[k, j])
         ),
         "discrete_minus_reference_at_worst": float(abs(coarse.q[k, j] - q_ref[k, j])),
         "slack_transient_at_worst": float((1.0 - width) * np.exp(-lam * worst["time"])),
-        "consistent_slack_worst": consistent,
-    }
+        "consistent_slack0": consistent_run.config.slack0,
+        "consistent_slack_worst": _worst_violation(consistent_run),
+    }, consistent_run
 
 
 def _settling(result: RunResult) -> dict:
@@ -240,6 +286,131 @@ def _settling(result: RunResult) -> dict:
         "max_error_time": float(result.time[1 + int(np.argmax(errors))]),
         "settle_time": float(result.time[above[-1] + 1]) if above.size else 0.0,
     }
+
+
+# ------------------------------------------------------------------ robustness, formula orders
+
+
+def _sweep(configs: dict[str, RunConfig], robot: Robot, description: str, progress: Progress | None) -> dict[str, RunResult]:
+    """Run ``configs`` one after another as one progress task (``done`` counts steps over all runs)."""
+    total = sum(config.steps for config in configs.values())
+    finished = 0
+    runs = {}
+    if progress is not None:
+        progress(description, 0, total)
+    for key, config in configs.items():
+        forward = None if progress is None else (lambda done, _total, base=finished: progress(description, base + done, total))
+        runs[key] = simulate(config, robot=robot, progress=forward)
+        finished += config.steps
+    if progress is not None:
+        progress(description, total, total)
+    return runs
+
+
+def noise_key(algorithm: str, kind: str, level: float) -> str:
+    """Key of a robustness run in :attr:`ReproduceResult.runs`, e.g. ``"noise/fltve/joint=1e-06"``.
+
+    Args:
+        algorithm: "fltve" or "conventional".
+        kind: "joint" (σ_q) or "nu" (σ_ν).
+        level: The standard deviation; 0 gives the shared noise-free run ``"noise/<algorithm>/none"``.
+    """
+    return f"noise/{algorithm}/none" if level == 0 else f"noise/{algorithm}/{kind}={level:g}"
+
+
+def formula_key(formula: str, dt: float) -> str:
+    """Key of a formula-order run in :attr:`ReproduceResult.runs`, e.g. ``"formula/euler@0.01"``."""
+    return f"formula/{formula}@{dt:g}"
+
+
+def robustness_configs(quick: bool) -> dict[str, RunConfig]:
+    """The robustness runs: both algorithms, ι = 0.01 s, seed 0, each noise kind alone."""
+    base = RunConfig(dt=ROBUSTNESS_DT, duration=QUICK_ROBUSTNESS_DURATION if quick else ROBUSTNESS_DURATION, seed=ROBUSTNESS_SEED)
+    configs = {}
+    for algorithm in ("fltve", "conventional"):
+        for kind, levels, field in (("joint", JOINT_NOISE_LEVELS, "joint_noise_std"), ("nu", NU_NOISE_LEVELS, "nu_noise_std")):
+            for level in levels:
+                configs[noise_key(algorithm, kind, level)] = base.with_(algorithm=algorithm, **{field: level})
+    return configs
+
+
+def formula_configs() -> dict[str, RunConfig]:
+    """The formula-order runs: FLTVE with each formula, ι in :data:`FORMULA_DTS`, h = 0.1."""
+    return {
+        formula_key(name, dt): RunConfig(formula=name, dt=dt, duration=FORMULA_DURATION)
+        for name in FORMULA_NAMES
+        for dt in FORMULA_DTS
+    }
+
+
+def _noise_summary(runs: dict[str, RunResult], kind: str, levels: tuple[float, ...]) -> dict:
+    """Metrics against the noise level for both algorithms, with the growth per decade and the band verdict."""
+    summary: dict = {"levels": list(levels)}
+    for algorithm in ("fltve", "conventional"):
+        metrics = [runs[noise_key(algorithm, kind, level)].metrics for level in levels]
+        medians = np.array([m.steady_error_median for m in metrics])
+        violations = np.array([m.max_limit_violation for m in metrics])
+        sigma = np.asarray(levels, float)
+        dominated = (sigma > 0) & (medians > NOISE_DOMINATES * medians[0])
+        used = np.nonzero(dominated)[0]
+        decades = np.diff(np.log10(sigma[used])) if used.size > 1 else np.array([])
+        ratios = (medians[used[1:]] / medians[used[:-1]]) ** (1.0 / decades) if used.size > 1 else np.array([])
+        outside = [float(s) for s, v in zip(sigma, violations) if v > 0]
+        summary[algorithm] = {
+            "steady_error_median": medians.tolist(),
+            "steady_error_max": [m.steady_error_max for m in metrics],
+            "max_limit_violation": violations.tolist(),
+            "max_posture_drift": [m.max_posture_drift for m in metrics],
+            "noise_dominated_levels": sigma[used].tolist(),
+            "ratio_per_decade": ratios.tolist(),
+            "slope": fit_order(sigma[used], medians[used]) if used.size > 1 else None,
+            "error_per_sigma": (medians[used] / sigma[used]).tolist(),
+            "leaves_band_at": outside[0] if outside else None,
+        }
+    return summary
+
+
+def _robustness(quick: bool, robot: Robot, progress: Progress | None) -> tuple[dict[str, RunResult], dict]:
+    """The robustness runs and their summary (the paper's stated future work, Sec. VI)."""
+    configs = robustness_configs(quick)
+    joint = {k: c for k, c in configs.items() if c.nu_noise_std == 0}
+    nu = {k: c for k, c in configs.items() if k not in joint}
+    runs = _sweep(joint, robot, "robustness: joint noise σ_q", progress)
+    runs.update(_sweep(nu, robot, "robustness: ν noise σ_ν", progress))
+    summary = {
+        "dt": ROBUSTNESS_DT,
+        "duration": QUICK_ROBUSTNESS_DURATION if quick else ROBUSTNESS_DURATION,
+        "seed": ROBUSTNESS_SEED,
+        "noise_dominates_factor": NOISE_DOMINATES,
+        "joint": _noise_summary(runs, "joint", JOINT_NOISE_LEVELS),
+        "nu": _noise_summary(runs, "nu", NU_NOISE_LEVELS),
+    }
+    return runs, summary
+
+
+def _formula_orders(robot: Robot, progress: Progress | None) -> tuple[dict[str, RunResult], dict]:
+    """Steady error against ι for each formula inside FLTVE, the fitted slopes and the expected ones."""
+    runs = _sweep(formula_configs(), robot, "formula orders: steady error vs ι", progress)
+    dts = np.array(FORMULA_DTS)
+    summary: dict = {"dts": list(FORMULA_DTS), "gain": runs[formula_key(FORMULA_NAMES[0], FORMULA_DTS[0])].config.gain,
+                     "duration": FORMULA_DURATION}
+    for name in FORMULA_NAMES:
+        formula = get_formula(name)
+        results = [runs[formula_key(name, dt)] for dt in FORMULA_DTS]
+        medians = np.array([r.metrics.steady_error_median for r in results])
+        summary[name] = {
+            "label": formula.label,
+            "formula_order": formula.order,
+            "expected_slope": formula.order + 1,
+            "error_constant_over_b": formula.error_constant() / formula.b,
+            "steady_error_median": medians.tolist(),
+            "slope": fit_order(dts, medians),
+            "ratio_per_halving": (medians[:-1] / medians[1:]).tolist(),
+            "settle_time": [_settling(r)["settle_time"] for r in results],
+            "max_limit_violation": [r.metrics.max_limit_violation for r in results],
+            "failures": [r.failure for r in results if r.failure],
+        }
+    return runs, summary
 
 
 # ------------------------------------------------------------------------------------ claims
@@ -597,24 +768,199 @@ def plot_errors(runs: dict[str, RunResult], destination: Path) -> Path:
     return _save(figure, destination)
 
 
-def _figures(runs: dict[str, RunResult], robot: Robot, out_dir: Path, progress: Progress | None) -> dict[str, Path]:
+def _zero_position(levels: np.ndarray) -> float:
+    """Where σ = 0 is drawn on a log axis: one decade below the smallest positive level."""
+    return float(levels[levels > 0].min() / 10)
+
+
+def _noise_axis(ax, levels: np.ndarray, symbol: str, unit: str) -> None:
+    """Log x axis with σ = 0 drawn one decade left of the rest and labelled "0"."""
+    zero = _zero_position(levels)
+    ax.set_xscale("log")
+    ticks = [zero, *levels[levels > 0]]
+    ax.set_xticks(ticks, ["0", *[f"$10^{{{int(round(np.log10(v)))}}}$" for v in levels[levels > 0]]])
+    ax.minorticks_off()
+    ax.axvspan(zero * 10**-0.3, zero * 10**0.5, color="0.93", zorder=0)
+    ax.set_xlim(zero * 10**-0.3, levels.max() * 10**0.3)
+    ax.set_xlabel(f"noise level {symbol} ({unit}); '0' = noise-free" if unit else f"noise level {symbol}; '0' = noise-free")
+
+
+def plot_robustness(summary: dict, destination: Path) -> Path:
+    """Fig. 5: steady error median and worst limit margin against the noise level, both algorithms.
+
+    Rows: measurement noise on the joints (σ_q, rad) and white noise on ν (σ_ν). Left: steady
+    error median (log-log) with a slope-1 guide (error ∝ σ). Right: max over the run of
+    max(q − q⁺, q⁻ − q) on a symmetric-log scale; above 0 a joint left its band.
+    """
+    figure = Figure(figsize=(12, 8.4), layout="constrained")
+    axes = figure.subplots(2, 2)
+    rows = (("joint", r"$\sigma_q$", "rad", "measurement noise on the joints"), ("nu", r"$\sigma_\nu$", "m/s, rad/s", "white noise on ν"))
+    for (ax_error, ax_margin), (kind, symbol, unit, title), letter in zip(axes, rows, ("ab", "cd")):
+        data = summary[kind]
+        levels = np.array(data["levels"], float)
+        positive = levels > 0
+        zero = _zero_position(levels)
+        for algorithm in ("fltve", "conventional"):
+            item = data[algorithm]
+            color, label = COLORS[algorithm], ALGORITHM_LABELS[algorithm]
+            style = dict(marker="o", ls="-", ms=8) if algorithm == "fltve" else dict(marker="s", ls="--", ms=5, mfc="white")
+            for ax, values in ((ax_error, np.array(item["steady_error_median"])), (ax_margin, np.array(item["max_limit_violation"]))):
+                ax.plot(levels[positive], values[positive], color=color, label=label, **style)
+                # σ = 0 sits apart on the log axis, not joined to the rest.
+                ax.plot(np.full((~positive).sum(), zero), values[~positive], color=color, **{**style, "ls": "none"})
+        ax_error.set_yscale("log")
+        fltve = data["fltve"]
+        if fltve["noise_dominated_levels"]:
+            anchor_s = fltve["noise_dominated_levels"][0]
+            anchor_e = fltve["steady_error_median"][data["levels"].index(anchor_s)]
+            guide = levels[levels >= anchor_s]
+            ax_error.loglog(guide, anchor_e * guide / anchor_s / 3, "k:", lw=1.2, label=r"guide: slope 1 ($e \propto \sigma$), shifted down")
+        ax_error.set(title=f"({letter[0]}) steady error, {title}", ylabel=r"steady median of $e_k$ (m)")
+        _noise_axis(ax_error, levels, symbol, unit)
+        ax_margin.set_yscale("symlog", linthresh=1e-6)
+        ax_margin.axhline(0.0, color="crimson", lw=1.0, ls="--", label="band edge (above: outside)")
+        ax_margin.axhspan(0.0, 1.0, color="crimson", alpha=0.06, zorder=0)
+        low = min(min(data[a]["max_limit_violation"]) for a in ("fltve", "conventional"))
+        high = max(max(data[a]["max_limit_violation"]) for a in ("fltve", "conventional"))
+        ax_margin.set_ylim(low * 3, max(high, 1e-6) * 30)
+        ax_margin.set(
+            title=f"({letter[1]}) worst limit margin, {title}",
+            ylabel=r"$\max_{k,i}\,\max(q - q^+,\ q^- - q)$ (rad)",
+        )
+        _noise_axis(ax_margin, levels, symbol, unit)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    edge_handles, edge_labels = axes[0, 1].get_legend_handles_labels()
+    figure.legend(handles + edge_handles[-1:], labels + edge_labels[-1:], loc="outside lower center", ncols=4)
+    figure.suptitle(
+        f"Fig. 5: robustness, ι = {summary['dt']:g} s, h = 0.1, {summary['duration']:g} s runs, seed {summary['seed']} "
+        "(steady = last half)"
+    )
+    return _save(figure, destination)
+
+
+def plot_formula_orders(summary: dict, destination: Path) -> Path:
+    """Fig. 6: FLTVE's steady error against ι for each formula (h fixed), with ι^{p+1} guides."""
+    figure = Figure(figsize=(8.5, 6), layout="constrained")
+    ax = figure.subplots()
+    dts = np.array(summary["dts"], float)
+    guides_drawn = set()
+    for name in FORMULA_NAMES:
+        item = summary[name]
+        errors = np.array(item["steady_error_median"])
+        style = {"paper": dict(marker="o", ls="-", ms=8), "conventional": dict(marker="s", ls="--", ms=5, mfc="white")}.get(
+            name, dict(marker="^", ls="-", ms=7)
+        )
+        ax.loglog(dts, errors, color=FORMULA_COLORS[name], lw=1.5, **style,
+                  label=f"{item['label']} (order p = {item['formula_order']}): fitted slope {item['slope']:.2f}")
+        order = item["expected_slope"]
+        if order not in guides_drawn:
+            guides_drawn.add(order)
+            ax.loglog(dts, errors[-1] * (dts / dts[-1]) ** order * 0.4, color="0.4", ls=(0, (2, 2)), lw=1,
+                      label=rf"guide $\propto \iota^{{{order}}}$ = $\iota^{{p+1}}$ (shifted down)")
+    ax.set(
+        xlabel=r"sampling gap $\iota$ (s)",
+        ylabel=r"steady median of $e_k$ (m)",
+        title=rf"h = λι = {summary['gain']:g} fixed (λ = {summary['gain'] / dts.max():g} … {summary['gain'] / dts.min():g}/s), "
+        f"{summary['duration']:g} s runs, steady = last half",
+    )
+    ax.set_xticks(dts, [f"{d:g}" for d in dts])
+    ax.minorticks_off()
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(True, which="major", alpha=0.3)
+    figure.suptitle("Fig. 6: FLTVE (18) with each discretisation formula: steady error against ι")
+    return _save(figure, destination)
+
+
+FigureJob = Callable[[Path], Path]
+
+
+def _paper_figure_jobs(runs: dict[str, RunResult], robot: Robot) -> dict[str, FigureJob]:
+    """Figs. 1–4 (they need only the paper's runs)."""
     fltve = runs[run_key("fltve", FIGURE_DT)]
     conventional = runs[run_key("conventional", FIGURE_DT)]
-    jobs = {
+    return {
         "fig1": lambda path: plot_arm(fltve, robot, path),
         "fig2": lambda path: plot_joints(fltve, conventional, path),
         "fig3": lambda path: plot_joint_sum(fltve, conventional, path),
         "fig4": lambda path: plot_errors(runs, path),
     }
-    names = {"fig1": "fig1_arm.png", "fig2": "fig2_joints.png", "fig3": "fig3_joint_sum.png", "fig4": "fig4_errors.png"}
+
+
+def _render(jobs: dict[str, FigureJob], out_dir: Path, on_done: Callable[[], None] | None = None) -> dict[str, Path]:
     figures = {}
-    for done, (key, job) in enumerate(jobs.items()):
-        if progress is not None:
-            progress("figures", done, len(jobs))
-        figures[key] = job(out_dir / names[key])
-    if progress is not None:
-        progress("figures", len(jobs), len(jobs))
+    for key, job in jobs.items():
+        figures[key] = job(out_dir / FIGURE_NAMES[key])
+        if on_done is not None:
+            on_done()
     return figures
+
+
+def _render_child(jobs: dict[str, FigureJob], out_dir: Path, send) -> None:
+    """Body of the forked figure process: render, then send ("ok", paths) or ("error", text)."""
+    try:
+        send.send(("ok", {key: str(path) for key, path in _render(jobs, out_dir).items()}))
+    except BaseException as error:  # noqa: BLE001 - reported to the parent, which renders again
+        send.send(("error", f"{type(error).__name__}: {error}"))
+    finally:
+        send.close()
+
+
+def _can_fork() -> bool:
+    """Whether figures may render in a forked process: Linux, fork available, more than one CPU."""
+    return (
+        PARALLEL_FIGURES
+        and sys.platform.startswith("linux")
+        and "fork" in multiprocessing.get_all_start_methods()
+        and (os.cpu_count() or 1) > 1
+    )
+
+
+class _BackgroundFigures:
+    """Figures rendered in a forked child process while this one goes on simulating.
+
+    matplotlib holds the GIL, so a thread would not overlap with the simulations; a forked child
+    shares the finished runs without copying or pickling them and writes the PNGs itself. Where
+    fork is unavailable (or the child fails) the figures are rendered here, in :meth:`result`.
+    """
+
+    def __init__(self, jobs: dict[str, FigureJob], out_dir: Path):
+        self.jobs = jobs
+        self.out_dir = out_dir
+        self.process = None
+        if _can_fork():
+            context = multiprocessing.get_context("fork")
+            self.receive, send = context.Pipe(duplex=False)
+            for stream in (sys.stdout, sys.stderr):  # nothing buffered may be written twice
+                stream.flush()
+            self.process = context.Process(target=_render_child, args=(jobs, out_dir, send), daemon=True)
+            self.process.start()
+            send.close()
+
+    def result(self, on_done: Callable[[], None] | None = None) -> dict[str, Path]:
+        """Wait for the child and return its figures (rendering them here if it could not)."""
+        if self.process is not None:
+            try:
+                status, payload = self.receive.recv()
+            except EOFError:
+                status, payload = "crashed", None
+            finally:
+                self.close()
+            if status == "ok":
+                for _ in payload:
+                    if on_done is not None:
+                        on_done()
+                return {key: Path(path) for key, path in payload.items()}
+        return _render(self.jobs, self.out_dir, on_done)
+
+    def close(self) -> None:
+        """Join the child (terminating it if this process is leaving early)."""
+        if self.process is None:
+            return
+        process, self.process = self.process, None
+        if process.is_alive() and not self.receive.poll():
+            process.terminate()
+        process.join()
+        self.receive.close()
 
 
 # ------------------------------------------------------------------------- report and json
@@ -672,10 +1018,187 @@ def _startup_section(runs: dict[str, RunResult]) -> list[str]:
     ]
 
 
+def _levels_text(levels: list[float]) -> str:
+    return ", ".join(f"{v:g}" for v in levels)
+
+
+def _noise_reading(data: dict, symbol: str, unit: str, kind: str) -> list[str]:
+    """Plain-words reading of one noise sweep (from :func:`_noise_summary`).
+
+    Args:
+        data: The sweep's summary.
+        symbol: σ_q or σ_ν.
+        unit: Unit of the noise level, as written after a number ("rad", "m/s or rad/s").
+        kind: "joint" or "nu".
+    """
+    lines = []
+    gain_unit = "m/rad" if kind == "joint" else "s"
+    levels = data["levels"]
+    for algorithm in ("fltve", "conventional"):
+        item = data[algorithm]
+        label = ALGORITHM_LABELS[algorithm]
+        if item["ratio_per_decade"]:
+            ratios = item["ratio_per_decade"]
+            lines.append(
+                f"- {label}: noise dominates the error from {symbol} = {item['noise_dominated_levels'][0]:g} {unit} on "
+                f"(more than {NOISE_DOMINATES:g}× the noise-free {item['steady_error_median'][0]:.1e} m); there the steady "
+                f"median grows ×{min(ratios):.2f}–{max(ratios):.2f} per decade (fitted slope {item['slope']:.3f}): in "
+                f"proportion to {symbol}, e ≈ {np.mean(item['error_per_sigma']):.3g} {gain_unit} × {symbol}."
+            )
+        else:
+            lines.append(f"- {label}: no level is noise-dominated; the error stays at the noise-free {item['steady_error_median'][0]:.1e} m.")
+    fltve, conventional = data["fltve"], data["conventional"]
+    violations = fltve["max_limit_violation"]
+    if fltve["leaves_band_at"] is None:
+        lines.append(
+            f"- FLTVE keeps every joint inside the band at every level: worst margin {violations[0]:+.2e} rad noise-free, "
+            f"{max(violations):+.2e} rad at worst."
+        )
+    else:
+        first = fltve["leaves_band_at"]
+        inside = [s for s, v in zip(levels, violations) if v <= 0 and s < first]
+        lines.append(
+            f"- FLTVE keeps the band up to {symbol} = {max(inside) if inside else 0:g} {unit} (worst margin there "
+            f"{violations[levels.index(max(inside) if inside else 0)]:+.2e} rad; noise-free {violations[0]:+.2e} rad) and leaves it "
+            f"at {symbol} = {first:g} {unit}, by {violations[levels.index(first)]:.1e} rad, once the noise-driven motion of "
+            f"the joints is no longer small against the noise-free run's closest approach ({-violations[0]:.2e} rad)."
+        )
+    conv = np.array(conventional["max_limit_violation"])
+    lines.append(
+        f"- The conventional algorithm ignores the limits: its worst margin is {conv[0]:+.2e} rad noise-free and moves by "
+        f"at most {np.max(np.abs(conv - conv[0])):.1e} rad with noise"
+        + (f"; it is outside the band at {symbol} = {conventional['leaves_band_at']:g} {unit}." if conventional["leaves_band_at"] is not None else
+           "; whether it leaves the band is decided by the path, not by the noise.")
+    )
+    drift = np.array(fltve["max_posture_drift"])
+    if kind == "nu":
+        lines.append(
+            f"- ν noise enters the posture row A q̇ = d of (9) directly, so FLTVE's joint sum drifts: max |Σq − Σq(t₀)| = "
+            + ", ".join(f"{d:.1e} rad ({symbol} = {s:g})" for s, d in zip(levels[1:], drift[1:]))
+            + f" (noise-free {drift[0]:.1e} rad)."
+        )
+    else:
+        lines.append(
+            f"- Measurement noise does not disturb FLTVE's joint sum (max drift {np.max(drift):.1e} rad at every level): "
+            "the posture row A q̇ = 0 does not read q."
+        )
+    return lines
+
+
+def _noise_table(data: dict, symbol: str, unit: str) -> list[str]:
+    lines = [
+        f"| {symbol} ({unit}) | FLTVE steady median (m) | FLTVE worst margin (rad) | FLTVE posture drift (rad) "
+        "| conventional steady median (m) | conventional worst margin (rad) |",
+        "|---|---|---|---|---|---|",
+    ]
+    f, c = data["fltve"], data["conventional"]
+    for i, level in enumerate(data["levels"]):
+        lines.append(
+            f"| {level:g} | {f['steady_error_median'][i]:.3e} | {f['max_limit_violation'][i]:+.3e} | {f['max_posture_drift'][i]:.1e} "
+            f"| {c['steady_error_median'][i]:.3e} | {c['max_limit_violation'][i]:+.3e} |"
+        )
+    return lines
+
+
+def _robustness_section(summary: dict, *, quick: bool) -> list[str]:
+    lines = [
+        "## Robustness to noise (the paper's stated future work)",
+        "",
+        f"Both algorithms at ι = {summary['dt']:g} s, h = 0.1, on the paper's path and band, {summary['duration']:g} s runs, "
+        f"seed {summary['seed']} (so every number repeats). Measurement noise: the controller evaluates f, J and the limit "
+        "rows at q̂_k = q_k + n_k, n_k ~ N(0, σ_q² I), while its multistep history keeps the commanded joints. ν noise: "
+        "white noise N(0, σ_ν²) on every row of ν (m/s in the tracking rows, rad/s in the others), so ν̃ gains ι w_k. "
+        "Errors are of the true joints; the worst margin is max over the run of max(q − q⁺, q⁻ − q) (> 0: outside). "
+        "Each kind of noise is applied alone; '0' is the shared noise-free run. Fig. 5 draws both.",
+        "",
+    ]
+    if quick:
+        lines += [
+            f"> Quick mode: {summary['duration']:g} s runs end before FLTVE's closest approach to the band (joint 1, "
+            "t ≈ 12.3 s), so the margins here are not the full run's; the error's growth with σ is.",
+            "",
+        ]
+    lines += ["Measurement noise on the joints:", "", *_noise_table(summary["joint"], "σ_q", "rad"), ""]
+    lines += _noise_reading(summary["joint"], "σ_q", "rad", "joint") + [""]
+    lines += ["White noise on ν:", "", *_noise_table(summary["nu"], "σ_ν", "m/s, rad/s"), ""]
+    lines += _noise_reading(summary["nu"], "σ_ν", "m/s or rad/s", "nu") + [""]
+    return lines
+
+
+def _formula_section(summary: dict) -> list[str]:
+    dts = summary["dts"]
+    lines = [
+        "## Discretisation formula orders (FLTVE with each formula)",
+        "",
+        f"FLTVE (18) on the paper's experiment with its multistep formula replaced (`RunConfig(formula=...)`), "
+        f"h = {summary['gain']:g} fixed, ι = {_levels_text(dts)} s (λ = h/ι = "
+        f"{_levels_text([summary['gain'] / d for d in dts])}/s), {summary['duration']:g} s runs, steady = last half. Fig. 6 draws them.",
+        "",
+        "| formula | order p | expected slope p + 1 | " + " | ".join(f"ι = {d:g} s (m)" for d in dts)
+        + " | fitted slope | ratio per halving of ι | slowest settle (s) | worst margin (rad) |",
+        "|---|---|---|" + "---|" * len(dts) + "---|---|---|---|",
+    ]
+    for name in FORMULA_NAMES:
+        item = summary[name]
+        lines.append(
+            f"| {name} | {item['formula_order']} | {item['expected_slope']} | "
+            + " | ".join(f"{e:.2e}" for e in item["steady_error_median"])
+            + f" | **{item['slope']:.2f}** | {', '.join(f'{r:.1f}' for r in item['ratio_per_halving'])} "
+            f"| {max(item['settle_time']):.1f} | {max(item['max_limit_violation']):+.1e} |"
+        )
+    paper, conventional = summary["paper"], summary["conventional"]
+    measured_ratio = np.array(paper["steady_error_median"]) / np.array(conventional["steady_error_median"])
+    lines += [
+        "",
+        "Why p + 1: with the formula's local truncation error τ_k = C ι^{p+1} z^{(p+1)} + …, the tracking error obeys "
+        "e_{k+1} ≈ Σ a_i e_{k−i} − b h e_k + τ_k, whose steady state (Σ a_i = 1) is e ≈ τ/(b h). With h held fixed this is "
+        "O(ι^{p+1}): O(ι⁴) for the paper's and the conventional formula (both third order), O(ι²) for Euler. (At fixed λ "
+        "instead, h = λι shrinks with ι and the order would be p.) The online backward difference for l̇_d (third order) "
+        "adds an O(ι⁴) term common to all three formulas, which Euler's O(ι²) swamps.",
+        "",
+        f"Measured: the fitted slopes are {paper['slope']:.2f} (paper), {conventional['slope']:.2f} (conventional), "
+        f"{summary['euler']['slope']:.2f} (Euler) against 4, 4, 2. The leading constants C_{{p+1}}/b are "
+        f"{paper['error_constant_over_b']:.3f} (paper) and {conventional['error_constant_over_b']:.3f} (conventional), a "
+        f"ratio of {paper['error_constant_over_b'] / conventional['error_constant_over_b']:.3f}; the measured paper/conventional "
+        f"error ratio is {measured_ratio.min():.3f}–{measured_ratio.max():.3f}: close to 1, so the leading constants alone do "
+        "not set it (the common derivative term and the path's higher derivatives enter as well). The runs settle within the times in the table (after which e_k stays below 10× its steady "
+        f"median), all before the steady window starts at {summary['duration'] / 2:g} s.",
+        "",
+    ]
+    for name in FORMULA_NAMES:
+        outside = [f"{d:g}" for d, v in zip(dts, summary[name]["max_limit_violation"]) if v > 0]
+        if outside:
+            lines += [
+                f"With the {name} formula FLTVE leaves the band at ι = {', '.join(outside)} s (worst "
+                f"{max(summary[name]['max_limit_violation']):+.1e} rad), where its steady tracking error is "
+                f"{max(summary[name]['steady_error_median']):.1e} m; the inequality layers are discretised by the same "
+                "formula, so a low-order formula blurs the band as it blurs the path.",
+                "",
+            ]
+    return lines
+
+
 def write_report(
-    destination: Path, claims: list[Claim], runs: dict[str, RunResult], figures: dict[str, Path], *, quick: bool, wall_s: float
+    destination: Path,
+    claims: list[Claim],
+    runs: dict[str, RunResult],
+    figures: dict[str, Path],
+    diagnostics: dict,
+    *,
+    quick: bool,
+    wall_s: float,
 ) -> Path:
-    """Write ``report.md``: claims table with verdicts, all runs, figures, start-up, errata."""
+    """Write ``report.md``: claims, figures, robustness, formula orders, all runs, start-up, errata.
+
+    Args:
+        destination: Path of the report.
+        claims: The claims table.
+        runs: Every run, by key.
+        figures: Figure key to PNG path (linked from the report).
+        diagnostics: :attr:`ReproduceResult.diagnostics` (its "robustness" and "formula_orders").
+        quick: Whether the runs were shortened.
+        wall_s: Wall time, seconds.
+    """
     lines = ["# Reproduction of Section V: claims against measurements", ""]
     if quick:
         lines += [
@@ -697,6 +1220,8 @@ def write_report(
         "## Figures",
         "",
         *[f"![{key}]({path.name})\n" for key, path in figures.items()],
+        *_robustness_section(diagnostics["robustness"], quick=quick),
+        *_formula_section(diagnostics["formula_orders"]),
         "## All runs",
         "",
         *_runs_table(runs),
@@ -747,13 +1272,18 @@ def write_results(
 
 
 def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: bool = False) -> ReproduceResult:
-    """Rerun the paper's Section V and write Figs. 1–4, ``report.md`` and ``results.json``.
+    """Rerun the paper's Section V and write Figs. 1–6, ``report.md`` and ``results.json``.
+
+    Beyond the paper's Figs. 1–4 it measures robustness to noise (Fig. 5, the paper's stated future
+    work) and the order of each discretisation formula inside FLTVE (Fig. 6).
 
     Args:
         out_dir: Output folder (created if missing).
         progress: Called as progress(description, done, total) while it runs; each description
-            names one task ("FLTVE (18), ι = 0.01 s", "figures", ...) whose ``done`` grows to ``total``.
-        quick: Shorten every run to 8 s (for tests and smoke checks; not the paper's experiment).
+            names one task ("FLTVE (18), ι = 0.01 s", "robustness: joint noise σ_q", "figures", ...)
+            whose ``done`` grows to ``total``.
+        quick: Shorten the paper's runs to 8 s and the robustness runs to 4 s (for tests and smoke
+            checks; not the paper's experiment). The formula-order runs are the same in both modes.
 
     Returns:
         Paths written, the claims table, every run and the diagnostics.
@@ -763,13 +1293,43 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = load_robot("planar6")
     runs = _main_runs(QUICK_DURATION if quick else 80.0, robot, progress)
-    runs.update(_extra_runs(quick, robot, progress))
-    overshoot = _overshoot_diagnostics(runs[run_key("fltve", 0.1)], robot, progress)
-    claims = build_claims(runs, overshoot)
-    figures = _figures(runs, robot, out_dir, progress)
+    total_figures = len(FIGURE_NAMES)
+    finished = []
+
+    def figure_done() -> None:
+        finished.append(None)
+        if progress is not None:
+            progress("figures", len(finished), total_figures)
+
+    if progress is not None:
+        progress("figures", 0, total_figures)
+    background = _BackgroundFigures(_paper_figure_jobs(dict(runs), robot), out_dir)
+    try:
+        runs.update(_extra_runs(quick, robot, progress))
+        overshoot, consistent = _overshoot_diagnostics(runs[run_key("fltve", 0.1)], robot, progress)
+        runs["consistent_slack/fltve@0.1"] = consistent
+        noise_runs, robustness = _robustness(quick, robot, progress)
+        formula_runs, orders = _formula_orders(robot, progress)
+        runs.update(noise_runs)
+        runs.update(formula_runs)
+        claims = build_claims(runs, overshoot)
+        studies = {
+            "fig5": lambda path: plot_robustness(robustness, path),
+            "fig6": lambda path: plot_formula_orders(orders, path),
+        }
+        figures = _render(studies, out_dir, figure_done)
+        figures = {**background.result(figure_done), **figures}
+    finally:
+        background.close()
+    figures = {key: figures[key] for key in FIGURE_NAMES}
     by_key = {c.key: c for c in claims}
-    diagnostics = {"overshoot_at_0.1": overshoot, "order_fit": by_key["order"].values}
+    diagnostics = {
+        "overshoot_at_0.1": overshoot,
+        "order_fit": by_key["order"].values,
+        "robustness": robustness,
+        "formula_orders": orders,
+    }
     wall_s = _time.perf_counter() - started
     results = write_results(out_dir / "results.json", claims, runs, diagnostics, quick=quick, wall_s=wall_s)
-    report = write_report(out_dir / "report.md", claims, runs, figures, quick=quick, wall_s=wall_s)
+    report = write_report(out_dir / "report.md", claims, runs, figures, diagnostics, quick=quick, wall_s=wall_s)
     return ReproduceResult(out_dir, figures, report, results, claims, runs, diagnostics, wall_s)

@@ -1,4 +1,5 @@
-"""reproduce(): files written, claims consistent with independent runs, the O(ι⁴) order."""
+"""reproduce(): files written, claims consistent with independent runs, the O(ι⁴) order,
+robustness to noise (Fig. 5) and the formula orders (Fig. 6)."""
 
 from __future__ import annotations
 
@@ -8,11 +9,25 @@ import struct
 import numpy as np
 import pytest
 
-from fltve_lab.experiments import PAPER_DTS, fit_order, reproduce, run_key
+import fltve_lab.experiments as experiments
+from fltve_lab.experiments import (
+    FORMULA_DTS,
+    FORMULA_NAMES,
+    JOINT_NOISE_LEVELS,
+    NU_NOISE_LEVELS,
+    PAPER_DTS,
+    fit_order,
+    formula_key,
+    noise_key,
+    reproduce,
+    run_key,
+)
+from fltve_lab.formulas import get_formula
 from fltve_lab.robots import load_robot
 from fltve_lab.simulate import RunConfig, simulate
 
 QUICK_S = 8.0
+QUICK_NOISE_S = 4.0
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +54,10 @@ def _png_size(path) -> tuple[int, int]:
 def test_reproduce_writes_four_figures_a_report_and_results(quick):
     result, _ = quick
     assert sorted(p.name for p in result.out_dir.iterdir()) == [
-        "fig1_arm.png", "fig2_joints.png", "fig3_joint_sum.png", "fig4_errors.png", "report.md", "results.json",
+        "fig1_arm.png", "fig2_joints.png", "fig3_joint_sum.png", "fig4_errors.png", "fig5_robustness.png",
+        "fig6_formula_orders.png", "report.md", "results.json",
     ]
+    assert list(result.figures) == [f"fig{i}" for i in range(1, 7)]
     for path in result.figures.values():
         width, height = _png_size(path)
         assert width >= 1000 and height >= 400, (path.name, width, height)
@@ -48,12 +65,19 @@ def test_reproduce_writes_four_figures_a_report_and_results(quick):
     assert "**Quick mode**" in report
     assert "| # | Claim of the paper | Where | Measured | Verdict |" in report
     assert report.count("\n| ") >= 1 + len(result.claims)
-    for heading in ("## Errata in the printed text", "## Start-up (unstated in the paper)", "+7/100 ς³"):
+    for heading in (
+        "## Errata in the printed text", "## Start-up (unstated in the paper)", "+7/100 ς³",
+        "## Robustness to noise (the paper's stated future work)", "## Discretisation formula orders",
+        "![fig5](fig5_robustness.png)", "![fig6](fig6_formula_orders.png)",
+    ):
         assert heading in report
     data = json.loads(result.results.read_text(encoding="utf-8"))
     assert data["quick"] is True
     assert [c["key"] for c in data["claims"]] == [c.key for c in result.claims]
     assert set(data["runs"]) == set(result.runs)
+    assert set(data["diagnostics"]) >= {"robustness", "formula_orders"}
+    assert data["diagnostics"]["robustness"]["joint"]["levels"] == list(JOINT_NOISE_LEVELS)
+    assert data["diagnostics"]["robustness"]["seed"] == 0
     for verdict in (c["verdict"] for c in data["claims"]):
         assert verdict in ("holds", "partly", "does not hold")
 
@@ -65,9 +89,19 @@ def test_progress_reports_every_task_to_completion(quick):
         assert 0 <= done <= total
         last[description] = (done, total)
     expected = {f"{name}, ι = {dt:g} s" for dt in PAPER_DTS for name in ("FLTVE (18)", "conventional (19)")}
-    assert expected | {"figures"} <= set(last)
+    expected |= {"figures", "robustness: joint noise σ_q", "robustness: ν noise σ_ν", "formula orders: steady error vs ι"}
+    assert expected <= set(last)
     assert all(done == total for done, total in last.values())
+    assert all(len(description) <= 40 for description in last), [d for d in last if len(d) > 40]
     assert last["FLTVE (18), ι = 0.001 s"] == (8000, 8000)
+    assert last["figures"] == (6, 6)
+    # A sweep is one task whose total is the steps of all its runs.
+    sweep_steps = sum(RunConfig(dt=dt, duration=experiments.FORMULA_DURATION).steps for dt in FORMULA_DTS)
+    assert last["formula orders: steady error vs ι"] == (3 * sweep_steps, 3 * sweep_steps)
+    per_description = {}
+    for description, done, _ in calls:
+        assert done >= per_description.get(description, 0), description
+        per_description[description] = done
 
 
 def test_claims_carry_numbers_of_independent_runs(quick, independent):
@@ -128,6 +162,146 @@ def test_steady_error_falls_as_iota_to_the_fourth_on_short_runs(algorithm):
     assert np.all((ratios > 11) & (ratios < 24)), ratios
 
 
+# ------------------------------------------------------------------------- robustness (Fig. 5)
+
+
+@pytest.mark.parametrize(
+    ("algorithm", "kind", "level"),
+    [("fltve", "joint", 1e-6), ("conventional", "joint", 1e-5), ("fltve", "nu", 1e-4), ("conventional", "nu", 1e-3)],
+)
+def test_robustness_numbers_are_those_of_independent_seeded_runs(quick, algorithm, kind, level):
+    """Each entry of the robustness summary equals a fresh simulate() with the same seeded noise."""
+    result, _ = quick
+    field = "joint_noise_std" if kind == "joint" else "nu_noise_std"
+    config = RunConfig(algorithm=algorithm, duration=QUICK_NOISE_S, seed=0, **{field: level})
+    run = simulate(config, robot=load_robot("planar6"))
+    summary = result.diagnostics["robustness"][kind]
+    i = summary["levels"].index(level)
+    np.testing.assert_allclose(summary[algorithm]["steady_error_median"][i], np.median(run.errors[len(run.errors) // 2 :]), rtol=1e-12)
+    np.testing.assert_allclose(
+        summary[algorithm]["max_limit_violation"][i], np.max(np.maximum(run.q - run.upper, run.lower - run.q)), rtol=1e-12
+    )
+    np.testing.assert_allclose(result.runs[noise_key(algorithm, kind, level)].errors, run.errors, rtol=1e-12)
+    data = json.loads(result.results.read_text(encoding="utf-8"))
+    np.testing.assert_allclose(
+        data["diagnostics"]["robustness"][kind][algorithm]["steady_error_median"][i], run.metrics.steady_error_median, rtol=1e-12
+    )
+
+
+def test_noise_changes_the_run_and_the_seed_matters():
+    """The noise is really applied (a different seed gives a different error), yet repeats for one seed."""
+    robot = load_robot("planar6")
+    config = RunConfig(duration=2.0, joint_noise_std=1e-6, seed=0)
+    a, b = simulate(config, robot=robot), simulate(config, robot=robot)
+    other = simulate(config.with_(seed=1), robot=robot)
+    np.testing.assert_array_equal(a.errors, b.errors)
+    assert not np.allclose(a.errors, other.errors, rtol=1e-3)
+
+
+@pytest.mark.parametrize("kind", ["joint", "nu"])
+@pytest.mark.parametrize("algorithm", ["fltve", "conventional"])
+def test_steady_error_grows_in_proportion_to_the_noise(quick, algorithm, kind):
+    """Where noise dominates (error > 10× the noise-free one) the error grows ×10 per decade of σ.
+
+    Measured (4 s quick runs): ×9.98–10.05 per decade for every level from σ_q = 1e-7 rad and
+    σ_ν = 1e-5 on, e ≈ 1.7–1.9 m/rad × σ_q (2.4–2.5 in the 16 s runs) and ≈ 0.05 s × σ_ν. An error ∝ √σ would give ×3.2, ∝ σ² ×100.
+    """
+    result, _ = quick
+    item = result.diagnostics["robustness"][kind][algorithm]
+    levels = JOINT_NOISE_LEVELS if kind == "joint" else NU_NOISE_LEVELS
+    assert item["noise_dominated_levels"] == [v for v in levels if v > 0]
+    ratios = np.array(item["ratio_per_decade"])
+    assert ratios.size == len(levels) - 2
+    assert np.all((ratios >= 5) & (ratios <= 20)), ratios
+    assert 0.9 <= item["slope"] <= 1.1, item["slope"]
+
+
+def test_measurement_noise_leaves_the_joint_sum_alone_but_nu_noise_does_not(quick):
+    """The posture row A q̇ = 0 does not read q; ν noise adds to it directly."""
+    result, _ = quick
+    robustness = result.diagnostics["robustness"]
+    assert max(robustness["joint"]["fltve"]["max_posture_drift"]) < 1e-11
+    drift = np.array(robustness["nu"]["fltve"]["max_posture_drift"][1:])
+    assert np.all(drift > 1e-7), drift
+    np.testing.assert_allclose(drift[1:] / drift[:-1], 10.0, rtol=0.5)
+
+
+# ---------------------------------------------------------------------- formula orders (Fig. 6)
+
+
+@pytest.mark.parametrize("name", FORMULA_NAMES)
+def test_fitted_formula_slopes_match_the_expected_orders(quick, name):
+    """Steady error ∝ ι^{p+1} at fixed h: 4 for the paper's and the conventional formula, 2 for Euler.
+
+    Measured (16 s runs, ι = 0.04 … 0.005 s): slopes 4.00, 4.01, 1.99; ratios per halving 15.2–16.6
+    (paper, conventional) and 3.9–4.0 (Euler).
+    """
+    result, _ = quick
+    item = result.diagnostics["formula_orders"][name]
+    expected = {"paper": 4, "conventional": 4, "euler": 2}[name]
+    assert item["expected_slope"] == get_formula(name).order + 1 == expected
+    assert abs(item["slope"] - expected) <= 0.5, item["slope"]
+    errors = np.array(item["steady_error_median"])
+    np.testing.assert_allclose(fit_order(np.array(FORMULA_DTS), errors), item["slope"], rtol=1e-12)
+    assert not item["failures"]
+    assert max(item["settle_time"]) < experiments.FORMULA_DURATION / 2
+
+
+def test_formula_runs_are_fltve_with_that_formula(quick):
+    """A formula entry equals an independent FLTVE run with RunConfig(formula=...)."""
+    result, _ = quick
+    run = simulate(RunConfig(formula="euler", dt=0.02, duration=experiments.FORMULA_DURATION), robot=load_robot("planar6"))
+    stored = result.runs[formula_key("euler", 0.02)]
+    assert stored.config.algorithm == "fltve" and stored.config.formula_name == "euler"
+    np.testing.assert_allclose(stored.errors, run.errors, rtol=1e-12)
+    i = FORMULA_DTS.index(0.02)
+    np.testing.assert_allclose(
+        result.diagnostics["formula_orders"]["euler"]["steady_error_median"][i], run.metrics.steady_error_median, rtol=1e-12
+    )
+
+
+# ------------------------------------------------------------------------ overshoot, rendering
+
+
+def test_consistent_slack_diagnostic_is_a_simulate_run_with_slack0(quick):
+    """The ι = 0.1 s consistent-slack check: γ(t₀)² = θ(t₀)² = π/12 through RunConfig(slack0=...)."""
+    result, _ = quick
+    run = simulate(RunConfig(dt=0.1, duration=QUICK_S, slack0=float(np.sqrt(np.pi / 12))), robot=load_robot("planar6"))
+    worst = result.diagnostics["overshoot_at_0.1"]["consistent_slack_worst"]
+    np.testing.assert_allclose(worst["value"], np.max(np.maximum(run.q - run.upper, run.lower - run.q)), rtol=1e-12)
+    np.testing.assert_allclose(result.runs["consistent_slack/fltve@0.1"].q, run.q, rtol=1e-12)
+    np.testing.assert_allclose(run.slack_upper[0], np.sqrt(np.pi / 12), rtol=1e-12)
+
+
+def _write(text: str):
+    def job(path):
+        path.write_text(text)
+        return path
+
+    return job
+
+
+def _fail(path):
+    raise RuntimeError(f"cannot draw {path.name}")
+
+
+@pytest.mark.parametrize("parallel", [True, False])
+def test_background_figures_write_their_files_or_fail_loudly(tmp_path, monkeypatch, parallel):
+    """Forked or not, the jobs' files appear; a failing job raises in the caller, not silently in a child."""
+    monkeypatch.setattr(experiments, "PARALLEL_FIGURES", parallel)
+    done = []
+    background = experiments._BackgroundFigures({"fig1": _write("one"), "fig2": _write("two")}, tmp_path)
+    assert (background.process is not None) == experiments._can_fork()
+    figures = background.result(lambda: done.append(1))
+    assert {k: p.read_text() for k, p in figures.items()} == {"fig1": "one", "fig2": "two"}
+    assert len(done) == 2
+    failing = experiments._BackgroundFigures({"fig1": _fail}, tmp_path)
+    with pytest.raises(RuntimeError, match="cannot draw fig1_arm.png"):
+        failing.result()
+    failing.close()
+
+
+
 @pytest.mark.slow
 def test_full_reproduction_verdicts(tmp_path):
     """The paper's 80 s experiment: what holds and what does not (see the report for why)."""
@@ -144,3 +318,8 @@ def test_full_reproduction_verdicts(tmp_path):
     assert claims["fltve_posture"].verdict == "holds"
     assert claims["conventional_posture"].verdict == "holds"
     assert claims["conventional_limits"].verdict == "does not hold"
+    robustness = result.diagnostics["robustness"]
+    assert robustness["joint"]["fltve"]["leaves_band_at"] == 1e-4
+    assert robustness["nu"]["fltve"]["leaves_band_at"] == 1e-3
+    assert robustness["joint"]["conventional"]["leaves_band_at"] is None
+    assert max(robustness["joint"]["fltve"]["max_limit_violation"][:-1]) < 0
