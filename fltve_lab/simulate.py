@@ -400,6 +400,10 @@ def simulate(
     done = 0
     report_every = max(1, steps // 200)
     clock = _time.perf_counter
+    if getattr(controller, "_fast", None) is not None:
+        from fltve_lab.fast import warmup
+
+        warmup()  # load the compiled kernels now, not inside the timed loop
     loop_start = clock()
     for k in range(steps):
         started = clock()

@@ -18,9 +18,19 @@ import time
 
 __all__ = ["warmup"]
 
+_WARM = False
+
 
 def warmup() -> float:
-    """Compile (first time) or load from numba's cache every step kernel; returns seconds taken."""
+    """Compile (first time) or load from numba's cache every step kernel; returns seconds taken.
+
+    Once per process (later calls return 0.0 at once). Loading from the cache takes ~0.5 s here,
+    compiling from scratch ~10 s; :func:`fltve_lab.simulate.simulate` calls this before its
+    timed loop so that ``wall_s`` and ``step_us`` measure steps, not compilation.
+    """
+    global _WARM
+    if _WARM:
+        return 0.0
     import numpy as np
 
     from fltve_lab.controllers import ConventionalController, FltveController
@@ -36,4 +46,5 @@ def warmup() -> float:
     for task in (PostureTask(), None):
         FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=task).step(target)
     ConventionalController(arm, q0, dt=0.01, gain=0.1).step(target)
+    _WARM = True
     return time.perf_counter() - started
