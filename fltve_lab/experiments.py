@@ -1161,10 +1161,16 @@ def _formula_section(summary: dict) -> list[str]:
         f"{paper['error_constant_over_b']:.3f} (paper) and {conventional['error_constant_over_b']:.3f} (conventional), a "
         f"ratio of {paper['error_constant_over_b'] / conventional['error_constant_over_b']:.3f}; the measured paper/conventional "
         f"error ratio is {measured_ratio.min():.3f}–{measured_ratio.max():.3f}: close to 1, so the leading constants alone do "
-        "not set it (the common derivative term and the path's higher derivatives enter as well). The runs settle within the times in the table (after which e_k stays below 10× its steady "
-        f"median), all before the steady window starts at {summary['duration'] / 2:g} s.",
+        "not set it (the common derivative term and the path's higher derivatives enter as well).",
         "",
     ]
+    slowest = max(max(summary[name]["settle_time"]) for name in FORMULA_NAMES)
+    window = summary["duration"] / 2
+    lines[-2] += (
+        f" The slowest run stays below 10× its steady median after t = {slowest:.1f} s, "
+        + (f"before the steady window starts at {window:g} s." if slowest < window else
+           f"after the steady window starts at {window:g} s: the slopes above are not yet steady-state ones.")
+    )
     for name in FORMULA_NAMES:
         outside = [f"{d:g}" for d, v in zip(dts, summary[name]["max_limit_violation"]) if v > 0]
         if outside:
