@@ -208,6 +208,41 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from fltve_lab.simulate import RunConfig
+    from fltve_lab.sweep import run_sweep
+
+    base = RunConfig(
+        robot=args.robot, ee_frame=args.ee_frame, path=args.path, duration=args.duration,
+        q0=tuple(args.q0) if args.q0 is not None else None, startup=args.startup, formula=args.formula,
+        limits=args.limits, dt=args.dt[0],
+    )
+    postures = tuple(value == "on" for value in args.posture)
+    progress, update = _progress_bar("sweep")
+    with progress:
+        result = run_sweep(
+            base, gains=args.h, widths_deg=args.width_deg, postures=postures, dts=args.dt,
+            out_dir=args.out, figures=not args.no_figures, progress=update,
+        )
+    summary = {
+        "cells": len(result.cells),
+        "configuration_steps": result.configuration_steps,
+        "wall_s": result.wall_s,
+        "throughput": result.throughput,
+        "csv": str(result.csv_path),
+        "figures": [str(path) for path in result.figures],
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(
+            f"{summary['cells']} configurations, {summary['configuration_steps']:.3g} configuration-steps in "
+            f"{result.wall_s:.2f} s ({result.throughput:.3g} configuration-steps/s); wrote {result.csv_path}"
+            + (f" and {len(result.figures)} heatmaps" if result.figures else "")
+        )
+    return 0
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     from fltve_lab.lab.app import serve
 
@@ -246,6 +281,28 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
     reproduce.add_argument("--quick", action="store_true", help="short runs (for a smoke test), not the paper's 80 s")
     reproduce.set_defaults(handler=_cmd_reproduce)
+
+    sweep = commands.add_parser("sweep", help="grid over h × width × posture (× ι): CSV of metrics and heatmaps")
+    sweep.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
+    sweep.add_argument("--h", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.15, 0.2, 0.23], metavar="H",
+                       help="gains h = λι (default: %(default)s)")
+    sweep.add_argument("--width-deg", type=float, nargs="+", default=[2, 5, 10, 15, 20, 30], metavar="DEG",
+                       help="band half widths in degrees (default: %(default)s)")
+    sweep.add_argument("--posture", nargs="+", choices=("on", "off"), default=["on", "off"],
+                       help="layer 4 settings to sweep (default: on off)")
+    sweep.add_argument("--dt", type=float, nargs="+", default=[0.01], metavar="SECONDS",
+                       help="sampling gaps ι (default: %(default)s)")
+    sweep.add_argument("--robot", default="planar6", help="robot (as in `run`)")
+    sweep.add_argument("--ee-frame", default=None, metavar="NAME", help="end-effector frame of a URDF robot")
+    sweep.add_argument("--path", default="paper", help="desired path (as in `run`)")
+    sweep.add_argument("--duration", type=float, default=80.0, metavar="SECONDS", help="run length (default: %(default)s)")
+    sweep.add_argument("--q0", type=float, nargs="+", default=None, metavar="Q", help="initial joints, radians")
+    sweep.add_argument("--startup", choices=("rest", "euler"), default="rest", help="multistep start-up")
+    sweep.add_argument("--formula", default=None, help="discretisation formula (default: the paper's)")
+    sweep.add_argument("--limits", default="constant", help="band shape (as in `run`)")
+    sweep.add_argument("--no-figures", action="store_true", help="write the CSV only")
+    sweep.add_argument("--json", action="store_true", help="print one JSON object: cells, throughput, files")
+    sweep.set_defaults(handler=_cmd_sweep)
 
     formulas = commands.add_parser("formulas", help="list the discretisation formulas: order, zero-stability, stable h")
     formulas.set_defaults(handler=_cmd_formulas)

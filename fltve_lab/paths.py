@@ -10,6 +10,7 @@ curve serves a planar arm (m = 2, basis = I) and a spatial arm (m = 3, any plane
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -80,9 +81,10 @@ class PaperPath:
         self.basis = _plane_basis(self.dim, self.basis)
 
     def position(self, t: float) -> np.ndarray:
-        s8 = np.sin(np.pi * t / 8)
-        x = (3 * s8 + 3 * s8) * np.cos(np.pi * t / 12) / 10
-        y = 3 * (s8 / 3 + s8) * np.sin(np.pi * t / 12) / 10
+        # math on a float, not numpy on 0-d arrays: this runs once per step of every run.
+        s8 = math.sin(math.pi * t / 8)
+        x = (3 * s8 + 3 * s8) * math.cos(math.pi * t / 12) / 10
+        y = 3 * (s8 / 3 + s8) * math.sin(math.pi * t / 12) / 10
         return self.offset + self.scale * (x * self.basis[0] + y * self.basis[1])
 
 
@@ -113,9 +115,9 @@ class CirclePath:
             )
 
     def position(self, t: float) -> np.ndarray:
-        phase = 2 * np.pi * t / self.period
+        phase = 2 * math.pi * t / self.period
         return self.offset + self.radius * (
-            (np.cos(phase) - 1) * self.basis[0] + np.sin(phase) * self.basis[1]
+            (math.cos(phase) - 1) * self.basis[0] + math.sin(phase) * self.basis[1]
         )
 
 

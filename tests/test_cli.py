@@ -1,5 +1,6 @@
 """The command-line contract: `fltve-lab run` flags, JSON output, one-line errors with exit 2."""
 
+import csv
 import json
 import subprocess
 import sys
@@ -74,3 +75,18 @@ def test_formulas_lists_orders_and_ranges(capsys):
     assert main(["formulas"]) == 0
     out = capsys.readouterr().out
     assert "order 3, stable for 0 < h < 0.2397" in out and "order 1, stable for 0 < h < 2.0000" in out
+
+
+def test_sweep_writes_a_row_per_configuration(tmp_path, capsys):
+    status = main(["sweep", "--out", str(tmp_path), "--h", "0.05", "0.1", "--width-deg", "15", "--posture", "on",
+                   "--duration", "4", "--no-figures", "--json"])
+    assert status == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["cells"] == 2 and summary["configuration_steps"] == 2 * 400
+    with open(summary["csv"]) as handle:
+        rows = list(csv.DictReader(handle))
+    assert sorted(float(r["gain"]) for r in rows) == [0.05, 0.1]
+    # The h = 0.1 cell is the paper's run cut to 4 s: the same metrics as `run`.
+    paper = next(r for r in rows if float(r["gain"]) == 0.1)
+    direct = json.loads(run_cli("run", "--json", "--duration", "4").stdout)
+    np.testing.assert_allclose(float(paper["steady_error_median"]), direct["steady_error_median"], rtol=1e-9)
