@@ -86,7 +86,9 @@ def test_sweep_writes_a_row_per_configuration(tmp_path, capsys):
     with open(summary["csv"]) as handle:
         rows = list(csv.DictReader(handle))
     assert sorted(float(r["gain"]) for r in rows) == [0.05, 0.1]
-    # The h = 0.1 cell is the paper's run cut to 4 s: the same metrics as `run`.
+    # The h = 0.1 cell is the paper's run cut to 4 s: the same metrics as `run` (the sweep's batch
+    # kernel sums in another order, so they agree to rounding of positions of order 1 m).
     paper = next(r for r in rows if float(r["gain"]) == 0.1)
     direct = json.loads(run_cli("run", "--json", "--duration", "4").stdout)
-    np.testing.assert_allclose(float(paper["steady_error_median"]), direct["steady_error_median"], rtol=1e-9)
+    for key in ("steady_error_median", "max_limit_violation", "max_posture_drift"):
+        np.testing.assert_allclose(float(paper[key]), direct[key], rtol=0, atol=1e-13)
