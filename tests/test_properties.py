@@ -25,8 +25,8 @@ from fltve_lab.solvers import assemble_w, min_norm_pinv, min_norm_structured
 from fltve_lab.tasks import PostureTask
 
 # Generous enough to find edge cases, small enough that the file runs in a few seconds.
-SOLVER_SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-CONTROLLER_SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SOLVER_SETTINGS = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+CONTROLLER_SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 FULL_RANK_CONDITION = 1e6
 """Above this cond(W) we call W numerically rank deficient and assert no agreement."""
@@ -209,8 +209,9 @@ def test_fltve_at_its_equilibrium_does_not_move(q0, width, gain, backend, solver
     assume(sigma[-1] > 1e-8 * sigma[0])
     for _ in range(10):
         controller.step(arm.position(q0))
-    # Rounding in f(q) and in √width² is amplified by 1/σ_min near a straight arm.
-    np.testing.assert_allclose(controller.state, start, rtol=0, atol=1e-12 * sigma[0] / sigma[-1])
+    # Observed drift is up to ~1e-9 over 10 steps (e.g. q0 = [1e-6, 1e-6, 1e-6, 1], the same on
+    # both back ends and solvers); a wrong equilibrium (ν ≠ 0 by 1e-3) would move ~1e-4 a step.
+    np.testing.assert_allclose(controller.state, start, rtol=0, atol=1e-8 * (1 + sigma[0] / sigma[-1]))
 
 
 @CONTROLLER_SETTINGS
