@@ -5,6 +5,7 @@ Features:
 * plays the paper's experiment at ι = 0.001 s, playback speed 1, for ``--seconds`` wall seconds;
 * prints the simulated/wall time ratio, engine tick work (median, p95), steps per second,
   simulated time skipped, and the display refresh rate actually achieved;
+* the resident memory at the start and the end of playing (flat: bounded ring buffers);
 * ``--browser`` also keeps a headless Chromium tab open on the page during the run (software
   WebGL: a heavy, honest extra load on a small machine).
 
@@ -43,6 +44,18 @@ def _open_browser(url: str, stop: threading.Event, ready: threading.Event) -> No
         browser.close()
 
 
+def _rss_mb() -> float:
+    """Resident memory of this process in MB (Linux /proc; NaN elsewhere)."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("nan")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="wall seconds to play")
@@ -62,6 +75,7 @@ def main() -> None:
         ready.wait(120)
     try:
         samples = []
+        rss0 = _rss_mb()
         cpu0 = time.process_time()
         wall0 = time.perf_counter()
         lab.engine.play()
@@ -72,6 +86,7 @@ def main() -> None:
         snapshot = lab.engine.latest
         wall = time.perf_counter() - wall0
         cpu = time.process_time() - cpu0
+        rss1 = _rss_mb()
         lab.engine.pause()
     finally:
         stop.set()
@@ -97,6 +112,8 @@ def main() -> None:
         "display_hz_median": round(float(np.median(samples[1:] or samples)), 2),
         "process_cpu_percent": round(100 * cpu / wall, 1),
         "fltve_error_m": snapshot.arms[0].error,
+        "rss_mb_start": round(rss0, 1),
+        "rss_mb_end": round(rss1, 1),
     }
     if args.json:
         print(json.dumps(figures))

@@ -21,7 +21,7 @@ from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import LabGui
 from fltve_lab.lab.plots import LabPlots
-from fltve_lab.lab.scene import LabScene
+from fltve_lab.lab.scene import LabScene, is_planar
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.robots import Robot, load_robot
 
@@ -109,14 +109,14 @@ class LabServer:
         snapshot = self.engine.latest
         self.scene = LabScene(server, self.robot, snapshot, on_target=self.engine.set_target)
         server.gui.main_panel.dock_left()
-        server.gui.main_panel.set_width(360)
+        server.gui.main_panel.set_width(340)
         self.gui = LabGui(server, self.engine, f"{self.robot.name}: {self.robot.description}",
                           on_baseline=self._set_baseline, display_rate=self.display_rate)
         self._plot_panel = server.gui.add_panel()
         with self._plot_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
-            self.plots = LabPlots(server, tuple(self.robot.kinematics.joint_names), snapshot)
+            self.plots = LabPlots(server, tuple(self.robot.kinematics.joint_names), snapshot, planar=is_planar(self.robot))
         self._plot_panel.dock_right()
-        self._plot_panel.set_width(440)
+        self._plot_panel.set_width(420)
 
     def _set_baseline(self, visible: bool) -> None:
         self.scene.set_baseline_visible(visible)
@@ -196,6 +196,9 @@ def serve(
         ConfigurationError: Invalid settings or address.
     """
     loaded = load_robot(robot, ee_frame) if isinstance(robot, str) else robot
+    # Port first: a busy port is refused before the (possibly slow) controller compilation.
+    _check_port_free(host, port)
+    print(f"fltve-lab: preparing {loaded.name} (the first start compiles the controllers)...", flush=True)
     lab = LabServer(loaded, host, port, settings or LabSettings(), path_scale)
     print(f"fltve-lab: the lab is at {lab.url}  (robot {loaded.name}; Ctrl+C stops)", flush=True)
     if not block:

@@ -473,7 +473,7 @@ class LabEngine:
                     arm.batch[arm.batch_count] = arm.controller.step(target)
                     arm.batch_count += 1
                 except DivergenceError as error:
-                    arm.failure = f"{ARM_LABELS[arm.name]} paused: {error}"
+                    arm.failure = f"{ARM_LABELS[arm.name]} paused: {error}{self._failure_hint()}"
                 except Exception as error:  # e.g. a kinematics bug: pause this arm, keep serving
                     arm.failure = f"{ARM_LABELS[arm.name]} paused: {type(error).__name__}: {error}"
             arms = [arm for arm in arms if arm.alive]
@@ -487,6 +487,12 @@ class LabEngine:
         for arm in self._arms:
             self._fold(arm)
         return done
+
+    def _failure_hint(self) -> str:
+        if self._settings.path == TARGET_PATH:
+            return ("; the dragged target may be out of reach with every joint inside its band "
+                    "(FLTVE then has no exact solution), or it moved too fast")
+        return ""
 
     def _fold(self, arm: _Arm) -> None:
         """Fold the batch of q(t_k) into the run's worst margin and drift (every step counts)."""

@@ -16,6 +16,7 @@ from fltve_lab.errors import FltveError
 from fltve_lab.formulas import CONVENTIONAL, PAPER
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.export import EXPORT_NAME, export_zip
+from fltve_lab.lab.scene import LEGEND
 from fltve_lab.lab.settings import DT_CHOICES, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import ArmView, LabSnapshot
 
@@ -134,6 +135,7 @@ class LabGui:
                                          hint="Drag target: move the gizmo in the scene; its position is l_d(t)")
         with gui.add_folder("View & data"):
             self.baseline = gui.add_checkbox("Show baseline (19)", True, hint="The conventional controller's ghost, trace and plot lines")
+            gui.add_markdown(LEGEND)
             self.download = gui.add_button("Download run (CSV)", icon=viser.Icon.DOWNLOAD,
                                            hint="Zip of fltve.csv and conventional.csv (save_trace format) with the settings")
         gui.add_markdown(HELP)

@@ -59,9 +59,10 @@ class LabPlots:
         server: The viser server (charts are added to the current GUI container).
         joint_names: Joint labels for the selector, in the order of q.
         snapshot: The first snapshot.
+        planar: Whether Σq is the last link's angle (a planar arm) or just the joint sum.
     """
 
-    def __init__(self, server: viser.ViserServer, joint_names: tuple[str, ...], snapshot: LabSnapshot):
+    def __init__(self, server: viser.ViserServer, joint_names: tuple[str, ...], snapshot: LabSnapshot, planar: bool = True):
         self._n = len(joint_names)
         self._show_baseline = True
         self._choice = ALL_JOINTS
@@ -92,7 +93,7 @@ class LabPlots:
         self.joint_sum = server.gui.add_uplot(
             empty,
             self._pair_series(),
-            title="Joint sum Σq (last link's angle)",
+            title="Joint sum Σq (last link's angle)" if planar else "Joint sum Σq (layer-4 posture task)",
             scales={"x": {"time": False}},
             axes=(_x_axis(), _y_axis("Σq (rad)")),
             height=190,

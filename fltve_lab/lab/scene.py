@@ -24,7 +24,7 @@ from fltve_lab.lab.settings import TARGET_PATH
 from fltve_lab.lab.snapshot import LabSnapshot
 from fltve_lab.robots import Robot
 
-__all__ = ["LabScene", "COLORS", "urdf_model", "camera_pose"]
+__all__ = ["LabScene", "COLORS", "LEGEND", "urdf_model", "camera_pose", "is_planar"]
 
 COLORS = {
     "fltve": (31, 119, 180),
@@ -34,6 +34,13 @@ COLORS = {
     "beyond": (220, 20, 20),
 }
 """RGB colours shared by the scene and the plots (FLTVE blue, baseline purple, l_d green)."""
+
+LEGEND = (
+    "<small>**Scene**: solid arm = FLTVE (18); purple ghost = conventional (19); "
+    "green = desired path l_d(t) and target; blue / purple lines = end-effector traces (last 30 s); "
+    "orange sphere = joint within 1° of a limit, red = beyond it.</small>"
+)
+"""What the scene's colours mean (shown in the page)."""
 
 GHOST_OPACITY = 0.4
 TRACE_SECONDS = 30.0
@@ -55,21 +62,31 @@ def urdf_model(robot: Robot) -> yourdfpy.URDF:
 
 
 def camera_pose(points: np.ndarray, planar: bool, fov: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(position, look_at, up) that frames ``points`` (k × 3, metres).
+    """(position, look_at, up) that frames ``points`` (k × 3, metres) and the base.
 
     A planar arm lies in the x–y plane: look down on it from +z, tilted 20° towards −y so the
-    page reads like a table seen from the front. A spatial arm is seen from the front-right.
+    page reads like a table seen from the front; its extent is mostly vertical on the screen.
+    A spatial arm is seen from the front-right; it must fit the narrow width left between the
+    two side panels (about 0.6 of the height), so it is framed by that width.
     """
+    points = np.vstack([points, np.zeros(3)])
     low, high = points.min(axis=0), points.max(axis=0)
     center = 0.5 * (low + high)
     radius = max(0.5 * float(np.linalg.norm(high - low)), 0.5)
-    distance = 1.15 * radius / math.tan(0.5 * fov)
     if planar:
         tilt = math.radians(20.0)
         direction = np.array([0.0, -math.sin(tilt), math.cos(tilt)])
+        distance = 1.4 * radius / math.tan(0.5 * fov)
     else:
         direction = np.array([1.0, -0.8, 0.6]) / np.linalg.norm([1.0, -0.8, 0.6])
+        distance = 1.1 * radius / (0.6 * math.tan(0.5 * fov))
     return center + distance * direction, center, np.array([0.0, 0.0, 1.0])
+
+
+def is_planar(robot: Robot) -> bool:
+    """Whether the arm tracks x, y and lies in the x–y plane (the paper's kind of arm)."""
+    points = robot.kinematics.link_points(np.asarray(robot.q0))
+    return robot.axes == "xy" and bool(np.allclose(points[:, 2], 0.0))
 
 
 def _segments(points: np.ndarray) -> np.ndarray:
@@ -143,17 +160,22 @@ class LabScene:
         on_target: Callable[[np.ndarray], None],
     ):
         self._server = server
-        self._planar = robot.axes == "xy" and bool(np.allclose(robot.kinematics.link_points(np.asarray(robot.q0))[:, 2], 0.0))
+        self._planar = is_planar(robot)
         scale = _Arm._scale(robot)
         server.scene.add_grid("/grid", width=40 * scale, height=40 * scale, cell_size=0.5 * scale, section_size=scale,
                               plane="xy", position=(0.0, 0.0, -0.06 * scale))
         self._arms = [_Arm(server, robot, "fltve", ghost=False), _Arm(server, robot, "conventional", ghost=True)]
-        thin = 3.0
+        # l_d(t) is drawn wide and the traces thin on top: where tracking is exact (errors of
+        # 1e-9 m) both traces lie inside the green band instead of hiding it.
         self._desired = server.scene.add_line_segments("/path/desired", _segments(snapshot.target_scene[None]),
-                                                       COLORS["desired"], thickness=thin, thickness_units="screen")
+                                                       COLORS["desired"], thickness=7.0, thickness_units="screen")
+        thin = 2.0
+        # A planar arm is seen from +z: lift the traces a little towards the camera so they
+        # are drawn over the coplanar desired path rather than fighting it for depth.
+        lift = (0.0, 0.0, 0.02 * scale) if self._planar else (0.0, 0.0, 0.0)
         self._traces = [
             server.scene.add_line_segments(f"/path/{arm.name}", _segments(snapshot.target_scene[None]), COLORS[arm.name],
-                                           thickness=thin, thickness_units="screen")
+                                           thickness=thin, thickness_units="screen", position=lift)
             for arm in snapshot.arms
         ]
         self._target = server.scene.add_icosphere("/path/target", radius=0.06 * scale, color=COLORS["desired"],

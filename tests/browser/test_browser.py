@@ -81,6 +81,15 @@ def test_page_shows_controls_and_plots_and_play_advances_server_time(lab, tmp_pa
             page.screenshot(path=str(shot))
             assert shot.stat().st_size > 20_000
 
+            # A second tab sees the same lab; closing it changes nothing on the server.
+            other = browser.new_page(viewport={"width": 1200, "height": 800})
+            other.goto(lab.url)
+            expect(other.get_by_text(re.compile(r"t = [1-9]\d*\.\d{3} s")).first).to_be_visible(timeout=60_000)
+            other.close()
+            before = lab.engine.latest
+            after = lab.engine.wait_for(lambda s: s.time > before.time + 0.5, timeout=30)
+            assert after.playing and after.epoch == before.epoch
+
             with page.expect_download(timeout=30_000) as download:
                 page.get_by_role("button", name="Download run (CSV)", exact=True).click()
             data = Path(download.value.path()).read_bytes()
