@@ -277,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print exactly one JSON object (settings and metrics)")
     run.set_defaults(handler=_cmd_run)
 
-    reproduce = commands.add_parser("reproduce", help="rerun Section V: Figs. 1–4, report.md, results.json")
+    reproduce = commands.add_parser("reproduce", help="rerun Section V: Figs. 1–4, robustness (Fig. 5) and formula orders (Fig. 6), report.md, results.json")
     reproduce.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
     reproduce.add_argument("--quick", action="store_true", help="short runs (for a smoke test), not the paper's 80 s")
     reproduce.set_defaults(handler=_cmd_reproduce)

@@ -29,9 +29,9 @@ from typing import Literal
 import numpy as np
 
 from fltve_lab.disturbances import Disturbance
-from fltve_lab.errors import ConfigurationError, DivergenceError
+from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
 from fltve_lab.formulas import CONVENTIONAL, EULER, PAPER, Formula, get_formula
-from fltve_lab.kinematics import Kinematics
+from fltve_lab.kinematics import Kinematics, NonFiniteKinematics, checked_kinematics
 from fltve_lab.limits import JointLimits
 from fltve_lab.paths import BackwardDifference
 from fltve_lab.solvers import assemble_w, min_norm_pinv, min_norm_structured
@@ -180,45 +180,80 @@ class MultistepController:
         """Advance one sampling gap towards l_d(t_k) = ``target``; returns q(t_{k+1}).
 
         Raises:
-            DivergenceError: The new state is non-finite or exploding. The controller keeps its
-                last good state, so nothing is lost and :meth:`reset` recovers.
+            DivergenceError: The step failed (an exception in the kinematics, a non-finite f(q)
+                or J(q), a failed factorisation) or the new state is non-finite or exploding.
+                The controller keeps its last good state, so nothing is lost and :meth:`reset`
+                recovers.
         """
-        if self._fast is not None:
-            return self._fast.step(self, target)
+        try:
+            if self._fast is not None:
+                return self._fast.step(self, target)
+            return self._step_numpy(target)
+        except FltveError:
+            raise
+        except NonFiniteKinematics as error:
+            raise DivergenceError(self.step_index, self.time, str(error)) from error
+        except np.linalg.LinAlgError as error:
+            raise DivergenceError(self.step_index, self.time, f"linear algebra failed: {error}") from error
+        except Exception as error:  # noqa: BLE001 - any fault in a step must pause, not kill, a run
+            raise DivergenceError(
+                self.step_index, self.time, f"step failed: {type(error).__name__}: {error}"
+            ) from error
+
+    def _step_numpy(self, target: np.ndarray) -> np.ndarray:
         t = self.time
         target = np.asarray(target, dtype=float)
         if target.shape != (self.kinematics.task_dim,) or not np.all(np.isfinite(target)):
             raise DivergenceError(self.step_index, t, f"desired point is not {self.kinematics.task_dim} finite numbers")
         history = self._history
-        try:
-            with np.errstate(all="ignore"):
-                target_rate = self._derivative.estimate(target)
-                increment = self._increment(self._measured(history[0]), t, target, target_rate)
-                formula = self.formula
-                if self.startup == "euler" and self.step_index < formula.steps - 1:
-                    formula = EULER
-                new_state = formula.b * increment
-                for a, past in zip(formula.a, history):
-                    new_state += a * past
-        except np.linalg.LinAlgError as error:
-            raise DivergenceError(self.step_index, t, f"linear algebra failed: {error}") from error
-        reason = None
+        with np.errstate(all="ignore"):
+            target_rate = self._derivative.estimate(target)
+            increment = self._increment(self._measured(history[0]), t, target, target_rate)
+            formula = self.formula
+            if self.startup == "euler" and self.step_index < formula.steps - 1:
+                formula = EULER
+            new_state = formula.b * increment
+            for a, past in zip(formula.a, history):
+                new_state += a * past
+        kind = None
         if not np.all(np.isfinite(new_state)):
-            reason = "non-finite state (NaN or inf)"
+            kind = "nonfinite"
         elif np.max(np.abs(new_state)) > EXPLOSION_LIMIT:
-            reason = f"state exploded beyond {EXPLOSION_LIMIT:g}"
+            kind = "exploded"
         elif np.max(np.abs(new_state - history[0])) > MAX_STEP_CHANGE:
-            reason = f"the state jumped by more than {MAX_STEP_CHANGE:.4g} in one step (exploding oscillation)"
-        if reason is not None:
-            low, high = self.formula.stable_h_range
-            if not low < self.gain < high:
-                reason += f"; h = {self.gain:g} is outside the stable range ({low:g}, {high:.4f}) of {self.formula.label}"
-            raise DivergenceError(self.step_index, t, reason)
+            kind = "jumped"
+        if kind is not None:
+            raise DivergenceError(self.step_index, t, divergence_reason(self, kind, target))
         self._derivative.push(target)
         history.insert(0, new_state)
         del history[self.formula.steps :]
         self.step_index += 1
         return new_state[: self.kinematics.n_joints].copy()
+
+
+def divergence_reason(controller: MultistepController, kind: str, target: np.ndarray) -> str:
+    """Why a new state was rejected, with what a user needs to act on it.
+
+    Args:
+        controller: The controller, still at its last good state z(t_k).
+        kind: "nonfinite", "exploded" or "jumped".
+        target: l_d(t_k).
+    """
+    reason = {
+        "nonfinite": "non-finite state (NaN or inf)",
+        "exploded": f"state exploded beyond {EXPLOSION_LIMIT:g}",
+        "jumped": f"the state jumped by more than {MAX_STEP_CHANGE:.4g} in one step (exploding oscillation)",
+    }[kind]
+    low, high = controller.formula.stable_h_range
+    if not low < controller.gain < high:
+        return reason + f"; h = {controller.gain:g} is outside the stable range ({low:g}, {high:.4f}) of {controller.formula.label}"
+    try:
+        position, jacobian = checked_kinematics(controller.kinematics, controller.q)
+        distance = float(np.linalg.norm(position - target))
+        sigma_min = float(np.linalg.svd(jacobian, compute_uv=False)[-1])
+    except Exception:  # noqa: BLE001 - the diagnosis must never mask the divergence itself
+        return reason
+    return reason + f"; the target is {distance:.3g} m from the end effector and σ_min(J) = {sigma_min:.2g} m/rad"
 
 
 class FltveController(MultistepController):
@@ -268,6 +303,13 @@ class FltveController(MultistepController):
         self.task = task
         self.solver = solver
         slack = np.broadcast_to(np.asarray(slack0, dtype=float), (n,))
+        if np.any(slack == 0):
+            # γ̇ = 2γ y and θ̇ = 2θ y (the slack columns of W⁺ scale with γ, θ): a slack at exactly
+            # zero never moves again and pins its joint, so it cannot be a starting value.
+            raise ConfigurationError(
+                "slack0 (γ(t₀) = θ(t₀)) must be nonzero: a slack at exactly 0 is a fixed point of "
+                "the slack dynamics and would pin its joint; the paper uses 1"
+            )
         super().__init__(
             kinematics,
             np.concatenate([q0, slack, slack]),
@@ -302,7 +344,7 @@ class FltveController(MultistepController):
         n = self.kinematics.n_joints
         q, gamma, theta = state[:n], state[n : 2 * n], state[2 * n :]
         h, dt = self.gain, self.dt
-        position, jacobian = self.kinematics.position_and_jacobian(q)
+        position, jacobian = checked_kinematics(self.kinematics, q)
         lower, upper = self.limits.bounds(t)
         lower_rate, upper_rate = self.limits.rates(t)
         rows = [jacobian]
@@ -360,7 +402,7 @@ class ConventionalController(MultistepController):
         )
 
     def _increment(self, state, t, target, target_rate):
-        position, jacobian = self.kinematics.position_and_jacobian(state)
+        position, jacobian = checked_kinematics(self.kinematics, state)
         rhs = self._disturb_nu(self.dt * target_rate - self.gain * (position - target), t)
         return np.linalg.lstsq(jacobian, rhs, rcond=None)[0]
 

@@ -66,6 +66,25 @@ def _as_joints(q: np.ndarray, n: int) -> np.ndarray:
     return q
 
 
+class NonFiniteKinematics(ArithmeticError):
+    """The kinematics returned NaN or inf (caught by :meth:`MultistepController.step`)."""
+
+
+def checked_kinematics(kinematics: Kinematics, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """f(q) and J(q), refusing non-finite values before any LAPACK routine sees them.
+
+    An inf in J sends OpenBLAS's SVD into an endless loop, so this check is what keeps a step
+    from hanging.
+
+    Raises:
+        NonFiniteKinematics: f(q) or J(q) has a NaN or an inf.
+    """
+    position, jacobian = kinematics.position_and_jacobian(q)
+    if not (np.all(np.isfinite(position)) and np.all(np.isfinite(jacobian))):
+        raise NonFiniteKinematics("kinematics returned a non-finite f(q) or J(q) (NaN or inf)")
+    return position, jacobian
+
+
 class PlanarArm:
     """Planar N-link arm, all joints about z, links along x, base at the origin.
 

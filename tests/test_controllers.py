@@ -144,7 +144,7 @@ def test_divergence_keeps_the_last_good_state(cls):
     for _ in range(3):
         controller.step(target)
     good = controller.state
-    with pytest.raises(DivergenceError, match=r"diverged at step 3 \(t = 0.03 s\): non-finite state"):
+    with pytest.raises(DivergenceError, match=r"diverged at step 3 \(t = 0.03 s\): kinematics returned a non-finite f\(q\)"):
         controller.step(target)
     np.testing.assert_array_equal(controller.state, good)
     assert controller.step_index == 3

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from fltve_lab.controllers import ConventionalController, FltveController, MultistepController
-from fltve_lab.errors import DivergenceError, FltveError
+from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
 from fltve_lab.kinematics import PlanarArm
 from fltve_lab.limits import ConstantBand
 from fltve_lab.tasks import PostureTask
@@ -112,9 +112,8 @@ def test_exception_in_the_kinematics_keeps_the_last_good_state(kind, solver, bac
     kinematics, controller, target = warmed_up(kind, solver, backend)
     good = controller.state
     kinematics.mode = "raise"
-    # Today the exception escapes as it is (see the strict xfail below); what matters to the
-    # engine is that nothing was half-written.
-    with pytest.raises(Exception, match=f"^{FAULT_MESSAGE}$"):
+    # The exception comes back as a package error naming it, and nothing was half-written.
+    with pytest.raises(DivergenceError, match=f"^diverged at step 5 \\(t = 0.05 s\\): step failed: RuntimeError: {FAULT_MESSAGE}$"):
         controller.step(target)
     np.testing.assert_array_equal(controller.state, good)
     assert controller.step_index == WARM_UP
@@ -124,7 +123,6 @@ def test_exception_in_the_kinematics_keeps_the_last_good_state(kind, solver, bac
     assert_reset_recovers(controller, Q0, target)
 
 
-@pytest.mark.xfail(strict=True, reason="core: step() wraps only LinAlgError; other exceptions escape raw")
 @pytest.mark.parametrize("kind, solver, backend", CASES[:1] + CASES[-1:])
 def test_exception_in_a_step_is_reported_as_a_package_error(kind, solver, backend):
     kinematics, controller, target = warmed_up(kind, solver, backend)
@@ -138,7 +136,7 @@ def test_nan_position_from_the_kinematics_is_a_divergence(kind, solver, backend)
     kinematics, controller, target = warmed_up(kind, solver, backend)
     kinematics.mode = "nan position"
     error = run_contract(controller, target, 1)
-    assert str(error) == "diverged at step 5 (t = 0.05 s): non-finite state (NaN or inf)"
+    assert str(error) == "diverged at step 5 (t = 0.05 s): kinematics returned a non-finite f(q) or J(q) (NaN or inf)"
     kinematics.mode = None
     assert_reset_recovers(controller, Q0, target)
 
@@ -149,7 +147,7 @@ def test_nan_jacobian_from_the_kinematics_is_a_divergence(kind, solver, backend)
     kinematics.mode = "nan jacobian"
     error = run_contract(controller, target, 1)
     assert error is not None
-    assert error.reason.startswith("linear algebra failed: SVD did not converge")
+    assert error.reason == "kinematics returned a non-finite f(q) or J(q) (NaN or inf)"
     kinematics.mode = None
     assert_reset_recovers(controller, Q0, target)
 
@@ -180,17 +178,15 @@ _INF_JACOBIAN_SCRIPT = textwrap.dedent(
 )
 
 
-@pytest.mark.xfail(strict=True, reason="core: an inf in J hangs np.linalg.pinv (OpenBLAS gesdd) forever")
 def test_inf_jacobian_is_a_divergence_not_a_hang():
     # In a child process: the bug is an endless loop inside LAPACK, which no thread can stop.
     child = subprocess.Popen([sys.executable, "-c", _INF_JACOBIAN_SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
-        assert child.stdout.readline().strip() == "ready"
         try:
-            out, _ = child.communicate(timeout=3)
+            out, _ = child.communicate(timeout=60)
         except subprocess.TimeoutExpired:
-            pytest.fail("FltveController.step() did not return within 3 s for an inf Jacobian")
-        assert out.startswith("divergence:")
+            pytest.fail("FltveController.step() did not return within 60 s for an inf Jacobian")
+        assert out.splitlines() == ["ready", "divergence: kinematics returned a non-finite f(q) or J(q) (NaN or inf)"]
     finally:
         child.kill()
         child.wait()
@@ -207,14 +203,13 @@ def test_singular_jacobian_of_a_straight_arm(kind, solver, backend, offset):
 
 
 @pytest.mark.parametrize("kind, solver, backend", CASES[:4])
-def test_slacks_at_zero_stay_finite_and_stay_zero(kind, solver, backend):
-    controller = make(kind, solver, backend, slack0=0.0)
-    target = ARM.position(Q0) + np.array([0.05, 0.05])
-    assert run_contract(controller, target, 300) is None
-    # Zero slack is a fixed point of (18): W's slack columns vanish, so γ̇ = θ̇ = 0 for ever.
-    np.testing.assert_array_equal(controller.slack_upper, 0.0)
-    np.testing.assert_array_equal(controller.slack_lower, 0.0)
-    assert_reset_recovers(controller, Q0, target)
+def test_slacks_at_zero_are_refused_as_a_start(kind, solver, backend):
+    # Zero slack is a fixed point of (18): W's slack columns vanish, so γ̇ = θ̇ = 0 for ever and
+    # the run silently stalls (seen: tracking stuck at 0.042 m). The controller refuses it.
+    with pytest.raises(ConfigurationError, match=r"slack0 \(γ\(t₀\) = θ\(t₀\)\) must be nonzero"):
+        make(kind, solver, backend, slack0=0.0)
+    with pytest.raises(ConfigurationError, match="must be nonzero"):
+        make(kind, solver, backend, slack0=np.array([1.0, 1.0, 0.0, 1.0, 1.0, 1.0]))
 
 
 @pytest.mark.parametrize("kind, solver, backend", CASES)

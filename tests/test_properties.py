@@ -13,12 +13,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from fltve_lab.controllers import ConventionalController, FltveController
-from fltve_lab.errors import DivergenceError, FltveError
+from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
 from fltve_lab.kinematics import PlanarArm
 from fltve_lab.limits import ConstantBand
 from fltve_lab.solvers import assemble_w, min_norm_pinv, min_norm_structured
@@ -165,12 +166,16 @@ def run_steps(controller, target: np.ndarray, steps: int = STEPS) -> DivergenceE
 @given(controller_cases())
 def test_fltve_gives_finite_states_or_a_clear_divergence(case):
     arm = PlanarArm([1.0] * case["n"])
-    controller = FltveController(
-        arm, case["q0"], dt=case["dt"], gain=case["gain"],
-        limits=ConstantBand(case["centre"], case["width"]),
-        task=PostureTask() if case["posture"] else None,
-        slack0=case["slack0"], solver=case["solver"], backend=case["backend"],
+    settings = dict(
+        dt=case["dt"], gain=case["gain"], limits=ConstantBand(case["centre"], case["width"]),
+        task=PostureTask() if case["posture"] else None, solver=case["solver"], backend=case["backend"],
     )
+    if case["slack0"] == 0:
+        # A zero slack is a fixed point that would pin its joint: refused with a clear error.
+        with pytest.raises(ConfigurationError, match="must be nonzero"):
+            FltveController(arm, case["q0"], slack0=0.0, **settings)
+        return
+    controller = FltveController(arm, case["q0"], slack0=case["slack0"], **settings)
     target = arm.position(case["q0"]) + case["offset"]
     run_steps(controller, target)
     controller.reset()
@@ -223,6 +228,7 @@ def test_fast_and_numpy_backends_agree_step_by_step(case):
     # in 200 steps), so the comparison is short and scaled by how far the run has gone.
     arm = PlanarArm([1.0] * case["n"])
     target = arm.position(case["q0"]) + case["offset"]
+    assume(case["slack0"] != 0)  # refused at construction (see the test above)
     controllers = [
         FltveController(
             arm, case["q0"], dt=case["dt"], gain=case["gain"],

@@ -35,7 +35,7 @@ import numpy as np
 
 from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.fast import kernels as K
-from fltve_lab.kinematics import PlanarArm
+from fltve_lab.kinematics import PlanarArm, checked_kinematics
 from fltve_lab.limits import ConstantBand
 from fltve_lab.solvers import assemble_w, min_norm_pinv
 from fltve_lab.tasks import PostureTask
@@ -155,20 +155,20 @@ class _Engine:
 
     def _kinematics(self) -> tuple[np.ndarray, np.ndarray]:
         q = self.measured if self.ibuf[K.I_DISTURB] & 1 else self.hist[0, : self.n]
-        position, jacobian = self.kinematics.position_and_jacobian(q.copy())
+        position, jacobian = checked_kinematics(self.kinematics, q.copy())
         return (
             np.ascontiguousarray(position, dtype=np.float64),
             np.ascontiguousarray(jacobian, dtype=np.float64),
         )
 
-    def _finish(self, controller: "MultistepController", status: int) -> np.ndarray:
+    def _finish(self, controller: "MultistepController", status: int, target: np.ndarray) -> np.ndarray:
         if status != K.OK:
             t = controller.time
             if status == K.BAD_TARGET:
                 raise DivergenceError(controller.step_index, t, f"desired point is not {self.m} finite numbers")
             if status == K.SINGULAR:
                 raise DivergenceError(controller.step_index, t, "linear algebra failed: Singular matrix")
-            raise DivergenceError(controller.step_index, t, _divergence_reason(controller, status))
+            raise DivergenceError(controller.step_index, t, _divergence_reason(controller, status, target))
         controller.step_index += 1
         return self.hist[0, : self.n].copy()
 
@@ -264,7 +264,7 @@ class FltveEngine(_Engine):
             except np.linalg.LinAlgError as error:
                 raise DivergenceError(controller.step_index, t, f"linear algebra failed: {error}") from error
             status = self._commit_increment(controller, target, increment)
-        return self._finish(controller, status)
+        return self._finish(controller, status, target)
 
 
 class ConventionalEngine(_Engine):
@@ -291,23 +291,15 @@ class ConventionalEngine(_Engine):
             except np.linalg.LinAlgError as error:
                 raise DivergenceError(controller.step_index, controller.time, f"linear algebra failed: {error}") from error
             status = self._commit_increment(controller, target, increment)
-        return self._finish(controller, status)
+        return self._finish(controller, status, target)
 
 
-def _divergence_reason(controller: "MultistepController", status: int) -> str:
-    """The numpy path's message for a rejected state (kept word for word; tests compare them)."""
-    from fltve_lab.controllers import EXPLOSION_LIMIT, MAX_STEP_CHANGE
+def _divergence_reason(controller: "MultistepController", status: int, target: np.ndarray) -> str:
+    """The numpy path's message for a rejected state (one function serves both paths)."""
+    from fltve_lab.controllers import divergence_reason
 
-    if status == K.NONFINITE:
-        reason = "non-finite state (NaN or inf)"
-    elif status == K.EXPLODED:
-        reason = f"state exploded beyond {EXPLOSION_LIMIT:g}"
-    else:
-        reason = f"the state jumped by more than {MAX_STEP_CHANGE:.4g} in one step (exploding oscillation)"
-    low, high = controller.formula.stable_h_range
-    if not low < controller.gain < high:
-        reason += f"; h = {controller.gain:g} is outside the stable range ({low:g}, {high:.4f}) of {controller.formula.label}"
-    return reason
+    kind = {K.NONFINITE: "nonfinite", K.EXPLODED: "exploded"}.get(status, "jumped")
+    return divergence_reason(controller, kind, target)
 
 
 def numpy_only(controller: "MultistepController") -> bool:
