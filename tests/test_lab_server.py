@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
+import urllib.error
 import urllib.request
 from dataclasses import replace
 
@@ -198,3 +199,28 @@ def test_a_busy_port_is_refused_and_stop_frees_the_port(planar6):
     assert not lab.engine.running
     with socket.socket() as again:
         again.bind(("127.0.0.1", busy))  # raises if the lab still held the port
+
+
+def test_the_lab_server_is_hardened(lab):
+    """serve() installs fltve_lab.lab.security: a DNS-rebinding Host gets 403, the share tunnel is off."""
+    import http.client
+
+    connection = http.client.HTTPConnection("127.0.0.1", lab.port, timeout=5)
+    connection.request("GET", "/", headers={"Host": f"evil.example:{lab.port}"})
+    response = connection.getresponse()
+    assert response.status == 403 and b"only answers to localhost" in response.read()
+    connection.close()
+    assert lab.guard.refusals["host"] == 1
+    assert lab.server.request_share_url() is None
+
+
+def test_a_token_is_required_when_set(planar6):
+    lab = serve(planar6, port=0, block=False, token="s3cret-token-123")
+    try:
+        assert lab.url.endswith("/?token=s3cret-token-123")
+        with pytest.raises(urllib.error.HTTPError, match="403"):
+            urllib.request.urlopen(lab.url.split("?")[0], timeout=5)
+        with urllib.request.urlopen(lab.url, timeout=5) as response:
+            assert response.status == 200
+    finally:
+        lab.stop()

@@ -22,6 +22,7 @@ from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import LabGui
 from fltve_lab.lab.plots import LabPlots
 from fltve_lab.lab.scene import LabScene, is_planar
+from fltve_lab.lab.security import Guard, harden, page_url
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.robots import Robot, load_robot
 
@@ -66,9 +67,9 @@ def _check_port_free(host: str, port: int) -> None:
             raise ConfigurationError(f"cannot listen on {host}:{port}: {error.strerror}") from None
 
 
-def _url(host: str, port: int) -> str:
+def _url(host: str, port: int, token: str | None) -> str:
     shown = "localhost" if host in ("0.0.0.0", "::", "") else host
-    return f"http://{shown}:{port}/"
+    return page_url(shown, port, token)
 
 
 class LabServer:
@@ -82,10 +83,21 @@ class LabServer:
         scene: The 3-D scene.
         gui: The control panel.
         plots: The charts.
-        url: Where the page is served.
+        guard: The request policy of :func:`fltve_lab.lab.security.harden` (foreign Origin,
+            rebinding Host and a missing token get 403; viser's share tunnel is off).
+        url: Where the page is served (with ``?token=`` when a token is required).
     """
 
-    def __init__(self, robot: Robot, host: str, port: int, settings: LabSettings, path_scale: float):
+    def __init__(
+        self,
+        robot: Robot,
+        host: str,
+        port: int,
+        settings: LabSettings,
+        path_scale: float,
+        token: str | None = None,
+        allowed_origins: tuple[str, ...] = (),
+    ):
         _check_port_free(host, port)
         self.robot = robot
         self.engine = LabEngine(robot, settings, path_scale=path_scale)
@@ -93,8 +105,13 @@ class LabServer:
         if port != 0 and self.server.get_port() != port:  # lost a race for the port: refuse
             self.server.stop()
             raise PortInUseError(host, port)
+        try:
+            self.guard: Guard = harden(self.server, token=token, allowed_origins=allowed_origins)
+        except Exception:
+            self.server.stop()
+            raise
         self.port = self.server.get_port()
-        self.url = _url(host, self.port)
+        self.url = _url(host, self.port, token)
         self._frames: deque[float] = deque(maxlen=int(2 * DISPLAY_HZ))
         self._stop = threading.Event()
         self._build()
@@ -174,6 +191,8 @@ def serve(
     ee_frame: str | None = None,
     path_scale: float = 1.0,
     settings: LabSettings | None = None,
+    token: str | None = None,
+    allowed_origins: tuple[str, ...] = (),
     block: bool = True,
 ) -> LabServer:
     """Serve the lab and print its URL.
@@ -185,6 +204,9 @@ def serve(
         ee_frame: End-effector frame for a URDF robot.
         path_scale: Size of the paths relative to the paper's.
         settings: Initial lab settings (default: the paper's h = 0.1 at ι = 0.01 s, paused).
+        token: Access token every request must carry (``?token=`` in the printed URL, then a
+            cookie), or None; see :func:`fltve_lab.lab.security.make_token`.
+        allowed_origins: Extra origins allowed to open the websocket (a reverse proxy's).
         block: Serve until Ctrl+C, then stop and return; False returns at once (tests).
 
     Returns:
@@ -193,13 +215,14 @@ def serve(
     Raises:
         PortInUseError: The port is taken.
         RobotError: The robot cannot be loaded.
-        ConfigurationError: Invalid settings or address.
+        ConfigurationError: Invalid settings, address, token or origin.
+        HardeningError: viser's internals moved (a viser upgrade); the lab refuses to run open.
     """
     loaded = load_robot(robot, ee_frame) if isinstance(robot, str) else robot
     # Port first: a busy port is refused before the (possibly slow) controller compilation.
     _check_port_free(host, port)
     print(f"fltve-lab: preparing {loaded.name} (the first start compiles the controllers)...", flush=True)
-    lab = LabServer(loaded, host, port, settings or LabSettings(), path_scale)
+    lab = LabServer(loaded, host, port, settings or LabSettings(), path_scale, token, tuple(allowed_origins))
     print(f"fltve-lab: the lab is at {lab.url}  (robot {loaded.name}; Ctrl+C stops)", flush=True)
     if not block:
         return lab
