@@ -55,7 +55,8 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--posture", action=argparse.BooleanOptionalAction, default=True,
                         help="layer 4: keep the joint sum (last link's angle) constant (default: on; FLTVE only)")
     parser.add_argument("--path", choices=PATH_CHOICES, default="paper",
-                        help="desired path; 'paper' is Section V's exactly as printed (default: %(default)s)")
+                        help="desired path; 'paper' is Section V's exactly as printed; curve3d needs a spatial arm; "
+                             "target holds the start point (the lab's draggable target) (default: %(default)s)")
     parser.add_argument("--duration", type=float, default=80.0, metavar="SECONDS",
                         help="run length in seconds (default: %(default)s)")
     parser.add_argument("--q0", type=float, nargs="+", default=None, metavar="Q",
@@ -243,10 +244,25 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def serve_token(host: str, token: str | None) -> str | None:
+    """The lab's access token: the given one, else a fresh one when ``host`` is not loopback."""
+    from fltve_lab.lab.security import is_loopback, make_token
+
+    if token is None and not is_loopback(host):
+        return make_token()  # exposed on a network: nobody gets in without the printed URL
+    return token
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     from fltve_lab.lab.app import serve
 
-    serve(robot=args.robot, host=args.host, port=args.port)
+    token = serve_token(args.host, args.token)
+    if token is not None and args.token is None:
+        print("fltve-lab: the lab is exposed beyond this machine; an access token was generated", flush=True)
+    serve(
+        robot=args.robot, host=args.host, port=args.port, ee_frame=args.ee_frame, token=token,
+        allowed_origins=tuple(args.allow_origin), allow_share=args.allow_share,
+    )
     return 0
 
 
@@ -269,6 +285,13 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--host", default="127.0.0.1", help="address to bind; 0.0.0.0 exposes the lab on the network (default: %(default)s)")
     serve.add_argument("--port", type=int, default=8080, help="TCP port (default: %(default)s); refused if in use")
     serve.add_argument("--robot", default="planar6", help="robot to load (as in `run`)")
+    serve.add_argument("--ee-frame", default=None, metavar="NAME", help="end-effector frame of a URDF robot")
+    serve.add_argument("--token", default=None, help="access token every request must carry (default: none on "
+                       "loopback; generated and printed in the URL when --host is not loopback)")
+    serve.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                       help="extra websocket Origin to accept, e.g. a reverse proxy's https://lab.example.org (repeatable)")
+    serve.add_argument("--allow-share", action="store_true",
+                       help="let clients open viser's public share tunnel (refused server-side by default)")
     serve.set_defaults(handler=_cmd_serve)
 
     run = commands.add_parser("run", help="run one experiment headless (defaults: the paper's Section V)")

@@ -250,11 +250,13 @@ class BackwardDifference:
         return rate
 
 
-PATH_CHOICES: tuple[str, ...] = ("paper", "circle", "curve3d")
+PATH_CHOICES: tuple[str, ...] = ("paper", "circle", "curve3d", "target")
 
 
 def make_path(name: str, offset: np.ndarray, *, scale: float = 1.0, basis: np.ndarray | None = None) -> Path:
     """Build a named path starting at ``offset`` (usually f(q(t₀))).
+
+    "target" is a :class:`TargetPath`: the lab's gizmo moves it; headless it holds the start.
 
     Args:
         name: One of :data:`PATH_CHOICES`.
@@ -271,4 +273,6 @@ def make_path(name: str, offset: np.ndarray, *, scale: float = 1.0, basis: np.nd
         return CirclePath(offset, radius=0.5 * scale, basis=basis)
     if name == "curve3d":
         return SpatialCurvePath(offset, scale=scale, basis=basis)
+    if name == "target":
+        return TargetPath(offset)
     raise ConfigurationError(f"unknown path {name!r}; choose one of: {', '.join(PATH_CHOICES)}")

@@ -251,7 +251,14 @@ def _json_number(value):
     return value if np.isfinite(value) else None
 
 
-def compute_metrics(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, errors: np.ndarray) -> RunMetrics:
+def compute_metrics(
+    q: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    errors: np.ndarray,
+    *,
+    reference_sum: float | None = None,
+) -> RunMetrics:
     """Metrics of a run from its traces (definitions in the module docstring).
 
     Args:
@@ -259,17 +266,20 @@ def compute_metrics(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, errors:
         lower: q⁻(t_k), shape (K+1, n).
         upper: q⁺(t_k), shape (K+1, n).
         errors: e_k, shape (K,).
+        reference_sum: Σq(t₀) for the posture drift; None takes the first row of ``q`` (a
+            caller with a window of a longer run passes the run's own).
     """
     steps = len(errors)
     steady = errors[steps // 2 :] if steps else np.array([np.nan])
     violation = np.maximum(q - upper, lower - q)
     joint_sum = q.sum(axis=1)
+    reference = joint_sum[0] if reference_sum is None else reference_sum
     return RunMetrics(
         steps=steps,
         steady_error_median=float(np.median(steady)),
         steady_error_max=float(np.max(steady)),
         max_limit_violation=float(np.max(violation)),
-        max_posture_drift=float(np.max(np.abs(joint_sum - joint_sum[0]))),
+        max_posture_drift=float(np.max(np.abs(joint_sum - reference))),
     )
 
 

@@ -92,3 +92,16 @@ def test_a_diverging_run_stops_and_says_why():
 def test_bad_settings_are_refused(changes, message):
     with pytest.raises(ConfigurationError, match=message):
         RunConfig(**changes)
+
+
+def test_metrics_of_a_window_use_the_runs_own_joint_sum():
+    q = np.array([[0.5, 0.5], [0.6, 0.5]])  # a window whose first row is not q(t₀)
+    band = np.ones_like(q)
+    metrics = compute_metrics(q, -band, band, np.array([1.0]), reference_sum=0.9)
+    np.testing.assert_allclose(metrics.max_posture_drift, 0.2, rtol=1e-12)
+
+
+def test_target_path_holds_the_start_headless():
+    result = simulate(RunConfig(path="target", duration=2.0))
+    np.testing.assert_allclose(result.desired, np.broadcast_to(result.desired[0], result.desired.shape))
+    assert result.metrics.steady_error_median < 1e-12  # already there, and nothing moves it

@@ -97,8 +97,10 @@ class LabServer:
         path_scale: float,
         token: str | None = None,
         allowed_origins: tuple[str, ...] = (),
+        allow_share: bool = False,
     ):
         _check_port_free(host, port)
+        self._allow_share = allow_share
         self.robot = robot
         self.engine = LabEngine(robot, settings, path_scale=path_scale)
         self.server = viser.ViserServer(host=host, port=port, label="fltve-lab", verbose=False)
@@ -106,7 +108,9 @@ class LabServer:
             self.server.stop()
             raise PortInUseError(host, port)
         try:
-            self.guard: Guard = harden(self.server, token=token, allowed_origins=allowed_origins)
+            self.guard: Guard = harden(
+                self.server, token=token, allowed_origins=allowed_origins, allow_share=allow_share
+            )
         except Exception:
             self.server.stop()
             raise
@@ -121,7 +125,7 @@ class LabServer:
 
     def _build(self) -> None:
         server = self.server
-        server.gui.configure_theme(show_share_button=False, control_width="medium", brand_color=(31, 119, 180))
+        server.gui.configure_theme(show_share_button=self._allow_share, control_width="medium", brand_color=(31, 119, 180))
         server.scene.set_up_direction("+z")
         snapshot = self.engine.latest
         self.scene = LabScene(server, self.robot, snapshot, on_target=self.engine.set_target)
@@ -193,6 +197,7 @@ def serve(
     settings: LabSettings | None = None,
     token: str | None = None,
     allowed_origins: tuple[str, ...] = (),
+    allow_share: bool = False,
     block: bool = True,
 ) -> LabServer:
     """Serve the lab and print its URL.
@@ -207,6 +212,7 @@ def serve(
         token: Access token every request must carry (``?token=`` in the printed URL, then a
             cookie), or None; see :func:`fltve_lab.lab.security.make_token`.
         allowed_origins: Extra origins allowed to open the websocket (a reverse proxy's).
+        allow_share: Let clients ask viser for a public share tunnel (off: refused server-side).
         block: Serve until Ctrl+C, then stop and return; False returns at once (tests).
 
     Returns:
@@ -222,7 +228,9 @@ def serve(
     # Port first: a busy port is refused before the (possibly slow) controller compilation.
     _check_port_free(host, port)
     print(f"fltve-lab: preparing {loaded.name} (the first start compiles the controllers)...", flush=True)
-    lab = LabServer(loaded, host, port, settings or LabSettings(), path_scale, token, tuple(allowed_origins))
+    lab = LabServer(
+        loaded, host, port, settings or LabSettings(), path_scale, token, tuple(allowed_origins), allow_share
+    )
     print(f"fltve-lab: the lab is at {lab.url}  (robot {loaded.name}; Ctrl+C stops)", flush=True)
     if not block:
         return lab
