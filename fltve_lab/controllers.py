@@ -61,6 +61,14 @@ def _check_backend(backend: str) -> str:
     return backend
 
 
+def _joint_vector(q0: np.ndarray, n: int) -> np.ndarray:
+    """q(t₀) as a float array of the robot's n joints, or a ConfigurationError."""
+    q0 = np.asarray(q0, dtype=float)
+    if q0.shape != (n,):
+        raise ConfigurationError(f"q0 must have {n} joint angles for this robot, got {q0.size}")
+    return q0
+
+
 def _check_positive(name: str, value: float) -> float:
     value = float(value)
     if not np.isfinite(value) or value <= 0:
@@ -293,9 +301,7 @@ class FltveController(MultistepController):
         backend: Literal["fast", "numpy"] = "fast",
     ):
         n = kinematics.n_joints
-        q0 = np.asarray(q0, dtype=float)
-        if q0.shape != (n,):
-            raise ConfigurationError(f"q0 must have {n} joint angles for this robot, got {q0.size}")
+        q0 = _joint_vector(q0, n)
         if solver not in SOLVERS:
             raise ConfigurationError(f"unknown solver {solver!r}; choose one of: {', '.join(SOLVERS)}")
         self.backend = _check_backend(backend)
@@ -392,11 +398,7 @@ class ConventionalController(MultistepController):
         backend: Literal["fast", "numpy"] = "fast",
     ):
         self.backend = _check_backend(backend)
-        q0 = np.asarray(q0, dtype=float)
-        if q0.shape != (kinematics.n_joints,):
-            raise ConfigurationError(
-                f"q0 must have {kinematics.n_joints} joint angles for this robot, got {q0.size}"
-            )
+        q0 = _joint_vector(q0, kinematics.n_joints)
         super().__init__(
             kinematics, q0, dt=dt, gain=gain, formula=formula, startup=startup, disturbance=disturbance
         )

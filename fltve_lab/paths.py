@@ -54,7 +54,21 @@ def _plane_basis(dim: int, basis: np.ndarray | None) -> np.ndarray:
 
 
 @dataclass
-class PaperPath:
+class _CurveInPlane:
+    """A curve through ``offset`` drawn in the plane spanned by the rows u, v of ``basis``."""
+
+    offset: np.ndarray
+    basis: np.ndarray | None = None
+    dim: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.offset = np.asarray(self.offset, dtype=float)
+        self.dim = self.offset.shape[0]
+        self.basis = _plane_basis(self.dim, self.basis)
+
+
+@dataclass
+class PaperPath(_CurveInPlane):
     """The paper's Section V path, exactly as printed (see DESIGN.md errata).
 
     l_d(t) = [(3 sin(πt/8) + 3 sin(πt/8)) cos(πt/12) / 10,
@@ -70,15 +84,7 @@ class PaperPath:
         basis: 2 × m rows u, v spanning the curve's plane (default: the first two axes).
     """
 
-    offset: np.ndarray
     scale: float = 1.0
-    basis: np.ndarray | None = None
-    dim: int = field(init=False)
-
-    def __post_init__(self) -> None:
-        self.offset = np.asarray(self.offset, dtype=float)
-        self.dim = self.offset.shape[0]
-        self.basis = _plane_basis(self.dim, self.basis)
 
     def position(self, t: float) -> np.ndarray:
         # math on a float, not numpy on 0-d arrays: this runs once per step of every run.
@@ -89,7 +95,7 @@ class PaperPath:
 
 
 @dataclass
-class CirclePath:
+class CirclePath(_CurveInPlane):
     """A circle through the start point: l_d(t) = c + r (cos(ωt) − 1) u + r sin(ωt) v.
 
     Args:
@@ -99,16 +105,11 @@ class CirclePath:
         basis: 2 × m rows u, v spanning the circle's plane.
     """
 
-    offset: np.ndarray
     radius: float = 0.5
     period: float = 16.0
-    basis: np.ndarray | None = None
-    dim: int = field(init=False)
 
     def __post_init__(self) -> None:
-        self.offset = np.asarray(self.offset, dtype=float)
-        self.dim = self.offset.shape[0]
-        self.basis = _plane_basis(self.dim, self.basis)
+        super().__post_init__()
         if not self.radius > 0 or not self.period > 0:
             raise ConfigurationError(
                 f"circle radius and period must be positive, got radius={self.radius}, period={self.period}"
@@ -122,7 +123,7 @@ class CirclePath:
 
 
 @dataclass
-class SpatialCurvePath:
+class SpatialCurvePath(_CurveInPlane):
     """A 3-D curve through the start point: a figure eight that also rises and falls.
 
     l_d(t) = c + a (sin(ωt) u + ½ sin(2ωt) v + ½ (1 − cos(ωt)) w),  w = u × v,  a = 0.5 m × scale.
@@ -134,29 +135,24 @@ class SpatialCurvePath:
         basis: 2 × 3 rows u, v (orthonormal); w completes a right-handed frame.
     """
 
-    offset: np.ndarray
     scale: float = 1.0
     period: float = 16.0
-    basis: np.ndarray | None = None
-    dim: int = field(init=False)
 
     def __post_init__(self) -> None:
-        self.offset = np.asarray(self.offset, dtype=float)
-        self.dim = self.offset.shape[0]
+        super().__post_init__()
         if self.dim != 3:
             raise ConfigurationError(
                 f"path 'curve3d' needs a spatial robot with 3 tracked axes, this one tracks {self.dim}"
             )
-        self.basis = _plane_basis(3, self.basis)
         self._normal = np.cross(self.basis[0], self.basis[1])
 
     def position(self, t: float) -> np.ndarray:
-        phase = 2 * np.pi * t / self.period
+        phase = 2 * math.pi * t / self.period
         amplitude = 0.5 * self.scale
         return self.offset + amplitude * (
-            np.sin(phase) * self.basis[0]
-            + 0.5 * np.sin(2 * phase) * self.basis[1]
-            + 0.5 * (1 - np.cos(phase)) * self._normal
+            math.sin(phase) * self.basis[0]
+            + 0.5 * math.sin(2 * phase) * self.basis[1]
+            + 0.5 * (1 - math.cos(phase)) * self._normal
         )
 
 
