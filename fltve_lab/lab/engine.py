@@ -14,7 +14,12 @@ keeps up ("behind real time" in the page). When paused it sleeps on an event: no
 
 A step that raises (``DivergenceError`` from ``controller.step``, or anything unexpected)
 pauses that controller only, keeping its last good state; the other carries on. Reset (or any
-restart) recovers.
+restart) recovers. A restart the core refuses (e.g. a robot that does not load, a task joint
+the new robot lacks) changes nothing and says why in the page.
+
+Everything the controllers run is built by the core from a :class:`~fltve_lab.simulate.RunConfig`
+(``build_controller``, ``build_path``, ``build_task``; the band is the FLTVE controller's own
+``build_limits`` band), so a lab run equals a headless run of the same config.
 """
 
 from __future__ import annotations
@@ -30,11 +35,12 @@ from typing import cast
 import numpy as np
 
 from fltve_lab.controllers import FltveController, MultistepController
-from fltve_lab.errors import ConfigurationError, DivergenceError
+from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
 from fltve_lab.kinematics import parse_axes
 from fltve_lab.lab.ring import RingBuffer
-from fltve_lab.lab.settings import TARGET_PATH, LabSettings
+from fltve_lab.lab.settings import NOISE_FIELDS, RESTART_FIELDS, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import (
+    REACH_FRACTION,
     ArmHistory,
     ArmRecord,
     ArmView,
@@ -42,11 +48,23 @@ from fltve_lab.lab.snapshot import (
     LabSnapshot,
     RealTimeStats,
     RecordedRun,
+    RobotView,
+    TaskView,
+    robot_view,
+    task_view,
 )
-from fltve_lab.limits import ConstantBand
+from fltve_lab.limits import JointLimits
 from fltve_lab.paths import Path, TargetPath
-from fltve_lab.robots import Robot
-from fltve_lab.simulate import RunConfig, build_controller, build_path, build_task, compute_metrics
+from fltve_lab.robots import Robot, load_robot
+from fltve_lab.simulate import (
+    RunConfig,
+    build_controller,
+    build_path,
+    build_task,
+    compute_metrics,
+    sample_bounds,
+)
+from fltve_lab.tasks import make_task
 
 __all__ = ["LabEngine", "TICK_S", "STEP_BUDGET", "MAX_LAG_S", "RECORD_PERIOD_S", "WINDOW_S", "ARM_LABELS"]
 
@@ -73,6 +91,21 @@ ARM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)"}
 _RATE_WINDOW_S = 2.0
 
 
+def clamp_to_reach(point: np.ndarray, base: np.ndarray, reach: float) -> tuple[np.ndarray, bool]:
+    """``point`` pulled back onto the ball of radius :data:`REACH_FRACTION` × ``reach`` around
+    ``base`` if it lies outside (same axes for both, metres); and whether it was pulled back.
+
+    A target beyond the reach has no exact solution with every joint inside its band; a drag
+    there would make FLTVE diverge every time instead of stretching towards it.
+    """
+    offset = point - base
+    distance = float(np.linalg.norm(offset))
+    limit = REACH_FRACTION * reach
+    if distance <= limit:
+        return point, False
+    return base + offset * (limit / distance), True
+
+
 def limit_tolerance(half_width: float) -> float:
     """Distance from a limit (rad) within which a joint counts as "at the limit" in the scene.
 
@@ -91,9 +124,11 @@ class _Arm:
         self.failure: str | None = None
         self.q0_sum = float(np.sum(q0))
         self.batch = np.empty((batch, q0.size))
+        self.batch_time = np.empty(batch)
         self.batch_count = 0
         self.max_violation = -math.inf
         self.max_drift = 0.0
+        self.task_reference = self.q0_sum  # w·q when the task was set (t₀ or a change)
 
     @property
     def alive(self) -> bool:
@@ -105,9 +140,11 @@ class LabEngine:
 
     Args:
         robot: The arm (kinematics, q(t₀)); see :func:`fltve_lab.robots.load_robot`.
-        settings: Initial settings.
+        settings: Initial settings; ``settings.robot`` None (the default) means ``robot``.
         path_scale: Size of the paper's path and the circle relative to the paper's.
         clock: Wall clock in seconds (injectable for tests).
+        loader: Loads a robot by name when the user switches (default
+            :func:`fltve_lab.robots.load_robot`); each robot is loaded once and kept.
     """
 
     def __init__(
@@ -117,23 +154,24 @@ class LabEngine:
         *,
         path_scale: float = 1.0,
         clock: Callable[[], float] = _time.perf_counter,
+        loader: Callable[[str], Robot] = load_robot,
     ):
         if not (math.isfinite(path_scale) and path_scale > 0):
             raise ConfigurationError(f"path scale must be a positive number, got {path_scale}")
-        self.robot = robot
         self.path_scale = float(path_scale)
         self._clock = clock
-        self._kinematics = robot.kinematics
-        self._q0 = np.array(robot.q0, dtype=float)
-        self._axes = parse_axes(robot.axes)
-        # Untracked scene axes of l_d(t) are filled from the end effector at q(t₀).
-        self._scene_base = self._kinematics.link_points(self._q0)[-1].copy()
+        self._loader = loader
+        self._robots: dict[str, Robot] = {robot.name: robot}
+        self.robot = robot
+        settings = settings or LabSettings()
+        if settings.robot is None:
+            settings = settings.with_(robot=robot.name)
 
         self._lock = threading.Lock()
         self._published = threading.Condition(self._lock)
         self._wake = threading.Event()
         self._stop = threading.Event()
-        self._requested = settings or LabSettings()
+        self._requested = settings
         self._reset_requests = 0
         self._pending_steps = 0
         self._exports: list[Future] = []
@@ -149,8 +187,9 @@ class LabEngine:
         self._tick_ms = RingBuffer(500, 1)
         self._rate_window: deque[tuple[float, float, int]] = deque()
         self._dropped_s = 0.0
+        self._robot_view: RobotView | None = None
+        self._target_clamped = False
         self._rebuild(self._settings)
-        self._warm_up()
         self._publish()
 
     # ----------------------------------------------------------------- thread-safe API
@@ -190,11 +229,17 @@ class LabEngine:
             The validated requested settings.
 
         Raises:
-            ConfigurationError: Unknown field or invalid value (nothing is changed).
+            ConfigurationError: Unknown field or invalid value, or a task joint the robot does
+                not have (nothing is changed).
         """
         with self._lock:
-            self._requested = self._requested.with_(**changes)
-            requested = self._requested
+            requested = self._requested.with_(**changes)
+            if requested.task is not None and requested.robot == self._requested.robot:
+                n = self._n_joints
+                task = make_task(requested.task)
+                assert task is not None  # a stored task is never "none"
+                task.matrices(0.0, n)  # raises: joint index out of range, with 1..n
+            self._requested = requested
         self._wake.set()
         return requested
 
@@ -221,18 +266,29 @@ class LabEngine:
             self._reset_requests += 1
         self._wake.set()
 
-    def set_target(self, point: np.ndarray) -> None:
+    def set_target(self, point: np.ndarray) -> np.ndarray | None:
         """Move the draggable target to ``point`` (scene coordinates, 3 numbers, metres).
 
-        Only the tracked axes are used. Ignored unless the path is "target". Thread-safe: the
-        target path holds its own lock, so the engine reads it at its next step.
+        Only the tracked axes are used; a point farther than :data:`REACH_FRACTION` × reach from
+        the base is pulled back onto that sphere (:func:`clamp_to_reach`). Ignored unless the
+        path is "target". Thread-safe: the target path holds its own lock, so the engine reads
+        it at its next step.
+
+        Returns:
+            The target actually set, in scene coordinates (for the gizmo), or None if ignored.
         """
         point = np.asarray(point, dtype=float).reshape(-1)
         if point.shape != (3,) or not np.all(np.isfinite(point)):
             raise ConfigurationError(f"target must be 3 finite numbers (x, y, z in metres), got {point!r}")
-        path = self._path
-        if isinstance(path, TargetPath):
-            path.set_target(point[self._axes])
+        path, axes, base, reach, scene_base = self._target_frame  # one consistent read
+        if not isinstance(path, TargetPath):
+            return None
+        target, clamped = clamp_to_reach(point[axes], base[axes], reach)
+        path.set_target(target)
+        self._target_clamped = clamped
+        scene = scene_base.copy()
+        scene[axes] = target
+        return scene
 
     def request_export(self) -> Future:
         """Ask for the recorded window at full resolution; the engine fulfils it next tick.
@@ -368,64 +424,102 @@ class LabEngine:
         changed = False
         if resets != self._applied_resets or self._settings.needs_restart(requested):
             self._applied_resets = resets
-            self._rebuild(requested)
-            changed = True
-        elif requested != self._settings:
-            self._configs = {name: self._run_config(name, requested) for name in self._configs}
+            try:
+                self._rebuild(requested)
+            except FltveError as error:  # refused by the core: keep the run, say why
+                with self._lock:  # back to what runs, or the next tick would try again
+                    self._requested = self._requested.with_(
+                        **{name: getattr(self._settings, name) for name in (*RESTART_FIELDS, "task", "posture")}
+                    )
+                self._message = f"not applied: {error}"
+            return True
+        if requested != self._settings:
+            configs = {name: self._run_config(name, requested) for name in self._configs}
+            self._configs = configs
             if requested.lam != self._settings.lam:
                 for arm in self._arms:
                     arm.controller.gain = requested.gain
-            if requested.posture != self._settings.posture:
-                self._fltve.task = build_task(self._configs["fltve"], self.robot)
+            if requested.task_name != self._settings.task_name:
+                self._fltve.task = build_task(configs["fltve"], self.robot)
+                self._set_task_view(requested.task_name, self._fltve.task, restart_drift=True)
+            if requested.noise_changed(self._settings):
+                for arm in self._arms:  # a fresh seeded sequence from this step on
+                    arm.controller.disturbance = configs[arm.name].disturbance()
             if requested.speed != self._settings.speed:
                 self._rate_window.clear()
             self._settings = requested
             changed = True
         return changed
 
-    def _run_config(self, algorithm: str, settings: LabSettings) -> RunConfig:
+    def _run_config(self, algorithm: str, settings: LabSettings, robot: Robot | None = None) -> RunConfig:
         """The headless :class:`RunConfig` equivalent to the lab settings for one controller.
 
-        The draggable target is an online path the headless runner cannot replay; its config
-        says "paper" (the controllers never read the path) and the download corrects the label.
+        FLTVE runs ``settings.formula``; the conventional controller keeps its own (19).
         """
+        robot = robot or self.robot
         return RunConfig(
             algorithm=algorithm,
             dt=settings.dt,
             gain=settings.gain,
             width_deg=settings.width_deg,
             posture=settings.posture,
-            path="paper" if settings.path == TARGET_PATH else settings.path,
+            task=settings.task_name,
+            limits=settings.limits,
+            formula=settings.formula if algorithm == "fltve" else None,
+            path=settings.path,
             duration=max(80.0, settings.dt),
-            q0=tuple(self._q0),
-            robot=self.robot.name,
-            ee_frame=self.robot.ee_frame,
-            axes=self.robot.axes,
+            q0=tuple(float(v) for v in robot.q0),
+            robot=robot.name,
+            ee_frame=robot.ee_frame,
+            axes=robot.axes,
             path_scale=self.path_scale,
+            **{name: getattr(settings, name) for name in NOISE_FIELDS},
         )
 
+    def _robot_for(self, name: str) -> Robot:
+        """The robot called ``name``, loaded once (raises RobotError if it does not load)."""
+        robot = self._robots.get(name)
+        if robot is None:
+            robot = self._loader(name)
+            self._robots[name] = robot
+        return robot
+
     def _rebuild(self, settings: LabSettings) -> None:
-        """Restart from q(t₀): new controllers, path, band and empty history."""
-        q0, kin = self._q0, self._kinematics
-        self._configs = {name: self._run_config(name, settings) for name in ("fltve", "conventional")}
+        """Restart from q(t₀): new controllers, path, band and empty history.
+
+        Everything is built before anything is replaced, so a refusal (``FltveError``) leaves
+        the running lab as it was.
+        """
+        robot = self._robot_for(settings.robot)
+        q0 = np.array(robot.q0, dtype=float)
+        configs = {name: self._run_config(name, settings, robot) for name in ("fltve", "conventional")}
+        controllers = {name: build_controller(config, robot, q0) for name, config in configs.items()}
+        path = build_path(configs["fltve"], robot, q0)
+        view = robot_view(robot) if robot is not self.robot or self._robot_view is None else self._robot_view
+        if view is not self._robot_view:
+            self._warm_up(configs, robot, q0, path.position(0.0))
+
+        self.robot, self._kinematics, self._q0, self._robot_view = robot, robot.kinematics, q0, view
+        self._n_joints = view.n
+        self._axes = parse_axes(robot.axes)
+        # Untracked scene axes of l_d(t) are filled from the end effector at q(t₀).
+        self._scene_base = view.link_points0[-1].copy()
+        self._configs = configs
         batch = int(TICK_S / settings.dt * 4 * max(1.0, settings.speed)) + 16
-        self._arms = [
-            _Arm(name, build_controller(config, self.robot, q0), q0, batch)
-            for name, config in self._configs.items()
-        ]
+        self._arms = [_Arm(name, controllers[name], q0, batch) for name in configs]
         self._fltve = cast(FltveController, self._arms[0].controller)
-        self._band = ConstantBand(q0, math.radians(settings.width_deg))
+        self._band: JointLimits = self._fltve.limits
         self._lower, self._upper = self._band.bounds(0.0)
         self._tolerance = limit_tolerance(math.radians(settings.width_deg))
-        if settings.path == TARGET_PATH:
-            self._path: Path = TargetPath(kin.position(q0))
-        else:
-            self._path = build_path(self._configs["fltve"], self.robot, q0)
+        self._path: Path = path
+        self._target_frame = (path, self._axes, view.base.copy(), view.reach, self._scene_base)
+        self._target_clamped = False
+        self._set_task_view(settings.task_name, self._fltve.task, restart_drift=False)
         self._record_every = max(1, round(RECORD_PERIOD_S / settings.dt))
         capacity = int(math.ceil(WINDOW_S / (self._record_every * settings.dt)))
-        m, n = kin.task_dim, kin.n_joints
-        self._shared_ring = RingBuffer(capacity, 1 + m + 3)
-        self._arm_rings = [RingBuffer(capacity, 3 * n + m + 4) for _ in self._arms]
+        m, n = robot.kinematics.task_dim, view.n
+        self._shared_ring = RingBuffer(capacity, 1 + m + 3 + 2 * n)
+        self._arm_rings = [RingBuffer(capacity, 3 * n + m + 5) for _ in self._arms]
         self._path_curve = self._sample_curve(self._path)
         self._step = 0
         self._stepping_s = 0.0
@@ -435,12 +529,28 @@ class LabEngine:
         self._message = None
         self._settings = settings
 
-    def _warm_up(self) -> None:
+    def _set_task_view(self, name: str, task, restart_drift: bool) -> None:
+        """Describe FLTVE's layer-4 task for the page and restart the task drift: from q(t₀)
+        at a restart, from each arm's q now at a live task change."""
+        t = self._step * self._settings.dt if restart_drift else 0.0
+        if restart_drift:
+            for arm in self._arms:
+                self._fold(arm)  # the steps so far count against the old task's quantity
+        self._task_view: TaskView = task_view(name, task, self._n_joints, t)
+        weights = self._task_view.weights
+        for arm in self._arms:
+            arm.task_reference = float(weights @ (arm.controller.q if restart_drift else self._q0))
+            arm.max_drift = 0.0
+
+    @staticmethod
+    def _warm_up(configs: dict[str, RunConfig], robot: Robot, q0: np.ndarray, target: np.ndarray) -> None:
         """Step throwaway copies of both controllers once, so a compiled back end (numba)
-        compiles now, before anyone watches, not on the first Play."""
-        target = self._path.position(0.0)
-        for config in self._configs.values():
-            build_controller(config, self.robot, self._q0).step(target)
+        compiles (or loads its cache) now, before anyone watches, not on the first Play."""
+        for config in configs.values():
+            try:
+                build_controller(config, robot, q0).step(target)
+            except DivergenceError:
+                pass  # the real run will say so where the user sees it
 
     def _sample_curve(self, path: Path) -> np.ndarray | None:
         """The whole fixed path in the scene (one period), or None for the target."""
@@ -471,6 +581,7 @@ class LabEngine:
                     self._fold(arm)
                 try:
                     arm.batch[arm.batch_count] = arm.controller.step(target)
+                    arm.batch_time[arm.batch_count] = (k + 1) * dt
                     arm.batch_count += 1
                 except DivergenceError as error:
                     arm.failure = f"{ARM_LABELS[arm.name]} paused: {error}{self._failure_hint()}"
@@ -489,35 +600,49 @@ class LabEngine:
         return done
 
     def _failure_hint(self) -> str:
+        hints = []
+        n, m = self._n_joints, self._kinematics.task_dim
+        rows = self._task_view.A.shape[0]
+        if m + rows >= n:
+            hints.append(f"with n = {n} joints, tracking (m = {m}) and the layer-4 task ({rows} row) leave no "
+                         "freedom to respect the limits: set the task to none, widen the band or take more joints")
         if self._settings.path == TARGET_PATH:
-            return ("; the dragged target may be out of reach with every joint inside its band "
-                    "(FLTVE then has no exact solution), or it moved too fast")
-        return ""
+            hints.append(f"the dragged target is kept within {REACH_FRACTION:g} × reach, but it may still be out of "
+                         "reach with every joint inside its band (FLTVE then has no exact solution), or it moved too fast")
+        return "".join(f"; {hint}" for hint in hints)
 
     def _fold(self, arm: _Arm) -> None:
-        """Fold the batch of q(t_k) into the run's worst margin and drift (every step counts)."""
+        """Fold the batch of q(t_k) into the run's worst margin and task drift (every step
+        counts), against the band at each step's own time."""
         count = arm.batch_count
         if count == 0:
             return
-        # compute_metrics measures drift from the first row, so q(t₀) heads the batch; its own
-        # violation (−width) never exceeds the batch's, so the maxima are those of the steps.
-        q = np.vstack([self._q0, arm.batch[:count]])
-        metrics = compute_metrics(q, np.broadcast_to(self._lower, q.shape), np.broadcast_to(self._upper, q.shape), np.empty(0))
+        q = arm.batch[:count]
+        lower, upper = sample_bounds(self._band, arm.batch_time[:count], self._n_joints)
+        weights = self._task_view.weights
+        if np.all(weights == 1.0):  # Σq: the core's posture drift
+            metrics = compute_metrics(q, lower, upper, np.empty(0), reference_sum=arm.task_reference)
+            drift = metrics.max_posture_drift
+        else:
+            metrics = compute_metrics(q, lower, upper, np.empty(0))
+            drift = float(np.max(np.abs(q @ weights - arm.task_reference)))
         arm.max_violation = max(arm.max_violation, metrics.max_limit_violation)
-        arm.max_drift = max(arm.max_drift, metrics.max_posture_drift)
+        arm.max_drift = max(arm.max_drift, drift)
         arm.batch_count = 0
 
     def _record(self, t: float, target: np.ndarray) -> None:
         """Append one sample of both controllers at t (the state before the step from t)."""
-        kin, n = self._kinematics, self._kinematics.n_joints
-        self._shared_ring.append(np.concatenate([[t], target, self._to_scene(target)]))
+        kin, n = self._kinematics, self._n_joints
+        lower, upper = self._band.bounds(t)
+        self._shared_ring.append(np.concatenate([[t], target, self._to_scene(target), lower, upper]))
+        weights = self._task_view.weights
         for arm, ring in zip(self._arms, self._arm_rings):
             state = arm.controller.state
             q = state[:n]
             slack = state[n:] if state.size == 3 * n else np.full(2 * n, np.nan)
             position = kin.position(q)
             error = float(np.linalg.norm(position - target))
-            ring.append(np.concatenate([q, slack, position, kin.link_points(q)[-1], [error]]))
+            ring.append(np.concatenate([q, slack, position, kin.link_points(q)[-1], [error, weights @ q]]))
 
     def _note_rate(self, now: float) -> None:
         window = self._rate_window
@@ -545,22 +670,29 @@ class LabEngine:
         )
 
     def _arm_view(self, arm: _Arm, target: np.ndarray) -> ArmView:
-        kin = self._kinematics
+        kin, n = self._kinematics, self._n_joints
         controller = arm.controller
-        q = controller.q
+        state = controller.state
+        q = state[:n].copy()
         position = kin.position(q)
-        violation = np.maximum(q - self._upper, self._lower - q)
+        margin_upper, margin_lower = self._upper - q, q - self._lower
+        violation = -np.minimum(margin_upper, margin_lower)
         margin = float(np.max(violation))
-        drift = abs(float(np.sum(q)) - arm.q0_sum)
+        drift = abs(float(self._task_view.weights @ q) - arm.task_reference)
+        fltve = state.size == 3 * n
         return ArmView(
             name=arm.name,
             label=ARM_LABELS[arm.name],
-            state=controller.state,
+            state=state,
             q=q,
             link_points=kin.link_points(q),
             position=position,
             error=float(np.linalg.norm(position - target)),
             margin=margin,
+            margin_upper=margin_upper,
+            margin_lower=margin_lower,
+            slack_upper=state[n : 2 * n].copy() if fltve else None,
+            slack_lower=state[2 * n :].copy() if fltve else None,
             drift=drift,
             max_violation=max(arm.max_violation, margin),
             max_drift=max(arm.max_drift, drift),
@@ -571,7 +703,7 @@ class LabEngine:
         )
 
     def _history(self) -> History:
-        n, m = self._kinematics.n_joints, self._kinematics.task_dim
+        n, m = self._n_joints, self._kinematics.task_dim
         stride = max(1, math.ceil(len(self._shared_ring) / DISPLAY_POINTS))
         picked = self._shared_ring.indices(stride)
         shared = self._shared_ring.rows(picked)
@@ -579,13 +711,17 @@ class LabEngine:
         for ring in self._arm_rings:
             rows = ring.rows(picked)
             q = rows[:, :n]
-            arms.append(ArmHistory(q=q, ee=rows[:, 3 * n + m : 3 * n + m + 3], error=rows[:, -1], joint_sum=q.sum(axis=1)))
-        return History(time=shared[:, 0], desired=shared[:, 1 + m :], arms=tuple(arms))
+            arms.append(ArmHistory(q=q, ee=rows[:, 3 * n + m : 3 * n + m + 3], error=rows[:, -2],
+                                   joint_sum=q.sum(axis=1), task_value=rows[:, -1]))
+        bands = 1 + m + 3
+        return History(time=shared[:, 0], desired=shared[:, 1 + m : bands], lower=shared[:, bands : bands + n],
+                       upper=shared[:, bands + n :], arms=tuple(arms))
 
     def _publish(self) -> None:
         """Build an immutable snapshot and hand it to readers."""
         t = self._step * self._settings.dt
         target = self._path.position(t)
+        self._lower, self._upper = self._band.bounds(t)
         self._version += 1
         snapshot = LabSnapshot(
             version=self._version,
@@ -601,6 +737,9 @@ class LabEngine:
             history=self._history(),
             path_curve=self._path_curve,
             stats=self._stats(),
+            robot=self._robot_view,
+            task=self._task_view,
+            target_clamped=self._target_clamped and self._settings.path == TARGET_PATH,
             message=self._message,
         )
         with self._published:
@@ -617,8 +756,9 @@ class LabEngine:
             future.set_result(run)
 
     def _recorded_run(self) -> RecordedRun:
-        n, m = self._kinematics.n_joints, self._kinematics.task_dim
+        n, m = self._n_joints, self._kinematics.task_dim
         shared = self._shared_ring.view()
+        bands = 1 + m + 3
         records = []
         for arm, ring in zip(self._arms, self._arm_rings):
             rows = ring.view()
@@ -630,7 +770,7 @@ class LabEngine:
                     slack_upper=rows[:, n : 2 * n] if is_fltve else None,
                     slack_lower=rows[:, 2 * n : 3 * n] if is_fltve else None,
                     actual=rows[:, 3 * n : 3 * n + m],
-                    error=rows[:, -1],
+                    error=rows[:, -2],
                     steps=arm.controller.step_index,
                     max_violation=arm.max_violation,
                     max_drift=arm.max_drift,
@@ -647,7 +787,7 @@ class LabEngine:
             q0=self._q0.copy(),
             time=shared[:, 0],
             desired=shared[:, 1 : 1 + m],
-            lower=self._lower.copy(),
-            upper=self._upper.copy(),
+            lower=shared[:, bands : bands + n],
+            upper=shared[:, bands + n :],
             arms=tuple(records),
         )

@@ -5,7 +5,8 @@ The download is a zip of ``fltve.csv`` and ``conventional.csv``, each written by
 so a lab run and a ``fltve-lab run`` trace read the same way, plus ``lab.json`` with the lab's
 own settings. Differences from a headless trace, stated in ``lab.json``:
 
-* rows are the recorded samples, every max(ι, 0.01 s), of the last 60 s of simulated time;
+* rows are the recorded samples, every max(ι, 0.01 s), of the last 60 s of simulated time,
+  with the band q±(t) at each row (it moves for the shrinking and oscillating bands);
 * the ``error`` column is ‖f(q(t)) − l_d(t)‖ at each row (empty on the first kept row);
 * ``max_limit_violation`` and ``max_posture_drift`` cover every step since t₀, the steady
   errors only the recorded samples (last half of them), ``steps`` counts every step.
@@ -23,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 
-from fltve_lab.lab.settings import TARGET_PATH
 from fltve_lab.lab.snapshot import ArmRecord, RecordedRun
 from fltve_lab.simulate import RunMetrics, RunResult, compute_metrics, save_trace
 
@@ -42,10 +42,9 @@ _NOTES = (
 def run_result(run: RecordedRun, arm: ArmRecord) -> RunResult:
     """One controller's recorded window as a :class:`RunResult` (for ``save_trace``)."""
     rows = run.time.shape[0]
-    lower = np.broadcast_to(run.lower, (rows, run.lower.size))
-    upper = np.broadcast_to(run.upper, (rows, run.upper.size))
+    lower, upper = run.lower, run.upper
     errors = arm.error[1:]
-    sampled = compute_metrics(arm.q, lower, upper, errors) if rows else None
+    sampled = compute_metrics(arm.q, lower, upper, errors, reference_sum=float(np.sum(run.q0))) if rows else None
     metrics = RunMetrics(
         steps=arm.steps,
         steady_error_median=sampled.steady_error_median if sampled else math.nan,
@@ -54,10 +53,6 @@ def run_result(run: RecordedRun, arm: ArmRecord) -> RunResult:
         max_posture_drift=arm.max_drift,
     )
     config = arm.config
-    if run.settings.path == TARGET_PATH:
-        # The config had to name a core path to be built; the record says what it really was.
-        config = arm.config.with_()  # a private copy: the engine's config keeps its core path
-        object.__setattr__(config, "path", TARGET_PATH)
     steps = max(run.steps, 1)
     return RunResult(
         config=config,

@@ -10,8 +10,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 
+from fltve_lab.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError
+from fltve_lab.formulas import FORMULAS
+from fltve_lab.limits import LIMIT_CHOICES
 from fltve_lab.paths import PATH_CHOICES
+from fltve_lab.tasks import make_task
 
 __all__ = [
     "LabSettings",
@@ -20,22 +24,43 @@ __all__ = [
     "DT_CHOICES",
     "LIVE_FIELDS",
     "RESTART_FIELDS",
+    "NOISE_FIELDS",
+    "PLANAR_WIDTH_DEG",
+    "SPATIAL_WIDTH_DEG",
+    "default_width_deg",
 ]
 
 TARGET_PATH = "target"
 """Path name of the draggable target (the gizmo's position is l_d(t))."""
 
-LAB_PATHS: tuple[str, ...] = (*PATH_CHOICES, TARGET_PATH)
-"""Paths the lab offers: the core's named paths plus the draggable target."""
+LAB_PATHS: tuple[str, ...] = tuple(dict.fromkeys((*PATH_CHOICES, TARGET_PATH)))
+"""Paths the lab offers: the core's named paths, the draggable target among them."""
 
 DT_CHOICES: tuple[float, ...] = (0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
 """Sampling gaps ι (s) offered in the page; the paper uses 0.1, 0.01 and 0.001."""
 
-LIVE_FIELDS = ("lam", "posture", "speed", "playing")
-"""Applied at the next step: λ (as controller.gain = λι), the posture task, playback."""
+NOISE_FIELDS = ("joint_noise_std", "nu_noise_std", "nu_constant", "nu_periodic_amplitude", "nu_periodic_period", "seed")
+"""Disturbance settings (:class:`fltve_lab.disturbances.Disturbance`); they apply at once."""
 
-RESTART_FIELDS = ("dt", "width_deg", "path")
-"""A change restarts both controllers from q(t₀): ι, the limit width, the path."""
+LIVE_FIELDS = ("lam", "posture", "task", "speed", "playing", *NOISE_FIELDS)
+"""Applied at the next step: λ (controller.gain = λι), the layer-4 task (controller.task),
+the disturbances (controller.disturbance, a fresh seeded one), playback."""
+
+RESTART_FIELDS = ("dt", "width_deg", "path", "robot", "limits", "formula")
+"""A change restarts both controllers from q(t₀): ι, the limit width and shape, the path, the
+robot, FLTVE's formula."""
+
+PLANAR_WIDTH_DEG = 15.0
+"""Default band half width of a planar arm: the paper's π/12."""
+
+SPATIAL_WIDTH_DEG = 30.0
+"""Default band half width of a spatial arm: wide enough for the paper's path on arm7, panda,
+the UR arms, xarm7 and z1 with and without the posture task (measured, see the lab tests)."""
+
+
+def default_width_deg(planar: bool) -> float:
+    """The limit width (degrees) the lab starts a robot with: 15° planar, 30° spatial."""
+    return PLANAR_WIDTH_DEG if planar else SPATIAL_WIDTH_DEG
 
 
 @dataclass(frozen=True)
@@ -46,10 +71,24 @@ class LabSettings:
         lam: λ in 1/s; the controllers use h = λι. The paper's h = 0.1 at ι = 0.01 s is λ = 10.
         dt: Sampling gap ι in seconds.
         width_deg: Half width of the joint band q(t₀) ± width, degrees (paper: 15°).
-        posture: Layer 4 (joint sum constant, A = [1 … 1], B = 0, d = 0) on or off. FLTVE only.
-        path: "paper", "circle" or "target" (drag the gizmo).
+        posture: Layer 4 keeps the joint sum (A = [1 … 1], B = 0, d = 0), FLTVE only; used when
+            ``task`` is None.
+        path: One of :data:`LAB_PATHS` ("target": drag the gizmo).
         speed: Playback speed, simulated seconds per wall-clock second.
         playing: Whether simulated time advances with the wall clock.
+        robot: Robot name (:func:`fltve_lab.robots.load_robot`); None: the engine's own robot.
+        task: Layer-4 preset "lock:K" or "couple:I,J" (1-based joints); None follows
+            ``posture``. "posture" and "none" are stored as ``posture`` with ``task`` None.
+        limits: Band shape q±(t): "constant", "shrinking" (±w to ±w/2, τ = 10 s) or
+            "oscillating" (centre ± w/3, period 20 s); see :func:`fltve_lab.limits.make_limits`.
+        formula: FLTVE's discretisation formula, a key of :data:`fltve_lab.formulas.FORMULAS`
+            (the conventional controller keeps its own (19)).
+        joint_noise_std: σ_q of the noise on the measured joints, radians.
+        nu_noise_std: σ_ν of white noise on ν.
+        nu_constant: c, a constant added to ν.
+        nu_periodic_amplitude: a of a sinusoid a sin(2πt/P) added to ν.
+        nu_periodic_period: P, seconds.
+        seed: Seed of the noise (both controllers draw their own sequence from it).
 
     Raises:
         ConfigurationError: A value is out of range; the message names it and the valid range.
@@ -62,6 +101,16 @@ class LabSettings:
     path: str = "paper"
     speed: float = 1.0
     playing: bool = False
+    robot: str | None = None
+    task: str | None = None
+    limits: str = "constant"
+    formula: str = "paper"
+    joint_noise_std: float = 0.0
+    nu_noise_std: float = 0.0
+    nu_constant: float = 0.0
+    nu_periodic_amplitude: float = 0.0
+    nu_periodic_period: float = 10.0
+    seed: int = 0
 
     def __post_init__(self) -> None:
         for name, value, low, high in (
@@ -74,6 +123,20 @@ class LabSettings:
                 raise ConfigurationError(f"{name} must be in ({low:g}, {high:g}], got {value!r}")
         if self.path not in LAB_PATHS:
             raise ConfigurationError(f"unknown path {self.path!r}; choose one of: {', '.join(LAB_PATHS)}")
+        if self.limits not in LIMIT_CHOICES:
+            raise ConfigurationError(f"unknown limits {self.limits!r}; choose one of: {', '.join(LIMIT_CHOICES)}")
+        if self.formula not in FORMULAS:
+            raise ConfigurationError(f"unknown formula {self.formula!r}; choose one of: {', '.join(FORMULAS)}")
+        if self.robot is not None and not (isinstance(self.robot, str) and self.robot):
+            raise ConfigurationError(f"robot must be a robot name, got {self.robot!r}")
+        if self.task is not None:
+            make_task(self.task)  # raises with the valid choices
+            if self.task in ("posture", "none"):
+                object.__setattr__(self, "posture", self.task == "posture")
+                object.__setattr__(self, "task", None)
+        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**32):
+            raise ConfigurationError(f"noise seed must be an integer in [0, 2³²), got {self.seed!r}")
+        self.disturbance()  # validates the noise fields with Disturbance's own messages
         object.__setattr__(self, "posture", bool(self.posture))
         object.__setattr__(self, "playing", bool(self.playing))
 
@@ -81,6 +144,18 @@ class LabSettings:
     def gain(self) -> float:
         """h = λι (dimensionless), what the discrete controllers use."""
         return self.lam * self.dt
+
+    @property
+    def task_name(self) -> str:
+        """The layer-4 preset in force: "posture", "none", "lock:K" or "couple:I,J"."""
+        if self.task is not None:
+            return self.task
+        return "posture" if self.posture else "none"
+
+    def disturbance(self) -> Disturbance | None:
+        """A fresh seeded :class:`Disturbance` for these settings, or None when all are 0."""
+        disturbance = Disturbance(**{name: getattr(self, name) for name in NOISE_FIELDS})
+        return disturbance if disturbance.active else None
 
     def with_(self, **changes) -> "LabSettings":
         """A validated copy with some fields changed.
@@ -97,3 +172,7 @@ class LabSettings:
     def needs_restart(self, other: "LabSettings") -> bool:
         """Whether going from ``self`` to ``other`` changes a :data:`RESTART_FIELDS` field."""
         return any(getattr(self, name) != getattr(other, name) for name in RESTART_FIELDS)
+
+    def noise_changed(self, other: "LabSettings") -> bool:
+        """Whether going from ``self`` to ``other`` changes a :data:`NOISE_FIELDS` field."""
+        return any(getattr(self, name) != getattr(other, name) for name in NOISE_FIELDS)

@@ -12,9 +12,111 @@ from typing import NamedTuple
 import numpy as np
 
 from fltve_lab.lab.settings import LabSettings
-from fltve_lab.simulate import RunConfig
+from fltve_lab.robots import Robot
+from fltve_lab.simulate import RunConfig, reach
+from fltve_lab.tasks import LinearTask
 
-__all__ = ["ArmView", "ArmHistory", "History", "RealTimeStats", "LabSnapshot", "ArmRecord", "RecordedRun"]
+__all__ = [
+    "ArmView",
+    "ArmHistory",
+    "History",
+    "RealTimeStats",
+    "RobotView",
+    "TaskView",
+    "LabSnapshot",
+    "ArmRecord",
+    "RecordedRun",
+    "robot_view",
+    "task_view",
+    "REACH_FRACTION",
+]
+
+REACH_FRACTION = 0.98
+"""A dragged target is kept within this fraction of the arm's reach from its base."""
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array = np.array(array, dtype=float)
+    array.setflags(write=False)
+    return array
+
+
+class RobotView(NamedTuple):
+    """What the page needs to know about the robot in force (built once per robot).
+
+    Attributes:
+        robot: The robot (its URDF text is rendered; its kinematics belong to the engine thread).
+        name: The robot's name.
+        n: Number of joints n.
+        joint_names: Joint names in the order of q.
+        planar: Whether it is a planar arm in the x–y plane tracking x, y (Σq is then the last
+            link's angle).
+        link_points0: Joint origins then end effector at q(t₀), shape (n + 1, 3), metres.
+        base: The first joint's origin, shape (3,), metres.
+        reach: Length of the chain at q(t₀) (sum of the link-point distances), metres.
+    """
+
+    robot: Robot
+    name: str
+    n: int
+    joint_names: tuple[str, ...]
+    planar: bool
+    link_points0: np.ndarray
+    base: np.ndarray
+    reach: float
+
+
+def robot_view(robot: Robot) -> RobotView:
+    """The :class:`RobotView` of ``robot`` at its q(t₀) (call from the thread that owns it)."""
+    q0 = np.asarray(robot.q0, dtype=float)
+    points = robot.kinematics.link_points(q0)
+    return RobotView(
+        robot=robot,
+        name=robot.name,
+        n=robot.kinematics.n_joints,
+        joint_names=tuple(robot.kinematics.joint_names),
+        planar=robot.axes == "xy" and bool(np.allclose(points[:, 2], 0.0)),
+        link_points0=_frozen(points),
+        base=_frozen(points[0]),
+        reach=reach(robot, q0),
+    )
+
+
+class TaskView(NamedTuple):
+    """The layer-4 task A(t) q̇ + B(t) q = d(t) in force, and the quantity it holds.
+
+    Attributes:
+        name: Preset, "posture", "lock:K", "couple:I,J" or "none".
+        A: A(t), shape (j, n) (j = 0 for "none").
+        B: B(t), shape (j, n).
+        d: d(t), shape (j,).
+        weights: w with w·q the plotted quantity: A's first row, or 1 (Σq) when there is none.
+        quantity: Its name, "Σq", "q3", "q2 − q4".
+    """
+
+    name: str
+    A: np.ndarray
+    B: np.ndarray
+    d: np.ndarray
+    weights: np.ndarray
+    quantity: str
+
+
+def task_view(name: str, task: LinearTask | None, n: int, t: float = 0.0) -> TaskView:
+    """The :class:`TaskView` of ``task`` (None: no layer 4) for n joints at time t."""
+    if task is None:
+        empty = np.zeros((0, n))
+        return TaskView(name, empty, empty, np.zeros(0), _frozen(np.ones(n)), "Σq")
+    a, b, d = (np.asarray(x, dtype=float) for x in task.matrices(t, n))
+    kind, _, argument = name.partition(":")
+    if kind == "lock":
+        quantity = f"q{argument}"
+    elif kind == "couple":
+        first, second = argument.split(",")
+        quantity = f"q{first} − q{second}"
+    else:
+        quantity = "Σq"
+    return TaskView(name, _frozen(a), _frozen(b), _frozen(d), _frozen(a[0]), quantity)
 
 
 class ArmView(NamedTuple):
@@ -29,9 +131,14 @@ class ArmView(NamedTuple):
         position: f(q(t_k)) on the tracked axes, metres.
         error: ‖f(q(t_k)) − l_d(t_k)‖, metres.
         margin: max_i max(q_i − q⁺_i, q⁻_i − q_i) now, radians; > 0 means outside the band.
-        drift: |Σq(t_k) − Σq(t₀)| now, radians (the last link's angle drift of a planar arm).
+        margin_upper: q⁺(t_k) − q(t_k) per joint, radians (< 0: above the upper limit).
+        margin_lower: q(t_k) − q⁻(t_k) per joint, radians (< 0: below the lower limit).
+        slack_upper: γ(t_k) (FLTVE; γ² → q⁺ − q), or None for the conventional controller.
+        slack_lower: θ(t_k) (FLTVE; θ² → q − q⁻), or None.
+        drift: |w·q(t_k) − w·q_ref| now, radians, for the task's quantity w·q (Σq, q_k,
+            q_i − q_j; see :class:`TaskView`); q_ref is q at t₀ or at the last task change.
         max_violation: The run's max of ``margin`` over every step so far (``compute_metrics``).
-        max_drift: The run's max of ``drift`` over every step so far.
+        max_drift: The max of ``drift`` over every step since t₀ or the last task change.
         at_limit: Per joint, within the marker tolerance of a limit or beyond, shape (n,).
         beyond: Per joint, outside the band, shape (n,).
         steps: Steps this controller has taken since t₀.
@@ -46,6 +153,10 @@ class ArmView(NamedTuple):
     position: np.ndarray
     error: float
     margin: float
+    margin_upper: np.ndarray
+    margin_lower: np.ndarray
+    slack_upper: np.ndarray | None
+    slack_lower: np.ndarray | None
     drift: float
     max_violation: float
     max_drift: float
@@ -63,12 +174,15 @@ class ArmHistory(NamedTuple):
         ee: End-effector position in the scene, shape (k, 3), metres.
         error: ‖f(q(t)) − l_d(t)‖, shape (k,), metres.
         joint_sum: Σq(t), shape (k,), radians.
+        task_value: w·q(t), the layer-4 quantity in force when each sample was taken
+            (:attr:`TaskView.weights`), shape (k,), radians.
     """
 
     q: np.ndarray
     ee: np.ndarray
     error: np.ndarray
     joint_sum: np.ndarray
+    task_value: np.ndarray
 
 
 class History(NamedTuple):
@@ -77,11 +191,15 @@ class History(NamedTuple):
     Attributes:
         time: Sample times t, shape (k,), seconds.
         desired: l_d(t) in the scene, shape (k, 3), metres.
+        lower: q⁻(t), shape (k, n), radians.
+        upper: q⁺(t), shape (k, n), radians.
         arms: (FLTVE, conventional) histories.
     """
 
     time: np.ndarray
     desired: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
     arms: tuple[ArmHistory, ...]
 
 
@@ -111,19 +229,23 @@ class LabSnapshot:
 
     Attributes:
         version: Increases with every publish.
-        epoch: Increases with every restart from q(t₀) (Reset, new ι, width or path).
+        epoch: Increases with every restart from q(t₀) (Reset or a restart field).
         settings: The settings in force.
         step: k, steps of the simulation clock since t₀.
         time: t_k = k ι, seconds.
         target: l_d(t_k) on the tracked axes, metres.
         target_scene: l_d(t_k) in the scene (3-D), metres.
-        lower: q⁻, radians, shape (n,).
-        upper: q⁺, radians, shape (n,).
+        lower: q⁻(t_k), radians, shape (n,).
+        upper: q⁺(t_k), radians, shape (n,).
         arms: (FLTVE, conventional) views.
         history: Recent samples, decimated to at most the engine's display point count.
         path_curve: The whole desired path in the scene for a fixed path, shape (k, 3); None
             for the draggable target (its history is in ``history.desired``).
         stats: Real-time figures.
+        robot: The robot in force.
+        task: FLTVE's layer-4 task in force.
+        target_clamped: Whether the dragged target was pulled back to
+            :data:`REACH_FRACTION` × reach from the base.
         message: An engine-level problem to show (e.g. an unexpected exception), or None.
     """
 
@@ -140,6 +262,9 @@ class LabSnapshot:
     history: History
     path_curve: np.ndarray | None
     stats: RealTimeStats
+    robot: RobotView
+    task: TaskView
+    target_clamped: bool = False
     message: str | None = None
 
     @property
@@ -190,8 +315,8 @@ class RecordedRun(NamedTuple):
         q0: q(t₀), radians.
         time: Sample times, shape (k,), seconds (every ``max(ι, 0.01 s)``).
         desired: l_d(t) on the tracked axes, shape (k, m).
-        lower: q⁻, shape (n,).
-        upper: q⁺, shape (n,).
+        lower: q⁻(t), shape (k, n).
+        upper: q⁺(t), shape (k, n).
         arms: (FLTVE, conventional) records.
     """
 
