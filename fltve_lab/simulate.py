@@ -373,18 +373,79 @@ def sample_bounds(limits: JointLimits, times: np.ndarray, n: int) -> tuple[np.nd
     return lower, upper
 
 
+def _compiled_loop(controller: MultistepController, path: Path, m: int) -> tuple | None:
+    """(engine, path spec) when the whole run can be one compiled loop (fltve_lab.fast.runs), else None."""
+    if getattr(controller, "_fast", None) is None:
+        return None
+    try:
+        from fltve_lab.fast.runs import compiled_engine, path_spec
+    except ImportError:  # numba missing or broken: the per-step loop gives the same results
+        return None
+    engine = compiled_engine(controller)
+    spec = path_spec(path, m) if engine is not None else None
+    return None if spec is None else (engine, spec)
+
+
+def _python_loop(
+    controller: MultistepController,
+    path: Path,
+    dt: float,
+    states: np.ndarray,
+    desired: np.ndarray,
+    steps: int,
+    progress: Callable[[int, int], None] | None,
+    report_every: int,
+) -> tuple[int, str | None, float, np.ndarray]:
+    """The per-step loop: (steps done, failure, wall time, per-step wall times)."""
+    step_times = np.empty(steps)
+    failure = None
+    done = 0
+    clock = _time.perf_counter
+    loop_start = clock()
+    for k in range(steps):
+        started = clock()
+        try:
+            controller.step(desired[k])
+        except DivergenceError as error:
+            failure = str(error)
+            break
+        step_times[k] = clock() - started
+        states[k + 1] = controller.state
+        desired[k + 1] = path.position((k + 1) * dt)
+        done = k + 1
+        if progress is not None and (done % report_every == 0):
+            progress(done, steps)
+    return done, failure, clock() - loop_start, step_times[:done]
+
+
 def simulate(
     config: RunConfig,
     *,
     robot: Robot | None = None,
     progress: Callable[[int, int], None] | None = None,
+    compiled: bool = True,
 ) -> RunResult:
     """Run one experiment headless.
+
+    Two loops give the same result. The compiled loop (:func:`fltve_lab.fast.runs.run_simulate_loop`)
+    runs the whole run in one numba call per progress chunk, through the very step kernels of the
+    controller's fast engine; it covers a planar arm on the fast backend with the paper's path or
+    a circle, no disturbance, and for FLTVE a constant band with the posture task or none (both
+    algorithms, any formula and start-up). A step that needs the pinv/lstsq fallback or
+    diverges is run through ``controller.step`` (same fallback, same failure message at the same
+    step). Everything else runs the per-step Python loop around ``controller.step``.
+
+    Timing: ``wall_s`` is the stepping alone (kernels are loaded before it). ``step_us`` is the
+    median of the per-step costs: each step's own wall time in the per-step loop; in the compiled
+    loop, each step counts at its chunk's wall time divided by the chunk's steps (one chunk per
+    progress report, so without ``progress`` it is wall_s / K), a fallback step at its own time.
 
     Args:
         config: The settings.
         robot: A loaded robot (saves reloading in sweeps); by default ``load_robot(config.robot)``.
         progress: Called as progress(k, K) every few hundred steps and at the end.
+        compiled: Use the compiled loop where it covers the settings (False: always per step,
+            e.g. to compare the two).
 
     Returns:
         The traces and metrics. A run that diverges stops there: ``failure`` says when and why
@@ -405,30 +466,23 @@ def simulate(
     desired = np.empty((steps + 1, m))
     states[0] = controller.state
     desired[0] = path.position(0.0)
-    step_times = np.empty(steps)
-    failure = None
-    done = 0
     report_every = max(1, steps // 200)
-    clock = _time.perf_counter
+    loop = _compiled_loop(controller, path, m) if compiled else None
     if getattr(controller, "_fast", None) is not None:
         from fltve_lab.fast import warmup
 
         warmup()  # load the compiled kernels now, not inside the timed loop
-    loop_start = clock()
-    for k in range(steps):
-        started = clock()
-        try:
-            controller.step(desired[k])
-        except DivergenceError as error:
-            failure = str(error)
-            break
-        step_times[k] = clock() - started
-        states[k + 1] = controller.state
-        desired[k + 1] = path.position((k + 1) * config.dt)
-        done = k + 1
-        if progress is not None and (done % report_every == 0):
-            progress(done, steps)
-    wall_s = clock() - loop_start
+    if loop is not None:
+        from fltve_lab.fast.runs import run_simulate_loop
+
+        engine, spec = loop
+        done, failure, wall_s, step_times = run_simulate_loop(
+            controller, engine, path, spec, states, desired, steps, progress, report_every
+        )
+    else:
+        done, failure, wall_s, step_times = _python_loop(
+            controller, path, config.dt, states, desired, steps, progress, report_every
+        )
     if progress is not None:
         progress(done, steps)
 
@@ -453,7 +507,7 @@ def simulate(
         errors=errors,
         metrics=compute_metrics(q, lower, upper, errors),
         wall_s=wall_s,
-        step_us=float(np.median(step_times[:done]) * 1e6) if done else float("nan"),
+        step_us=float(np.median(step_times) * 1e6) if done else float("nan"),
         failure=failure,
     )
 

@@ -46,5 +46,27 @@ def warmup() -> float:
     for task in (PostureTask(), None):
         FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=task).step(target)
     ConventionalController(arm, q0, dt=0.01, gain=0.1).step(target)
+    _warm_compiled_loop(arm, q0, band, PostureTask())
     _WARM = True
     return time.perf_counter() - started
+
+
+def _warm_compiled_loop(arm, q0, band, task) -> None:
+    """One step of simulate()'s compiled loop for each algorithm (loads simulate_steps)."""
+    import numpy as np
+
+    from fltve_lab.controllers import ConventionalController, FltveController
+    from fltve_lab.fast import runs
+    from fltve_lab.paths import PaperPath
+
+    path = PaperPath(arm.position(q0))
+    spec = runs.path_spec(path, 2)
+    for controller in (
+        FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=task),
+        ConventionalController(arm, q0, dt=0.01, gain=0.1),
+    ):
+        engine = runs.compiled_engine(controller)
+        states = np.empty((2, controller.state.size))
+        desired = np.empty((2, 2))
+        states[0], desired[0] = controller.state, path.position(0.0)
+        runs.run_simulate_loop(controller, engine, path, spec, states, desired, 1)

@@ -1,4 +1,15 @@
-"""Whole FLTVE runs compiled end to end, in parallel over configurations (numba ``prange``).
+"""Whole runs compiled end to end: :func:`fltve_lab.simulate.simulate`'s loop, and sweeps in parallel.
+
+:func:`simulate_steps` is the stepping loop of :func:`~fltve_lab.simulate.simulate` for a planar
+arm on the paper's path or a circle (any 2-D basis): it calls the very step kernels the
+controller's engine calls (:func:`~fltve_lab.fast.kernels.fltve_step_planar`,
+:func:`~fltve_lab.fast.kernels.conventional_step_planar`) on the engine's own buffers, stores
+z(t_{k+1}) and samples l_d(t_{k+1}) like the Python loop, and stops at the first step that is
+not a plain committed step (a pinv/lstsq fallback or a divergence), which the caller then runs
+through ``controller.step`` (same fallback, same exception and message). The traces are thus
+those of the per-step path, bit for bit.
+
+The rest of this module runs whole FLTVE sweeps in parallel over configurations (numba ``prange``).
 
 One configuration is a planar arm at q(t₀) with a constant band q(t₀) ± w, the posture task on
 or off, a sampling gap ι, a gain h, and the paper's path or a circle through f(q(t₀)). The run is
@@ -14,6 +25,8 @@ like numpy's, same 1e-15 cutoff).
 from __future__ import annotations
 
 import math
+import time
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -21,7 +34,7 @@ import numpy as np
 from fltve_lab.fast import kernels as K
 from fltve_lab.fast._jit import jit
 
-__all__ = ["PATH_PAPER", "PATH_CIRCLE", "OUT_FIELDS", "sweep_planar_fltve"]
+__all__ = ["PATH_PAPER", "PATH_CIRCLE", "OUT_FIELDS", "CompiledLoop", "compiled_engine", "path_point", "path_spec", "run_simulate_loop", "simulate_steps", "sweep_planar_fltve"]
 
 PATH_PAPER = 0
 PATH_CIRCLE = 1
@@ -54,6 +67,54 @@ def _path(kind, params, t, out):
         v = math.sin(phase)
         out[0] = params[0] + params[2] * (u * 1.0 + v * 0.0)
         out[1] = params[1] + params[2] * (u * 0.0 + v * 1.0)
+
+
+@jit
+def path_point(kind, offset, basis, size, period, t, out):
+    """l_d(t) of :class:`~fltve_lab.paths.PaperPath` (kind 0) or :class:`~fltve_lab.paths.CirclePath` (1).
+
+    Same expressions in the same order as their ``position`` methods (offset + size (u b₀ + v b₁),
+    b the 2 × m basis flat), so the samples are the Python ones bit for bit. ``size`` is the
+    paper path's scale or the circle's radius; ``period`` is the circle's (unused for kind 0).
+    """
+    m = out.shape[0]
+    if kind == PATH_PAPER:
+        s8 = math.sin(math.pi * t / 8)
+        u = (3 * s8 + 3 * s8) * math.cos(math.pi * t / 12) / 10
+        v = 3 * (s8 / 3 + s8) * math.sin(math.pi * t / 12) / 10
+    else:
+        phase = 2 * math.pi * t / period
+        u = math.cos(phase) - 1
+        v = math.sin(phase)
+    for d in range(m):
+        out[d] = offset[d] + size * (u * basis[d] + v * basis[m + d])
+
+
+@jit
+def simulate_steps(fbuf, ibuf, conventional, h, dt, kind, offset, basis, size, period, first, stop, states, desired):
+    """Steps k = first … stop−1 of simulate()'s loop in one call; returns (steps committed, status).
+
+    ``fbuf``/``ibuf`` are a planar engine's buffers (band, task and disturbance flags already
+    synchronised by the caller); ``desired[k]`` must hold l_d(t_k) on entry. Each committed step
+    writes z(t_{k+1}) into ``states[k + 1]`` and l_d(t_{k+1}) into ``desired[k + 1]``. The loop
+    stops before the first step whose kernel status is not OK (nothing of that step committed),
+    returning that status; the caller runs that step through the controller.
+    """
+    width = ibuf[K.I_WIDTH]
+    start = ibuf[K.O_HIST]
+    for k in range(first, stop):
+        target = desired[k]
+        if conventional:
+            status = K.conventional_step_planar(fbuf, ibuf, target, h, dt)
+        else:
+            status = K.fltve_step_planar(fbuf, ibuf, target, h, dt)
+        if status != K.OK:
+            return k - first, status
+        row = states[k + 1]
+        for i in range(width):
+            row[i] = fbuf[start + i]
+        path_point(kind, offset, basis, size, period, (k + 1) * dt, desired[k + 1])
+    return stop - first, K.OK
 
 
 @jit
@@ -200,3 +261,131 @@ def sweep_planar_fltve(lengths, q0, slack0, configs, steps, path_kind, path_para
             lengths, q0, slack0, configs[index, 0], configs[index, 1], configs[index, 2], configs[index, 3] > 0.5,
             steps[index], path_kind, path_params, coef, euler_steps, out[index],
         )
+
+
+# ---- simulate()'s loop, compiled ------------------------------------------------------------
+
+
+class CompiledLoop(NamedTuple):
+    """What :func:`run_simulate_loop` measured (the traces are written into the caller's arrays).
+
+    Attributes:
+        done: Steps committed (K unless the run diverged).
+        failure: None, or the DivergenceError message of the step that failed (step ``done``).
+        wall_s: Wall time of the stepping alone (compiled chunks plus any per-step fallbacks).
+        step_times: Per-step cost for each committed step, seconds: a step of a compiled chunk is
+            counted at its chunk's mean (chunk wall time / its steps), a step run through
+            ``controller.step`` (a fallback) at its own wall time. Its median is ``step_us``.
+    """
+
+    done: int
+    failure: str | None
+    wall_s: float
+    step_times: np.ndarray
+
+
+def path_spec(path, m: int) -> tuple[int, np.ndarray, np.ndarray, float, float] | None:
+    """(kind, offset, flat basis, size, period) of a path :func:`path_point` computes, else None."""
+    from fltve_lab.paths import CirclePath, PaperPath
+
+    if type(path) is PaperPath and path.dim == m:
+        size, period, kind = float(path.scale), 0.0, PATH_PAPER
+    elif type(path) is CirclePath and path.dim == m:
+        size, period, kind = float(path.radius), float(path.period), PATH_CIRCLE
+    else:
+        return None
+    offset = np.ascontiguousarray(path.offset, dtype=np.float64)
+    basis = np.ascontiguousarray(path.basis, dtype=np.float64).ravel()
+    return kind, offset, basis, size, period
+
+
+def compiled_engine(controller):
+    """The controller's fast engine if its whole run can go through :func:`simulate_steps`, else None.
+
+    Covered: a planar arm on the fast backend (structured solver), no active disturbance, and for
+    FLTVE a :class:`~fltve_lab.limits.ConstantBand` with no task or a
+    :class:`~fltve_lab.tasks.PostureTask` (the settings the engine caches between steps, so one
+    synchronisation before the loop holds for the whole run).
+    """
+    from fltve_lab.fast.engine import ConventionalEngine, FltveEngine
+    from fltve_lab.limits import ConstantBand
+    from fltve_lab.tasks import PostureTask
+
+    engine = getattr(controller, "_fast", None)
+    if engine is None or not engine.planar:
+        return None
+    disturbance = controller.disturbance
+    if disturbance is not None and disturbance.active:
+        return None
+    if type(engine) is FltveEngine:
+        if type(controller.limits) is not ConstantBand:
+            return None
+        if not (controller.task is None or type(controller.task) is PostureTask):
+            return None
+    elif type(engine) is not ConventionalEngine:
+        return None
+    return engine
+
+
+def run_simulate_loop(controller, engine, path, spec, states: np.ndarray, desired: np.ndarray, steps: int,
+                      progress=None, report_every: int = 1) -> CompiledLoop:
+    """simulate()'s stepping loop through :func:`simulate_steps`, chunk by chunk.
+
+    Args:
+        controller: The controller at t₀ (its ``step_index`` is kept in step).
+        engine: ``compiled_engine(controller)``.
+        path: The desired path (used for the rare steps run through ``controller.step``).
+        spec: ``path_spec(path, m)``.
+        states: (K+1, width) array, row 0 = z(t₀); rows 1 … done are filled.
+        desired: (K+1, m) array, row 0 = l_d(t₀); rows 1 … done are filled.
+        steps: K.
+        progress: Called as progress(k, K) whenever k reaches a multiple of ``report_every``,
+            exactly like the per-step loop; the chunks end there. Without it the whole run is one
+            compiled call.
+        report_every: See ``progress``.
+    """
+    from fltve_lab.errors import DivergenceError
+    from fltve_lab.fast.engine import ConventionalEngine
+
+    kind, offset, basis, size, period = spec
+    t = controller.time
+    conventional = type(engine) is ConventionalEngine
+    if not conventional:
+        # Task first (a change of its row count reallocates the buffers), as engine.step does.
+        engine._sync_task(controller, controller.task, t)
+        engine._sync_limits(controller.limits, t)
+    engine._disturb(controller, t)
+    fbuf, ibuf = engine.fbuf, engine.ibuf
+    h, dt = float(controller._gain), float(controller.dt)
+    step_times = np.empty(steps)
+    clock = time.perf_counter
+    failure = None
+    k = 0
+    loop_start = clock()
+    while k < steps:
+        stop = min(steps, (k // report_every + 1) * report_every) if progress is not None else steps
+        started = clock()
+        count, status = simulate_steps(
+            fbuf, ibuf, conventional, h, dt, kind, offset, basis, size, period, k, stop, states, desired
+        )
+        if count:
+            step_times[k : k + count] = (clock() - started) / count
+        controller.step_index += count
+        k += count
+        if status != K.OK:
+            # A fallback (pinv/lstsq) or a divergence: this one step through the controller, which
+            # does the fallback or raises the DivergenceError with its message (nothing committed).
+            started = clock()
+            try:
+                controller.step(desired[k])
+            except DivergenceError as error:
+                failure = str(error)
+                break
+            step_times[k] = clock() - started
+            states[k + 1] = controller.state
+            desired[k + 1] = path.position((k + 1) * dt)
+            k += 1
+        if progress is not None and k % report_every == 0:
+            progress(k, steps)
+    wall_s = clock() - loop_start
+    return CompiledLoop(k, failure, wall_s, step_times[:k])

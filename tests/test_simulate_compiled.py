@@ -1,0 +1,150 @@
+"""simulate()'s compiled loop (fltve_lab.fast.runs.run_simulate_loop) against its per-step loop.
+
+The compiled loop must give the very same RunResult: traces to 1e-12 (in practice bit for bit,
+the same kernels run), metrics, failure message and step, progress calls; only the timings differ.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fltve_lab import simulate as simulate_module
+from fltve_lab.fast import runs
+from fltve_lab.simulate import RunConfig, simulate
+
+TRACES = ("time", "q", "slack_upper", "slack_lower", "lower", "upper", "desired", "actual", "errors")
+
+
+@pytest.fixture
+def compiled_calls(monkeypatch):
+    """Counts the calls of the compiled chunk kernel (proves which loop ran)."""
+    calls = []
+    kernel = runs.simulate_steps
+
+    def counting(*args):
+        calls.append(args[-4:-2])  # (first, stop)
+        return kernel(*args)
+
+    monkeypatch.setattr(runs, "simulate_steps", counting)
+    return calls
+
+
+def run_both(config: RunConfig):
+    """(compiled, per-step) results of one config, each with the progress calls it made."""
+    results = []
+    for compiled in (True, False):
+        reports: list[tuple[int, int]] = []
+        result = simulate(config, compiled=compiled, progress=lambda k, total: reports.append((k, total)))
+        results.append((result, reports))
+    return results
+
+
+def assert_same_result(compiled, per_step) -> None:
+    assert compiled.config == per_step.config and compiled.robot_name == per_step.robot_name
+    for name in TRACES:
+        a, b = getattr(compiled, name), getattr(per_step, name)
+        if b is None:
+            assert a is None, name
+            continue
+        assert a.shape == b.shape, name
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12, err_msg=name)
+    assert compiled.metrics == per_step.metrics
+    assert compiled.failure == per_step.failure
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        dict(duration=20.0),
+        dict(duration=20.0, posture=False),
+        dict(duration=20.0, algorithm="conventional"),
+        dict(duration=10.0, path="circle", width_deg=5.0),
+        dict(duration=10.0, path="paper", path_scale=1.3, dt=0.02),
+        dict(duration=8.0, startup="euler"),
+        dict(duration=8.0, formula="euler", gain=0.05),
+        dict(duration=8.0, formula="conventional", algorithm="fltve"),
+        dict(duration=8.0, algorithm="conventional", formula="paper", startup="euler"),
+        dict(duration=8.0, slack0=0.5),
+        dict(duration=4.0, robot="planar12"),
+        dict(duration=2.0, dt=0.1),
+    ],
+    ids=repr,
+)
+def test_compiled_loop_gives_the_per_step_result(changes, compiled_calls):
+    config = RunConfig(**changes)
+    (compiled, compiled_reports), (per_step, per_step_reports) = run_both(config)
+    assert compiled_calls, "the compiled loop was not used"
+    assert_same_result(compiled, per_step)
+    assert compiled_reports == per_step_reports
+    assert compiled.failure is None
+
+
+def test_paper_run_at_one_millisecond_is_identical():
+    config = RunConfig(dt=0.001, duration=16.0)
+    compiled, per_step = simulate(config), simulate(config, compiled=False)
+    assert_same_result(compiled, per_step)
+
+
+@pytest.mark.parametrize("algorithm, gain", [("fltve", 0.3), ("conventional", 0.7)])
+def test_divergence_same_step_same_message_same_traces(algorithm, gain, compiled_calls):
+    config = RunConfig(algorithm=algorithm, gain=gain, duration=20.0)
+    (compiled, compiled_reports), (per_step, per_step_reports) = run_both(config)
+    assert compiled_calls
+    assert compiled.failure is not None and compiled.failure.startswith("diverged at step")
+    assert_same_result(compiled, per_step)
+    assert compiled_reports == per_step_reports
+
+
+@pytest.mark.parametrize("algorithm", ["fltve", "conventional"])
+def test_fallback_steps_run_through_the_controller_and_the_loop_goes_on(algorithm, compiled_calls):
+    # A straight arm (q = 0): J has rank 1, so the first steps need pinv (FLTVE) or lstsq
+    # (conventional); the compiled loop hands each such step to controller.step and resumes.
+    config = RunConfig(algorithm=algorithm, q0=(0.0,) * 6, path="circle", width_deg=30.0, duration=10.0)
+    (compiled, compiled_reports), (per_step, per_step_reports) = run_both(config)
+    report_every = config.steps // 200
+    # a chunk that resumes off the progress grid follows a step run through controller.step
+    assert any(first % report_every for first, _ in compiled_calls)
+    assert_same_result(compiled, per_step)
+    assert compiled_reports == per_step_reports
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        dict(joint_noise_std=1e-6),
+        dict(nu_noise_std=1e-4),
+        dict(limits="shrinking"),
+        dict(task="lock:2"),
+        dict(solver="pinv"),
+        dict(path="target"),
+    ],
+    ids=repr,
+)
+def test_settings_the_kernel_does_not_cover_run_per_step(changes, compiled_calls):
+    config = RunConfig(duration=2.0, **changes)
+    result = simulate(config)
+    assert not compiled_calls
+    assert_same_result(result, simulate(config, compiled=False))
+
+
+def test_step_us_of_one_compiled_call_is_its_wall_time_per_step():
+    result = simulate(RunConfig(duration=20.0))
+    steps = result.metrics.steps
+    assert result.step_us > 0
+    # Without progress the run is one compiled call: step_us = its wall time / K <= wall_s.
+    assert result.step_us * 1e-6 * steps <= result.wall_s * (1 + 1e-9)
+    assert result.step_us * 1e-6 * steps >= 0.5 * result.wall_s
+
+
+def test_compiled_loop_needs_the_fast_backend():
+    from fltve_lab.robots import load_robot
+
+    config = RunConfig(duration=1.0)
+    robot = load_robot("planar6")
+    q0 = simulate_module.initial_joints(config, robot)
+    controller = simulate_module.build_controller(config, robot, q0)
+    path = simulate_module.build_path(config, robot, q0)
+    assert simulate_module._compiled_loop(controller, path, 2) is not None
+    controller._fast = None  # backend="numpy"
+    assert simulate_module._compiled_loop(controller, path, 2) is None
