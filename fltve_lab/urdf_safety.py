@@ -6,19 +6,31 @@ library only and without expanding anything:
 * the text is UTF-8, of bounded size, and contains no ``<!DOCTYPE`` or ``<!ENTITY``
   declaration (entity bombs such as "billion laughs" and external entities need one, so no
   entity is ever expanded);
+* it has at most :data:`MAX_URDF_ELEMENTS` tags (counted before parsing, so a flood of tiny
+  elements cannot make the standard parser allocate gigabytes) and at most
+  :data:`MAX_URDF_JOINTS` joints;
 * it is well-formed XML whose root is ``<robot>``, with the structure the URDF parsers need
   (named links, joints of a known type with existing parent and child links, limits on
   revolute and prismatic joints), so errors get a one-line reason instead of a C++ trace;
+* the numbers of links and joints (origins, axes, limits, geometry, inertia) are plain finite
+  decimals of sane magnitude, a movable joint's axis is not zero and its lower limit is not above
+  its upper one: ``1e308`` in an origin would otherwise load and turn the kinematics into inf,
+  and a zero axis into a silently frozen joint;
 * every ``filename=`` of a ``<mesh>`` or ``<texture>`` resolves inside the robot's folder:
   absolute paths elsewhere, ``..`` escapes, symlinks leading out, ``file://`` URLs outside the
   folder and remote URLs are refused. ``package://NAME/REST`` is resolved against the folder
-  (as ``folder/REST`` and ``folder/NAME/REST``; both must stay inside).
+  (as ``folder/REST`` and ``folder/NAME/REST``; both must stay inside);
+* a COLLADA mesh (``.dae``, XML that trimesh hands to pycollada and lxml, which expand
+  entities) that exists is scanned as bytes for ``<!DOCTYPE``/``<!ENTITY`` and refused if it has
+  one or is not in an ASCII-compatible encoding; it is never parsed here.
 
-No file other than the URDF itself is opened here.
+No file other than the URDF itself and its ``.dae`` meshes (read as bytes, not parsed) is
+opened here.
 """
 
 from __future__ import annotations
 
+import math
 import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -30,8 +42,46 @@ from fltve_lab.errors import RobotError
 #: Largest URDF file accepted, in bytes. Real robot descriptions are far smaller.
 MAX_URDF_BYTES = 20 * 1024 * 1024
 
+#: Most tags (``<`` characters) accepted in a URDF; example-robot-data's largest has ~6,400.
+MAX_URDF_ELEMENTS = 100_000
+
+#: Most joints accepted (the planar arms go up to 500 links; real robots have far fewer).
+MAX_URDF_JOINTS = 500
+
+#: Largest magnitude of a length (m), angle (rad), axis component or scale factor.
+MAX_GEOMETRY = 1e6
+
+#: Largest magnitude of a joint limit, effort, velocity, mass or inertia. Some URDFs write
+#: ±1e16 for "unlimited" (example-robot-data's iris), so the bound is generous; it is there to
+#: refuse 1e308-style values whose sums and midpoints overflow to inf.
+MAX_LIMIT = 1e18
+
 _JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed", "floating", "planar")
+_MOVABLE_WITH_AXIS = ("revolute", "continuous", "prismatic", "planar")
 _DECLARATION = re.compile(r"<!\s*(DOCTYPE|ENTITY)", re.IGNORECASE)
+_DECLARATION_BYTES = re.compile(rb"<!\s*(DOCTYPE|ENTITY)", re.IGNORECASE)
+# A plain decimal as urdfdom reads it; float() alone would also take "nan", "inf" and "1_0".
+_DECIMAL = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+_NON_FINITE = re.compile(r"[+-]?(?:nan|inf|infinity)", re.IGNORECASE)
+
+# (tag, attribute) -> (how many numbers, largest magnitude), for elements inside <link>/<joint>.
+_NUMERIC_ATTRIBUTES: dict[tuple[str, str], tuple[int, float]] = {
+    ("origin", "xyz"): (3, MAX_GEOMETRY),
+    ("origin", "rpy"): (3, MAX_GEOMETRY),
+    ("axis", "xyz"): (3, MAX_GEOMETRY),
+    ("limit", "lower"): (1, MAX_LIMIT),
+    ("limit", "upper"): (1, MAX_LIMIT),
+    ("limit", "effort"): (1, MAX_LIMIT),
+    ("limit", "velocity"): (1, MAX_LIMIT),
+    ("mesh", "scale"): (3, MAX_GEOMETRY),
+    ("box", "size"): (3, MAX_GEOMETRY),
+    ("cylinder", "radius"): (1, MAX_GEOMETRY),
+    ("cylinder", "length"): (1, MAX_GEOMETRY),
+    ("sphere", "radius"): (1, MAX_GEOMETRY),
+    ("mass", "value"): (1, MAX_LIMIT),
+    **{("inertia", name): (1, MAX_LIMIT) for name in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")},
+}
+_COLLADA_CHUNK = 1 << 20
 
 
 def check_urdf_text(text: str) -> ET.Element:
@@ -55,6 +105,9 @@ def check_urdf_text(text: str) -> ET.Element:
             f"URDF refused: it contains a <!{match.group(1).upper()} declaration "
             "(entity declarations are not allowed in a URDF)"
         )
+    tags = text.count("<")
+    if tags > MAX_URDF_ELEMENTS:
+        raise RobotError(f"URDF refused: it has {tags} tags; at most {MAX_URDF_ELEMENTS} are accepted")
     try:
         root = ET.fromstring(text)
     except ET.ParseError as err:
@@ -72,7 +125,10 @@ def _check_structure(root: ET.Element) -> None:
         raise RobotError("URDF has no <link> elements")
     if None in links or "" in links:
         raise RobotError("URDF has a <link> without a name")
-    for joint in root.findall("joint"):
+    joints = root.findall("joint")
+    if len(joints) > MAX_URDF_JOINTS:
+        raise RobotError(f"URDF refused: it has {len(joints)} joints; at most {MAX_URDF_JOINTS} are supported")
+    for joint in joints:
         name = joint.get("name")
         kind = joint.get("type")
         if not name:
@@ -88,6 +144,57 @@ def _check_structure(root: ET.Element) -> None:
                 raise RobotError(f"URDF joint {name!r} names {role} link {link!r}, which is not defined")
         if kind in ("revolute", "prismatic") and joint.find("limit") is None:
             raise RobotError(f"URDF joint {name!r} is {kind} but has no <limit> element")
+    for owner in root:
+        if owner.tag in ("link", "joint"):
+            _check_numbers(owner)
+
+
+def _numbers(owner: str, element: ET.Element, attribute: str, count: int, bound: float) -> list[float] | None:
+    """The values of a numeric attribute, or None if absent; RobotError if not sane numbers."""
+    value = element.get(attribute)
+    if value is None:
+        return None
+    where = f'URDF {owner}: <{element.tag} {attribute}="{value}"> refused'
+    tokens = value.split()
+    if len(tokens) != count:
+        raise RobotError(f"{where}: expected {count} number{'s' if count > 1 else ''}, got {len(tokens)}")
+    numbers = []
+    for token in tokens:
+        if _NON_FINITE.fullmatch(token):
+            raise RobotError(f"{where}: {token!r} is not a finite number")
+        if not _DECIMAL.fullmatch(token):
+            raise RobotError(f"{where}: {token!r} is not a decimal number")
+        number = float(token)
+        if not math.isfinite(number):  # e.g. 1e999 overflows to inf
+            raise RobotError(f"{where}: {token!r} is not a finite number")
+        if abs(number) > bound:
+            raise RobotError(f"{where}: {token!r} is beyond ±{bound:g}")
+        numbers.append(number)
+    return numbers
+
+
+def _check_numbers(owner: ET.Element) -> None:
+    """Check every numeric attribute inside one ``<link>`` or ``<joint>``."""
+    label = f"{owner.tag} {owner.get('name')!r}"
+    for element in owner.iter():
+        for (tag, attribute), (count, bound) in _NUMERIC_ATTRIBUTES.items():
+            if element.tag == tag:
+                _numbers(label, element, attribute, count, bound)
+    if owner.tag != "joint" or owner.get("type") not in _MOVABLE_WITH_AXIS:
+        return
+    axis = owner.find("axis")
+    xyz = None if axis is None else _numbers(label, axis, "xyz", 3, MAX_GEOMETRY)
+    if xyz is not None and not any(xyz):
+        # pinocchio accepts it and builds a joint that never moves the arm (J column = 0).
+        raise RobotError(f'URDF {label}: <axis xyz="{axis.get("xyz")}"> refused: the axis is zero (it has no direction)')
+    limit = owner.find("limit")
+    if limit is not None and owner.get("type") in ("revolute", "prismatic"):
+        lower = _numbers(label, limit, "lower", 1, MAX_LIMIT)
+        upper = _numbers(label, limit, "upper", 1, MAX_LIMIT)
+        if lower is not None and upper is not None and lower[0] > upper[0]:
+            raise RobotError(
+                f"URDF {label}: <limit> refused: lower {limit.get('lower')} is above upper {limit.get('upper')}"
+            )
 
 
 def resolve_resource(filename: str, folder: Path) -> Path:
@@ -142,8 +249,8 @@ def filename_handler(folder: Path) -> Callable[[str], str]:
         filename that would leave the folder.
     """
 
-    def handle(filename: str) -> str:
-        return str(resolve_resource(filename, folder))
+    def handle(fname: str) -> str:  # yourdfpy passes the name as the keyword ``fname``
+        return str(resolve_resource(fname, folder))
 
     return handle
 
@@ -170,7 +277,45 @@ def check_resources(root: ET.Element, folder: Path | None) -> None:
             continue
         if folder is None:
             raise RobotError(f"URDF mesh path {filename!r} refused: the URDF text has no folder to resolve it in")
-        resolve_resource(filename, folder)
+        path = resolve_resource(filename, folder)
+        if element.tag == "mesh" and path.suffix.lower() == ".dae" and path.is_file():
+            check_collada_file(path, filename)
+
+
+def check_collada_file(path: Path, filename: str) -> None:
+    """Refuse a COLLADA mesh that declares a DOCTYPE or ENTITY, without parsing it.
+
+    trimesh loads ``.dae`` through pycollada and lxml, whose default parser expands internal
+    entities, so an entity bomb in a mesh is as dangerous as one in the URDF. The file is
+    streamed in 1 MiB chunks (overlapping, so a declaration across a boundary is seen).
+
+    Args:
+        path: The resolved mesh file (inside the robot folder).
+        filename: The URDF's ``filename=`` value, for the message.
+
+    Raises:
+        RobotError: The file has a declaration, or starts like UTF-16/UTF-32 text (in which a
+            byte scan for ``<!DOCTYPE`` would see nothing, while the XML parser would).
+    """
+    with path.open("rb") as stream:
+        head = stream.read(4)
+        if head.startswith((b"\xff\xfe", b"\xfe\xff")) or b"\x00" in head:
+            raise RobotError(
+                f"URDF mesh {filename!r} refused: the COLLADA file is not UTF-8 text "
+                "(a declaration could hide in another encoding)"
+            )
+        window = head
+        while True:
+            match = _DECLARATION_BYTES.search(window)
+            if match:
+                raise RobotError(
+                    f"URDF mesh {filename!r} refused: the COLLADA file contains a "
+                    f"<!{match.group(1).decode().upper()} declaration (entity declarations are not allowed)"
+                )
+            chunk = stream.read(_COLLADA_CHUNK)
+            if not chunk:
+                return
+            window = window[-64:] + chunk
 
 
 def read_urdf_file(path: str | Path, folder: Path | None = None) -> str:
