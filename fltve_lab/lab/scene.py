@@ -12,7 +12,6 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Callable
-from functools import partial
 
 import numpy as np
 import viser
@@ -21,8 +20,9 @@ from viser.extras import ViserUrdf
 
 from fltve_lab.kinematics import parse_axes
 from fltve_lab.lab.settings import TARGET_PATH
-from fltve_lab.lab.snapshot import LabSnapshot
+from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot, RobotView, robot_view
 from fltve_lab.robots import Robot
+from fltve_lab.urdf_safety import filename_handler
 
 __all__ = ["LabScene", "COLORS", "LEGEND", "urdf_model", "camera_pose", "is_planar"]
 
@@ -38,7 +38,8 @@ COLORS = {
 LEGEND = (
     "<small>**Scene**: solid arm = FLTVE (18); purple ghost = conventional (19); "
     "green = desired path l_d(t) and target; blue / purple lines = end-effector traces (last 30 s); "
-    "orange sphere = joint within 1° of a limit, red = beyond it.</small>"
+    "orange sphere = joint within 1° of a limit, red = beyond it. A dragged target stays within "
+    f"{REACH_FRACTION:g} × the arm's reach of its base (faint green circle).</small>"
 )
 """What the scene's colours mean (shown in the page)."""
 
@@ -51,7 +52,9 @@ def urdf_model(robot: Robot) -> yourdfpy.URDF:
     """A yourdfpy model of the robot's (already safety-checked) URDF, meshes resolved."""
     handler = None
     if robot.urdf_dir is not None:
-        handler = partial(yourdfpy.filename_handler_magic, dir=str(robot.urdf_dir))
+        # Not yourdfpy's magic handler: it also looks in the cwd and every parent folder, so a
+        # mesh missing from the robot folder could be read from outside it.
+        handler = filename_handler(robot.urdf_dir)
     return yourdfpy.URDF.load(
         io.BytesIO(robot.urdf_text.encode("utf-8")),  # lxml refuses str with an encoding line
         build_scene_graph=True,
@@ -85,8 +88,7 @@ def camera_pose(points: np.ndarray, planar: bool, fov: float) -> tuple[np.ndarra
 
 def is_planar(robot: Robot) -> bool:
     """Whether the arm tracks x, y and lies in the x–y plane (the paper's kind of arm)."""
-    points = robot.kinematics.link_points(np.asarray(robot.q0))
-    return robot.axes == "xy" and bool(np.allclose(points[:, 2], 0.0))
+    return robot_view(robot).planar
 
 
 def _segments(points: np.ndarray) -> np.ndarray:
@@ -102,32 +104,43 @@ def _clip_zero(lower: float | None, upper: float | None) -> float:
     return value if upper is None else min(value, upper)
 
 
+def _scale(view: RobotView) -> float:
+    """Mean link length at q(t₀), metres: the size of markers, grid cells and the gizmo."""
+    return float(np.mean(np.linalg.norm(np.diff(view.link_points0, axis=0), axis=1))) or 1.0
+
+
 class _Arm:
     """One rendered arm: its URDF, joint mapping and limit spheres."""
 
-    def __init__(self, server: viser.ViserServer, robot: Robot, name: str, ghost: bool):
+    def __init__(self, server: viser.ViserServer, view: RobotView, name: str, ghost: bool):
+        robot = view.robot
         self.root = server.scene.add_frame(f"/{name}", show_axes=False)
         override = (*[c / 255 for c in COLORS[name]], GHOST_OPACITY) if ghost else None
         self.urdf = ViserUrdf(server, urdf_model(robot), root_node_name=f"/{name}", mesh_color_override=override)
         actuated = self.urdf.get_actuated_joint_names()
-        names = list(robot.kinematics.joint_names)
+        names = list(view.joint_names)
         # The URDF may have joints the controller does not drive (locked, e.g. fingers): they
         # stay at 0 clipped into their limits, as the kinematics locked them.
         limits = self.urdf.get_actuated_joint_limits()
         self._config = np.array([_clip_zero(*limits[j]) for j in actuated])
         self._slots = np.array([actuated.index(j) for j in names if j in actuated], dtype=int)
         self._joints = np.array([names.index(j) for j in names if j in actuated], dtype=int)
-        size = 0.09 * self._scale(robot)
+        size = 0.09 * _scale(view)
         self.marks = [
             server.scene.add_icosphere(f"/marks/{name}/{i}", radius=size, color=COLORS["at_limit"], visible=False)
-            for i in range(robot.kinematics.n_joints)
+            for i in range(view.n)
         ]
         self._state: list[tuple[bool, bool]] = [(False, False)] * len(self.marks)
 
-    @staticmethod
-    def _scale(robot: Robot) -> float:
-        points = robot.kinematics.link_points(np.asarray(robot.q0))
-        return float(np.mean(np.linalg.norm(np.diff(points, axis=0), axis=1))) or 1.0
+    def remove(self) -> None:
+        """Take the arm out of the scene (before another robot is drawn).
+
+        Removing the root frame removes the whole URDF under it (viser removes descendants);
+        ``ViserUrdf.remove`` would remove some nodes twice and warn.
+        """
+        self.root.remove()
+        for mark in self.marks:
+            mark.remove()
 
     def update(self, q: np.ndarray, joints: np.ndarray, at_limit: np.ndarray, beyond: np.ndarray, show: bool) -> None:
         self._config[self._slots] = q[self._joints]
@@ -142,14 +155,29 @@ class _Arm:
                 self._state[i] = state
 
 
+def _reach_circle(view: RobotView, center: np.ndarray) -> np.ndarray:
+    """The circle of radius REACH_FRACTION × reach around the base, through the target's
+    height for a spatial arm (in the x–y plane for a planar one), as a closed polyline."""
+    angles = np.linspace(0.0, 2 * math.pi, 97)
+    radius = REACH_FRACTION * view.reach
+    z = view.base[2] if view.planar else center[2]
+    height = z - view.base[2]
+    radius = math.sqrt(max(radius**2 - height**2, 0.0))
+    return np.column_stack([view.base[0] + radius * np.cos(angles), view.base[1] + radius * np.sin(angles),
+                            np.full(angles.size, z)])
+
+
 class LabScene:
-    """Builds the scene once and redraws it from snapshots.
+    """Builds the scene and redraws it from snapshots; a snapshot with another robot (the
+    robot dropdown) removes both arms and draws the new robot's URDF twice, with a new camera.
 
     Args:
         server: The viser server (scene is server-wide: every tab sees the same lab).
-        robot: The robot (its URDF is rendered twice).
+        robot: The initial robot (the snapshot's; kept for the signature, the scene draws
+            ``snapshot.robot`` and never touches a robot's kinematics).
         snapshot: The first snapshot (sets the camera and the path).
-        on_target: Called with the gizmo's position (3 numbers, metres) when a user drags it.
+        on_target: Called with the gizmo's position (3 numbers, metres) when a user drags it;
+            returns the target actually set in scene coordinates (clamped to the reach), or None.
     """
 
     def __init__(
@@ -157,30 +185,48 @@ class LabScene:
         server: viser.ViserServer,
         robot: Robot,
         snapshot: LabSnapshot,
-        on_target: Callable[[np.ndarray], None],
+        on_target: Callable[[np.ndarray], np.ndarray | None],
     ):
         self._server = server
-        self._planar = is_planar(robot)
-        scale = _Arm._scale(robot)
-        server.scene.add_grid("/grid", width=40 * scale, height=40 * scale, cell_size=0.5 * scale, section_size=scale,
-                              plane="xy", position=(0.0, 0.0, -0.06 * scale))
-        self._arms = [_Arm(server, robot, "fltve", ghost=False), _Arm(server, robot, "conventional", ghost=True)]
+        self._on_target = on_target
+        self._show_baseline = self._wanted_baseline = True
+        self._epoch = -1
+        self._robot: Robot | None = None
+        self._build_robot(snapshot)
+        self.update(snapshot)
+
+    def _build_robot(self, snapshot: LabSnapshot) -> None:
+        """(Re)draw everything that depends on the robot: both arms, grid, traces, target, gizmo."""
+        server, view = self._server, snapshot.robot
+        if self._robot is not None:
+            for handle in (*self._arms, self._grid, self._desired, *self._traces, self._target, self._gizmo, self._reach):
+                handle.remove()
+        self._robot = view.robot
+        self._planar = view.planar
+        scale = _scale(view)
+        self._grid = server.scene.add_grid("/grid", width=40 * scale, height=40 * scale, cell_size=0.5 * scale,
+                                           section_size=scale, plane="xy", position=(0.0, 0.0, -0.06 * scale))
+        self._arms = [_Arm(server, view, "fltve", ghost=False), _Arm(server, view, "conventional", ghost=True)]
+        self._arms[1].root.visible = self._show_baseline
         # l_d(t) is drawn wide and the traces thin on top: where tracking is exact (errors of
         # 1e-9 m) both traces lie inside the green band instead of hiding it.
         self._desired = server.scene.add_line_segments("/path/desired", _segments(snapshot.target_scene[None]),
                                                        COLORS["desired"], thickness=7.0, thickness_units="screen")
-        thin = 2.0
         # A planar arm is seen from +z: lift the traces a little towards the camera so they
         # are drawn over the coplanar desired path rather than fighting it for depth.
         lift = (0.0, 0.0, 0.02 * scale) if self._planar else (0.0, 0.0, 0.0)
         self._traces = [
             server.scene.add_line_segments(f"/path/{arm.name}", _segments(snapshot.target_scene[None]), COLORS[arm.name],
-                                           thickness=thin, thickness_units="screen", position=lift)
+                                           thickness=2.0, thickness_units="screen", position=lift)
             for arm in snapshot.arms
         ]
+        self._traces[1].visible = self._show_baseline
         self._target = server.scene.add_icosphere("/path/target", radius=0.06 * scale, color=COLORS["desired"],
                                                   position=snapshot.target_scene)
-        tracked = parse_axes(robot.axes)
+        self._reach = server.scene.add_line_segments("/path/reach", _segments(_reach_circle(view, snapshot.target_scene)),
+                                                     (150, 200, 150), thickness=1.5, thickness_units="screen",
+                                                     visible=False)
+        tracked = parse_axes(view.robot.axes)
         self._gizmo = server.scene.add_transform_controls(
             "/target_gizmo",
             scale=0.8 * scale,
@@ -192,22 +238,28 @@ class LabScene:
 
         @self._gizmo.on_update
         def _(event: viser.TransformControlsEvent) -> None:
-            on_target(np.asarray(event.target.position, dtype=float))
+            self._on_target(np.asarray(event.target.position, dtype=float))
 
-        self._show_baseline = self._wanted_baseline = True
-        self._epoch = -1
-        self._reach_points = np.vstack([robot.kinematics.link_points(np.asarray(robot.q0)), snapshot.path_curve
-                                        if snapshot.path_curve is not None else snapshot.target_scene[None]])
-        self.set_camera()
-        self.update(snapshot)
+        @self._gizmo.on_drag_end
+        def _(event: viser.TransformControlsEvent) -> None:
+            # Snap the handle back onto the clamped target if the drag went beyond the reach.
+            placed = self._on_target(np.asarray(event.target.position, dtype=float))
+            if placed is not None:
+                event.target.position = tuple(float(v) for v in placed)
+
+        path_points = snapshot.path_curve if snapshot.path_curve is not None else snapshot.target_scene[None]
+        self._reach_points = np.vstack([view.link_points0, path_points])
+        self._epoch = -1  # redraw the path at the next update
+        self.set_camera(move_clients=True)
 
     @property
     def gizmo(self) -> viser.TransformControlsHandle:
         """The draggable target (visible for the "target" path)."""
         return self._gizmo
 
-    def set_camera(self) -> None:
-        """Frame the arm and its path for new tabs and for "reset view"."""
+    def set_camera(self, move_clients: bool = False) -> None:
+        """Frame the arm and its path for new tabs and for "reset view" (and, after a robot
+        switch, for the tabs already open)."""
         fov = math.radians(50.0)
         position, look_at, up = camera_pose(self._reach_points, self._planar, fov)
         camera = self._server.initial_camera
@@ -215,13 +267,21 @@ class LabScene:
         camera.look_at = tuple(look_at)
         camera.position = tuple(position)
         camera.up = tuple(up)
+        if move_clients:
+            for client in self._server.get_clients().values():
+                with client.atomic():
+                    client.camera.up_direction = tuple(up)
+                    client.camera.look_at = tuple(look_at)
+                    client.camera.position = tuple(position)
 
     def set_baseline_visible(self, visible: bool) -> None:
         """Show or hide the conventional ghost, its trace and its limit marks (next update)."""
         self._wanted_baseline = bool(visible)  # a plain attribute write: the display thread applies it
 
     def update(self, snapshot: LabSnapshot) -> None:
-        """Redraw from ``snapshot`` (call inside ``server.atomic()``)."""
+        """Redraw from ``snapshot`` (call inside ``server.atomic()``); a new robot is drawn anew."""
+        if snapshot.robot.robot is not self._robot:
+            self._build_robot(snapshot)
         target_mode = snapshot.settings.path == TARGET_PATH
         if self._wanted_baseline != self._show_baseline:
             self._show_baseline = self._wanted_baseline
@@ -230,6 +290,7 @@ class LabScene:
         if snapshot.epoch != self._epoch:
             self._epoch = snapshot.epoch
             self._gizmo.visible = target_mode
+            self._reach.visible = target_mode
             if target_mode:
                 self._gizmo.position = tuple(snapshot.target_scene)
             if snapshot.path_curve is not None:
