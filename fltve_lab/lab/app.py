@@ -23,7 +23,7 @@ from fltve_lab.lab.gui import LabGui
 from fltve_lab.lab.plots import LabPlots
 from fltve_lab.lab.scene import LabScene, is_planar
 from fltve_lab.lab.security import Guard, harden, page_url
-from fltve_lab.lab.settings import LabSettings
+from fltve_lab.lab.settings import LabSettings, default_width_deg
 from fltve_lab.robots import Robot, load_robot
 
 __all__ = ["serve", "LabServer", "PortInUseError", "DISPLAY_HZ"]
@@ -135,7 +135,8 @@ class LabServer:
                           on_baseline=self._set_baseline, display_rate=self.display_rate)
         self._plot_panel = server.gui.add_panel()
         with self._plot_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
-            self.plots = LabPlots(server, tuple(self.robot.kinematics.joint_names), snapshot, planar=is_planar(self.robot))
+            self.plots = LabPlots(server, tuple(self.robot.kinematics.joint_names), snapshot,
+                                  planar=is_planar(self.robot), panel=self._plot_panel)
         self._plot_panel.dock_right()
         self._plot_panel.set_width(420)
 
@@ -228,9 +229,9 @@ def serve(
     # Port first: a busy port is refused before the (possibly slow) controller compilation.
     _check_port_free(host, port)
     print(f"fltve-lab: preparing {loaded.name} (the first start compiles the controllers)...", flush=True)
-    lab = LabServer(
-        loaded, host, port, settings or LabSettings(), path_scale, token, tuple(allowed_origins), allow_share
-    )
+    # A spatial arm starts with a band wide enough for the paper's path (30°, planar 15°).
+    settings = settings or LabSettings(width_deg=default_width_deg(is_planar(loaded)))
+    lab = LabServer(loaded, host, port, settings, path_scale, token, tuple(allowed_origins), allow_share)
     print(f"fltve-lab: the lab is at {lab.url}  (robot {loaded.name}; Ctrl+C stops)", flush=True)
     if not block:
         return lab

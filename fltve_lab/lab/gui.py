@@ -8,21 +8,24 @@ readouts are rewritten by the display thread from published snapshots (:meth:`La
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 
 import viser
 
 from fltve_lab.errors import FltveError
-from fltve_lab.formulas import CONVENTIONAL, PAPER
+from fltve_lab.formulas import CONVENTIONAL, FORMULAS
+from fltve_lab.lab.beyond import FORMULA_LABELS, BeyondControls
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.export import EXPORT_NAME, export_zip
 from fltve_lab.lab.scene import LEGEND
 from fltve_lab.lab.settings import DT_CHOICES, TARGET_PATH, LabSettings
-from fltve_lab.lab.snapshot import ArmView, LabSnapshot
+from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot
 
 __all__ = ["LabGui", "PATH_LABELS", "LAM_RANGE", "WIDTH_RANGE_DEG", "SPEED_RANGE", "h_status"]
 
-PATH_LABELS = {"paper": "paper's path (as printed)", "circle": "circle (r = 0.5 m)", TARGET_PATH: "drag target (gizmo)"}
+PATH_LABELS = {"paper": "paper's path (as printed)", "circle": "circle (r = 0.5 m)",
+               "curve3d": "3-D curve (spatial arms)", TARGET_PATH: "drag target (gizmo)"}
 """Page labels of the lab paths."""
 
 LAM_RANGE = (0.5, 300.0, 0.5)
@@ -41,7 +44,10 @@ HELP = (
     "(`controller.gain = λι`, `controller.task`); so do playback speed and the view. "
     "A new **ι**, **limit width** or **path** restarts both controllers from q(t₀). "
     "**Step** pauses and advances one sampling gap ι. A controller whose step fails "
-    "(e.g. h beyond its stable range) pauses with the reason shown here; **Reset** recovers."
+    "(e.g. h beyond its stable range) pauses with the reason shown here; **Reset** recovers. "
+    f"A dragged target is held within {REACH_FRACTION:g} × the arm's reach of its base. "
+    "**Beyond the paper** (closed at first): other robots, layer-4 tasks, moving limits, "
+    "FLTVE's formula, disturbances; the tab **Limits & slack** shows which limit is active."
 )
 
 
@@ -50,14 +56,18 @@ def _dt_label(dt: float) -> str:
 
 
 def h_status(settings: LabSettings) -> tuple[str, bool]:
-    """A line about h = λι against both formulas' stable ranges, and whether it warns."""
+    """A line about h = λι against the stable h range of the formula each controller runs
+    (FLTVE: ``settings.formula``; the conventional controller: its own (19)), and whether it warns."""
     h = settings.gain
-    unstable = [f.label.split(" / ")[-1].replace("conventional formula of ", "") + f" (h < {f.stable_h_range[1]:.4f})"
-                for f in (PAPER, CONVENTIONAL) if not f.is_stable_gain(h)]
+    runs = ((f"FLTVE with the {FORMULA_LABELS[settings.formula]} formula", FORMULAS[settings.formula]),
+            ("conventional (19)", CONVENTIONAL))
+    unstable = [f"{name} (h < {formula.stable_h_range[1]:.4f})" for name, formula in runs if not formula.is_stable_gain(h)]
     line = f"**h = λι = {settings.lam:g} × {settings.dt:g} = {h:.4g}**"
     if unstable:
         return f"{line}  \n{_red('outside the stable range')} of {' and '.join(unstable)}: expect divergence.", True
-    return (f"{line}  \nstable for both: h < {PAPER.stable_h_range[1]:.4f} (18), "
+    fltve = FORMULAS[settings.formula]
+    tag = "(18)" if settings.formula == "paper" else f"(FLTVE, {fltve.name})"
+    return (f"{line}  \nstable for both: h < {fltve.stable_h_range[1]:.4f} {tag}, "
             f"h < {CONVENTIONAL.stable_h_range[1]:.4f} (19)."), False
 
 
@@ -75,12 +85,13 @@ def _margin(value: float) -> str:
     return _red(text + " out") if value > 0 else text
 
 
-def _arm_rows(arms: tuple[ArmView, ...]) -> str:
+def _arm_rows(snapshot: LabSnapshot) -> str:
+    arms = snapshot.arms
     rows = [
         ("error e", [f"{a.error:.2e} m" for a in arms]),
         ("margin now", [_margin(a.margin) for a in arms]),
         ("margin, run", [_margin(a.max_violation) for a in arms]),
-        ("Σq drift, run", [f"{a.max_drift:.2e} rad" for a in arms]),
+        (f"{snapshot.task.quantity} drift, run", [f"{a.max_drift:.2e} rad" for a in arms]),
         ("state", [_red("paused") if a.failure else "running" for a in arms]),
     ]
     lines = ["| | FLTVE (18) | conventional (19) |", "|:--|--:|--:|"]
@@ -110,7 +121,9 @@ class LabGui:
         self._engine = engine
         self._display_rate = display_rate
         self._error: str | None = None
+        self._sync = threading.local()  # set while update() writes controls: their callbacks stay quiet
         settings = engine.settings
+        snapshot = engine.latest
         gui = server.gui
         gui.add_markdown(f"**FLTVE lab** · {title}")
         with gui.add_folder("Run"):
@@ -124,7 +137,7 @@ class LabGui:
             self.lam = gui.add_slider("λ (1/s)", *LAM_RANGE[:2], LAM_RANGE[2], settings.lam,
                                       hint="ZND gain λ; the discrete algorithms use h = λι")
             self.h_line = gui.add_markdown(h_status(settings)[0])
-            self.posture = gui.add_checkbox("Posture task Σq̇ = 0 (layer 4)", settings.posture,
+            self.posture = gui.add_checkbox("Posture task Σq̇ = 0 (layer 4)", settings.task_name == "posture",
                                             hint="FLTVE layer 4: A = [1 … 1], B = 0, d = 0 keeps the joint sum (last link's angle)")
         with gui.add_folder("Restarts from q(t₀)"):
             self.dt = gui.add_dropdown("ι (sampling gap, s)", tuple(_dt_label(v) for v in DT_CHOICES),
@@ -133,6 +146,7 @@ class LabGui:
                                         hint="Joint band q(t₀) ± width; the paper uses 15° (π/12)")
             self.path = gui.add_dropdown("Path l_d(t)", tuple(PATH_LABELS.values()), initial_value=PATH_LABELS[settings.path],
                                          hint="Drag target: move the gizmo in the scene; its position is l_d(t)")
+        self.beyond = BeyondControls(server, settings, snapshot, self._submit, self._set_width)
         with gui.add_folder("View & data"):
             self.baseline = gui.add_checkbox("Show baseline (19)", True, hint="The conventional controller's ghost, trace and plot lines")
             gui.add_markdown(LEGEND)
@@ -141,12 +155,20 @@ class LabGui:
         gui.add_markdown(HELP)
         self._connect(on_baseline)
 
-    def _submit(self, **changes) -> None:
+    def _submit(self, **changes) -> bool:
+        """Send changes to the engine; False (and the reason in the page) if refused."""
+        if getattr(self._sync, "active", False):
+            return False  # update() is only bringing a control in line with the engine
         try:
             self._engine.update(**changes)
             self._error = None
+            return True
         except FltveError as error:  # out-of-range input: say so in the page, change nothing
             self._error = str(error)
+            return False
+
+    def _set_width(self, width_deg: float) -> None:
+        self.width.value = width_deg  # its callback submits the same width: no second restart
 
     def _connect(self, on_baseline: Callable[[bool], None]) -> None:
         engine = self._engine
@@ -155,7 +177,7 @@ class LabGui:
         self.run_buttons.on_click(lambda event: actions[event.target.value]())
         self.speed.on_update(lambda _: self._submit(speed=float(self.speed.value)))
         self.lam.on_update(lambda _: self._submit(lam=float(self.lam.value)))
-        self.posture.on_update(lambda _: self._submit(posture=bool(self.posture.value)))
+        self.posture.on_update(lambda _: self._submit(posture=bool(self.posture.value), task=None))
         self.dt.on_update(lambda _: self._submit(dt=float(self.dt.value)))
         self.width.on_update(lambda _: self._submit(width_deg=float(self.width.value)))
         self.path.on_update(lambda _: self._submit(path=labels[self.path.value]))
@@ -176,8 +198,9 @@ class LabGui:
             state = f"playing, {pace}"
         else:
             state = "paused"
+        clamp = f" · target held at {REACH_FRACTION:g} × reach" if snapshot.target_clamped else ""
         self.status.content = (
-            f"**t = {snapshot.time:.3f} s** · step k = {snapshot.step} · {state}  \n"
+            f"**t = {snapshot.time:.3f} s** · step k = {snapshot.step} · {state}{clamp}  \n"
             f"<small>engine tick {_ms(stats.tick_median_ms)} ms (p95 {_ms(stats.tick_p95_ms)}) · "
             f"{stats.steps_per_s:.0f} steps/s · display {self._display_rate():.0f} Hz</small>"
         )
@@ -191,5 +214,13 @@ class LabGui:
             alerts.append(self._error)
         self.alert.content = "  \n".join(_red("!") + " " + text for text in alerts)
         self.alert.visible = bool(alerts)
-        self.readouts.content = _arm_rows(snapshot.arms)
-        self.h_line.content = h_status(self._engine.settings)[0]
+        self.readouts.content = _arm_rows(snapshot)
+        requested = self._engine.settings
+        self.h_line.content = h_status(requested)[0]
+        self._sync.active = True
+        try:  # controls follow what the engine runs (a refused change, a task set elsewhere)
+            self.posture.value = requested.task_name == "posture"
+            self.width.value = requested.width_deg
+        finally:
+            self._sync.active = False
+        self.beyond.update(snapshot, requested)

@@ -1,7 +1,10 @@
-"""Live uPlot charts, both algorithms on the same axes: log₁₀ error, joints vs band, joint sum.
+"""Live uPlot charts, both algorithms on the same axes: log₁₀ error, joints vs band q±(t), the
+layer-4 quantity (Σq, or the locked joint, or the coupled difference); and, in a second tab,
+the limit activity (:mod:`fltve_lab.lab.slack`).
 
-All three are drawn from the snapshot's decimated history (at most a few hundred points per
-series), so one refresh costs the same whatever ι is.
+All are drawn from the snapshot's decimated history (at most a few hundred points per
+series), so one refresh costs the same whatever ι is. A snapshot with another robot (the
+robot dropdown) changes the series and the joint selector; moving bands are drawn as they move.
 """
 
 from __future__ import annotations
@@ -12,9 +15,10 @@ import numpy as np
 import viser
 
 from fltve_lab.lab.scene import COLORS
-from fltve_lab.lab.snapshot import LabSnapshot
+from fltve_lab.lab.slack import SlackPlots
+from fltve_lab.lab.snapshot import LabSnapshot, TaskView
 
-__all__ = ["LabPlots", "ALL_JOINTS", "ERROR_FLOOR", "log_error", "normalised_joints"]
+__all__ = ["LabPlots", "ALL_JOINTS", "ERROR_FLOOR", "log_error", "normalised_joints", "task_title", "joint_choices"]
 
 ALL_JOINTS = "all joints (normalised)"
 """Joint-plot choice showing every joint as s = (2q − q⁺ − q⁻)/(q⁺ − q⁻): the band is [−1, 1]."""
@@ -40,8 +44,27 @@ def log_error(error: np.ndarray) -> np.ndarray:
 
 
 def normalised_joints(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """s = (2q − q⁺ − q⁻)/(q⁺ − q⁻), so −1 and +1 are the limits (k × n in, k × n out)."""
+    """s = (2q − q⁺ − q⁻)/(q⁺ − q⁻), so −1 and +1 are the limits (k × n in, k × n out; the
+    bounds may be (n,) or, for a moving band, one row per sample)."""
     return (2 * q - upper - lower) / (upper - lower)
+
+
+def task_title(task: TaskView, planar: bool) -> str:
+    """Title of the third chart: the quantity w·q layer 4 holds, named honestly.
+
+    Σq is the last link's absolute angle only for a planar arm; for a spatial arm it is just
+    the quantity the posture task keeps constant.
+    """
+    if task.name == "posture":
+        return "Joint sum Σq (last link's angle)" if planar else "Σq (layer-4 quantity)"
+    if task.name == "none":
+        return "Joint sum Σq (last link's angle), no task" if planar else "Σq (no layer-4 task)"
+    return f"{task.quantity} (layer-4 task {task.name}: held constant)"
+
+
+def joint_choices(joint_names: tuple[str, ...]) -> tuple[str, ...]:
+    """Options of the "Joints shown" selector: all (normalised), then each joint."""
+    return (ALL_JOINTS, *[f"q{i + 1} ({name})" for i, name in enumerate(joint_names)])
 
 
 def _x_axis() -> dict:
@@ -57,18 +80,25 @@ class LabPlots:
 
     Args:
         server: The viser server (charts are added to the current GUI container).
-        joint_names: Joint labels for the selector, in the order of q.
+        joint_names: Joint labels for the selector, in the order of q (of the first snapshot).
         snapshot: The first snapshot.
-        planar: Whether Σq is the last link's angle (a planar arm) or just the joint sum.
+        planar: Whether Σq is the last link's angle (a planar arm) or just the joint sum; later
+            snapshots say it themselves (``snapshot.robot.planar``).
+        panel: The panel holding the current tab; if given, a second tab "Limits & slack"
+            with :class:`~fltve_lab.lab.slack.SlackPlots` is added to it.
     """
 
-    def __init__(self, server: viser.ViserServer, joint_names: tuple[str, ...], snapshot: LabSnapshot, planar: bool = True):
+    def __init__(self, server: viser.ViserServer, joint_names: tuple[str, ...], snapshot: LabSnapshot,
+                 planar: bool = True, panel=None):
         self._n = len(joint_names)
+        self._robot = snapshot.robot.robot
+        self._planar = planar
+        self._title_key = (snapshot.task.name, planar)
         self._show_baseline = True
         self._choice = ALL_JOINTS
         self._lock = threading.Lock()
         self._wanted = (self._choice, self._show_baseline)
-        choices = (ALL_JOINTS, *[f"q{i + 1} ({name})" for i, name in enumerate(joint_names)])
+        choices = joint_choices(joint_names)
         self._choices = choices
         empty = (np.zeros(1), np.ones(1), np.ones(1))
         self.error = server.gui.add_uplot(
@@ -93,12 +123,16 @@ class LabPlots:
         self.joint_sum = server.gui.add_uplot(
             empty,
             self._pair_series(),
-            title="Joint sum Σq (last link's angle)" if planar else "Joint sum Σq (layer-4 posture task)",
+            title=task_title(snapshot.task, planar),
             scales={"x": {"time": False}},
-            axes=(_x_axis(), _y_axis("Σq (rad)")),
+            axes=(_x_axis(), _y_axis(f"{snapshot.task.quantity} (rad)")),
             height=190,
         )
         self.joint_caption = server.gui.add_markdown(self._caption())
+        self.slack: SlackPlots | None = None
+        if panel is not None:
+            with panel.add_tab("Limits & slack", viser.Icon.RULER_MEASURE):
+                self.slack = SlackPlots(server, snapshot)
 
         @self.joint_selector.on_update
         def _(_: viser.GuiEvent) -> None:
@@ -139,16 +173,20 @@ class LabPlots:
 
     def _joint_data(self, snapshot: LabSnapshot) -> tuple[np.ndarray, ...]:
         history = snapshot.history
-        t = history.time if history.time.size else np.array([snapshot.time])
+        if history.time.size:
+            t, band_lower, band_upper = history.time, history.lower, history.upper
+            qs = [arm.q for arm in history.arms]
+        else:
+            t, band_lower, band_upper = np.array([snapshot.time]), snapshot.lower[None], snapshot.upper[None]
+            qs = [view.q[None] for view in snapshot.arms]
         ones = np.ones_like(t)
-        qs = [arm.q if arm.q.size else view.q[None] for arm, view in zip(history.arms, snapshot.arms)]
         joint = self._joint_index()
         if joint is None:
             lower, upper = -ones, ones
-            columns = [np.clip(normalised_joints(q, snapshot.lower, snapshot.upper), -_CLIP, _CLIP) for q in qs]
+            columns = [np.clip(normalised_joints(q, band_lower, band_upper), -_CLIP, _CLIP) for q in qs]
             series = [c[:, i] for c in columns for i in range(self._n)]
-        else:
-            lower, upper = snapshot.lower[joint] * ones, snapshot.upper[joint] * ones
+        else:  # radians, between q⁻(t) and q⁺(t) as they move
+            lower, upper = band_lower[:, joint], band_upper[:, joint]
             series = [q[:, joint] for q in qs]
         return (t, lower, upper, *series)
 
@@ -156,7 +194,7 @@ class LabPlots:
         if self._joint_index() is None:
             return ("<small>Solid blue: FLTVE (18); dashed purple: conventional (19); "
                     "red dashes ±1: the limits q⁻, q⁺. A line outside ±1 is a joint outside its band.</small>")
-        return "<small>Joint angle in radians between its limits q⁻, q⁺ (red dashes).</small>"
+        return "<small>Joint angle in radians between its limits q⁻(t), q⁺(t) (red dashes; they move for a shrinking or oscillating band).</small>"
 
     def _restyle(self) -> None:
         all_joints = self._joint_index() is None
@@ -173,14 +211,38 @@ class LabPlots:
         with self._lock:
             self._wanted = (self._wanted[0], bool(visible))
 
+    def _switch_robot(self, snapshot: LabSnapshot) -> None:
+        """A new robot: new joint count, selector options and titles (display thread)."""
+        view = snapshot.robot
+        self._robot, self._n, self._planar = view.robot, view.n, view.planar
+        self._choices = joint_choices(view.joint_names)
+        with self._lock:
+            self._wanted = (ALL_JOINTS, self._wanted[1])
+        self.joint_selector.options = self._choices
+        self.joint_selector.value = ALL_JOINTS
+        self._choice = ALL_JOINTS
+        self._last = snapshot
+        self._restyle()
+
     def update(self, snapshot: LabSnapshot) -> None:
         """Push the snapshot's history to the charts (call inside ``server.atomic()``)."""
         self._last = snapshot
+        if snapshot.robot.robot is not self._robot:
+            self._switch_robot(snapshot)
         with self._lock:
             wanted = self._wanted
         if wanted != (self._choice, self._show_baseline):
             self._choice, self._show_baseline = wanted
             self._restyle()
+            if self.slack is not None:
+                self.slack.set_baseline_visible(self._show_baseline)
+        title_key = (snapshot.task.name, snapshot.robot.planar)
+        if title_key != self._title_key:
+            self._title_key = title_key
+            self.joint_sum.title = task_title(snapshot.task, snapshot.robot.planar)
+            self.joint_sum.axes = (_x_axis(), _y_axis(f"{snapshot.task.quantity} (rad)"))
+        if self.slack is not None:
+            self.slack.update(snapshot)
         history = snapshot.history
         if history.time.size == 0:
             return
@@ -188,4 +250,4 @@ class LabPlots:
         fltve, conv = history.arms
         self.error.data = (t, log_error(fltve.error), log_error(conv.error))
         self.joints.data = self._joint_data(snapshot)
-        self.joint_sum.data = (t, fltve.joint_sum, conv.joint_sum)
+        self.joint_sum.data = (t, fltve.task_value, conv.task_value)

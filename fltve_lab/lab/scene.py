@@ -238,13 +238,9 @@ class LabScene:
 
         @self._gizmo.on_update
         def _(event: viser.TransformControlsEvent) -> None:
-            self._on_target(np.asarray(event.target.position, dtype=float))
-
-        @self._gizmo.on_drag_end
-        def _(event: viser.TransformControlsEvent) -> None:
-            # Snap the handle back onto the clamped target if the drag went beyond the reach.
             placed = self._on_target(np.asarray(event.target.position, dtype=float))
-            if placed is not None:
+            if getattr(event, "phase", "update") == "end" and placed is not None:
+                # At release, snap the handle onto the clamped target if the drag went beyond reach.
                 event.target.position = tuple(float(v) for v in placed)
 
         path_points = snapshot.path_curve if snapshot.path_curve is not None else snapshot.target_scene[None]
