@@ -6,6 +6,7 @@ orthogonality of x to W's null space (computed by scipy's SVD-based null_space).
 
 from __future__ import annotations
 
+import mpmath as mp
 import numpy as np
 import pytest
 from scipy.linalg import null_space
@@ -94,7 +95,6 @@ def test_slacks_near_zero_agree_with_pinv(seed, tiny):
 @pytest.mark.parametrize("tiny", [1e-4, 1e-5, 1e-6])
 def test_near_zero_slacks_structured_is_at_least_as_accurate_as_pinv(seed, tiny):
     # Against a 50-digit solution of W Wᵀ y = ν, x = Wᵀ y (W has full row rank here).
-    mp = pytest.importorskip("mpmath")
     rows, gamma, theta, nu = random_system(seed)
     gamma[1] = theta[5] = gamma[5] = tiny
     w = assemble_w(rows, gamma, theta)
