@@ -133,7 +133,6 @@ def test_example_robot_data_missing(monkeypatch):
     )
 
 
-@pytest.mark.skipif(robots.example_robot_data_root() is None, reason="example-robot-data not installed")
 def test_example_robot_data_panda():
     robot = load_robot("panda")
     assert robot.ee_frame == "panda_hand_tcp"

@@ -508,11 +508,13 @@ def test_concurrent_handshakes_are_all_decided(bare_server):
 
 @pytest.fixture
 def chromium():
-    sync_api = pytest.importorskip("playwright.sync_api")
     from pathlib import Path
 
+    from playwright import sync_api
+
     if not Path("/usr/bin/chromium").exists():
-        pytest.skip("Debian's chromium is not installed (/usr/bin/chromium)")
+        pytest.fail("Debian's chromium is not installed (/usr/bin/chromium): apt-get install chromium, "
+                    "or deselect the browser tests with -m 'not browser'")
     with sync_api.sync_playwright() as playwright:
         browser = playwright.chromium.launch(executable_path="/usr/bin/chromium", args=["--no-sandbox"])
         context = browser.new_context()  # one context: the lab's cookie is visible to later pages
