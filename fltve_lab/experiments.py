@@ -38,7 +38,6 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 from fltve_lab.formulas import get_formula
-from fltve_lab.reference import continuous_reference
 from fltve_lab.robots import Robot, load_robot
 from fltve_lab.simulate import RunConfig, RunResult, simulate
 
@@ -239,6 +238,40 @@ def _consistent_slack_config(config: RunConfig) -> RunConfig:
     return config.with_(slack0=float(np.sqrt(np.deg2rad(config.width_deg))))
 
 
+def _reference_states(config: RunConfig, times: np.ndarray, lam: float, robot: Robot) -> np.ndarray:
+    """:func:`~fltve_lab.reference.continuous_reference` at REFERENCE_TOLERANCE, compiled where it can be.
+
+    The same integration (DOP853 from z(t₀), same tolerances, same samples) with the right-hand
+    side evaluated by :func:`fltve_lab.fast.runs.continuous_rate_function` (~50× cheaper per
+    evaluation, equal to the numpy one to ~1e-15) for the paper's planar case; anything else,
+    or no numba, integrates the numpy right-hand side through ``continuous_reference`` itself.
+    """
+    from fltve_lab.reference import ContinuousSystem, continuous_reference
+
+    try:
+        from fltve_lab.fast.runs import continuous_rate_function
+    except ImportError:  # numba missing or broken
+        continuous_rate_function = None
+    system = ContinuousSystem(config, lam=lam, robot=robot)
+    rate = continuous_rate_function(system) if continuous_rate_function is not None else None
+    end = float(times[-1]) if len(times) else 0.0
+    if rate is None or end == 0.0:
+        return continuous_reference(
+            config, times, lam=lam, robot=robot, rtol=REFERENCE_TOLERANCE, atol=REFERENCE_TOLERANCE
+        )
+    from scipy.integrate import solve_ivp
+
+    from fltve_lab.errors import DivergenceError
+
+    solution = solve_ivp(
+        rate, (0.0, end), system.initial_state, method="DOP853", t_eval=times,
+        rtol=REFERENCE_TOLERANCE, atol=REFERENCE_TOLERANCE,
+    )
+    if not solution.success:
+        raise DivergenceError(0, float(solution.t[-1]), f"continuous reference (10) failed: {solution.message}")
+    return solution.y.T
+
+
 def _overshoot_diagnostics(coarse: RunResult, robot: Robot, progress: Progress | None) -> tuple[dict, RunResult]:
     """Why FLTVE may leave the band at ι = 0.1 s: compare with (10) at the same λ, and with consistent slacks.
 
@@ -251,9 +284,7 @@ def _overshoot_diagnostics(coarse: RunResult, robot: Robot, progress: Progress |
     description = f"continuous reference (10), λ = {lam:g}/s"
     if progress is not None:
         progress(description, 0, 1)
-    q_ref = continuous_reference(
-        config, coarse.time, lam=lam, robot=robot, rtol=REFERENCE_TOLERANCE, atol=REFERENCE_TOLERANCE
-    )[:, : coarse.q.shape[1]]
+    q_ref = _reference_states(config, coarse.time, lam, robot)[:, : coarse.q.shape[1]]
     reference = _worst(coarse.time, q_ref, coarse.lower, coarse.upper)
     k, j = int(round(worst["time"] / config.dt)), worst["joint"] - 1
     if progress is not None:
@@ -680,6 +711,16 @@ def _envelope(time: np.ndarray, values: np.ndarray, max_points: int = MAX_PLOT_P
     return times, head
 
 
+def _fixed_layout(figure: Figure, **margins: float) -> None:
+    """Place the subplots by fixed margins (figure fractions) instead of a layout engine.
+
+    Constrained layout measures every text extent on each of its passes, which was about 40 %
+    of the figures' render time; these figures have a fixed structure (titles, labels, a
+    legend under the grid), so margins found once keep them readable at a fraction of the cost.
+    """
+    figure.subplots_adjust(**margins)
+
+
 def _save(figure: Figure, destination: Path) -> Path:
     figure.savefig(destination, dpi=120)
     return destination
@@ -687,8 +728,9 @@ def _save(figure: Figure, destination: Path) -> Path:
 
 def plot_arm(result: RunResult, robot: Robot, destination: Path, snapshots: int = 40) -> Path:
     """Fig. 1: (a) the arm at ``snapshots`` instants; (b) end-effector trajectory against l_d."""
-    figure = Figure(figsize=(11, 5), layout="constrained")
+    figure = Figure(figsize=(11, 5))
     ax_arm, ax_ee = figure.subplots(1, 2)
+    _fixed_layout(figure, left=0.07, right=0.99, bottom=0.1, top=0.89, wspace=0.2)
     picks = np.linspace(0, len(result.time) - 1, snapshots).round().astype(int)
     segments = [robot.kinematics.link_points(result.q[k])[:, :2] for k in picks]
     arms = LineCollection(segments, cmap="viridis", linewidths=0.9, alpha=0.8)
@@ -715,8 +757,10 @@ def plot_joints(fltve: RunResult, conventional: RunResult, destination: Path) ->
     n = fltve.q.shape[1]
     columns = 3
     rows = int(np.ceil(n / columns))
-    figure = Figure(figsize=(12, 3.2 * rows), layout="constrained")
+    figure = Figure(figsize=(12, 3.2 * rows))
     axes = np.atleast_1d(figure.subplots(rows, columns, sharex=True)).ravel()
+    inch = 1 / (3.2 * rows)  # one inch as a fraction of the height
+    _fixed_layout(figure, left=0.055, right=0.99, bottom=0.85 * inch, top=1 - 0.62 * inch, wspace=0.24, hspace=0.5 * inch * rows)
     every = _stride(len(fltve.time))
     for i, ax in enumerate(axes[:n]):
         for result, algorithm in ((fltve, "fltve"), (conventional, "conventional")):
@@ -729,14 +773,15 @@ def plot_joints(fltve: RunResult, conventional: RunResult, destination: Path) ->
     for ax in axes[max(0, n - columns) : n]:
         ax.set_xlabel("t (s)")
     figure.suptitle(f"Fig. 2: joint angles and limits η(t₀) ± π/12, ι = {fltve.config.dt:g} s")
-    figure.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncols=3)
+    figure.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncols=3)
     return _save(figure, destination)
 
 
 def plot_joint_sum(fltve: RunResult, conventional: RunResult, destination: Path) -> Path:
     """Fig. 3: (a) Σ η_i(t) of both algorithms; (b) its drift |Σ η(t) − Σ η(t₀)|, log scale."""
-    figure = Figure(figsize=(11, 4.2), layout="constrained")
+    figure = Figure(figsize=(11, 4.2))
     ax_sum, ax_drift = figure.subplots(1, 2)
+    _fixed_layout(figure, left=0.07, right=0.99, bottom=0.12, top=0.87, wspace=0.22)
     for result, algorithm in ((fltve, "fltve"), (conventional, "conventional")):
         every = _stride(len(result.time))
         total = result.q.sum(axis=1)
@@ -753,8 +798,9 @@ def plot_joint_sum(fltve: RunResult, conventional: RunResult, destination: Path)
 
 def plot_errors(runs: dict[str, RunResult], destination: Path) -> Path:
     """Fig. 4: tracking error e(t_{k+1}) = ‖l_a − l_d‖ for ι = 0.1, 0.01, 0.001 s, both, log scale."""
-    figure = Figure(figsize=(11, 8.5), layout="constrained")
+    figure = Figure(figsize=(11, 8.5))
     axes = figure.subplots(len(PAPER_DTS), 1, sharex=True)
+    _fixed_layout(figure, left=0.07, right=0.99, bottom=0.06, top=0.915, hspace=0.19)
     for ax, dt, letter in zip(axes, PAPER_DTS, "abc"):
         for algorithm in ("fltve", "conventional"):
             result = runs[run_key(algorithm, dt)]
@@ -792,8 +838,9 @@ def plot_robustness(summary: dict, destination: Path) -> Path:
     error median (log-log) with a slope-1 guide (error ∝ σ). Right: max over the run of
     max(q − q⁺, q⁻ − q) on a symmetric-log scale; above 0 a joint left its band.
     """
-    figure = Figure(figsize=(12, 8.4), layout="constrained")
+    figure = Figure(figsize=(12, 8.4))
     axes = figure.subplots(2, 2)
+    _fixed_layout(figure, left=0.065, right=0.99, bottom=0.115, top=0.925, wspace=0.22, hspace=0.27)
     rows = (("joint", r"$\sigma_q$", "rad", "measurement noise on the joints"), ("nu", r"$\sigma_\nu$", "m/s, rad/s", "white noise on ν"))
     for (ax_error, ax_margin), (kind, symbol, unit, title), letter in zip(axes, rows, ("ab", "cd")):
         data = summary[kind]
@@ -830,7 +877,7 @@ def plot_robustness(summary: dict, destination: Path) -> Path:
         _noise_axis(ax_margin, levels, symbol, unit)
     handles, labels = axes[0, 0].get_legend_handles_labels()
     edge_handles, edge_labels = axes[0, 1].get_legend_handles_labels()
-    figure.legend(handles + edge_handles[-1:], labels + edge_labels[-1:], loc="outside lower center", ncols=4)
+    figure.legend(handles + edge_handles[-1:], labels + edge_labels[-1:], loc="lower center", ncols=4)
     figure.suptitle(
         f"Fig. 5: robustness, ι = {summary['dt']:g} s, h = 0.1, {summary['duration']:g} s runs, seed {summary['seed']} "
         "(steady = last half)"
@@ -840,8 +887,9 @@ def plot_robustness(summary: dict, destination: Path) -> Path:
 
 def plot_formula_orders(summary: dict, destination: Path) -> Path:
     """Fig. 6: FLTVE's steady error against ι for each formula (h fixed), with ι^{p+1} guides."""
-    figure = Figure(figsize=(8.5, 6), layout="constrained")
+    figure = Figure(figsize=(8.5, 6))
     ax = figure.subplots()
+    _fixed_layout(figure, left=0.095, right=0.99, bottom=0.085, top=0.88)
     dts = np.array(summary["dts"], float)
     guides_drawn = set()
     for name in FORMULA_NAMES:

@@ -148,3 +148,53 @@ def test_compiled_loop_needs_the_fast_backend():
     assert simulate_module._compiled_loop(controller, path, 2) is not None
     controller._fast = None  # backend="numpy"
     assert simulate_module._compiled_loop(controller, path, 2) is None
+
+
+@pytest.mark.parametrize("kind", ["paper", "circle"])
+def test_compiled_path_samples_are_the_python_ones_bit_for_bit(kind):
+    from fltve_lab.paths import CirclePath, PaperPath
+    from fltve_lab.reference import path_rate
+
+    angle = 0.7
+    basis = np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
+    offset = np.array([1.3, -0.4])
+    path = PaperPath(offset, scale=1.7, basis=basis) if kind == "paper" else CirclePath(offset, radius=0.3, period=7.0, basis=basis)
+    spec = runs.path_spec(path, 2)
+    point, rate, work = np.zeros(2), np.zeros(2), np.zeros(8)
+    for t in np.random.default_rng(1).uniform(0, 100, size=200):
+        runs.path_point(*spec, t, point)
+        runs.path_rate_point(*spec, t, 2e-3, rate, work)
+        assert np.array_equal(point, path.position(t))
+        assert np.array_equal(rate, path_rate(path, t, 2e-3))
+
+
+@pytest.mark.parametrize("posture", [True, False])
+def test_compiled_continuous_rate_equals_the_reference_system(posture):
+    from fltve_lab.reference import ContinuousSystem
+
+    system = ContinuousSystem(RunConfig(dt=0.1, posture=posture))
+    rate = runs.continuous_rate_function(system)
+    assert rate is not None
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        z = system.initial_state + rng.normal(scale=0.2, size=system.initial_state.size)
+        t = float(rng.uniform(0, 80))
+        expected = system.rate(t, z)
+        np.testing.assert_allclose(rate(t, z), expected, rtol=1e-12, atol=1e-13 * np.max(np.abs(expected)))
+    # the straight arm needs pinv: the compiled rate hands that evaluation to the numpy system
+    straight = np.concatenate([np.zeros(6), np.ones(12)])
+    np.testing.assert_allclose(rate(0.5, straight), system.rate(0.5, straight), rtol=0, atol=1e-12)
+
+
+def test_reproduce_reference_states_equal_continuous_reference():
+    from fltve_lab import experiments
+    from fltve_lab.reference import continuous_reference
+    from fltve_lab.robots import load_robot
+
+    robot = load_robot("planar6")
+    config = RunConfig(dt=0.1, duration=20.0)
+    times = np.arange(201) * 0.1
+    tol = experiments.REFERENCE_TOLERANCE
+    fast = experiments._reference_states(config, times, 1.0, robot)
+    slow = continuous_reference(config, times, lam=1.0, robot=robot, rtol=tol, atol=tol)
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-9)  # both within the integrator's 1e-10

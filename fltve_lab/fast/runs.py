@@ -389,3 +389,115 @@ def run_simulate_loop(controller, engine, path, spec, states: np.ndarray, desire
             progress(k, steps)
     wall_s = clock() - loop_start
     return CompiledLoop(k, failure, wall_s, step_times[:k])
+
+
+# ---- the continuous solution (10), ż = W⁺(z) ν(z, t) ------------------------------------------
+
+
+@jit
+def path_rate_point(kind, offset, basis, size, period, t, step, out, work):
+    """l̇_d(t) by :func:`fltve_lab.reference.path_rate`'s central difference, same operations.
+
+    [8 (l(t+δ) − l(t−δ)) − (l(t+2δ) − l(t−2δ))] / (12 δ); ``work`` holds 4 × m scratch.
+    """
+    m = out.shape[0]
+    path_point(kind, offset, basis, size, period, t + step, work[0:m])
+    path_point(kind, offset, basis, size, period, t - step, work[m : 2 * m])
+    path_point(kind, offset, basis, size, period, t + 2 * step, work[2 * m : 3 * m])
+    path_point(kind, offset, basis, size, period, t - 2 * step, work[3 * m : 4 * m])
+    for d in range(m):
+        near = work[d] - work[m + d]
+        far = work[2 * m + d] - work[3 * m + d]
+        out[d] = (8 * near - far) / (12 * step)
+
+
+@jit
+def continuous_rate_planar(lengths, z, t, kind, offset, basis, size, period, step, band, task, j, lam, out, work):
+    """ż = W⁺(z) ν(z, t) of (10) for a planar arm and a constant band; returns a kernels status.
+
+    The same kernels as the FLTVE step with ι = 1 and h = λ, which turns ν̃ into ν exactly as
+    :class:`fltve_lab.reference.ContinuousSystem` does with its controller; l_d(t) by
+    :func:`path_point` and l̇_d(t) by :func:`path_rate_point` (central difference of step δ).
+    ``band`` is the engine's (centre, half width) block, ``task`` the j × (2n + 1) rows
+    [A | B | d], ``work`` scratch of at least 14 + r n + (r + 2n) + 3n + 2 r² + r (r = 2 + j).
+    On FALLBACK (pinv needed) ``out`` is untouched and the caller evaluates the numpy path.
+    """
+    target = work[0:2]
+    target_rate = work[2:4]
+    path_point(kind, offset, basis, size, period, t, target)
+    path_rate_point(kind, offset, basis, size, period, t, step, target_rate, work[4:12])
+    work = work[12:]
+    n = lengths.shape[0]
+    m = 2
+    r = m + j
+    q = z[:n]
+    gamma = z[n : 2 * n]
+    theta = z[2 * n : 3 * n]
+    pos = work[0:2]
+    at = 2
+    c = work[at : at + r * n]
+    at += r * n
+    nu = work[at : at + r + 2 * n]
+    at += r + 2 * n
+    weight = work[at : at + n]
+    v = work[at + n : at + 2 * n]
+    cvec = work[at + 2 * n : at + 3 * n]
+    at += 3 * n
+    schur = work[at : at + r * r]
+    eig = work[at + r * r : at + 2 * r * r]
+    rhs = work[at + 2 * r * r : at + 2 * r * r + r]
+    K.planar_kinematics(lengths, q, pos, c)
+    K.fltve_nu(n, m, j, q, gamma, theta, target, target_rate, pos, band, 0, task, lam, 1.0, c, nu)
+    return K.structured_min_norm(c, r, n, gamma, theta, nu, out, weight, v, schur, eig, rhs, cvec)
+
+
+def continuous_rate_function(system):
+    """A compiled ``rate(t, z)`` for a :class:`~fltve_lab.reference.ContinuousSystem`, or None.
+
+    Covered: a planar arm, a :class:`~fltve_lab.limits.ConstantBand`, no task or a
+    :class:`~fltve_lab.tasks.PostureTask`, the structured solver. It evaluates l_d and l̇_d
+    with the operations of ``system.nu`` (``path.position``, :func:`fltve_lab.reference.path_rate`) and
+    falls back to ``system.rate`` (numpy, literal pinv) where the Schur complement does. The
+    path must be one :func:`path_spec` knows (paper, circle).
+    The result equals ``system.rate`` to rounding (the kernels agree with numpy to ~1e-15).
+    """
+    from fltve_lab.kinematics import PlanarArm
+    from fltve_lab.limits import ConstantBand
+    from fltve_lab.reference import RATE_STEP
+    from fltve_lab.tasks import PostureTask
+
+    controller = system.controller
+    kinematics = controller.kinematics
+    if not isinstance(kinematics, PlanarArm) or kinematics.task_dim != 2:
+        return None
+    if type(controller.limits) is not ConstantBand or controller.solver != "structured":
+        return None
+    if not (controller.task is None or type(controller.task) is PostureTask):
+        return None
+    n = kinematics.n_joints
+    j = 0 if controller.task is None else 1
+    r = 2 + j
+    lengths = np.ascontiguousarray(kinematics.link_lengths, dtype=np.float64)
+    band = np.zeros(4 * n)
+    band[:n] = controller.limits.center
+    band[n : 2 * n] = controller.limits.half_width
+    task = np.zeros(j * (2 * n + 1))
+    task[: j * n] = 1.0  # posture: A = 1ᵀ, B = 0, d = 0
+    work = np.zeros(14 + r * n + r + 2 * n + 3 * n + 2 * r * r + r)
+    lam = float(controller.gain)
+    spec = path_spec(system.path, 2)
+    if spec is None:
+        return None
+    kind, offset, basis, size, period = spec
+
+    def rate(t: float, z: np.ndarray) -> np.ndarray:
+        out = np.empty(3 * n)
+        status = continuous_rate_planar(
+            lengths, np.ascontiguousarray(z, dtype=np.float64), float(t), kind, offset, basis, size, period,
+            RATE_STEP, band, task, j, lam, out, work,
+        )
+        if status != K.OK:
+            return system.rate(t, z)
+        return out
+
+    return rate
