@@ -303,3 +303,167 @@ def test_export_writes_both_controllers_in_save_trace_format(make_engine):
         np.testing.assert_allclose(q_last, snapshot.history.arms[index].q[-1], rtol=0, atol=1e-15)
     lab = json.loads(archive.read("lab.json"))
     assert lab["lab_settings"]["path"] == "target" and lab["h"] == pytest.approx(0.08)
+
+
+# ------------------------------------------------------------------ beyond the paper (issue 6)
+
+
+def headless_run(config, robot, steps):
+    """Both of the core's controllers for ``config`` (build_controller/build_path), stepped."""
+    from fltve_lab.simulate import build_controller, build_path
+
+    q0 = np.array(robot.q0)
+    fltve = build_controller(config, robot, q0)
+    conv = build_controller(config.with_(algorithm="conventional", formula=None), robot, q0)
+    path = build_path(config, robot, q0)
+    step_headless((fltve, conv), path, 0, steps, config.dt)
+    return fltve, conv
+
+
+def test_switching_to_arm7_runs_what_build_controller_builds(make_engine):
+    from fltve_lab.simulate import RunConfig
+
+    engine = make_engine(dt=0.01)
+    engine.step(30)
+    steps_done(engine, 30)
+    engine.update(robot="arm7", width_deg=30.0)
+    snapshot = engine.wait_for(lambda s: s.epoch == 2, timeout=60)
+    assert snapshot.robot.name == "arm7" and snapshot.robot.n == 7 and not snapshot.robot.planar
+    engine.step(2000)
+    snapshot = steps_done(engine, 2000)
+    arm7 = load_robot("arm7")
+    config = RunConfig(robot="arm7", dt=0.01, gain=0.1, width_deg=30.0, posture=True, q0=tuple(arm7.q0))
+    fltve, conv = headless_run(config, arm7, 2000)
+    np.testing.assert_allclose(snapshot.arms[0].state, fltve.state, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(snapshot.arms[1].state, conv.state, rtol=0, atol=1e-12)
+    # At the spatial default width (30°) arm7 tracks the paper's path inside its band.
+    assert snapshot.arms[0].failure is None and snapshot.arms[0].error < 1e-8
+    assert snapshot.arms[0].max_violation < -math.radians(5.0)
+
+
+def test_a_locked_joint_stays_at_its_value(make_engine, planar6):
+    engine = make_engine(dt=0.01, task="lock:3")
+    engine.step(2000)
+    snapshot = steps_done(engine, 2000)
+    q3 = snapshot.history.arms[0].q[:, 2]
+    np.testing.assert_allclose(q3, planar6.q0[2], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(snapshot.arms[0].q[2], planar6.q0[2], rtol=0, atol=1e-9)
+    assert snapshot.arms[0].max_drift < 1e-9 < snapshot.arms[1].max_drift  # the baseline lets q3 move
+    assert snapshot.task.quantity == "q3" and snapshot.arms[0].error < 1e-7
+    np.testing.assert_array_equal(snapshot.task.A, [[0, 0, 1, 0, 0, 0]])
+
+
+def test_a_task_change_applies_at_once_like_the_core(make_engine, planar6):
+    from fltve_lab.simulate import RunConfig, build_controller, build_path
+    from fltve_lab.tasks import CoupleJointsTask
+
+    engine = make_engine(dt=0.01)
+    engine.step(200)
+    steps_done(engine, 200)
+    engine.update(task="couple:2,4")
+    engine.step(1300)
+    snapshot = steps_done(engine, 1500)
+    assert snapshot.epoch == 1, "a task change must not restart the run"
+    assert engine._fltve.task == CoupleJointsTask(1, 3)
+    config = RunConfig(dt=0.01, gain=0.1)
+    q0 = np.array(planar6.q0)
+    fltve, path = build_controller(config, planar6, q0), build_path(config, planar6, q0)
+    step_headless((fltve,), path, 0, 200, 0.01)
+    fltve.task = CoupleJointsTask(1, 3)
+    step_headless((fltve,), path, 200, 1300, 0.01)
+    np.testing.assert_allclose(snapshot.arms[0].state, fltve.state, rtol=0, atol=1e-12)
+    # Once the multistep transient of the change has decayed (parasitic roots ≈ 0.91), q2 − q4 is held.
+    history = snapshot.history
+    late = history.time >= 10.0
+    difference = history.arms[0].q[late, 1] - history.arms[0].q[late, 3]
+    np.testing.assert_allclose(difference, difference[0], rtol=0, atol=1e-9)
+    assert snapshot.task.quantity == "q2 − q4" and snapshot.arms[0].max_drift > 1e-6  # the transient counts
+
+
+def test_the_shrinking_band_is_the_cores_and_is_respected(make_engine, planar6):
+    from fltve_lab.limits import ShrinkingBand
+
+    # ±30° → ±15°: the paper's path stays feasible (from ±15° to ±7.5° it is not: FLTVE, like the
+    # headless core run, then leaves the band by 8°).
+    engine = make_engine(dt=0.01, limits="shrinking", width_deg=30.0)
+    engine.step(1500)
+    snapshot = steps_done(engine, 1500)
+    w = math.radians(30.0)
+    band = ShrinkingBand(np.array(planar6.q0), w, w / 2, time_constant=10.0)
+    lower, upper = band.bounds(15.0)
+    np.testing.assert_allclose(snapshot.lower, lower, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(snapshot.upper, upper, rtol=0, atol=1e-15)
+    history = snapshot.history
+    expected = np.array([band.bounds(t)[1] for t in history.time])
+    np.testing.assert_allclose(history.upper, expected, rtol=0, atol=1e-15)
+    assert history.upper[0, 0] - history.upper[-1, 0] > math.radians(5.0), "the band moved"
+    assert snapshot.arms[0].max_violation <= 1e-9, "FLTVE stays inside the moving band"
+    np.testing.assert_allclose(snapshot.arms[0].margin_upper, upper - snapshot.arms[0].q, rtol=0, atol=0)
+
+
+def test_noise_settings_reach_the_controllers_at_once(make_engine, planar6):
+    from fltve_lab.simulate import RunConfig
+
+    engine = make_engine(dt=0.01)
+    noise = dict(joint_noise_std=1e-5, nu_noise_std=1e-3, nu_constant=2e-4, nu_periodic_amplitude=1e-3,
+                 nu_periodic_period=4.0, seed=7)
+    engine.update(**noise)
+    engine.step(300)
+    snapshot = steps_done(engine, 300)
+    assert snapshot.epoch == 1, "disturbances apply without a restart"
+    for arm in engine._arms:
+        disturbance = arm.controller.disturbance
+        assert {name: getattr(disturbance, name) for name in noise} == noise
+    config = RunConfig(dt=0.01, gain=0.1, **noise)
+    fltve, conv = headless_run(config, planar6, 300)
+    np.testing.assert_allclose(snapshot.arms[0].state, fltve.state, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(snapshot.arms[1].state, conv.state, rtol=0, atol=1e-12)
+    assert snapshot.arms[0].error > 1e-7, "the noise is felt"
+    engine.update(joint_noise_std=0.0, nu_noise_std=0.0, nu_constant=0.0, nu_periodic_amplitude=0.0)
+    engine.wait_for(lambda s: s.settings.joint_noise_std == 0.0)
+    engine.step(1)
+    steps_done(engine, 301)
+    assert all(arm.controller.disturbance is None for arm in engine._arms)
+
+
+def test_formula_choice_changes_the_fltve_formula_only(make_engine):
+    from fltve_lab.formulas import CONVENTIONAL, EULER
+    from fltve_lab.lab.gui import h_status
+
+    engine = make_engine(dt=0.01)
+    engine.update(formula="euler")
+    snapshot = engine.wait_for(lambda s: s.epoch == 2)
+    assert engine._fltve.formula is EULER and engine._arms[1].controller.formula is CONVENTIONAL
+    assert engine._configs["fltve"].formula_name == "euler"
+    # h = 0.26: beyond the paper's formula (h < 0.2397), inside Euler's (h < 2) and (19)'s (h < 0.2808).
+    assert h_status(LabSettings(lam=26.0, formula="paper"))[1] is True
+    line, warns = h_status(LabSettings(lam=26.0, formula="euler"))
+    assert warns is False and "h < 2.0000 (FLTVE, euler)" in line
+    assert snapshot.settings.formula == "euler"
+
+
+def test_the_dragged_target_is_kept_within_reach(make_engine, planar6):
+    from fltve_lab.lab.snapshot import REACH_FRACTION
+
+    engine = make_engine(dt=0.01, path="target")
+    reach = engine.latest.robot.reach
+    assert reach == pytest.approx(6.0)
+    placed = engine.set_target(np.array([40.0, -30.0, 0.0]))
+    np.testing.assert_allclose(np.linalg.norm(placed[:2]), REACH_FRACTION * reach, rtol=1e-12)
+    np.testing.assert_allclose(placed[:2] / np.linalg.norm(placed[:2]), [0.8, -0.6], rtol=1e-12)
+    engine.step(1)
+    snapshot = steps_done(engine, 1)
+    assert np.linalg.norm(snapshot.target - snapshot.robot.base[:2]) <= REACH_FRACTION * reach * (1 + 1e-12)
+    assert snapshot.target_clamped
+    inside = np.array([1.0, 2.0, 0.0])
+    np.testing.assert_allclose(engine.set_target(inside), inside, rtol=0, atol=0)
+
+
+def test_refused_changes_leave_the_run_alone(make_engine):
+    engine = make_engine(dt=0.01)
+    with pytest.raises(ConfigurationError, match=r"joint index 9 out of range; this robot has joints 1\.\.6"):
+        engine.update(task="lock:9")
+    engine.update(robot="no-such-robot")
+    snapshot = engine.wait_for(lambda s: s.message is not None)
+    assert snapshot.message.startswith("not applied: unknown robot 'no-such-robot'")
+    assert snapshot.robot.name == "planar6" and engine.settings.robot == "planar6" and snapshot.epoch == 1

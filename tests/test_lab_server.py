@@ -224,3 +224,127 @@ def test_a_token_is_required_when_set(planar6):
             assert response.status == 200
     finally:
         lab.stop()
+
+
+# ------------------------------------------------------------------ beyond the paper (issue 6)
+
+
+def test_beyond_the_paper_folder_starts_closed_with_its_controls(lab):
+    from fltve_lab.lab.beyond import FORMULA_LABELS, LIMIT_LABELS, TASK_LABELS, lab_robot_choices
+
+    beyond = lab.gui.beyond
+    assert tuple(beyond.robot.options) == lab_robot_choices("planar6") and beyond.robot.value == "planar6"
+    assert tuple(beyond.robot.options[:4]) == ("planar6", "planar3", "planar12", "arm7")
+    assert tuple(beyond.task.options) == tuple(TASK_LABELS.values()) and beyond.task.value == TASK_LABELS["posture"]
+    assert tuple(beyond.limits.options) == tuple(LIMIT_LABELS.values())
+    assert tuple(beyond.formula.options) == tuple(FORMULA_LABELS.values())
+    assert tuple(beyond.lock_joint.options) == ("1", "2", "3", "4", "5", "6") and not beyond.lock_joint.visible
+    assert "A = [1 1 1 1 1 1], B = 0, d = 0" in beyond.task_line.content
+    assert "stable for 0 < h < 0.2397" in beyond.formula_line.content
+    folder = lab.server.gui._container_handle_from_uuid[beyond.robot._impl.parent_container_id]
+    assert folder.label == "Beyond the paper" and folder.expand_by_default is False
+
+
+def test_switching_robot_rebuilds_scene_plots_and_controls(lab):
+    old_arm = lab.scene._arms[0]
+    lab.gui.beyond.robot.value = "arm7"
+    snapshot = lab.engine.wait_for(lambda s: s.robot.name == "arm7", timeout=60)
+    assert snapshot.settings.width_deg == 30.0 and snapshot.step == 0
+    assert _eventually(lambda: lab.scene._arms[0] is not old_arm, timeout=10)
+    assert old_arm.root._impl.removed, "the planar arm left the scene"
+    assert lab.gui.width.value == 30.0
+    assert _eventually(lambda: len(lab.plots.joints.series) == 1 + 2 + 2 * 7)
+    assert len(lab.plots.joint_selector.options) == 8
+    assert _eventually(lambda: lab.plots.joint_sum.title == "Σq (layer-4 quantity)")
+    assert _eventually(lambda: len(lab.gui.beyond.lock_joint.options) == 7)
+    assert len(lab.plots.slack.chart.series) == 1 + 1 + 7 + 1
+    lab.engine.step(100)
+    stepped = lab.engine.wait_for(lambda s: s.step == 100, timeout=30)
+    assert stepped.arms[0].failure is None and stepped.arms[0].error < 1e-5  # still converging at t = 1 s
+    assert _eventually(lambda: not np.allclose(lab.scene._arms[0].urdf._joint_frames[1].wxyz,
+                                               old_arm.urdf._joint_frames[1].wxyz))
+
+
+def test_task_preset_from_the_page_applies_at_once(lab):
+    from fltve_lab.lab.beyond import TASK_LABELS
+    from fltve_lab.tasks import LockJointTask
+
+    lab.engine.step(50)
+    lab.engine.wait_for(lambda s: s.step == 50)
+    beyond = lab.gui.beyond
+    beyond.task.value = TASK_LABELS["lock"]
+    beyond.lock_joint.value = "2"
+    snapshot = lab.engine.wait_for(lambda s: s.task.name == "lock:2")
+    assert snapshot.epoch == 1 and lab.engine._fltve.task == LockJointTask(1)
+    assert _eventually(lambda: "A = [0 1 0 0 0 0]" in beyond.task_line.content)
+    assert _eventually(lambda: lab.gui.posture.value is False and beyond.lock_joint.visible)
+    assert _eventually(lambda: lab.plots.joint_sum.title == "q2 (layer-4 task lock:2: held constant)")
+    lab.gui.posture.value = True  # the paper's checkbox brings the posture task back
+    assert lab.engine.wait_for(lambda s: s.task.name == "posture").epoch == 1
+
+
+def test_limits_formula_and_noise_from_the_page(lab):
+    from fltve_lab.formulas import EULER
+    from fltve_lab.lab.beyond import FORMULA_LABELS, LIMIT_LABELS
+
+    beyond = lab.gui.beyond
+    beyond.limits.value = LIMIT_LABELS["oscillating"]
+    assert lab.engine.wait_for(lambda s: s.settings.limits == "oscillating").epoch == 2
+    beyond.formula.value = FORMULA_LABELS["euler"]
+    assert lab.engine.wait_for(lambda s: s.settings.formula == "euler").epoch == 3
+    assert lab.engine._fltve.formula is EULER
+    assert _eventually(lambda: "Euler forward: order 1, stable for 0 < h < 2.0000" in beyond.formula_line.content)
+    beyond.noise["joint_noise_std"].value = 1e-4
+    beyond.noise["seed"].value = 5
+    snapshot = lab.engine.wait_for(lambda s: s.settings.seed == 5 and s.settings.joint_noise_std == 1e-4)
+    assert snapshot.epoch == 3, "noise applies at once"
+    lab.engine.step(1)
+    lab.engine.wait_for(lambda s: s.step == 1)
+    disturbance = lab.engine._fltve.disturbance
+    assert (disturbance.joint_noise_std, disturbance.seed) == (1e-4, 5)
+    lab.engine.step(500)
+    snapshot = lab.engine.wait_for(lambda s: s.step == 501, timeout=30)
+    t = snapshot.history.time
+    np.testing.assert_allclose(snapshot.history.upper[:, 0] - snapshot.history.lower[:, 0], 2 * math.radians(15.0), rtol=1e-12)
+    centre = lab.engine.robot.q0[0] + math.radians(5.0) * np.sin(2 * np.pi * t / 20.0)  # centre ± w/3, P = 20 s
+    np.testing.assert_allclose(0.5 * (snapshot.history.upper[:, 0] + snapshot.history.lower[:, 0]), centre, atol=1e-12)
+
+
+def _table_numbers(content: str) -> np.ndarray:
+    """The numbers of the slack table's joint rows (q − q⁻, θ², q⁺ − q, γ² in degrees)."""
+    import re
+
+    rows = [line for line in content.splitlines() if line.startswith("| q")]
+    return np.array([[float(v) for v in re.findall(r"-?\d+\.\d+", row)] for row in rows])
+
+
+def test_slack_readout_shows_the_margins_of_the_snapshot(lab):
+    lab.engine.step(700)
+    snapshot = lab.engine.wait_for(lambda s: s.step == 700, timeout=30)
+    assert _eventually(lambda: "q − q⁻ (°)" in lab.plots.slack.table.content
+                       and f"{math.degrees(snapshot.upper[0] - snapshot.arms[0].q[0]):.2f}" in lab.plots.slack.table.content)
+    numbers = _table_numbers(lab.plots.slack.table.content)
+    fltve = snapshot.arms[0]
+    np.testing.assert_allclose(numbers[:, 2], np.degrees(snapshot.upper - fltve.q), rtol=0, atol=0.006)
+    np.testing.assert_allclose(numbers[:, 0], np.degrees(fltve.q - snapshot.lower), rtol=0, atol=0.006)
+    # Layers 2 and 3 have converged: γ² = q⁺ − q and θ² = q − q⁻.
+    np.testing.assert_allclose(numbers[:, 3], numbers[:, 2], rtol=0, atol=0.011)
+    np.testing.assert_allclose(numbers[:, 1], numbers[:, 0], rtol=0, atol=0.011)
+    data = lab.plots.slack.chart.data
+    np.testing.assert_allclose(data[2][-1], np.degrees(min(snapshot.upper[0] - snapshot.history.arms[0].q[-1, 0],
+                                                          snapshot.history.arms[0].q[-1, 0] - snapshot.lower[0])), atol=1e-9)
+
+
+def test_a_far_drag_is_clamped_to_the_reach(lab):
+    from fltve_lab.lab.snapshot import REACH_FRACTION
+
+    lab.gui.path.value = PATH_LABELS["target"]
+    lab.engine.wait_for(lambda s: s.settings.path == "target")
+    assert _eventually(lambda: lab.scene.gizmo.visible and lab.scene._reach.visible)
+    _drag_gizmo(lab, (30.0, 40.0, 0.0))
+    lab.engine.step(5)
+    snapshot = lab.engine.wait_for(lambda s: s.step == 5)
+    assert np.linalg.norm(snapshot.target - snapshot.robot.base[:2]) <= REACH_FRACTION * snapshot.robot.reach * (1 + 1e-12)
+    np.testing.assert_allclose(snapshot.target, REACH_FRACTION * 6.0 * np.array([0.6, 0.8]), rtol=1e-12)
+    assert snapshot.target_clamped
+    assert _eventually(lambda: "target held at 0.98 × reach" in lab.gui.status.content)

@@ -71,6 +71,18 @@ def test_page_shows_controls_and_plots_and_play_advances_server_time(lab, tmp_pa
             expect(page.locator(".uplot")).to_have_count(3, timeout=20_000)
             assert lab.engine.latest.time == 0.0
 
+            # "Beyond the paper" starts closed; opened, it shows the robot and task controls.
+            expect(page.get_by_text("Robot · restarts", exact=True)).to_be_hidden()
+            page.get_by_text("Beyond the paper", exact=True).first.click()
+            for text in ("Robot · restarts", "Layer-4 task · at once", "Limits q±(t) · restarts", "FLTVE formula · restarts"):
+                expect(page.get_by_text(text, exact=True).first).to_be_visible(timeout=20_000)
+            # The second tab shows the limit activity: margins and slacks per joint.
+            page.get_by_role("tab", name="Limits & slack").click()
+            expect(page.get_by_text("Margin to the nearer limit, min(q⁺ − q, q − q⁻) (°)", exact=True)).to_be_visible(timeout=20_000)
+            expect(page.get_by_text("q⁺ − q (°)", exact=True)).to_be_visible()
+            page.get_by_role("tab", name="Live plots").click()
+            expect(page.get_by_text("Tracking error, log₁₀ e (e in m)", exact=True)).to_be_visible(timeout=20_000)
+
             play.click()
             snapshot = lab.engine.wait_for(lambda s: s.time > 1.5, timeout=30)
             assert snapshot.playing
