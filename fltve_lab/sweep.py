@@ -208,6 +208,8 @@ def run_sweep(
     started = time.perf_counter()
     done_cells = 0
     if compiled:
+        import numba
+
         from fltve_lab.fast import runs
 
         kind, params = path_spec
@@ -230,10 +232,15 @@ def run_sweep(
             while stop < len(compiled) and (stop == start or budget + steps[stop] <= batch_steps):
                 budget += steps[stop]
                 stop += 1
-            runs.sweep_planar_fltve(
-                lengths, q0, float(base.slack0), table[start:stop], steps[start:stop], kind, params, coef,
-                euler_steps, out[start:stop],
-            )
+            # Chunks of one configuration handed out dynamically: cells differ in cost (posture
+            # on/off, ι, early divergence) and the grid order groups them, so numba's default
+            # static halves leave one core idle; on a shared machine a descheduled thread would
+            # also hold up its whole half.
+            with numba.parallel_chunksize(1):
+                runs.sweep_planar_fltve(
+                    lengths, q0, float(base.slack0), table[start:stop], steps[start:stop], kind, params, coef,
+                    euler_steps, out[start:stop],
+                )
             done_cells += stop - start
             if progress is not None:
                 progress(done_cells, len(configs))

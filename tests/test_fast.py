@@ -90,6 +90,28 @@ def test_symmetric_condition_of_singular_and_zero_matrices_is_inf_and_nan_like_n
     assert K.symmetric_condition(np.array([2.0, 0.0, 0.0, 0.0]), 2, np.zeros(4)) == np.inf
 
 
+@pytest.mark.parametrize("r", [2, 3])
+def test_cheap_condition_bounds_never_pass_a_matrix_the_exact_test_rejects(r):
+    # certainly_well_conditioned may only say True where the exact extremes would pass both the
+    # condition limit and the floor, so skipping them cannot change a fallback decision.
+    rng = np.random.default_rng(r)
+    limit = K.SCHUR_CONDITION_LIMIT
+    passed = 0
+    for log_cond in np.linspace(0, 9, 400):
+        basis, _ = np.linalg.qr(rng.normal(size=(r, r)))
+        scale = 10.0 ** rng.uniform(-8, 3)
+        eigenvalues = scale * np.geomspace(1.0, 10.0**-log_cond, r)
+        s = (basis * eigenvalues) @ basis.T
+        singular = np.linalg.svd(s, compute_uv=False)
+        for floor in (0.0, singular[-1] / 3, singular[-1], singular[-1] * 3):
+            if K.certainly_well_conditioned(s.ravel().copy(), r, floor):
+                passed += 1
+                assert singular[0] / singular[-1] <= limit and singular[-1] >= floor, (log_cond, floor)
+    assert passed > 100  # and it does decide the common, well-conditioned case
+    assert not K.certainly_well_conditioned(np.zeros(r * r), r, 0.0)
+    assert not K.certainly_well_conditioned(-np.eye(r).ravel(), r, 0.0)
+
+
 def kernel_solve(rows, gamma, theta, nu):
     """structured_min_norm kernel on fresh buffers; returns (status, ż)."""
     r, n = rows.shape

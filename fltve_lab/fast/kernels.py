@@ -255,6 +255,42 @@ def symmetric_extremes(s, r, work):
 
 
 @jit
+def certainly_well_conditioned(s, r, floor):
+    """True only if the PSD matrix S (r ≤ 3, flat) surely has cond(S) ≤ limit/2 and λ_min ≥ 2 floor.
+
+    A cheap pre-test before :func:`symmetric_extremes` (~0.15 µs): from the trace T and the
+    determinant D of a positive semi-definite S, λ_max ≤ T and λ_min ≥ D/T (r = 2) or
+    ≥ 4D/T² (r = 3, since λ₁λ₂ ≤ (T/2)²), so cond ≤ T²/D or T³/(4D). When these bounds pass
+    with a factor 2 to spare (D's rounding error is ~ε·cond relative, far below that) the exact
+    test passes too and gives the same decision; False means "compute the exact extremes", never
+    "fall back". S = C diag(w) Cᵀ with w ≥ 0 is PSD by construction.
+    """
+    if r == 2:
+        a = s[0]
+        b = 0.5 * (s[1] + s[2])
+        d = s[3]
+        trace = a + d
+        det = a * d - b * b
+        if not (det > 0.0 and trace > 0.0):
+            return False
+        return trace * trace <= 0.5 * SCHUR_CONDITION_LIMIT * det and det >= 2.0 * floor * trace
+    if r == 3:
+        a = s[0]
+        b = s[4]
+        c = s[8]
+        d = 0.5 * (s[1] + s[3])
+        e = 0.5 * (s[5] + s[7])
+        f = 0.5 * (s[2] + s[6])
+        trace = a + b + c
+        det = a * (b * c - e * e) - d * (d * c - e * f) + f * (d * e - b * f)
+        if not (det > 0.0 and trace > 0.0):
+            return False
+        t2 = trace * trace
+        return t2 * trace <= 2.0 * SCHUR_CONDITION_LIMIT * det and 4.0 * det >= 2.0 * floor * t2
+    return False
+
+
+@jit
 def symmetric_condition(s, r, work):
     """2-norm condition number max|λ| / min|λ| of a symmetric matrix, like ``np.linalg.cond``.
 
@@ -333,11 +369,16 @@ def structured_min_norm(c, r, n, gamma, theta, nu, out, weight, v, schur, eig, r
             if not math.isfinite(acc):
                 return FALLBACK
             schur[a * r + b] = acc
-    largest, smallest = symmetric_extremes(schur, r, eig)
-    if not _ratio(largest, smallest) <= SCHUR_CONDITION_LIMIT:
+    floor = W_EIGEN_FLOOR * frobenius2
+    if not block_floor >= floor:
         return FALLBACK
-    if not min(smallest, block_floor) >= W_EIGEN_FLOOR * frobenius2:
-        return FALLBACK
+    # The exact extremes only where the cheap bounds cannot decide (same decision either way).
+    if not certainly_well_conditioned(schur, r, floor):
+        largest, smallest = symmetric_extremes(schur, r, eig)
+        if not _ratio(largest, smallest) <= SCHUR_CONDITION_LIMIT:
+            return FALLBACK
+        if not smallest >= floor:
+            return FALLBACK
     for a in range(r):
         acc = 0.0
         for i in range(n):
@@ -380,9 +421,10 @@ def min_norm_rows(jac, m, n, rho, out, schur, eig, rhs):
             if not math.isfinite(acc):
                 return FALLBACK
             schur[a * m + b] = acc
-    cond = symmetric_condition(schur, m, eig)
-    if not cond <= SCHUR_CONDITION_LIMIT:
-        return FALLBACK
+    if not certainly_well_conditioned(schur, m, 0.0):  # cheap bounds first, same decision
+        cond = symmetric_condition(schur, m, eig)
+        if not cond <= SCHUR_CONDITION_LIMIT:
+            return FALLBACK
     for a in range(m):
         rhs[a] = rho[a]
     if not lu_solve_inplace(schur, m, rhs):
