@@ -3,17 +3,21 @@
 Prints (medians of per-step wall times, µs):
 
 * FLTVE (18) on planarN, N = 6, 12, 25, 50, posture on, constant band ±15°, the paper's path:
-  literal pinv (numpy), structured Schur complement (numpy), fast (numba) — and ratios;
+  literal pinv (numpy), structured Schur complement (numpy), fast (numba, one ``step`` call) —
+  and ratios; and the whole-run compiled loop of ``simulate()`` (µs per step of the loop);
 * the conventional controller (19): numpy (lstsq) and fast;
-* ``fltve-lab reproduce`` wall time (a subprocess, warm numba cache);
-* sweep throughput in configuration-steps per second (compiled, all cores);
-* the goals of issue 4 with met / missed.
+* ``fltve-lab reproduce`` wall time (a subprocess, warm numba cache, best of ``--reproduce-runs``);
+* sweep throughput in configuration-steps per second (compiled, all cores, best of ``--sweep-runs``,
+  with the CPU time per configuration-step);
+* ``fltve-lab run --json``'s ``step_us``;
+* the goals of issue 4 as a table: goal, measured, met.
 
 Usage: ``python benchmarks/bench_step.py [--steps 2000] [--skip-reproduce] [--json FILE]``.
 
-These are measurements, not tests: on a shared machine rerun when it is idle (``uptime``). Note
-that OPENBLAS_CORETYPE, if set, changes numpy's BLAS kernels (and so the numpy columns); the fast
-path does not call BLAS in its steps.
+These are measurements, not tests: on a shared machine rerun when it is idle. The load average is
+printed before and after; best-of-N is used for the short whole-program figures (reproduce,
+sweep) because another process can only make them slower. Note that OPENBLAS_CORETYPE, if set,
+changes numpy's BLAS kernels (and so the numpy columns); the fast path does not call BLAS.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from fltve_lab.fast import warmup
 from fltve_lab.limits import ConstantBand
 from fltve_lab.paths import PaperPath
 from fltve_lab.robots import load_robot
-from fltve_lab.simulate import RunConfig
+from fltve_lab.simulate import RunConfig, simulate
 from fltve_lab.sweep import run_sweep
 from fltve_lab.tasks import PostureTask
 
@@ -74,6 +78,7 @@ def controllers_for(n: int):
 
 
 def bench_steps(steps: int) -> dict:
+    """Per-step medians (µs) of every controller variant, and simulate()'s compiled loop, per n."""
     results = {}
     for n in SIZES:
         path, makers = controllers_for(n)
@@ -83,87 +88,146 @@ def bench_steps(steps: int) -> dict:
             # the slow literal path needs fewer samples for a stable median
             count = steps if "fast" in name else max(200, steps // 5)
             row[name] = step_median_us(make(), targets[:count])
+        row["fltve_simulate_loop"] = simulate_loop_us(n)
         results[n] = row
     return results
 
 
-def bench_reproduce() -> float | None:
-    with tempfile.TemporaryDirectory() as out:
-        command = [sys.executable, "-m", "fltve_lab.cli", "reproduce", "--out", out]
-        started = time.perf_counter()
-        completed = subprocess.run(command, capture_output=True, text=True)
-        wall = time.perf_counter() - started
-    if completed.returncode != 0:
-        print("reproduce failed:", completed.stderr.strip().splitlines()[-1:] or completed.returncode, file=sys.stderr)
-        return None
-    return wall
+def simulate_loop_us(n: int, repeats: int = 5) -> float:
+    """simulate()'s compiled whole-run loop, µs per step (its step_us: loop wall / K), best of repeats."""
+    config = RunConfig(robot=f"planar{n}", duration=20.0, path_scale=n / 6.0)
+    robot = load_robot(config.robot)
+    return min(simulate(config, robot=robot).step_us for _ in range(repeats))
 
 
-def bench_sweep() -> dict:
+def bench_reproduce(runs: int) -> float | None:
+    """Best wall time of ``fltve-lab reproduce`` (full mode) over ``runs`` subprocesses, seconds."""
+    best = None
+    for _ in range(runs):
+        with tempfile.TemporaryDirectory() as out:
+            command = [sys.executable, "-m", "fltve_lab.cli", "reproduce", "--out", out]
+            started = time.perf_counter()
+            completed = subprocess.run(command, capture_output=True, text=True)
+            wall = time.perf_counter() - started
+        if completed.returncode != 0:
+            print("reproduce failed:", completed.stderr.strip().splitlines()[-1:] or completed.returncode, file=sys.stderr)
+            return None
+        best = wall if best is None else min(best, wall)
+    return best
+
+
+def bench_sweep(runs: int) -> dict:
+    """Throughput of the 32-cell sweep of the paper's 80 s run (compiled, all cores), best of ``runs``."""
     run_sweep(RunConfig(duration=0.5), gains=(0.1,), widths_deg=(15.0,), postures=(True,), figures=False)  # warm
-    result = run_sweep(
-        RunConfig(), gains=(0.05, 0.1, 0.15, 0.2), widths_deg=(10.0, 15.0, 20.0, 30.0), postures=(True, False), figures=False
-    )
-    return {
-        "cells": len(result.cells),
-        "configuration_steps": result.configuration_steps,
-        "wall_s": result.wall_s,
-        "throughput": result.throughput,
-        "cells_through_simulate": sum(cell.engine == "simulate" for cell in result.cells),
-    }
+    best = None
+    for _ in range(runs):
+        cpu = time.process_time()
+        result = run_sweep(
+            RunConfig(), gains=(0.05, 0.1, 0.15, 0.2), widths_deg=(10.0, 15.0, 20.0, 30.0), postures=(True, False),
+            figures=False,
+        )
+        cpu = time.process_time() - cpu
+        if best is None or result.throughput > best["throughput"]:
+            best = {
+                "cells": len(result.cells),
+                "configuration_steps": result.configuration_steps,
+                "wall_s": result.wall_s,
+                "throughput": result.throughput,
+                "cpu_us_per_step": cpu / result.configuration_steps * 1e6,
+                "cells_through_simulate": sum(cell.engine == "simulate" for cell in result.cells),
+            }
+    return best
+
+
+def bench_run_json() -> float | None:
+    """``step_us`` reported by ``fltve-lab run --json`` (default settings), µs."""
+    completed = subprocess.run([sys.executable, "-m", "fltve_lab.cli", "run", "--json"], capture_output=True, text=True)
+    if completed.returncode != 0:
+        return None
+    return float(json.loads(completed.stdout)["step_us"])
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="steps per fast measurement (median)")
     parser.add_argument("--skip-reproduce", action="store_true", help="do not time `fltve-lab reproduce`")
+    parser.add_argument("--reproduce-runs", type=int, default=2, help="reproduce subprocesses (best is reported)")
+    parser.add_argument("--sweep-runs", type=int, default=5, help="sweeps (best throughput is reported)")
     parser.add_argument("--json", type=str, default=None, help="also write the figures to this JSON file")
     args = parser.parse_args()
 
-    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}")
+    load_before = os.getloadavg()
+    print(
+        f"machine: {os.cpu_count()} CPUs, load average {load_before[0]:.2f} / {load_before[1]:.2f} / {load_before[2]:.2f} "
+        f"(1/5/15 min); OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}"
+    )
     print(f"numba warm-up (compile or load from cache): {warmup():.2f} s")
     steps = bench_steps(args.steps)
     print()
-    header = f"{'n':>3} | {'pinv':>9} | {'struct np':>9} | {'fast':>7} | {'pinv/fast':>9} | {'conv np':>8} | {'conv fast':>9} | {'conv np/fast':>12}"
+    header = (
+        f"{'n':>3} | {'pinv':>8} | {'struct np':>9} | {'fast':>6} | {'sim loop':>8} | {'pinv/fast':>9} | "
+        f"{'conv np':>7} | {'conv fast':>9} | {'conv np/fast':>12}"
+    )
     print("FLTVE (18) and conventional (19) step, median µs (planarN, posture on, paper path)")
+    print("  fast = one compiled controller.step call; sim loop = simulate()'s whole-run compiled loop")
     print(header)
     print("-" * len(header))
     for n, row in steps.items():
         print(
-            f"{n:>3} | {row['fltve_pinv']:9.1f} | {row['fltve_structured_numpy']:9.1f} | {row['fltve_fast']:7.2f} | "
-            f"{row['fltve_pinv'] / row['fltve_fast']:8.0f}× | {row['conventional_numpy']:8.1f} | {row['conventional_fast']:9.2f} | "
+            f"{n:>3} | {row['fltve_pinv']:8.1f} | {row['fltve_structured_numpy']:9.1f} | {row['fltve_fast']:6.2f} | "
+            f"{row['fltve_simulate_loop']:8.2f} | {row['fltve_pinv'] / row['fltve_fast']:8.0f}× | "
+            f"{row['conventional_numpy']:7.1f} | {row['conventional_fast']:9.2f} | "
             f"{row['conventional_numpy'] / row['conventional_fast']:11.0f}×"
         )
     scaling = steps[50]["fltve_fast"] / steps[6]["fltve_fast"]
     pinv_scaling = steps[50]["fltve_pinv"] / steps[6]["fltve_pinv"]
-    print(f"fast n=50 / n=6: {scaling:.2f}× (literal pinv: {pinv_scaling:.1f}×)")
+    loop_scaling = steps[50]["fltve_simulate_loop"] / steps[6]["fltve_simulate_loop"]
+    print(f"n=50 / n=6: fast {scaling:.2f}×, simulate loop {loop_scaling:.2f}×, literal pinv {pinv_scaling:.1f}×")
 
-    sweep = bench_sweep()
+    sweep = bench_sweep(args.sweep_runs)
     print()
     print(
         f"sweep: {sweep['cells']} cells × 80 s at ι = 0.01 s, {sweep['configuration_steps']} configuration-steps in "
-        f"{sweep['wall_s']:.2f} s = {sweep['throughput']:.3g} configuration-steps/s "
-        f"({sweep['cells_through_simulate']} diverged or uncompiled cells re-run through simulate)"
+        f"{sweep['wall_s']:.3f} s = {sweep['throughput']:.3g} configuration-steps/s (best of {args.sweep_runs}; "
+        f"{sweep['cpu_us_per_step']:.2f} µs CPU per configuration-step; "
+        f"{sweep['cells_through_simulate']} diverged or uncompiled cells re-run through simulate)"
     )
-    reproduce = None if args.skip_reproduce else bench_reproduce()
+    run_step_us = bench_run_json()
+    if run_step_us is not None:
+        print(f"fltve-lab run --json: step_us = {run_step_us:.2f} µs (simulate()'s compiled loop)")
+    reproduce = None if args.skip_reproduce else bench_reproduce(args.reproduce_runs)
     if reproduce is not None:
-        print(f"fltve-lab reproduce (subprocess, warm cache, figures included): {reproduce:.1f} s")
+        print(f"fltve-lab reproduce (subprocess, warm cache, figures included, best of {args.reproduce_runs}): {reproduce:.1f} s")
 
     speedup = steps[6]["fltve_pinv"] / steps[6]["fltve_fast"]
     goals = [
-        ("FLTVE planar6 step ≥ 20× faster than literal pinv", speedup >= 20, f"{speedup:.0f}×, {steps[6]['fltve_fast']:.2f} µs"),
-        ("FLTVE planar6 step ~10 µs or less", steps[6]["fltve_fast"] <= 10, f"{steps[6]['fltve_fast']:.2f} µs"),
-        ("n = 50 at most 4× the cost of n = 6", scaling <= 4, f"{scaling:.2f}×"),
-        ("sweep ≥ 1e6 configuration-steps/s", sweep["throughput"] >= 1e6, f"{sweep['throughput']:.3g}/s"),
+        ("FLTVE planar6 step ≥ 20× faster than literal pinv", f"{speedup:.0f}×", speedup >= 20),
+        ("FLTVE planar6 step ~10 µs or less", f"{steps[6]['fltve_fast']:.2f} µs", steps[6]["fltve_fast"] <= 10),
+        ("n = 50 at most 4× the cost of n = 6", f"{scaling:.2f}×", scaling <= 4),
+        ("sweep ≥ 1e6 configuration-steps/s (2 cores)", f"{sweep['throughput']:.3g}/s", sweep["throughput"] >= 1e6),
     ]
     if reproduce is not None:
-        goals.append(("reproduce within 15 s", reproduce <= 15, f"{reproduce:.1f} s"))
+        goals.append(("fltve-lab reproduce ≤ 15 s (figures included)", f"{reproduce:.1f} s", reproduce <= 15))
+    if run_step_us is not None:
+        goals.append(("run --json step_us from the fast path", f"{run_step_us:.2f} µs", run_step_us <= 10))
+    load_after = os.getloadavg()
     print()
-    for label, met, value in goals:
-        print(f"[{'met' if met else 'MISSED'}] {label}: {value}")
+    width = max(len(label) for label, _, _ in goals)
+    print(f"{'goal (issue 4)':<{width}} | {'measured':>12} | met?")
+    print(f"{'-' * width}-|-{'-' * 12}-|------")
+    for label, value, met in goals:
+        print(f"{label:<{width}} | {value:>12} | {'yes' if met else 'NO'}")
+    print(f"load average during the run: {load_before[0]:.2f} before, {load_after[0]:.2f} after (1 min)")
     if args.json:
         with open(args.json, "w") as handle:
-            json.dump({"steps_us": steps, "sweep": sweep, "reproduce_s": reproduce, "load": os.getloadavg()[0]}, handle, indent=2)
+            json.dump(
+                {
+                    "steps_us": steps, "sweep": sweep, "reproduce_s": reproduce, "run_json_step_us": run_step_us,
+                    "load": [load_before[0], load_after[0]],
+                    "goals": [{"goal": label, "measured": value, "met": met} for label, value, met in goals],
+                },
+                handle, indent=2,
+            )
     return 0
 
 
