@@ -369,6 +369,8 @@ class LabEngine:
                         done = self._advance(pending, deadline)
                         if done < pending and self._any_alive():
                             self._return_pending_steps(pending - done)
+                        # Every live arm failed on the first step (done = 0): publish the failure.
+                        changed = changed or not self._any_alive()
                 if self._settings.playing and not self._any_alive():
                     self._force_pause()  # both controllers failed: nothing left to play
                     changed = True
