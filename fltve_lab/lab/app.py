@@ -158,7 +158,9 @@ class LabServer:
         while not self._stop.is_set():
             started = _time.monotonic()
             snapshot = self.engine.wait_newer(version, _IDLE_WAIT_S)
-            wishes = (self.scene._wanted_baseline, self.plots._wanted)
+            # A refused input (gui._error) changes no snapshot: redraw for it too, or a paused
+            # lab would never show why the change did not apply.
+            wishes = (self.scene._wanted_baseline, self.plots._wanted, self.gui._error)
             if snapshot.version != version or wishes != pushed_wishes:
                 try:
                     with self.server.atomic():
