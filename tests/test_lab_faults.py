@@ -1,0 +1,375 @@
+"""Fault injection through the running lab (issue 5): the engine thread and the server survive.
+
+Every case checks the same contract at the lab level, on top of the core's own
+(tests/test_fault_injection.py): the faulty controller pauses (or the run degrades) with the
+reason in the published snapshot and in the page, the engine thread stays alive, the server
+keeps serving (a connected websocket client still receives messages, a new one connects,
+``server.get_clients()`` answers, the page loads), and Reset brings q(t₀) back and stepping
+resumes. Faults come from wrapper kinematics objects, never from patching numpy.
+
+Cases: an exception inside a step, NaN from the kinematics, a singular Jacobian (straight arm,
+q(t₀) = 0), the gizmo dragged far outside the workspace, the limit width at the slider's
+minimum (and 0, which is refused), λ beyond the stable range. All traffic goes to 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import re
+import threading
+import time
+import urllib.request
+from dataclasses import replace
+
+import msgspec
+import numpy as np
+import pytest
+from test_lab_server import _drag_gizmo  # the message a browser sends while dragging
+from test_security import SUBPROTOCOL, open_ws
+from viser import _messages
+from websockets.asyncio.client import connect
+
+from fltve_lab.errors import ConfigurationError
+from fltve_lab.lab.app import LabServer, serve
+from fltve_lab.lab.engine import LabEngine
+from fltve_lab.lab.gui import LAM_RANGE, PATH_LABELS, WIDTH_RANGE_DEG
+from fltve_lab.lab.settings import LabSettings
+from fltve_lab.lab.snapshot import LabSnapshot
+from fltve_lab.robots import Robot, load_robot
+
+FAULT = "injected kinematics failure"
+NON_FINITE = "kinematics returned a non-finite f(q) or J(q) (NaN or inf)"
+
+
+class FaultyKinematics:
+    """A robot's kinematics whose f(q), J(q) fail on demand (``mode``); else passed through.
+
+    Not a PlanarArm, so the compiled back end calls it every step (its faults reach the step).
+    """
+
+    def __init__(self, inner):
+        self._inner = inner
+        self.n_joints, self.task_dim, self.joint_names = inner.n_joints, inner.task_dim, inner.joint_names
+        self.mode: str | None = None
+
+    def position(self, q):
+        return self._inner.position(q)
+
+    def jacobian(self, q):
+        return self.position_and_jacobian(q)[1]
+
+    def link_points(self, q):
+        return self._inner.link_points(q)
+
+    def position_and_jacobian(self, q):
+        position, jacobian = self._inner.position_and_jacobian(q)
+        if self.mode == "raise":
+            raise RuntimeError(FAULT)
+        if self.mode == "nan position":
+            position = np.full_like(position, np.nan)
+        if self.mode == "nan jacobian":
+            jacobian = np.full_like(jacobian, np.nan)
+        return position, jacobian
+
+
+@pytest.fixture(scope="module")
+def planar6() -> Robot:
+    return load_robot("planar6")
+
+
+@pytest.fixture
+def make_engine(planar6):
+    engines: list[LabEngine] = []
+
+    def make(robot: Robot | None = None, **settings) -> LabEngine:
+        engine = LabEngine(robot or planar6, LabSettings(**settings)).start()
+        engines.append(engine)
+        return engine
+
+    yield make
+    for engine in engines:
+        engine.stop()
+    assert all(not engine.running for engine in engines)
+
+
+def settled(engine: LabEngine, steps: int, timeout: float = 30.0) -> LabSnapshot:
+    """The snapshot once the clock reached ``steps`` or every controller is paused."""
+    return engine.wait_for(lambda s: s.step >= steps or all(arm.failure for arm in s.arms), timeout)
+
+
+def assert_reset_recovers(engine: LabEngine, q0, steps: int = 20) -> LabSnapshot:
+    """Reset: failures cleared, q(t₀) back exactly, and ``steps`` steps run again."""
+    assert engine.running, "the engine thread survived the fault"
+    epoch = engine.latest.epoch
+    engine.reset()
+    snapshot = engine.wait_for(lambda s: s.epoch == epoch + 1)
+    assert [arm.failure for arm in snapshot.arms] == [None, None]
+    assert snapshot.step == 0 and snapshot.message is None
+    for arm in snapshot.arms:
+        np.testing.assert_allclose(arm.q, q0, rtol=0, atol=0)
+    engine.step(steps)
+    snapshot = engine.wait_for(lambda s: s.step == steps)
+    assert [arm.steps for arm in snapshot.arms] == [steps, steps]
+    assert [arm.failure for arm in snapshot.arms] == [None, None]
+    assert all(np.all(np.isfinite(arm.state)) for arm in snapshot.arms)
+    return snapshot
+
+
+# --- engine level ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("mode", "reason"),
+    [("raise", f"step failed: RuntimeError: {FAULT}"), ("nan position", NON_FINITE), ("nan jacobian", NON_FINITE)],
+)
+def test_kinematics_fault_pauses_both_with_the_reason_and_reset_recovers(make_engine, planar6, mode, reason):
+    kinematics = FaultyKinematics(planar6.kinematics)
+    engine = make_engine(replace(planar6, kinematics=kinematics), dt=0.01)
+    engine.step(10)
+    good = engine.wait_for(lambda s: s.step == 10)
+    kinematics.mode = mode
+    engine.play()
+    snapshot = engine.wait_for(lambda s: all(arm.failure for arm in s.arms) and not s.playing)
+    assert [arm.failure for arm in snapshot.arms] == [
+        f"FLTVE (18) paused: diverged at step 10 (t = 0.1 s): {reason}",
+        f"conventional (19) paused: diverged at step 10 (t = 0.1 s): {reason}",
+    ]
+    # Both paused: the clock stopped at the last good step and each keeps its last good state.
+    assert snapshot.step == 10 and not engine.settings.playing
+    for arm, before in zip(snapshot.arms, good.arms):
+        np.testing.assert_array_equal(arm.state, before.state)
+    kinematics.mode = None
+    assert_reset_recovers(engine, planar6.q0)
+
+
+def test_singular_jacobian_of_a_straight_arm_pauses_and_reset_replays_it_exactly(make_engine, planar6):
+    straight = replace(planar6, q0=(0.0,) * 6)  # stretched along x: J has rank 1
+    engine = make_engine(straight, dt=0.01)
+    engine.step(100)
+    first = settled(engine, 100)
+    pattern = (r"^{label} paused: diverged at step 2 \(t = 0.02 s\): the state jumped by more than 3.142 in one "
+               r"step \(exploding oscillation\); the target is 0.00471 m from the end effector and σ_min\(J\) = ")
+    for arm, label in zip(first.arms, (r"FLTVE \(18\)", r"conventional \(19\)")):
+        assert arm.failure is not None
+        assert re.match(pattern.format(label=label), arm.failure), arm.failure
+        assert np.all(np.isfinite(arm.state))
+    assert first.step == 2
+    # Reset is a true restart: the same two good steps, then the same failure, word for word.
+    assert_reset_recovers(engine, straight.q0, steps=2)
+    engine.step(100)
+    again = settled(engine, 102)
+    assert [arm.failure for arm in again.arms] == [arm.failure for arm in first.arms]
+
+
+def test_target_dragged_far_outside_is_clamped_then_fltve_pauses_alone(make_engine, planar6):
+    engine = make_engine(planar6, dt=0.01, path="target")
+    start = engine.latest.target.copy()
+    placed = engine.set_target(np.array([100.0, 100.0, 0.0]))  # the arm reaches 6 m
+    assert placed is not None
+    base = planar6.kinematics.link_points(np.array(planar6.q0))[0]
+    np.testing.assert_allclose(np.linalg.norm(placed[:2] - base[:2]), 0.98 * 6.0, rtol=1e-12)
+    np.testing.assert_allclose(placed[0] - base[0], placed[1] - base[1], rtol=1e-12)  # along (1, 1)
+    engine.step(400)
+    snapshot = engine.wait_for(lambda s: s.step == 400, timeout=30)
+    fltve, conventional = snapshot.arms
+    assert fltve.failure is not None and fltve.failure.startswith("FLTVE (18) paused: diverged at step ")
+    assert "the dragged target is kept within 0.98 × reach" in fltve.failure
+    # The baseline has no limits to respect: it reaches the clamped target and keeps running.
+    assert conventional.failure is None and conventional.steps == 400 and conventional.error < 1e-6
+    recovered = assert_reset_recovers(engine, planar6.q0)
+    np.testing.assert_allclose(recovered.target, start, rtol=0, atol=1e-12)  # the target is home again
+
+
+def test_limit_width_at_the_slider_minimum_degrades_without_pausing(make_engine, planar6):
+    width = WIDTH_RANGE_DEG[0]
+    assert width == 1.0
+    engine = make_engine(planar6, dt=0.01, width_deg=width)
+    engine.step(3000)  # 30 s of the paper's path
+    snapshot = engine.wait_for(lambda s: s.step == 3000, timeout=60)
+    fltve, conventional = snapshot.arms
+    assert fltve.failure is None and conventional.failure is None
+    assert all(np.all(np.isfinite(arm.state)) for arm in snapshot.arms)
+    np.testing.assert_allclose(snapshot.upper - snapshot.lower, 2 * math.radians(width), rtol=1e-12)
+    # Degraded, not broken: a 1° band cannot hold the paper's path with the posture task, so
+    # FLTVE leaves it (the readouts say "out") while it still tracks to under a millimetre ...
+    assert fltve.max_violation > math.radians(width)
+    assert fltve.error < 1e-3
+    # ... and layer 4 still holds the joint sum.
+    assert fltve.max_drift < 1e-9
+    assert_reset_recovers(engine, planar6.q0)
+
+
+def test_limit_width_zero_is_refused_and_changes_nothing(make_engine):
+    engine = make_engine(dt=0.01)
+    with pytest.raises(ConfigurationError) as info:
+        engine.update(width_deg=0.0)
+    assert str(info.value) == "limit width (degrees) must be in (0, 180], got 0.0"
+    assert engine.settings.width_deg == 15.0
+    engine.step(5)
+    assert engine.wait_for(lambda s: s.step == 5).epoch == 1
+
+
+def test_lambda_beyond_the_stable_range_pauses_both_and_reset_recovers(make_engine, planar6):
+    engine = make_engine(planar6, dt=0.01, playing=True)
+    engine.update(lam=LAM_RANGE[1])  # the slider's maximum: h = 300 × 0.01 = 3
+    snapshot = engine.wait_for(lambda s: all(arm.failure for arm in s.arms) and not s.playing, timeout=30)
+    fltve, conventional = snapshot.arms
+    assert "h = 3 is outside the stable range (0, 0.2397) of paper's formula (11) / algorithm (18)" in fltve.failure
+    assert "h = 3 is outside the stable range (0, 0.2808) of conventional formula of algorithm (19)" in conventional.failure
+    assert engine.running
+    engine.update(lam=10.0)
+    assert_reset_recovers(engine, planar6.q0)
+
+
+# --- through the server ---------------------------------------------------------------------
+
+
+CAMERA = _messages.ViewerCameraMessage(
+    wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 10.0), fov=1.0, near=0.01, far=100.0,
+    image_height=600, image_width=800, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0),
+)
+
+
+class WebsocketClient:
+    """A viser client on 127.0.0.1 in its own thread, counting the messages it receives.
+
+    It sends one camera message, as a browser does, so the server registers it.
+    """
+
+    def __init__(self, server):
+        self.port = server.get_port()
+        self.received = 0
+        self.error: BaseException | None = None
+        self._open = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True)
+        self._thread.start()
+        assert self._open.wait(10), f"websocket client did not connect: {self.error!r}"
+        assert self.error is None, self.error
+        registered = eventually(lambda: len(server.get_clients()) == 1)
+        assert registered, f"the server did not register the client: {server.get_clients()}"
+        self.client_id = next(iter(server.get_clients()))
+
+    async def _main(self) -> None:
+        try:
+            async with connect(f"ws://127.0.0.1:{self.port}/", subprotocols=[SUBPROTOCOL], open_timeout=5) as ws:
+                # viser counts a client as connected (get_clients) from its first camera message.
+                await ws.send(msgspec.msgpack.encode(CAMERA.as_serializable_dict()))
+                self._open.set()
+                while not self._stop.is_set():
+                    try:
+                        await asyncio.wait_for(ws.recv(), timeout=0.2)
+                    except TimeoutError:
+                        continue
+                    self.received += 1
+        except BaseException as error:  # reported by the test, never swallowed silently
+            self.error = error
+            self._open.set()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+
+
+def eventually(predicate, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return predicate()
+
+
+def assert_still_serving(lab: LabServer, client: WebsocketClient) -> None:
+    """The page loads, a new websocket connects, the old one is still connected and fed."""
+    with urllib.request.urlopen(lab.url, timeout=5) as response:
+        assert response.status == 200
+    assert open_ws(f"ws://127.0.0.1:{lab.port}/") == "bytes"
+    assert client.error is None
+    assert list(lab.server.get_clients()) == [client.client_id]
+    before = client.received
+    lab.gui.speed.value = 1.5  # any change makes the display thread push to every client
+    assert eventually(lambda: client.received > before), "the connected client got nothing after the fault"
+
+
+def page_alert(lab: LabServer) -> str:
+    return lab.gui.alert.content if lab.gui.alert.visible else ""
+
+
+def reset_through_the_page(lab: LabServer, q0) -> None:
+    epoch = lab.engine.latest.epoch
+    lab.gui.run_buttons.value = "Reset"
+    snapshot = lab.engine.wait_for(lambda s: s.epoch == epoch + 1)
+    assert [arm.failure for arm in snapshot.arms] == [None, None]
+    np.testing.assert_allclose(snapshot.arms[0].q, q0, rtol=0, atol=0)
+    assert eventually(lambda: not lab.gui.alert.visible), lab.gui.alert.content
+    lab.gui.run_buttons.value = "Step"
+    assert lab.engine.wait_for(lambda s: s.step == 1).arms[0].steps == 1
+
+
+@pytest.fixture
+def faulty_lab(planar6):
+    kinematics = FaultyKinematics(planar6.kinematics)
+    lab = serve(replace(planar6, kinematics=kinematics), port=0, block=False)
+    client = WebsocketClient(lab.server)
+    yield lab, kinematics, client
+    client.close()
+    lab.stop()
+    assert not lab.engine.running
+
+
+def test_page_shows_an_exception_in_a_step_and_keeps_serving(faulty_lab, planar6):
+    lab, kinematics, client = faulty_lab
+    lab.engine.step(10)
+    lab.engine.wait_for(lambda s: s.step == 10)
+    kinematics.mode = "raise"
+    lab.gui.run_buttons.value = "Play"
+    snapshot = lab.engine.wait_for(lambda s: all(arm.failure for arm in s.arms) and not s.playing)
+    expected = f"FLTVE (18) paused: diverged at step 10 (t = 0.1 s): step failed: RuntimeError: {FAULT}"
+    assert snapshot.arms[0].failure == expected
+    assert eventually(lambda: expected in page_alert(lab)), lab.gui.alert.content
+    assert eventually(lambda: "paused" in lab.gui.readouts.content)
+    assert lab.engine.running
+    assert_still_serving(lab, client)
+    kinematics.mode = None
+    reset_through_the_page(lab, planar6.q0)
+
+
+def test_page_shows_a_gizmo_dragged_out_of_reach_and_keeps_serving(faulty_lab, planar6):
+    lab, _, client = faulty_lab
+    lab.gui.path.value = PATH_LABELS["target"]
+    start = lab.engine.wait_for(lambda s: s.settings.path == "target")
+    _drag_gizmo(lab, np.array([100.0, 100.0, 0.0]))  # the arm reaches 6 m
+    # The scene hands the drag to the engine from viser's callback pool: wait until it landed,
+    # or the target would jump mid-run (a different fault: an infinite l̇_d).
+    assert eventually(lambda: not np.allclose(lab.engine._path.position(0.0), start.target))
+    np.testing.assert_allclose(lab.engine._path.position(0.0), [0.98 * 6 / np.sqrt(2)] * 2, rtol=1e-12)
+    lab.engine.step(400)
+    snapshot = lab.engine.wait_for(lambda s: s.step == 400, timeout=30)
+    assert snapshot.arms[0].failure is not None and snapshot.arms[1].failure is None
+    assert eventually(lambda: "FLTVE (18) paused: diverged at step" in page_alert(lab)), lab.gui.alert.content
+    assert "the dragged target is kept within 0.98 × reach" in page_alert(lab)
+    assert_still_serving(lab, client)
+    reset_through_the_page(lab, planar6.q0)
+
+
+def test_page_shows_lambda_beyond_the_stable_range_and_keeps_serving(faulty_lab, planar6):
+    lab, _, client = faulty_lab
+    lab.gui.lam.value = LAM_RANGE[1]
+    assert eventually(lambda: "outside the stable range" in lab.gui.h_line.content)
+    lab.gui.run_buttons.value = "Play"
+    lab.engine.wait_for(lambda s: all(arm.failure for arm in s.arms) and not s.playing, timeout=30)
+    assert eventually(lambda: "h = 3 is outside the stable range (0, 0.2397)" in page_alert(lab)), lab.gui.alert.content
+    assert_still_serving(lab, client)
+    lab.gui.lam.value = 10.0
+    lab.engine.wait_for(lambda s: s.settings.lam == 10.0)
+    reset_through_the_page(lab, planar6.q0)
+
+
+def test_page_shows_a_refused_width_of_zero(faulty_lab):
+    lab, _, client = faulty_lab
+    assert lab.gui._submit(width_deg=0.0) is False  # what the width callback runs
+    assert eventually(lambda: "limit width (degrees) must be in (0, 180], got 0.0" in page_alert(lab)), lab.gui.alert.content
+    assert lab.engine.settings.width_deg == 15.0 and lab.engine.latest.epoch == 1
+    assert_still_serving(lab, client)
