@@ -5,8 +5,10 @@
   the multistep update and the backward difference), in place on preallocated buffers;
 * :mod:`fltve_lab.fast.engine`: the Python half that :class:`~fltve_lab.controllers.FltveController`
   and :class:`~fltve_lab.controllers.ConventionalController` use with ``backend="fast"`` (default);
-* :mod:`fltve_lab.fast.runs`: whole runs compiled end to end, parallel over configurations
-  (what :func:`fltve_lab.sweep.run_sweep` uses).
+* :mod:`fltve_lab.fast.runs`: whole runs compiled end to end: :func:`fltve_lab.simulate.simulate`'s
+  stepping loop (one call per progress chunk, the engine's own kernels), batches parallel over
+  configurations (what :func:`fltve_lab.sweep.run_sweep` uses), and the right-hand side of the
+  continuous solution (10) that ``fltve-lab reproduce`` integrates.
 
 Kernels are compiled on first use and cached on disk by numba (``cache=True``; see
 :mod:`fltve_lab.fast._jit` for read-only installs). :func:`warmup` compiles or loads them all.

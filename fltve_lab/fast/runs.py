@@ -26,13 +26,21 @@ from __future__ import annotations
 
 import math
 import time
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numba
 import numpy as np
 
 from fltve_lab.fast import kernels as K
 from fltve_lab.fast._jit import jit
+
+if TYPE_CHECKING:  # pragma: no cover
+    from collections.abc import Callable
+
+    from fltve_lab.controllers import MultistepController
+    from fltve_lab.fast.engine import _Engine
+    from fltve_lab.paths import Path
+    from fltve_lab.reference import ContinuousSystem
 
 __all__ = ["PATH_PAPER", "PATH_CIRCLE", "OUT_FIELDS", "CompiledLoop", "compiled_engine", "path_point", "path_spec", "run_simulate_loop", "simulate_steps", "sweep_planar_fltve"]
 
@@ -298,7 +306,7 @@ class CompiledLoop(NamedTuple):
     step_times: np.ndarray
 
 
-def path_spec(path, m: int) -> tuple[int, np.ndarray, np.ndarray, float, float] | None:
+def path_spec(path: "Path", m: int) -> tuple[int, np.ndarray, np.ndarray, float, float] | None:
     """(kind, offset, flat basis, size, period) of a path :func:`path_point` computes, else None."""
     from fltve_lab.paths import CirclePath, PaperPath
 
@@ -313,7 +321,7 @@ def path_spec(path, m: int) -> tuple[int, np.ndarray, np.ndarray, float, float] 
     return kind, offset, basis, size, period
 
 
-def compiled_engine(controller):
+def compiled_engine(controller: "MultistepController") -> "_Engine | None":
     """The controller's fast engine if its whole run can go through :func:`simulate_steps`, else None.
 
     Covered: a planar arm on the fast backend (structured solver), no active disturbance, and for
@@ -341,8 +349,17 @@ def compiled_engine(controller):
     return engine
 
 
-def run_simulate_loop(controller, engine, path, spec, states: np.ndarray, desired: np.ndarray, steps: int,
-                      progress=None, report_every: int = 1) -> CompiledLoop:
+def run_simulate_loop(
+    controller: "MultistepController",
+    engine: "_Engine",
+    path: "Path",
+    spec: tuple[int, np.ndarray, np.ndarray, float, float],
+    states: np.ndarray,
+    desired: np.ndarray,
+    steps: int,
+    progress: "Callable[[int, int], None] | None" = None,
+    report_every: int = 1,
+) -> CompiledLoop:
     """simulate()'s stepping loop through :func:`simulate_steps`, chunk by chunk.
 
     Args:
@@ -465,7 +482,7 @@ def continuous_rate_planar(lengths, z, t, kind, offset, basis, size, period, ste
     return K.structured_min_norm(c, r, n, gamma, theta, nu, out, weight, v, schur, eig, rhs, cvec)
 
 
-def continuous_rate_function(system):
+def continuous_rate_function(system: "ContinuousSystem") -> "Callable[[float, np.ndarray], np.ndarray] | None":
     """A compiled ``rate(t, z)`` for a :class:`~fltve_lab.reference.ContinuousSystem`, or None.
 
     Covered: a planar arm, a :class:`~fltve_lab.limits.ConstantBand`, no task or a
