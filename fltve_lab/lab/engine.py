@@ -406,6 +406,10 @@ class LabEngine:
 
     def _take_pending_steps(self) -> int:
         with self._lock:
+            if self._requested != self._settings or self._reset_requests != self._applied_resets:
+                # A change arrived after this tick applied the requests: apply it first (the loop
+                # comes straight back), so Step runs what the user asked for before pressing it.
+                return 0
             pending, self._pending_steps = self._pending_steps, 0
         return pending
 
