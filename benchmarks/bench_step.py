@@ -147,6 +147,23 @@ def bench_run_json() -> float | None:
     return float(json.loads(completed.stdout)["step_us"])
 
 
+def cpu_counters() -> tuple[float, float] | None:
+    """(busy CPU seconds of the whole machine, of this process and its children), or None off Linux.
+
+    The load average lags by minutes; the busy time of *other* processes over the benchmark
+    (machine busy − ours) says whether it shared the cores.
+    """
+    try:
+        with open("/proc/stat") as handle:
+            fields = [float(v) for v in handle.readline().split()[1:]]
+    except OSError:
+        return None
+    ticks = os.sysconf("SC_CLK_TCK")
+    busy = (sum(fields[:8]) - fields[3] - fields[4]) / ticks  # all but idle and iowait
+    own = os.times()
+    return busy, own.user + own.system + own.children_user + own.children_system
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="steps per fast measurement (median)")
@@ -157,6 +174,7 @@ def main() -> int:
     args = parser.parse_args()
 
     load_before = os.getloadavg()
+    counters_before, wall_before = cpu_counters(), time.perf_counter()
     print(
         f"machine: {os.cpu_count()} CPUs, load average {load_before[0]:.2f} / {load_before[1]:.2f} / {load_before[2]:.2f} "
         f"(1/5/15 min); OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}"
@@ -218,12 +236,18 @@ def main() -> int:
     for label, value, met in goals:
         print(f"{label:<{width}} | {value:>12} | {'yes' if met else 'NO'}")
     print(f"load average during the run: {load_before[0]:.2f} before, {load_after[0]:.2f} after (1 min)")
+    counters_after = cpu_counters()
+    others = None
+    if counters_before is not None and counters_after is not None:
+        elapsed = time.perf_counter() - wall_before
+        others = max(0.0, (counters_after[0] - counters_before[0]) - (counters_after[1] - counters_before[1])) / elapsed
+        print(f"other processes used {others:.2f} of the {os.cpu_count()} CPUs on average over the {elapsed:.0f} s run")
     if args.json:
         with open(args.json, "w") as handle:
             json.dump(
                 {
                     "steps_us": steps, "sweep": sweep, "reproduce_s": reproduce, "run_json_step_us": run_step_us,
-                    "load": [load_before[0], load_after[0]],
+                    "load": [load_before[0], load_after[0]], "other_cpus": others,
                     "goals": [{"goal": label, "measured": value, "met": met} for label, value, met in goals],
                 },
                 handle, indent=2,
