@@ -86,6 +86,8 @@ class LabServer:
         guard: The request policy of :func:`fltve_lab.lab.security.harden` (foreign Origin,
             rebinding Host and a missing token get 403; viser's share tunnel is off).
         url: Where the page is served (with ``?token=`` when a token is required).
+        display_errors: Frames the display thread skipped after an exception (it carries on).
+        last_display_error: The last such exception, or None.
     """
 
     def __init__(
@@ -117,6 +119,8 @@ class LabServer:
         self.port = self.server.get_port()
         self.url = _url(host, self.port, token)
         self._frames: deque[float] = deque(maxlen=int(2 * DISPLAY_HZ))
+        self.display_errors = 0
+        self.last_display_error: str | None = None
         self._stop = threading.Event()
         self._build()
         self.engine.start()
@@ -167,12 +171,18 @@ class LabServer:
                         self.scene.update(snapshot)
                         self.plots.update(snapshot)
                         self.gui.update(snapshot)
-                except RuntimeError:
+                except Exception as error:
                     if self._stop.is_set():
                         return  # handles removed while stopping
-                    raise
-                version, pushed_wishes = snapshot.version, wishes
-                self._frames.append(_time.monotonic())
+                    # The page must not freeze for good: viser's message buffer sets an asyncio
+                    # Event from this thread, which now and then races its event loop
+                    # ("RuntimeError: deque mutated during iteration"; the soak met it after 380 s).
+                    # The message is already buffered: skip the frame and redo it next period.
+                    self.display_errors += 1
+                    self.last_display_error = f"{type(error).__name__}: {error}"
+                else:
+                    version, pushed_wishes = snapshot.version, wishes
+                    self._frames.append(_time.monotonic())
             # A fixed display rate: never faster than DISPLAY_HZ, however fast the engine.
             self._stop.wait(max(0.0, period - (_time.monotonic() - started)))
 
