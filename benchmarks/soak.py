@@ -10,6 +10,8 @@ Features:
   ``/proc/self/status``; psutil is not needed), the engine's tick-time percentiles (its own
   ring of the last 500 ticks), per-step wall times of both controllers, the simulated/wall
   ratio, the display refresh rate and the number of connected clients;
+* checks that the engine and display threads are still alive at the end (a dead display thread
+  freezes the page while the server still answers) and counts frames the display skipped;
 * prints RSS at start and end, step-time p50/p95/p99, tick-time p50/p95/p99, sim/wall ratio
   and display rate, and exits 1 if a goal is missed (see :data:`GOALS`), 0 otherwise.
 
@@ -240,6 +242,8 @@ def run(seconds: float, every: float, clients: int, robot: str, dt: float) -> di
         wall = time.perf_counter() - wall0
         rss1, load1, cpu = rss_mb(), load_average(), time.process_time() - cpu0
         engine_alive = lab.engine.running
+        display_alive = lab._display.is_alive()
+        display_errors, last_display_error = lab.display_errors, lab.last_display_error
         failures = [arm.failure for arm in snapshot.arms if arm.failure]
         lab.engine.pause()
     finally:
@@ -276,6 +280,9 @@ def run(seconds: float, every: float, clients: int, robot: str, dt: float) -> di
         "load_average_start_end": [load0, load1],
         "cpus": os.cpu_count(),
         "engine_alive": engine_alive,
+        "display_thread_alive": display_alive,
+        "display_frames_skipped": display_errors,
+        "last_display_error": last_display_error,
         "failures": failures,
         "client_errors": errors,
     }
@@ -285,6 +292,7 @@ def run(seconds: float, every: float, clients: int, robot: str, dt: float) -> di
         f"display >= {GOALS['display_hz']:g} Hz (median)": figures["display_hz_median"] >= GOALS["display_hz"],
         f"{clients} clients connected throughout": figures["clients_min"] >= clients and not errors,
         "engine alive, no controller paused": engine_alive and not failures,
+        "display thread alive (page never froze)": display_alive and min(display) > 0,
     }
     return figures
 

@@ -373,3 +373,27 @@ def test_page_shows_a_refused_width_of_zero(faulty_lab):
     assert eventually(lambda: "limit width (degrees) must be in (0, 180], got 0.0" in page_alert(lab)), lab.gui.alert.content
     assert lab.engine.settings.width_deg == 15.0 and lab.engine.latest.epoch == 1
     assert_still_serving(lab, client)
+
+
+def test_display_thread_survives_an_exception_while_pushing_a_frame(faulty_lab):
+    # Seen in the soak: viser's message buffer raised "RuntimeError: deque mutated during
+    # iteration" inside scene.update, the display thread died and the page froze for good.
+    lab, _, client = faulty_lab
+    original = lab.scene.update
+    raised = threading.Event()
+
+    def update_once_failing(snapshot):
+        if not raised.is_set():
+            raised.set()
+            raise RuntimeError("deque mutated during iteration")
+        return original(snapshot)
+
+    lab.scene.update = update_once_failing  # instance attribute: this lab's scene only
+    lab.engine.step(5)
+    lab.engine.wait_for(lambda s: s.step == 5)
+    assert raised.wait(5)
+    assert lab._display.is_alive(), "the display thread died"
+    assert lab.display_errors == 1 and lab.last_display_error == "RuntimeError: deque mutated during iteration"
+    # The skipped frame is pushed again: the page shows step 5 after all.
+    assert eventually(lambda: "step k = 5" in lab.gui.status.content), lab.gui.status.content
+    assert_still_serving(lab, client)
