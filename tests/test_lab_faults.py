@@ -391,9 +391,11 @@ def test_display_thread_survives_an_exception_while_pushing_a_frame(faulty_lab):
     lab.scene.update = update_once_failing  # instance attribute: this lab's scene only
     lab.engine.step(5)
     lab.engine.wait_for(lambda s: s.step == 5)
-    assert raised.wait(5)
+    assert raised.wait(10)
+    # raised is set just before the exception leaves update(): wait for the loop to count it.
+    assert eventually(lambda: lab.display_errors == 1)
+    assert lab.last_display_error == "RuntimeError: deque mutated during iteration"
     assert lab._display.is_alive(), "the display thread died"
-    assert lab.display_errors == 1 and lab.last_display_error == "RuntimeError: deque mutated during iteration"
     # The skipped frame is pushed again: the page shows step 5 after all.
     assert eventually(lambda: "step k = 5" in lab.gui.status.content), lab.gui.status.content
     assert_still_serving(lab, client)
