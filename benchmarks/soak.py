@@ -38,20 +38,9 @@ from typing import NamedTuple
 import numpy as np
 
 from fltve_lab.lab.app import LabServer, serve
+from fltve_lab.lab.headless import launch_chromium
 from fltve_lab.lab.settings import LabSettings
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    # Only the lab is reached: any other name (Chromium's own calls home) resolves to nothing.
-    "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1, EXCLUDE localhost",
-]
 
 GOALS = {
     "rss_growth_mb": 10.0,  # issue 5: memory flat over the run (bounded ring buffers)
@@ -168,7 +157,7 @@ def _clients(url: str, count: int, stop: threading.Event, ready: threading.Event
             browsers, pages = [], []
             try:
                 for _ in range(count):
-                    browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+                    browser = launch_chromium(playwright)
                     browsers.append(browser)
                     page = browser.new_page(viewport={"width": 1280, "height": 800})
                     page.goto(url)

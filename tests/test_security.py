@@ -508,15 +508,12 @@ def test_concurrent_handshakes_are_all_decided(bare_server):
 
 @pytest.fixture
 def chromium():
-    from pathlib import Path
-
     from playwright import sync_api
 
-    if not Path("/usr/bin/chromium").exists():
-        pytest.fail("Debian's chromium is not installed (/usr/bin/chromium): apt-get install chromium, "
-                    "or deselect the browser tests with -m 'not browser'")
+    from fltve_lab.lab.headless import launch_chromium
+
     with sync_api.sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path="/usr/bin/chromium", args=["--no-sandbox"])
+        browser = launch_chromium(playwright)
         context = browser.new_context()  # one context: the lab's cookie is visible to later pages
         try:
             yield context
