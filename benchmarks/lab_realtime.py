@@ -23,6 +23,8 @@ import time
 
 import numpy as np
 
+from _proc import rss_mb  # benchmarks/ is on sys.path when a script runs
+
 from fltve_lab.lab.app import serve
 from fltve_lab.lab.settings import LabSettings
 
@@ -41,18 +43,6 @@ def _open_browser(url: str, stop: threading.Event, ready: threading.Event) -> No
         while not stop.is_set():
             page.wait_for_timeout(200)
         browser.close()
-
-
-def _rss_mb() -> float:
-    """Resident memory of this process in MB (Linux /proc; NaN elsewhere)."""
-    try:
-        with open("/proc/self/status") as status:
-            for line in status:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return float("nan")
 
 
 def main() -> None:
@@ -74,7 +64,7 @@ def main() -> None:
         ready.wait(120)
     try:
         samples = []
-        rss0 = _rss_mb()
+        rss0 = rss_mb()
         cpu0 = time.process_time()
         wall0 = time.perf_counter()
         lab.engine.play()
@@ -85,7 +75,7 @@ def main() -> None:
         snapshot = lab.engine.latest
         wall = time.perf_counter() - wall0
         cpu = time.process_time() - cpu0
-        rss1 = _rss_mb()
+        rss1 = rss_mb()
         lab.engine.pause()
     finally:
         stop.set()

@@ -37,6 +37,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from _proc import rss_mb  # benchmarks/ is on sys.path when a script runs
+
 from fltve_lab.lab.app import LabServer, serve
 from fltve_lab.lab.headless import launch_chromium
 from fltve_lab.lab.settings import LabSettings
@@ -50,18 +52,6 @@ GOALS = {
 """Pass marks: RSS growth below, sim/wall ratio and median display rate at least."""
 
 _STEP_RING = 1 << 16  # per-controller step times kept between two samples (≈ 65 s at 1 kHz)
-
-
-def rss_mb() -> float:
-    """Resident memory of this process in MB, from ``/proc/self/status`` (NaN if unreadable)."""
-    try:
-        with open("/proc/self/status") as status:
-            for line in status:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return math.nan
 
 
 class StepTimer:

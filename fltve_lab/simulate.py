@@ -386,6 +386,25 @@ def _compiled_loop(controller: MultistepController, path: Path, m: int) -> tuple
     return None if spec is None else (engine, spec)
 
 
+def step_and_record(
+    controller: MultistepController, path: Path, states: np.ndarray, desired: np.ndarray, k: int, dt: float
+) -> float:
+    """Step k of a run through the controller: z(t_{k+1}) into ``states``, l_d(t_{k+1}) into ``desired``.
+
+    Returns:
+        The wall time of the controller step alone, seconds.
+
+    Raises:
+        DivergenceError: The step failed; nothing was recorded.
+    """
+    started = _time.perf_counter()
+    controller.step(desired[k])
+    elapsed = _time.perf_counter() - started
+    states[k + 1] = controller.state
+    desired[k + 1] = path.position((k + 1) * dt)
+    return elapsed
+
+
 def _python_loop(
     controller: MultistepController,
     path: Path,
@@ -403,15 +422,11 @@ def _python_loop(
     clock = _time.perf_counter
     loop_start = clock()
     for k in range(steps):
-        started = clock()
         try:
-            controller.step(desired[k])
+            step_times[k] = step_and_record(controller, path, states, desired, k, dt)
         except DivergenceError as error:
             failure = str(error)
             break
-        step_times[k] = clock() - started
-        states[k + 1] = controller.state
-        desired[k + 1] = path.position((k + 1) * dt)
         done = k + 1
         if progress is not None and (done % report_every == 0):
             progress(done, steps)

@@ -608,15 +608,21 @@ def _fltve_after_kinematics(fbuf, ibuf, target, h, dt):
 
 
 @jit
-def fltve_step_planar(fbuf, ibuf, target, h, dt):
-    """One step of (18) for a planar arm (link lengths in the LEN block), kinematics included."""
-    if not _finite(target):
-        return BAD_TARGET
+def _planar_kinematics_into_buffers(fbuf, ibuf):
+    """f(q_k) into the POS block and J(q_k) into the C block, from the link lengths in LEN."""
     n = ibuf[I_N]
     planar_kinematics(
         _block(fbuf, ibuf, O_LEN, n), _kinematics_joints(fbuf, ibuf, n), _block(fbuf, ibuf, O_POS, 2),
         _block(fbuf, ibuf, O_C, 2 * n),
     )
+
+
+@jit
+def fltve_step_planar(fbuf, ibuf, target, h, dt):
+    """One step of (18) for a planar arm (link lengths in the LEN block), kinematics included."""
+    if not _finite(target):
+        return BAD_TARGET
+    _planar_kinematics_into_buffers(fbuf, ibuf)
     return _fltve_after_kinematics(fbuf, ibuf, target, h, dt)
 
 
@@ -667,11 +673,7 @@ def conventional_step_planar(fbuf, ibuf, target, h, dt):
     """One step of (19) for a planar arm; on FALLBACK the C and ν̃ blocks hold J and ρ for lstsq."""
     if not _finite(target):
         return BAD_TARGET
-    n = ibuf[I_N]
-    planar_kinematics(
-        _block(fbuf, ibuf, O_LEN, n), _kinematics_joints(fbuf, ibuf, n), _block(fbuf, ibuf, O_POS, 2),
-        _block(fbuf, ibuf, O_C, 2 * n),
-    )
+    _planar_kinematics_into_buffers(fbuf, ibuf)
     return _conventional_after_kinematics(fbuf, ibuf, target, h, dt)
 
 

@@ -378,6 +378,8 @@ def run_simulate_loop(
     from fltve_lab.errors import DivergenceError
     from fltve_lab.fast.engine import ConventionalEngine
 
+    from fltve_lab.simulate import step_and_record  # simulate imports this module lazily too
+
     kind, offset, basis, size, period = spec
     t = controller.time
     conventional = type(engine) is ConventionalEngine
@@ -406,15 +408,11 @@ def run_simulate_loop(
         if status != K.OK:
             # A fallback (pinv/lstsq) or a divergence: this one step through the controller, which
             # does the fallback or raises the DivergenceError with its message (nothing committed).
-            started = clock()
             try:
-                controller.step(desired[k])
+                step_times[k] = step_and_record(controller, path, states, desired, k, dt)
             except DivergenceError as error:
                 failure = str(error)
                 break
-            step_times[k] = clock() - started
-            states[k + 1] = controller.state
-            desired[k + 1] = path.position((k + 1) * dt)
             k += 1
         if progress is not None and k % report_every == 0:
             progress(k, steps)
