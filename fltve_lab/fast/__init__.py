@@ -10,8 +10,8 @@
   configurations (what :func:`fltve_lab.sweep.run_sweep` uses), and the right-hand side of the
   continuous solution (10) that ``fltve-lab reproduce`` integrates.
 
-Kernels are compiled on first use and cached on disk by numba (``cache=True``; see
-:mod:`fltve_lab.fast._jit` for read-only installs). :func:`warmup` compiles or loads them all.
+Kernels are compiled on first use and cached on disk by numba (``cache=True``) in the user
+cache folder or ``NUMBA_CACHE_DIR``, never inside the installed package (see :mod:`fltve_lab.fast._jit`). :func:`warmup` compiles or loads them all.
 """
 
 from __future__ import annotations

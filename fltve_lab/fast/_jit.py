@@ -1,58 +1,99 @@
-"""numba ``njit`` with an on-disk cache that survives read-only installs.
+"""numba ``njit`` whose on-disk cache never lives inside the installed package.
 
-numba caches compiled kernels next to their source (``fast/__pycache__``) or, when that is not
-writable (a system-wide or read-only install), in ``NUMBA_CACHE_DIR`` or the user cache
-directory. When none of those is writable numba refuses ``cache=True`` at decoration time with
-a RuntimeError; we then point ``numba.config.CACHE_DIR`` at a per-user temporary directory and,
-failing that too, compile without a cache (correct, only slower to start).
+numba's default is to cache compiled kernels next to their source (``fast/__pycache__``). For
+an installed package that folder is ``site-packages/fltve_lab/``: files pip did not install
+there (not in its RECORD) survive ``pip uninstall`` and leave a stray ``fltve_lab`` folder that
+hides a later editable install (issue 9). So, in this one place and before any kernel is
+decorated, the cache goes to
+
+1. ``NUMBA_CACHE_DIR`` when the user set it (numba reads it itself), else
+2. the user cache folder: ``$XDG_CACHE_HOME/fltve-lab/numba`` (default ``~/.cache/fltve-lab/numba``;
+   ``%LOCALAPPDATA%\\fltve-lab\\numba`` on Windows, ``~/Library/Caches/fltve-lab/numba`` on macOS),
+   else, when that is not writable,
+3. a per-user folder in the system's temporary directory, else
+4. nowhere: kernels compile without a cache (correct, only slower to start).
+
+Each candidate is tried for writability here, because numba, finding ``CACHE_DIR`` not
+writable, would silently fall back to the source folder again.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 from collections.abc import Callable
+from pathlib import Path
 
 import numba
 from numba.core import config as _numba_config
 
-__all__ = ["jit", "cache_dir", "CACHING"]
+__all__ = ["jit", "cache_dir", "user_cache_dir", "CACHING"]
 
 CACHING: bool = True
 """Whether kernels are cached on disk (False only if no directory at all was writable)."""
 
 
+def user_cache_dir() -> Path:
+    """The per-user cache folder for fltve-lab's compiled kernels (platform convention)."""
+    if sys.platform.startswith("win"):
+        base = Path(os.environ.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local")
+    elif sys.platform == "darwin":
+        base = Path.home() / "Library" / "Caches"
+    else:
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "fltve-lab" / "numba"
+
+
+def _temporary_cache_dir() -> Path:
+    user = os.getuid() if hasattr(os, "getuid") else "user"
+    return Path(tempfile.gettempdir()) / f"fltve-lab-numba-{user}"
+
+
+def _writable(folder: Path) -> bool:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=folder).close()
+    except OSError:
+        return False
+    return True
+
+
+def _choose_cache_dir() -> str | None:
+    """Point numba's CACHE_DIR at a writable folder outside the package; None if there is none."""
+    candidates = [Path(os.environ["NUMBA_CACHE_DIR"])] if os.environ.get("NUMBA_CACHE_DIR") else []
+    candidates += [user_cache_dir(), _temporary_cache_dir()]
+    for folder in candidates:
+        if _writable(folder):
+            _numba_config.CACHE_DIR = str(folder)
+            return str(folder)
+    return None
+
+
+_CHOSEN = _choose_cache_dir()
+if _CHOSEN is None:
+    CACHING = False
+
+
 def cache_dir() -> str | None:
-    """The directory numba was told to cache in (None: next to the source or the user cache)."""
-    return _numba_config.CACHE_DIR or None
-
-
-def _fallback_cache_dir() -> str:
-    path = os.path.join(tempfile.gettempdir(), f"fltve-lab-numba-{os.getuid() if hasattr(os, 'getuid') else 'user'}")
-    os.makedirs(path, exist_ok=True)
-    return path
+    """The folder numba caches fltve-lab's kernels in (None: caching is off)."""
+    return _CHOSEN
 
 
 def jit(function: Callable | None = None, **options) -> Callable:
-    """``numba.njit(cache=True, fastmath=False, **options)`` that degrades gracefully.
+    """``numba.njit(cache=True, fastmath=False, **options)`` caching in :func:`cache_dir`.
 
     fastmath stays off on purpose: the fast path must reproduce the numpy path's rounding
     (trajectories agree to 1e-10), so no reassociation or flush-to-zero.
     """
-    global CACHING
 
     def decorate(func: Callable) -> Callable:
         global CACHING
         if CACHING:
             try:
                 return numba.njit(cache=True, **options)(func)
-            except RuntimeError:
-                # "cannot cache function ...: no locator available" – nowhere writable yet.
-                try:
-                    _numba_config.CACHE_DIR = _fallback_cache_dir()
-                    return numba.njit(cache=True, **options)(func)
-                except (RuntimeError, OSError):
-                    CACHING = False
+            except RuntimeError:  # "cannot cache function ...: no locator available"
+                CACHING = False
         return numba.njit(cache=False, **options)(func)
 
     if function is not None:
