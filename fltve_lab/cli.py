@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from fltve_lab import __version__
-from fltve_lab.errors import FltveError
+from fltve_lab.errors import ConfigurationError, FltveError
 
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1
@@ -95,6 +96,11 @@ def _config_from(args: argparse.Namespace):
     from fltve_lab.simulate import RunConfig
 
     if args.lam is not None:
+        if not (math.isfinite(args.lam) and args.lam > 0):
+            raise ConfigurationError(
+                f"--lam (λ, 1/s) must be a positive number, got {args.lam:g}; h = λι must lie in 0 < h < 0.2397 "
+                f"for algorithm (18) (e.g. --lam 10 at --dt 0.01)"
+            )
         gain = args.lam * args.dt
     else:
         gain = 0.1 if args.h is None else args.h
@@ -139,36 +145,36 @@ def _warn_if_unstable(config) -> None:
 
 
 def _progress_bar(description: str):
-    """A rich progress bar on stderr; returns (context manager, callback(done, total))."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    """Progress on stderr (a bar on a terminal, a line every few seconds otherwise): (context, callback)."""
+    from fltve_lab.progress import progress_reporter
 
-    progress = Progress(
-        TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-        TimeRemainingColumn(), console=Console(stderr=True), transient=True,
-    )
-    task = progress.add_task(description, total=None)
-
-    def update(done: int, total: int) -> None:
-        progress.update(task, completed=done, total=total)
-
-    return progress, update
+    return progress_reporter(description)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from fltve_lab.simulate import save_trace, simulate
+    """`run`: every argument is checked first (exit 2, one line); afterwards, with --json,
+    stdout carries exactly one JSON object whatever happens, and a divergence exits 1."""
+    from fltve_lab.outputs import check_output_file
+    from fltve_lab.robots import load_robot
+    from fltve_lab.simulate import build_controller, check_memory, initial_joints, save_trace, simulate
 
     config = _config_from(args)
+    if args.out is not None:
+        check_output_file(args.out)
+    robot = load_robot(config.robot, config.ee_frame, config.axes)
+    check_memory(config, robot, write_trace=args.out is not None)
+    build_controller(config, robot, initial_joints(config, robot))  # robot-specific settings (task rows, q0)
     _warn_if_unstable(config)
-    progress, update = _progress_bar(f"{config.algorithm} ι={config.dt:g} s")
+    progress, update = _progress_bar(f"{args.prog}: {config.algorithm} ι={config.dt:g} s")
     with progress:
-        result = simulate(config, progress=update)
+        result = simulate(config, robot=robot, progress=update)
+    if args.out is not None:
+        save_trace(result, args.out)  # a diverged run's trace up to its last good state too
+    if args.json:
+        print(json.dumps(result.summary()), flush=True)
     if result.failure is not None:
         return _fail(args.prog, f"run stopped: {result.failure}", EXIT_DIVERGED)
-    if args.out is not None:
-        save_trace(result, args.out)
     if args.json:
-        print(json.dumps(result.summary()))
         return 0
     metrics = result.metrics
     lines = [
@@ -190,6 +196,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from fltve_lab.experiments import reproduce
+    from fltve_lab.outputs import check_output_folder
+
+    check_output_folder(args.out)
+    if not sys.stderr.isatty():
+        from fltve_lab.progress import LineProgress
+
+        lines: dict[str, LineProgress] = {}
+
+        def report(description: str, done: int, total: int) -> None:
+            lines.setdefault(description, LineProgress(f"{args.prog}: {description}", sys.stderr))(done, total)
+
+        reproduce(Path(args.out), progress=report, quick=args.quick)
+        print(f"wrote {args.out}/report.md, results.json and figures")
+        return 0
 
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -210,8 +230,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    from fltve_lab.outputs import check_output_folder
     from fltve_lab.simulate import RunConfig
     from fltve_lab.sweep import run_sweep
+
+    check_output_folder(args.out)
 
     base = RunConfig(
         robot=args.robot, ee_frame=args.ee_frame, path=args.path, duration=args.duration,
@@ -219,7 +242,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         limits=args.limits, dt=args.dt[0],
     )
     postures = tuple(value == "on" for value in args.posture)
-    progress, update = _progress_bar("sweep")
+    progress, update = _progress_bar(f"{args.prog}")
     with progress:
         result = run_sweep(
             base, gains=args.h, widths_deg=args.width_deg, postures=postures, dts=args.dt,

@@ -22,6 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from fltve_lab.budget import check_fits, footprint
 from fltve_lab.controllers import (
     SOLVERS,
     STARTUPS,
@@ -44,6 +45,7 @@ __all__ = [
     "RunResult",
     "build_controller",
     "build_path",
+    "check_memory",
     "compute_metrics",
     "simulate",
     "save_trace",
@@ -238,8 +240,9 @@ class RunResult:
         """Settings and metrics as one JSON-friendly dict (the `run --json` object)."""
         out = {"settings": self.config.to_dict(), "robot": self.robot_name}
         out.update({k: _json_number(v) for k, v in self.metrics._asdict().items()})
-        out["wall_s"] = self.wall_s
-        out["step_us"] = self.step_us
+        # Strict JSON: a run that failed at its first step has NaN timings/metrics, sent as null.
+        out["wall_s"] = _json_number(self.wall_s)
+        out["step_us"] = _json_number(self.step_us)
         out["failure"] = self.failure
         return out
 
@@ -281,6 +284,17 @@ def compute_metrics(
         max_limit_violation=float(np.max(violation)),
         max_posture_drift=float(np.max(np.abs(joint_sum - reference))),
     )
+
+
+def check_memory(config: RunConfig, robot: Robot, *, write_trace: bool = False) -> None:
+    """Refuse, before any allocation, a run whose traces would not fit (:mod:`fltve_lab.budget`).
+
+    Raises:
+        ConfigurationError: The estimate, the budget and the longest duration that fits.
+    """
+    n, m = robot.kinematics.n_joints, robot.kinematics.task_dim
+    state_size = 3 * n if config.algorithm == "fltve" else n
+    check_fits(footprint(config.steps, n, m, state_size, write_trace=write_trace), duration=config.duration, dt=config.dt)
 
 
 def initial_joints(config: RunConfig, robot: Robot) -> np.ndarray:
@@ -458,16 +472,21 @@ def simulate(
     Args:
         config: The settings.
         robot: A loaded robot (saves reloading in sweeps); by default ``load_robot(config.robot)``.
-        progress: Called as progress(k, K) every few hundred steps and at the end.
+        progress: Called as progress(k, K) every K/200 steps and at the end.
         compiled: Use the compiled loop where it covers the settings (False: always per step,
             e.g. to compare the two).
 
     Returns:
         The traces and metrics. A run that diverges stops there: ``failure`` says when and why
         and the traces end at the last good state.
+
+    Raises:
+        ConfigurationError: Bad settings for this robot, or traces that would not fit in memory
+            (:func:`check_memory`, before anything is allocated).
     """
     if robot is None:
         robot = load_robot(config.robot, config.ee_frame, config.axes)
+    check_memory(config, robot)
     q0 = initial_joints(config, robot)
     controller = build_controller(config, robot, q0)
     path = build_path(config, robot, q0)

@@ -139,12 +139,22 @@ def make_task(spec: str) -> LinearTask | None:
             return PostureTask()
         if name == "none" and not argument:
             return None
-        if name == "lock" and int(argument) >= 1:
-            return LockJointTask(int(argument) - 1)
-        if name == "couple":
+        if name == "lock" and argument:
+            joint = int(argument)
+            if joint < 1:
+                raise ConfigurationError(f"task {spec!r}: joints are numbered from 1; use lock:K with K >= 1")
+            return LockJointTask(joint - 1)
+        if name == "couple" and argument:
             first, second = (int(v) for v in argument.split(","))
-            if min(first, second) >= 1 and first != second:
-                return CoupleJointsTask(first - 1, second - 1)
-    except ValueError:
-        pass
+            if min(first, second) < 1:
+                raise ConfigurationError(f"task {spec!r}: joints are numbered from 1; use couple:I,J with I, J >= 1")
+            if first == second:
+                raise ConfigurationError(
+                    f"task {spec!r}: couple:I,J holds q_I - q_J, which is 0 when I = J = {first}; "
+                    f"choose two different joints, e.g. couple:{first},{first + 1}"
+                )
+            return CoupleJointsTask(first - 1, second - 1)
+    except ValueError as error:
+        if isinstance(error, ConfigurationError):
+            raise
     raise ConfigurationError(f"unknown task {spec!r}; choose one of: {', '.join(TASK_CHOICES)}")

@@ -31,7 +31,9 @@ opened here.
 from __future__ import annotations
 
 import math
+import os
 import re
+import stat
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Callable
@@ -332,13 +334,31 @@ def read_urdf_file(path: str | Path, folder: Path | None = None) -> str:
         RobotError: If the file is missing, too large, not UTF-8, or fails any check above.
     """
     path = Path(path)
-    if not path.is_file():
-        raise RobotError(f"URDF file not found: {path}")
-    size = path.stat().st_size
-    if size > MAX_URDF_BYTES:
+    try:
+        info = path.stat()
+    except OSError:
+        raise RobotError(f"URDF file not found: {path}") from None
+    # Only a regular file with content: a FIFO or device would block or stream forever, and
+    # /proc, /sys pseudo-files (/proc/kmsg, /proc/self/mem) report size 0 yet hang or fail on read.
+    if not stat.S_ISREG(info.st_mode):
+        raise RobotError(f"URDF refused: {path} is not a regular file; give a .urdf file")
+    if info.st_size == 0:
+        raise RobotError(f"URDF refused: {path} is empty (size 0, or a /proc-style pseudo-file); give a .urdf file")
+    if info.st_size > MAX_URDF_BYTES:
         raise RobotError(f"URDF refused: {path} is larger than {MAX_URDF_BYTES} bytes")
     try:
-        text = path.read_bytes().decode("utf-8-sig")
+        # O_NONBLOCK: if the file was swapped for a FIFO since stat, open and read do not hang.
+        descriptor = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(descriptor, "rb") as handle:
+            if not stat.S_ISREG(os.fstat(handle.fileno()).st_mode):
+                raise RobotError(f"URDF refused: {path} is not a regular file; give a .urdf file")
+            data = handle.read(MAX_URDF_BYTES + 1)
+    except OSError as error:
+        raise RobotError(f"URDF {path} cannot be read: {error.strerror}") from None
+    if len(data) > MAX_URDF_BYTES:
+        raise RobotError(f"URDF refused: {path} is larger than {MAX_URDF_BYTES} bytes")
+    try:
+        text = data.decode("utf-8-sig")
     except UnicodeDecodeError as err:
         raise RobotError(f"URDF {path} is not UTF-8 text: {err.reason} at byte {err.start}") from None
     root = check_urdf_text(text)

@@ -42,7 +42,10 @@ def test_custom_task_from_python_follows_a_drifting_d():
         CustomTask(A=[[1, 0, 2]]).matrices(0.0, 6)
 
 
-@pytest.mark.parametrize("spec, message", [("lock:0", "unknown task 'lock:0'"), ("couple:2,2", "unknown task"),
+@pytest.mark.parametrize("spec, message", [("lock:0", r"task 'lock:0': joints are numbered from 1; use lock:K with K >= 1"),
+                                            ("couple:2,2", r"task 'couple:2,2': couple:I,J holds q_I - q_J, which is 0 "
+                                                           r"when I = J = 2; choose two different joints, e.g. couple:2,3"),
+                                            ("couple:1", "unknown task 'couple:1'"),
                                             ("spin", "choose one of: posture, lock:K, couple:I,J, none")])
 def test_bad_task_specs(spec, message):
     with pytest.raises(ConfigurationError, match=message):

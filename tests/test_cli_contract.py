@@ -1,0 +1,169 @@
+"""The CLI contract of issue 9, through real subprocesses of `fltve-lab`.
+
+* Bad input: exit 2, exactly one line on stderr naming the problem and the valid choices, no
+  traceback, nothing on stdout, and no work done (a bad ``--out`` is refused before the run).
+* ``--json``: once the arguments are accepted stdout is exactly one JSON object with the same
+  keys whatever happens; a divergence sets ``failure`` (with step and time) and exits 1.
+* Memory: a run whose traces would not fit is refused up front with the estimate, within a
+  bounded RSS, under an address-space limit.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import resource
+import subprocess
+import sys
+
+import pytest
+
+from fltve_lab.budget import footprint
+from fltve_lab.progress import LineProgress
+
+CLI = [sys.executable, "-m", "fltve_lab.cli"]
+
+# The keys of `run --json`, success or failure alike.
+SUMMARY_KEYS = {"settings", "robot", "steps", "steady_error_median", "steady_error_max", "max_limit_violation",
+                "max_posture_drift", "wall_s", "step_us", "failure"}
+
+
+def run_cli(*args: str, cwd=None, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, cwd=cwd, timeout=timeout)
+
+
+def assert_one_line_error(done: subprocess.CompletedProcess, *fragments: str) -> str:
+    assert done.returncode == 2, done.stderr
+    assert done.stdout == ""
+    assert "Traceback" not in done.stderr
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1, done.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    "args, fragments",
+    [
+        (["run", "--duration", "1e12"], ["--duration 1e+12 s at --dt 0.01 s", "PiB", "choose a --duration of at most"]),
+        (["run", "--dt", "1e-9"], ["--dt 1e-09 s keeps 8e+10 samples", "TiB", "or a larger --dt"]),
+        (["run", "--out", "/nonexistent/dir/x.csv"], ["--out /nonexistent/dir/x.csv: folder /nonexistent/dir does not exist"]),
+        (["run", "--out", "trace.txt"], ["--out must end in .csv or .npz, got 'trace.txt'"]),
+        (["reproduce", "--out", "/etc/passwd"], ["--out /etc/passwd exists and is not a folder"]),
+        (["sweep", "--out", "/etc/passwd/sub"], ["/etc/passwd is a file, so the folder cannot be created"]),
+        (["run", "--robot", "/proc/self/mem"], ["URDF refused: /proc/self/mem is empty", "give a .urdf file"]),
+        (["run", "--robot", "/proc/kmsg"], ["URDF refused: /proc/kmsg is empty"]),
+        (["run", "--robot", "/dev/null"], ["unknown robot '/dev/null'; choose one of: planar6"]),
+        (["run", "--lam", "-1"], ["--lam (λ, 1/s) must be a positive number, got -1", "0 < h < 0.2397"]),
+        (["run", "--h", "-1"], ["gain --h must be a positive number, got -1"]),
+        (["run", "--task", "couple:1,1"], ["couple:I,J holds q_I - q_J, which is 0 when I = J = 1",
+                                           "choose two different joints"]),
+        (["run", "--task", "lock:0"], ["joints are numbered from 1"]),
+    ],
+)
+def test_bad_input_is_one_line_with_exit_2_before_any_work(args, fragments, tmp_path):
+    done = run_cli(*args, cwd=tmp_path, timeout=120)
+    assert_one_line_error(done, "error:", *fragments)
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_a_fifo_as_robot_is_refused_without_blocking(tmp_path):
+    fifo = tmp_path / "robot.urdf"
+    os.mkfifo(fifo)
+    done = run_cli("run", "--robot", str(fifo), timeout=120)  # would hang forever if opened for reading
+    assert_one_line_error(done, f"URDF refused: {fifo} is not a regular file")
+
+
+def test_json_is_one_object_with_failure_when_the_run_diverges(tmp_path):
+    done = run_cli("run", "--json", "--task", "couple:1,2", "--duration", "80", "--out", str(tmp_path / "t.csv"))
+    assert done.returncode == 1, done.stderr
+    summary = json.loads(done.stdout)  # exactly one object: json.loads refuses trailing data
+    assert done.stdout.count("\n") == 1
+    assert set(summary) == SUMMARY_KEYS
+    assert summary["robot"] == "planar6"
+    assert summary["failure"].startswith("diverged at step 7398 (t = 73.98 s): ")
+    assert summary["steps"] == 7398
+    assert "Traceback" not in done.stderr
+    lines = done.stderr.splitlines()
+    assert lines == [f"fltve-lab run: error: run stopped: {summary['failure']}"]
+    # The trace up to the last good state is kept: t₀ … t_7398.
+    with open(tmp_path / "t.csv") as handle:
+        assert sum(1 for _ in handle) == 1 + 1 + 7399
+
+
+def test_json_of_an_unstable_gain_warns_then_reports_the_failure():
+    done = run_cli("run", "--json", "--h", "0.3", "--duration", "5")
+    assert done.returncode == 1
+    summary = json.loads(done.stdout)
+    assert set(summary) == SUMMARY_KEYS
+    assert summary["failure"].startswith("diverged at step 67 (t = 0.67 s)")
+    lines = done.stderr.splitlines()
+    assert len(lines) == 2 and "Traceback" not in done.stderr
+    assert lines[0].startswith("warning: h = 0.3 is outside the stable range 0 < h < 0.2397")
+    assert lines[1] == f"fltve-lab run: error: run stopped: {summary['failure']}"
+
+
+def test_json_of_a_good_run_has_the_same_keys_and_no_failure():
+    done = run_cli("run", "--json", "--duration", "1")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert set(summary) == SUMMARY_KEYS
+    assert summary["failure"] is None and summary["steps"] == 100
+    assert done.stderr == ""  # a short run: no progress line
+
+
+def _peak_rss_of(args: list[str], limit_bytes: int) -> tuple[subprocess.CompletedProcess, int]:
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
+
+    child = subprocess.Popen([*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=limit)
+    # Read both pipes to the end, then reap with wait4 to get this child's own peak RSS (KiB).
+    stdout, stderr = child.stdout.read(), child.stderr.read()
+    _, status, usage = os.wait4(child.pid, 0)
+    child.returncode = os.waitstatus_to_exitcode(status)
+    done = subprocess.CompletedProcess(args, child.returncode, stdout.decode(), stderr.decode())
+    return done, usage.ru_maxrss * 1024
+
+
+def test_a_run_too_large_for_memory_is_refused_up_front_within_bounded_rss():
+    # Under a 3 GiB address-space limit, ι = 1e-5 s for 80 s (8e6 samples, 3.4 GiB of traces) is
+    # refused with its estimate before anything is allocated: the child stays near its import
+    # footprint. Without the check it died with a MemoryError traceback after allocating.
+    limit = 3 << 30
+    done, rss = _peak_rss_of(["run", "--dt", "1e-5", "--json"], limit)
+    line = assert_one_line_error(done, "--duration 80 s at --dt 1e-05 s keeps 8e+06 samples of 456 B: about 3.4 GiB")
+    assert "choose a --duration of at most" in line
+    assert rss < 400 << 20, rss
+
+
+def test_a_run_that_fits_stays_within_its_estimate():
+    # 2e5 steps (planar6 FLTVE: 456 B a sample, 91 MB) must peak within the estimate plus the
+    # process's own footprint (~220 MB measured for a 1 s run).
+    plan = footprint(200_000, 6, 2, 18, write_trace=False)
+    done, rss = _peak_rss_of(["run", "--dt", "1e-4", "--duration", "20", "--json"], 3 << 30)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["steps"] == 200_000
+    assert rss < 300e6 + 1.2 * plan.total, (rss, plan.total)
+
+
+def test_progress_lines_when_stderr_is_not_a_terminal():
+    now = [0.0]
+    stream = io.StringIO()
+    report = LineProgress("fltve-lab run: fltve ι=1e-05 s", stream, period=5.0, clock=lambda: now[0])
+    report(1000, 8000)  # t = 0: too early
+    now[0] = 4.9
+    report(2000, 8000)  # 4.9 s after the start: still quiet
+    now[0] = 5.0
+    report(3000, 8000)
+    now[0] = 7.0
+    report(4000, 8000)  # 2 s after the last line
+    now[0] = 10.5
+    report(6000, 8000)
+    now[0] = 20.0
+    report(8000, 8000)  # done: the caller prints the result
+    assert stream.getvalue().splitlines() == [
+        "fltve-lab run: fltve ι=1e-05 s: 3000/8000 steps (38 %)",
+        "fltve-lab run: fltve ι=1e-05 s: 6000/8000 steps (75 %)",
+    ]
