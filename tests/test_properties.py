@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -203,20 +205,64 @@ def test_conventional_gives_finite_states_or_a_clear_divergence(case):
 )
 def test_fltve_at_its_equilibrium_does_not_move(q0, width, gain, backend, solver):
     # Target met, band centred on q0, slacks at the ZND equilibrium γ² = q⁺ − q, θ² = q − q⁻,
-    # joint sum held: ν = 0, so ż = 0 and every later state equals z(t₀).
+    # joint sum held: ν = 0, so ż = 0 and every later state equals z(t₀) up to rounding.
+    # Rounding in ν (~eps) is amplified by cond(W) of the system the controller solves, W of (9)
+    # with C = [J; A], not by cond(J): q0 = [1, 0, 2.8e-12, 1] has cond(J) ≈ 6 but cond(W) ≈ 6e12.
     arm = PlanarArm([1.0] * 4)
     controller = FltveController(
         arm, q0, dt=0.01, gain=gain, limits=ConstantBand(q0, width), task=PostureTask(),
         slack0=np.sqrt(width), solver=solver, backend=backend,
     )
     start = controller.state
-    sigma = np.linalg.svd(arm.jacobian(q0), compute_uv=False)
-    assume(sigma[-1] > 1e-8 * sigma[0])
+    condition = equilibrium_condition(arm, q0, width)
+    assume(condition < 1e10)  # beyond, see test_near_a_task_singularity_rounding_is_amplified_by_cond_w_only
     for _ in range(10):
         controller.step(arm.position(q0))
-    # Observed drift is up to ~1e-9 over 10 steps (e.g. q0 = [1e-6, 1e-6, 1e-6, 1], the same on
-    # both back ends and solvers); a wrong equilibrium (ν ≠ 0 by 1e-3) would move ~1e-4 a step.
-    np.testing.assert_allclose(controller.state, start, rtol=0, atol=1e-8 * (1 + sigma[0] / sigma[-1]))
+    # Measured: drift ≤ 0.75 eps cond(W) over the 10 steps; a wrong equilibrium (ν ≠ 0 by 1e-3)
+    # would move ~1e-4 a step.
+    np.testing.assert_allclose(controller.state, start, rtol=0, atol=1e-13 + 100 * EPS * condition)
+
+
+_NUMBER = re.compile(r"[-+]?\d+(?:\.\d*)?(?:e[-+]?\d+)?")
+
+
+def _split_numbers(message: str) -> tuple[str, list[float]]:
+    """(message with every number replaced by '#', the numbers)."""
+    return _NUMBER.sub("#", message), [float(v) for v in _NUMBER.findall(message)]
+
+
+def equilibrium_condition(arm: PlanarArm, q0: np.ndarray, width: float) -> float:
+    """cond(W) at z(t₀) of the equilibrium tests: C = [J; A], γ = θ = √width."""
+    rows = np.vstack([arm.jacobian(q0), PostureTask().matrices(0.0, q0.size)[0]])
+    slack0 = np.full(q0.size, np.sqrt(width))
+    return float(np.linalg.cond(assemble_w(rows, slack0, slack0)))
+
+
+@pytest.mark.parametrize("backend", ["fast", "numpy"])
+@pytest.mark.parametrize("solver", ["structured", "pinv"])
+@pytest.mark.parametrize("offset", [0.0, 1e-14, 2.8e-12, 1e-9, 1e-6, 1e-3])
+def test_near_a_task_singularity_rounding_is_amplified_by_cond_w_only(offset, solver, backend):
+    # The decision: near a task singularity (here [J; A] loses rank as q3 → 0 with q2 = 0)
+    # the controller keeps solving the exact minimum-norm ż = W⁺ν of (10), with numpy's pinv
+    # cutoff (σ < 1e-15 σ_max dropped) and no damping, so it stays equal to the literal solution
+    # the tests compare against. At the equilibrium (ν = rounding only) that moves the state
+    # by at most ~eps cond(W) a step: 1.5e-6 rad over 10 steps at cond(W) = 6.5e12, and nothing
+    # once cond(W) passes the cutoff (a truly singular C: the direction is dropped).
+    arm = PlanarArm([1.0] * 4)
+    q0 = np.array([1.0, 0.0, offset, 1.0])
+    width = 0.5
+    controller = FltveController(
+        arm, q0, dt=0.01, gain=0.1, limits=ConstantBand(q0, width), task=PostureTask(),
+        slack0=np.sqrt(width), solver=solver, backend=backend,
+    )
+    start = controller.state
+    condition = equilibrium_condition(arm, q0, width)
+    for _ in range(10):
+        controller.step(arm.position(q0))
+    drift = np.max(np.abs(controller.state - start))
+    assert drift <= 10 * EPS * min(condition, 1 / EPS) + 1e-13
+    if condition > 1e15:  # beyond pinv's cutoff: the singular direction is dropped, no amplification
+        assert drift <= 1e-13
 
 
 @CONTROLLER_SETTINGS
@@ -246,8 +292,13 @@ def test_fast_and_numpy_backends_agree_step_by_step(case):
                 outcomes.append(None)
             except DivergenceError as error:
                 outcomes.append(error.reason)
-        assert outcomes[0] == outcomes[1]
+        assert (outcomes[0] is None) == (outcomes[1] is None), outcomes
         if outcomes[0] is not None:
+            # Same reason; its numbers are printed to 3 digits, and a distance at rounding level
+            # (8.46e-16 vs 8.2e-16 m, seed 1690458588) may differ between the back ends.
+            words, numbers = zip(*(_split_numbers(reason) for reason in outcomes))
+            assert words[0] == words[1], outcomes
+            np.testing.assert_allclose(numbers[0], numbers[1], rtol=1e-2, atol=1e-12)
             break
         fast, reference = controllers[0].state, controllers[1].state
         np.testing.assert_allclose(fast, reference, rtol=1e-7, atol=1e-9)

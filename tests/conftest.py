@@ -1,0 +1,19 @@
+"""Shared test configuration.
+
+Hypothesis profiles (chosen by the ``HYPOTHESIS_PROFILE`` environment variable):
+
+* ``default``: random examples, failures remembered in ``.hypothesis/`` (local development);
+* ``ci``: ``derandomize=True`` (the examples are a function of each test alone, so every CI run
+  tries the same ones) and no example database, so a failure found once is not carried into the
+  next run as a permanent one; ``.ci/run`` selects it;
+* ``fresh``: random examples and no database, to check a property over many fresh seeds
+  (``HYPOTHESIS_PROFILE=fresh python -m pytest tests/test_properties.py --hypothesis-seed=N``).
+"""
+
+import os
+
+from hypothesis import settings
+
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.register_profile("fresh", database=None, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
