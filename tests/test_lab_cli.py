@@ -129,9 +129,12 @@ def test_serve_prints_the_url_binds_loopback_and_stops_on_sigint(start_serve):
     port = free_port()
     process, url = start_serve("--port", str(port))
     assert url == f"http://127.0.0.1:{port}/"  # --host 127.0.0.1 is the default
-    assert process.lines[0] == "fltve-lab: preparing planar6 (the first start compiles the controllers)..."
+    # The URL comes first, before the controllers are built (cold start: the page is served at once).
     assert f"fltve-lab: the lab is at {url}  (robot planar6; Ctrl+C stops)" in process.lines
     assert status_of(url) == 200
+    process.wait_for_line(re.compile(r"fltve-lab: controllers ready in \d+\.\d s"), START_TIMEOUT_S)
+    assert process.lines.index(f"fltve-lab: the lab is at {url}  (robot planar6; Ctrl+C stops)") < process.lines.index(
+        "fltve-lab: preparing the controllers (the first start compiles them); the page shows Play when ready")
     # Bound to 127.0.0.1 only (not 0.0.0.0 or ::), as the kernel's socket table shows.
     assert listening_addresses(port) == ["127.0.0.1"]
     code, rest = process.interrupt()

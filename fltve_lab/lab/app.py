@@ -1,5 +1,10 @@
 """`fltve-lab serve`: the viser page that shows FLTVE (18) and the conventional (19) live.
 
+Cold start: with ``background=True`` (what ``fltve-lab serve`` uses) the page is served at once
+and says "preparing the controllers …" while a preparing thread builds the engine, whose first
+build compiles the numba kernels (~9 s with an empty cache); the controls, Play included, appear
+when it is done (``LabServer.ready``).
+
 Threads: the engine thread steps the controllers (:mod:`fltve_lab.lab.engine`); one display
 thread pushes scene, charts and readouts at :data:`DISPLAY_HZ` inside ``server.atomic()``,
 whatever ι is; viser's own threads run the web server and the GUI callbacks, which only
@@ -11,9 +16,11 @@ from __future__ import annotations
 
 import errno
 import socket
+import sys
 import threading
 import time as _time
 from collections import deque
+from collections.abc import Callable
 
 import viser
 
@@ -26,10 +33,17 @@ from fltve_lab.lab.security import Guard, harden, page_url
 from fltve_lab.lab.settings import LabSettings, default_width_deg
 from fltve_lab.robots import Robot, load_robot
 
-__all__ = ["serve", "LabServer", "PortInUseError", "DISPLAY_HZ"]
+__all__ = ["serve", "LabServer", "PortInUseError", "DISPLAY_HZ", "PREPARING_NOTICE"]
 
 DISPLAY_HZ = 25.0
 """Scene, chart and readout refresh rate (Hz), independent of the control rate 1/ι."""
+
+PREPARING_NOTICE = (
+    "**Preparing the controllers …**\n\n"
+    "The first start after installing compiles them (about 10 s); later starts load them from the "
+    "cache. The controls and Play appear here when they are ready."
+)
+"""What the page shows while the engine is being built in the background."""
 
 _IDLE_WAIT_S = 0.2  # when nothing changes the display thread wakes this often, no more
 
@@ -88,6 +102,12 @@ class LabServer:
         url: Where the page is served (with ``?token=`` when a token is required).
         display_errors: Frames the display thread skipped after an exception (it carries on).
         last_display_error: The last such exception, or None.
+        ready: Set once the engine and the controls exist (or preparing failed).
+        startup_error: Why preparing failed (shown in the page), or None.
+        prepare_s: Seconds the engine and controls took to build (the kernels' compilation).
+
+    ``engine``, ``scene``, ``gui`` and ``plots`` exist once ``ready`` is set: at once without
+    ``background``, after the compilation with it.
     """
 
     def __init__(
@@ -100,11 +120,13 @@ class LabServer:
         token: str | None = None,
         allowed_origins: tuple[str, ...] = (),
         allow_share: bool = False,
+        *,
+        background: bool = False,
+        engine_factory: Callable[..., LabEngine] = LabEngine,
     ):
         _check_port_free(host, port)
         self._allow_share = allow_share
         self.robot = robot
-        self.engine = LabEngine(robot, settings, path_scale=path_scale)
         self.server = viser.ViserServer(host=host, port=port, label="fltve-lab", verbose=False)
         if port != 0 and self.server.get_port() != port:  # lost a race for the port: refuse
             self.server.stop()
@@ -122,14 +144,59 @@ class LabServer:
         self.display_errors = 0
         self.last_display_error: str | None = None
         self._stop = threading.Event()
-        self._build()
-        self.engine.start()
-        self._display = threading.Thread(target=self._display_loop, name="fltve-lab-display", daemon=True)
-        self._display.start()
+        self._display: threading.Thread | None = None
+        self._prepared = threading.Lock()  # stop() and the end of _prepare never interleave
+        self.ready = threading.Event()
+        self.startup_error: str | None = None
+        self.prepare_s: float | None = None
+        self._engine_factory = engine_factory
+        self.server.gui.configure_theme(show_share_button=allow_share, control_width="medium", brand_color=(31, 119, 180))
+        if not background:
+            try:
+                self._prepare(settings, path_scale)
+            except Exception:
+                self.server.stop()
+                raise
+            return
+        self._notice = self.server.gui.add_markdown(PREPARING_NOTICE)
+        self._preparer = threading.Thread(
+            target=self._prepare_in_background, args=(settings, path_scale), name="fltve-lab-prepare", daemon=True
+        )
+        self._preparer.start()
+
+    def _prepare(self, settings: LabSettings, path_scale: float) -> None:
+        """Build the engine (the first build compiles the kernels), the page's controls, and start."""
+        started = _time.monotonic()
+        engine = self._engine_factory(self.robot, settings, path_scale=path_scale)
+        with self._prepared:
+            if self._stop.is_set():
+                return  # stopped while compiling: build nothing
+            self.engine = engine
+            notice = getattr(self, "_notice", None)
+            if notice is not None:
+                notice.remove()
+            self._build()
+            self.engine.start()
+            self._display = threading.Thread(target=self._display_loop, name="fltve-lab-display", daemon=True)
+            self._display.start()
+            self.prepare_s = _time.monotonic() - started
+            self.ready.set()
+
+    def _prepare_in_background(self, settings: LabSettings, path_scale: float) -> None:
+        try:
+            self._prepare(settings, path_scale)
+        except Exception as error:  # the page says why; the server keeps serving
+            self.startup_error = f"{type(error).__name__}: {error}"
+            if not self._stop.is_set():
+                self._notice.content = f"**The lab could not start:** {self.startup_error}"
+            self.ready.set()
+
+    def wait_ready(self, timeout: float | None = None) -> bool:
+        """Block until the controllers are ready (or failed: see ``startup_error``); False on timeout."""
+        return self.ready.wait(timeout)
 
     def _build(self) -> None:
         server = self.server
-        server.gui.configure_theme(show_share_button=self._allow_share, control_width="medium", brand_color=(31, 119, 180))
         server.scene.set_up_direction("+z")
         snapshot = self.engine.latest
         self.scene = LabScene(server, self.robot, snapshot, on_target=self.engine.set_target)
@@ -188,9 +255,11 @@ class LabServer:
 
     def stop(self) -> None:
         """Stop the display thread, the engine and the web server (frees the port)."""
-        self._stop.set()
-        self.engine.stop()
-        self._display.join(timeout=5.0)
+        with self._prepared:
+            self._stop.set()
+        if self.ready.is_set() and self.startup_error is None:
+            self.engine.stop()
+            self._display.join(timeout=5.0)
         self.server.stop()
 
     def __enter__(self) -> "LabServer":
@@ -198,6 +267,14 @@ class LabServer:
 
     def __exit__(self, *args) -> None:
         self.stop()
+
+
+def _announce_ready(lab: LabServer) -> None:
+    lab.wait_ready()
+    if lab.startup_error is not None:
+        print(f"fltve-lab: the lab could not start: {lab.startup_error}", file=sys.stderr, flush=True)
+    elif lab.prepare_s is not None:
+        print(f"fltve-lab: controllers ready in {lab.prepare_s:.1f} s", flush=True)
 
 
 def serve(
@@ -212,6 +289,7 @@ def serve(
     allowed_origins: tuple[str, ...] = (),
     allow_share: bool = False,
     block: bool = True,
+    background: bool | None = None,
 ) -> LabServer:
     """Serve the lab and print its URL.
 
@@ -227,6 +305,9 @@ def serve(
         allowed_origins: Extra origins allowed to open the websocket (a reverse proxy's).
         allow_share: Let clients ask viser for a public share tunnel (off: refused server-side).
         block: Serve until Ctrl+C, then stop and return; False returns at once (tests).
+        background: Serve the page at once and build the controllers behind it (the page says
+            "preparing the controllers …" until Play is available); default: ``block``. False
+            returns only once the lab is complete.
 
     Returns:
         The running (``block=False``) or stopped (``block=True``) :class:`LabServer`.
@@ -240,11 +321,16 @@ def serve(
     loaded = load_robot(robot, ee_frame) if isinstance(robot, str) else robot
     # Port first: a busy port is refused before the (possibly slow) controller compilation.
     _check_port_free(host, port)
-    print(f"fltve-lab: preparing {loaded.name} (the first start compiles the controllers)...", flush=True)
     # A spatial arm starts with a band wide enough for the paper's path (30°, planar 15°).
     settings = settings or LabSettings(width_deg=default_width_deg(is_planar(loaded)))
-    lab = LabServer(loaded, host, port, settings, path_scale, token, tuple(allowed_origins), allow_share)
+    background = block if background is None else background
+    lab = LabServer(loaded, host, port, settings, path_scale, token, tuple(allowed_origins), allow_share,
+                    background=background)
     print(f"fltve-lab: the lab is at {lab.url}  (robot {loaded.name}; Ctrl+C stops)", flush=True)
+    if background:
+        print("fltve-lab: preparing the controllers (the first start compiles them); the page shows Play when ready",
+              flush=True)
+        threading.Thread(target=_announce_ready, args=(lab,), name="fltve-lab-announce", daemon=True).start()
     if not block:
         return lab
     try:
