@@ -41,6 +41,9 @@ MAX_PLANAR_LINKS = 500
 # UR "up" pose (shoulder lifted, elbow and wrists at right angles), radians.
 _UR_HOME = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
 
+# Kinova j2s6s200 start pose (radians), chosen by measurement; see _ERD_ARMS.
+KINOVA_Q0 = (0.0, 3.4, 4.0, 0.0, 1.5, 0.0)
+
 # example-robot-data arms: URDF path under ``robots/``, preferred end-effector frames, q0.
 _ERD_ARMS: dict[str, tuple[str, tuple[str, ...], tuple[float, ...] | None]] = {
     "panda": (
@@ -51,7 +54,10 @@ _ERD_ARMS: dict[str, tuple[str, tuple[str, ...], tuple[float, ...] | None]] = {
     "ur3": ("ur_description/urdf/ur3_robot.urdf", ("tool0",), _UR_HOME),
     "ur5": ("ur_description/urdf/ur5_robot.urdf", ("tool0",), _UR_HOME),
     "ur10": ("ur_description/urdf/ur10_robot.urdf", ("tool0",), _UR_HOME),
-    "kinova": ("kinova_description/robots/kinova.urdf", ("j2s6s200_end_effector",), None),
+    # Kinova Gen2 j2s6s200: URDF's default pose is folded (σ_min(J) = 0.065 m/rad) and FLTVE
+    # diverges within seconds there; this elbow-out pose (σ_min 0.36, inside the URDF limits)
+    # tracks the paper's path and the circle at ±15° and ±30° for 80 s (measured, issue 9).
+    "kinova": ("kinova_description/robots/kinova.urdf", ("j2s6s200_end_effector",), KINOVA_Q0),
     "xarm7": ("xarm_description/urdf/xarm7.urdf", ("link_eef",), None),
     "z1": ("z1_description/urdf/z1.urdf", ("link06",), None),
 }

@@ -34,10 +34,10 @@ __all__ = [
 BUILTIN_ROBOTS = ("planar6", "planar3", "planar12", "arm7")
 """Robots shipped with the package."""
 
-ERD_ROBOTS = ("panda", "ur3", "ur5", "ur10", "xarm7", "z1")
+ERD_ROBOTS = ("panda", "ur3", "ur5", "ur10", "kinova", "xarm7", "z1")
 """example-robot-data arms offered when that package is installed: each tracks the paper's
-path, the circle and the 3-D curve at the 30° default band. (kinova is left out: its default
-pose leaves FLTVE diverging within seconds on the paper's path.)"""
+path, the circle and the 3-D curve at the 30° default band (kinova from its own start pose
+:data:`fltve_lab.robots.KINOVA_Q0`; the URDF's default pose diverged within seconds)."""
 
 TASK_LABELS = {"posture": "posture Σq̇ = 0", "lock": "lock joint k", "couple": "couple joints i, j", "none": "none"}
 """Layer-4 presets in the page (``lock`` and ``couple`` take their joints from the selectors)."""
