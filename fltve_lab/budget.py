@@ -8,9 +8,10 @@ limit violation max(q − q⁺, q⁻ − q). Measured on planar6 FLTVE (18 + 5·
 = 456 B per step): 400 001 samples added 180 MB of peak RSS, i.e. 450 B per step. Writing the
 trace (``--out``) stacks all 1 + 5n + 2m + 1 columns once more.
 
-The budget is what this process may still allocate: the smaller of the machine's available
-memory (``MemAvailable``) and the address-space limit (``RLIMIT_AS``) minus what is already
-mapped, times :data:`USABLE_FRACTION` (numpy, the display and the OS need the rest).
+The budget is what this process may still allocate: the smallest of the machine's available
+memory (``MemAvailable``), a container's cgroup limit (``memory.max`` − ``memory.current``) and
+the address-space limit (``RLIMIT_AS``) minus what is already mapped, times
+:data:`USABLE_FRACTION` (numpy, the display and the OS need the rest).
 """
 
 from __future__ import annotations
@@ -85,12 +86,22 @@ def _mapped_bytes() -> float:
     return 0.0
 
 
+def _cgroup_available() -> float | None:
+    """memory.max − memory.current of this process's cgroup v2 (a container's limit), or None."""
+    try:
+        with open("/sys/fs/cgroup/memory.max") as handle:
+            limit = handle.read().strip()
+        if limit == "max":
+            return None
+        with open("/sys/fs/cgroup/memory.current") as handle:
+            return max(0.0, float(limit) - float(handle.read().strip()))
+    except (OSError, ValueError):
+        return None
+
+
 def available_bytes() -> float | None:
     """Bytes this process may still allocate (None: unknown on this platform)."""
-    limits = []
-    physical = _meminfo_available()
-    if physical is not None:
-        limits.append(physical)
+    limits = [value for value in (_meminfo_available(), _cgroup_available()) if value is not None]
     soft, _ = resource.getrlimit(resource.RLIMIT_AS)
     if soft != resource.RLIM_INFINITY:
         limits.append(max(0.0, soft - _mapped_bytes()))

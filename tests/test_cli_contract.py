@@ -19,7 +19,8 @@ import sys
 
 import pytest
 
-from fltve_lab.budget import footprint
+from fltve_lab.budget import check_fits, footprint
+from fltve_lab.errors import ConfigurationError
 from fltve_lab.progress import LineProgress
 
 CLI = [sys.executable, "-m", "fltve_lab.cli"]
@@ -167,3 +168,17 @@ def test_progress_lines_when_stderr_is_not_a_terminal():
         "fltve-lab run: fltve ι=1e-05 s: 3000/8000 steps (38 %)",
         "fltve-lab run: fltve ι=1e-05 s: 6000/8000 steps (75 %)",
     ]
+
+
+def test_the_memory_budget_refuses_exactly_what_exceeds_80_percent_of_what_is_available():
+    plan = footprint(8_000_000, 6, 2, 18, write_trace=False)
+    assert (plan.samples, plan.bytes_per_sample) == (8_000_001, 8 * (18 + 5 * 6 + 3 * 2 + 3))
+    with_trace = footprint(8_000_000, 6, 2, 18, write_trace=True)
+    assert with_trace.bytes_per_sample == plan.bytes_per_sample + 8 * (5 * 6 + 2 * 2 + 2)
+    check_fits(plan, duration=80.0, dt=1e-5, available=plan.total / 0.8)  # exactly at the budget: accepted
+    with pytest.raises(ConfigurationError) as info:
+        check_fits(plan, duration=80.0, dt=1e-5, available=2**30)
+    assert str(info.value) == (
+        "--duration 80 s at --dt 1e-05 s keeps 8e+06 samples of 456 B: about 3.4 GiB, more than the "
+        "819 MiB this run may use; choose a --duration of at most 18.8 s at this --dt, or a larger --dt"
+    )
