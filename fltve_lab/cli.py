@@ -1,7 +1,8 @@
 """The `fltve-lab` command: serve the lab, run one experiment, reproduce the paper, sweep.
 
-Bad input gets one line naming the problem and the valid choices, and exit status 2; a run
-that diverges says when and why on stderr and exits 1. Heavy modules (viser, matplotlib) are
+Bad input gets one line naming the problem and the valid choices, and exit status 2, before any
+work starts (output paths, memory of the traces, robot files included); a run that diverges says
+when and why on stderr and exits 1, and with ``--json`` still prints its one JSON object. Heavy modules (viser, matplotlib) are
 imported only by the subcommand that needs them.
 """
 
