@@ -134,9 +134,18 @@ def load_robot(name: str, ee_frame: str | None = None, axes: str | None = None) 
         return _from_file(name, ASSETS / "arm7.urdf", ee_frame or "ee", axes, ARM7_Q0, _ARM7_DESCRIPTION)
     if name in _ERD_ARMS:
         return _erd_robot(name, ee_frame, axes)
-    if name.lower().endswith(".urdf") or Path(name).is_file():
+    if name.lower().endswith(".urdf") or _exists(name):
+        # Any existing path, not only regular files: read_urdf_file refuses devices, FIFOs and
+        # folders with a message that says so.
         return _from_file(name, Path(name), ee_frame, axes, None, f"URDF robot from {name}")
     raise RobotError(f"unknown robot {name!r}; choose one of: {', '.join(ROBOT_CHOICES)}")
+
+
+def _exists(name: str) -> bool:
+    try:
+        return Path(name).exists()
+    except (OSError, ValueError):  # a name too long for a path, or with a NUL byte
+        return False
 
 
 _ARM7_DESCRIPTION = "7-DOF spatial arm with KUKA LBR iiwa 7 R800 dimensions (0.34/0.4/0.4/0.126 m)"

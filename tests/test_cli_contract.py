@@ -55,8 +55,11 @@ def assert_one_line_error(done: subprocess.CompletedProcess, *fragments: str) ->
         (["reproduce", "--out", "/etc/passwd"], ["--out /etc/passwd exists and is not a folder"]),
         (["sweep", "--out", "/etc/passwd/sub"], ["/etc/passwd is a file, so the folder cannot be created"]),
         (["run", "--robot", "/proc/self/mem"], ["URDF refused: /proc/self/mem is empty", "give a .urdf file"]),
-        (["run", "--robot", "/proc/kmsg"], ["URDF refused: /proc/kmsg is empty"]),
-        (["run", "--robot", "/dev/null"], ["unknown robot '/dev/null'; choose one of: planar6"]),
+        # On a host /proc/kmsg is a size-0 pseudo-file; a container masks it with /dev/null.
+        (["run", "--robot", "/proc/kmsg"], ["URDF refused: /proc/kmsg is ", "give a .urdf file"]),
+        (["run", "--robot", "/dev/null"], ["URDF refused: /dev/null is not a regular file; give a .urdf file"]),
+        (["run", "--robot", "/tmp"], ["URDF refused: /tmp is not a regular file; give a .urdf file"]),
+        (["run", "--robot", "robby"], ["unknown robot 'robby'; choose one of: planar6, planarN, arm7"]),
         (["run", "--lam", "-1"], ["--lam (λ, 1/s) must be a positive number, got -1", "0 < h < 0.2397"]),
         (["run", "--h", "-1"], ["gain --h must be a positive number, got -1"]),
         (["run", "--task", "couple:1,1"], ["couple:I,J holds q_I - q_J, which is 0 when I = J = 1",
