@@ -268,23 +268,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def serve_token(host: str, token: str | None) -> str | None:
-    """The lab's access token: the given one, else a fresh one when ``host`` is not loopback."""
-    from fltve_lab.lab.security import is_loopback, make_token
-
-    if token is None and not is_loopback(host):
-        return make_token()  # exposed on a network: nobody gets in without the printed URL
-    return token
-
-
 def _cmd_serve(args: argparse.Namespace) -> int:
     from fltve_lab.lab.app import serve
 
-    token = serve_token(args.host, args.token)
-    if token is not None and args.token is None:
-        print("fltve-lab: the lab is exposed beyond this machine; an access token was generated", flush=True)
+    # serve() validates host, port, token and origins (serve_policy) before anything starts,
+    # and generates a token when the lab is bound beyond loopback: one policy for both.
     serve(
-        robot=args.robot, host=args.host, port=args.port, ee_frame=args.ee_frame, token=token,
+        robot=args.robot, host=args.host, port=args.port, ee_frame=args.ee_frame, token=args.token,
         allowed_origins=tuple(args.allow_origin), allow_share=args.allow_share,
     )
     return 0

@@ -94,16 +94,6 @@ def test_sweep_writes_a_row_per_configuration(tmp_path, capsys):
         np.testing.assert_allclose(float(paper[key]), direct[key], rtol=0, atol=1e-13)
 
 
-def test_serve_generates_a_token_only_when_exposed():
-    from fltve_lab.cli import serve_token
-
-    assert serve_token("127.0.0.1", None) is None and serve_token("localhost", None) is None
-    generated = serve_token("0.0.0.0", None)
-    assert isinstance(generated, str) and len(generated) >= 16
-    assert serve_token("0.0.0.0", None) != generated  # fresh each start
-    assert serve_token("0.0.0.0", "mine") == "mine" and serve_token("127.0.0.1", "mine") == "mine"
-
-
 def test_serve_refuses_a_busy_port_with_one_line():
     import socket
 

@@ -144,17 +144,25 @@ def test_serve_prints_the_url_binds_loopback_and_stops_on_sigint(start_serve):
     assert port_is_free(port), "the port is still held after SIGINT"
 
 
-def test_a_token_shorter_than_8_characters_is_refused():
-    # "--token abc" would be guessed at once: the CLI refuses it before anything listens.
-    result = subprocess.run(
-        [sys.executable, "-m", "fltve_lab.cli", "serve", "--port", str(free_port()), "--token", "abc"],
-        capture_output=True, text=True, timeout=START_TIMEOUT_S,
-    )
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--token", "abc"), "access token must be 8 to 256 characters from A-Z a-z 0-9 . _ ~ - (got 3); "
+                             "make_token() gives a good one"),
+        (("--port", "99999"), "port must be an integer in 0–65535 (0 lets the OS choose), got 99999"),
+        (("--port", "-1"), "port must be an integer in 0–65535 (0 lets the OS choose), got -1"),
+        (("--allow-origin", "ftp://x"), "allowed origin 'ftp://x' is not of the form scheme://host[:port] "
+                                        "(the scheme must be http or https), e.g. https://lab.example.org"),
+    ],
+)
+def test_bad_serve_options_are_one_line_before_anything_starts(args, message):
+    # "--token abc" would be guessed at once; port 99999 used to end in an OverflowError
+    # traceback. Both are refused before a robot loads or viser binds and prints its banner.
+    argv = [sys.executable, "-m", "fltve_lab.cli", "serve", "--port", str(free_port()), *args]
+    result = subprocess.run(argv, capture_output=True, text=True, timeout=START_TIMEOUT_S)
     assert result.returncode == 2
-    assert result.stderr.endswith(
-        "fltve-lab serve: error: access token must be 8 to 256 characters from A-Z a-z 0-9 . _ ~ - (got 3); "
-        "make_token() gives a good one\n"
-    )
+    assert result.stderr == f"fltve-lab serve: error: {message}\n"
+    assert result.stdout == ""  # no "preparing", no viser banner: nothing started
 
 
 def test_token_is_required_for_the_page(start_serve):

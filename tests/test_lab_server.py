@@ -46,6 +46,25 @@ def test_serve_prints_the_url_and_binds_localhost(planar6, capsys):
         lab.stop()
 
 
+def test_python_api_on_all_interfaces_gets_the_cli_policy(planar6, capsys):
+    # serve(host="0.0.0.0") used to run open (no token); now it is the CLI's policy.
+    lab = serve(planar6, host="0.0.0.0", port=0, block=False)
+    try:
+        token = lab.guard.token
+        assert token is not None and lab.policy.token_generated
+        assert lab.url == f"http://localhost:{lab.port}/?token={token}"
+        out = capsys.readouterr().out
+        assert "an access token was generated" in out and lab.url in out
+        for url, status in ((f"http://127.0.0.1:{lab.port}/", 403), (f"http://127.0.0.1:{lab.port}/?token={token}", 200)):
+            try:
+                with urllib.request.urlopen(url, timeout=5) as response:
+                    assert response.status == status
+            except urllib.error.HTTPError as error:
+                assert error.code == status
+    finally:
+        lab.stop()
+
+
 def test_gui_elements_exist_with_their_ranges(lab):
     gui = lab.gui
     assert (gui.lam.min, gui.lam.max, gui.lam.step, gui.lam.value) == (*LAM_RANGE, 10.0)

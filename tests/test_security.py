@@ -344,9 +344,124 @@ def test_page_carries_security_headers(bare_server):
     status, headers, _ = http_get(bare_server, "/")
     assert status == 200
     assert headers["x-frame-options"] == "DENY"
-    assert headers["content-security-policy"] == "frame-ancestors 'none'"
+    port = bare_server.get_port()
+    assert headers["content-security-policy"] == (
+        f"connect-src 'self' ws://127.0.0.1:{port} wss://127.0.0.1:{port} data: blob:; "
+        "frame-ancestors 'none'; base-uri 'self'; form-action 'self'; object-src 'none'"
+    )
     assert headers["referrer-policy"] == "no-referrer"
+    assert headers["server"] == "fltve-lab"  # no product versions
     assert "set-cookie" not in headers
+
+
+def test_csp_names_the_host_the_page_was_loaded_from_and_the_allowed_proxy(bare_server):
+    harden(bare_server, allowed_origins=["https://lab.example.org"])
+    port = bare_server.get_port()
+    _, headers, _ = http_get(bare_server, "/", headers={"Host": f"localhost:{port}"})
+    connect_src = headers["content-security-policy"].split(";")[0].split()
+    assert connect_src == [
+        "connect-src", "'self'", f"ws://localhost:{port}", f"wss://localhost:{port}",
+        "https://lab.example.org:443", "wss://lab.example.org:443", "data:", "blob:",
+    ]
+
+
+def test_page_urls_that_redirect_the_client_elsewhere_are_refused(bare_server):
+    # viser's client connects to ?websocket= and replays ?playbackPath= (App.tsx): a hostile
+    # link to the lab with either would run the attacker's scripts in the lab's origin.
+    guard = harden(bare_server)
+    for query, names in (("?websocket=ws://127.0.0.1:1/", "?websocket="),
+                         ("?playbackPath=http://127.0.0.1:1/x.viser", "?playbackPath="),
+                         ("?darkMode&websocket=ws://x&playbackPath=y", "?websocket= or ?playbackPath=")):
+        status, headers, body = http_get(bare_server, "/" + query)
+        assert status == 400
+        assert body.decode() == (
+            f"Bad request: this lab does not accept {names} in its URL (it would connect the page to "
+            "another server); open the URL that fltve-lab serve printed.\n"
+        )
+        assert headers["x-frame-options"] == "DENY" and "connect-src" in headers["content-security-policy"]
+    assert guard.refusals["query"] == 3
+    assert http_get(bare_server, "/?darkMode")[0] == 200  # other viser parameters still work
+
+
+def test_websockets_own_refusals_carry_the_security_headers(bare_server):
+    harden(bare_server)
+    port = bare_server.get_port()
+    # An upgrade without Sec-WebSocket-Key: websockets itself answers 400, after our hooks.
+    request = (f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+               "Connection: Upgrade\r\n\r\n").encode()
+    head = _raw_response_head(bare_server, request)
+    assert head.startswith("HTTP/1.1 400 Bad Request")
+    assert "X-Frame-Options: DENY" in head and "Content-Security-Policy: connect-src 'self'" in head
+    assert "Server: fltve-lab\r\n" in head and "websockets/" not in head
+
+
+def _raw_response_head(server: viser.ViserServer, request: bytes) -> str:
+    with socket.create_connection(("127.0.0.1", server.get_port()), timeout=5) as sock:
+        sock.sendall(request)
+        data = b""
+        while b"\r\n\r\n" not in data:
+            chunk = sock.recv(65536)
+            if not chunk:
+                break
+            data += chunk
+    return data.partition(b"\r\n\r\n")[0].decode()
+
+
+def test_a_non_ascii_byte_in_the_token_gives_a_clean_403_with_the_headers(bare_server):
+    guard = harden(bare_server, token=TOKEN)
+    port = bare_server.get_port()
+    head = _raw_response_head(bare_server, b"GET /?token=\xff\xfe HTTP/1.1\r\nHost: 127.0.0.1:%d\r\n\r\n" % port)
+    assert head.startswith("HTTP/1.1 403 Forbidden")  # was a 500 from UnicodeEncodeError
+    assert "X-Frame-Options: DENY" in head
+    assert guard.refusals["token"] == 1
+
+
+def test_a_malformed_cookie_from_another_app_does_not_hide_the_token(bare_server):
+    harden(bare_server, token=TOKEN)
+    cookie = f"{token_cookie_name(bare_server.get_port())}={TOKEN}"
+    # SimpleCookie gives up on the whole header at the first cookie it cannot parse.
+    for header in (f'broken="a\\b; {cookie}', f"x=[1,2]; {cookie}", f"=junk; ;; {cookie}; z"):
+        assert http_get(bare_server, "/", headers={"Cookie": header})[0] == 200, header
+    assert http_get(bare_server, "/", headers={"Cookie": 'broken="a\\b; other=1'})[0] == 403
+
+
+def test_cookie_values():
+    name = "fltve_lab_token_8080"
+    assert security.cookie_values([f'a=1; {name}="q-1"; b', f"{name}=q-2"], name) == ["q-1", "q-2"]
+    assert security.cookie_values(["garbage without equals", f" {name} = v "], name) == ["v"]
+
+
+def test_an_allowed_origin_matches_its_scheme_and_port_only():
+    guard = Guard(port=8080, loopback_bind=True, allowed_origins=["https://lab.example.org"])
+
+    def upgrade(host: str, origin: str):
+        return guard.check("/", Headers({"Host": host, "Upgrade": "websocket", "Origin": origin}))
+
+    assert upgrade("lab.example.org", "https://lab.example.org") is None
+    assert upgrade("lab.example.org:443", "https://lab.example.org:443") is None
+    # Another port of that host is not the proxy: its Host and its own origin are refused.
+    assert guard.check("/", Headers({"Host": "lab.example.org:9999"})).reason == "host"
+    assert upgrade("lab.example.org:9999", "http://lab.example.org:9999").reason == "host"
+    # Through the proxy's host, only the allowed origin itself (not http on port 80).
+    refusal = upgrade("lab.example.org", "http://lab.example.org")
+    assert refusal.reason == "origin"
+    assert "this page's origin is https://lab.example.org:443" in refusal.message
+
+
+def test_a_client_message_larger_than_the_cap_closes_only_that_connection(bare_server):
+    harden(bare_server)
+
+    async def scenario() -> int:
+        async with connect(ws_url(bare_server), subprotocols=[SUBPROTOCOL], max_size=None) as ws:
+            await asyncio.wait_for(ws.recv(), timeout=5)
+            await ws.send(msgspec.msgpack.encode({"type": "ShareUrlRequest", "pad": "x" * security.MAX_MESSAGE_BYTES}))
+            with pytest.raises(ConnectionClosed) as info:
+                while True:
+                    await asyncio.wait_for(ws.recv(), timeout=5)
+            return info.value.rcvd.code
+
+    assert asyncio.run(scenario()) == 1009  # "message too big"
+    assert open_ws(ws_url(bare_server)) == "bytes"  # others still connect
 
 
 # -- lifecycle and internals -------------------------------------------------------------------
@@ -392,6 +507,23 @@ def test_viser_internals_are_where_harden_expects(bare_server):
     source = Path(inspect.getfile(viser)).parent / "client" / "src" / "App.tsx"
     if source.exists():
         assert 'server = server.split("?")[0];' in source.read_text()
+
+
+def test_serve_policy_checks_port_token_and_origins_and_tokens_a_network_bind():
+    from fltve_lab.lab.security import serve_policy
+
+    for port in (99999, -1, 8080.0, True):
+        with pytest.raises(ConfigurationError) as info:
+            serve_policy("127.0.0.1", port)
+        assert str(info.value) == f"port must be an integer in 0–65535 (0 lets the OS choose), got {port!r}"
+    with pytest.raises(ConfigurationError, match=r"^access token must be 8 to 256 characters"):
+        serve_policy("127.0.0.1", 8080, token="short")
+    assert serve_policy("127.0.0.1", 0) == ("127.0.0.1", 0, None, False, ())
+    network = serve_policy("0.0.0.0", 8080, allowed_origins="https://Lab.Example.org")
+    assert network.token_generated and security._TOKEN_PATTERN.fullmatch(network.token)
+    assert network.allowed_origins == ("https://lab.example.org:443",)
+    assert serve_policy("0.0.0.0", 8080).token != network.token  # fresh each start
+    assert serve_policy("0.0.0.0", 8080, token="mine-1234") == ("0.0.0.0", 8080, "mine-1234", False, ())
 
 
 def test_harden_refuses_changed_internals(bare_server, monkeypatch):

@@ -27,9 +27,10 @@ import viser
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import LabGui
+from fltve_lab.lab.inputs import ClientInputs
 from fltve_lab.lab.plots import LabPlots
 from fltve_lab.lab.scene import LabScene, is_planar
-from fltve_lab.lab.security import Guard, harden, page_url
+from fltve_lab.lab.security import Guard, ServePolicy, harden, page_url, serve_policy
 from fltve_lab.lab.settings import LabSettings, default_width_deg
 from fltve_lab.robots import Robot, load_robot
 
@@ -99,6 +100,10 @@ class LabServer:
         plots: The charts.
         guard: The request policy of :func:`fltve_lab.lab.security.harden` (foreign Origin,
             rebinding Host and a missing token get 403; viser's share tunnel is off).
+        inputs: The checks every client GUI value passes before viser applies it
+            (:class:`fltve_lab.lab.inputs.ClientInputs`).
+        policy: The validated host, port, token and origins (:func:`~fltve_lab.lab.security.serve_policy`;
+            a bind beyond loopback always has a token, generated if none was given).
         url: Where the page is served (with ``?token=`` when a token is required).
         display_errors: Frames the display thread skipped after an exception (it carries on).
         last_display_error: The last such exception, or None.
@@ -123,7 +128,11 @@ class LabServer:
         *,
         background: bool = False,
         engine_factory: Callable[..., LabEngine] = LabEngine,
+        policy: ServePolicy | None = None,
     ):
+        # The same policy wherever the lab is started from (CLI, serve(), this class).
+        self.policy = policy or serve_policy(host, port, token, allowed_origins)
+        host, port, token = self.policy.host, self.policy.port, self.policy.token
         _check_port_free(host, port)
         self._allow_share = allow_share
         self.robot = robot
@@ -133,8 +142,9 @@ class LabServer:
             raise PortInUseError(host, port)
         try:
             self.guard: Guard = harden(
-                self.server, token=token, allowed_origins=allowed_origins, allow_share=allow_share
+                self.server, token=token, allowed_origins=self.policy.allowed_origins, allow_share=allow_share
             )
+            self.inputs = ClientInputs(self.server).install()
         except Exception:
             self.server.stop()
             raise
@@ -203,7 +213,7 @@ class LabServer:
         server.gui.main_panel.dock_left()
         server.gui.main_panel.set_width(340)
         self.gui = LabGui(server, self.engine, f"{self.robot.name}: {self.robot.description}",
-                          on_baseline=self._set_baseline, display_rate=self.display_rate)
+                          on_baseline=self._set_baseline, display_rate=self.display_rate, inputs=self.inputs)
         self._plot_panel = server.gui.add_panel()
         with self._plot_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
             self.plots = LabPlots(server, tuple(self.robot.kinematics.joint_names), snapshot,
@@ -295,8 +305,10 @@ def serve(
 
     Args:
         robot: Robot name or URDF path (as ``fltve-lab run --robot``), or a loaded robot.
-        host: Interface to bind; 127.0.0.1 by default (use 0.0.0.0 to serve the network).
-        port: TCP port; 0 lets the OS choose. A port in use is refused, never silently moved.
+        host: Interface to bind; 127.0.0.1 by default (use 0.0.0.0 to serve the network; the
+            lab then requires a token, generated and printed in the URL if none is given).
+        port: TCP port, 0–65535; 0 lets the OS choose. A port in use is refused, never
+            silently moved.
         ee_frame: End-effector frame for a URDF robot.
         path_scale: Size of the paths relative to the paper's.
         settings: Initial lab settings (default: the paper's h = 0.1 at ι = 0.01 s, paused).
@@ -318,14 +330,18 @@ def serve(
         ConfigurationError: Invalid settings, address, token or origin.
         HardeningError: viser's internals moved (a viser upgrade); the lab refuses to run open.
     """
+    # Host, port, token and origins first: refused before a robot loads or viser prints anything.
+    policy = serve_policy(host, port, token, allowed_origins)
+    if policy.token_generated:
+        print("fltve-lab: the lab is exposed beyond this machine; an access token was generated", flush=True)
     loaded = load_robot(robot, ee_frame) if isinstance(robot, str) else robot
     # Port first: a busy port is refused before the (possibly slow) controller compilation.
     _check_port_free(host, port)
     # A spatial arm starts with a band wide enough for the paper's path (30°, planar 15°).
     settings = settings or LabSettings(width_deg=default_width_deg(is_planar(loaded)))
     background = block if background is None else background
-    lab = LabServer(loaded, host, port, settings, path_scale, token, tuple(allowed_origins), allow_share,
-                    background=background)
+    lab = LabServer(loaded, host, port, settings, path_scale, allow_share=allow_share, background=background,
+                    policy=policy)
     print(f"fltve-lab: the lab is at {lab.url}  (robot {loaded.name}; Ctrl+C stops)", flush=True)
     if background:
         print("fltve-lab: preparing the controllers (the first start compiles them); the page shows Play when ready",

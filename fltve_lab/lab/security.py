@@ -10,12 +10,19 @@ Viser, as shipped (checked against viser 1.1.1 / websockets 16):
   127.0.0.1) is "same origin" with the lab;
 * opens a public share tunnel (``share.viser.studio``) whenever any connected client sends
   ``ShareUrlRequest``, whatever the theme hides;
-* has no access control at all.
+* has no access control at all;
+* lets the page's query string choose where the client connects (``?websocket=ws://...``,
+  ``?playbackPath=...``, read in the client's ``App.tsx``) and runs every script a server
+  sends, so any web page could navigate a tab to the lab with an attacker's server in its
+  URL and drive the lab from the lab's own origin;
+* accepts websocket messages of up to 50 MB from any client.
 
 :func:`harden` fixes all of these on a freshly created :class:`viser.ViserServer` by wrapping
 the ``process_request`` hook of the websockets server that viser runs (every HTTP request,
 page and websocket handshake alike, passes through it before viser sees it) and by replacing
-the share-URL handlers. It needs one piece of discovery that no public API offers: finding the
+the share-URL handlers; its ``process_response`` hook adds the security headers (a
+Content-Security-Policy whose ``connect-src`` names only the lab's own origin) to every
+response, websockets' own refusals included. It needs one piece of discovery that no public API offers: finding the
 ``websockets.asyncio.server.Server`` instance viser created (it is a local of viser's event
 loop coroutine). :func:`harden` raises :class:`HardeningError` if that, or any other hook, is
 not where viser 1.1 puts it, so a viser upgrade that moves them fails loudly instead of
@@ -41,7 +48,6 @@ import secrets
 import threading
 from collections import Counter
 from collections.abc import Sequence
-from http.cookies import CookieError, SimpleCookie
 from typing import Any, NamedTuple
 from urllib.parse import parse_qs, urlsplit
 
@@ -56,6 +62,10 @@ from fltve_lab.errors import ConfigurationError, FltveError
 
 __all__ = [
     "HardeningError",
+    "ServePolicy",
+    "serve_policy",
+    "MAX_MESSAGE_BYTES",
+    "FORBIDDEN_PAGE_PARAMS",
     "Refusal",
     "Guard",
     "harden",
@@ -75,12 +85,23 @@ TOKEN_PARAM = "token"
 
 _TOKEN_PATTERN = re.compile(r"[A-Za-z0-9._~-]{8,256}")
 
+MAX_MESSAGE_BYTES = 256 * 1024
+"""Largest websocket message a client may send (viser allows 50 MB). The lab's page sends GUI
+values, camera poses and gizmo drags, each well under a kilobyte; the lab has no upload."""
+
+FORBIDDEN_PAGE_PARAMS = ("websocket", "playbackPath")
+"""Query parameters the viser client obeys to connect elsewhere (``App.tsx``); a page request
+carrying one is refused (400) so a hostile link cannot point the lab's page at its server."""
+
+SERVER_HEADER = "fltve-lab"
+"""``Server:`` response header: no product versions for a scanner to match."""
+
 # Sent with every HTTP response of a hardened server. Framing is refused because a framed lab
 # page is same-origin (its websocket passes the Origin check) and could be clickjacked; the
-# referrer is withheld because the page URL may carry the token.
+# referrer is withheld because the page URL may carry the token. The Content-Security-Policy
+# (built per request by _content_security_policy) adds connect-src.
 _SECURITY_HEADERS = {
     "X-Frame-Options": "DENY",
-    "Content-Security-Policy": "frame-ancestors 'none'",
     "Referrer-Policy": "no-referrer",
     "X-Content-Type-Options": "nosniff",
 }
@@ -99,12 +120,14 @@ class Refusal(NamedTuple):
     """Why a request was refused.
 
     Attributes:
-        reason: Short machine-readable key ("host", "origin", "token").
-        message: The body of the HTTP 403 response, one line.
+        reason: Short machine-readable key ("host", "origin", "token", "query", "malformed").
+        message: The body of the HTTP response, one line.
+        status: The HTTP status (403 unless the request itself is bad: 400).
     """
 
     reason: str
     message: str
+    status: http.HTTPStatus = http.HTTPStatus.FORBIDDEN
 
 
 def make_token(nbytes: int = 24) -> str:
@@ -272,7 +295,9 @@ class Guard:
         self.allow_share = bool(allow_share)
         self.refusals: Counter[str] = Counter()
         self._lock = threading.Lock()
-        self._allowed_hosts = frozenset(urlsplit(o).hostname or "" for o in self.allowed_origins)
+        # (host, port) of each allowed origin, for the Host check: a proxy forwards its public
+        # host, with or without the port (then the scheme's default).
+        self._allowed_host_ports = frozenset(_origin_host_port(o) for o in self.allowed_origins)
         self._original: Any = None
 
     # -- the decision -------------------------------------------------------------------
@@ -304,7 +329,8 @@ class Guard:
             host, port = _host_port(host_header, "http")
         except ValueError:
             return Refusal("host", f"Forbidden: invalid Host header {host_header!r}.")
-        if self.loopback_bind and not (is_loopback(host) or host in self._allowed_hosts):
+        proxied = not is_loopback(host) and self._is_allowed_host(host_header, host)
+        if self.loopback_bind and not (is_loopback(host) or proxied):
             return Refusal(
                 "host",
                 f"Forbidden: this lab only answers to localhost, not to Host {host_header!r} "
@@ -316,6 +342,16 @@ class Guard:
                 "Forbidden: this lab needs its access token; open the URL that fltve-lab serve "
                 f"printed (it ends in ?{TOKEN_PARAM}=...).",
             )
+        if not _is_upgrade(headers):
+            params = _query_keys(path)
+            bad = [name for name in FORBIDDEN_PAGE_PARAMS if name in params]
+            if bad:
+                return Refusal(
+                    "query",
+                    f"Bad request: this lab does not accept ?{'= or ?'.join(bad)}= in its URL "
+                    "(it would connect the page to another server); open the URL that fltve-lab serve printed.",
+                    http.HTTPStatus.BAD_REQUEST,
+                )
         if _is_upgrade(headers):
             origins = headers.get_all("Origin")
             if not origins:
@@ -323,12 +359,15 @@ class Guard:
             if len(origins) > 1:
                 return Refusal("origin", "Forbidden: more than one Origin header.")
             origin = origins[0]
-            own = _format_origin("http", host, port)
+            # Reached through an allowed proxy host, only the allowed origins (exact scheme,
+            # host and port) may connect; otherwise the page's own http origin too.
+            own = None if proxied else _format_origin("http", host, port)
             try:
                 canonical = normalize_origin(origin)
             except ConfigurationError:
                 canonical = None  # "null", file:// and other non-http origins
-            if canonical != own and canonical not in self.allowed_origins:
+            if canonical is None or (canonical != own and canonical not in self.allowed_origins):
+                own = own or ", ".join(sorted(self.allowed_origins))
                 return Refusal(
                     "origin",
                     f"Forbidden: websocket connections from {origin!r} are not allowed "
@@ -336,27 +375,26 @@ class Guard:
                 )
         return None
 
+    def _is_allowed_host(self, host_header: str, host: str) -> bool:
+        """Whether the Host header names an allowed origin's host and port: an explicit port
+        must be the origin's, no port means the default port of the origin's scheme."""
+        explicit = urlsplit(f"//{host_header}").port
+        return any(
+            allowed_host == host and (port == explicit if explicit is not None else port == default)
+            for allowed_host, port, default in self._allowed_host_ports
+        )
+
     def _has_token(self, path: str, headers: Headers) -> bool:
         assert self.token is not None
         expected = self.token.encode()
         for candidate in _query_tokens(path) + self._cookie_tokens(headers):
             # Constant-time: the comparison must not leak how many leading characters match.
-            if hmac.compare_digest(candidate.encode(), expected):
+            if hmac.compare_digest(_as_bytes(candidate), expected):
                 return True
         return False
 
     def _cookie_tokens(self, headers: Headers) -> list[str]:
-        name = token_cookie_name(self.port)
-        found = []
-        for header in headers.get_all("Cookie"):
-            cookie = SimpleCookie()
-            try:
-                cookie.load(header)
-            except CookieError:
-                continue
-            if name in cookie:
-                found.append(cookie[name].value)
-        return found
+        return cookie_values(headers.get_all("Cookie"), token_cookie_name(self.port))
 
     # -- the hook -----------------------------------------------------------------------
 
@@ -366,27 +404,64 @@ class Guard:
         Viser's own hook serves the page (and returns None for websocket upgrades, which
         lets the handshake proceed).
         """
-        refusal = self.check(request.path, request.headers)
+        try:
+            refusal = self.check(request.path, request.headers)
+        except Exception as error:  # never a 500: whatever the request holds, a clean 400
+            refusal = Refusal("malformed", f"Bad request: {type(error).__name__}.", http.HTTPStatus.BAD_REQUEST)
         if refusal is not None:
-            self._count(refusal.reason, f"{refusal.message} [{_peer(connection)}]")
-            response = connection.respond(http.HTTPStatus.FORBIDDEN, refusal.message + "\n")
-            _add_security_headers(response)
-            return response
+            self._count(refusal.reason, f"{_excerpt(refusal.message)} [{_peer(connection)}]")
+            return connection.respond(refusal.status, refusal.message + "\n")
+        if _is_upgrade(request.headers):
+            # Bound what one client can make the server buffer and decode (viser: 50 MB).
+            connection.protocol.max_message_size = MAX_MESSAGE_BYTES
         response = self._original(connection, request)
         if hasattr(response, "__await__"):
             response = await response
         if response is not None:
-            _add_security_headers(response)
             if self.token is not None:
                 # Gated content must not be kept by shared caches or the browser's disk cache.
                 response.headers["Cache-Control"] = "no-store"
-                if any(hmac.compare_digest(t.encode(), self.token.encode()) for t in _query_tokens(request.path)):
+                if any(hmac.compare_digest(_as_bytes(t), self.token.encode()) for t in _query_tokens(request.path)):
                     # The client opens its websocket without the page's query string; the
                     # cookie carries the token there. Strict: never sent from another site.
                     response.headers["Set-Cookie"] = (
                         f"{token_cookie_name(self.port)}={self.token}; Path=/; HttpOnly; SameSite=Strict"
                     )
         return response
+
+    def process_response(self, connection: ServerConnection, request: Request, response: Response) -> None:
+        """websockets ``process_response`` hook: the security headers on every response.
+
+        It sees all of them: the page and its files, this guard's refusals, and websockets'
+        own (400 for a bad handshake, 426, 500, 503), which ``process_request`` never sees.
+        """
+        _add_security_headers(response, self._content_security_policy(request))
+        return None
+
+    def _content_security_policy(self, request: Request) -> str:
+        """The page may connect to its own origin only (and the allowed proxy origins).
+
+        ``connect-src`` governs WebSocket and fetch targets: even a page opened with
+        ``?websocket=ws://elsewhere`` cannot reach another server. ``data:`` and ``blob:``
+        stay allowed because viser's client fetches its own decoded assets that way.
+        """
+        sources = ["'self'"]
+        hosts = request.headers.get_all("Host")
+        try:
+            host, port = _host_port(hosts[0], "http") if len(hosts) == 1 else (None, 0)
+        except ValueError:
+            host = None
+        if host is not None:
+            own = _format_origin("http", host, port).split("://", 1)[1]
+            sources += [f"ws://{own}", f"wss://{own}"]
+        for origin in sorted(self.allowed_origins):
+            scheme, netloc = origin.split("://", 1)
+            sources += [origin, f"{'wss' if scheme == 'https' else 'ws'}://{netloc}"]
+        sources += ["data:", "blob:"]
+        return (
+            f"connect-src {' '.join(sources)}; frame-ancestors 'none'; base-uri 'self'; "
+            "form-action 'self'; object-src 'none'"
+        )
 
     def _count(self, reason: str, message: str) -> None:
         with self._lock:
@@ -408,10 +483,54 @@ def _query_tokens(path: str) -> list[str]:
     return parse_qs(urlsplit(path).query, keep_blank_values=True).get(TOKEN_PARAM, [])
 
 
-def _add_security_headers(response: Response) -> None:
+def _query_keys(path: str) -> set[str]:
+    return set(parse_qs(urlsplit(path).query, keep_blank_values=True))
+
+
+def _as_bytes(text: str) -> bytes:
+    """``text`` as bytes for a constant-time comparison; websockets keeps a request's
+    non-ASCII bytes as surrogates, which plain ``encode()`` would refuse (an HTTP 500)."""
+    return text.encode("utf-8", "surrogateescape")
+
+
+def _excerpt(text: str, limit: int = 200) -> str:
+    """At most ``limit`` characters of ``text`` for a log line (a request can be huge)."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+def cookie_values(headers: Sequence[str], name: str) -> list[str]:
+    """Values of the cookie ``name`` in ``Cookie`` header values, tolerant of the rest.
+
+    ``http.cookies.SimpleCookie`` gives up on the whole header at the first cookie it
+    cannot parse, so a malformed cookie set by another local app (cookies are shared by
+    every port of a host) would lock the user out. Pairs are split on ``;`` as RFC 6265
+    section 5.4 sends them; anything that is not ``name=value`` is skipped.
+    """
+    found = []
+    for header in headers:
+        for pair in header.split(";"):
+            key, sep, value = pair.strip().partition("=")
+            if sep and key.strip() == name:
+                value = value.strip()
+                if len(value) >= 2 and value[0] == value[-1] == '"':
+                    value = value[1:-1]
+                found.append(value)
+    return found
+
+
+def _origin_host_port(origin: str) -> tuple[str, int, int]:
+    """(host, port, default port of the scheme) of a canonical origin."""
+    parts = urlsplit(origin)
+    scheme = parts.scheme
+    return (parts.hostname or "").rstrip("."), parts.port or _default_port(scheme), _default_port(scheme)
+
+
+def _add_security_headers(response: Response, policy: str) -> None:
     for name, value in _SECURITY_HEADERS.items():
         if name not in response.headers:
             response.headers[name] = value
+    if "Content-Security-Policy" not in response.headers:
+        response.headers["Content-Security-Policy"] = policy
 
 
 def _peer(connection: ServerConnection) -> str:
@@ -493,6 +612,11 @@ def harden(
             f"viser's HTTP hook is {original!r}, expected its viser_http_server; "
             f"viser {viser.__version__} changed (tested with {', '.join(TESTED_VISER)})"
         )
+    if ws_server.process_response is not None or not hasattr(ws_server, "server_header"):
+        raise HardeningError(
+            f"viser {viser.__version__} now sets a process_response hook (or websockets moved it); "
+            f"cannot add the security headers (tested with {', '.join(TESTED_VISER)})"
+        )
     websock = getattr(server, "_websock_server", None)
     handlers = getattr(websock, "_incoming_handlers", None)
     if not allow_share and (not isinstance(handlers, dict) or _messages.ShareUrlRequest not in handlers):
@@ -503,6 +627,8 @@ def harden(
 
     guard._original = original
     ws_server.process_request = guard.process_request
+    ws_server.process_response = guard.process_response
+    ws_server.server_header = SERVER_HEADER
     if not allow_share:
         websock.unregister_handler(_messages.ShareUrlRequest)
         websock.register_handler(_messages.ShareUrlRequest, guard.refuse_share)
@@ -526,3 +652,57 @@ def harden(
 def _close_soon(connection: ServerConnection) -> None:
     """Close one connection from inside the server's event loop (policy violation, 1008)."""
     asyncio.ensure_future(connection.close(1008, "the lab's security settings changed; reconnect"))
+
+
+class ServePolicy(NamedTuple):
+    """The validated network settings of a lab, the same for the CLI and :func:`serve`.
+
+    Attributes:
+        host: Interface to bind.
+        port: TCP port (0: the OS chooses).
+        token: Access token in force (given, or generated because ``host`` is not loopback).
+        token_generated: Whether ``token`` was generated here (then the user must be told).
+        allowed_origins: Extra websocket origins, canonical ``scheme://host:port``.
+    """
+
+    host: str
+    port: int
+    token: str | None
+    token_generated: bool
+    allowed_origins: tuple[str, ...]
+
+
+def serve_policy(
+    host: str, port: int, token: str | None = None, allowed_origins: Sequence[str] = ()
+) -> ServePolicy:
+    """Check the lab's network settings before anything starts, and apply the lab's policy.
+
+    One place for ``fltve-lab serve`` and the Python API (:func:`fltve_lab.lab.app.serve`,
+    :class:`fltve_lab.lab.app.LabServer`): a port out of range or a short token is refused here,
+    before a robot is compiled or viser binds and prints anything, and a lab bound beyond
+    loopback always gets a token (generated when none is given).
+
+    Args:
+        host: Interface to bind (e.g. "127.0.0.1", "0.0.0.0").
+        port: TCP port, 0–65535 (0: let the OS choose).
+        token: Access token, or None (then one is generated when ``host`` is not loopback).
+        allowed_origins: Extra websocket origins (``scheme://host[:port]``).
+
+    Returns:
+        The :class:`ServePolicy` to run with.
+
+    Raises:
+        ConfigurationError: A bad host, port, token or origin (one line, the valid range named).
+    """
+    if not isinstance(host, str) or not host.strip():
+        raise ConfigurationError(f"host must be an address to bind, e.g. 127.0.0.1 or 0.0.0.0, got {host!r}")
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ConfigurationError(f"port must be an integer in 0–65535 (0 lets the OS choose), got {port!r}")
+    if isinstance(allowed_origins, str):
+        allowed_origins = (allowed_origins,)
+    origins = tuple(normalize_origin(origin) for origin in allowed_origins)
+    token = _check_token(token)
+    generated = token is None and not is_loopback(host)
+    if generated:
+        token = make_token()  # exposed on a network: nobody gets in without the printed URL
+    return ServePolicy(host, port, token, generated, origins)
