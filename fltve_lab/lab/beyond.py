@@ -16,6 +16,7 @@ import numpy as np
 import viser
 
 from fltve_lab.formulas import FORMULAS
+from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
 from fltve_lab.lab.settings import LabSettings, default_width_deg
 from fltve_lab.lab.snapshot import LabSnapshot, TaskView
 from fltve_lab.robots import example_robot_data_root
@@ -124,8 +125,11 @@ class BeyondControls:
         server: The viser server.
         settings: The engine's settings (initial values).
         snapshot: The first snapshot (robot, task).
-        submit: Sends settings changes to the engine; returns False if they were refused.
+        submit: Sends settings changes to the engine (first argument: the client that asked,
+            which is told of a refusal, or None); returns False if they were refused.
         on_width: Sets the page's limit-width slider (degrees) when a new robot resets it.
+        inputs: The server's client-input checks; the display leaves a control alone while its
+            accepted change is in flight.
     """
 
     def __init__(
@@ -135,8 +139,10 @@ class BeyondControls:
         snapshot: LabSnapshot,
         submit: Callable[..., bool],
         on_width: Callable[[float], None],
+        inputs: ClientInputs | None = None,
     ):
         gui = server.gui
+        self._inputs = inputs
         self._submit, self._on_width = submit, on_width
         self._sync = threading.local()  # set while update() writes controls: their callbacks stay quiet
         self._n = snapshot.robot.n
@@ -188,7 +194,7 @@ class BeyondControls:
     def _quiet(self) -> bool:
         return getattr(self._sync, "active", False)
 
-    def _send_task(self) -> None:
+    def _send_task(self, client: viser.ClientHandle | None = None) -> None:
         if self._quiet():
             return
         kind = next(key for key, label in TASK_LABELS.items() if label == self.task.value)
@@ -196,28 +202,30 @@ class BeyondControls:
         self.couple_first.visible = self.couple_second.visible = kind == "couple"
         if kind == "couple" and self.couple_first.value == self.couple_second.value:
             return  # wait for two different joints
-        self._submit(**_task_spec(kind, self.lock_joint.value, self.couple_first.value, self.couple_second.value))
+        self._submit(client, **_task_spec(kind, self.lock_joint.value, self.couple_first.value, self.couple_second.value))
 
-    def _send_robot(self) -> None:
+    def _send_robot(self, client: viser.ClientHandle | None = None) -> None:
         if self._quiet():
             return
-        name = self.robot.value
+        name = self.robot.value  # one of the dropdown's options (ClientInputs refuses others)
         width = default_width_deg(name.startswith("planar"))
-        if self._submit(robot=name, width_deg=width):
+        if self._submit(client, robot=name, width_deg=width):
             self._on_width(width)
 
     def _connect(self) -> None:
         limits = {label: key for key, label in LIMIT_LABELS.items()}
         formulas = {label: key for key, label in FORMULA_LABELS.items()}
-        self.robot.on_update(lambda _: self._send_robot())
+        on_client_update(self._inputs, self.robot, lambda e: self._send_robot(e.client))
         for control in (self.task, self.lock_joint, self.couple_first, self.couple_second):
-            control.on_update(lambda _: self._send_task())
-        self.limits.on_update(lambda _: None if self._quiet() else self._submit(limits=limits[self.limits.value]))
-        self.formula.on_update(lambda _: None if self._quiet() else self._submit(formula=formulas[self.formula.value]))
+            on_client_update(self._inputs, control, lambda e: self._send_task(e.client))
+        on_client_update(self._inputs, self.limits, lambda e: None if self._quiet() else
+                        self._submit(e.client, limits=limits[self.limits.value]))
+        on_client_update(self._inputs, self.formula, lambda e: None if self._quiet() else
+                        self._submit(e.client, formula=formulas[self.formula.value]))
         for name, control in self.noise.items():
             cast = int if name == "seed" else float
-            control.on_update(lambda _, name=name, control=control, cast=cast:
-                              None if self._quiet() else self._submit(**{name: cast(control.value)}))
+            on_client_update(self._inputs, control, lambda e, name=name, control=control, cast=cast:
+                            None if self._quiet() else self._submit(e.client, **{name: cast(control.value)}))
 
     def update(self, snapshot: LabSnapshot, requested: LabSettings) -> None:
         """Follow the engine: joint selectors for a new robot, the task line, refused changes
@@ -236,7 +244,7 @@ class BeyondControls:
                       (self.limits, LIMIT_LABELS[requested.limits]), (self.formula, FORMULA_LABELS[requested.formula])]
             values += [(control, type(control.value)(getattr(requested, name))) for name, control in self.noise.items()]
             for control, value in values:
-                control.value = value  # viser sends nothing when the value is unchanged
+                show_in_force(self._inputs, control, value)
             _set(self.lock_joint, "visible", kind == "lock")
             _set(self.couple_first, "visible", kind == "couple")
             _set(self.couple_second, "visible", kind == "couple")

@@ -18,6 +18,7 @@ from fltve_lab.formulas import CONVENTIONAL, FORMULAS
 from fltve_lab.lab.beyond import FORMULA_LABELS, BeyondControls
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.export import EXPORT_NAME, export_zip
+from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
 from fltve_lab.lab.scene import LEGEND
 from fltve_lab.lab.settings import DT_CHOICES, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot
@@ -108,6 +109,8 @@ class LabGui:
         title: One line about the robot, shown at the top.
         on_baseline: Called with the "show baseline" checkbox's value.
         display_rate: Returns the measured display refresh rate (Hz) for the status line.
+        inputs: The server's client-input checks (:class:`~fltve_lab.lab.inputs.ClientInputs`):
+            the display leaves a control alone while its accepted change is in flight.
     """
 
     def __init__(
@@ -117,8 +120,11 @@ class LabGui:
         title: str,
         on_baseline: Callable[[bool], None],
         display_rate: Callable[[], float],
+        inputs: ClientInputs | None = None,
     ):
         self._engine = engine
+        self._inputs = inputs
+        self._downloads = _OneDownloadPerClient()
         self._display_rate = display_rate
         self._error: str | None = None
         self._sync = threading.local()  # set while update() writes controls: their callbacks stay quiet
@@ -146,7 +152,7 @@ class LabGui:
                                         hint="Joint band q(t₀) ± width; the paper uses 15° (π/12)")
             self.path = gui.add_dropdown("Path l_d(t)", tuple(PATH_LABELS.values()), initial_value=PATH_LABELS[settings.path],
                                          hint="Drag target: move the gizmo in the scene; its position is l_d(t)")
-        self.beyond = BeyondControls(server, settings, snapshot, self._submit, self._set_width)
+        self.beyond = BeyondControls(server, settings, snapshot, self._submit, self._set_width, inputs)
         with gui.add_folder("View & data"):
             self.baseline = gui.add_checkbox("Show baseline (19)", True, hint="The conventional controller's ghost, trace and plot lines")
             gui.add_markdown(LEGEND)
@@ -155,8 +161,12 @@ class LabGui:
         gui.add_markdown(HELP)
         self._connect(on_baseline)
 
-    def _submit(self, **changes) -> bool:
-        """Send changes to the engine; False (and the reason in the page) if refused."""
+    def _submit(self, client: viser.ClientHandle | None = None, /, **changes) -> bool:
+        """Send changes to the engine; False (and the reason in the page) if refused.
+
+        A refusal is shown in the alert line and, to the client that sent it, as a
+        notification; the display then puts every tab's control back to the value in force.
+        """
         if getattr(self._sync, "active", False):
             return False  # update() is only bringing a control in line with the engine
         try:
@@ -165,7 +175,10 @@ class LabGui:
             return True
         except FltveError as error:  # out-of-range input: say so in the page, change nothing
             self._error = str(error)
+            if client is not None:
+                client.add_notification("Not applied", str(error), color="red", auto_close_seconds=10.0)
             return False
+
 
     def _set_width(self, width_deg: float) -> None:
         self.width.value = width_deg  # its callback submits the same width: no second restart
@@ -174,21 +187,31 @@ class LabGui:
         engine = self._engine
         actions = {"Play": engine.play, "Pause": engine.pause, "Step": engine.step, "Reset": engine.reset}
         labels = {label: key for key, label in PATH_LABELS.items()}
-        self.run_buttons.on_click(lambda event: actions[event.target.value]())
-        self.speed.on_update(lambda _: self._submit(speed=float(self.speed.value)))
-        self.lam.on_update(lambda _: self._submit(lam=float(self.lam.value)))
-        self.posture.on_update(lambda _: self._submit(posture=bool(self.posture.value), task=None))
-        self.dt.on_update(lambda _: self._submit(dt=float(self.dt.value)))
-        self.width.on_update(lambda _: self._submit(width_deg=float(self.width.value)))
-        self.path.on_update(lambda _: self._submit(path=labels[self.path.value]))
-        self.baseline.on_update(lambda _: on_baseline(bool(self.baseline.value)))
+        # Values reaching these callbacks from a client were checked against the control's
+        # own options and range by ClientInputs; the engine's LabSettings checks them again.
+        on_client_update(self._inputs, self.run_buttons, lambda event: actions[event.target.value]())
+        on_client_update(self._inputs, self.speed, lambda e: self._submit(e.client, speed=float(self.speed.value)))
+        on_client_update(self._inputs, self.lam, lambda e: self._submit(e.client, lam=float(self.lam.value)))
+        on_client_update(self._inputs, self.posture, lambda e: self._submit(e.client, posture=bool(self.posture.value), task=None))
+        on_client_update(self._inputs, self.dt, lambda e: self._submit(e.client, dt=float(self.dt.value)))
+        on_client_update(self._inputs, self.width, lambda e: self._submit(e.client, width_deg=float(self.width.value)))
+        on_client_update(self._inputs, self.path, lambda e: self._submit(e.client, path=labels[self.path.value]))
+        on_client_update(self._inputs, self.baseline, lambda _: on_baseline(bool(self.baseline.value)))
 
         @self.download.on_click
         def _(event: viser.GuiEvent) -> None:
-            if event.client is None:
+            client = event.client
+            if client is None:
                 return
-            run = engine.request_export().result(timeout=10.0)
-            event.client.send_file_download(EXPORT_NAME, export_zip(run), save_immediately=True)
+            if not self._downloads.begin(client):
+                client.add_notification("Download", "the previous download is still on its way to this tab",
+                                        color="yellow", auto_close_seconds=5.0)
+                return
+            try:
+                run = engine.request_export().result(timeout=10.0)
+                client.send_file_download(EXPORT_NAME, export_zip(run), save_immediately=True)
+            finally:
+                self._downloads.sent(client)
 
     def update(self, snapshot: LabSnapshot) -> None:
         """Rewrite status, alerts and readouts from ``snapshot`` (display thread only)."""
@@ -222,8 +245,53 @@ class LabGui:
         self.h_line.content = h_status(requested)[0]
         self._sync.active = True
         try:  # controls follow what the engine runs (a refused change, a task set elsewhere)
-            self.posture.value = requested.task_name == "posture"
-            self.width.value = requested.width_deg
+            show_in_force(self._inputs, self.posture, requested.task_name == "posture")
+            show_in_force(self._inputs, self.width, requested.width_deg)
+            show_in_force(self._inputs, self.lam, requested.lam)
+            show_in_force(self._inputs, self.speed, requested.speed)
+            show_in_force(self._inputs, self.dt, _dt_label(requested.dt))
+            show_in_force(self._inputs, self.path, PATH_LABELS[requested.path])
         finally:
             self._sync.active = False
         self.beyond.update(snapshot, requested)
+
+
+class _OneDownloadPerClient:
+    """At most one download per client between its click and the client having read it.
+
+    A client that clicks again (or a script that sends 200 clicks and never reads) is told
+    to wait instead of queueing another zip in its outgoing buffer. "Read" is viser's own
+    consumption cursor of that client's buffer (``generator_cursors``, viser 1.1): it passes
+    the download's last message only once the bytes went to the socket.
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._last_message: dict[int, int] = {}  # client id -> id of its download's last message
+        self._building: set[int] = set()
+
+    @staticmethod
+    def _buffer(client: viser.ClientHandle):
+        return client._websock_connection.get_message_buffer()
+
+    def begin(self, client: viser.ClientHandle) -> bool:
+        """Whether ``client`` may start a download now (then it is in flight)."""
+        client_id = client.client_id
+        with self._lock:
+            if client_id in self._building:
+                return False
+            last = self._last_message.get(client_id)
+            if last is not None:
+                # A client that has gone has no cursor: its buffer is released, start afresh.
+                cursor = self._buffer(client).generator_cursors.get(client_id, last)
+                if cursor < last:
+                    return False
+                del self._last_message[client_id]
+            self._building.add(client_id)
+            return True
+
+    def sent(self, client: viser.ClientHandle) -> None:
+        """The download's messages are queued: in flight until the client has read them."""
+        with self._lock:
+            self._building.discard(client.client_id)
+            self._last_message[client.client_id] = self._buffer(client).message_counter - 1

@@ -137,8 +137,10 @@ class LabPlots:
         @self.joint_selector.on_update
         def _(_: viser.GuiEvent) -> None:
             # Only the display thread writes to the charts; a callback just leaves a wish.
+            choice = self.joint_selector.value
             with self._lock:
-                self._wanted = (self.joint_selector.value, self._wanted[1])
+                if choice in self._choices:  # else a stale or forged value: keep what is shown
+                    self._wanted = (choice, self._wanted[1])
 
         self._last = snapshot
         self.update(snapshot)
@@ -152,7 +154,9 @@ class LabPlots:
         )
 
     def _joint_index(self) -> int | None:
-        if self._choice == ALL_JOINTS:
+        # A choice that is not (or no longer) an option shows all joints: the charts, status
+        # and readouts are pushed in one frame, so one bad value must never stop the frame.
+        if self._choice == ALL_JOINTS or self._choice not in self._choices:
             return None
         return self._choices.index(self._choice) - 1
 

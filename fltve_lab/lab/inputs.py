@@ -1,0 +1,281 @@
+"""Every value a client sends is checked against its control before viser applies it.
+
+Viser 1.1 applies a client's ``GuiUpdateMessage`` by ``setattr`` on the control's internal
+state for *every* key of ``updates`` (``GuiApi._handle_gui_updates``), then broadcasts it to all
+tabs and runs the callbacks. So a client could send ``{"update_cb": []}`` (unhook λ for every
+tab), ``{"removed": true}`` (kill Play), or a value no control offers (a dropdown string that
+is a server path, a 40 MB string, λ = 1e308, NaN), and every other tab would show it.
+
+:class:`ClientInputs` sits in front of viser's handler, where the message arrives and
+before anything is applied (the narrowest place; viser offers no public validation hook):
+
+* only ``value`` may come from a client (viser's own client sends nothing else for inputs);
+* the value must be what the control itself offers: a dropdown / button-group option, a
+  number within the control's ``min``–``max`` on its ``step`` grid, a real bool, a text of
+  bounded length, a button press;
+* a refused value changes nothing on the server: the sender alone is told (a notification)
+  and its control is set back to the value in force, so no tab keeps showing it;
+* a log line quotes at most :data:`LOG_EXCERPT` characters of what was sent.
+
+The checks are per control and per client (the refusal goes to the sender), so per-tab
+sessions can reuse them. :meth:`ClientInputs.in_flight` tells the display thread not to
+overwrite a control whose accepted change has not reached its callback yet.
+
+Internals used (viser 1.1.x, checked by :meth:`ClientInputs.install`, which fails loudly):
+``server._websock_server._incoming_handlers[GuiUpdateMessage]`` holding exactly
+``server.gui._handle_gui_updates``, ``server.gui._gui_input_handle_from_uuid`` and
+``ClientHandle._websock_connection.queue_message``. Upstream, a per-input validation hook
+(or viser itself applying only ``value`` and checking it against the props, as its client
+does) would remove all three.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections import Counter
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import viser
+from viser import _messages
+
+from fltve_lab.lab.security import TESTED_VISER, HardeningError
+
+__all__ = ["ClientInputs", "InputRefused", "check_value", "on_client_update", "show_in_force",
+           "MAX_TEXT_CHARS", "LOG_EXCERPT"]
+
+MAX_TEXT_CHARS = 1000
+"""Longest string a client may send as a value (options are far shorter)."""
+
+LOG_EXCERPT = 80
+"""Characters of a refused value quoted in the log and the notification."""
+
+_GRID_TOLERANCE = 1e-6  # of a step: the client's own float rounding, not a different value
+
+_log = logging.getLogger(__name__)
+
+
+class InputRefused(ValueError):
+    """A client's value for a control was refused; the message says why, in one line."""
+
+
+class Verdict(NamedTuple):
+    """An accepted value, normalised to the control's type and grid."""
+
+    value: Any
+
+
+def excerpt(value: object, limit: int = LOG_EXCERPT) -> str:
+    """``repr(value)`` cut to ``limit`` characters (a client can send megabytes)."""
+    if isinstance(value, (str, bytes)) and len(value) > 4 * limit:
+        value = value[: 4 * limit]  # repr of a huge string is never built
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}…"
+
+
+def _number(value: object, label: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputRefused(f"{label}: expected a number, got {excerpt(value)}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise InputRefused(f"{label}: {number} is not a finite number")
+    return number
+
+
+def _on_grid(value: float, low: float | None, high: float | None, step: float | None, label: str) -> float:
+    """``value`` inside [low, high] and on the grid low + k·step (snapped); InputRefused else."""
+    if (low is not None and value < low) or (high is not None and value > high):
+        raise InputRefused(f"{label}: {value:g} is outside {_range(low, high)}")
+    if step:
+        origin = low if low is not None else 0.0
+        k = round((value - origin) / step)
+        snapped = origin + k * step
+        if abs(snapped - value) > _GRID_TOLERANCE * step:
+            raise InputRefused(f"{label}: {value:g} is not a multiple of its step {step:g} from {origin:g}")
+        value = min(max(snapped, low if low is not None else snapped), high if high is not None else snapped)
+    return value
+
+
+def _range(low: float | None, high: float | None) -> str:
+    return f"[{'-∞' if low is None else f'{low:g}'}, {'∞' if high is None else f'{high:g}'}]"
+
+
+def check_value(handle: Any, value: object) -> Verdict:
+    """Check one client value against the control ``handle`` (a viser GUI input handle).
+
+    Args:
+        handle: The control the message names.
+        value: What the client sent as ``updates["value"]``.
+
+    Returns:
+        The accepted value, of the control's own type (float / int / str / bool / tuple).
+
+    Raises:
+        InputRefused: The value is not one the control offers (message names the control
+            and the valid choices or range). Controls of a kind not listed here refuse all.
+    """
+    label = f"{handle.label!r}" if getattr(handle, "label", None) else "control"
+    current = handle.value
+    if isinstance(value, str) and len(value) > MAX_TEXT_CHARS:
+        raise InputRefused(f"{label}: a text of {len(value)} characters (at most {MAX_TEXT_CHARS})")
+    if isinstance(handle, (viser.GuiDropdownHandle, viser.GuiButtonGroupHandle)):
+        options = tuple(handle.options)
+        if not isinstance(value, str) or value not in options:
+            shown = ", ".join(options[:12]) + (", …" if len(options) > 12 else "")
+            raise InputRefused(f"{label}: {excerpt(value)} is not one of its options ({shown})")
+        return Verdict(value)
+    if isinstance(handle, viser.GuiButtonHandle):
+        if value is not True:
+            raise InputRefused(f"{label}: a button press is true, got {excerpt(value)}")
+        return Verdict(True)
+    if isinstance(handle, viser.GuiCheckboxHandle):
+        if not isinstance(value, bool):
+            raise InputRefused(f"{label}: expected true or false, got {excerpt(value)}")
+        return Verdict(value)
+    if isinstance(handle, viser.GuiTextHandle):
+        if not isinstance(value, str):
+            raise InputRefused(f"{label}: expected a text, got {excerpt(value)}")
+        return Verdict(value)
+    if isinstance(handle, (viser.GuiSliderHandle, viser.GuiNumberHandle)):
+        number = _on_grid(_number(value, label), handle.min, handle.max, handle.step, label)
+        if isinstance(current, int) and not isinstance(current, bool):
+            return Verdict(int(round(number)))
+        return Verdict(float(number))
+    if isinstance(handle, (viser.GuiVector2Handle, viser.GuiVector3Handle, viser.GuiMultiSliderHandle)):
+        if not isinstance(value, (list, tuple)) or len(value) != len(current):
+            raise InputRefused(f"{label}: expected {len(current)} numbers, got {excerpt(value)}")
+        bounds = [getattr(handle, name, None) for name in ("min", "max", "step")]
+        items = []
+        for index, item in enumerate(value):
+            low, high, step = (b[index] if isinstance(b, tuple) else b for b in bounds)
+            items.append(type(current[index])(_on_grid(_number(item, label), low, high, step, label)))
+        return Verdict(tuple(items))
+    if isinstance(handle, (viser.GuiRgbHandle, viser.GuiRgbaHandle)):
+        if (not isinstance(value, (list, tuple)) or len(value) != len(current)
+                or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in value)):
+            raise InputRefused(f"{label}: expected {len(current)} integers in 0–255, got {excerpt(value)}")
+        return Verdict(tuple(value))
+    raise InputRefused(f"{label}: this lab accepts no client value for a {type(handle).__name__}")
+
+
+class ClientInputs:
+    """Validates client GUI updates for one viser server; see the module docstring.
+
+    Args:
+        server: The viser server whose GUI messages are checked. Call :meth:`install` once,
+            right after creating the server, before any client can matter.
+
+    Attributes:
+        refusals: How many messages were refused, by kind ("field", "value", "unknown").
+    """
+
+    def __init__(self, server: viser.ViserServer):
+        self._server = server
+        self._original: Callable[..., Any] | None = None
+        self._lock = threading.Lock()
+        self._pending: Counter[str] = Counter()
+        self._watched: set[str] = set()
+        self.refusals: Counter[str] = Counter()
+
+    def install(self) -> "ClientInputs":
+        """Put the checks in front of viser's GuiUpdateMessage handler.
+
+        Raises:
+            HardeningError: viser keeps the handler or the controls somewhere else (a viser
+                upgrade): the lab refuses to run with unchecked client input.
+        """
+        gui = self._server.gui
+        websock = getattr(self._server, "_websock_server", None)
+        handlers = getattr(websock, "_incoming_handlers", {}).get(_messages.GuiUpdateMessage)
+        expected = getattr(gui, "_handle_gui_updates", None)
+        if (handlers is None or len(handlers) != 1 or handlers[0] != expected
+                or not isinstance(getattr(gui, "_gui_input_handle_from_uuid", None), dict)):
+            raise HardeningError(
+                f"viser {viser.__version__} no longer handles GuiUpdateMessage in GuiApi._handle_gui_updates; "
+                f"cannot check client input (tested with {', '.join(TESTED_VISER)})"
+            )
+        self._original = expected
+        websock.unregister_handler(_messages.GuiUpdateMessage, expected)
+        websock.register_handler(_messages.GuiUpdateMessage, self._filter)
+        return self
+
+    def watch(self, handle: Any) -> None:
+        """Track ``handle``'s accepted changes until :meth:`settled` (see :meth:`in_flight`)."""
+        self._watched.add(handle._impl.uuid)
+
+    def in_flight(self, handle: Any) -> bool:
+        """Whether an accepted client change of ``handle`` has not reached its callback yet
+        (the display must not overwrite it with the engine's older value)."""
+        with self._lock:
+            return self._pending[handle._impl.uuid] > 0
+
+    def settled(self, handle: Any) -> None:
+        """Called by ``handle``'s callback once it has submitted the change."""
+        with self._lock:
+            uuid = handle._impl.uuid
+            if self._pending[uuid] > 0:
+                self._pending[uuid] -= 1
+
+    async def _filter(self, client_id: int, message: _messages.GuiUpdateMessage) -> None:
+        gui = self._server.gui
+        handle = gui._gui_input_handle_from_uuid.get(message.uuid)
+        if handle is None or handle._impl.removed:
+            self.refusals["unknown"] += 1
+            return  # viser ignores these too
+        updates = message.updates
+        if not isinstance(updates, dict) or set(updates) != {"value"}:
+            fields = sorted(map(str, updates)) if isinstance(updates, dict) else updates
+            self._refuse(client_id, handle, "field", f"{getattr(handle, 'label', 'control')!r}: a client may "
+                         f"only send its value, not {excerpt(fields)}")
+            return
+        try:
+            verdict = check_value(handle, updates["value"])
+        except InputRefused as refusal:
+            self._refuse(client_id, handle, "value", str(refusal))
+            return
+        impl = handle._impl
+        if impl.uuid in self._watched and (impl.is_button or verdict.value != impl.value) and impl.update_cb:
+            with self._lock:
+                self._pending[impl.uuid] += 1
+        assert self._original is not None
+        await self._original(client_id, _messages.GuiUpdateMessage(message.uuid, {"value": verdict.value}))
+
+    def _refuse(self, client_id: int, handle: Any, kind: str, reason: str) -> None:
+        self.refusals[kind] += 1
+        first = self.refusals[kind] == 1
+        _log.log(logging.WARNING if first else logging.DEBUG, "refused from client %s: %s", client_id, reason)
+        client = self._server.get_clients().get(client_id)
+        if client is None:
+            return
+        # The sender's control shows what it sent: set it back to the value in force, for
+        # this client only (every other tab never saw the refused value).
+        client._websock_connection.queue_message(
+            _messages.GuiUpdateMessage(handle._impl.uuid, {"value": handle._impl.value})
+        )
+        client.add_notification("Input refused", reason, color="red", auto_close_seconds=10.0)
+
+
+def on_client_update(inputs: ClientInputs | None, handle: Any, callback: Callable[[viser.GuiEvent], object]) -> None:
+    """Register ``callback`` for ``handle`` (``on_click`` for buttons), telling ``inputs``
+    when a client's change has been handled (:meth:`ClientInputs.in_flight`)."""
+    if inputs is not None:
+        inputs.watch(handle)
+
+    def run(event: viser.GuiEvent) -> None:
+        try:
+            callback(event)
+        finally:
+            if inputs is not None and event.client is not None:
+                inputs.settled(handle)
+
+    register = handle.on_click if hasattr(handle, "on_click") else handle.on_update
+    register(run)
+
+
+def show_in_force(inputs: ClientInputs | None, handle: Any, value: object) -> None:
+    """Set ``handle`` to the value in force (every tab), unless a client's accepted change of
+    it is still on its way to the engine (it would be overwritten by the older value)."""
+    if inputs is None or not inputs.in_flight(handle):
+        handle.value = value  # viser sends nothing when the value is unchanged
