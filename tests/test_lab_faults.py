@@ -399,3 +399,103 @@ def test_display_thread_survives_an_exception_while_pushing_a_frame(faulty_lab):
     # The skipped frame is pushed again: the page shows step 5 after all.
     assert eventually(lambda: "step k = 5" in lab.gui.status.content), lab.gui.status.content
     assert_still_serving(lab, client)
+
+
+# --- the engine thread survives anything, including its own error path (issue 10) ----------
+
+
+class CountingRebuilds:
+    """Counts the engine's restart attempts (a retry loop shows as a growing count)."""
+
+    def __init__(self, engine: LabEngine):
+        self.count = 0
+        original = engine._rebuild
+
+        def counted(settings):
+            self.count += 1
+            return original(settings)
+
+        engine._rebuild = counted
+
+
+def test_a_restart_that_fails_unexpectedly_is_tried_once_and_the_engine_survives(make_engine, planar6, monkeypatch):
+    # The hostile trial: a restart that raised MemoryError (ι = 1e-12) was retried every tick
+    # at full CPU; then robot = planar12 failed after the robot had been swapped in, so the
+    # error handler's own _publish() raised and the engine thread died for good.
+    import fltve_lab.lab.engine as engine_module
+
+    engine = make_engine(planar6, dt=0.01)
+    rebuilds = CountingRebuilds(engine)
+    real_ring, failing = engine_module.RingBuffer, [True]
+
+    def ring(capacity: int, width: int):
+        if failing[0]:
+            raise MemoryError("injected: no memory for the history")
+        return real_ring(capacity, width)
+
+    monkeypatch.setattr(engine_module, "RingBuffer", ring)
+    engine.update(dt=0.001)
+    snapshot = engine.wait_for(lambda s: s.message is not None)
+    assert snapshot.message == "not applied: MemoryError: injected: no memory for the history"
+    assert snapshot.settings.dt == 0.01 and engine.settings.dt == 0.01  # the request is withdrawn
+    engine.update(robot="planar12")
+    snapshot = engine.wait_for(lambda s: s.version > snapshot.version and s.message is not None)
+    assert engine.running
+    assert snapshot.robot.name == "planar6" and snapshot.robot.n == 6  # nothing half-replaced
+    time.sleep(0.5)  # a retry loop would run hundreds of restarts in this time
+    assert rebuilds.count == 2
+    failing[0] = False
+    assert_reset_recovers(engine, planar6.q0)
+    engine.update(robot="planar12")  # a sound request still applies afterwards
+    assert engine.wait_for(lambda s: s.robot.n == 12).settings.robot == "planar12"
+
+
+def test_the_trials_tiny_sampling_gap_no_longer_asks_for_terabytes(make_engine, planar6):
+    # ι = 1e-12 sized the fold buffer at 8e10 rows (3.5 TiB); it is capped, so the restart
+    # applies (the dropdown refuses the value anyway) and the lab keeps stepping.
+    engine = make_engine(planar6, dt=0.01)
+    engine.update(dt=1e-12)
+    snapshot = engine.wait_for(lambda s: s.epoch == 2)
+    assert snapshot.message is None and snapshot.settings.dt == 1e-12
+    assert max(arm.batch.shape[0] for arm in engine._arms) == engine_module_max_batch()
+    engine.update(robot="planar12")
+    assert engine.wait_for(lambda s: s.robot.n == 12).epoch == 3
+    engine.step(3)
+    assert engine.wait_for(lambda s: s.step == 3).arms[0].failure is None
+    assert engine.running
+
+
+def engine_module_max_batch() -> int:
+    from fltve_lab.lab.engine import MAX_BATCH
+
+    return MAX_BATCH
+
+
+def test_an_exception_in_the_engines_error_path_does_not_kill_it(make_engine, planar6):
+    engine = make_engine(planar6, dt=0.01)
+    publish = engine._publish
+    failures = {"apply": 1, "publish": 2}
+
+    def failing_apply():
+        if failures["apply"]:
+            failures["apply"] -= 1
+            raise RuntimeError("injected fault in a tick")
+        return LabEngine._apply_requests(engine)
+
+    def failing_publish():
+        if failures["publish"]:
+            failures["publish"] -= 1
+            raise RuntimeError("injected fault in the error path")
+        publish()
+
+    engine._apply_requests = failing_apply
+    engine._publish = failing_publish
+    engine.play()
+    assert eventually(lambda: failures == {"apply": 0, "publish": 0})
+    assert engine.running
+    snapshot = engine.wait_for(lambda s: s.message is not None)
+    assert "RuntimeError: injected fault in a tick" in snapshot.message
+    assert not snapshot.playing  # paused, with the reason in the page
+    assert_reset_recovers(engine, planar6.q0)
+    engine.play()
+    assert engine.wait_for(lambda s: s.step > 50).playing

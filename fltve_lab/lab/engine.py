@@ -30,6 +30,7 @@ import time as _time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
+from dataclasses import replace
 from typing import cast
 
 import numpy as np
@@ -77,6 +78,13 @@ STEP_BUDGET = 0.7
 MAX_LAG_S = 0.25
 """Wall-time debt (s) beyond which owed steps are dropped instead of caught up."""
 
+MAX_BATCH = 4096
+"""Rows of the per-arm fold buffer (steps between two margin / drift folds)."""
+
+ERROR_BACKOFF_S = 0.5
+"""After an unexpected engine error the thread waits this long before its next tick: a fault
+that repeats must not turn into a loop that burns a core."""
+
 RECORD_PERIOD_S = 0.01
 """Recorded samples are max(ι, this) simulated seconds apart (plots, traces, download)."""
 
@@ -89,6 +97,11 @@ DISPLAY_POINTS = 600
 ARM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)"}
 
 _RATE_WINDOW_S = 2.0
+
+
+def _excerpt(text: str, limit: int = 300) -> str:
+    """At most ``limit`` characters of an error message for the page (a value can be huge)."""
+    return text if len(text) <= limit else f"{text[:limit]}…"
 
 
 def clamp_to_reach(point: np.ndarray, base: np.ndarray, reach: float) -> tuple[np.ndarray, bool]:
@@ -379,10 +392,14 @@ class LabEngine:
                     self._publish()
                 self._serve_exports()
             except Exception as error:  # a bug must not kill the lab: pause and say why
-                self._message = f"engine error, paused: {type(error).__name__}: {error}"
-                self._force_pause()
+                try:
+                    self._recover(error)
+                except Exception:  # noqa: BLE001 - nothing may end the engine thread
+                    pass
                 was_playing = False
-                self._publish()
+                self._wake.wait(ERROR_BACKOFF_S)  # never a hot retry loop
+                self._wake.clear()
+                continue
             work = self._clock() - started
             if was_playing:
                 self._tick_ms.append(np.array([work * 1e3]))
@@ -391,6 +408,31 @@ class LabEngine:
             # Sleep to the next tick when playing; until woken (a request or stop) when paused.
             self._wake.wait(max(0.0, TICK_S - work) if was_playing else None)
             self._wake.clear()
+
+    def _recover(self, error: BaseException) -> None:
+        """The engine's error path: pause, withdraw the request that failed, say why.
+
+        Each part is guarded on its own, because the error may have left the state such that
+        the next one fails too (publishing a snapshot, say); then the last published snapshot
+        is re-issued with the message, which needs nothing but the lock.
+        """
+        self._message = f"engine error, paused: {type(error).__name__}: {_excerpt(str(error))}"
+        try:
+            with self._lock:  # what runs is what is requested: the failing change is not retried
+                self._requested = self._settings.with_(playing=False)
+                self._applied_resets = self._reset_requests
+            self._settings = self._settings.with_(playing=False)
+        except Exception:  # noqa: BLE001 - the settings are immutable and valid; belt and braces
+            pass
+        try:
+            self._publish()
+        except Exception as again:  # noqa: BLE001 - the error path must not raise
+            with self._published:
+                previous = self._snapshot
+                self._version += 1
+                self._snapshot = replace(previous, version=self._version, message=(
+                    f"{self._message}; then {type(again).__name__} while reporting it"))
+                self._published.notify_all()
 
     def _any_alive(self) -> bool:
         return any(arm.alive for arm in self._arms)
@@ -432,12 +474,13 @@ class LabEngine:
             self._applied_resets = resets
             try:
                 self._rebuild(requested)
-            except FltveError as error:  # refused by the core: keep the run, say why
+            except Exception as error:  # refused by the core, or worse (MemoryError): keep the run
                 with self._lock:  # back to what runs, or the next tick would try again
                     self._requested = self._requested.with_(
                         **{name: getattr(self._settings, name) for name in (*RESTART_FIELDS, "task", "posture")}
                     )
-                self._message = f"not applied: {error}"
+                reason = str(error) if isinstance(error, FltveError) else f"{type(error).__name__}: {error}"
+                self._message = f"not applied: {_excerpt(reason)}"
             return True
         if requested != self._settings:
             configs = {name: self._run_config(name, requested) for name in self._configs}
@@ -493,8 +536,9 @@ class LabEngine:
     def _rebuild(self, settings: LabSettings) -> None:
         """Restart from q(t₀): new controllers, path, band and empty history.
 
-        Everything is built before anything is replaced, so a refusal (``FltveError``) leaves
-        the running lab as it was.
+        Everything is built into locals before anything is replaced, so any exception (a
+        ``FltveError`` refusal, or a ``MemoryError``) leaves the running lab exactly as it was:
+        the error path can then still publish it.
         """
         robot = self._robot_for(settings.robot)
         q0 = np.array(robot.q0, dtype=float)
@@ -504,29 +548,38 @@ class LabEngine:
         view = robot_view(robot) if robot is not self.robot or self._robot_view is None else self._robot_view
         if view is not self._robot_view:
             self._warm_up(configs, robot, q0, path.position(0.0))
+        axes = parse_axes(robot.axes)
+        scene_base = view.link_points0[-1].copy()  # untracked scene axes of l_d(t): the EE at q(t₀)
+        # The fold buffer only batches the margin / drift bookkeeping; capped so a tiny ι or a
+        # high speed cannot ask for an absurd allocation.
+        batch = min(int(TICK_S / settings.dt * 4 * max(1.0, settings.speed)) + 16, MAX_BATCH)
+        arms = [_Arm(name, controllers[name], q0, batch) for name in configs]
+        record_every = max(1, round(RECORD_PERIOD_S / settings.dt))
+        capacity = int(math.ceil(WINDOW_S / (record_every * settings.dt)))
+        m, n = robot.kinematics.task_dim, view.n
+        shared_ring = RingBuffer(capacity, 1 + m + 3 + 2 * n)
+        arm_rings = [RingBuffer(capacity, 3 * n + m + 5) for _ in arms]
+        fltve = cast(FltveController, arms[0].controller)
 
+        # Nothing below allocates much or can be refused: the lab switches in one go.
         self.robot, self._kinematics, self._q0, self._robot_view = robot, robot.kinematics, q0, view
         self._n_joints = view.n
-        self._axes = parse_axes(robot.axes)
-        # Untracked scene axes of l_d(t) are filled from the end effector at q(t₀).
-        self._scene_base = view.link_points0[-1].copy()
+        self._axes = axes
+        self._scene_base = scene_base
         self._configs = configs
-        batch = int(TICK_S / settings.dt * 4 * max(1.0, settings.speed)) + 16
-        self._arms = [_Arm(name, controllers[name], q0, batch) for name in configs]
-        self._fltve = cast(FltveController, self._arms[0].controller)
-        self._band: JointLimits = self._fltve.limits
+        self._arms = arms
+        self._fltve = fltve
+        self._band: JointLimits = fltve.limits
         self._lower, self._upper = self._band.bounds(0.0)
         self._tolerance = limit_tolerance(math.radians(settings.width_deg))
         self._path: Path = path
-        self._target_frame = (path, self._axes, view.base.copy(), view.reach, self._scene_base)
+        self._target_frame = (path, axes, view.base.copy(), view.reach, scene_base)
         self._target_clamped = False
-        self._set_task_view(settings.task_name, self._fltve.task, restart_drift=False)
-        self._record_every = max(1, round(RECORD_PERIOD_S / settings.dt))
-        capacity = int(math.ceil(WINDOW_S / (self._record_every * settings.dt)))
-        m, n = robot.kinematics.task_dim, view.n
-        self._shared_ring = RingBuffer(capacity, 1 + m + 3 + 2 * n)
-        self._arm_rings = [RingBuffer(capacity, 3 * n + m + 5) for _ in self._arms]
-        self._path_curve = self._sample_curve(self._path)
+        self._set_task_view(settings.task_name, fltve.task, restart_drift=False)
+        self._record_every = record_every
+        self._shared_ring = shared_ring
+        self._arm_rings = arm_rings
+        self._path_curve = self._sample_curve(path)
         self._step = 0
         self._stepping_s = 0.0
         self._epoch += 1
