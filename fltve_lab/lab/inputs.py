@@ -34,6 +34,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -52,7 +53,15 @@ MAX_TEXT_CHARS = 1000
 LOG_EXCERPT = 80
 """Characters of a refused value quoted in the log and the notification."""
 
+MAX_NOTIFICATIONS = 20
+"""Refusal notifications per client; after that the last one is updated in place, so a client
+flooding refusals cannot grow its own outgoing buffer without bound."""
+
 _GRID_TOLERANCE = 1e-6  # of a step: the client's own float rounding, not a different value
+
+IN_FLIGHT_S = 2.0
+"""An accepted change counts as in flight for at most this long: a callback that never ran
+(its client left between the check and viser's dispatch) must not freeze the control."""
 
 _log = logging.getLogger(__name__)
 
@@ -85,7 +94,7 @@ def _number(value: object, label: str) -> float:
 
 
 def _on_grid(value: float, low: float | None, high: float | None, step: float | None, label: str) -> float:
-    """``value`` inside [low, high] and on the grid low + k·step (snapped); InputRefused else."""
+    """``value`` if inside [low, high] and on the grid low + k·step; InputRefused else."""
     if (low is not None and value < low) or (high is not None and value > high):
         raise InputRefused(f"{label}: {value:g} is outside {_range(low, high)}")
     if step:
@@ -94,8 +103,7 @@ def _on_grid(value: float, low: float | None, high: float | None, step: float | 
         snapped = origin + k * step
         if abs(snapped - value) > _GRID_TOLERANCE * step:
             raise InputRefused(f"{label}: {value:g} is not a multiple of its step {step:g} from {origin:g}")
-        value = min(max(snapped, low if low is not None else snapped), high if high is not None else snapped)
-    return value
+    return value  # as sent: on the grid up to the client's own rounding
 
 
 def _range(low: float | None, high: float | None) -> str:
@@ -168,16 +176,18 @@ class ClientInputs:
             right after creating the server, before any client can matter.
 
     Attributes:
-        refusals: How many messages were refused, by kind ("field", "value", "unknown").
+        refusals: How many messages were refused, by kind ("field", "value", "unknown",
+            "not connected").
     """
 
     def __init__(self, server: viser.ViserServer):
         self._server = server
         self._original: Callable[..., Any] | None = None
         self._lock = threading.Lock()
-        self._pending: Counter[str] = Counter()
+        self._pending: dict[str, tuple[int, float]] = {}  # uuid -> (count, when last accepted)
         self._watched: set[str] = set()
         self.refusals: Counter[str] = Counter()
+        self._notices: dict[int, tuple[int, Any]] = {}  # client id -> (shown, last handle)
 
     def install(self) -> "ClientInputs":
         """Put the checks in front of viser's GuiUpdateMessage handler.
@@ -199,6 +209,12 @@ class ClientInputs:
         self._original = expected
         websock.unregister_handler(_messages.GuiUpdateMessage, expected)
         websock.register_handler(_messages.GuiUpdateMessage, self._filter)
+
+        @self._server.on_client_disconnect
+        def _(client: viser.ClientHandle) -> None:
+            with self._lock:
+                self._notices.pop(client.client_id, None)
+
         return self
 
     def watch(self, handle: Any) -> None:
@@ -209,14 +225,18 @@ class ClientInputs:
         """Whether an accepted client change of ``handle`` has not reached its callback yet
         (the display must not overwrite it with the engine's older value)."""
         with self._lock:
-            return self._pending[handle._impl.uuid] > 0
+            count, since = self._pending.get(handle._impl.uuid, (0, 0.0))
+        return count > 0 and time.monotonic() - since < IN_FLIGHT_S
 
     def settled(self, handle: Any) -> None:
         """Called by ``handle``'s callback once it has submitted the change."""
         with self._lock:
             uuid = handle._impl.uuid
-            if self._pending[uuid] > 0:
-                self._pending[uuid] -= 1
+            count, since = self._pending.get(uuid, (0, 0.0))
+            if count > 1:
+                self._pending[uuid] = (count - 1, since)
+            else:
+                self._pending.pop(uuid, None)
 
     async def _filter(self, client_id: int, message: _messages.GuiUpdateMessage) -> None:
         gui = self._server.gui
@@ -224,6 +244,12 @@ class ClientInputs:
         if handle is None or handle._impl.removed:
             self.refusals["unknown"] += 1
             return  # viser ignores these too
+        if client_id not in self._server.get_clients():
+            # viser counts a client as connected after its first camera message; before that
+            # it would still apply and broadcast the value but run no callback, so every tab
+            # would show a value the lab never received.
+            self.refusals["not connected"] += 1
+            return
         updates = message.updates
         if not isinstance(updates, dict) or set(updates) != {"value"}:
             fields = sorted(map(str, updates)) if isinstance(updates, dict) else updates
@@ -238,7 +264,7 @@ class ClientInputs:
         impl = handle._impl
         if impl.uuid in self._watched and (impl.is_button or verdict.value != impl.value) and impl.update_cb:
             with self._lock:
-                self._pending[impl.uuid] += 1
+                self._pending[impl.uuid] = (self._pending.get(impl.uuid, (0, 0.0))[0] + 1, time.monotonic())
         assert self._original is not None
         await self._original(client_id, _messages.GuiUpdateMessage(message.uuid, {"value": verdict.value}))
 
@@ -254,7 +280,14 @@ class ClientInputs:
         client._websock_connection.queue_message(
             _messages.GuiUpdateMessage(handle._impl.uuid, {"value": handle._impl.value})
         )
-        client.add_notification("Input refused", reason, color="red", auto_close_seconds=10.0)
+        with self._lock:
+            shown, last = self._notices.get(client_id, (0, None))
+        if shown >= MAX_NOTIFICATIONS and last is not None:
+            last.body = reason  # one message, replaced in viser's buffer
+            return
+        handle = client.add_notification("Input refused", reason, color="red", auto_close_seconds=10.0)
+        with self._lock:
+            self._notices[client_id] = (shown + 1, handle)
 
 
 def on_client_update(inputs: ClientInputs | None, handle: Any, callback: Callable[[viser.GuiEvent], object]) -> None:

@@ -46,6 +46,7 @@ import logging
 import re
 import secrets
 import threading
+import traceback
 from collections import Counter
 from collections.abc import Sequence
 from typing import Any, NamedTuple
@@ -107,6 +108,26 @@ _SECURITY_HEADERS = {
 }
 
 _log = logging.getLogger(__name__)
+
+LOG_LINE_CHARS = 300
+"""Longest line the lab lets websockets log (a client's message can be megabytes, and its
+text ends up in exception messages: an unknown message type, a value that does not parse)."""
+
+
+class _BoundedRecords(logging.Filter):
+    """Cut every line of a websockets log record, traceback included, to :data:`LOG_LINE_CHARS`."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        if len(message) > LOG_LINE_CHARS:
+            record.msg, record.args = _excerpt(message, LOG_LINE_CHARS), ()
+        if record.exc_info and record.exc_info[1] is not None and not record.exc_text:
+            text = "".join(traceback.format_exception(*record.exc_info))
+            record.exc_text = "\n".join(_excerpt(line, LOG_LINE_CHARS) for line in text.rstrip("\n").splitlines())
+        return True
+
+
+_BOUNDED = _BoundedRecords()
 
 
 class HardeningError(FltveError):
@@ -629,6 +650,9 @@ def harden(
     ws_server.process_request = guard.process_request
     ws_server.process_response = guard.process_response
     ws_server.server_header = SERVER_HEADER
+    server_logger = logging.getLogger("websockets.server")
+    if _BOUNDED not in server_logger.filters:
+        server_logger.addFilter(_BOUNDED)
     if not allow_share:
         websock.unregister_handler(_messages.ShareUrlRequest)
         websock.register_handler(_messages.ShareUrlRequest, guard.refuse_share)
