@@ -1,9 +1,11 @@
 """Refuse unsafe or malformed URDF before any parser (pinocchio, yourdfpy, lxml) sees it.
 
 A URDF from a user-supplied path is untrusted input. This module checks, with the standard
-library only and without expanding anything:
+library and defusedxml, without expanding anything:
 
-* the text is UTF-8, of bounded size, and contains no ``<!DOCTYPE`` or ``<!ENTITY``
+* the text is UTF-8 and declares no other encoding (in UTF-7, ``+ADw-!DOCTYPE`` hides a
+  declaration from any scan while lxml decodes and expands it), is of bounded size, and
+  contains no ``<!DOCTYPE`` or ``<!ENTITY``
   declaration (entity bombs such as "billion laughs" and external entities need one, so no
   entity is ever expanded);
 * it has at most :data:`MAX_URDF_ELEMENTS` tags (counted before parsing, so a flood of tiny
@@ -22,7 +24,10 @@ library only and without expanding anything:
   (as ``folder/REST`` and ``folder/NAME/REST``; both must stay inside);
 * a COLLADA mesh (``.dae``, XML that trimesh hands to pycollada and lxml, which expand
   entities) that exists is scanned as bytes for ``<!DOCTYPE``/``<!ENTITY`` and refused if it has
-  one or is not in an ASCII-compatible encoding; it is never parsed here.
+  one or is not UTF-8 / ASCII (by its first bytes and its declared encoding); it is never
+  parsed here;
+* the URDF is parsed for these checks by defusedxml with DTDs, entities and external
+  references forbidden, a second line of defence behind the text scan.
 
 No file other than the URDF itself and its ``.dae`` meshes (read as bytes, not parsed) is
 opened here.
@@ -35,6 +40,9 @@ import os
 import re
 import stat
 import xml.etree.ElementTree as ET
+
+import defusedxml
+import defusedxml.ElementTree as SafeET
 from pathlib import Path
 from typing import Callable
 from urllib.parse import unquote, urlparse
@@ -84,6 +92,36 @@ _NUMERIC_ATTRIBUTES: dict[tuple[str, str], tuple[int, float]] = {
     **{("inertia", name): (1, MAX_LIMIT) for name in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")},
 }
 _COLLADA_CHUNK = 1 << 20
+# The XML declaration at the very start of a document, and the encoding it names.
+_XML_DECLARATION = re.compile(rb"^(?:\xef\xbb\xbf)?\s*<\?xml\b(?P<body>[^>]{0,500}?)\?>")
+_ENCODING = re.compile(rb"""\bencoding\s*=\s*(?P<quote>["'])(?P<name>[A-Za-z0-9._-]{1,40})(?P=quote)""")
+_ACCEPTED_ENCODINGS = ("utf-8", "utf8", "us-ascii", "ascii")
+
+
+def declared_encoding_problem(head: bytes) -> str | None:
+    """Why an XML document's declared encoding is refused, or None (UTF-8, ASCII or none).
+
+    A parser decodes the document as its declaration says, so in UTF-7 ``+ADw-!DOCTYPE``
+    *is* ``<!DOCTYPE``: a byte or text scan for declarations sees nothing while lxml (the
+    scene's and pycollada's parser) then expands the entities. Only UTF-8 and its ASCII
+    subset are accepted, so what the checks read is what every parser reads.
+
+    Args:
+        head: The document's first bytes (at least its declaration).
+    """
+    declaration = _XML_DECLARATION.match(head)
+    if declaration is None:
+        return None  # no declaration: XML defaults to UTF-8
+    body = declaration.group("body")
+    if b"encoding" not in body:
+        return None
+    encoding = _ENCODING.search(body)
+    if encoding is None:
+        return "its XML declaration names an encoding this check cannot read"
+    name = encoding.group("name").decode("ascii")
+    if name.lower() not in _ACCEPTED_ENCODINGS:
+        return f"it declares encoding {name!r}; only UTF-8 (or ASCII) is accepted (another encoding could hide a declaration)"
+    return None
 
 
 def check_urdf_text(text: str) -> ET.Element:
@@ -101,6 +139,9 @@ def check_urdf_text(text: str) -> ET.Element:
     """
     if len(text) > MAX_URDF_BYTES:
         raise RobotError(f"URDF refused: larger than {MAX_URDF_BYTES} bytes")
+    problem = declared_encoding_problem(text[:600].encode("utf-8", "replace"))
+    if problem is not None:
+        raise RobotError(f"URDF refused: {problem}")
     match = _DECLARATION.search(text)
     if match:
         raise RobotError(
@@ -111,9 +152,13 @@ def check_urdf_text(text: str) -> ET.Element:
     if tags > MAX_URDF_ELEMENTS:
         raise RobotError(f"URDF refused: it has {tags} tags; at most {MAX_URDF_ELEMENTS} are accepted")
     try:
-        root = ET.fromstring(text)
+        # defusedxml refuses any DTD, entity or external reference the text scan above might
+        # still have missed (a second line of defence against XML bombs).
+        root = SafeET.fromstring(text, forbid_dtd=True, forbid_entities=True, forbid_external=True)
     except ET.ParseError as err:
         raise RobotError(f"URDF is not well-formed XML: {err}") from None
+    except defusedxml.DefusedXmlException as err:
+        raise RobotError(f"URDF refused: {type(err).__name__} (entity declarations are not allowed in a URDF)") from None
     _check_structure(root)
     return root
 
@@ -296,8 +341,9 @@ def check_collada_file(path: Path, filename: str) -> None:
         filename: The URDF's ``filename=`` value, for the message.
 
     Raises:
-        RobotError: The file has a declaration, or starts like UTF-16/UTF-32 text (in which a
-            byte scan for ``<!DOCTYPE`` would see nothing, while the XML parser would).
+        RobotError: The file has a declaration, starts like UTF-16/UTF-32 text, or declares
+            any encoding but UTF-8/ASCII (in all of which a byte scan for ``<!DOCTYPE`` would
+            see nothing, while the XML parser would).
     """
     with path.open("rb") as stream:
         head = stream.read(4)
@@ -306,6 +352,10 @@ def check_collada_file(path: Path, filename: str) -> None:
                 f"URDF mesh {filename!r} refused: the COLLADA file is not UTF-8 text "
                 "(a declaration could hide in another encoding)"
             )
+        head += stream.read(600)
+        problem = declared_encoding_problem(head)
+        if problem is not None:
+            raise RobotError(f"URDF mesh {filename!r} refused: the COLLADA file: {problem}")
         window = head
         while True:
             match = _DECLARATION_BYTES.search(window)

@@ -10,6 +10,7 @@ been read from outside) before the check, where that can be shown cheaply.
 from __future__ import annotations
 
 import io
+import re
 from pathlib import Path
 
 import numpy as np
@@ -275,3 +276,56 @@ def test_filename_handler_takes_yourdfpys_keyword(dae_folder):
         build_scene_graph=True, load_meshes=True, filename_handler=handler,
     )
     assert len(model.scene.geometry) == 1
+
+
+# --- encodings (issue 10) ----------------------------------------------------------------------
+
+
+def utf7_hidden(document: str) -> str:
+    """``document`` with every ``<`` and ``>`` in UTF-7 (``+ADw-``, ``+AD4-``), declared UTF-7."""
+    return '<?xml version="1.0" encoding="UTF-7"?>\n' + document.replace("<", "+ADw-").replace(">", "+AD4-")
+
+
+def test_lxml_expands_entities_a_utf7_declaration_hides_from_a_byte_scan():
+    # The threat, shown: no "<!ENTITY" in the bytes, yet lxml decodes UTF-7 and expands it.
+    import io
+
+    from lxml import etree
+
+    hidden = utf7_hidden('<!DOCTYPE robot [<!ENTITY a "AAAAAAAAAA">]><robot name="&a;"><link name="b"/></robot>')
+    assert urdf_safety._DECLARATION.search(hidden) is None
+    assert etree.parse(io.BytesIO(hidden.encode())).getroot().get("name") == "AAAAAAAAAA"
+
+
+def test_a_urdf_declaring_another_encoding_is_refused():
+    for name in ("UTF-7", "utf-16", "latin-1", "ebcdic-cp-us"):
+        text = f'<?xml version="1.0" encoding="{name}"?>\n' + urdf()
+        assert refusal(text) == (
+            f"URDF refused: it declares encoding {name!r}; only UTF-8 (or ASCII) is accepted "
+            "(another encoding could hide a declaration)"
+        )
+    for name in ("UTF-8", "utf8", "US-ASCII"):
+        check_urdf_text(f"<?xml version='1.0' encoding='{name}'?>\n" + urdf())
+
+
+def test_a_collada_mesh_declaring_utf7_is_refused_before_any_parser(dae_folder, monkeypatch):
+    (dae_folder / "meshes" / "seven.dae").write_text(utf7_hidden(COLLADA_BOMB.split("?>", 1)[1]))
+    assert b"<!ENTITY" not in (dae_folder / "meshes" / "seven.dae").read_bytes()
+
+    def no_parser(*args, **kwargs):
+        raise AssertionError("a parser saw the COLLADA bomb")
+
+    monkeypatch.setattr(yourdfpy.URDF, "load", no_parser)
+    with pytest.raises(RobotError) as info:
+        load_robot(str(write_robot(dae_folder, "meshes/seven.dae")), ee_frame="tip")
+    assert str(info.value) == (
+        "URDF mesh 'meshes/seven.dae' refused: the COLLADA file: it declares encoding 'UTF-7'; only UTF-8 "
+        "(or ASCII) is accepted (another encoding could hide a declaration)"
+    )
+
+
+def test_defusedxml_refuses_a_dtd_the_text_scan_missed(monkeypatch):
+    # Second line of defence: with the scan disabled, the parser itself refuses the DTD.
+    monkeypatch.setattr(urdf_safety, "_DECLARATION", re.compile(r"(?!x)x"))
+    text = '<!DOCTYPE robot [<!ENTITY a "aaaa">]>' + urdf()
+    assert refusal(text) == "URDF refused: DTDForbidden (entity declarations are not allowed in a URDF)"
