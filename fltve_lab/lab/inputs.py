@@ -174,14 +174,16 @@ class ClientInputs:
     Args:
         server: The viser server whose GUI messages are checked. Call :meth:`install` once,
             right after creating the server, before any client can matter.
+        clock: Monotonic clock in seconds, for :data:`IN_FLIGHT_S` (injectable for tests).
 
     Attributes:
         refusals: How many messages were refused, by kind ("field", "value", "unknown",
             "not connected").
     """
 
-    def __init__(self, server: viser.ViserServer):
+    def __init__(self, server: viser.ViserServer, clock: Callable[[], float] = time.monotonic):
         self._server = server
+        self._clock = clock
         self._original: Callable[..., Any] | None = None
         self._lock = threading.Lock()
         self._pending: dict[str, tuple[int, float]] = {}  # uuid -> (count, when last accepted)
@@ -226,7 +228,7 @@ class ClientInputs:
         (the display must not overwrite it with the engine's older value)."""
         with self._lock:
             count, since = self._pending.get(handle._impl.uuid, (0, 0.0))
-        return count > 0 and time.monotonic() - since < IN_FLIGHT_S
+        return count > 0 and self._clock() - since < IN_FLIGHT_S
 
     def settled(self, handle: Any) -> None:
         """Called by ``handle``'s callback once it has submitted the change."""
@@ -264,7 +266,7 @@ class ClientInputs:
         impl = handle._impl
         if impl.uuid in self._watched and (impl.is_button or verdict.value != impl.value) and impl.update_cb:
             with self._lock:
-                self._pending[impl.uuid] = (self._pending.get(impl.uuid, (0, 0.0))[0] + 1, time.monotonic())
+                self._pending[impl.uuid] = (self._pending.get(impl.uuid, (0, 0.0))[0] + 1, self._clock())
         assert self._original is not None
         await self._original(client_id, _messages.GuiUpdateMessage(message.uuid, {"value": verdict.value}))
 
