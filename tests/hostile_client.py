@@ -110,6 +110,23 @@ class WireClient:
                     self.received.append(message)
                     self._apply(message)
 
+    async def pump_until(self, predicate, timeout: float = 20.0) -> bool:
+        """Read the server's messages until ``predicate()`` holds (or ``timeout`` s pass)."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline or self.closed:
+                return False
+            await self.pump(0.1)
+        return True
+
+    async def ready(self, timeout: float = 30.0) -> bool:
+        """Read until the server has replayed the lab's current state (``ReplayDoneMessage``)."""
+        return await self.pump_until(lambda: any(m.get("type") == "ReplayDoneMessage" for m in self.received), timeout)
+
+    def notes(self) -> list[str]:
+        """Bodies of the notifications this client was shown."""
+        return [str(n["props"]["body"]) for n in self.notifications]
+
     def _apply(self, message: dict) -> None:
         kind = message.get("type", "")
         uuid = message.get("uuid")
@@ -184,7 +201,7 @@ async def attack(url: str, seconds: float, origin: str | None = None) -> dict[st
         client = await WireClient.open(url, origin)
         sent["connections"] += 1
         try:
-            await client.pump(0.5)
+            await client.ready()
             for label, values in BAD_VALUES.items():
                 uuid = client.find(label).uuid
                 for value in values:
@@ -233,7 +250,7 @@ async def check_lab_works(url: str, origin: str | None = None, timeout: float = 
     problems: list[str] = []
     client = await WireClient.open(url, origin)
     try:
-        await client.pump(1.0)
+        await client.ready()
         run = client.find("Simulation").uuid
 
         async def until(predicate, what: str) -> bool:
@@ -255,11 +272,10 @@ async def check_lab_works(url: str, origin: str | None = None, timeout: float = 
             start = client.sim_time()
             await until(lambda: client.sim_time() > start + 0.3, "t keeps advancing")
         await client.update(run, value="Pause")
-        settled = time.monotonic() + 0.5
-        await client.pump(0.6)
+        await until(lambda: "paused" in client.markdown(r"step k = ").splitlines()[1], "Pause shows paused")
         paused_at = client.sim_time()
         await client.pump(0.5)
-        if client.sim_time() != paused_at or time.monotonic() < settled:
+        if client.sim_time() != paused_at:
             problems.append("Pause does not stop t")
         await client.update(run, value="Step")
         await until(lambda: client.sim_time() > paused_at, "Step advances t by ι")

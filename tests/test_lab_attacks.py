@@ -44,7 +44,7 @@ def url_of(lab) -> str:
 async def two_clients(lab) -> tuple[WireClient, WireClient]:
     """An attacker and an observer (another tab), both connected and up to date."""
     attacker, observer = await WireClient.open(url_of(lab)), await WireClient.open(url_of(lab))
-    await asyncio.gather(attacker.pump(1.0), observer.pump(1.0))
+    await asyncio.gather(attacker.ready(), observer.ready())
     return attacker, observer
 
 
@@ -64,12 +64,11 @@ def test_a_client_cannot_unhook_or_remove_a_control(lab):
         await attacker.update(lam, update_cb=[])
         await attacker.update(run, removed=True)
         await attacker.update(lam, value=20.0, sync_cb=None)  # a value smuggled with a field
-        await attacker.pump(0.5)
+        await attacker.pump_until(lambda: len(attacker.notifications) >= 3)
         # The other tab drives the lab as before.
         await observer.update(lam, value=12.5)
         await observer.update(run, value="Play")
-        await observer.pump(0.5)
-        notes = [n["props"]["body"] for n in attacker.notifications]
+        notes = attacker.notes()
         for client in (attacker, observer):
             await client.close()
         return notes
@@ -103,9 +102,9 @@ def test_the_robot_dropdown_takes_no_server_path_and_is_no_existence_oracle(lab)
         since = len(observer.received)
         for path in paths:
             await attacker.update(robot, value=path)
-        await asyncio.gather(attacker.pump(0.8), observer.pump(0.8))
+        await asyncio.gather(attacker.pump_until(lambda: len(attacker.notifications) >= len(paths)), observer.pump(0.5))
         seen = values_seen(observer, robot, since)
-        notes = [n["props"]["body"] for n in attacker.notifications]
+        notes = attacker.notes()
         resets = values_seen(attacker, robot, 0)
         for client in (attacker, observer):
             await client.close()
@@ -145,8 +144,9 @@ def test_a_value_outside_the_control_is_refused_shown_to_the_sender_and_no_tab_k
         control = attacker.find(label)
         since = len(observer.received)
         await attacker.update(control.uuid, value=bad)
-        await asyncio.gather(attacker.pump(0.6), observer.pump(0.6))
-        result = ([n["props"]["body"] for n in attacker.notifications], values_seen(attacker, control.uuid, 0),
+        await asyncio.gather(attacker.pump_until(lambda: attacker.notifications and values_seen(attacker, control.uuid, 0)),
+                             observer.pump(0.5))
+        result = (attacker.notes(), values_seen(attacker, control.uuid, 0),
                   values_seen(observer, control.uuid, since))
         for client in (attacker, observer):
             await client.close()
@@ -166,7 +166,7 @@ def test_an_accepted_value_applies_and_every_tab_shows_it(lab):
         lam = attacker.find("λ (1/s)").uuid
         since = len(observer.received)
         await attacker.update(lam, value=12.5)
-        await asyncio.gather(attacker.pump(0.6), observer.pump(0.6))
+        await observer.pump_until(lambda: 12.5 in values_seen(observer, lam, since))
         seen = values_seen(observer, lam, since)
         for client in (attacker, observer):
             await client.close()
@@ -195,8 +195,9 @@ def test_an_engine_refusal_puts_every_tab_back_to_the_value_in_force(lab, monkey
         lam = attacker.find("λ (1/s)").uuid
         since = len(observer.received)
         await attacker.update(lam, value=12.5)
-        await asyncio.gather(attacker.pump(1.0), observer.pump(1.0))
-        result = values_seen(observer, lam, since), [n["props"]["body"] for n in attacker.notifications]
+        await asyncio.gather(attacker.pump_until(lambda: attacker.notifications),
+                             observer.pump_until(lambda: values_seen(observer, lam, since)[-1:] == [10.0]))
+        result = values_seen(observer, lam, since), attacker.notes()
         for client in (attacker, observer):
             await client.close()
         return result
@@ -212,14 +213,14 @@ def test_an_unknown_joints_shown_value_cannot_freeze_the_page(lab):
     async def scenario():
         attacker, observer = await two_clients(lab)
         await attacker.update(attacker.find("Joints shown").uuid, value="joint 99")
-        await attacker.pump(0.3)
+        await attacker.pump_until(lambda: attacker.notifications)
         t0 = observer.sim_time()
         lab.engine.step(25)
-        await observer.pump(1.0)
+        await observer.pump_until(lambda: observer.sim_time() == 0.25)
         t1 = observer.sim_time()
         for client in (attacker, observer):
             await client.close()
-        return t0, t1, [n["props"]["body"] for n in attacker.notifications]
+        return t0, t1, attacker.notes()
 
     t0, t1, notes = asyncio.run(scenario())
     assert notes[0].startswith("'Joints shown': 'joint 99' is not one of its options (all joints (normalised)")
@@ -240,7 +241,7 @@ def test_a_client_that_never_reported_its_camera_changes_nothing(lab):
     # would show a value the lab never received.
     async def scenario():
         observer = await WireClient.open(url_of(lab))
-        await observer.pump(0.8)
+        await observer.ready()
         lam = observer.find("λ (1/s)").uuid
         from websockets.asyncio.client import connect
 
@@ -263,11 +264,12 @@ def test_a_client_that_never_reported_its_camera_changes_nothing(lab):
 def test_refusal_notifications_per_client_are_bounded(lab):
     async def scenario():
         attacker = await WireClient.open(url_of(lab))
-        await attacker.pump(0.8)
+        await attacker.ready()
         lam = attacker.find("λ (1/s)").uuid
         for _ in range(3 * MAX_NOTIFICATIONS):
             await attacker.update(lam, value=1e9)
-        await attacker.pump(1.0)
+        await attacker.pump_until(lambda: lab.inputs.refusals["value"] == 3 * MAX_NOTIFICATIONS)
+        await attacker.pump(0.5)  # anything beyond the bound would have been queued by now
         count = len(attacker.notifications)
         await attacker.close()
         return count
@@ -289,15 +291,19 @@ def test_one_download_in_flight_per_client(lab, monkeypatch):
 
     async def scenario():
         client = await WireClient.open(url_of(lab))
-        await client.pump(0.8)
+        await client.ready()
         download = client.find("Download run (CSV)").uuid
         for _ in range(200):  # and never read
             await client.update(download, value=True)
         await asyncio.sleep(1.5)
-        waits = None
-        await client.pump(1.0)
-        waits = [n for n in client.notifications if "still on its way" in n["props"]["body"]]
-        starts = [m for m in client.received if m.get("type") == "FileTransferStartDownload"]
+
+        def starts() -> list:
+            return [m for m in client.received if m.get("type") == "FileTransferStartDownload"]
+
+        await client.pump_until(lambda: built and len(starts()) == len(built)
+                                and any("still on its way" in note for note in client.notes()))
+        waits = [note for note in client.notes() if "still on its way" in note]
+        starts = starts()
         await client.close()
         return len(waits), len(starts)
 
@@ -307,11 +313,12 @@ def test_one_download_in_flight_per_client(lab, monkeypatch):
     # Once the client has read its download, the next one is sent.
     async def again():
         client = await WireClient.open(url_of(lab))
-        await client.pump(0.8)
+        await client.ready()
         download = client.find("Download run (CSV)").uuid
-        for _ in range(2):
+        for k in (1, 2):
             await client.update(download, value=True)
-            await client.pump(1.5)
+            await client.pump_until(lambda k=k: len([m for m in client.received
+                                                     if m.get("type") == "FileTransferStartDownload"]) == k)
         starts = [m for m in client.received if m.get("type") == "FileTransferStartDownload"]
         await client.close()
         return len(starts)
@@ -322,10 +329,10 @@ def test_one_download_in_flight_per_client(lab, monkeypatch):
 def test_a_download_before_anything_was_recorded_is_explained(lab):
     async def scenario():
         client = await WireClient.open(url_of(lab))
-        await client.pump(0.8)
+        await client.ready()
         await client.update(client.find("Download run (CSV)").uuid, value=True)
-        await client.pump(1.0)
-        notes = [n["props"]["body"] for n in client.notifications]
+        await client.pump_until(lambda: client.notifications)
+        notes = client.notes()
         await client.close()
         return notes
 
@@ -339,12 +346,12 @@ def test_log_lines_quote_bounded_excerpts(lab, caplog):
         import msgspec
 
         client = await WireClient.open(url_of(lab))
-        await client.pump(0.5)
+        await client.ready()
         await client.update(client.find("Robot · restarts").uuid, value="z" * 200_000)
         await client.update(client.find("λ (1/s)").uuid, value="9" * 200_000)
-        await client.pump(0.3)
+        await client.pump_until(lambda: lab.inputs.refusals["value"] == 2)
         await client.ws.send(msgspec.msgpack.encode({"type": "NoSuchMessage" + "x" * 200_000}))
-        await client.pump(0.5)
+        await client.pump_until(lambda: client.closed)  # viser drops a client it cannot decode
         await client.close()
 
     asyncio.run(scenario())

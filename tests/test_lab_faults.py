@@ -474,7 +474,7 @@ def engine_module_max_batch() -> int:
 def test_an_exception_in_the_engines_error_path_does_not_kill_it(make_engine, planar6):
     engine = make_engine(planar6, dt=0.01)
     publish = engine._publish
-    failures = {"apply": 1, "publish": 2}
+    failures = {"apply": 1, "publish": 1}  # a tick fails, then so does its error path
 
     def failing_apply():
         if failures["apply"]:
@@ -483,7 +483,7 @@ def test_an_exception_in_the_engines_error_path_does_not_kill_it(make_engine, pl
         return LabEngine._apply_requests(engine)
 
     def failing_publish():
-        if failures["publish"]:
+        if failures["publish"] and not failures["apply"]:  # the first publish after the fault: the error path's
             failures["publish"] -= 1
             raise RuntimeError("injected fault in the error path")
         publish()
@@ -494,8 +494,9 @@ def test_an_exception_in_the_engines_error_path_does_not_kill_it(make_engine, pl
     assert eventually(lambda: failures == {"apply": 0, "publish": 0})
     assert engine.running
     snapshot = engine.wait_for(lambda s: s.message is not None)
-    assert "RuntimeError: injected fault in a tick" in snapshot.message
-    assert not snapshot.playing  # paused, with the reason in the page
+    assert snapshot.message == ("engine error, paused: RuntimeError: injected fault in a tick; "
+                                "then RuntimeError while reporting it")
+    assert not engine.settings.playing  # paused: nothing is retried
     assert_reset_recovers(engine, planar6.q0)
     engine.play()
     assert engine.wait_for(lambda s: s.step > 50).playing
