@@ -270,6 +270,18 @@ class _OneDownloadPerClient:
     """
 
     def __init__(self):
+        import dataclasses
+
+        from viser.infra._async_message_buffer import AsyncMessageBuffer
+
+        from fltve_lab.lab.security import TESTED_VISER, HardeningError
+
+        needed = {"generator_cursors", "message_counter"}
+        if not needed <= {f.name for f in dataclasses.fields(AsyncMessageBuffer)}:
+            raise HardeningError(
+                f"viser {viser.__version__} changed its message buffer (no {sorted(needed)}); cannot bound "
+                f"downloads per client (tested with {', '.join(TESTED_VISER)})"
+            )
         self._lock = threading.Lock()
         self._last_message: dict[int, int] = {}  # client id -> id of its download's last message
         self._building: set[int] = set()

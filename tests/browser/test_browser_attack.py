@@ -135,6 +135,14 @@ def test_a_page_url_pointing_the_client_elsewhere_connects_nowhere_and_the_lab_s
             play.click()
             expect(page.get_by_text(re.compile(r"t = [1-9]\d*\.\d{3} s")).first).to_be_visible(timeout=30_000)
             page.get_by_role("button", name="Pause", exact=True).click()
+            # A value typed into λ's box passes the server's checks and shows in the page.
+            boxes = page.locator("input[type='text']")
+            lam_box = next(boxes.nth(i) for i in range(boxes.count())
+                           if boxes.nth(i).is_visible() and boxes.nth(i).input_value() == "10")
+            lam_box.fill("12.5")
+            lam_box.press("Enter")
+            expect(page.get_by_text("h = λι = 12.5 × 0.01 = 0.125").first).to_be_visible(timeout=20_000)
+            assert lab.engine.settings.lam == 12.5 and lab.inputs.refusals == {}
             page.wait_for_timeout(1500)  # let the scene's meshes and the charts draw
             page.screenshot(path=str(SCREENSHOT))
             assert violations == []  # viser's data:/blob: loads and its own websocket are allowed
