@@ -7,11 +7,13 @@ readouts are rewritten by the display thread from published snapshots (:meth:`La
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from collections.abc import Callable
 
 import viser
+from viser.infra._async_message_buffer import AsyncMessageBuffer
 
 from fltve_lab.errors import FltveError
 from fltve_lab.formulas import CONVENTIONAL, FORMULAS
@@ -20,6 +22,7 @@ from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.export import EXPORT_NAME, export_zip
 from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
 from fltve_lab.lab.scene import LEGEND
+from fltve_lab.lab.security import TESTED_VISER, HardeningError
 from fltve_lab.lab.settings import DT_CHOICES, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot
 
@@ -270,12 +273,6 @@ class _OneDownloadPerClient:
     """
 
     def __init__(self):
-        import dataclasses
-
-        from viser.infra._async_message_buffer import AsyncMessageBuffer
-
-        from fltve_lab.lab.security import TESTED_VISER, HardeningError
-
         needed = {"generator_cursors", "message_counter"}
         if not needed <= {f.name for f in dataclasses.fields(AsyncMessageBuffer)}:
             raise HardeningError(
