@@ -91,6 +91,10 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     beyond.add_argument("--nu-periodic", type=float, nargs=2, default=(0.0, 10.0), metavar=("AMPLITUDE", "PERIOD"),
                         help="sinusoidal disturbance on ν: amplitude and period in seconds")
     beyond.add_argument("--seed", type=int, default=0, help="seed of the noise (default: %(default)s)")
+    beyond.add_argument("--home-gain", type=float, default=0.0, metavar="C",
+                        help="FLTVE's repeatable variant: pull the self-motion toward q(t₀) with gain c in 1/s, "
+                             "ż = ż_b + W⁺(ν − W ż_b), ż_b = [−c (q − q(t₀)); 0; 0]; 0 = the paper's "
+                             "minimum-norm step (default: %(default)s)")
 
 
 def _config_from(args: argparse.Namespace):
@@ -129,20 +133,16 @@ def _config_from(args: argparse.Namespace):
         nu_periodic_amplitude=args.nu_periodic[0],
         nu_periodic_period=args.nu_periodic[1],
         seed=args.seed,
+        home_gain=args.home_gain,
     )
 
 
 def _warn_if_unstable(config) -> None:
-    from fltve_lab.formulas import get_formula
+    from fltve_lab.formulas import gain_warning, get_formula
 
-    formula = get_formula(config.formula_name)
-    low, high = formula.stable_h_range
-    if not low < config.gain < high:
-        print(
-            f"warning: h = {config.gain:g} is outside the stable range {low:g} < h < {high:.4f} "
-            f"of the {formula.label}; the run will likely diverge",
-            file=sys.stderr,
-        )
+    warning = gain_warning(get_formula(config.formula_name), config.gain)
+    if warning is not None:
+        print(f"warning: {warning}", file=sys.stderr)
 
 
 def _progress_bar(description: str):
@@ -187,12 +187,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
         f"  steady error max     {metrics.steady_error_max:.3e} m",
         f"  max limit violation  {metrics.max_limit_violation:+.3e} rad ({'left its band' if metrics.max_limit_violation > 0 else 'inside; worst margin'})",
         f"  max posture drift    {metrics.max_posture_drift:.3e} rad",
+        _cycle_line(result),
         f"  stepping loop        {result.wall_s:.3f} s, {result.step_us:.1f} µs/step (median)",
     ]
     if args.out is not None:
         lines.append(f"  trace written to     {args.out}")
     print("\n".join(lines))
     return 0
+
+
+def _cycle_line(result) -> str:
+    """The text output's line about repeatability on a periodic path."""
+    cycles, change = result.cycles
+    if cycles is None:
+        return "  cycle change         – (the path has no period)"
+    if change is None:
+        return f"  cycle change         – (no period completed yet; {cycles} cycles)"
+    return f"  cycle change         {change:.3e} rad over the last of {cycles} cycles (joint ∞-norm)"
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -247,7 +258,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     with progress:
         result = run_sweep(
             base, gains=args.h, widths_deg=args.width_deg, postures=postures, dts=args.dt,
-            out_dir=args.out, figures=not args.no_figures, progress=update,
+            home_gains=args.home_gain, out_dir=args.out, figures=not args.no_figures, progress=update,
         )
     summary = {
         "cells": len(result.cells),
@@ -319,7 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--quick", action="store_true", help="short runs (for a smoke test), not the paper's 80 s")
     reproduce.set_defaults(handler=_cmd_reproduce)
 
-    sweep = commands.add_parser("sweep", help="grid over h × width × posture (× ι): CSV of metrics and heatmaps")
+    sweep = commands.add_parser("sweep", help="grid over h × width × posture (× ι × home gain): CSV of metrics and heatmaps")
     sweep.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
     sweep.add_argument("--h", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.15, 0.2, 0.23], metavar="H",
                        help="gains h = λι (default: %(default)s)")
@@ -329,6 +340,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="layer 4 settings to sweep (default: on off)")
     sweep.add_argument("--dt", type=float, nargs="+", default=[0.01], metavar="SECONDS",
                        help="sampling gaps ι (default: %(default)s)")
+    sweep.add_argument("--home-gain", type=float, nargs="+", default=[0.0], metavar="C",
+                       help="home gains c in 1/s of FLTVE's repeatable variant, 0 = the paper's step (default: %(default)s)")
     sweep.add_argument("--robot", default="planar6", help="robot (as in `run`)")
     sweep.add_argument("--ee-frame", default=None, metavar="NAME", help="end-effector frame of a URDF robot")
     sweep.add_argument("--path", default="paper", help="desired path (as in `run`)")

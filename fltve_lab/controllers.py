@@ -16,6 +16,13 @@ Conventional, tracking only:
 
     q_{k+1} = 9/4 J⁺(q_k)(ι l̇_d − h (f(q_k) − l_d)) − 1/8 q_k + 3/4 q_{k−1} + 5/8 q_{k−2} − 1/4 q_{k−3}   (19)
 
+Repeatable variant (issue 14, beyond the paper): with a home gain c > 0 (1/s) FLTVE takes, among
+the solutions of W ż = ν, the one nearest to the pull ż_b = [−c (q − q(t₀)); 0; 0] toward the start
+posture, ż = ż_b + W⁺(ν − W ż_b) (:func:`fltve_lab.solvers.nearest_solution`). In (18) the
+increment is ι ż = ι ż_b + W⁺(ν̃ − W ι ż_b): the pull is scaled by ι like ν. c = 0 is exactly the
+paper's minimum-norm step. Minimum-norm redundancy resolution is not repeatable (a closed path in
+task space need not close in joint space); the pull makes the self-motion converge to a periodic one.
+
 Start-up (unstated in the paper): by default the arm is taken to be at rest before t₀, so the
 missing samples z(t₋₁), z(t₋₂), z(t₋₃) repeat z(t₀) ("rest"). The alternative "euler" builds the
 history with Euler steps z_{k+1} = z_k + ι ż_k until the formula has all its samples. Tests show
@@ -34,10 +41,10 @@ from fltve_lab.formulas import CONVENTIONAL, EULER, PAPER, Formula, get_formula
 from fltve_lab.kinematics import Kinematics, NonFiniteKinematics, checked_kinematics
 from fltve_lab.limits import JointLimits
 from fltve_lab.paths import BackwardDifference
-from fltve_lab.solvers import assemble_w, min_norm_pinv, min_norm_structured
+from fltve_lab.solvers import home_pull, nearest_solution
 from fltve_lab.tasks import LinearTask
 
-__all__ = ["MultistepController", "FltveController", "ConventionalController", "STARTUPS", "SOLVERS"]
+__all__ = ["check_home_gain", "MultistepController", "FltveController", "ConventionalController", "STARTUPS", "SOLVERS"]
 
 STARTUPS = ("rest", "euler")
 SOLVERS = ("structured", "pinv")
@@ -239,6 +246,17 @@ class MultistepController:
         return new_state[: self.kinematics.n_joints].copy()
 
 
+def check_home_gain(value: float) -> float:
+    """c in 1/s as a float, or a ConfigurationError naming the valid range (finite, ≥ 0)."""
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(f"home gain c must be a number in 1/s (0 = the paper's step), got {value!r}") from None
+    if not np.isfinite(value) or value < 0:
+        raise ConfigurationError(f"home gain c must be a finite number >= 0 in 1/s (0 = the paper's step), got {value}")
+    return value
+
+
 def divergence_reason(controller: MultistepController, kind: str, target: np.ndarray) -> str:
     """Why a new state was rejected, with what a user needs to act on it.
 
@@ -282,6 +300,7 @@ class FltveController(MultistepController):
         backend: "fast" (default: compiled step, :mod:`fltve_lab.fast`) or "numpy". Both give
             the same trajectories (to 1e-10 over the paper's run); "fast" hands over to numpy
             for solver="pinv" and active disturbances.
+        home_gain: c in 1/s of the pull toward q(t₀) (see the module docstring); 0 is the paper.
     """
 
     def __init__(
@@ -299,9 +318,11 @@ class FltveController(MultistepController):
         startup: Literal["rest", "euler"] = "rest",
         disturbance: Disturbance | None = None,
         backend: Literal["fast", "numpy"] = "fast",
+        home_gain: float = 0.0,
     ):
         n = kinematics.n_joints
         q0 = _joint_vector(q0, n)
+        self.home_gain = home_gain
         if solver not in SOLVERS:
             raise ConfigurationError(f"unknown solver {solver!r}; choose one of: {', '.join(SOLVERS)}")
         self.backend = _check_backend(backend)
@@ -325,6 +346,20 @@ class FltveController(MultistepController):
             startup=startup,
             disturbance=disturbance,
         )
+
+    @property
+    def home_gain(self) -> float:
+        """c in 1/s of the pull toward q(t₀); may be changed between steps (0: the paper's step)."""
+        return self._home_gain
+
+    @home_gain.setter
+    def home_gain(self, value: float) -> None:
+        self._home_gain = check_home_gain(value)
+
+    @property
+    def home(self) -> np.ndarray:
+        """q(t₀), the posture the home gain pulls toward, radians (a copy)."""
+        return self._initial_state[: self.kinematics.n_joints].copy()
 
     @property
     def slack_upper(self) -> np.ndarray:
@@ -366,9 +401,11 @@ class FltveController(MultistepController):
     def _increment(self, state, t, target, target_rate):
         constraint_rows, gamma, theta, nu_tilde = self.linear_system(state, t, target, target_rate)
         nu_tilde = self._disturb_nu(nu_tilde, t)
-        if self.solver == "pinv":
-            return min_norm_pinv(assemble_w(constraint_rows, gamma, theta), nu_tilde)
-        return min_norm_structured(constraint_rows, gamma, theta, nu_tilde)
+        pull = None
+        if self._home_gain != 0:
+            n = self.kinematics.n_joints
+            pull = home_pull(state[:n], self._initial_state[:n], self._home_gain * self.dt)
+        return nearest_solution(constraint_rows, gamma, theta, nu_tilde, pull, solver=self.solver)
 
 
 class ConventionalController(MultistepController):

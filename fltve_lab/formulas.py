@@ -30,7 +30,16 @@ import numpy as np
 
 from fltve_lab.errors import ConfigurationError
 
-__all__ = ["Formula", "PAPER", "CONVENTIONAL", "EULER", "FORMULAS", "get_formula"]
+__all__ = ["Formula", "PAPER", "CONVENTIONAL", "EULER", "FORMULAS", "EDGE_MARGIN", "gain_warning", "get_formula"]
+
+EDGE_MARGIN = 0.05
+"""Fraction below h_max where the lab and the CLI start warning (h > (1 − EDGE_MARGIN) h_max).
+
+The stable range is that of the *linear* error model; near its edge the slowest error mode
+decays by well under 1 % per step (spectral radius ≥ 0.996 for (18) within 5 %), so the
+nonlinear terms and the start-up transient decide. Measured on the paper's run (ι = 0.01 s,
+±15°, 80 s): FLTVE leaves its band from h ≈ 0.228 (0.95 h_max) on, by 1–3e-3 rad at
+h = 0.236–0.238, and diverges at t = 62.8 s for h = 0.239, all inside (0, 0.2397)."""
 
 
 @dataclass(frozen=True)
@@ -156,6 +165,11 @@ class Formula:
         low, high = self.stable_h_range
         return low < h < high
 
+    def near_edge(self, h: float, margin: float = EDGE_MARGIN) -> bool:
+        """Whether h is stable but within ``margin`` (a fraction) of h_max."""
+        low, high = self.stable_h_range
+        return self.is_stable_gain(h) and h > (1 - margin) * high
+
     def describe(self) -> str:
         """One line: name, order, stable h range (for help text and the lab)."""
         low, high = self.stable_h_range
@@ -207,3 +221,22 @@ def get_formula(name: str | Formula) -> Formula:
         raise ConfigurationError(
             f"unknown formula {name!r}; choose one of: {', '.join(FORMULAS)}"
         ) from None
+
+
+def gain_warning(formula: Formula, h: float, margin: float = EDGE_MARGIN) -> str | None:
+    """Why h = λι is risky for ``formula``, in one sentence, or None when it is not.
+
+    Outside (0, h_max) the linear error model is unstable; within ``margin`` of h_max
+    (:data:`EDGE_MARGIN`) it is stable but barely damped, and a long run may still leave the band
+    or diverge late. One place for the rule and its wording (the CLI and the lab use it).
+    """
+    low, high = formula.stable_h_range
+    if not low < h < high:
+        return (f"h = {h:g} is outside the stable range {low:g} < h < {high:.4f} of the {formula.label}; "
+                f"the run will likely diverge")
+    if formula.near_edge(h, margin):
+        return (f"h = {h:g} is within {margin:.0%} of the stable limit {high:.4f} of the {formula.label}: the linear "
+                f"error model's spectral radius is {formula.spectral_radius(h):.4f}, so errors barely decay and the "
+                f"nonlinear terms decide; expect the band to be lost or a late divergence "
+                f"(keep h below {(1 - margin) * high:.4f})")
+    return None

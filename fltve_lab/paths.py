@@ -86,6 +86,11 @@ class PaperPath(_CurveInPlane):
 
     scale: float = 1.0
 
+    @property
+    def period(self) -> float:
+        """P = 48 s: sin(πt/8) repeats every 16 s, sin and cos(πt/12) every 24 s."""
+        return PAPER_PATH_PERIOD
+
     def position(self, t: float) -> np.ndarray:
         # math on a float, not numpy on 0-d arrays: this runs once per step of every run.
         s8 = math.sin(math.pi * t / 8)
@@ -181,6 +186,9 @@ class TargetPath:
         start: Initial target, shape (m,), metres.
     """
 
+    period = None
+    """A dragged target has no period (no cycle metrics)."""
+
     def __init__(self, start: np.ndarray):
         self._target = np.array(start, dtype=float)
         self.dim = self._target.shape[0]
@@ -245,6 +253,9 @@ class BackwardDifference:
         del self._samples[3:]
         return rate
 
+
+PAPER_PATH_PERIOD = 48.0
+"""Period of the paper's path in seconds (lcm of 16 s and 24 s)."""
 
 PATH_CHOICES: tuple[str, ...] = ("paper", "circle", "curve3d", "target")
 

@@ -24,7 +24,7 @@ from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.paths import Path
 from fltve_lab.robots import Robot, load_robot
 from fltve_lab.simulate import RunConfig, build_controller, build_path, initial_joints
-from fltve_lab.solvers import assemble_w, min_norm_pinv, min_norm_structured
+from fltve_lab.solvers import home_pull, nearest_solution
 
 __all__ = ["ContinuousSystem", "continuous_reference", "path_rate"]
 
@@ -98,6 +98,7 @@ class ContinuousSystem:
             task=configured.task,
             slack0=slack0,
             solver=configured.solver,
+            home_gain=configured.home_gain,  # c in 1/s; with ι = 1 the pull ι ż_b is ż_b
         )
         self.path = path if path is not None else build_path(config, self.robot, q0)
         self.initial_state = self.controller.state
@@ -108,11 +109,13 @@ class ContinuousSystem:
         return self.controller.linear_system(z, t, self.path.position(t), path_rate(self.path, t))
 
     def rate(self, t: float, z: np.ndarray) -> np.ndarray:
-        """ż = W⁺(z) ν(z, t), shape (3n,)."""
+        """ż = W⁺(z) ν(z, t), shape (3n,); with a home gain c, ż_b + W⁺(ν − W ż_b) (issue 14)."""
         constraint_rows, gamma, theta, nu = self.nu(t, z)
-        if self.controller.solver == "pinv":
-            return min_norm_pinv(assemble_w(constraint_rows, gamma, theta), nu)
-        return min_norm_structured(constraint_rows, gamma, theta, nu)
+        controller = self.controller
+        pull = None
+        if controller.home_gain != 0:
+            pull = home_pull(z[: self.n], controller.home, controller.home_gain)
+        return nearest_solution(constraint_rows, gamma, theta, nu, pull, solver=controller.solver)
 
     def tracking_error(self, t: float, z: np.ndarray) -> float:
         """‖f(q) − l_d(t)‖ in metres."""

@@ -27,9 +27,11 @@ from fltve_lab.controllers import (
     SOLVERS,
     STARTUPS,
     ConventionalController,
+    check_home_gain,
     FltveController,
     MultistepController,
 )
+from fltve_lab.cycles import CycleMetrics, cycle_metrics, path_period
 from fltve_lab.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.formulas import CONVENTIONAL, PAPER, get_formula
@@ -83,6 +85,8 @@ class RunConfig:
         nu_periodic_period: Its period, seconds.
         seed: Seed of the noise.
         slack0: γ(t₀) = θ(t₀) of the FLTVE slacks (the paper: 1).
+        home_gain: c in 1/s of FLTVE's repeatable variant, ż = ż_b + W⁺(ν − W ż_b) with
+            ż_b = [−c (q − q(t₀)); 0; 0]; 0 is the paper's minimum-norm step. FLTVE only.
     """
 
     algorithm: str = "fltve"
@@ -109,6 +113,7 @@ class RunConfig:
     nu_periodic_period: float = 10.0
     seed: int = 0
     slack0: float = 1.0
+    home_gain: float = 0.0
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
@@ -132,6 +137,11 @@ class RunConfig:
             get_formula(self.formula)
         if self.limits not in LIMIT_CHOICES:
             raise ConfigurationError(f"unknown limits {self.limits!r}; choose one of: {', '.join(LIMIT_CHOICES)}")
+        object.__setattr__(self, "home_gain", check_home_gain(self.home_gain))
+        if self.home_gain != 0 and self.algorithm != "fltve":
+            raise ConfigurationError(
+                f"--home-gain {self.home_gain:g} (1/s) pulls FLTVE's self-motion; the conventional algorithm has none (use 0)"
+            )
         if not np.isfinite(self.slack0):
             raise ConfigurationError(f"slack0 must be finite, got {self.slack0}")
         if not (np.isfinite(self.path_scale) and self.path_scale > 0):
@@ -218,6 +228,8 @@ class RunResult:
         wall_s: Wall time of the stepping loop alone, seconds.
         step_us: Median wall time of one controller step, microseconds.
         failure: None, or why the run stopped early (the traces end at the last good state).
+        cycles: Completed periods of a periodic path and the joint change over the last one
+            (:mod:`fltve_lab.cycles`); both None for a path without a period.
     """
 
     config: RunConfig
@@ -235,6 +247,7 @@ class RunResult:
     wall_s: float
     step_us: float
     failure: str | None = None
+    cycles: CycleMetrics = CycleMetrics(None, None)
 
     def summary(self) -> dict:
         """Settings and metrics as one JSON-friendly dict (the `run --json` object)."""
@@ -244,6 +257,8 @@ class RunResult:
         out["wall_s"] = _json_number(self.wall_s)
         out["step_us"] = _json_number(self.step_us)
         out["failure"] = self.failure
+        out["cycles"] = self.cycles.cycles
+        out["cycle_change"] = None if self.cycles.cycle_change is None else _json_number(self.cycles.cycle_change)
         return out
 
 
@@ -365,6 +380,7 @@ def build_controller(config: RunConfig, robot: Robot, q0: np.ndarray) -> Multist
         startup=config.startup,
         disturbance=config.disturbance(),
         slack0=config.slack0,
+        home_gain=config.home_gain,
     )
 
 
@@ -543,6 +559,7 @@ def simulate(
         wall_s=wall_s,
         step_us=float(np.median(step_times) * 1e6) if done else float("nan"),
         failure=failure,
+        cycles=cycle_metrics(q, config.dt, path_period(path)),
     )
 
 

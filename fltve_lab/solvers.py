@@ -18,6 +18,10 @@ M_i = [[1 + 4γ_i², −1], [−1, 1 + 4θ_i²]] eliminated, only the (m + j) ×
 remains to be solved, and q̇ = w ∘ (Cᵀ y_C) + v with v_i = 4(θ_i² ν⁺_i − γ_i² ν⁻_i)/det M_i.
 No slack is ever divided by, so slacks at zero are fine; w_i → 0 says joint i is pinned at a limit.
 
+:func:`nearest_solution` is the repeatable variant (issue 14): among the solutions of W ż = ν
+the one nearest to a preferred ż_b = [p; 0; 0], ż = ż_b + W⁺(ν − W ż_b). Both solvers need only
+the shifted right-hand side ν − W ż_b = [ν_C − C p; ν⁺ − p; ν⁻ + p] and p added back to q̇.
+
 It falls back to the literal pseudo-inverse wherever the two could differ, so both agree wherever
 the structured one is used:
 
@@ -34,7 +38,15 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["assemble_w", "min_norm_pinv", "min_norm_structured", "SCHUR_CONDITION_LIMIT", "W_EIGEN_FLOOR"]
+__all__ = [
+    "assemble_w",
+    "home_pull",
+    "min_norm_pinv",
+    "min_norm_structured",
+    "nearest_solution",
+    "SCHUR_CONDITION_LIMIT",
+    "W_EIGEN_FLOOR",
+]
 
 SCHUR_CONDITION_LIMIT = 1e6
 """Above this condition number of S the structured solver hands over to the pseudo-inverse.
@@ -117,3 +129,55 @@ def min_norm_structured(
     y_upper = ((1 + 4 * t2) * (nu_upper - c) + (nu_lower + c)) / det
     y_lower = ((nu_upper - c) + (1 + 4 * g2) * (nu_lower + c)) / det
     return np.concatenate([weight * c + v, 2 * slack_upper * y_upper, 2 * slack_lower * y_lower])
+
+
+def home_pull(q: np.ndarray, home: np.ndarray, rate: float) -> np.ndarray:
+    """The joint block p of the preferred step ż_b = [p; 0; 0]: p = −rate (q − q_home).
+
+    Args:
+        q: q(t_k), radians, shape (n,).
+        home: The posture pulled toward, q(t₀), radians, shape (n,).
+        rate: c ι for the discrete step ι ż (c in 1/s, ι in s) or c for ż of (10).
+
+    Returns:
+        p, shape (n,): rad per step (discrete) or rad/s (continuous).
+    """
+    return -rate * (q - home)
+
+
+def nearest_solution(
+    constraint_rows: np.ndarray,
+    slack_upper: np.ndarray,
+    slack_lower: np.ndarray,
+    nu: np.ndarray,
+    pull: np.ndarray | None = None,
+    *,
+    solver: str = "structured",
+) -> np.ndarray:
+    """ż = ż_b + W⁺(ν − W ż_b) with ż_b = [pull; 0; 0]: the solution of W ż = ν nearest ż_b.
+
+    ``pull`` None (or the home gain c = 0) is exactly the minimum-norm W⁺ν of (10). Since
+    W W⁺ = I on the range of W (full row rank), W ż = ν holds for any pull: the pull acts only
+    within the solution set, i.e. on the self-motion.
+
+    Args:
+        constraint_rows: C = [J; A], shape (r, n).
+        slack_upper: γ, shape (n,).
+        slack_lower: θ, shape (n,).
+        nu: ν (or ν̃ = ιν), in the row order of :func:`assemble_w`.
+        pull: p of ż_b (or ι ż_b with ν̃), shape (n,), e.g. :func:`home_pull`; None: no pull.
+        solver: "structured" (:func:`min_norm_structured`) or "pinv" (literal SVD pseudo-inverse).
+
+    Returns:
+        ż (or ι ż), shape (3n,).
+    """
+    if pull is not None:
+        r, n = constraint_rows.shape
+        nu = np.concatenate([nu[:r] - constraint_rows @ pull, nu[r : r + n] - pull, nu[r + n :] + pull])
+    if solver == "pinv":
+        solution = min_norm_pinv(assemble_w(constraint_rows, slack_upper, slack_lower), nu)
+    else:
+        solution = min_norm_structured(constraint_rows, slack_upper, slack_lower, nu)
+    if pull is not None:
+        solution[: pull.size] += pull
+    return solution

@@ -1,4 +1,4 @@
-"""Parameter sweeps of the FLTVE controller: a grid over h × width × posture (× ι), run as a batch.
+"""Parameter sweeps of the FLTVE controller: a grid over h × width × posture (× ι × home gain c), run as a batch.
 
 Each grid cell is one :class:`~fltve_lab.simulate.RunConfig` and gets the metrics of
 :func:`~fltve_lab.simulate.compute_metrics` (steady tracking error median/max over the last half,
@@ -26,6 +26,7 @@ from pathlib import Path as FilePath
 
 import numpy as np
 
+from fltve_lab.controllers import check_home_gain
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.kinematics import PlanarArm
 from fltve_lab.paths import CirclePath, PaperPath
@@ -35,7 +36,7 @@ from fltve_lab.simulate import RunConfig, build_path, initial_joints, simulate
 __all__ = ["SweepCell", "SweepResult", "run_sweep", "CSV_COLUMNS"]
 
 CSV_COLUMNS = (
-    "robot", "path", "dt", "gain", "lam", "width_deg", "posture", "duration", "steps",
+    "robot", "path", "dt", "gain", "lam", "width_deg", "posture", "home_gain", "duration", "steps",
     "steady_error_median", "steady_error_max", "max_limit_violation", "max_posture_drift",
     "fallback_steps", "engine", "failure",
 )
@@ -72,7 +73,8 @@ class SweepCell:
         c = self.config
         return {
             "robot": robot_name, "path": c.path, "dt": c.dt, "gain": c.gain, "lam": c.gain / c.dt,
-            "width_deg": c.width_deg, "posture": int(c.posture), "duration": c.duration, "steps": self.steps,
+            "width_deg": c.width_deg, "posture": int(c.posture), "home_gain": c.home_gain, "duration": c.duration,
+            "steps": self.steps,
             "steady_error_median": self.steady_error_median, "steady_error_max": self.steady_error_max,
             "max_limit_violation": self.max_limit_violation, "max_posture_drift": self.max_posture_drift,
             "fallback_steps": self.fallback_steps, "engine": self.engine, "failure": self.failure or "",
@@ -84,7 +86,7 @@ class SweepResult:
     """The cells of a sweep, where they were written, and how fast it ran.
 
     Attributes:
-        cells: One :class:`SweepCell` per configuration, in grid order (ι, posture, width, h).
+        cells: One :class:`SweepCell` per configuration, in grid order (home gain, ι, posture, width, h).
         robot_name: The robot.
         wall_s: Wall time of the runs (compilation excluded when ``warm`` was done), seconds.
         configuration_steps: Σ over cells of the steps taken.
@@ -152,6 +154,7 @@ def run_sweep(
     widths_deg: Sequence[float] = (2.0, 5.0, 10.0, 15.0, 20.0, 30.0),
     postures: Sequence[bool] = (True, False),
     dts: Sequence[float] | None = None,
+    home_gains: Sequence[float] | None = None,
     out_dir: str | FilePath | None = None,
     figures: bool = True,
     progress: Callable[[int, int], None] | None = None,
@@ -168,6 +171,8 @@ def run_sweep(
         widths_deg: Half widths of the band q(t₀) ± w, degrees.
         postures: Layer 4 on (True) and/or off (False).
         dts: Sampling gaps ι in seconds; default ``(base.dt,)``.
+        home_gains: Home gains c (1/s) of FLTVE's repeatable variant (0 = the paper's step);
+            default ``(base.home_gain,)``. Heatmaps are drawn per value.
         out_dir: Where to write ``sweep.csv`` and ``heatmap_*.png`` (created); None writes nothing.
         figures: Whether to draw the heatmaps (needs ``out_dir``).
         progress: Called as progress(done_cells, total_cells) after each batch.
@@ -192,9 +197,13 @@ def run_sweep(
     if not postures:
         raise ConfigurationError("postures must list True and/or False")
     dts = _positive_values("dts (ι, s)", dts if dts is not None else (base.dt,))
+    home_gains = tuple(home_gains) if home_gains is not None else (base.home_gain,)
+    if not home_gains:
+        raise ConfigurationError("home gains must list one or more values c >= 0 (1/s)")
+    home_gains = tuple(check_home_gain(c) for c in home_gains)
     configs = [
-        base.with_(dt=dt, posture=posture, width_deg=width, gain=gain)
-        for dt, posture, width, gain in itertools.product(dts, postures, widths, gains)
+        base.with_(dt=dt, posture=posture, width_deg=width, gain=gain, home_gain=home_gain)
+        for home_gain, dt, posture, width, gain in itertools.product(home_gains, dts, postures, widths, gains)
     ]
     if robot is None:
         robot = load_robot(base.robot, base.ee_frame, base.axes)
@@ -221,7 +230,10 @@ def run_sweep(
         euler_steps = f.steps - 1 if base.startup == "euler" else 0
         lengths = np.array(robot.kinematics.link_lengths, dtype=float)
         table = np.array(
-            [[configs[i].dt, configs[i].gain, np.deg2rad(configs[i].width_deg), float(configs[i].posture)] for i in compiled]
+            [
+                [c.dt, c.gain, np.deg2rad(c.width_deg), float(c.posture), c.home_gain]
+                for c in (configs[i] for i in compiled)
+            ]
         )
         steps = np.array([configs[i].steps for i in compiled], dtype=np.int64)
         out = np.zeros((len(compiled), len(runs.OUT_FIELDS)))
@@ -270,7 +282,7 @@ def run_sweep(
         out_dir.mkdir(parents=True, exist_ok=True)
         result.csv_path = _write_csv(result, out_dir / "sweep.csv")
         if figures:
-            result.figures = _heatmaps(result, out_dir, gains, widths, postures, dts)
+            result.figures = _heatmaps(result, out_dir, gains, widths, postures, dts, home_gains)
     return result
 
 
@@ -284,53 +296,57 @@ def _write_csv(result: SweepResult, destination: FilePath) -> FilePath:
     return destination
 
 
-def _heatmaps(result, out_dir, gains, widths, postures, dts) -> list[FilePath]:
+def _heatmaps(result, out_dir, gains, widths, postures, dts, home_gains) -> list[FilePath]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     written = []
-    lookup = {(c.config.dt, c.config.posture, c.config.width_deg, c.config.gain): c for c in result.cells}
-    for dt in dts:
-        for posture in postures:
-            error = np.full((len(widths), len(gains)), np.nan)
-            margin = np.full((len(widths), len(gains)), np.nan)
-            failed = np.zeros((len(widths), len(gains)), dtype=bool)
-            for a, width in enumerate(widths):
-                for b, gain in enumerate(gains):
-                    cell = lookup[(dt, posture, width, gain)]
-                    error[a, b] = np.log10(max(cell.steady_error_median, 1e-300))
-                    margin[a, b] = cell.max_limit_violation
-                    failed[a, b] = cell.failure is not None
-            figure, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
-            panels = (
-                (axes[0], error, "viridis", "log₁₀ steady error median (m)"),
-                (axes[1], margin, "coolwarm", "worst limit margin max(q − q⁺, q⁻ − q) (rad)"),
-            )
-            for axis, values, cmap, title in panels:
-                kwargs = {}
-                if values is margin:
-                    bound = np.nanmax(np.abs(values)) or 1.0
-                    kwargs = dict(vmin=-bound, vmax=bound)
-                image = axis.imshow(values, origin="lower", aspect="auto", cmap=cmap, **kwargs)
-                axis.set_xticks(range(len(gains)), [f"{g:g}" for g in gains])
-                axis.set_yticks(range(len(widths)), [f"{w:g}" for w in widths])
-                axis.set_xlabel("h = λι")
-                axis.set_ylabel("band half width (deg)")
-                axis.set_title(title, fontsize=10)
-                for a, b in zip(*np.nonzero(failed)):
-                    axis.text(b, a, "✕", ha="center", va="center", color="k")
-                for a in range(values.shape[0]):
-                    for b in range(values.shape[1]):
-                        if np.isfinite(values[a, b]) and not failed[a, b]:
-                            axis.text(b, a, f"{values[a, b]:.2g}", ha="center", va="center", fontsize=7, color="w" if values is error else "k")
-                figure.colorbar(image, ax=axis)
-            figure.suptitle(
-                f"FLTVE sweep, {result.robot_name}, ι = {dt:g} s, posture {'on' if posture else 'off'} (✕: diverged)"
-            )
-            name = out_dir / f"heatmap_dt{dt:g}_posture-{'on' if posture else 'off'}.png"
-            figure.savefig(name, dpi=110)
-            plt.close(figure)
-            written.append(name)
+    lookup = {
+        (c.config.home_gain, c.config.dt, c.config.posture, c.config.width_deg, c.config.gain): c for c in result.cells
+    }
+    for home_gain, dt, posture in itertools.product(home_gains, dts, postures):
+        error = np.full((len(widths), len(gains)), np.nan)
+        margin = np.full((len(widths), len(gains)), np.nan)
+        failed = np.zeros((len(widths), len(gains)), dtype=bool)
+        for a, width in enumerate(widths):
+            for b, gain in enumerate(gains):
+                cell = lookup[(home_gain, dt, posture, width, gain)]
+                error[a, b] = np.log10(max(cell.steady_error_median, 1e-300))
+                margin[a, b] = cell.max_limit_violation
+                failed[a, b] = cell.failure is not None
+        figure, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+        panels = (
+            (axes[0], error, "viridis", "log₁₀ steady error median (m)"),
+            (axes[1], margin, "coolwarm", "worst limit margin max(q − q⁺, q⁻ − q) (rad)"),
+        )
+        for axis, values, cmap, title in panels:
+            kwargs = {}
+            if values is margin:
+                bound = np.nanmax(np.abs(values)) or 1.0
+                kwargs = dict(vmin=-bound, vmax=bound)
+            image = axis.imshow(values, origin="lower", aspect="auto", cmap=cmap, **kwargs)
+            axis.set_xticks(range(len(gains)), [f"{g:g}" for g in gains])
+            axis.set_yticks(range(len(widths)), [f"{w:g}" for w in widths])
+            axis.set_xlabel("h = λι")
+            axis.set_ylabel("band half width (deg)")
+            axis.set_title(title, fontsize=10)
+            for a, b in zip(*np.nonzero(failed)):
+                axis.text(b, a, "✕", ha="center", va="center", color="k")
+            for a in range(values.shape[0]):
+                for b in range(values.shape[1]):
+                    if np.isfinite(values[a, b]) and not failed[a, b]:
+                        axis.text(b, a, f"{values[a, b]:.2g}", ha="center", va="center", fontsize=7, color="w" if values is error else "k")
+            figure.colorbar(image, ax=axis)
+        home = f", home gain c = {home_gain:g}/s" if home_gain else ""
+        figure.suptitle(
+            f"FLTVE sweep, {result.robot_name}, ι = {dt:g} s, posture {'on' if posture else 'off'}{home} (✕: diverged)"
+        )
+        # the paper's step keeps its old file names; a home gain adds its own suffix
+        suffix = f"_c{home_gain:g}" if len(home_gains) > 1 or home_gain else ""
+        name = out_dir / f"heatmap_dt{dt:g}_posture-{'on' if posture else 'off'}{suffix}.png"
+        figure.savefig(name, dpi=110)
+        plt.close(figure)
+        written.append(name)
     return written

@@ -48,7 +48,7 @@ __all__ = ["FltveEngine", "ConventionalEngine", "for_controller", "numpy_only", 
 _ORDER = (
     K.O_HIST, K.O_SAMP, K.O_COEF, K.O_COEF_EULER, K.O_BAND, K.O_TASK, K.O_LEN, K.O_C, K.O_NU,
     K.O_INC, K.O_NEW, K.O_W, K.O_V, K.O_S, K.O_A, K.O_RHS, K.O_CV, K.O_RATE, K.O_POS, K.O_QHAT,
-    K.O_WNU,
+    K.O_WNU, K.O_HOME, K.O_PULL,
 )
 
 
@@ -60,6 +60,7 @@ def _allocate(n: int, m: int, j: int, p: int, width: int) -> tuple[np.ndarray, n
         K.O_TASK: j * (2 * n + 1), K.O_LEN: n, K.O_C: r * n, K.O_NU: r + 2 * n, K.O_INC: width,
         K.O_NEW: width, K.O_W: n, K.O_V: n, K.O_S: r * r, K.O_A: r * r, K.O_RHS: r, K.O_CV: n,
         K.O_RATE: m, K.O_POS: m, K.O_QHAT: n, K.O_WNU: r + 2 * n,
+        K.O_HOME: n + 1, K.O_PULL: n,
     }
     ibuf = np.zeros(K.I_SIZE, dtype=np.int64)
     offset = 0
@@ -112,6 +113,9 @@ class _Engine:
         self.new = block(K.O_NEW, width)
         self.measured = block(K.O_QHAT, n)
         self.nu_disturbance = block(K.O_WNU, (r + 2 * n) if self.width_factor == 3 else m)
+        self.home = block(K.O_HOME, n + 1)  # c (1/s), q(t₀): set by FltveEngine._sync_home
+        self.pull = block(K.O_PULL, n)
+        self._home_set = False
         if keep is not None:
             (hist, samples), counters = keep
             self.hist[:] = hist
@@ -187,6 +191,14 @@ class FltveEngine(_Engine):
         self._task_source: object = _UNSET
         super().__init__(controller, task_rows=0)
 
+    def _sync_home(self, controller: "FltveController") -> None:
+        """The home gain c and q(t₀) of the repeatable variant into the HOME block (every step: c may change)."""
+        home = self.home
+        home[0] = controller._home_gain
+        if not self._home_set:  # q(t₀) is fixed; only a rebuilt buffer needs it again
+            home[1:] = controller._initial_state[: self.n]
+            self._home_set = True
+
     def _sync_limits(self, limits, t: float) -> None:
         if type(limits) is ConstantBand:
             source = (limits, limits.center, limits.half_width)
@@ -249,6 +261,7 @@ class FltveEngine(_Engine):
         # Task first: a change in its row count reallocates the buffers (and forgets the band).
         self._sync_task(controller, controller.task, t)
         self._sync_limits(controller.limits, t)
+        self._sync_home(controller)
         self._disturb(controller, t)
         h = controller._gain
         if self.planar:
@@ -261,6 +274,7 @@ class FltveEngine(_Engine):
             gamma, theta = self.hist[0, n : 2 * n], self.hist[0, 2 * n :]
             try:
                 increment = min_norm_pinv(assemble_w(self.c_rows, gamma, theta), self.nu)
+                increment[:n] += self.pull  # NU holds ν̃ − W ι ż_b, PULL p (zero when c = 0)
             except np.linalg.LinAlgError as error:
                 raise DivergenceError(controller.step_index, t, f"linear algebra failed: {error}") from error
             status = self._commit_increment(controller, target, increment)

@@ -78,7 +78,9 @@ O_POS = 28  # m, f(q)
 O_QHAT = 29  # n, measured joints q̂ = q + noise (used for f, J and the ν̃ rows when I_DISTURB & 1)
 O_WNU = 30  # r + 2n, disturbance w on ν (ν̃ += ι w when I_DISTURB & 2)
 I_DISTURB = 31  # bit 0: measurement noise, bit 1: ν disturbance (fltve_lab.disturbances)
-I_SIZE = 32
+O_HOME = 32  # n + 1: home gain c (1/s), then the home posture q(t₀) (FLTVE's repeatable variant)
+O_PULL = 33  # n, p = −c ι (q − q(t₀)), the joint block of ι ż_b (0 when c = 0)
+I_SIZE = 34
 
 
 # ---- building blocks ----------------------------------------------------------------------
@@ -471,6 +473,32 @@ def fltve_nu(n, m, j, q, gamma, theta, target, rate, pos, band, band_mode, task,
 
 
 @jit
+def home_pull_rhs(c, r, n, q, home, rate, nu, pull):
+    """The repeatable variant's right-hand side, as :func:`fltve_lab.solvers.nearest_solution`.
+
+    p = −rate (q − home) into ``pull`` (rate = c ι for (18), c for (10)), and ν̃ − W [p; 0; 0]
+    = [ν_C − C p; ν⁺ − p; ν⁻ + p] in place of ``nu``; the caller adds p to q̇ after the solve.
+    """
+    for i in range(n):
+        pull[i] = -rate * (q[i] - home[i])
+    for a in range(r):
+        acc = 0.0
+        for i in range(n):
+            acc += c[a * n + i] * pull[i]
+        nu[a] = nu[a] - acc
+    for i in range(n):
+        nu[r + i] = nu[r + i] - pull[i]
+        nu[r + n + i] = nu[r + n + i] + pull[i]
+
+
+@jit
+def add_pull(increment, pull, n):
+    """ι ż = ι ż_b + W⁺(ν̃ − W ι ż_b): add p back to the joint block after the solve."""
+    for i in range(n):
+        increment[i] = increment[i] + pull[i]
+
+
+@jit
 def multistep_update(hist, width, increment, coef, n_past, new):
     """z_{k+1} = b ι ż_k + Σ_i a_i z_{k−i} into ``new`` (numpy's order: b·inc, then += a_i z_{k−i}).
 
@@ -597,13 +625,24 @@ def _fltve_after_kinematics(fbuf, ibuf, target, h, dt):
     )
     if disturb & 2:
         _add_disturbance(nu, _block(fbuf, ibuf, O_WNU, r + 2 * n), dt)
+    home = _block(fbuf, ibuf, O_HOME, n + 1)
+    pull = _block(fbuf, ibuf, O_PULL, n)
+    home_gain = home[0]
+    if home_gain != 0.0:
+        home_pull_rhs(c, r, n, q, home[1:], home_gain * dt, nu, pull)
+    else:
+        for i in range(n):
+            pull[i] = 0.0  # the fallback adds this block: it must not hold a stale pull
+    inc = _block(fbuf, ibuf, O_INC, width)
     status = structured_min_norm(
-        c, r, n, gamma, theta, nu, _block(fbuf, ibuf, O_INC, width), _block(fbuf, ibuf, O_W, n),
+        c, r, n, gamma, theta, nu, inc, _block(fbuf, ibuf, O_W, n),
         _block(fbuf, ibuf, O_V, n), _block(fbuf, ibuf, O_S, r * r), _block(fbuf, ibuf, O_A, r * r),
         _block(fbuf, ibuf, O_RHS, r), _block(fbuf, ibuf, O_CV, n),
     )
     if status != OK:
-        return status
+        return status  # on FALLBACK, NU holds ν̃ − W ι ż_b and PULL holds p for the pinv step
+    if home_gain != 0.0:
+        add_pull(inc, pull, n)
     return commit(fbuf, ibuf, target)
 
 

@@ -160,8 +160,13 @@ def _pinv_increment(c, r, n, hist, nu, inc):
 
 
 @jit
-def run_planar_fltve(lengths, q0, slack0, dt, gain, half_width, posture, steps, path_kind, path_params, coef, euler_steps, out):
-    """One configuration; writes the :data:`OUT_FIELDS` into ``out`` (length 8)."""
+def run_planar_fltve(
+    lengths, q0, slack0, dt, gain, half_width, posture, home_gain, steps, path_kind, path_params, coef, euler_steps, out
+):
+    """One configuration; writes the :data:`OUT_FIELDS` into ``out`` (length 8).
+
+    ``home_gain`` is c (1/s) of the repeatable variant, pulling toward q(t₀) (0: the paper's step).
+    """
     n = q0.shape[0]
     m = 2
     j = 1 if posture else 0
@@ -198,6 +203,7 @@ def run_planar_fltve(lengths, q0, slack0, dt, gain, half_width, posture, steps, 
     for i in range(j * n):
         task[i] = 1.0  # posture: A = 1ᵀ, B = 0, d = 0
     euler = np.array([1.0, 1.0])
+    pull = np.zeros(n)
     tail_start = steps // 2
     tail = np.empty(max(steps - tail_start, 1))
     steady_max = -math.inf
@@ -226,11 +232,15 @@ def run_planar_fltve(lengths, q0, slack0, dt, gain, half_width, posture, steps, 
                 steady_max = max(steady_max, error)
         K.backward_difference(target, samples, count, dt, rate)
         K.fltve_nu(n, m, j, q, gamma, theta, target, rate, pos, band, 0, task, gain, dt, c, nu)
+        if home_gain != 0.0:
+            K.home_pull_rhs(c, r, n, q, q0, home_gain * dt, nu, pull)
         solved = K.structured_min_norm(c, r, n, gamma, theta, nu, inc, weight, v, schur, eig, rhs, cvec)
         if solved == K.FALLBACK:
             fallbacks += 1
             _pinv_increment(c, r, n, hist, nu, inc)
             solved = K.OK
+        if solved == K.OK and home_gain != 0.0:
+            K.add_pull(inc, pull, n)
         if solved != K.OK:
             status = solved
             failed_step = k
@@ -274,14 +284,14 @@ def run_planar_fltve(lengths, q0, slack0, dt, gain, half_width, posture, steps, 
 
 @jit(parallel=True)
 def sweep_planar_fltve(lengths, q0, slack0, configs, steps, path_kind, path_params, coef, euler_steps, out):
-    """All configurations in parallel: ``configs`` rows are (ι, h, half width rad, posture 0/1).
+    """All configurations in parallel: ``configs`` rows are (ι, h, half width rad, posture 0/1, home gain c 1/s).
 
     ``steps`` (int64 per row) is K = round(T/ι); ``out`` rows receive :data:`OUT_FIELDS`.
     """
     for index in numba.prange(configs.shape[0]):
         run_planar_fltve(
             lengths, q0, slack0, configs[index, 0], configs[index, 1], configs[index, 2], configs[index, 3] > 0.5,
-            steps[index], path_kind, path_params, coef, euler_steps, out[index],
+            configs[index, 4], steps[index], path_kind, path_params, coef, euler_steps, out[index],
         )
 
 
@@ -387,6 +397,7 @@ def run_simulate_loop(
         # Task first (a change of its row count reallocates the buffers), as engine.step does.
         engine._sync_task(controller, controller.task, t)
         engine._sync_limits(controller.limits, t)
+        engine._sync_home(controller)
     engine._disturb(controller, t)
     fbuf, ibuf = engine.fbuf, engine.ibuf
     h, dt = float(controller._gain), float(controller.dt)
@@ -441,14 +452,18 @@ def path_rate_point(kind, offset, basis, size, period, t, step, out, work):
 
 
 @jit
-def continuous_rate_planar(lengths, z, t, kind, offset, basis, size, period, step, band, task, j, lam, out, work):
+def continuous_rate_planar(
+    lengths, z, t, kind, offset, basis, size, period, step, band, task, j, lam, home_gain, home, out, work
+):
     """ż = W⁺(z) ν(z, t) of (10) for a planar arm and a constant band; returns a kernels status.
+
+    With ``home_gain`` c > 0 (1/s): ż = ż_b + W⁺(ν − W ż_b), ż_b = [−c (q − home); 0; 0].
 
     The same kernels as the FLTVE step with ι = 1 and h = λ, which turns ν̃ into ν exactly as
     :class:`fltve_lab.reference.ContinuousSystem` does with its controller; l_d(t) by
     :func:`path_point` and l̇_d(t) by :func:`path_rate_point` (central difference of step δ).
     ``band`` is the engine's (centre, half width) block, ``task`` the j × (2n + 1) rows
-    [A | B | d], ``work`` scratch of at least 14 + r n + (r + 2n) + 3n + 2 r² + r (r = 2 + j).
+    [A | B | d], ``work`` scratch of at least 14 + r n + (r + 2n) + 4n + 2 r² + r (r = 2 + j).
     On FALLBACK (pinv needed) ``out`` is untouched and the caller evaluates the numpy path.
     """
     target = work[0:2]
@@ -475,9 +490,15 @@ def continuous_rate_planar(lengths, z, t, kind, offset, basis, size, period, ste
     schur = work[at : at + r * r]
     eig = work[at + r * r : at + 2 * r * r]
     rhs = work[at + 2 * r * r : at + 2 * r * r + r]
+    pull = work[at + 2 * r * r + r : at + 2 * r * r + r + n]
     K.planar_kinematics(lengths, q, pos, c)
     K.fltve_nu(n, m, j, q, gamma, theta, target, target_rate, pos, band, 0, task, lam, 1.0, c, nu)
-    return K.structured_min_norm(c, r, n, gamma, theta, nu, out, weight, v, schur, eig, rhs, cvec)
+    if home_gain != 0.0:
+        K.home_pull_rhs(c, r, n, q, home, home_gain, nu, pull)
+    status = K.structured_min_norm(c, r, n, gamma, theta, nu, out, weight, v, schur, eig, rhs, cvec)
+    if status == K.OK and home_gain != 0.0:
+        K.add_pull(out, pull, n)
+    return status
 
 
 def continuous_rate_function(system: "ContinuousSystem") -> "Callable[[float, np.ndarray], np.ndarray] | None":
@@ -512,8 +533,10 @@ def continuous_rate_function(system: "ContinuousSystem") -> "Callable[[float, np
     band[n : 2 * n] = controller.limits.half_width
     task = np.zeros(j * (2 * n + 1))
     task[: j * n] = 1.0  # posture: A = 1ᵀ, B = 0, d = 0
-    work = np.zeros(14 + r * n + r + 2 * n + 3 * n + 2 * r * r + r)
+    work = np.zeros(14 + r * n + r + 2 * n + 4 * n + 2 * r * r + r)
     lam = float(controller.gain)
+    home_gain = float(controller.home_gain)
+    home = np.ascontiguousarray(controller.home, dtype=np.float64)
     spec = path_spec(system.path, 2)
     if spec is None:
         return None
@@ -523,7 +546,7 @@ def continuous_rate_function(system: "ContinuousSystem") -> "Callable[[float, np
         out = np.empty(3 * n)
         status = continuous_rate_planar(
             lengths, np.ascontiguousarray(z, dtype=np.float64), float(t), kind, offset, basis, size, period,
-            RATE_STEP, band, task, j, lam, out, work,
+            RATE_STEP, band, task, j, lam, home_gain, home, out, work,
         )
         if status != K.OK:
             return system.rate(t, z)

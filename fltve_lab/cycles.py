@@ -1,0 +1,104 @@
+"""Repeatability on a periodic path: how far the joints move per period (issue 14).
+
+Minimum-norm redundancy resolution is not repeatable: a closed path in task space need not give
+a closed path in joint space, so after each period P of l_d the joints may end elsewhere. With
+t₀ = 0 and P the path's period, cycle k (k = 1, 2, …) spans [(k−1)P, kP] and
+
+* its joint change is ‖q(kP) − q((k−1)P)‖_∞ (radians);
+* its worst margin is max over the cycle and the joints of max(q − q⁺, q⁻ − q) (radians, > 0
+  means a joint left its band).
+
+A repeatable scheme's change per cycle falls to zero (the end-of-cycle posture settles to a fixed
+point); the paper's minimum-norm step keeps changing, and on the paper's path the band is lost in
+cycle 8 (``reproduce``'s "long runs" section). Samples are taken at the nearest step,
+k_P = round(kP/ι).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["CycleMetrics", "PerCycle", "cycle_metrics", "path_period", "per_cycle"]
+
+
+class CycleMetrics(NamedTuple):
+    """The `run --json` keys of a periodic path.
+
+    Attributes:
+        cycles: Completed periods, or None for a path without a period.
+        cycle_change: ‖q(t_c) − q(t_c − P)‖_∞ over the last completed period ending at t_c, radians;
+            None without a period or before the first period ends.
+    """
+
+    cycles: int | None
+    cycle_change: float | None
+
+
+class PerCycle(NamedTuple):
+    """Per-cycle figures of a run (index 0 is cycle 1).
+
+    Attributes:
+        joint_change: ‖q(kP) − q((k−1)P)‖_∞ per completed cycle, radians.
+        worst_margin: max over the cycle of max(q − q⁺, q⁻ − q), radians (> 0: outside).
+    """
+
+    joint_change: np.ndarray
+    worst_margin: np.ndarray
+
+
+def path_period(path: object) -> float | None:
+    """The period P of a path in seconds (its ``period`` attribute), or None (e.g. a dragged target)."""
+    period = getattr(path, "period", None)
+    if period is None:
+        return None
+    period = float(period)
+    return period if math.isfinite(period) and period > 0 else None
+
+
+def _period_steps(dt: float, period: float) -> float:
+    return period / dt
+
+
+def _cycle_rows(rows: int, dt: float, period: float) -> np.ndarray:
+    """Row indices round(kP/ι) of the cycle ends k = 0, 1, … that lie within ``rows`` samples."""
+    per = _period_steps(dt, period)
+    count = int(math.floor((rows - 1) / per + 1e-9))
+    return np.array([int(round(k * per)) for k in range(count + 1)], dtype=int)
+
+
+def cycle_metrics(q: np.ndarray, dt: float, period: float | None) -> CycleMetrics:
+    """Completed cycles and the joint change over the last one.
+
+    Args:
+        q: q(t_k) for k = 0 … K, shape (K+1, n), radians, t₀ = 0.
+        dt: Sampling gap ι, seconds.
+        period: P in seconds, or None for a path without one.
+    """
+    if period is None:
+        return CycleMetrics(None, None)
+    ends = _cycle_rows(q.shape[0], dt, period)
+    cycles = ends.size - 1
+    if cycles < 1:
+        return CycleMetrics(0, None)
+    change = float(np.max(np.abs(q[ends[-1]] - q[ends[-2]])))
+    return CycleMetrics(cycles, change)
+
+
+def per_cycle(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, dt: float, period: float) -> PerCycle:
+    """Joint change and worst margin of every completed cycle.
+
+    Args:
+        q: q(t_k), shape (K+1, n), radians.
+        lower: q⁻(t_k), shape (K+1, n).
+        upper: q⁺(t_k), shape (K+1, n).
+        dt: Sampling gap ι, seconds.
+        period: P, seconds.
+    """
+    ends = _cycle_rows(q.shape[0], dt, period)
+    margin = np.max(np.maximum(q - upper, lower - q), axis=1)
+    change = np.array([np.max(np.abs(q[b] - q[a])) for a, b in zip(ends[:-1], ends[1:])])
+    worst = np.array([np.max(margin[a : b + 1]) for a, b in zip(ends[:-1], ends[1:])])
+    return PerCycle(change, worst)
