@@ -104,3 +104,28 @@ def test_serve_refuses_a_busy_port_with_one_line():
         done = run_cli("serve", "--port", str(port))
     assert done.returncode == 2
     assert f"port {port} on 127.0.0.1 is already in use" in done.stderr and "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("h", ["0.236", "0.238", "0.239"])
+def test_gain_near_the_edge_warns_with_the_margin_and_why(h):
+    """Inside (0, 0.2397) but within 5 % of it: these runs leave the band or diverge (measured)."""
+    done = run_cli("run", "--h", h, "--json")
+    assert f"warning: h = {h} is within 5% of the stable limit 0.2397" in done.stderr
+    assert "spectral radius is 0.99" in done.stderr and "keep h below 0.2277" in done.stderr
+    if done.returncode == 0:
+        assert json.loads(done.stdout)["max_limit_violation"] > 1e-3  # left the band by 1–3e-3 rad
+
+
+def test_paper_gain_does_not_warn():
+    done = run_cli("run", "--duration", "2")
+    assert done.returncode == 0 and "warning" not in done.stderr
+
+
+def test_home_gain_flag_reaches_run_and_bad_values_get_one_line():
+    done = run_cli("run", "--json", "--duration", "2", "--home-gain", "0.25")
+    assert json.loads(done.stdout)["settings"]["home_gain"] == 0.25
+    bad = run_cli("run", "--duration", "2", "--home-gain", "-1")
+    assert bad.returncode == 2
+    assert bad.stderr.strip() == (
+        "fltve-lab run: error: home gain c must be a finite number >= 0 in 1/s (0 = the paper's step), got -1.0"
+    )

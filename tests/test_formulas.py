@@ -83,3 +83,18 @@ def test_stable_gain_ranges():
 def test_unknown_formula_names_the_choices():
     with pytest.raises(ConfigurationError, match="unknown formula 'rk4'; choose one of: paper, conventional, euler"):
         get_formula("rk4")
+
+
+def test_edge_warning_starts_within_the_margin_of_the_stable_limit():
+    from fltve_lab.formulas import EDGE_MARGIN, gain_warning
+
+    high = PAPER.stable_h_range[1]
+    assert EDGE_MARGIN == 0.05
+    assert gain_warning(PAPER, 0.1) is None
+    assert gain_warning(PAPER, 0.99 * (1 - EDGE_MARGIN) * high) is None
+    near = gain_warning(PAPER, 1.001 * (1 - EDGE_MARGIN) * high)
+    assert near is not None and "within 5% of the stable limit 0.2397" in near
+    assert PAPER.near_edge(0.239) and not PAPER.near_edge(0.24) and not PAPER.near_edge(0.2)
+    assert "outside the stable range" in gain_warning(PAPER, 0.24)
+    # the reason given: near the edge the slowest error mode barely decays
+    assert PAPER.spectral_radius((1 - EDGE_MARGIN) * high) > 0.995
