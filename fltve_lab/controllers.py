@@ -148,6 +148,46 @@ class MultistepController:
         if self._fast is not None:
             self._history = self._fast.reset(self._initial_state)
 
+    def prime(self, past_states: np.ndarray | None = None, past_targets: np.ndarray | None = None) -> None:
+        """Start from a given history instead of the start-up rule (at t₀ only, before any step).
+
+        The multistep formula then reads z(t₋₁), z(t₋₂), … from ``past_states`` instead of
+        repeating z(t₀), and the backward difference uses the paper's four-point formula from the
+        first step, with l_d(t₋₁), l_d(t₋₂), l_d(t₋₃) from ``past_targets`` (for issue 14's
+        start-up study: e.g. the continuous solution (10) before t₀,
+        :func:`fltve_lab.reference.continuous_history`).
+
+        Args:
+            past_states: z(t₋₁), z(t₋₂), …, shape (p − 1, width), newest first; None keeps the
+                repeated z(t₀).
+            past_targets: l_d(t₋₁), l_d(t₋₂), l_d(t₋₃), shape (≤ 3, m), newest first; None keeps
+                the lower-order start of the derivative.
+
+        Raises:
+            ConfigurationError: After the first step, with the "euler" start-up, or wrong shapes.
+        """
+        if self.step_index != 0:
+            raise ConfigurationError("a history can only be given at t₀, before the first step (reset first)")
+        if self.startup != "rest":
+            raise ConfigurationError("a given history replaces the 'rest' start-up; it cannot be combined with 'euler'")
+        width = self._initial_state.size
+        if past_states is not None:
+            past_states = np.asarray(past_states, dtype=float)
+            if past_states.shape != (self.formula.steps - 1, width) or not np.all(np.isfinite(past_states)):
+                raise ConfigurationError(
+                    f"past states must be {self.formula.steps - 1} finite rows of {width}, got shape {past_states.shape}"
+                )
+            for row, values in zip(self._history[1:], past_states):
+                row[:] = values  # in place: the fast engine's rows are views of its buffer
+        if past_targets is not None:
+            past_targets = np.asarray(past_targets, dtype=float)
+            m = self.kinematics.task_dim
+            if past_targets.ndim != 2 or past_targets.shape[1] != m or not 1 <= past_targets.shape[0] <= 3:
+                raise ConfigurationError(f"past targets must be 1 to 3 rows of {m}, got shape {past_targets.shape}")
+            self._derivative._samples = [row.copy() for row in past_targets]
+            if self._fast is not None:
+                self._fast.prime_samples(past_targets)
+
     def _fast_engine(self):
         """The compiled engine of :mod:`fltve_lab.fast` for this controller, or None for numpy."""
         if getattr(self, "backend", "numpy") != "fast":

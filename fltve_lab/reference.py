@@ -26,7 +26,7 @@ from fltve_lab.robots import Robot, load_robot
 from fltve_lab.simulate import RunConfig, build_controller, build_path, initial_joints
 from fltve_lab.solvers import home_pull, nearest_solution
 
-__all__ = ["ContinuousSystem", "continuous_reference", "path_rate"]
+__all__ = ["ContinuousSystem", "continuous_history", "continuous_reference", "path_rate"]
 
 RATE_STEP = 2e-3
 """Step δ (s) of the central difference for l̇_d: truncation δ⁴|l_d⁽⁵⁾|/30 and round-off
@@ -165,3 +165,27 @@ def continuous_reference(
     if not solution.success:
         raise DivergenceError(0, float(solution.t[-1]), f"continuous reference (10) failed: {solution.message}")
     return solution.y.T
+
+
+def continuous_history(
+    config: RunConfig, *, robot: Robot | None = None, rtol: float = 1e-12, atol: float = 1e-12
+) -> tuple[np.ndarray, np.ndarray]:
+    """A start-up consistent with (10): z and l_d at t₋₁, t₋₂, t₋₃ from the continuous solution.
+
+    (10) is integrated backward from z(t₀) at λ = h/ι (the path is defined before t₀ too), so the
+    history the multistep formula reads lies on the same solution the run then follows, and the
+    backward difference has its four samples from the first step
+    (:meth:`fltve_lab.controllers.MultistepController.prime`).
+
+    Returns:
+        (past states, shape (3, 3n), z(−ι), z(−2ι), z(−3ι); past targets, shape (3, m)).
+    """
+    system = ContinuousSystem(config, robot=robot, slack0=config.slack0)
+    times = -config.dt * np.arange(1, 4)
+    solution = solve_ivp(
+        system.rate, (0.0, float(times[-1])), system.initial_state, method="DOP853", t_eval=times, rtol=rtol, atol=atol
+    )
+    if not solution.success:
+        raise DivergenceError(0, 0.0, f"continuous history before t₀ failed: {solution.message}")
+    targets = np.array([system.path.position(float(t)) for t in times])
+    return solution.y.T, targets

@@ -469,6 +469,7 @@ def simulate(
     robot: Robot | None = None,
     progress: Callable[[int, int], None] | None = None,
     compiled: bool = True,
+    history: tuple[np.ndarray | None, np.ndarray | None] | None = None,
 ) -> RunResult:
     """Run one experiment headless.
 
@@ -491,6 +492,9 @@ def simulate(
         progress: Called as progress(k, K) every K/200 steps and at the end.
         compiled: Use the compiled loop where it covers the settings (False: always per step,
             e.g. to compare the two).
+        history: (past states, past targets) to start from instead of the start-up rule
+            (:meth:`~fltve_lab.controllers.MultistepController.prime`), e.g.
+            :func:`fltve_lab.reference.continuous_history`; None: ``config.startup``.
 
     Returns:
         The traces and metrics. A run that diverges stops there: ``failure`` says when and why
@@ -505,6 +509,8 @@ def simulate(
     check_memory(config, robot)
     q0 = initial_joints(config, robot)
     controller = build_controller(config, robot, q0)
+    if history is not None:
+        controller.prime(*history)
     path = build_path(config, robot, q0)
     band = build_limits(config, q0)
     kinematics = robot.kinematics

@@ -7,7 +7,8 @@ Analytic facts used here:
   decay as e(t₀) exp(−λt), and layer 4 (A q̇ = 0 with A = 1ᵀ) keeps Σq constant.
 * Formula (11) has local truncation error O(ι⁴), so with start values accurate to O(ι⁴) the
   discrete solution is O(ι³) from the continuous one at a fixed time and fixed λ (Dahlquist):
-  halving ι divides the difference by 2³ = 8.
+  halving ι divides the difference by 2³ = 8. The "rest" start-up's repeated z(t₀) is only O(ι)
+  accurate when ż(t₀) ≠ 0, which alone makes the joints converge at first order (issue 14).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import pytest
 from fltve_lab.controllers import FltveController
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.paths import PaperPath, make_path
-from fltve_lab.reference import ContinuousSystem, continuous_reference, path_rate
+from fltve_lab.reference import ContinuousSystem, continuous_history, continuous_reference, path_rate
 from fltve_lab.robots import load_robot
 from fltve_lab.simulate import RunConfig, build_controller, simulate
 
@@ -119,13 +120,15 @@ def test_discrete_algorithm_converges_to_the_reference_at_third_order(robot):
 
 
 def test_paper_startup_leaves_a_first_order_offset_in_the_self_motion(robot):
-    """The paper's start is not consistent: l̇_d(t₀) ≈ 0.24 m/s but the online estimate starts at 0.
+    """The "rest" start is not consistent: it repeats z(t₀) as z(t₋₁…t₋₃) although ż(t₀) ≠ 0.
 
-    That puts an O(ι) error into the first steps. Its tracking part decays like exp(−λt); the part
-    along the self-motion (null space of C = [J; 1ᵀ], which no layer corrects) stays. So at fixed
-    λ the joints converge to the reference only at first order (ratio 2 per halving; measured
-    2.07, 2.01), the offset lies almost entirely in null(C) (‖C Δq‖ ≈ 1e-4 ‖Δq‖ at ι ≤ 0.005 s)
-    and the joint sum is untouched.
+    The multistep formula then reads a history that is O(ι) off the solution (and l̇_d(t₀) ≈
+    0.24 m/s is estimated as 0, then by lower-order differences, but that is not what matters:
+    see the next test). The tracking part of the error decays like exp(−λt); the part along the
+    self-motion (null space of C = [J; 1ᵀ], which no layer corrects) stays. So at fixed λ the
+    joints converge to the reference only at first order (ratio 2 per halving; measured 2.07,
+    2.01), the offset lies almost entirely in null(C) (‖C Δq‖ ≈ 1e-4 ‖Δq‖ at ι ≤ 0.005 s) and the
+    joint sum is untouched.
     """
     lam, duration = 10.0, 2.0
     config = RunConfig(duration=duration)
@@ -138,6 +141,76 @@ def test_paper_startup_leaves_a_first_order_offset_in_the_self_motion(robot):
     for offset in offsets[1:]:
         assert np.linalg.norm(constraint_rows @ offset) < 1e-2 * np.linalg.norm(offset)
         np.testing.assert_allclose(offset.sum(), 0.0, atol=1e-12)
+
+
+def _offsets_from(robot, mode: str, lam: float = 10.0, duration: float = 2.0) -> np.ndarray:
+    """‖q_ι(2 s) − q(2 s)‖ for ι = 0.01, 0.005, 0.0025 s with a start-up history of ``mode``."""
+    config = RunConfig(duration=duration)
+    q_ref = continuous_reference(config, np.array([duration]), lam=lam, robot=robot)[-1, :6]
+    sizes = []
+    for dt in (0.01, 0.005, 0.0025):
+        run_config = config.with_(dt=dt, gain=lam * dt)
+        states, targets = continuous_history(run_config, robot=robot)
+        history = {"exact l̇_d": (None, targets), "history of (10)": (states, targets)}[mode]
+        sizes.append(np.linalg.norm(simulate(run_config, robot=robot, history=history).q[-1] - q_ref))
+    return np.array(sizes)
+
+
+def test_the_repeated_history_alone_causes_the_first_order_offset(robot):
+    """With l̇_d exact from the first step (path samples before t₀) but z(t₀) repeated: still first
+    order (measured 2.00, 2.00 per halving), so the unknown l̇_d(t₀) is not the cause."""
+    sizes = _offsets_from(robot, "exact l̇_d")
+    np.testing.assert_allclose(sizes[:-1] / sizes[1:], 2.0, rtol=0.05)
+
+
+def test_a_start_consistent_with_10_restores_third_order(robot):
+    """History z(t₋₁…t₋₃) and l_d(t₋₁…t₋₃) from (10) integrated backward: O(ι³) (measured 8.4, 8.2)."""
+    sizes = _offsets_from(robot, "history of (10)")
+    ratios = sizes[:-1] / sizes[1:]
+    assert np.all((ratios > 6) & (ratios < 10)), ratios
+    assert sizes[-1] < 1e-10
+
+
+@pytest.mark.parametrize("slack0, rest_violation", [(1.0, 7.0e-4), (float(np.sqrt(WIDTH)), 1.5e-5)])
+def test_the_overshoot_at_coarse_dt_comes_from_the_start_up(robot, slack0, rest_violation):
+    """ι = 0.1 s, the paper's run: "rest" leaves the band (+7.0e-4 rad; +1.5e-5 with slacks consistent
+    with the band), while the Euler start and the history of (10) keep it (−3e-6 … −1.1e-5 rad)."""
+    config = RunConfig(dt=0.1, slack0=slack0)
+    rest = simulate(config, robot=robot).metrics.max_limit_violation
+    euler = simulate(config.with_(startup="euler"), robot=robot).metrics.max_limit_violation
+    history = simulate(config, robot=robot, history=continuous_history(config, robot=robot)).metrics.max_limit_violation
+    np.testing.assert_allclose(rest, rest_violation, rtol=0.05)
+    assert -1.2e-5 < euler < -3e-6 and -1.2e-5 < history < -3e-6, (euler, history)
+
+
+def test_prime_rejects_a_history_it_cannot_use(robot):
+    config = RunConfig()
+    controller = build_controller(config, robot, robot.q0)
+    with pytest.raises(ConfigurationError, match="past states must be 3 finite rows of 18"):
+        controller.prime(np.zeros((2, 18)))
+    with pytest.raises(ConfigurationError, match="past targets must be 1 to 3 rows of 2"):
+        controller.prime(None, np.zeros((4, 2)))
+    controller.step(robot.kinematics.position(robot.q0))
+    with pytest.raises(ConfigurationError, match="only be given at t₀"):
+        controller.prime(np.zeros((3, 18)))
+    with pytest.raises(ConfigurationError, match="cannot be combined with 'euler'"):
+        build_controller(config.with_(startup="euler"), robot, robot.q0).prime(np.zeros((3, 18)))
+
+
+def test_prime_gives_the_same_run_on_the_compiled_and_numpy_paths(robot):
+    config = RunConfig(dt=0.1, duration=20.0)
+    history = continuous_history(config, robot=robot)
+    runs = []
+    for backend in ("fast", "numpy"):
+        controller = build_controller(config, robot, robot.q0)
+        if backend == "numpy":
+            controller.backend = "numpy"
+            controller.reset()
+        controller.prime(*history)
+        path = make_path("paper", robot.kinematics.position(robot.q0))
+        runs.append(np.array([controller.step(path.position(k * 0.1)) for k in range(200)]))
+    np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(runs[0][-1], simulate(config, robot=robot, history=history).q[-1], rtol=0, atol=0)
 
 
 def test_reference_rejects_what_it_cannot_represent(robot):

@@ -134,6 +134,12 @@ class _Engine:
         self.ibuf[K.I_K] = 0
         return self.rows()
 
+    def prime_samples(self, past_targets: np.ndarray) -> None:
+        """l_d(t₋₁), … (newest first) as the path history of the backward difference."""
+        self.samples[:] = 0.0
+        self.samples[: past_targets.shape[0]] = past_targets
+        self.ibuf[K.I_NSAMP] = past_targets.shape[0]
+
     def _target(self, controller: "MultistepController", target) -> np.ndarray:
         target = np.asarray(target, dtype=np.float64)
         if target.shape != (self.m,):
