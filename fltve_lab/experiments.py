@@ -9,7 +9,10 @@ path as printed, 80 s) at ι = 0.1, 0.01 and 0.001 s, all through
   because on the path as printed the conventional algorithm never leaves the band;
 * the ι = 0.1 s overshoot: the continuous solution (10) at the same λ = h/ι = 1/s
   (:mod:`fltve_lab.reference`), and FLTVE (18) started with slacks consistent with the band;
-* start-up: FLTVE at ι = 0.01 s with the "euler" start-up instead of "rest".
+* start-up (:mod:`fltve_lab.startup_study`): FLTVE at ι = 0.1 and 0.01 s from the "rest", "euler"
+  and a history of (10), and which part of "rest" makes the joints converge at first order;
+* long runs (:mod:`fltve_lab.long_runs`, Fig. 7): 20 periods of the path with the paper's step
+  and with the repeatable variant (home gain c), per-cycle joint change and worst margin.
 
 and two studies beyond the paper:
 
@@ -38,6 +41,8 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 from fltve_lab.formulas import get_formula
+from fltve_lab.long_runs import long_run_section, long_run_study, plot_long_runs
+from fltve_lab.startup_study import STARTS, lookup, startup_section, startup_study
 from fltve_lab.robots import Robot, load_robot
 from fltve_lab.simulate import RunConfig, RunResult, simulate
 
@@ -100,7 +105,7 @@ PARALLEL_FIGURES = True
 """Render Figs. 1–4 in a forked process while the later runs go on (Linux, 2+ CPUs); False: serially."""
 FIGURE_NAMES = {
     "fig1": "fig1_arm.png", "fig2": "fig2_joints.png", "fig3": "fig3_joint_sum.png", "fig4": "fig4_errors.png",
-    "fig5": "fig5_robustness.png", "fig6": "fig6_formula_orders.png",
+    "fig5": "fig5_robustness.png", "fig6": "fig6_formula_orders.png", "fig7": "fig7_long_runs.png",
 }
 FORMULA_COLORS = {"paper": "tab:blue", "conventional": "tab:orange", "euler": "tab:green"}
 
@@ -144,14 +149,15 @@ class ReproduceResult(NamedTuple):
 
     Attributes:
         out_dir: The output folder.
-        figures: Figure name ("fig1" … "fig6") to PNG path.
+        figures: Figure name ("fig1" … "fig7") to PNG path.
         report: Path of ``report.md``.
         results: Path of ``results.json``.
         claims: The claims table.
-        runs: Every simulated run, by :func:`run_key` (plus "sensitivity/…", "startup/…",
-            "consistent_slack/…", :func:`noise_key` and :func:`formula_key` runs).
+        runs: Every simulated run, by :func:`run_key` (plus "sensitivity/…",
+            "consistent_slack/…", :func:`noise_key`, :func:`formula_key` and "long/…" runs).
         diagnostics: The extra measurements (also in ``results.json``): "overshoot_at_0.1",
-            "order_fit", "robustness" (Fig. 5) and "formula_orders" (Fig. 6).
+            "order_fit", "robustness" (Fig. 5), "formula_orders" (Fig. 6), "startup" (the start-up
+            study) and "long_runs" (Fig. 7, per-cycle joint change and worst margin).
         wall_s: Wall time of the whole reproduction, seconds.
     """
 
@@ -199,15 +205,13 @@ def _main_runs(duration: float, robot: Robot, progress: Progress | None) -> dict
 
 
 def _extra_runs(quick: bool, robot: Robot, progress: Progress | None) -> dict[str, RunResult]:
-    """Sensitivity to the path's size, and the start-up check."""
+    """Sensitivity to the path's size (the start-up check is :func:`fltve_lab.startup_study.startup_study`)."""
     duration = QUICK_DURATION if quick else SENSITIVITY_DURATION
     runs = {}
     for algorithm in ("fltve", "conventional"):
         config = RunConfig(algorithm=algorithm, dt=FIGURE_DT, duration=duration, path_scale=SENSITIVITY_SCALE)
         label = f"path ×{SENSITIVITY_SCALE:g}, {ALGORITHM_LABELS[algorithm]}"
         runs[f"sensitivity/{algorithm}"] = _simulate(config, robot, label, progress)
-    config = RunConfig(dt=FIGURE_DT, duration=QUICK_DURATION if quick else 80.0, startup="euler")
-    runs["startup/euler"] = _simulate(config, robot, "start-up 'euler', FLTVE (18)", progress)
     return runs
 
 
@@ -555,7 +559,7 @@ def _claim_limits_fig2(runs: dict[str, RunResult]) -> Claim:
 
 
 def _overshoot_explanation(d: dict) -> str:
-    """Plain words for the ι = 0.1 s overshoot, from :func:`_overshoot_diagnostics`."""
+    """Plain words for the ι = 0.1 s overshoot, from :func:`_overshoot_diagnostics` and the start-up study."""
     w, ref, cons = d["discrete_worst"], d["reference_worst"], d["consistent_slack_worst"]
     text = (
         f"At ι = 0.1 s joint {w['joint']} passes its {w['bound']} bound by {w['value']:.1e} rad at t = {w['time']:.1f} s. "
@@ -570,20 +574,29 @@ def _overshoot_explanation(d: dict) -> str:
         )
     else:
         text += f"leaves the band too (by {ref['value']:.1e} rad, joint {ref['joint']}, t = {ref['time']:.1f} s), "
-    text += (
-        f"and the discrete run is {d['discrete_minus_reference_at_worst']:.1e} rad from it at that instant "
-        "(the discretisation error at this coarse ι). Started with slacks consistent with the band "
-        f"(γ(t₀)² = q⁺ − q(t₀), θ(t₀)² = q(t₀) − q⁻), the worst is {cons['value']:+.1e} rad "
-        f"(joint {cons['joint']}, t = {cons['time']:.1f} s)"
-    )
-    if cons["value"] > 0 and ref["value"] <= 0:
+    text += f"and the discrete run is {d['discrete_minus_reference_at_worst']:.1e} rad from it at that instant. "
+    starts = d.get("starts")
+    if starts is None:
+        return text
+    paper, consistent = starts["paper_slacks"], starts["consistent_slacks"]
+    others = [s for s in paper if s != "rest"]
+    listed = ", ".join(f"{name} {paper[name]:+.1e} rad" for name in others)
+    if all(paper[name] <= 0 for name in others):
         text += (
-            f": smaller, yet still outside, since the exact solution's closest margin ({-ref['value']:.1e} rad) is "
-            "smaller than the O(ι⁴) discretisation error at ι = 0.1 s."
+            "That gap is the start-up's, not the discretisation's: the rest start repeats z(t₀) as z(t₋₁…t₋₃) "
+            "although the state is already moving, and estimates l̇_d in steps 1–2 by lower-order differences. "
+            f"From the Euler start or a history from the continuous solution (10) the same run stays inside: {listed}. "
         )
     else:
-        text += "."
-    return text
+        text += f"Other starts give {listed}. "
+    text += (
+        "Started with slacks consistent with the band (γ(t₀)² = q⁺ − q(t₀), θ(t₀)² = q(t₀) − q⁻), rest gives "
+        f"{cons['value']:+.1e} rad (joint {cons['joint']}, t = {cons['time']:.1f} s)"
+    )
+    listed = ", ".join(f"{name} {consistent[name]:+.1e} rad" for name in others)
+    if cons["value"] > 0 and all(consistent[name] <= 0 for name in others):
+        return text + f", again the start-up's and not an O(ι⁴) effect: from the same slacks {listed}."
+    return text + f"; from the same slacks {listed}."
 
 
 def _claim_limits_other(runs: dict[str, RunResult], overshoot: dict) -> Claim:
@@ -1043,29 +1056,6 @@ def _runs_table(runs: dict[str, RunResult]) -> list[str]:
     return lines
 
 
-def _startup_section(runs: dict[str, RunResult]) -> list[str]:
-    rest = runs[run_key("fltve", FIGURE_DT)].metrics
-    euler = runs["startup/euler"].metrics
-    return [
-        "## Start-up (unstated in the paper)",
-        "",
-        "The multistep formulas need z(t₋₁), z(t₋₂), z(t₋₃) and the backward difference needs three past "
-        "samples of l_d. Every run here uses the **rest** start-up: the missing z samples repeat z(t₀), and "
-        "l̇_d(t_k) is 0 at k = 0, then the first- and second-order backward differences until four samples exist. "
-        "Check, FLTVE at ι = 0.01 s with the alternative **euler** start-up (Euler steps until the history is full):",
-        "",
-        f"- steady median: rest {rest.steady_error_median:.3e} m, euler {euler.steady_error_median:.3e} m;",
-        f"- max limit violation: rest {rest.max_limit_violation:+.3e} rad, euler {euler.max_limit_violation:+.3e} rad;",
-        f"- max posture drift: rest {rest.max_posture_drift:.1e} rad, euler {euler.max_posture_drift:.1e} rad.",
-        "",
-        "The steady state does not depend on the choice. The start-up does leave a trace: because l̇_d(t₀) is "
-        "unknown online, the first steps are O(ι) off, and the part of that error along the arm's self-motion "
-        "(which no layer corrects) stays, so q(t) differs from the continuous solution (10) by O(ι) rather than "
-        "O(ι³) (tests/test_reference.py measures both rates). The tracking error is unaffected.",
-        "",
-    ]
-
-
 def _levels_text(levels: list[float]) -> str:
     return ", ".join(f"{v:g}" for v in levels)
 
@@ -1276,11 +1266,12 @@ def write_report(
         *[f"![{key}]({path.name})\n" for key, path in figures.items()],
         *_robustness_section(diagnostics["robustness"], quick=quick),
         *_formula_section(diagnostics["formula_orders"]),
+        *long_run_section(diagnostics["long_runs"], figures["fig7"].name),
         "## All runs",
         "",
         *_runs_table(runs),
         "",
-        *_startup_section(runs),
+        *startup_section(diagnostics["startup"]),
         "## Errata in the printed text",
         "",
         *[f"- {item}" for item in ERRATA],
@@ -1329,7 +1320,8 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
     """Rerun the paper's Section V and write Figs. 1–6, ``report.md`` and ``results.json``.
 
     Beyond the paper's Figs. 1–4 it measures robustness to noise (Fig. 5, the paper's stated future
-    work) and the order of each discretisation formula inside FLTVE (Fig. 6).
+    work), the order of each discretisation formula inside FLTVE (Fig. 6), the start-up's effect
+    at ι = 0.1 and 0.01 s, and 20-period long runs with and without the home gain (Fig. 7).
 
     Args:
         out_dir: Output folder (created if missing).
@@ -1362,14 +1354,22 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
         runs.update(_extra_runs(quick, robot, progress))
         overshoot, consistent = _overshoot_diagnostics(runs[run_key("fltve", 0.1)], robot, progress)
         runs["consistent_slack/fltve@0.1"] = consistent
+        startup = startup_study(robot, QUICK_DURATION if quick else 80.0, progress)
+        overshoot["starts"] = {
+            "paper_slacks": {start: lookup(startup, 0.1, start)["max_limit_violation"] for start in STARTS},
+            "consistent_slacks": {start: lookup(startup, 0.1, start, True)["max_limit_violation"] for start in STARTS},
+        }
         noise_runs, robustness = _robustness(quick, robot, progress)
         formula_runs, orders = _formula_orders(robot, progress)
+        long_runs, long_summary = long_run_study(robot, progress)
         runs.update(noise_runs)
         runs.update(formula_runs)
+        runs.update(long_runs)
         claims = build_claims(runs, overshoot)
         studies = {
             "fig5": lambda path: plot_robustness(robustness, path),
             "fig6": lambda path: plot_formula_orders(orders, path),
+            "fig7": lambda path: plot_long_runs(long_summary, path),
         }
         figures = _render(studies, out_dir, figure_done)
         figures = {**background.result(figure_done), **figures}
@@ -1382,6 +1382,8 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
         "order_fit": by_key["order"].values,
         "robustness": robustness,
         "formula_orders": orders,
+        "startup": startup,
+        "long_runs": long_summary,
     }
     wall_s = _time.perf_counter() - started
     results = write_results(out_dir / "results.json", claims, runs, diagnostics, quick=quick, wall_s=wall_s)

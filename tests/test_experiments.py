@@ -55,9 +55,9 @@ def test_reproduce_writes_four_figures_a_report_and_results(quick):
     result, _ = quick
     assert sorted(p.name for p in result.out_dir.iterdir()) == [
         "fig1_arm.png", "fig2_joints.png", "fig3_joint_sum.png", "fig4_errors.png", "fig5_robustness.png",
-        "fig6_formula_orders.png", "report.md", "results.json",
+        "fig6_formula_orders.png", "fig7_long_runs.png", "report.md", "results.json",
     ]
-    assert list(result.figures) == [f"fig{i}" for i in range(1, 7)]
+    assert list(result.figures) == [f"fig{i}" for i in range(1, 8)]
     for path in result.figures.values():
         width, height = _png_size(path)
         assert width >= 1000 and height >= 400, (path.name, width, height)
@@ -69,6 +69,7 @@ def test_reproduce_writes_four_figures_a_report_and_results(quick):
         "## Errata in the printed text", "## Start-up (unstated in the paper)", "+7/100 ς³",
         "## Robustness to noise (the paper's stated future work)", "## Discretisation formula orders",
         "![fig5](fig5_robustness.png)", "![fig6](fig6_formula_orders.png)",
+        "## Long runs: repeatability of the self-motion (beyond the paper)", "![fig7](fig7_long_runs.png)",
     ):
         assert heading in report
     data = json.loads(result.results.read_text(encoding="utf-8"))
@@ -94,7 +95,7 @@ def test_progress_reports_every_task_to_completion(quick):
     assert all(done == total for done, total in last.values())
     assert all(len(description) <= 40 for description in last), [d for d in last if len(d) > 40]
     assert last["FLTVE (18), ι = 0.001 s"] == (8000, 8000)
-    assert last["figures"] == (6, 6)
+    assert last["figures"] == (7, 7)
     # A sweep is one task whose total is the steps of all its runs.
     sweep_steps = sum(RunConfig(dt=dt, duration=experiments.FORMULA_DURATION).steps for dt in FORMULA_DTS)
     assert last["formula orders: steady error vs ι"] == (3 * sweep_steps, 3 * sweep_steps)
@@ -323,3 +324,49 @@ def test_full_reproduction_verdicts(tmp_path):
     assert robustness["nu"]["fltve"]["leaves_band_at"] == 1e-3
     assert robustness["joint"]["conventional"]["leaves_band_at"] is None
     assert max(robustness["joint"]["fltve"]["max_limit_violation"][:-1]) < 0
+
+
+# ------------------------------------------------------------------------ long runs, start-up (issue 14)
+
+
+def test_long_runs_section_reports_the_per_cycle_table_of_both_schemes(quick):
+    """20 periods: the report's table equals per_cycle() of independent runs; the paper's scheme loses
+    its band in cycle 8 (cycle 7 +7e-8 rad, cycle 8 +5.4e-3 rad), the home gain keeps it."""
+    from fltve_lab.cycles import per_cycle
+
+    result, _ = quick
+    summary = result.diagnostics["long_runs"]
+    assert summary["cycles"] == 20 and summary["period_s"] == 48.0
+    robot = load_robot("planar6")
+    report = result.report.read_text(encoding="utf-8")
+    for key, home_gain in (("long/paper", 0.0), ("long/home_gain=0.1", 0.1)):
+        run = simulate(RunConfig(duration=960.0, home_gain=home_gain), robot=robot)
+        expected = per_cycle(run.q, run.lower, run.upper, 0.01, 48.0)
+        item = summary["schemes"][key]
+        np.testing.assert_allclose(item["joint_change"], expected.joint_change, rtol=1e-12)
+        np.testing.assert_allclose(item["worst_margin"], expected.worst_margin, rtol=1e-12)
+        assert result.runs[key].summary()["cycles"] == 20
+    paper, home = summary["schemes"]["long/paper"], summary["schemes"]["long/home_gain=0.1"]
+    assert paper["first_cycle_outside"] == 7 and home["first_cycle_outside"] is None
+    np.testing.assert_allclose(paper["worst_margin"][7], 5.4e-3, rtol=0.02)
+    assert home["joint_change"][-1] < 1e-6 < min(paper["joint_change"])
+    assert "| 8 | 6.19e-03 | **+5.36e-03** |" in report
+    data = json.loads(result.results.read_text(encoding="utf-8"))
+    assert data["diagnostics"]["long_runs"]["schemes"]["long/paper"]["worst_margin"][7] == paper["worst_margin"][7]
+
+
+def test_startup_section_reports_both_sampling_gaps_and_the_corrected_causes(quick):
+    result, _ = quick
+    study = result.diagnostics["startup"]
+    assert {row["dt"] for row in study["table"]} == {0.1, 0.01}
+    assert {row["start"] for row in study["table"]} == {"rest", "euler", "history of (10)"}
+    rest = next(r for r in study["table"] if r["dt"] == 0.1 and r["start"] == "rest" and r["slack0"] == 1.0)
+    np.testing.assert_allclose(rest["max_limit_violation"],
+                               result.runs[run_key("fltve", 0.1)].metrics.max_limit_violation, rtol=1e-12)
+    ratios = study["convergence"]
+    np.testing.assert_allclose(ratios["rest with exact l̇_d"]["ratio_per_halving"], 2.0, rtol=0.05)
+    assert all(6 < r < 10 for r in ratios["history of (10)"]["ratio_per_halving"])
+    report = result.report.read_text(encoding="utf-8")
+    assert "| 0.1 | paper (1) | history of (10) |" in report and "| 0.01 | consistent | euler |" in report
+    assert "So the repeated history alone causes the first-order offset" in report
+    assert "the discretisation error at this coarse ι" not in report
