@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["CycleMetrics", "PerCycle", "cycle_metrics", "path_period", "per_cycle"]
+__all__ = ["CycleMetrics", "CycleTracker", "PerCycle", "cycle_end_step", "cycle_metrics", "path_period", "per_cycle"]
 
 
 class CycleMetrics(NamedTuple):
@@ -58,15 +58,15 @@ def path_period(path: object) -> float | None:
     return period if math.isfinite(period) and period > 0 else None
 
 
-def _period_steps(dt: float, period: float) -> float:
-    return period / dt
+def cycle_end_step(cycle: int, dt: float, period: float) -> int:
+    """The step index round(kP/ι) at which cycle k ends (k = 0: t₀)."""
+    return int(round(cycle * period / dt))
 
 
 def _cycle_rows(rows: int, dt: float, period: float) -> np.ndarray:
     """Row indices round(kP/ι) of the cycle ends k = 0, 1, … that lie within ``rows`` samples."""
-    per = _period_steps(dt, period)
-    count = int(math.floor((rows - 1) / per + 1e-9))
-    return np.array([int(round(k * per)) for k in range(count + 1)], dtype=int)
+    count = int(math.floor((rows - 1) * dt / period + 1e-9))
+    return np.array([cycle_end_step(k, dt, period) for k in range(count + 1)], dtype=int)
 
 
 def cycle_metrics(q: np.ndarray, dt: float, period: float | None) -> CycleMetrics:
@@ -102,3 +102,37 @@ def per_cycle(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, dt: float, pe
     change = np.array([np.max(np.abs(q[b] - q[a])) for a, b in zip(ends[:-1], ends[1:])])
     worst = np.array([np.max(margin[a : b + 1]) for a, b in zip(ends[:-1], ends[1:])])
     return PerCycle(change, worst)
+
+
+class CycleTracker:
+    """:func:`cycle_metrics` of a run observed one step at a time (the lab's live readout).
+
+    Args:
+        dt: Sampling gap ι, seconds.
+        period: P in seconds, or None for a path without one (then nothing is tracked).
+        q0: q(t₀), radians.
+    """
+
+    def __init__(self, dt: float, period: float | None, q0: np.ndarray):
+        self._dt = dt
+        self._period = period
+        self._last = np.array(q0, dtype=float)
+        self._cycles = 0
+        self._change: float | None = None
+        self._next = cycle_end_step(1, dt, period) if period is not None else -1
+
+    @property
+    def metrics(self) -> CycleMetrics:
+        """Completed cycles and the joint change over the last one (None without a period)."""
+        if self._period is None:
+            return CycleMetrics(None, None)
+        return CycleMetrics(self._cycles, self._change)
+
+    def observe(self, step: int, q: np.ndarray) -> None:
+        """q(t_step) after a step; at the end of a cycle its ∞-norm change is taken."""
+        if step != self._next:
+            return
+        self._change = float(np.max(np.abs(q - self._last)))
+        self._last = np.array(q, dtype=float)
+        self._cycles += 1
+        self._next = cycle_end_step(self._cycles + 1, self._dt, self._period)

@@ -70,3 +70,17 @@ def test_run_json_has_the_same_keys_for_every_path(capsys):
     pulled = _run_json(capsys, "--duration", "100", "--home-gain", "0.1")
     assert pulled["settings"]["home_gain"] == 0.1
     assert pulled["cycle_change"] < paper["cycle_change"] / 5
+
+
+def test_tracker_observing_step_by_step_equals_cycle_metrics_of_the_trace():
+    from fltve_lab.cycles import CycleTracker
+
+    dt, period = 0.01, 0.37  # P/ι = 37: the ends are at steps 37, 74, 111, …
+    t = np.arange(0, 5 * period + 0.1, dt)
+    q = np.column_stack([np.cos(2 * np.pi * t / period) + 0.02 * t ** 2, np.sin(t)])
+    tracker = CycleTracker(dt, period, q[0])
+    for step in range(1, len(t)):
+        tracker.observe(step, q[step])
+        np.testing.assert_equal(tracker.metrics, cycle_metrics(q[: step + 1], dt, period))
+    assert tracker.metrics.cycles == 5
+    assert CycleTracker(dt, None, q[0]).metrics == CycleMetrics(None, None)
