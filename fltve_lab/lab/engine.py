@@ -37,7 +37,9 @@ import numpy as np
 
 from fltve_lab.controllers import FltveController, MultistepController
 from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
+from fltve_lab.cycles import CycleTracker, path_period
 from fltve_lab.kinematics import parse_axes
+from fltve_lab.lab.drift import BandLoss, band_loss_notice
 from fltve_lab.lab.ring import RingBuffer
 from fltve_lab.lab.settings import NOISE_FIELDS, RESTART_FIELDS, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import (
@@ -131,10 +133,13 @@ def limit_tolerance(half_width: float) -> float:
 class _Arm:
     """Engine-private runtime of one controller (touched by the engine thread only)."""
 
-    def __init__(self, name: str, controller: MultistepController, q0: np.ndarray, batch: int):
+    def __init__(self, name: str, controller: MultistepController, q0: np.ndarray, batch: int,
+                 period: float | None = None):
         self.name = name
         self.controller = controller
         self.failure: str | None = None
+        self.cycles = CycleTracker(controller.dt, period, q0)  # joint change per period of the path
+        self.band_loss: BandLoss | None = None  # when this arm first left its band
         self.q0_sum = float(np.sum(q0))
         self.batch = np.empty((batch, q0.size))
         self.batch_time = np.empty(batch)
@@ -494,6 +499,8 @@ class LabEngine:
             if requested.noise_changed(self._settings):
                 for arm in self._arms:  # a fresh seeded sequence from this step on
                     arm.controller.disturbance = configs[arm.name].disturbance()
+            if requested.home_gain != self._settings.home_gain:
+                self._fltve.home_gain = requested.home_gain  # the pull toward q(t₀), from the next step
             if requested.speed != self._settings.speed:
                 self._rate_window.clear()
             self._settings = requested
@@ -515,6 +522,7 @@ class LabEngine:
             task=settings.task_name,
             limits=settings.limits,
             formula=settings.formula if algorithm == "fltve" else None,
+            home_gain=settings.home_gain if algorithm == "fltve" else 0.0,
             path=settings.path,
             duration=max(80.0, settings.dt),
             q0=tuple(float(v) for v in robot.q0),
@@ -553,7 +561,8 @@ class LabEngine:
         # The fold buffer only batches the margin / drift bookkeeping; capped so a tiny ι or a
         # high speed cannot ask for an absurd allocation.
         batch = min(int(TICK_S / settings.dt * 4 * max(1.0, settings.speed)) + 16, MAX_BATCH)
-        arms = [_Arm(name, controllers[name], q0, batch) for name in configs]
+        period = path_period(path)
+        arms = [_Arm(name, controllers[name], q0, batch, period) for name in configs]
         record_every = max(1, round(RECORD_PERIOD_S / settings.dt))
         capacity = int(math.ceil(WINDOW_S / (record_every * settings.dt)))
         m, n = robot.kinematics.task_dim, view.n
@@ -639,9 +648,10 @@ class LabEngine:
                 if arm.batch_count == arm.batch.shape[0]:
                     self._fold(arm)
                 try:
-                    arm.batch[arm.batch_count] = arm.controller.step(target)
+                    q = arm.batch[arm.batch_count] = arm.controller.step(target)
                     arm.batch_time[arm.batch_count] = (k + 1) * dt
                     arm.batch_count += 1
+                    arm.cycles.observe(k + 1, q)
                 except DivergenceError as error:
                     arm.failure = f"{ARM_LABELS[arm.name]} paused: {error}{self._failure_hint()}"
                 except Exception as error:  # e.g. a kinematics bug: pause this arm, keep serving
@@ -687,6 +697,10 @@ class LabEngine:
             drift = float(np.max(np.abs(q @ weights - arm.task_reference)))
         arm.max_violation = max(arm.max_violation, metrics.max_limit_violation)
         arm.max_drift = max(arm.max_drift, drift)
+        if arm.max_violation > 0 and arm.band_loss is None:
+            cycles = arm.cycles.metrics
+            home_gain = getattr(arm.controller, "home_gain", 0.0)
+            arm.band_loss = BandLoss(float(arm.batch_time[count - 1]), cycles.cycles, cycles.cycle_change, home_gain)
         arm.batch_count = 0
 
     def _record(self, t: float, target: np.ndarray) -> None:
@@ -759,6 +773,8 @@ class LabEngine:
             beyond=violation > 0,
             steps=controller.step_index,
             failure=arm.failure,
+            cycles=arm.cycles.metrics,
+            notice=band_loss_notice(arm.band_loss) if fltve else None,
         )
 
     def _history(self) -> History:

@@ -16,17 +16,17 @@ import viser
 from viser.infra._async_message_buffer import AsyncMessageBuffer
 
 from fltve_lab.errors import FltveError
-from fltve_lab.formulas import CONVENTIONAL, FORMULAS
+from fltve_lab.formulas import CONVENTIONAL, EDGE_MARGIN, FORMULAS
 from fltve_lab.lab.beyond import FORMULA_LABELS, BeyondControls
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.export import EXPORT_NAME, export_zip
 from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
 from fltve_lab.lab.scene import LEGEND
 from fltve_lab.lab.security import TESTED_VISER, HardeningError
-from fltve_lab.lab.settings import DT_CHOICES, TARGET_PATH, LabSettings
+from fltve_lab.lab.settings import DT_CHOICES, HOME_GAIN_MAX, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot
 
-__all__ = ["LabGui", "PATH_LABELS", "LAM_RANGE", "WIDTH_RANGE_DEG", "SPEED_RANGE", "h_status"]
+__all__ = ["LabGui", "PATH_LABELS", "LAM_RANGE", "WIDTH_RANGE_DEG", "SPEED_RANGE", "HOME_GAIN_RANGE", "h_status"]
 
 PATH_LABELS = {"paper": "paper's path (as printed)", "circle": "circle (r = 0.5 m)",
                "curve3d": "3-D curve (spatial arms)", TARGET_PATH: "drag target (gizmo)"}
@@ -41,12 +41,17 @@ WIDTH_RANGE_DEG = (1.0, 90.0, 1.0)
 SPEED_RANGE = (0.05, 4.0, 0.05)
 """Playback speed slider (min, max, step): simulated seconds per wall second."""
 
+HOME_GAIN_RANGE = (0.0, HOME_GAIN_MAX, 0.01)
+"""FLTVE's home gain slider (min, max, step) in 1/s: 0 is the paper's minimum-norm step."""
+
 RUN_BUTTONS = ("Play", "Pause", "Step", "Reset")
 
 HELP = (
     "**What a change does.** λ and the posture task apply at the next step "
     "(`controller.gain = λι`, `controller.task`); so do playback speed and the view. "
     "A new **ι**, **limit width** or **path** restarts both controllers from q(t₀). "
+    "**Home gain c** (FLTVE, beyond the paper) pulls the self-motion toward q(t₀): on a periodic path "
+    "the paper's step ends each period elsewhere (**cycle drift**) and loses its band after a few minutes. "
     "**Step** pauses and advances one sampling gap ι. A controller whose step fails "
     "(e.g. h beyond its stable range) pauses with the reason shown here; **Reset** recovers. "
     f"A dragged target is held within {REACH_FRACTION:g} × the arm's reach of its base. "
@@ -69,6 +74,13 @@ def h_status(settings: LabSettings) -> tuple[str, bool]:
     line = f"**h = λι = {settings.lam:g} × {settings.dt:g} = {h:.4g}**"
     if unstable:
         return f"{line}  \n{_red('outside the stable range')} of {' and '.join(unstable)}: expect divergence.", True
+    edge = [(name, formula) for name, formula in runs if formula.near_edge(h)]
+    if edge:
+        name, formula = edge[0]
+        high = formula.stable_h_range[1]
+        return (f"{line}  \n{_red(f'within {EDGE_MARGIN:.0%} of the stable limit')} h < {high:.4f} of {name}: the "
+                f"slowest error mode decays by only {1 - formula.spectral_radius(h):.1%} per step, so a long run may "
+                f"leave the band or diverge late; keep h below {(1 - EDGE_MARGIN) * high:.4f}."), True
     fltve = FORMULAS[settings.formula]
     tag = "(18)" if settings.formula == "paper" else f"(FLTVE, {fltve.name})"
     return (f"{line}  \nstable for both: h < {fltve.stable_h_range[1]:.4f} {tag}, "
@@ -89,6 +101,16 @@ def _margin(value: float) -> str:
     return _red(text + " out") if value > 0 else text
 
 
+def _cycle_drift(arm) -> str:
+    """‖q(t_c) − q(t_c − P)‖_∞ of the last completed period, with the number of periods."""
+    cycles, change = arm.cycles
+    if cycles is None:
+        return "– (no period)"
+    if change is None:
+        return "– (first period)"
+    return f"{change:.1e} rad ({cycles} per.)"
+
+
 def _arm_rows(snapshot: LabSnapshot) -> str:
     arms = snapshot.arms
     rows = [
@@ -96,6 +118,7 @@ def _arm_rows(snapshot: LabSnapshot) -> str:
         ("margin now", [_margin(a.margin) for a in arms]),
         ("margin, run", [_margin(a.max_violation) for a in arms]),
         (f"{snapshot.task.quantity} drift, run", [f"{a.max_drift:.2e} rad" for a in arms]),
+        ("cycle drift", [_cycle_drift(a) for a in arms]),
         ("state", [_red("paused") if a.failure else "running" for a in arms]),
     ]
     lines = ["| | FLTVE (18) | conventional (19) |", "|:--|--:|--:|"]
@@ -146,6 +169,10 @@ class LabGui:
             self.lam = gui.add_slider("λ (1/s)", *LAM_RANGE[:2], LAM_RANGE[2], settings.lam,
                                       hint="ZND gain λ; the discrete algorithms use h = λι")
             self.h_line = gui.add_markdown(h_status(settings)[0])
+            self.home_gain = gui.add_slider("Home gain c (1/s)", *HOME_GAIN_RANGE[:2], HOME_GAIN_RANGE[2], settings.home_gain,
+                                            hint="FLTVE only, beyond the paper: the solution of W ż = ν nearest a pull "
+                                                 "ż_b = −c (q − q(t₀)) toward the start posture; 0 = the paper's "
+                                                 "minimum-norm step, which drifts from period to period")
             self.posture = gui.add_checkbox("Posture task Σq̇ = 0 (layer 4)", settings.task_name == "posture",
                                             hint="FLTVE layer 4: A = [1 … 1], B = 0, d = 0 keeps the joint sum (last link's angle)")
         with gui.add_folder("Restarts from q(t₀)"):
@@ -195,6 +222,8 @@ class LabGui:
         on_client_update(self._inputs, self.run_buttons, lambda event: actions[event.target.value]())
         on_client_update(self._inputs, self.speed, lambda e: self._submit(e.client, speed=float(self.speed.value)))
         on_client_update(self._inputs, self.lam, lambda e: self._submit(e.client, lam=float(self.lam.value)))
+        on_client_update(self._inputs, self.home_gain,
+                         lambda e: self._submit(e.client, home_gain=float(self.home_gain.value)))
         on_client_update(self._inputs, self.posture, lambda e: self._submit(e.client, posture=bool(self.posture.value), task=None))
         on_client_update(self._inputs, self.dt, lambda e: self._submit(e.client, dt=float(self.dt.value)))
         on_client_update(self._inputs, self.width, lambda e: self._submit(e.client, width_deg=float(self.width.value)))
@@ -238,6 +267,7 @@ class LabGui:
             f"<small>{stats.steps_per_s:.0f} steps/s · display {self._display_rate():.0f} Hz</small>"
         )
         alerts = [arm.failure for arm in snapshot.arms if arm.failure]
+        alerts += [arm.notice for arm in snapshot.arms if arm.notice]
         if stats.behind:
             alerts.append(f"**Behind real time**: ×{stats.ratio:.2f} of the requested speed "
                           f"({stats.steps_per_s:.0f} steps/s); {stats.dropped_s:.2f} s of simulated time skipped.")
@@ -258,6 +288,7 @@ class LabGui:
             show_in_force(self._inputs, self.speed, requested.speed)
             show_in_force(self._inputs, self.dt, _dt_label(requested.dt))
             show_in_force(self._inputs, self.path, PATH_LABELS[requested.path])
+            show_in_force(self._inputs, self.home_gain, requested.home_gain)
         finally:
             self._sync.active = False
         self.beyond.update(snapshot, requested)

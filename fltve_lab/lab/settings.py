@@ -25,6 +25,7 @@ __all__ = [
     "LIVE_FIELDS",
     "RESTART_FIELDS",
     "NOISE_FIELDS",
+    "HOME_GAIN_MAX",
     "PLANAR_WIDTH_DEG",
     "SPATIAL_WIDTH_DEG",
     "default_width_deg",
@@ -42,9 +43,14 @@ DT_CHOICES: tuple[float, ...] = (0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
 NOISE_FIELDS = ("joint_noise_std", "nu_noise_std", "nu_constant", "nu_periodic_amplitude", "nu_periodic_period", "seed")
 """Disturbance settings (:class:`fltve_lab.disturbances.Disturbance`); they apply at once."""
 
-LIVE_FIELDS = ("lam", "posture", "task", "speed", "playing", *NOISE_FIELDS)
+LIVE_FIELDS = ("lam", "posture", "task", "speed", "playing", "home_gain", *NOISE_FIELDS)
 """Applied at the next step: λ (controller.gain = λι), the layer-4 task (controller.task),
-the disturbances (controller.disturbance, a fresh seeded one), playback."""
+FLTVE's home gain (controller.home_gain), the disturbances (controller.disturbance, a fresh
+seeded one), playback."""
+
+HOME_GAIN_MAX = 2.0
+"""Largest home gain c (1/s) the lab accepts: a fifth of the paper's λ = 10/s (the pull is meant
+to be slow beside the tracking; 0.1/s keeps the paper's band over 20 periods)."""
 
 RESTART_FIELDS = ("dt", "width_deg", "path", "robot", "limits", "formula")
 """A change restarts both controllers from q(t₀): ι, the limit width and shape, the path, the
@@ -89,6 +95,8 @@ class LabSettings:
         nu_periodic_amplitude: a of a sinusoid a sin(2πt/P) added to ν.
         nu_periodic_period: P, seconds.
         seed: Seed of the noise (both controllers draw their own sequence from it).
+        home_gain: c in 1/s of FLTVE's repeatable variant, pulling the self-motion toward q(t₀),
+            in [0, :data:`HOME_GAIN_MAX`]; 0 is the paper's minimum-norm step.
 
     Raises:
         ConfigurationError: A value is out of range; the message names it and the valid range.
@@ -111,6 +119,7 @@ class LabSettings:
     nu_periodic_amplitude: float = 0.0
     nu_periodic_period: float = 10.0
     seed: int = 0
+    home_gain: float = 0.0
 
     def __post_init__(self) -> None:
         for name, value, low, high in (
@@ -121,6 +130,10 @@ class LabSettings:
         ):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and low < value <= high):
                 raise ConfigurationError(f"{name} must be in ({low:g}, {high:g}], got {value!r}")
+        if not (isinstance(self.home_gain, (int, float)) and not isinstance(self.home_gain, bool)
+                and math.isfinite(self.home_gain) and 0 <= self.home_gain <= HOME_GAIN_MAX):
+            raise ConfigurationError(f"home gain c (1/s) must be in [0, {HOME_GAIN_MAX:g}], got {self.home_gain!r}")
+        object.__setattr__(self, "home_gain", float(self.home_gain))
         if self.path not in LAB_PATHS:
             raise ConfigurationError(f"unknown path {self.path!r}; choose one of: {', '.join(LAB_PATHS)}")
         if self.limits not in LIMIT_CHOICES:

@@ -11,6 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from fltve_lab.cycles import CycleMetrics
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.robots import Robot
 from fltve_lab.simulate import RunConfig, reach
@@ -143,6 +144,10 @@ class ArmView(NamedTuple):
         beyond: Per joint, outside the band, shape (n,).
         steps: Steps this controller has taken since t₀.
         failure: None, or why this controller is paused (it keeps its last good state).
+        cycles: Completed periods of the path and ‖q(t_c) − q(t_c − P)‖_∞ over the last one
+            (:class:`~fltve_lab.cycles.CycleMetrics`; None, None for the dragged target).
+        notice: FLTVE only: why the band was lost after a long run, and the remedy
+            (:func:`~fltve_lab.lab.drift.band_loss_notice`), or None.
     """
 
     name: str
@@ -164,6 +169,8 @@ class ArmView(NamedTuple):
     beyond: np.ndarray
     steps: int
     failure: str | None
+    cycles: CycleMetrics = CycleMetrics(None, None)
+    notice: str | None = None
 
 
 class ArmHistory(NamedTuple):
