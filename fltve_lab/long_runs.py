@@ -5,8 +5,11 @@ settings (ι = 0.01 s, h = 0.1, band ±15°, posture on) for :data:`CYCLES` peri
 paper's minimum-norm step (home gain c = 0) and with the repeatable variant
 ż = ż_b + W⁺(ν − W ż_b), ż_b = [−c (q − q(t₀)); 0; 0], c = :data:`HOME_GAIN`. That objective,
 minimise ½‖q̇ + c (q − q(t₀))‖² subject to the equality rows, is the repetitive-motion-planning
-criterion of the redundant-manipulator literature (Zhang et al.); the pull acts only within the
-solution set of W ż = ν, so tracking, limits and posture are solved exactly as before.
+criterion of the redundant-manipulator literature (Y. Zhang, D. Guo, B. Cai, K. Chen, "Remedy scheme and
+theoretical analysis of joint-angle drift phenomenon for redundant robot manipulators", Robotics
+and Computer-Integrated Manufacturing, 2011; the drift of pseudoinverse control itself: Klein and
+Huang, IEEE SMC, 1983). The pull acts only within the solution set of W ż = ν, so tracking, limits
+and posture are solved exactly as before; no separate "literature" remedy is needed beside it.
 
 Per cycle k it reports the joint change ‖q(kP) − q((k−1)P)‖_∞ and the worst margin
 max(q − q⁺, q⁻ − q) (:func:`fltve_lab.cycles.per_cycle`), plus a figure and a report section.
@@ -139,7 +142,8 @@ def long_run_section(summary: dict, figure_name: str = "fig7_long_runs.png") -> 
         f"{summary['cycles']} periods ({summary['cycles'] * summary['period_s']:g} s), with the paper's minimum-norm step and "
         f"with the repeatable variant ż = ż_b + W⁺(ν − W ż_b), ż_b = [−c (q − q(t₀)); 0; 0], c = {summary['home_gain']:g}/s "
         "(`--home-gain`; among the solutions of W ż = ν the one nearest a pull toward the start posture: the "
-        "repetitive-motion-planning criterion ½‖q̇ + c (q − q(t₀))‖²). Per cycle k: ‖q(kP) − q((k−1)P)‖_∞ and the worst "
+        "repetitive-motion-planning criterion ½‖q̇ + c (q − q(t₀))‖² of Zhang, Guo, Cai and Chen, 2011, the "
+        "literature's remedy for this joint-angle drift). Per cycle k: ‖q(kP) − q((k−1)P)‖_∞ and the worst "
         "margin max(q − q⁺, q⁻ − q) over the cycle (bold: outside).",
         "",
         *_cycle_table(summary),
