@@ -140,3 +140,11 @@ def test_the_page_has_the_home_gain_control_the_drift_readout_and_the_notice(pla
         assert _eventually(lambda: "stable for both" in gui.h_line.content)
     finally:
         lab.stop()
+
+
+def test_a_barely_lost_band_keeps_its_digits_in_the_margin_readout():
+    from fltve_lab.lab.gui import _margin
+
+    assert "+3.8e-06° out" in _margin(6.66e-8)  # cycle 7 of the paper's scheme: +6.7e-8 rad
+    assert _margin(-1e-4) == "-5.7e-03°" and _margin(-2e-4) == "-0.01°"
+    assert _margin(math.radians(6.16)).startswith('<span style="color:#c81e1e"><b>+6.16° out')

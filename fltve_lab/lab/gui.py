@@ -97,7 +97,9 @@ def _ms(value: float) -> str:
 
 def _margin(value: float) -> str:
     """max(q − q⁺, q⁻ − q) in degrees: negative inside the band, positive (red) outside."""
-    text = f"{math.degrees(value):+.2f}°"
+    degrees = math.degrees(value)
+    # a band lost by 1e-7 rad must not read "+0.00° out": small values keep their digits
+    text = f"{degrees:+.2f}°" if abs(degrees) >= 0.01 or degrees == 0 else f"{degrees:+.1e}°"
     return _red(text + " out") if value > 0 else text
 
 
