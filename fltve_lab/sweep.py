@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import itertools
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from pathlib import Path as FilePath
 import numpy as np
 
 from fltve_lab.controllers import check_home_gain
+from fltve_lab.cycles import path_period
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.kinematics import PlanarArm
 from fltve_lab.paths import CirclePath, PaperPath
@@ -38,7 +40,7 @@ __all__ = ["SweepCell", "SweepResult", "run_sweep", "CSV_COLUMNS"]
 CSV_COLUMNS = (
     "robot", "path", "dt", "gain", "lam", "width_deg", "posture", "home_gain", "duration", "steps",
     "steady_error_median", "steady_error_max", "max_limit_violation", "max_posture_drift",
-    "fallback_steps", "engine", "failure",
+    "fallback_steps", "cycles", "cycle_change", "engine", "failure",
 )
 
 
@@ -56,6 +58,8 @@ class SweepCell:
         fallback_steps: Steps whose W⁺ν took the pinv fallback (compiled engine only; −1 unknown).
         engine: "compiled" or "simulate".
         failure: None, or why the run stopped early.
+        cycles: Completed periods of the path (None: no period; :mod:`fltve_lab.cycles`).
+        cycle_change: ‖q(t_c) − q(t_c − P)‖_∞ over the last completed period, radians, or None.
     """
 
     config: RunConfig
@@ -67,6 +71,8 @@ class SweepCell:
     fallback_steps: int
     engine: str
     failure: str | None
+    cycles: int | None = None
+    cycle_change: float | None = None
 
     def row(self, robot_name: str) -> dict:
         """The CSV row."""
@@ -77,7 +83,10 @@ class SweepCell:
             "steps": self.steps,
             "steady_error_median": self.steady_error_median, "steady_error_max": self.steady_error_max,
             "max_limit_violation": self.max_limit_violation, "max_posture_drift": self.max_posture_drift,
-            "fallback_steps": self.fallback_steps, "engine": self.engine, "failure": self.failure or "",
+            "fallback_steps": self.fallback_steps,
+            "cycles": "" if self.cycles is None else self.cycles,
+            "cycle_change": "" if self.cycle_change is None else self.cycle_change,
+            "engine": self.engine, "failure": self.failure or "",
         }
 
 
@@ -144,6 +153,7 @@ def _simulate_cell(config: RunConfig, robot: Robot) -> SweepCell:
     return SweepCell(
         config, metrics.steps, metrics.steady_error_median, metrics.steady_error_max,
         metrics.max_limit_violation, metrics.max_posture_drift, -1, "simulate", result.failure,
+        result.cycles.cycles, result.cycles.cycle_change,
     )
 
 
@@ -212,6 +222,7 @@ def run_sweep(
     cells: list[SweepCell | None] = [None] * len(configs)
     compiled = [i for i, c in enumerate(configs) if _compilable(c, robot)]
     path_spec = _compiled_path(base, robot, q0) if compiled else None
+    period = path_period(build_path(base, robot, q0)) if compiled else None
     if path_spec is None:
         compiled = []
     started = time.perf_counter()
@@ -250,8 +261,8 @@ def run_sweep(
             # also hold up its whole half.
             with numba.parallel_chunksize(1):
                 runs.sweep_planar_fltve(
-                    lengths, q0, float(base.slack0), table[start:stop], steps[start:stop], kind, params, coef,
-                    euler_steps, out[start:stop],
+                    lengths, q0, float(base.slack0), table[start:stop], steps[start:stop], kind, params, period,
+                    coef, euler_steps, out[start:stop],
                 )
             done_cells += stop - start
             if progress is not None:
@@ -264,7 +275,7 @@ def run_sweep(
                 continue
             cells[index] = SweepCell(
                 config, int(row[4]), float(row[0]), float(row[1]), float(row[2]), float(row[3]), int(row[7]),
-                "compiled", None,
+                "compiled", None, int(row[8]), None if math.isnan(row[9]) else float(row[9]),
             )
     for index, config in enumerate(configs):
         if cells[index] is None:

@@ -199,9 +199,12 @@ def test_sweep_runs_home_gain_as_a_dimension_like_simulate():
     assert [cell.config.home_gain for cell in result.cells] == [0.0, 0.1]
     for cell in result.cells:
         assert cell.engine == "compiled"
-        expected = simulate(cell.config).metrics
+        run = simulate(cell.config)
+        expected = run.metrics
         np.testing.assert_allclose(cell.max_limit_violation, expected.max_limit_violation, rtol=0, atol=1e-12)
         np.testing.assert_allclose(cell.steady_error_median, expected.steady_error_median, rtol=0, atol=1e-15)
+        assert cell.cycles == run.cycles.cycles == 3
+        np.testing.assert_allclose(cell.cycle_change, run.cycles.cycle_change, rtol=1e-9)
     assert result.cells[0].max_limit_violation != result.cells[1].max_limit_violation
     with pytest.raises(ConfigurationError, match="home gain c must be"):
         run_sweep(base, gains=(0.1,), widths_deg=(15.0,), postures=(True,), home_gains=(-1.0,))

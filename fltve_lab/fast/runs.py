@@ -56,8 +56,12 @@ OUT_FIELDS = (
     "status",
     "failed_step",
     "fallback_steps",
+    "cycles",
+    "cycle_change",
 )
-"""Columns of the ``out`` array of :func:`sweep_planar_fltve` (status: a kernels status code)."""
+"""Columns of the ``out`` array of :func:`sweep_planar_fltve` (status: a kernels status code;
+cycles and cycle_change as :func:`fltve_lab.cycles.cycle_metrics`, cycle_change NaN before the
+first period ends)."""
 
 
 @jit(inline="always")
@@ -161,11 +165,14 @@ def _pinv_increment(c, r, n, hist, nu, inc):
 
 @jit
 def run_planar_fltve(
-    lengths, q0, slack0, dt, gain, half_width, posture, home_gain, steps, path_kind, path_params, coef, euler_steps, out
+    lengths, q0, slack0, dt, gain, half_width, posture, home_gain, steps, path_kind, path_params, period, coef,
+    euler_steps, out,
 ):
-    """One configuration; writes the :data:`OUT_FIELDS` into ``out`` (length 8).
+    """One configuration; writes the :data:`OUT_FIELDS` into ``out`` (length 10).
 
     ``home_gain`` is c (1/s) of the repeatable variant, pulling toward q(t₀) (0: the paper's step).
+    ``period`` is the path's P in seconds: cycle k ends at step round(kP/ι), as
+    :func:`fltve_lab.cycles.cycle_end_step`.
     """
     n = q0.shape[0]
     m = 2
@@ -204,6 +211,10 @@ def run_planar_fltve(
         task[i] = 1.0  # posture: A = 1ᵀ, B = 0, d = 0
     euler = np.array([1.0, 1.0])
     pull = np.zeros(n)
+    cycle_start = q0.copy()
+    cycles = 0
+    cycle_change = math.nan
+    next_end = round(1 * period / dt)
     tail_start = steps // 2
     tail = np.empty(max(steps - tail_start, 1))
     steady_max = -math.inf
@@ -256,6 +267,13 @@ def run_planar_fltve(
         K.shift_history(hist, width, p, new, samples, m, target)
         count = min(count + 1, 3)
         done = k + 1
+        if done == next_end:
+            cycle_change = 0.0
+            for i in range(n):
+                cycle_change = max(cycle_change, abs(q[i] - cycle_start[i]))
+                cycle_start[i] = q[i]
+            cycles += 1
+            next_end = round((cycles + 1) * period / dt)
         violation, drift = _observe(q, center, half, q_sum0)
         worst_violation = max(worst_violation, violation)
         worst_drift = max(worst_drift, drift)
@@ -280,10 +298,12 @@ def run_planar_fltve(
     out[5] = status
     out[6] = failed_step
     out[7] = fallbacks
+    out[8] = cycles
+    out[9] = cycle_change
 
 
 @jit(parallel=True)
-def sweep_planar_fltve(lengths, q0, slack0, configs, steps, path_kind, path_params, coef, euler_steps, out):
+def sweep_planar_fltve(lengths, q0, slack0, configs, steps, path_kind, path_params, period, coef, euler_steps, out):
     """All configurations in parallel: ``configs`` rows are (ι, h, half width rad, posture 0/1, home gain c 1/s).
 
     ``steps`` (int64 per row) is K = round(T/ι); ``out`` rows receive :data:`OUT_FIELDS`.
@@ -291,7 +311,7 @@ def sweep_planar_fltve(lengths, q0, slack0, configs, steps, path_kind, path_para
     for index in numba.prange(configs.shape[0]):
         run_planar_fltve(
             lengths, q0, slack0, configs[index, 0], configs[index, 1], configs[index, 2], configs[index, 3] > 0.5,
-            configs[index, 4], steps[index], path_kind, path_params, coef, euler_steps, out[index],
+            configs[index, 4], steps[index], path_kind, path_params, period, coef, euler_steps, out[index],
         )
 
 
