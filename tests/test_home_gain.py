@@ -127,7 +127,10 @@ def test_pinv_fallback_of_the_compiled_step_adds_the_pull():
     for backend in ("fast", "numpy"):
         controller = FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, home_gain=2.0, backend=backend,
                                      slack0=np.array([1.0, 0.8, 1.2]))
-        controller._initial_state[:3] = [0.05, -0.02, 0.01]  # a home away from q(t₀): the pull acts at step 0
+        # White-box: the only singular state that does not diverge at once is q(t₀) itself, where
+        # the pull toward q(t₀) is zero; move the home instead (and have the engine reload it) so the
+        # pull is nonzero on the one step that takes the fallback.
+        controller._initial_state[:3] = [0.05, -0.02, 0.01]
         if controller._fast is not None:
             controller._fast._home_set = False
         controller.step(arm.position(q0) + np.array([-0.01, 0.02]))
