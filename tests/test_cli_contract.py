@@ -25,9 +25,9 @@ from fltve_lab.progress import LineProgress
 
 CLI = [sys.executable, "-m", "fltve_lab.cli"]
 
-# The keys of `run --json`, success or failure alike.
+# The keys of `run --json`, success or failure alike (cycles, cycle_change: issue 14).
 SUMMARY_KEYS = {"settings", "robot", "steps", "steady_error_median", "steady_error_max", "max_limit_violation",
-                "max_posture_drift", "wall_s", "step_us", "failure"}
+                "max_posture_drift", "wall_s", "step_us", "failure", "cycles", "cycle_change"}
 
 
 def run_cli(*args: str, cwd=None, timeout: float = 600) -> subprocess.CompletedProcess:
