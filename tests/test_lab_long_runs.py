@@ -148,3 +148,61 @@ def test_a_barely_lost_band_keeps_its_digits_in_the_margin_readout():
     assert "+3.8e-06° out" in _margin(6.66e-8)  # cycle 7 of the paper's scheme: +6.7e-8 rad
     assert _margin(-1e-4) == "-5.7e-03°" and _margin(-2e-4) == "-0.01°"
     assert _margin(math.radians(6.16)).startswith('<span style="color:#c81e1e"><b>+6.16° out')
+
+
+# --- the home gain control through viser's own protocol (issue 10's server-side checks) ------
+
+
+@pytest.mark.parametrize(
+    ("bad", "reason"),
+    [
+        (5.0, "5 is outside [0, 2]"),
+        (-0.1, "-0.1 is outside [0, 2]"),
+        (0.105, "0.105 is not a multiple of its step 0.01 from 0"),
+        (math.nan, "nan is not a finite number"),
+        ("0.1", "expected a number, got '0.1'"),
+    ],
+)
+def test_a_client_home_gain_outside_the_control_is_refused_on_the_server(planar6, bad, reason):
+    import asyncio
+
+    from hostile_client import WireClient
+
+    lab = serve(planar6, port=0, block=False)
+    try:
+        async def scenario():
+            client = await WireClient.open(f"ws://127.0.0.1:{lab.port}/")
+            await client.ready()
+            control = client.find("Home gain c (1/s)")
+            await client.update(control.uuid, value=bad)
+            await client.pump_until(lambda: client.notifications)
+            notes = client.notes()
+            await client.close()
+            return notes
+
+        notes = asyncio.run(scenario())
+        assert len(notes) == 1 and notes[0].startswith(f"'Home gain c (1/s)': {reason}")
+        assert lab.engine.settings.home_gain == 0.0 and lab.engine._arms[0].controller.home_gain == 0.0
+    finally:
+        lab.stop()
+
+
+def test_a_client_home_gain_on_the_grid_reaches_the_fltve_controller(planar6):
+    import asyncio
+
+    from hostile_client import WireClient
+
+    lab = serve(planar6, port=0, block=False)
+    try:
+        async def scenario():
+            client = await WireClient.open(f"ws://127.0.0.1:{lab.port}/")
+            await client.ready()
+            await client.update(client.find("Home gain c (1/s)").uuid, value=0.25)
+            await client.pump(0.3)
+            await client.close()
+
+        asyncio.run(scenario())
+        lab.engine.wait_for(lambda s: s.settings.home_gain == 0.25)
+        assert lab.engine._arms[0].controller.home_gain == 0.25 and lab.gui.home_gain.value == 0.25
+    finally:
+        lab.stop()
