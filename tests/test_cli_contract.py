@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import os
 import resource
 import subprocess
@@ -28,6 +29,15 @@ CLI = [sys.executable, "-m", "fltve_lab.cli"]
 # The keys of `run --json`, success or failure alike (cycles, cycle_change: issue 14).
 SUMMARY_KEYS = {"settings", "robot", "steps", "steady_error_median", "steady_error_max", "max_limit_violation",
                 "max_posture_drift", "wall_s", "step_us", "failure", "cycles", "cycle_change"}
+
+
+# LineProgress's lines ("<label>: k/K steps (p %)"): a loaded machine may print one during a run.
+PROGRESS_LINE = re.compile(r"^.*: \d+/\d+ steps \(\d+ %\)$")
+
+
+def message_lines(stderr: str) -> list[str]:
+    """stderr's lines less the progress lines, whose number depends on the wall clock."""
+    return [line for line in stderr.splitlines() if not PROGRESS_LINE.match(line)]
 
 
 def run_cli(*args: str, cwd=None, timeout: float = 600) -> subprocess.CompletedProcess:
@@ -90,7 +100,7 @@ def test_json_is_one_object_with_failure_when_the_run_diverges(tmp_path):
     assert summary["failure"].startswith("diverged at step 7398 (t = 73.98 s): ")
     assert summary["steps"] == 7398
     assert "Traceback" not in done.stderr
-    lines = done.stderr.splitlines()
+    lines = message_lines(done.stderr)
     assert lines == [f"fltve-lab run: error: run stopped: {summary['failure']}"]
     # The trace up to the last good state is kept: t₀ … t_7398.
     with open(tmp_path / "t.csv") as handle:
@@ -103,7 +113,7 @@ def test_json_of_an_unstable_gain_warns_then_reports_the_failure():
     summary = json.loads(done.stdout)
     assert set(summary) == SUMMARY_KEYS
     assert summary["failure"].startswith("diverged at step 67 (t = 0.67 s)")
-    lines = done.stderr.splitlines()
+    lines = message_lines(done.stderr)
     assert len(lines) == 2 and "Traceback" not in done.stderr
     assert lines[0].startswith("warning: h = 0.3 is outside the stable range 0 < h < 0.2397")
     assert lines[1] == f"fltve-lab run: error: run stopped: {summary['failure']}"
