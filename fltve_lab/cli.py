@@ -40,11 +40,12 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     from fltve_lab.robots import ROBOT_CHOICES
     from fltve_lab.formulas import FORMULAS
     from fltve_lab.limits import LIMIT_CHOICES
-    from fltve_lab.simulate import ALGORITHMS
+    from fltve_lab.simulate import ALGORITHMS, QP_BACKEND_NAMES
     from fltve_lab.tasks import TASK_CHOICES
 
     parser.add_argument("--algorithm", choices=ALGORITHMS, default="fltve",
-                        help="fltve = algorithm (18), conventional = algorithm (19) (default: %(default)s)")
+                        help="fltve = algorithm (18), conventional = algorithm (19), qp = QP-based differential IK "
+                             "on pink (band and layer 4 as hard constraints) (default: %(default)s)")
     parser.add_argument("--dt", type=float, default=0.01, metavar="SECONDS",
                         help="sampling gap ι in seconds (default: %(default)s)")
     gains = parser.add_mutually_exclusive_group()
@@ -55,7 +56,7 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--width-deg", type=float, default=15.0, metavar="DEG",
                         help="joint band q(t₀) ± width in degrees (default: %(default)s = π/12)")
     parser.add_argument("--posture", action=argparse.BooleanOptionalAction, default=True,
-                        help="layer 4: keep the joint sum (last link's angle) constant (default: on; FLTVE only)")
+                        help="layer 4: keep the joint sum (last link's angle) constant (default: on; FLTVE and qp)")
     parser.add_argument("--path", choices=PATH_CHOICES, default="paper",
                         help="desired path; 'paper' is Section V's exactly as printed; curve3d needs a spatial arm; "
                              "target holds the start point (the lab's draggable target) (default: %(default)s)")
@@ -74,6 +75,8 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
                         help="multistep start-up: arm at rest before t₀, or Euler steps (default: %(default)s)")
     parser.add_argument("--path-scale", type=float, default=1.0, metavar="S",
                         help="path size relative to the paper's (spatial arms are also scaled to reach) (default: %(default)s)")
+    parser.add_argument("--qp-backend", choices=QP_BACKEND_NAMES, default="daqp",
+                        help="QP solver of --algorithm qp (qpsolvers backend) (default: %(default)s)")
     parser.add_argument("--axes", default=None, metavar="AXES",
                         help="tracked axes of a URDF robot, e.g. xy or xyz (default: the robot's)")
     beyond = parser.add_argument_group("beyond the paper")
@@ -134,6 +137,7 @@ def _config_from(args: argparse.Namespace):
         nu_periodic_period=args.nu_periodic[1],
         seed=args.seed,
         home_gain=args.home_gain,
+        qp_backend=args.qp_backend,
     )
 
 
@@ -251,14 +255,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     base = RunConfig(
         robot=args.robot, ee_frame=args.ee_frame, path=args.path, duration=args.duration,
         q0=tuple(args.q0) if args.q0 is not None else None, startup=args.startup, formula=args.formula,
-        limits=args.limits, dt=args.dt[0],
+        limits=args.limits, dt=args.dt[0], qp_backend=args.qp_backend,
     )
     postures = tuple(value == "on" for value in args.posture)
     progress, update = _progress_bar(f"{args.prog}")
     with progress:
         result = run_sweep(
             base, gains=args.h, widths_deg=args.width_deg, postures=postures, dts=args.dt,
-            home_gains=args.home_gain, out_dir=args.out, figures=not args.no_figures, progress=update,
+            home_gains=args.home_gain, algorithms=args.algorithm, out_dir=args.out, figures=not args.no_figures, progress=update,
         )
     summary = {
         "cells": len(result.cells),
@@ -330,7 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--quick", action="store_true", help="short runs (for a smoke test), not the paper's 80 s")
     reproduce.set_defaults(handler=_cmd_reproduce)
 
-    sweep = commands.add_parser("sweep", help="grid over h × width × posture (× ι × home gain): CSV of metrics and heatmaps")
+    from fltve_lab.simulate import ALGORITHMS, QP_BACKEND_NAMES
+
+    sweep = commands.add_parser("sweep", help="grid over algorithm × h × width × posture (× ι × home gain): CSV of metrics and heatmaps")
     sweep.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
     sweep.add_argument("--h", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.15, 0.2, 0.23], metavar="H",
                        help="gains h = λι (default: %(default)s)")
@@ -342,6 +348,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="sampling gaps ι (default: %(default)s)")
     sweep.add_argument("--home-gain", type=float, nargs="+", default=[0.0], metavar="C",
                        help="home gains c in 1/s of FLTVE's repeatable variant, 0 = the paper's step (default: %(default)s)")
+    sweep.add_argument("--algorithm", nargs="+", choices=ALGORITHMS, default=["fltve"],
+                       help="controllers to sweep, one grid each, e.g. --algorithm fltve conventional qp "
+                            "(default: fltve; the grid's compiled fast path is FLTVE's)")
+    sweep.add_argument("--qp-backend", choices=QP_BACKEND_NAMES, default="daqp",
+                       help="QP solver of the qp cells (default: %(default)s)")
     sweep.add_argument("--robot", default="planar6", help="robot (as in `run`)")
     sweep.add_argument("--ee-frame", default=None, metavar="NAME", help="end-effector frame of a URDF robot")
     sweep.add_argument("--path", default="paper", help="desired path (as in `run`)")

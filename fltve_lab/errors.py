@@ -47,3 +47,18 @@ class DivergenceError(FltveError):
         self.time = time
         self.reason = reason
         super().__init__(f"diverged at step {step} (t = {time:.4g} s): {reason}")
+
+
+class QpFailure(DivergenceError):
+    """The QP of a QP-based IK step has no solution (infeasible constraints, singular problem).
+
+    Attributes:
+        problem: The quadratic program of the step (a ``qpsolvers.Problem``: P, q, G, h, A, b),
+            for investigation.
+        solution: The backend's answer (a ``qpsolvers.Solution``: found, x, extras).
+    """
+
+    def __init__(self, step: int, time: float, reason: str, problem: object, solution: object):
+        self.problem = problem
+        self.solution = solution
+        super().__init__(step, time, reason)

@@ -34,11 +34,15 @@ from fltve_lab.controllers import (
 from fltve_lab.cycles import CycleMetrics, cycle_metrics, path_period
 from fltve_lab.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError
-from fltve_lab.formulas import CONVENTIONAL, PAPER, get_formula
+from fltve_lab.formulas import CONVENTIONAL, EULER, PAPER, get_formula
 from fltve_lab.limits import LIMIT_CHOICES, ConstantBand, JointLimits, make_limits
 from fltve_lab.paths import PATH_CHOICES, Path, make_path, spatial_plane
 from fltve_lab.robots import Robot, load_robot
 from fltve_lab.tasks import LinearTask, make_task
+
+QP_BACKEND_NAMES = ("daqp", "proxqp")
+"""Kept equal to :data:`fltve_lab.qp_ik.QP_BACKENDS` (tested) so that checking a setting does
+not import pink."""
 
 __all__ = [
     "ALGORITHMS",
@@ -53,7 +57,9 @@ __all__ = [
     "save_trace",
 ]
 
-ALGORITHMS = ("fltve", "conventional")
+ALGORITHMS = ("fltve", "conventional", "qp")
+"""fltve = algorithm (18), conventional = algorithm (19), qp = QP-based differential IK on pink
+(:mod:`fltve_lab.qp_ik`)."""
 
 
 @dataclass(frozen=True)
@@ -61,17 +67,19 @@ class RunConfig:
     """Settings of one run; the defaults are the paper's Section V experiment.
 
     Args:
-        algorithm: "fltve" (algorithm 18) or "conventional" (algorithm 19).
+        algorithm: "fltve" (algorithm 18), "conventional" (algorithm 19) or "qp" (QP-based IK).
         dt: Sampling gap ι in seconds.
         gain: h = λι (dimensionless); the paper uses 0.1.
         width_deg: Half width of the joint band q(t₀) ± width, degrees (paper: 15° = π/12).
-        posture: Layer 4 on (joint sum constant) or off. FLTVE only.
+        posture: Layer 4 on (joint sum constant) or off. FLTVE and QP IK (the conventional
+            controller has no layer 4).
         path: Desired path name, one of :data:`fltve_lab.paths.PATH_CHOICES`.
         duration: Run length T in seconds (paper: 80 s).
         q0: q(t₀) in radians; None uses the robot's default (the paper's for planar6).
         robot: Robot name or URDF path (see :func:`fltve_lab.robots.load_robot`).
         ee_frame: End-effector frame for a URDF robot.
-        formula: Discretisation formula name; None uses the algorithm's own.
+        formula: Discretisation formula name; None uses the algorithm's own (QP IK is
+            one-step, "euler", and takes no other).
         solver: FLTVE's W⁺ν solver, "structured" or "pinv".
         startup: Multistep start-up, "rest" or "euler".
         path_scale: Size of the path relative to the paper's (spatial arms: also scaled to reach).
@@ -87,6 +95,7 @@ class RunConfig:
         slack0: γ(t₀) = θ(t₀) of the FLTVE slacks (the paper: 1).
         home_gain: c in 1/s of FLTVE's repeatable variant, ż = ż_b + W⁺(ν − W ż_b) with
             ż_b = [−c (q − q(t₀)); 0; 0]; 0 is the paper's minimum-norm step. FLTVE only.
+        qp_backend: QP IK's qpsolvers backend, one of :data:`fltve_lab.qp_ik.QP_BACKENDS`.
     """
 
     algorithm: str = "fltve"
@@ -114,6 +123,7 @@ class RunConfig:
     seed: int = 0
     slack0: float = 1.0
     home_gain: float = 0.0
+    qp_backend: str = "daqp"
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
@@ -135,12 +145,20 @@ class RunConfig:
             raise ConfigurationError(f"unknown start-up {self.startup!r}; choose one of: {', '.join(STARTUPS)}")
         if self.formula is not None:
             get_formula(self.formula)
+            if self.algorithm == "qp" and self.formula != EULER.name:
+                raise ConfigurationError(
+                    f"--formula {self.formula} does not apply to qp: QP IK is a one-step (euler) method; omit --formula"
+                )
+        if self.qp_backend not in QP_BACKEND_NAMES:
+            raise ConfigurationError(
+                f"unknown QP backend {self.qp_backend!r}; choose one of: {', '.join(QP_BACKEND_NAMES)}"
+            )
         if self.limits not in LIMIT_CHOICES:
             raise ConfigurationError(f"unknown limits {self.limits!r}; choose one of: {', '.join(LIMIT_CHOICES)}")
         object.__setattr__(self, "home_gain", check_home_gain(self.home_gain))
         if self.home_gain != 0 and self.algorithm != "fltve":
             raise ConfigurationError(
-                f"--home-gain {self.home_gain:g} (1/s) pulls FLTVE's self-motion; the conventional algorithm has none (use 0)"
+                f"--home-gain {self.home_gain:g} (1/s) pulls FLTVE's self-motion; the {self.algorithm} algorithm has none (use 0)"
             )
         if not np.isfinite(self.slack0):
             raise ConfigurationError(f"slack0 must be finite, got {self.slack0}")
@@ -164,7 +182,7 @@ class RunConfig:
         """The formula actually used: the configured one or the algorithm's own."""
         if self.formula is not None:
             return self.formula
-        return PAPER.name if self.algorithm == "fltve" else CONVENTIONAL.name
+        return {"fltve": PAPER.name, "conventional": CONVENTIONAL.name, "qp": EULER.name}[self.algorithm]
 
     @property
     def task_name(self) -> str:
@@ -358,6 +376,19 @@ def build_task(config: RunConfig, robot: Robot) -> LinearTask | None:
 
 def build_controller(config: RunConfig, robot: Robot, q0: np.ndarray) -> MultistepController:
     """The configured controller at q(t₀)."""
+    if config.algorithm == "qp":
+        from fltve_lab.qp_ik import QpIkController
+
+        return QpIkController(
+            robot.kinematics,
+            q0,
+            dt=config.dt,
+            gain=config.gain,
+            limits=build_limits(config, q0),
+            task=build_task(config, robot),
+            qp_backend=config.qp_backend,
+            disturbance=config.disturbance(),
+        )
     if config.algorithm == "conventional":
         return ConventionalController(
             robot.kinematics,

@@ -1,4 +1,8 @@
-"""Parameter sweeps of the FLTVE controller: a grid over h × width × posture (× ι × home gain c), run as a batch.
+"""Parameter sweeps: a grid over algorithm × home gain c × ι × posture × width × h, run as a batch.
+
+The algorithm is a dimension, so one sweep compares the FLTVE (18), the conventional controller
+(19) and QP-based IK (:mod:`fltve_lab.qp_ik`) cell for cell on the same grid. The home gain c of
+FLTVE's repeatable variant is FLTVE's alone: the other algorithms run once, at c = 0.
 
 Each grid cell is one :class:`~fltve_lab.simulate.RunConfig` and gets the metrics of
 :func:`~fltve_lab.simulate.compute_metrics` (steady tracking error median/max over the last half,
@@ -33,12 +37,12 @@ from fltve_lab.errors import ConfigurationError
 from fltve_lab.kinematics import PlanarArm
 from fltve_lab.paths import CirclePath, PaperPath
 from fltve_lab.robots import Robot, load_robot
-from fltve_lab.simulate import RunConfig, build_path, initial_joints, simulate
+from fltve_lab.simulate import ALGORITHMS, RunConfig, build_path, initial_joints, simulate
 
 __all__ = ["SweepCell", "SweepResult", "run_sweep", "CSV_COLUMNS"]
 
 CSV_COLUMNS = (
-    "robot", "path", "dt", "gain", "lam", "width_deg", "posture", "home_gain", "duration", "steps",
+    "algorithm", "robot", "path", "dt", "gain", "lam", "width_deg", "posture", "home_gain", "duration", "steps",
     "steady_error_median", "steady_error_max", "max_limit_violation", "max_posture_drift",
     "fallback_steps", "cycles", "cycle_change", "engine", "failure",
 )
@@ -78,7 +82,7 @@ class SweepCell:
         """The CSV row."""
         c = self.config
         return {
-            "robot": robot_name, "path": c.path, "dt": c.dt, "gain": c.gain, "lam": c.gain / c.dt,
+            "algorithm": c.algorithm, "robot": robot_name, "path": c.path, "dt": c.dt, "gain": c.gain, "lam": c.gain / c.dt,
             "width_deg": c.width_deg, "posture": int(c.posture), "home_gain": c.home_gain, "duration": c.duration,
             "steps": self.steps,
             "steady_error_median": self.steady_error_median, "steady_error_max": self.steady_error_max,
@@ -95,7 +99,8 @@ class SweepResult:
     """The cells of a sweep, where they were written, and how fast it ran.
 
     Attributes:
-        cells: One :class:`SweepCell` per configuration, in grid order (home gain, ι, posture, width, h).
+        cells: One :class:`SweepCell` per configuration, in grid order (algorithm, home gain, ι, posture,
+            width, h).
         robot_name: The robot.
         wall_s: Wall time of the runs (compilation excluded when ``warm`` was done), seconds.
         configuration_steps: Σ over cells of the steps taken.
@@ -165,24 +170,28 @@ def run_sweep(
     postures: Sequence[bool] = (True, False),
     dts: Sequence[float] | None = None,
     home_gains: Sequence[float] | None = None,
+    algorithms: Sequence[str] | None = None,
     out_dir: str | FilePath | None = None,
     figures: bool = True,
     progress: Callable[[int, int], None] | None = None,
     robot: Robot | None = None,
     batch_steps: int = 2_000_000,
 ) -> SweepResult:
-    """Run the grid dts × postures × widths_deg × gains around ``base`` and write CSV and heatmaps.
+    """Run the grid algorithms × dts × postures × widths_deg × gains around ``base``; write CSV and heatmaps.
 
     Args:
         base: Settings shared by every cell (robot, path, duration, q0, formula, start-up, ...);
-            the paper's Section V experiment by default. Its ``dt``, ``gain``, ``width_deg`` and
-            ``posture`` are replaced by the grid's. Must be algorithm="fltve".
+            the paper's Section V experiment by default. Its ``algorithm``, ``dt``, ``gain``,
+            ``width_deg`` and ``posture`` are replaced by the grid's. Its ``formula`` applies to
+            the FLTVE cells; the other algorithms keep their own.
         gains: Values of h = λι.
         widths_deg: Half widths of the band q(t₀) ± w, degrees.
         postures: Layer 4 on (True) and/or off (False).
         dts: Sampling gaps ι in seconds; default ``(base.dt,)``.
         home_gains: Home gains c (1/s) of FLTVE's repeatable variant (0 = the paper's step);
-            default ``(base.home_gain,)``. Heatmaps are drawn per value.
+            default ``(base.home_gain,)``. Heatmaps are drawn per value. FLTVE only: the other
+            algorithms run at c = 0.
+        algorithms: Any of :data:`fltve_lab.simulate.ALGORITHMS`; default ``(base.algorithm,)``.
         out_dir: Where to write ``sweep.csv`` and ``heatmap_*.png`` (created); None writes nothing.
         figures: Whether to draw the heatmaps (needs ``out_dir``).
         progress: Called as progress(done_cells, total_cells) after each batch.
@@ -193,12 +202,11 @@ def run_sweep(
         The :class:`SweepResult`; ``throughput`` is configuration-steps per second.
 
     Raises:
-        ConfigurationError: An empty or non-positive grid axis, a conventional base, or any
+        ConfigurationError: An empty or non-positive grid axis, an unknown algorithm, or any
             setting RunConfig rejects (the message names it).
     """
     base = base or RunConfig()
-    if base.algorithm != "fltve":
-        raise ConfigurationError("a sweep runs the FLTVE controller; the base must have algorithm='fltve'")
+    algorithms = _algorithms(algorithms if algorithms is not None else (base.algorithm,))
     gains = _positive_values("gains (h)", gains)
     widths = tuple(float(w) for w in widths_deg)
     if not widths or not all(np.isfinite(w) and 0 <= w <= 180 for w in widths):
@@ -212,8 +220,14 @@ def run_sweep(
         raise ConfigurationError("home gains must list one or more values c >= 0 (1/s)")
     home_gains = tuple(check_home_gain(c) for c in home_gains)
     configs = [
-        base.with_(dt=dt, posture=posture, width_deg=width, gain=gain, home_gain=home_gain)
-        for home_gain, dt, posture, width, gain in itertools.product(home_gains, dts, postures, widths, gains)
+        base.with_(
+            algorithm=algorithm, formula=base.formula if algorithm == "fltve" else None,
+            dt=dt, posture=posture, width_deg=width, gain=gain, home_gain=home_gain,
+        )
+        for algorithm in algorithms
+        for home_gain, dt, posture, width, gain in itertools.product(
+            _home_gains_of(algorithm, home_gains), dts, postures, widths, gains
+        )
     ]
     if robot is None:
         robot = load_robot(base.robot, base.ee_frame, base.axes)
@@ -293,7 +307,7 @@ def run_sweep(
         out_dir.mkdir(parents=True, exist_ok=True)
         result.csv_path = _write_csv(result, out_dir / "sweep.csv")
         if figures:
-            result.figures = _heatmaps(result, out_dir, gains, widths, postures, dts, home_gains)
+            result.figures = _heatmaps(result, out_dir, gains, widths, postures, dts, home_gains, algorithms)
     return result
 
 
@@ -307,7 +321,25 @@ def _write_csv(result: SweepResult, destination: FilePath) -> FilePath:
     return destination
 
 
-def _heatmaps(result, out_dir, gains, widths, postures, dts, home_gains) -> list[FilePath]:
+def _algorithms(values: Sequence[str]) -> tuple[str, ...]:
+    values = tuple(dict.fromkeys(values))  # keep order, drop repeats
+    unknown = [v for v in values if v not in ALGORITHMS]
+    if not values or unknown:
+        raise ConfigurationError(
+            f"algorithms must be one or more of: {', '.join(ALGORITHMS)}; got {list(values)}"
+        )
+    return values
+
+
+def _home_gains_of(algorithm: str, home_gains: tuple[float, ...]) -> tuple[float, ...]:
+    """The home gains a grid runs for ``algorithm``: FLTVE's own, c = 0 for the others (they have none)."""
+    return home_gains if algorithm == "fltve" else (0.0,)
+
+
+_TITLES = {"fltve": "FLTVE", "conventional": "conventional (19)", "qp": "QP IK"}
+
+
+def _heatmaps(result, out_dir, gains, widths, postures, dts, home_gains, algorithms=("fltve",)) -> list[FilePath]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -315,15 +347,21 @@ def _heatmaps(result, out_dir, gains, widths, postures, dts, home_gains) -> list
 
     written = []
     lookup = {
-        (c.config.home_gain, c.config.dt, c.config.posture, c.config.width_deg, c.config.gain): c for c in result.cells
+        (c.config.algorithm, c.config.home_gain, c.config.dt, c.config.posture, c.config.width_deg, c.config.gain): c
+        for c in result.cells
     }
-    for home_gain, dt, posture in itertools.product(home_gains, dts, postures):
+    figures = [
+        (algorithm, home_gain, dt, posture)
+        for algorithm in algorithms
+        for home_gain, dt, posture in itertools.product(_home_gains_of(algorithm, home_gains), dts, postures)
+    ]
+    for algorithm, home_gain, dt, posture in figures:  # one figure per (algorithm, c, ι, posture)
         error = np.full((len(widths), len(gains)), np.nan)
         margin = np.full((len(widths), len(gains)), np.nan)
         failed = np.zeros((len(widths), len(gains)), dtype=bool)
         for a, width in enumerate(widths):
             for b, gain in enumerate(gains):
-                cell = lookup[(home_gain, dt, posture, width, gain)]
+                cell = lookup[(algorithm, home_gain, dt, posture, width, gain)]
                 error[a, b] = np.log10(max(cell.steady_error_median, 1e-300))
                 margin[a, b] = cell.max_limit_violation
                 failed[a, b] = cell.failure is not None
@@ -352,11 +390,14 @@ def _heatmaps(result, out_dir, gains, widths, postures, dts, home_gains) -> list
             figure.colorbar(image, ax=axis)
         home = f", home gain c = {home_gain:g}/s" if home_gain else ""
         figure.suptitle(
-            f"FLTVE sweep, {result.robot_name}, ι = {dt:g} s, posture {'on' if posture else 'off'}{home} (✕: diverged)"
+            f"{_TITLES[algorithm]} sweep, {result.robot_name}, ι = {dt:g} s, posture {'on' if posture else 'off'}{home} "
+            "(✕: diverged)"
         )
-        # the paper's step keeps its old file names; a home gain adds its own suffix
-        suffix = f"_c{home_gain:g}" if len(home_gains) > 1 or home_gain else ""
-        name = out_dir / f"heatmap_dt{dt:g}_posture-{'on' if posture else 'off'}{suffix}.png"
+        # FLTVE at the paper's step keeps the old file names; other algorithms are prefixed, and a
+        # home gain adds its own suffix
+        prefix = "" if algorithm == "fltve" else f"{algorithm}_"
+        suffix = f"_c{home_gain:g}" if algorithm == "fltve" and (len(home_gains) > 1 or home_gain) else ""
+        name = out_dir / f"heatmap_{prefix}dt{dt:g}_posture-{'on' if posture else 'off'}{suffix}.png"
         figure.savefig(name, dpi=110)
         plt.close(figure)
         written.append(name)

@@ -112,5 +112,7 @@ def test_bad_grids_are_refused_with_the_reason():
         run_sweep(gains=())
     with pytest.raises(ConfigurationError, match="widths must be one or more angles between 0 and 180 degrees"):
         run_sweep(widths_deg=(-1.0,))
-    with pytest.raises(ConfigurationError, match="algorithm='fltve'"):
-        run_sweep(RunConfig(algorithm="conventional"))
+    with pytest.raises(
+        ConfigurationError, match=r"algorithms must be one or more of: fltve, conventional, qp; got \['lqr'\]"
+    ):
+        run_sweep(algorithms=("lqr",))

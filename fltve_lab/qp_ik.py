@@ -1,0 +1,356 @@
+"""QP-based differential inverse kinematics on pink: the method engineers use instead of FLTVE.
+
+Each step solves one small quadratic program with pink (``pin-pink``, on pinocchio and
+``qpsolvers``) over the joint displacement Δq = ι q̇ and moves q_{k+1} = q_k + Δq:
+
+    minimise   ½ ‖J Δq − r‖²_W + ½ μ ‖Δq‖²                          (tracking as a cost)
+    subject to q⁻(t_k) + ι q̇⁻(t_k) ≤ q_k + Δq ≤ q⁺(t_k) + ι q̇⁺(t_k)      (the band, hard)
+               A (q_k + Δq − q(t₀)) = 0                                  (layer 4, hard)
+
+with the same first-order law as the tracking row of the FLTVE's ν̃,
+
+    r = ι l̇_d,k − h (f(q_k) − l_d,k),   h = λι,
+
+l̇_d,k the paper's online backward difference (the controller never reads the future of the
+path), W = cost·I on the tracked axes and μ pink's Tikhonov damping.
+
+How pink expresses it (tasks are costs ½‖J Δq + α e‖²_W, constraints are J Δq = −α e):
+
+* :class:`FramePositionTask` — the end effector's position on the tracked world axes,
+  e(q) = f(q) − p*, J = ∂f/∂q, with task gain α = h and target p* = l_d,k + (ι/h) l̇_d,k, so that
+  −α e = r exactly. Pink's own ``FrameTask`` regulates the SE(3) log in the *frame's* axes, which
+  couples position with orientation through Jlog6 and cannot leave out a world axis; the paper's
+  f(q) is a world position on chosen axes, and the planar arm's inert z axis (its Jacobian row is
+  identically zero) is simply not tracked.
+* :class:`BandLimit` — the joint band as a configuration limit on q + ι q̇ (pink's ``Limit``
+  interface, G Δq ≤ h). Time-varying bands are predicted one gap ahead from q±(t_k) and q̇±(t_k),
+  the information the FLTVE's layers 2-3 use, so the controller reads no future either.
+* Layer 4 (posture Σq, lock, couple, i.e. A q̇ = 0 tasks) is pink's ``LinearHolonomicTask``
+  A (q ⊖ q(t₀)) = 0, passed to ``solve_ik`` as a hard equality (``task_as="constraint"``, the
+  default) or as a cost (``task_as="cost"``). With B ≠ 0 or d ≠ 0 (a custom task) the velocity
+  form A Δq = ι (d − B q) is used (the holonomic task re-anchored at q_k every step).
+
+The controller is a one-step method (Euler forward, z_{k+1} = z_k + ι ż_k), so it reuses the
+package's multistep machinery (clock, online derivative, divergence checks) with the "euler"
+formula. Its truncation error per step is O(ι²), so at fixed h the steady tracking error is
+expected to scale as O(ι²), against O(ι⁴) for the FLTVE's third-order formula (18).
+
+Failures raise :class:`fltve_lab.errors.QpFailure` (a :class:`~fltve_lab.errors.DivergenceError`)
+carrying the QP (``qpsolvers.Problem``) and the backend's solution, so the CLI reports it and the
+lab pauses that controller.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+import pinocchio as pin
+import qpsolvers
+from pink import Configuration, build_ik, solve_ik
+from pink.exceptions import NoSolutionFound
+from pink.limits import Limit
+from pink.tasks import LinearHolonomicTask, Task
+
+from fltve_lab.controllers import MultistepController, _check_positive, _joint_vector
+from fltve_lab.disturbances import Disturbance
+from fltve_lab.errors import ConfigurationError, QpFailure
+from fltve_lab.formulas import EULER
+from fltve_lab.kinematics import Kinematics, PlanarArm, UrdfKinematics, planar_urdf
+from fltve_lab.limits import JointLimits
+from fltve_lab.tasks import LinearTask
+
+__all__ = [
+    "QP_BACKENDS",
+    "DEFAULT_QP_BACKEND",
+    "DEFAULT_DAMPING",
+    "BACKEND_TOLERANCES",
+    "TASK_MODES",
+    "FramePositionTask",
+    "BandLimit",
+    "QpIkController",
+    "pinocchio_kinematics",
+]
+
+QP_BACKENDS: tuple[str, ...] = ("daqp", "proxqp")
+"""QP backends offered (qpsolvers names); both are core dependencies of fltve-lab."""
+
+_INSTALL_HINTS = {"daqp": "pip install daqp", "proxqp": "pip install proxsuite"}
+
+DEFAULT_QP_BACKEND = "daqp"
+"""The default backend. Measured on the paper's experiment (ι = 0.01 s, posture on, μ = 1e-4):
+daqp (dual active set, exact linear algebra) solves a step's QP in ~26 µs and meets the band to
+round-off (G Δq − h ≤ 1e-16); proxqp (proximal augmented Lagrangian) takes ~130 µs at the
+tolerance needed to agree with daqp to 1e-10 rad per step. ``benchmarks/bench_step.py`` prints
+both."""
+
+DEFAULT_DAMPING = 1e-4
+"""μ, pink's Tikhonov damping on Δq ([cost]²/rad²).
+
+A redundant arm (n > m) makes JᵀWJ singular, so μ > 0 picks the damped least-squares
+self-motion (μ → 0 gives J⁺ r, the conventional controller's choice) and bounds cond(H) by
+~σ²_max/μ. A first-order backend stops on residuals, so its Δq is only accurate to ~tol/μ:
+1e-4 lets proxqp agree with daqp to 1e-10 per step, while the bias on the tracking row
+(μ/σ²(J) relative, corrected by the feedback) moves the paper's steady error by < 2 %, far below
+the O(ι²) discretisation error at every ι of the paper.
+"""
+
+BACKEND_TOLERANCES: dict[str, dict[str, float]] = {
+    "daqp": {"primal_tol": 1e-12, "dual_tol": 1e-12},
+    "proxqp": {"eps_abs": 1e-14, "eps_rel": 0.0},
+}
+"""Stopping tolerances passed to each backend (their defaults, 1e-6 and 1e-3, let a joint cross
+its band by that much); ``solver_options`` overrides them."""
+
+TASK_MODES: tuple[str, ...] = ("constraint", "cost")
+
+
+def pinocchio_kinematics(kinematics: Kinematics) -> UrdfKinematics:
+    """The pinocchio model pink needs, for any arm the package knows.
+
+    A :class:`UrdfKinematics` is returned as is; a :class:`PlanarArm` with equal links gets the
+    model of :func:`fltve_lab.kinematics.planar_urdf` (same f and J, frame "ee", axes "xy").
+
+    Raises:
+        ConfigurationError: A planar arm with unequal links (no URDF is generated for it) or
+            kinematics of another kind.
+    """
+    if isinstance(kinematics, UrdfKinematics):
+        return kinematics
+    if isinstance(kinematics, PlanarArm):
+        lengths = kinematics.link_lengths
+        if not np.all(lengths == lengths[0]):
+            raise ConfigurationError("QP IK needs a pinocchio model; planar arms with unequal links have none")
+        return UrdfKinematics(planar_urdf(kinematics.n_joints, float(lengths[0])), "ee", "xy")
+    raise ConfigurationError(
+        f"QP IK needs pinocchio kinematics (UrdfKinematics or PlanarArm), got {type(kinematics).__name__}"
+    )
+
+
+class FramePositionTask(Task):
+    """Position of a frame on chosen world axes: e(q) = f(q) − p*, J(q) = ∂f/∂q.
+
+    f(q) is the frame's translation in the world on the tracked axes; J(q) the matching rows of
+    pinocchio's LOCAL_WORLD_ALIGNED frame Jacobian (read from the configuration's data, which
+    pink's :class:`~pink.Configuration` keeps up to date). Pink's base class turns it into the
+    cost ½‖J Δq + α e‖²_W with W = cost·I.
+
+    Args:
+        frame_id: Pinocchio frame index of the end effector.
+        rows: Tracked world axes as indices into (x, y, z).
+        cost: W's diagonal, [cost]/m.
+        gain: α, pink's task gain (here h).
+    """
+
+    def __init__(self, frame_id: int, rows: Sequence[int], cost: float = 1.0, gain: float = 1.0):
+        super().__init__(cost=float(cost), gain=gain, lm_damping=0.0)
+        self.frame_id = int(frame_id)
+        self.rows = np.asarray(rows, dtype=int)
+        self.target: np.ndarray | None = None
+
+    def set_target(self, position: np.ndarray) -> None:
+        """p*, the target position on the tracked axes, metres."""
+        self.target = np.array(position, dtype=float)
+
+    def compute_error(self, configuration: Configuration) -> np.ndarray:
+        if self.target is None:
+            raise ConfigurationError("FramePositionTask: no target set")
+        return configuration.data.oMf[self.frame_id].translation[self.rows] - self.target
+
+    def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
+        jacobian = pin.getFrameJacobian(
+            configuration.model, configuration.data, self.frame_id, pin.LOCAL_WORLD_ALIGNED
+        )
+        return np.reshape(jacobian, (6, -1))[self.rows]
+
+    def __repr__(self) -> str:
+        return f"FramePositionTask(frame_id={self.frame_id}, rows={self.rows.tolist()}, cost={self.cost}, gain={self.gain})"
+
+
+class BandLimit(Limit):
+    """The joint band as pink limits on the next configuration: q⁻_next ≤ q_k + Δq ≤ q⁺_next.
+
+    q±_next = q±(t_k) + ι q̇±(t_k), the band one gap ahead from what is known at t_k. As
+    G Δq ≤ h: G = [I; −I], h = [q⁺_next − q_k; q_k − q⁻_next]. A joint already outside the band
+    gets a negative bound, i.e. the QP must bring it back in one step.
+
+    Args:
+        limits: The band q⁻(t), q⁺(t) and its rates.
+    """
+
+    def __init__(self, limits: JointLimits):
+        self.limits = limits
+        self.q = np.zeros(0)
+        self.lower_next = np.zeros(0)
+        self.upper_next = np.zeros(0)
+
+    def update(self, t: float, q: np.ndarray, dt: float) -> None:
+        """Set the current joints q_k (radians) and predict the band at t_k + ι."""
+        lower, upper = self.limits.bounds(t)
+        lower_rate, upper_rate = self.limits.rates(t)
+        self.q = np.asarray(q, dtype=float)
+        self.lower_next = np.asarray(lower) + dt * np.asarray(lower_rate)
+        self.upper_next = np.asarray(upper) + dt * np.asarray(upper_rate)
+
+    def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        n = self.q.size
+        eye = np.eye(n)
+        return np.vstack([eye, -eye]), np.concatenate([self.upper_next - self.q, self.q - self.lower_next])
+
+
+def _check_backend(name: str) -> str:
+    if name not in QP_BACKENDS:
+        raise ConfigurationError(f"unknown QP backend {name!r}; choose one of: {', '.join(QP_BACKENDS)}")
+    if name not in qpsolvers.available_solvers:
+        raise ConfigurationError(f"QP backend {name!r} is not installed; {_INSTALL_HINTS[name]}")
+    return name
+
+
+class QpIkController(MultistepController):
+    """QP-based differential IK on pink (see the module docstring), state q.
+
+    Args:
+        kinematics: The arm; a :class:`PlanarArm` or :class:`UrdfKinematics` (the QP runs on the
+            pinocchio model of :func:`pinocchio_kinematics`).
+        q0: q(t₀) in radians, shape (n,).
+        dt: Sampling gap ι in seconds.
+        gain: h = λι, the tracking task's gain α.
+        limits: The joint band (hard inequality on q + ι q̇).
+        task: Layer-4 task A q̇ + B q = d, or None.
+        task_as: "constraint" (hard equality) or "cost" (weight ``task_cost``).
+        qp_backend: A qpsolvers backend of :data:`QP_BACKENDS`.
+        damping: μ ≥ 0, pink's Tikhonov damping on Δq.
+        tracking_cost: W's diagonal on the tracked axes, [cost]/m.
+        task_cost: Weight of layer 4 when ``task_as="cost"``, [cost]/rad.
+        disturbance: Measurement noise and disturbances on the tracking rhs r, or None.
+        solver_options: Extra keyword arguments for the backend; they override
+            :data:`BACKEND_TOLERANCES`.
+    """
+
+    backend = "numpy"  # no compiled engine: the step is pink's
+
+    def __init__(
+        self,
+        kinematics: Kinematics,
+        q0: np.ndarray,
+        *,
+        dt: float,
+        gain: float,
+        limits: JointLimits,
+        task: LinearTask | None = None,
+        task_as: Literal["constraint", "cost"] = "constraint",
+        qp_backend: str = DEFAULT_QP_BACKEND,
+        damping: float = DEFAULT_DAMPING,
+        tracking_cost: float = 1.0,
+        task_cost: float = 1e3,
+        disturbance: Disturbance | None = None,
+        solver_options: dict | None = None,
+    ):
+        n = kinematics.n_joints
+        q0 = _joint_vector(q0, n)
+        if task_as not in TASK_MODES:
+            raise ConfigurationError(f"unknown task mode {task_as!r}; choose one of: {', '.join(TASK_MODES)}")
+        damping = float(damping)
+        if not (np.isfinite(damping) and damping >= 0):
+            raise ConfigurationError(f"QP damping μ must be a finite number >= 0, got {damping}")
+        self.qp_backend = _check_backend(qp_backend)
+        self.damping = damping
+        self.task_as = task_as
+        self.solver_options = {**BACKEND_TOLERANCES[qp_backend], **(solver_options or {})}
+        self.model_kinematics = pinocchio_kinematics(kinematics)
+        if self.model_kinematics.n_joints != n or self.model_kinematics.task_dim != kinematics.task_dim:
+            raise ConfigurationError("the pinocchio model does not match the kinematics (joints or tracked axes)")
+        model = self.model_kinematics.model.copy()
+        # The band is the controller's limit (as for the FLTVE); the URDF's own limits would make
+        # pink's check_limits stop the run, so this model has none.
+        model.lowerPositionLimit[:] = -np.inf
+        model.upperPositionLimit[:] = np.inf
+        self._model = model
+        self._data = model.createData()
+        frame_id = self.model_kinematics._frame_id
+        self.tracking = FramePositionTask(frame_id, self.model_kinematics._rows, cost=_check_positive("tracking cost", tracking_cost), gain=gain)
+        self.band = BandLimit(limits)
+        self.limits = limits
+        self.task = task
+        self._task_cost = _check_positive("task cost", task_cost)
+        self._q0_config = self.model_kinematics.configuration(q0).copy()
+        self._holonomic = None
+        if task is not None:
+            a, b, d = task.matrices(0.0, n)
+            self._task_is_holonomic = not np.any(b) and not np.any(d)
+            self._holonomic = LinearHolonomicTask(
+                np.array(a, dtype=float), np.zeros(a.shape[0]), self._q0_config.copy(),
+                cost=self._task_cost if task_as == "cost" else None, gain=1.0,
+            )
+        super().__init__(kinematics, q0, dt=dt, gain=gain, formula=EULER, startup="rest", disturbance=disturbance)
+
+    def configuration(self, q: np.ndarray) -> Configuration:
+        """Pink's configuration at joints q (forward kinematics and Jacobians computed)."""
+        config = self.model_kinematics.configuration(q).copy()
+        return Configuration(self._model, self._data, config, copy_data=False)
+
+    def _update_layer4(self, q: np.ndarray, t: float) -> None:
+        """Layer 4 at t_k: A (q ⊖ q(t₀)) = 0, or for B ≠ 0 / d ≠ 0, A Δq = ι (d − B q_k)."""
+        if self._holonomic is None:
+            return
+        a, b, d = self.task.matrices(t, q.size)
+        self._holonomic.A = np.array(a, dtype=float)
+        if self._task_is_holonomic:
+            self._holonomic.q_0 = self._q0_config
+            self._holonomic.b = np.zeros(a.shape[0])
+        else:
+            # e = A (q ⊖ q_k) − b = −b, and the constraint A Δq = −α e = ι (d − B q_k) with α = 1
+            self._holonomic.q_0 = self.model_kinematics.configuration(q).copy()
+            self._holonomic.b = self.dt * (np.asarray(d, dtype=float) - np.asarray(b, dtype=float) @ q)
+
+    def prepare(self, state: np.ndarray, t: float, target: np.ndarray, target_rate: np.ndarray) -> tuple[Configuration, list, list]:
+        """Set pink's tasks and limits for step k; returns (configuration, cost tasks, equality tasks).
+
+        The tracking target is p* = l_d + (ι/h)(l̇_d + w) with α = h, so −α e = r (+ ι w, a
+        disturbance on ν, if any).
+        """
+        q = state
+        self.tracking.gain = self.gain
+        rate = target_rate
+        if self.disturbance is not None:
+            rate = rate + self.disturbance.on_nu(t, rate.size)
+        self.tracking.set_target(target + (self.dt / self.gain) * rate)
+        self.band.update(t, q, self.dt)
+        self._update_layer4(q, t)
+        tasks: list = [self.tracking]
+        constraints: list = []
+        if self._holonomic is not None:
+            (constraints if self.task_as == "constraint" else tasks).append(self._holonomic)
+        return self.configuration(q), tasks, constraints
+
+    def qp_problem(self, state: np.ndarray, t: float, target: np.ndarray, target_rate: np.ndarray) -> qpsolvers.Problem:
+        """The QP of one step (pink's ``build_ik``), in Δq = ι q̇, for inspection and tests."""
+        configuration, tasks, constraints = self.prepare(state, t, target, target_rate)
+        return build_ik(configuration, tasks, self.dt, damping=self.damping, limits=[self.band], constraints=constraints or None)
+
+    def _increment(self, state, t, target, target_rate):
+        configuration, tasks, constraints = self.prepare(state, t, target, target_rate)
+        try:
+            velocity = solve_ik(
+                configuration, tasks, self.dt, solver=self.qp_backend, damping=self.damping,
+                limits=[self.band], constraints=constraints or None, **self.solver_options,
+            )
+        except NoSolutionFound as error:
+            raise QpFailure(self.step_index, t, self._failure_reason(error), error.problem, error.results) from None
+        return self.dt * np.asarray(velocity, dtype=float)
+
+    def _failure_reason(self, error: NoSolutionFound) -> str:
+        """Why the QP failed, with the evidence a user can act on."""
+        problem = error.problem
+        margin_upper = self.band.upper_next - self.band.q
+        margin_lower = self.band.q - self.band.lower_next
+        parts = [f"QP IK ({self.qp_backend}) found no solution"]
+        if self.band.lower_next.size and np.any(self.band.upper_next < self.band.lower_next):
+            parts.append("the band is empty (q⁺ < q⁻)")
+        if problem.A is not None:
+            parts.append(f"{problem.A.shape[0]} layer-4 equality row(s) with the band may be infeasible")
+        parts.append(f"band margins {min(margin_upper.min(), margin_lower.min()):.3g} rad at worst")
+        sigma = np.linalg.svd(self.tracking.compute_jacobian(self.configuration(self.band.q)), compute_uv=False)
+        parts.append(f"σ_min(J) = {sigma[-1]:.2g} m/rad, damping μ = {self.damping:g}")
+        return "; ".join(parts)
