@@ -105,6 +105,9 @@ its band by that much); ``solver_options`` overrides them."""
 
 TASK_MODES: tuple[str, ...] = ("constraint", "cost")
 
+SINGULAR_RATIO = 1e-12
+"""A QP whose cost curvature in some direction is below this fraction of its largest is singular."""
+
 
 def pinocchio_kinematics(kinematics: Kinematics) -> UrdfKinematics:
     """The pinocchio model pink needs, for any arm the package knows.
@@ -197,6 +200,13 @@ class BandLimit(Limit):
         n = self.q.size
         eye = np.eye(n)
         return np.vstack([eye, -eye]), np.concatenate([self.upper_next - self.q, self.q - self.lower_next])
+
+
+def _weighted_jacobian(task: Task, configuration: Configuration) -> np.ndarray:
+    """W J of a pink task, W = diag(cost) as in pink's ``Task.compute_qp_objective``."""
+    jacobian = task.compute_jacobian(configuration)
+    cost = 1.0 if task.cost is None else task.cost
+    return np.broadcast_to(np.asarray(cost, dtype=float), (jacobian.shape[0],))[:, None] * jacobian
 
 
 def _check_backend(name: str) -> str:
@@ -329,8 +339,35 @@ class QpIkController(MultistepController):
         configuration, tasks, constraints = self.prepare(state, t, target, target_rate)
         return build_ik(configuration, tasks, self.dt, damping=self.damping, limits=[self.band], constraints=constraints or None)
 
+    def next_problem(self, target: np.ndarray) -> qpsolvers.Problem:
+        """The QP the next :meth:`step` towards l_d(t_k) = ``target`` will solve (Δq = ι q̇)."""
+        target = np.asarray(target, dtype=float)
+        return self.qp_problem(self.state, self.time, target, self._derivative.estimate(target))
+
+    def _check_unique(self, configuration: Configuration, tasks: list, constraints: list, t: float) -> None:
+        """Refuse a singular QP: a step that is not unique (the cost is flat along some Δq).
+
+        The cost Hessian P = Σ JᵢᵀWᵢ²Jᵢ + μI is positive definite on the equality constraints'
+        null space iff the stacked rows [WᵢJᵢ; A] have full column rank or μ > 0. We test
+        σ²_min + μ ≤ :data:`SINGULAR_RATIO` (σ²_max + μ).
+        """
+        rows = [_weighted_jacobian(task, configuration) for task in tasks]
+        rows += [task.compute_jacobian(configuration) for task in constraints]
+        stacked = np.vstack(rows)
+        sigma = np.linalg.svd(stacked, compute_uv=False)
+        n = stacked.shape[1]
+        sigma_min_sq = sigma[-1] ** 2 if sigma.size >= n else 0.0
+        if sigma_min_sq + self.damping <= SINGULAR_RATIO * (sigma[0] ** 2 + self.damping):
+            raise QpFailure(
+                self.step_index, t,
+                f"singular QP: the step is not unique (σ_min² + μ = {sigma_min_sq + self.damping:.2g} against "
+                f"σ_max² = {sigma[0] ** 2:.3g} over {n} joints, damping μ = {self.damping:g}); use a damping μ > 0",
+                None, None,
+            )
+
     def _increment(self, state, t, target, target_rate):
         configuration, tasks, constraints = self.prepare(state, t, target, target_rate)
+        self._check_unique(configuration, tasks, constraints, t)
         try:
             velocity = solve_ik(
                 configuration, tasks, self.dt, solver=self.qp_backend, damping=self.damping,
@@ -343,14 +380,16 @@ class QpIkController(MultistepController):
     def _failure_reason(self, error: NoSolutionFound) -> str:
         """Why the QP failed, with the evidence a user can act on."""
         problem = error.problem
-        margin_upper = self.band.upper_next - self.band.q
-        margin_lower = self.band.q - self.band.lower_next
+        margins = np.minimum(self.band.upper_next - self.band.q, self.band.q - self.band.lower_next)
         parts = [f"QP IK ({self.qp_backend}) found no solution"]
-        if self.band.lower_next.size and np.any(self.band.upper_next < self.band.lower_next):
-            parts.append("the band is empty (q⁺ < q⁻)")
-        if problem.A is not None:
-            parts.append(f"{problem.A.shape[0]} layer-4 equality row(s) with the band may be infeasible")
-        parts.append(f"band margins {min(margin_upper.min(), margin_lower.min()):.3g} rad at worst")
+        if np.any(self.band.upper_next < self.band.lower_next):
+            parts.append("the band of the next step is empty (q⁺ < q⁻)")
+        elif problem.A is not None:
+            parts.append(f"the layer-4 equality ({problem.A.shape[0]} row) and the band cannot both hold")
+        outside = np.flatnonzero(margins < 0)
+        if outside.size:
+            listed = ", ".join(f"{i + 1} ({margins[i]:.3g} rad)" for i in outside[:6])
+            parts.append(f"joints outside the next band: {listed}")
         sigma = np.linalg.svd(self.tracking.compute_jacobian(self.configuration(self.band.q)), compute_uv=False)
-        parts.append(f"σ_min(J) = {sigma[-1]:.2g} m/rad, damping μ = {self.damping:g}")
+        parts.append(f"σ_min(J) = {sigma[-1]:.2g} m/rad")
         return "; ".join(parts)
