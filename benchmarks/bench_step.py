@@ -6,6 +6,8 @@ Prints (medians of per-step wall times, µs):
   literal pinv (numpy), structured Schur complement (numpy), fast (numba, one ``step`` call) —
   and ratios; and the whole-run compiled loop of ``simulate()`` (µs per step of the loop);
 * the conventional controller (19): numpy (lstsq) and fast;
+* QP-based IK on pink (:mod:`fltve_lab.qp_ik`), same arm, band, posture and path: one
+  ``controller.step`` with the daqp and with the proxqp backend (QP build + solve + checks);
 * ``fltve-lab reproduce`` wall time (a subprocess, warm numba cache, best of ``--reproduce-runs``);
 * sweep throughput in configuration-steps per second (compiled, all cores, best of ``--sweep-runs``,
   with the CPU time per configuration-step);
@@ -36,6 +38,7 @@ from fltve_lab.controllers import ConventionalController, FltveController
 from fltve_lab.fast import warmup
 from fltve_lab.limits import ConstantBand
 from fltve_lab.paths import PaperPath
+from fltve_lab.qp_ik import QpIkController
 from fltve_lab.robots import load_robot
 from fltve_lab.simulate import RunConfig, simulate
 from fltve_lab.sweep import run_sweep
@@ -68,7 +71,12 @@ def controllers_for(n: int):
     def conventional(backend):
         return ConventionalController(kinematics, q0, dt=0.01, gain=0.1, backend=backend)
 
+    def qp(backend):
+        return QpIkController(kinematics, q0, dt=0.01, gain=0.1, limits=band, task=PostureTask(), qp_backend=backend)
+
     return path, {
+        "qp_daqp": lambda: qp("daqp"),
+        "qp_proxqp": lambda: qp("proxqp"),
         "fltve_pinv": lambda: fltve("pinv", "numpy"),
         "fltve_structured_numpy": lambda: fltve("structured", "numpy"),
         "fltve_fast": lambda: fltve("structured", "fast"),
@@ -196,6 +204,16 @@ def main() -> int:
             f"{row['fltve_simulate_loop']:8.2f} | {row['fltve_pinv'] / row['fltve_fast']:8.0f}× | "
             f"{row['conventional_numpy']:7.1f} | {row['conventional_fast']:9.2f} | "
             f"{row['conventional_numpy'] / row['conventional_fast']:11.0f}×"
+        )
+    print()
+    print("QP-based IK (pink) step, median µs, same settings; next to FLTVE (18) and conventional (19) fast steps")
+    qp_header = f"{'n':>3} | {'QP daqp':>8} | {'QP proxqp':>9} | {'FLTVE fast':>10} | {'conv fast':>9} | {'daqp/FLTVE':>10}"
+    print(qp_header)
+    print("-" * len(qp_header))
+    for n, row in steps.items():
+        print(
+            f"{n:>3} | {row['qp_daqp']:8.1f} | {row['qp_proxqp']:9.1f} | {row['fltve_fast']:10.2f} | "
+            f"{row['conventional_fast']:9.2f} | {row['qp_daqp'] / row['fltve_fast']:9.0f}×"
         )
     scaling = steps[50]["fltve_fast"] / steps[6]["fltve_fast"]
     pinv_scaling = steps[50]["fltve_pinv"] / steps[6]["fltve_pinv"]

@@ -354,6 +354,8 @@ class QpIkController(MultistepController):
         rows = [_weighted_jacobian(task, configuration) for task in tasks]
         rows += [task.compute_jacobian(configuration) for task in constraints]
         stacked = np.vstack(rows)
+        if self.damping > SINGULAR_RATIO * (np.sum(stacked * stacked) + self.damping):
+            return  # μ alone bounds the curvature from below (σ²_max ≤ ‖·‖²_F): no SVD needed
         sigma = np.linalg.svd(stacked, compute_uv=False)
         n = stacked.shape[1]
         sigma_min_sq = sigma[-1] ** 2 if sigma.size >= n else 0.0
