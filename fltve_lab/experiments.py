@@ -19,7 +19,9 @@ and two studies beyond the paper:
 * robustness (Fig. 5), the paper's stated future work: steady error and worst limit margin of both
   algorithms against measurement noise on the joints (σ_q) and white noise on ν (σ_ν), seeded;
 * formula orders (Fig. 6): FLTVE's steady error against ι at fixed h for the paper's, the
-  conventional and Euler's formula, with the fitted slopes (O(ι^{p+1}) for a p-th order formula).
+  conventional and Euler's formula, with the fitted slopes (O(ι^{p+1}) for a p-th order formula);
+* FLTVE vs QP-based IK (Fig. 8, :mod:`fltve_lab.experiments_qp`): the method engineers use, on the
+  same experiment at the paper's three ι.
 
 Everything measured goes to ``results.json``; ``report.md`` puts each claim of the paper next to
 the measurement with a verdict (holds / partly / does not hold) and why.
@@ -40,6 +42,7 @@ import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
+from fltve_lab.experiments_qp import BackgroundQpRuns, QP_FIGURE, plot_qp_comparison, qp_section, qp_summary
 from fltve_lab.formulas import get_formula
 from fltve_lab.long_runs import long_run_section, long_run_study, plot_long_runs
 from fltve_lab.startup_study import STARTS, lookup, startup_section, startup_study
@@ -106,6 +109,7 @@ PARALLEL_FIGURES = True
 FIGURE_NAMES = {
     "fig1": "fig1_arm.png", "fig2": "fig2_joints.png", "fig3": "fig3_joint_sum.png", "fig4": "fig4_errors.png",
     "fig5": "fig5_robustness.png", "fig6": "fig6_formula_orders.png", "fig7": "fig7_long_runs.png",
+    "fig8": QP_FIGURE,
 }
 FORMULA_COLORS = {"paper": "tab:blue", "conventional": "tab:orange", "euler": "tab:green"}
 
@@ -149,7 +153,7 @@ class ReproduceResult(NamedTuple):
 
     Attributes:
         out_dir: The output folder.
-        figures: Figure name ("fig1" … "fig7") to PNG path.
+        figures: Figure name ("fig1" … "fig8") to PNG path.
         report: Path of ``report.md``.
         results: Path of ``results.json``.
         claims: The claims table.
@@ -157,7 +161,8 @@ class ReproduceResult(NamedTuple):
             "consistent_slack/…", :func:`noise_key`, :func:`formula_key` and "long/…" runs).
         diagnostics: The extra measurements (also in ``results.json``): "overshoot_at_0.1",
             "order_fit", "robustness" (Fig. 5), "formula_orders" (Fig. 6), "startup" (the start-up
-            study) and "long_runs" (Fig. 7, per-cycle joint change and worst margin).
+            study), "long_runs" (Fig. 7, per-cycle joint change and worst margin) and "fltve_vs_qp"
+            (Fig. 8).
         wall_s: Wall time of the whole reproduction, seconds.
     """
 
@@ -1267,6 +1272,7 @@ def write_report(
         *_robustness_section(diagnostics["robustness"], quick=quick),
         *_formula_section(diagnostics["formula_orders"]),
         *long_run_section(diagnostics["long_runs"], figures["fig7"].name),
+        *qp_section(diagnostics["fltve_vs_qp"]),
         "## All runs",
         "",
         *_runs_table(runs),
@@ -1317,11 +1323,12 @@ def write_results(
 
 
 def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: bool = False) -> ReproduceResult:
-    """Rerun the paper's Section V and write Figs. 1–6, ``report.md`` and ``results.json``.
+    """Rerun the paper's Section V and write Figs. 1–8, ``report.md`` and ``results.json``.
 
     Beyond the paper's Figs. 1–4 it measures robustness to noise (Fig. 5, the paper's stated future
     work), the order of each discretisation formula inside FLTVE (Fig. 6), the start-up's effect
-    at ι = 0.1 and 0.01 s, and 20-period long runs with and without the home gain (Fig. 7).
+    at ι = 0.1 and 0.01 s, 20-period long runs with and without the home gain (Fig. 7), and
+    FLTVE against QP-based IK (Fig. 8).
 
     Args:
         out_dir: Output folder (created if missing).
@@ -1338,7 +1345,13 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = load_robot("planar6")
-    runs = _main_runs(QUICK_DURATION if quick else 80.0, robot, progress)
+    duration = QUICK_DURATION if quick else 80.0
+    background_qp = BackgroundQpRuns(PAPER_DTS, duration, robot, parallel=_can_fork())
+    try:
+        runs = _main_runs(duration, robot, progress)
+    except BaseException:
+        background_qp.close()
+        raise
     total_figures = len(FIGURE_NAMES)
     finished = []
 
@@ -1365,16 +1378,20 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
         runs.update(noise_runs)
         runs.update(formula_runs)
         runs.update(long_runs)
+        runs.update(background_qp.result(progress))
+        versus_qp = qp_summary(runs, PAPER_DTS)
         claims = build_claims(runs, overshoot)
         studies = {
             "fig5": lambda path: plot_robustness(robustness, path),
             "fig6": lambda path: plot_formula_orders(orders, path),
             "fig7": lambda path: plot_long_runs(long_summary, path),
+            "fig8": lambda path: plot_qp_comparison(runs, versus_qp, path),
         }
         figures = _render(studies, out_dir, figure_done)
         figures = {**background.result(figure_done), **figures}
     finally:
         background.close()
+        background_qp.close()
     figures = {key: figures[key] for key in FIGURE_NAMES}
     by_key = {c.key: c for c in claims}
     diagnostics = {
@@ -1384,6 +1401,7 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
         "formula_orders": orders,
         "startup": startup,
         "long_runs": long_summary,
+        "fltve_vs_qp": versus_qp,
     }
     wall_s = _time.perf_counter() - started
     results = write_results(out_dir / "results.json", claims, runs, diagnostics, quick=quick, wall_s=wall_s)

@@ -55,9 +55,9 @@ def test_reproduce_writes_four_figures_a_report_and_results(quick):
     result, _ = quick
     assert sorted(p.name for p in result.out_dir.iterdir()) == [
         "fig1_arm.png", "fig2_joints.png", "fig3_joint_sum.png", "fig4_errors.png", "fig5_robustness.png",
-        "fig6_formula_orders.png", "fig7_long_runs.png", "report.md", "results.json",
+        "fig6_formula_orders.png", "fig7_long_runs.png", "fig8_fltve_vs_qp.png", "report.md", "results.json",
     ]
-    assert list(result.figures) == [f"fig{i}" for i in range(1, 8)]
+    assert list(result.figures) == [f"fig{i}" for i in range(1, 9)]
     for path in result.figures.values():
         width, height = _png_size(path)
         assert width >= 1000 and height >= 400, (path.name, width, height)
@@ -70,13 +70,14 @@ def test_reproduce_writes_four_figures_a_report_and_results(quick):
         "## Robustness to noise (the paper's stated future work)", "## Discretisation formula orders",
         "![fig5](fig5_robustness.png)", "![fig6](fig6_formula_orders.png)",
         "## Long runs: repeatability of the self-motion (beyond the paper)", "![fig7](fig7_long_runs.png)",
+        "## FLTVE vs QP-based IK", "![fig8](fig8_fltve_vs_qp.png)",
     ):
         assert heading in report
     data = json.loads(result.results.read_text(encoding="utf-8"))
     assert data["quick"] is True
     assert [c["key"] for c in data["claims"]] == [c.key for c in result.claims]
     assert set(data["runs"]) == set(result.runs)
-    assert set(data["diagnostics"]) >= {"robustness", "formula_orders"}
+    assert set(data["diagnostics"]) >= {"robustness", "formula_orders", "fltve_vs_qp"}
     assert data["diagnostics"]["robustness"]["joint"]["levels"] == list(JOINT_NOISE_LEVELS)
     assert data["diagnostics"]["robustness"]["seed"] == 0
     for verdict in (c["verdict"] for c in data["claims"]):
@@ -95,7 +96,8 @@ def test_progress_reports_every_task_to_completion(quick):
     assert all(done == total for done, total in last.values())
     assert all(len(description) <= 40 for description in last), [d for d in last if len(d) > 40]
     assert last["FLTVE (18), ι = 0.001 s"] == (8000, 8000)
-    assert last["figures"] == (7, 7)
+    assert last["figures"] == (8, 8)
+    assert last["QP IK (pink), ι = 0.1, 0.01, 0.001 s"] == (1, 1)
     # A sweep is one task whose total is the steps of all its runs.
     sweep_steps = sum(RunConfig(dt=dt, duration=experiments.FORMULA_DURATION).steps for dt in FORMULA_DTS)
     assert last["formula orders: steady error vs ι"] == (3 * sweep_steps, 3 * sweep_steps)
@@ -319,6 +321,10 @@ def test_full_reproduction_verdicts(tmp_path):
     assert claims["fltve_posture"].verdict == "holds"
     assert claims["conventional_posture"].verdict == "holds"
     assert claims["conventional_limits"].verdict == "does not hold"
+    versus_qp = result.diagnostics["fltve_vs_qp"]
+    assert 1.8 <= versus_qp["qp"]["slope"] <= 2.2  # QP IK is a one-step method: O(ι²) at fixed h
+    assert max(versus_qp["qp"]["max_limit_violation"]) <= 1e-12  # the band is a hard constraint
+    assert max(versus_qp["qp"]["max_posture_drift"]) <= 1e-12  # so is the posture
     robustness = result.diagnostics["robustness"]
     assert robustness["joint"]["fltve"]["leaves_band_at"] == 1e-4
     assert robustness["nu"]["fltve"]["leaves_band_at"] == 1e-3
@@ -370,3 +376,30 @@ def test_startup_section_reports_both_sampling_gaps_and_the_corrected_causes(qui
     assert "| 0.1 | paper (1) | history of (10) |" in report and "| 0.01 | consistent | euler |" in report
     assert "So the repeated history alone causes the first-order offset" in report
     assert "the discretisation error at this coarse ι" not in report
+@pytest.mark.parametrize("dt", PAPER_DTS)
+def test_qp_section_reports_independent_qp_runs(quick, dt):
+    """The "FLTVE vs QP-based IK" numbers are those of a QP IK run made here, in this process."""
+    result, _ = quick
+    summary = result.diagnostics["fltve_vs_qp"]
+    index = summary["dts"].index(dt)
+    mine = simulate(RunConfig(algorithm="qp", dt=dt, duration=QUICK_S))
+    assert summary["qp"]["steady_error_median"][index] == mine.metrics.steady_error_median
+    assert summary["qp"]["max_limit_violation"][index] == mine.metrics.max_limit_violation
+    assert summary["qp"]["max_posture_drift"][index] == mine.metrics.max_posture_drift
+    fltve = result.runs[run_key("fltve", dt)].metrics
+    assert summary["fltve"]["steady_error_median"][index] == fltve.steady_error_median
+    errors = summary["qp"]["steady_error_median"]
+    np.testing.assert_allclose(summary["qp"]["slope"], np.polyfit(np.log10(PAPER_DTS), np.log10(errors), 1)[0])
+    report = result.report.read_text(encoding="utf-8")
+    assert f"| QP IK (pink, daqp) | {dt:g} | {mine.metrics.steady_error_median:.2e} |" in report
+
+
+def test_background_qp_runs_equal_serial_ones():
+    from fltve_lab.experiments_qp import BackgroundQpRuns
+
+    robot = load_robot("planar6")
+    forked = BackgroundQpRuns((0.1, 0.01), 4.0, robot, parallel=True).result()
+    serial = BackgroundQpRuns((0.1, 0.01), 4.0, robot, parallel=False).result()
+    assert list(forked) == list(serial) == ["qp@0.1", "qp@0.01"]
+    for key in forked:
+        np.testing.assert_array_equal(forked[key].q, serial[key].q)

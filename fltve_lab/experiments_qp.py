@@ -1,0 +1,261 @@
+"""`reproduce`'s section "FLTVE vs QP-based IK": the method engineers use, on the paper's experiment.
+
+QP-based differential IK (:mod:`fltve_lab.qp_ik`, pink + daqp) runs the paper's Section V
+experiment (same arm, q(t₀), band q(t₀) ± π/12, posture task, path, online l̇_d, h = 0.1) at
+ι = 0.1, 0.01, 0.001 s, next to the FLTVE (18) and conventional (19) runs that ``reproduce``
+already has. For each algorithm and ι it reports, as measured on this machine in one run:
+
+* the steady tracking error (median of the last half), and its slope in ι (least squares over
+  the three ι, and between neighbours);
+* the worst limit margin max_k,i max(q − q⁺, q⁻ − q) (> 0: a joint left its band);
+* the posture drift max_k |Σq(t_k) − Σq(t₀)|;
+* the cost per step (``RunResult.step_us``: median µs; FLTVE and (19) in their compiled loop).
+
+Expectation (stated before measuring): QP IK's step is first order (Euler), so at fixed h its
+steady error shrinks like O(ι²), against O(ι⁴) for FLTVE; QP IK holds the band and the posture as
+hard constraints. :func:`qp_section` states what was measured against that.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from fltve_lab.robots import Robot
+from fltve_lab.simulate import RunConfig, RunResult, simulate
+
+__all__ = ["QP_ALGORITHMS", "QP_FIGURE", "BackgroundQpRuns", "qp_key", "qp_runs", "qp_summary", "plot_qp_comparison", "qp_section"]
+
+QP_ALGORITHMS: tuple[str, ...] = ("fltve", "conventional", "qp")
+LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)", "qp": "QP IK (pink, daqp)"}
+COLORS = {"fltve": "tab:blue", "conventional": "tab:orange", "qp": "tab:green"}
+QP_FIGURE = "fig8_fltve_vs_qp.png"
+EXPECTED_SLOPES = {"fltve": 4, "conventional": 4, "qp": 2}
+
+Progress = Callable[[str, int, int], None]
+
+
+def qp_key(dt: float) -> str:
+    """Key of a QP IK run among reproduce's runs, e.g. ``"qp@0.01"`` (as :func:`run_key`)."""
+    return f"qp@{dt:g}"
+
+
+def qp_runs(dts: tuple[float, ...], duration: float, robot: Robot, progress: Progress | None) -> dict[str, RunResult]:
+    """QP IK on the paper's experiment at each ι (the same RunConfig as the paper's runs but the algorithm)."""
+    runs = {}
+    for dt in dts:
+        description = f"{LABELS['qp']}, ι = {dt:g} s"
+        forward = None if progress is None else (lambda done, total, d=description: progress(d, done, total))
+        runs[qp_key(dt)] = simulate(RunConfig(algorithm="qp", dt=dt, duration=duration), robot=robot, progress=forward)
+    return runs
+
+
+def _child(dts: tuple[float, ...], duration: float, robot_name: str, send) -> None:
+    """Body of the forked process: run the QP IK runs, send ("ok", runs) or ("error", text)."""
+    from fltve_lab.robots import load_robot
+
+    try:
+        send.send(("ok", qp_runs(dts, duration, load_robot(robot_name), None)))
+    except BaseException as error:  # noqa: BLE001 - reported to the parent, which runs them again
+        send.send(("error", f"{type(error).__name__}: {error}"))
+    finally:
+        send.close()
+
+
+class BackgroundQpRuns:
+    """The QP IK runs in a forked process while reproduce's other runs go on.
+
+    QP IK's step is Python (pink) and ~100× the FLTVE's, so its ι = 0.001 s run is the longest of
+    reproduce; on 2+ cores it overlaps with the compiled runs instead of adding to them. Where fork
+    is unavailable (``parallel=False``) or the child fails, :meth:`result` runs them here.
+
+    Args:
+        dts: Sampling gaps ι, seconds.
+        duration: Run length, seconds.
+        robot: The arm (the child loads it again by name).
+        parallel: Fork a child (Linux, 2+ CPUs) or run in :meth:`result`.
+    """
+
+    DESCRIPTION = "QP IK (pink), ι = 0.1, 0.01, 0.001 s"
+
+    def __init__(self, dts: tuple[float, ...], duration: float, robot: Robot, *, parallel: bool):
+        self.dts, self.duration, self.robot = dts, duration, robot
+        self.process = None
+        if parallel:
+            context = multiprocessing.get_context("fork")
+            self.receive, send = context.Pipe(duplex=False)
+            for stream in (sys.stdout, sys.stderr):  # nothing buffered may be written twice
+                stream.flush()
+            self.process = context.Process(target=_child, args=(dts, duration, robot.name, send), daemon=True)
+            self.process.start()
+            send.close()
+
+    def result(self, progress: Progress | None = None) -> dict[str, RunResult]:
+        """The runs, by :func:`qp_key` (waits for the child)."""
+        if progress is not None:
+            progress(self.DESCRIPTION, 0, 1)
+        runs = None
+        if self.process is not None:
+            try:
+                status, payload = self.receive.recv()
+            except EOFError:
+                status, payload = "crashed", None
+            finally:
+                self.close()
+            if status == "ok":
+                runs = payload
+        if runs is None:
+            runs = qp_runs(self.dts, self.duration, self.robot, None)
+        if progress is not None:
+            progress(self.DESCRIPTION, 1, 1)
+        return runs
+
+    def close(self) -> None:
+        """Join the child (terminating it if reproduce is leaving early)."""
+        if self.process is None:
+            return
+        process, self.process = self.process, None
+        if process.is_alive() and not self.receive.poll():
+            process.terminate()
+        process.join()
+        self.receive.close()
+
+
+def _slope(dts: list[float], errors: list[float]) -> float:
+    return float(np.polyfit(np.log10(dts), np.log10(errors), 1)[0])
+
+
+def qp_summary(runs: dict[str, RunResult], dts: tuple[float, ...]) -> dict:
+    """The numbers of the section, per algorithm: lists over ``dts`` and the fitted slopes.
+
+    Args:
+        runs: reproduce's runs, with "fltve@ι", "conventional@ι" and "qp@ι" for every ι.
+        dts: The sampling gaps, largest first.
+    """
+    summary: dict = {"dts": list(dts)}
+    for algorithm in QP_ALGORITHMS:
+        results = [runs[f"{algorithm}@{dt:g}"] for dt in dts]
+        errors = [r.metrics.steady_error_median for r in results]
+        summary[algorithm] = {
+            "label": LABELS[algorithm],
+            "steady_error_median": errors,
+            "slope": _slope(list(dts), errors),
+            "local_slopes": [
+                float(np.log10(errors[i] / errors[i + 1]) / np.log10(dts[i] / dts[i + 1])) for i in range(len(dts) - 1)
+            ],
+            "expected_slope": EXPECTED_SLOPES[algorithm],
+            "max_limit_violation": [r.metrics.max_limit_violation for r in results],
+            "max_posture_drift": [r.metrics.max_posture_drift for r in results],
+            "step_us": [r.step_us for r in results],
+            "failure": [r.failure for r in results],
+        }
+    return summary
+
+
+def plot_qp_comparison(runs: dict[str, RunResult], summary: dict, destination: Path, dt: float = 0.01) -> Path:
+    """Fig. 8: (a) e_k at ι = ``dt``; (b) steady error against ι; (c) worst margin over time; (d) posture drift."""
+    figure = Figure(figsize=(12, 8.5))
+    (ax_error, ax_order), (ax_margin, ax_drift) = figure.subplots(2, 2)
+    figure.subplots_adjust(left=0.07, right=0.99, bottom=0.07, top=0.91, wspace=0.22, hspace=0.32)
+    for algorithm in QP_ALGORITHMS:
+        result = runs[f"{algorithm}@{dt:g}"]
+        color, label = COLORS[algorithm], LABELS[algorithm]
+        every = slice(None, None, max(1, result.time.size // 4000))
+        ax_error.semilogy(result.time[1:][every], np.maximum(result.errors[every], 1e-17), color=color, lw=0.9, label=label)
+        margin = np.max(np.maximum(result.q - result.upper, result.lower - result.q), axis=1)
+        ax_margin.plot(result.time[every], margin[every], color=color, lw=0.9, label=label)
+        drift = np.abs(result.q.sum(axis=1) - result.q[0].sum())
+        ax_drift.semilogy(result.time[every], np.maximum(drift[every], 1e-17), color=color, lw=0.9, label=label)
+        item = summary[algorithm]
+        ax_order.loglog(summary["dts"], item["steady_error_median"], "o-", color=color,
+                        label=f"{label}: fitted slope {item['slope']:.2f}")
+    dts = np.array(summary["dts"])
+    for order, anchor in ((2, "qp"), (4, "fltve")):
+        base = summary[anchor]["steady_error_median"][1]
+        ax_order.loglog(dts, base * (dts / dts[1]) ** order * 0.3, color="0.4", ls=(0, (2, 2)), lw=1,
+                        label=rf"guide $\propto \iota^{order}$")
+    ax_margin.axhline(0.0, color="k", lw=0.8)
+    ax_error.set(title=f"(a) tracking error, ι = {dt:g} s", xlabel="t (s)", ylabel=r"$e(t_{k+1})$ (m)")
+    ax_order.set(title="(b) steady error against ι (h = 0.1 fixed)", xlabel=r"$\iota$ (s)", ylabel="steady median (m)")
+    ax_order.set_xticks(dts, [f"{d:g}" for d in dts])
+    ax_order.minorticks_off()
+    ax_margin.set(title=f"(c) worst limit margin max(q − q⁺, q⁻ − q), ι = {dt:g} s (> 0: outside)",
+                  xlabel="t (s)", ylabel="rad")
+    ax_drift.set(title=f"(d) posture drift |Σq(t) − Σq(t₀)| (zeros at 1e-17), ι = {dt:g} s", xlabel="t (s)", ylabel="rad")
+    for ax in (ax_error, ax_order, ax_margin, ax_drift):
+        ax.legend(loc="best", fontsize=7)
+        ax.grid(True, alpha=0.3)
+    figure.suptitle("Fig. 8: FLTVE (18), conventional (19) and QP-based IK on the paper's experiment")
+    figure.savefig(destination, dpi=120)
+    return destination
+
+
+def _verdicts(summary: dict) -> list[str]:
+    """Sentences stating what was measured against the expectation."""
+    qp, fltve = summary["qp"], summary["fltve"]
+    dts = summary["dts"]
+    lines = [
+        f"- **Order in ι.** Expected O(ι²) for QP IK and O(ι⁴) for FLTVE at fixed h. Measured slopes: QP IK "
+        f"{qp['slope']:.2f} (between neighbours {', '.join(f'{s:.2f}' for s in qp['local_slopes'])}), FLTVE "
+        f"{fltve['slope']:.2f} ({', '.join(f'{s:.2f}' for s in fltve['local_slopes'])}). "
+        + ("QP IK's error does scale as ι². " if abs(qp["slope"] - 2) < 0.3 else "QP IK's error does not scale as ι². ")
+        + f"At ι = {dts[-1]:g} s QP IK's steady error is {qp['steady_error_median'][-1] / fltve['steady_error_median'][-1]:.2g}× "
+        "FLTVE's.",
+    ]
+    qp_outside = [f"{d:g}" for d, v in zip(dts, qp["max_limit_violation"]) if v > 1e-12]
+    fltve_outside = [f"{d:g}" for d, v in zip(dts, fltve["max_limit_violation"]) if v > 0]
+    lines.append(
+        "- **Band.** "
+        + (f"QP IK holds the band as a hard constraint at every ι (worst margin {max(qp['max_limit_violation']):+.2e} rad: "
+           "a joint rides on its bound, the constraint is active)"
+           if not qp_outside else f"QP IK leaves the band at ι = {', '.join(qp_outside)} s "
+           f"(worst {max(qp['max_limit_violation']):+.2e} rad)")
+        + "; FLTVE "
+        + (f"leaves it at ι = {', '.join(fltve_outside)} s (worst {max(fltve['max_limit_violation']):+.2e} rad)."
+           if fltve_outside else f"stays inside at every ι (worst margin {max(fltve['max_limit_violation']):+.2e} rad).")
+    )
+    lines.append(
+        f"- **Posture.** Worst joint-sum drift: QP IK {max(qp['max_posture_drift']):.1e} rad (hard equality "
+        f"A(q − q(t₀)) = 0), FLTVE {max(fltve['max_posture_drift']):.1e} rad, conventional "
+        f"{max(summary['conventional']['max_posture_drift']):.1e} rad (no layer 4)."
+    )
+    ratio = np.array(qp["step_us"]) / np.array(fltve["step_us"])
+    lines.append(
+        f"- **Cost.** QP IK takes {min(qp['step_us']):.0f}–{max(qp['step_us']):.0f} µs per step against FLTVE's "
+        f"{min(fltve['step_us']):.1f}–{max(fltve['step_us']):.1f} µs ({ratio.min():.0f}–{ratio.max():.0f}×): pink builds "
+        "the QP in Python each step, FLTVE's step is one compiled call."
+    )
+    return lines
+
+
+def qp_section(summary: dict, figure_name: str = QP_FIGURE) -> list[str]:
+    """Lines of report.md's section "FLTVE vs QP-based IK"."""
+    dts = summary["dts"]
+    lines = [
+        "## FLTVE vs QP-based IK",
+        "",
+        "QP-based differential IK is what robotics software does today (pink on pinocchio, mink, Drake): each step "
+        "solves min ½‖J Δq − r‖² + ½μ‖Δq‖² subject to the band on q + Δq and the posture A(q + Δq − q(t₀)) = 0, "
+        "with the same tracking law r = ι l̇_d − h(f − l_d) as the FLTVE's first row, the same online l̇_d, h = 0.1, "
+        "band and path (`--algorithm qp`, pink + daqp, μ = 1e-4). It is a one-step (Euler) method. One run per cell, "
+        "this machine; µs/step is `step_us` (median).",
+        "",
+        "| algorithm | ι (s) | steady error (m) | slope (fit over ι) | worst limit margin (rad) | posture drift (rad) | µs/step |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for algorithm in QP_ALGORITHMS:
+        item = summary[algorithm]
+        for i, dt in enumerate(dts):
+            slope = f"**{item['slope']:.2f}** (expected {item['expected_slope']})" if i == 0 else ""
+            failure = f" (stopped: {item['failure'][i]})" if item["failure"][i] else ""
+            lines.append(
+                f"| {item['label']} | {dt:g} | {item['steady_error_median'][i]:.2e}{failure} | {slope} | "
+                f"{item['max_limit_violation'][i]:+.2e} | {item['max_posture_drift'][i]:.1e} | {item['step_us'][i]:.1f} |"
+            )
+    lines += ["", *_verdicts(summary), "", f"![fig8]({figure_name})", ""]
+    return lines
