@@ -279,21 +279,47 @@ class QpIkController(MultistepController):
         self._model = model
         self._data = model.createData()
         frame_id = self.model_kinematics._frame_id
-        self.tracking = FramePositionTask(frame_id, self.model_kinematics._rows, cost=_check_positive("tracking cost", tracking_cost), gain=gain)
+        cost = _check_positive("tracking cost", tracking_cost)
+        self.tracking = FramePositionTask(frame_id, self.model_kinematics._rows, cost=cost, gain=gain)
         self.band = BandLimit(limits)
         self.limits = limits
-        self.task = task
         self._task_cost = _check_positive("task cost", task_cost)
         self._q0_config = self.model_kinematics.configuration(q0).copy()
-        self._holonomic = None
-        if task is not None:
-            a, b, d = task.matrices(0.0, n)
-            self._task_is_holonomic = not np.any(b) and not np.any(d)
-            self._holonomic = LinearHolonomicTask(
-                np.array(a, dtype=float), np.zeros(a.shape[0]), self._q0_config.copy(),
-                cost=self._task_cost if task_as == "cost" else None, gain=1.0,
-            )
+        self._anchor = self._q0_config
+        self.task = task
         super().__init__(kinematics, q0, dt=dt, gain=gain, formula=EULER, startup="rest", disturbance=disturbance)
+
+    @property
+    def task(self) -> LinearTask | None:
+        """Layer 4; may be changed between steps (the lab's live task change).
+
+        A new task holds A (q − q_k) = 0 from the q_k at which it is set (at t₀: q(t₀)), as the
+        FLTVE's A q̇ = 0 does from that step on.
+        """
+        return self._task
+
+    @task.setter
+    def task(self, task: LinearTask | None) -> None:
+        n = self.model_kinematics.n_joints
+        self._task = task
+        self._holonomic = None
+        if task is None:
+            return
+        if hasattr(self, "_history"):  # a live change: anchor at the current joints
+            self._anchor = self.model_kinematics.configuration(self.q).copy()
+        a, b, d = task.matrices(0.0, n)
+        self._task_is_holonomic = not np.any(b) and not np.any(d)
+        self._holonomic = LinearHolonomicTask(
+            np.array(a, dtype=float), np.zeros(a.shape[0]), self._anchor.copy(),
+            cost=self._task_cost if self.task_as == "cost" else None, gain=1.0,
+        )
+
+    def reset(self) -> None:
+        """Back to t₀; a task set live is anchored at q(t₀) again."""
+        super().reset()
+        self._anchor = self._q0_config
+        if self._holonomic is not None:
+            self._holonomic.q_0 = self._q0_config.copy()
 
     def configuration(self, q: np.ndarray) -> Configuration:
         """Pink's configuration at joints q (forward kinematics and Jacobians computed)."""
@@ -307,7 +333,7 @@ class QpIkController(MultistepController):
         a, b, d = self.task.matrices(t, q.size)
         self._holonomic.A = np.array(a, dtype=float)
         if self._task_is_holonomic:
-            self._holonomic.q_0 = self._q0_config
+            self._holonomic.q_0 = self._anchor
             self._holonomic.b = np.zeros(a.shape[0])
         else:
             # e = A (q ⊖ q_k) − b = −b, and the constraint A Δq = −α e = ι (d − B q_k) with α = 1

@@ -251,3 +251,18 @@ def test_run_json_has_the_same_keys_for_every_algorithm():
         assert summary["settings"]["algorithm"] == algorithm
         assert summary["failure"] is None
     assert keys["qp"] == keys["fltve"] == keys["conventional"]
+
+
+def test_live_task_change_holds_from_that_step_and_reset_restores_q0():
+    path = paper_path()
+    qp = controller(task=None)
+    for k in range(100):
+        qp.step(path.position(k * 0.01))
+    qp.task = LockJointTask(2)
+    held = qp.q[2]
+    assert abs(held - PAPER_Q0[2]) > 1e-3  # the joint had moved: the lock holds it where it is now
+    for k in range(100, 300):
+        np.testing.assert_allclose(qp.step(path.position(k * 0.01))[2], held, rtol=0, atol=1e-12)
+    qp.reset()
+    for k in range(50):
+        np.testing.assert_allclose(qp.step(path.position(k * 0.01))[2], PAPER_Q0[2], rtol=0, atol=1e-12)
