@@ -1,4 +1,8 @@
-"""The lab's engine: one thread that owns both controllers and the simulated clock.
+"""The lab's engine: one thread that owns the controllers and the simulated clock.
+
+The controllers are FLTVE (18) and the baseline(s) of ``LabSettings.baseline``: the
+conventional (19), QP-based IK (:mod:`fltve_lab.qp_ik`) or both; ``snapshot.arms`` lists them in
+the order of ``LabSettings.algorithms`` (FLTVE first).
 
 Concurrency model (DESIGN.md): nothing but the engine thread touches a controller, a path or
 the kinematics. Other threads (viser's callback pool, the display thread, tests) call the
@@ -96,7 +100,7 @@ WINDOW_S = 60.0
 DISPLAY_POINTS = 600
 """At most this many points per series go to the page (decimated from the rings)."""
 
-ARM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)"}
+ARM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)", "qp": "QP IK (pink)"}
 
 _RATE_WINDOW_S = 2.0
 
@@ -494,7 +498,9 @@ class LabEngine:
                 for arm in self._arms:
                     arm.controller.gain = requested.gain
             if requested.task_name != self._settings.task_name:
-                self._fltve.task = build_task(configs["fltve"], self.robot)
+                for arm in self._arms:  # FLTVE and QP IK have a layer 4; (19) has none
+                    if hasattr(arm.controller, "task"):
+                        arm.controller.task = build_task(configs[arm.name], self.robot)
                 self._set_task_view(requested.task_name, self._fltve.task, restart_drift=True)
             if requested.noise_changed(self._settings):
                 for arm in self._arms:  # a fresh seeded sequence from this step on
@@ -510,7 +516,8 @@ class LabEngine:
     def _run_config(self, algorithm: str, settings: LabSettings, robot: Robot | None = None) -> RunConfig:
         """The headless :class:`RunConfig` equivalent to the lab settings for one controller.
 
-        FLTVE runs ``settings.formula``; the conventional controller keeps its own (19).
+        FLTVE runs ``settings.formula``; the conventional controller keeps its own (19), QP IK is
+        one-step (Euler).
         """
         robot = robot or self.robot
         return RunConfig(
@@ -550,7 +557,7 @@ class LabEngine:
         """
         robot = self._robot_for(settings.robot)
         q0 = np.array(robot.q0, dtype=float)
-        configs = {name: self._run_config(name, settings, robot) for name in ("fltve", "conventional")}
+        configs = {name: self._run_config(name, settings, robot) for name in settings.algorithms}
         controllers = {name: build_controller(config, robot, q0) for name, config in configs.items()}
         path = build_path(configs["fltve"], robot, q0)
         view = robot_view(robot) if robot is not self.robot or self._robot_view is None else self._robot_view

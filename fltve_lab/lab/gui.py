@@ -16,9 +16,9 @@ import viser
 from viser.infra._async_message_buffer import AsyncMessageBuffer
 
 from fltve_lab.errors import FltveError
-from fltve_lab.formulas import CONVENTIONAL, EDGE_MARGIN, FORMULAS
+from fltve_lab.formulas import CONVENTIONAL, EDGE_MARGIN, EULER, FORMULAS
 from fltve_lab.lab.beyond import FORMULA_LABELS, BeyondControls
-from fltve_lab.lab.engine import LabEngine
+from fltve_lab.lab.engine import ARM_LABELS, LabEngine
 from fltve_lab.lab.export import EXPORT_NAME, export_zip
 from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
 from fltve_lab.lab.scene import LEGEND
@@ -26,11 +26,15 @@ from fltve_lab.lab.security import TESTED_VISER, HardeningError
 from fltve_lab.lab.settings import DT_CHOICES, HOME_GAIN_MAX, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot
 
-__all__ = ["LabGui", "PATH_LABELS", "LAM_RANGE", "WIDTH_RANGE_DEG", "SPEED_RANGE", "HOME_GAIN_RANGE", "h_status"]
+__all__ = ["LabGui", "PATH_LABELS", "BASELINE_LABELS", "LAM_RANGE", "WIDTH_RANGE_DEG", "SPEED_RANGE", "HOME_GAIN_RANGE",
+           "h_status"]
 
 PATH_LABELS = {"paper": "paper's path (as printed)", "circle": "circle (r = 0.5 m)",
                "curve3d": "3-D curve (spatial arms)", TARGET_PATH: "drag target (gizmo)"}
 """Page labels of the lab paths."""
+
+BASELINE_LABELS = {"conventional": "conventional (19)", "qp": "QP IK (pink)", "both": "both: (19) and QP IK"}
+"""Page labels of :data:`fltve_lab.lab.settings.BASELINES` (same keys, tested)."""
 
 LAM_RANGE = (0.5, 300.0, 0.5)
 """λ slider (min, max, step) in 1/s; h = λι is what the formulas see."""
@@ -49,7 +53,9 @@ RUN_BUTTONS = ("Play", "Pause", "Step", "Reset")
 HELP = (
     "**What a change does.** λ and the posture task apply at the next step "
     "(`controller.gain = λι`, `controller.task`); so do playback speed and the view. "
-    "A new **ι**, **limit width** or **path** restarts both controllers from q(t₀). "
+    "A new **ι**, **limit width**, **path** or **baseline** restarts every controller from q(t₀). "
+    "**Baseline**: the paper's conventional (19) (purple ghost), QP-based IK on pink (cyan ghost: "
+    "tracking as a cost, the band and the posture as hard constraints, one QP per step), or both. "
     "**Home gain c** (FLTVE, beyond the paper) pulls the self-motion toward q(t₀): on a periodic path "
     "the paper's step ends each period elsewhere (**cycle drift**) and loses its band after a few minutes. "
     "**Step** pauses and advances one sampling gap ι. A controller whose step fails "
@@ -66,10 +72,12 @@ def _dt_label(dt: float) -> str:
 
 def h_status(settings: LabSettings) -> tuple[str, bool]:
     """A line about h = λι against the stable h range of the formula each controller runs
-    (FLTVE: ``settings.formula``; the conventional controller: its own (19)), and whether it warns."""
+    (FLTVE: ``settings.formula``; the conventional controller: its own (19); QP IK: Euler's,
+    a one-step method), and whether it warns."""
     h = settings.gain
+    own = {"conventional": ("conventional (19)", CONVENTIONAL), "qp": ("QP IK (Euler step)", EULER)}
     runs = ((f"FLTVE with the {FORMULA_LABELS[settings.formula]} formula", FORMULAS[settings.formula]),
-            ("conventional (19)", CONVENTIONAL))
+            *(own[name] for name in settings.algorithms[1:]))
     unstable = [f"{name} (h < {formula.stable_h_range[1]:.4f})" for name, formula in runs if not formula.is_stable_gain(h)]
     line = f"**h = λι = {settings.lam:g} × {settings.dt:g} = {h:.4g}**"
     if unstable:
@@ -83,8 +91,9 @@ def h_status(settings: LabSettings) -> tuple[str, bool]:
                 f"leave the band or diverge late; keep h below {(1 - EDGE_MARGIN) * high:.4f}."), True
     fltve = FORMULAS[settings.formula]
     tag = "(18)" if settings.formula == "paper" else f"(FLTVE, {fltve.name})"
-    return (f"{line}  \nstable for both: h < {fltve.stable_h_range[1]:.4f} {tag}, "
-            f"h < {CONVENTIONAL.stable_h_range[1]:.4f} (19)."), False
+    tags = {"conventional": f"h < {CONVENTIONAL.stable_h_range[1]:.4f} (19)", "qp": f"h < {EULER.stable_h_range[1]:.0f} (QP IK)"}
+    others = "".join(f", {tags[name]}" for name in settings.algorithms[1:])
+    return f"{line}  \nstable for all: h < {fltve.stable_h_range[1]:.4f} {tag}{others}.", False
 
 
 def _red(text: str) -> str:
@@ -123,8 +132,8 @@ def _arm_rows(snapshot: LabSnapshot) -> str:
         ("cycle drift", [_cycle_drift(a) for a in arms]),
         ("state", [_red("paused") if a.failure else "running" for a in arms]),
     ]
-    lines = ["| | FLTVE (18) | conventional (19) |", "|:--|--:|--:|"]
-    lines += [f"| {name} | {values[0]} | {values[1]} |" for name, values in rows]
+    lines = ["| | " + " | ".join(ARM_LABELS[a.name] for a in arms) + " |", "|:--|" + "--:|" * len(arms)]
+    lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in rows]
     return "\n".join(lines)
 
 
@@ -184,12 +193,16 @@ class LabGui:
                                         hint="Joint band q(t₀) ± width; the paper uses 15° (π/12)")
             self.path = gui.add_dropdown("Path l_d(t)", tuple(PATH_LABELS.values()), initial_value=PATH_LABELS[settings.path],
                                          hint="Drag target: move the gizmo in the scene; its position is l_d(t)")
+            self.baseline_choice = gui.add_dropdown(
+                "Baseline", tuple(BASELINE_LABELS.values()), initial_value=BASELINE_LABELS[settings.baseline],
+                hint="Next to FLTVE: the paper's conventional (19), QP-based IK on pink (band and posture as hard "
+                     "constraints), or both; each its own ghost colour, plot lines and readouts")
         self.beyond = BeyondControls(server, settings, snapshot, self._submit, self._set_width, inputs)
         with gui.add_folder("View & data"):
-            self.baseline = gui.add_checkbox("Show baseline (19)", True, hint="The conventional controller's ghost, trace and plot lines")
+            self.baseline = gui.add_checkbox("Show baseline(s)", True, hint="The baseline controllers' ghosts, traces and plot lines")
             gui.add_markdown(LEGEND)
             self.download = gui.add_button("Download run (CSV)", icon=viser.Icon.DOWNLOAD,
-                                           hint="Zip of fltve.csv and conventional.csv (save_trace format) with the settings")
+                                           hint="Zip of fltve.csv and one CSV per baseline (save_trace format) with the settings")
         gui.add_markdown(HELP)
         self._connect(on_baseline)
 
@@ -219,6 +232,7 @@ class LabGui:
         engine = self._engine
         actions = {"Play": engine.play, "Pause": engine.pause, "Step": engine.step, "Reset": engine.reset}
         labels = {label: key for key, label in PATH_LABELS.items()}
+        baselines = {label: key for key, label in BASELINE_LABELS.items()}
         # Values reaching these callbacks from a client were checked against the control's
         # own options and range by ClientInputs; the engine's LabSettings checks them again.
         on_client_update(self._inputs, self.run_buttons, lambda event: actions[event.target.value]())
@@ -230,6 +244,10 @@ class LabGui:
         on_client_update(self._inputs, self.dt, lambda e: self._submit(e.client, dt=float(self.dt.value)))
         on_client_update(self._inputs, self.width, lambda e: self._submit(e.client, width_deg=float(self.width.value)))
         on_client_update(self._inputs, self.path, lambda e: self._submit(e.client, path=labels[self.path.value]))
+        # .get: a label that is no option (only possible without ClientInputs) reaches LabSettings
+        # as itself and is refused there with the valid choices
+        on_client_update(self._inputs, self.baseline_choice, lambda e: self._submit(
+            e.client, baseline=baselines.get(self.baseline_choice.value, self.baseline_choice.value)))
         on_client_update(self._inputs, self.baseline, lambda _: on_baseline(bool(self.baseline.value)))
 
         @self.download.on_click
@@ -291,6 +309,7 @@ class LabGui:
             show_in_force(self._inputs, self.dt, _dt_label(requested.dt))
             show_in_force(self._inputs, self.path, PATH_LABELS[requested.path])
             show_in_force(self._inputs, self.home_gain, requested.home_gain)
+            show_in_force(self._inputs, self.baseline_choice, BASELINE_LABELS[requested.baseline])
         finally:
             self._sync.active = False
         self.beyond.update(snapshot, requested)

@@ -1,4 +1,5 @@
-"""Live uPlot charts, both algorithms on the same axes: log₁₀ error, joints vs band q±(t), the
+"""Live uPlot charts, every running controller on the same axes (FLTVE solid blue, the
+conventional (19) dashed purple, QP IK dotted cyan): log₁₀ error, joints vs band q±(t), the
 layer-4 quantity (Σq, or the locked joint, or the coupled difference); and, in a second tab,
 the limit activity (:mod:`fltve_lab.lab.slack`).
 
@@ -27,6 +28,24 @@ ERROR_FLOOR = 1e-16
 """Errors are drawn no lower than this (a log axis cannot show 0; doubles stop near 1e-16 m)."""
 
 _CLIP = 3.0  # normalised joints are clipped to ±3 so a diverged arm does not flatten the rest
+
+
+LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)", "qp": "QP IK (pink)"}
+"""Series labels of the controllers (the engine's ARM_LABELS; not imported: plots need no engine)."""
+
+SHORT = {"fltve": "FLTVE", "conventional": "conventional", "qp": "QP IK"}
+
+DASHES = {"fltve": None, "conventional": [6, 4], "qp": [2, 3]}
+"""Line dash of each controller: a distinct colour and a distinct dash, so the lines can be
+told apart where they overlap (exact tracking) and without colour vision."""
+
+
+def _style(name: str, width: float, alpha: float = 1.0, show: bool = True) -> dict:
+    style = {"stroke": _rgb(name, alpha), "width": width}
+    if DASHES[name] is not None:
+        style["dash"] = DASHES[name]
+        style["show"] = show
+    return style
 
 
 def _rgb(name: str, alpha: float = 1.0) -> str:
@@ -95,6 +114,7 @@ class LabPlots:
         self._planar = planar
         self._title_key = (snapshot.task.name, planar)
         self._show_baseline = True
+        self._names = tuple(view.name for view in snapshot.arms)
         self._choice = ALL_JOINTS
         self._lock = threading.Lock()
         self._wanted = (self._choice, self._show_baseline)
@@ -146,12 +166,9 @@ class LabPlots:
         self.update(snapshot)
 
     def _pair_series(self) -> tuple[dict, ...]:
-        return (
-            {"label": "t (s)"},
-            {"label": "FLTVE (18)", "stroke": _rgb("fltve"), "width": 2},
-            {"label": "conventional (19)", "stroke": _rgb("conventional"), "width": 2, "dash": [6, 4],
-             "show": self._show_baseline},
-        )
+        """t, then one series per running controller (FLTVE first)."""
+        return ({"label": "t (s)"},
+                *({"label": LABELS[name], **_style(name, 2, show=self._show_baseline)} for name in self._names))
 
     def _joint_index(self) -> int | None:
         # A choice that is not (or no longer) an option shows all joints: the charts, status
@@ -162,18 +179,17 @@ class LabPlots:
 
     def _joint_series(self) -> tuple[dict, ...]:
         band = {"stroke": "rgba(200, 30, 30, 0.8)", "width": 1.5, "dash": [3, 3]}
+        show = self._show_baseline
         if self._joint_index() is None:
-            fltve = [{"label": f"q{i + 1} FLTVE", "stroke": _rgb("fltve", 0.9), "width": 1.5} for i in range(self._n)]
-            conv = [{"label": f"q{i + 1} conventional", "stroke": _rgb("conventional", 0.8), "width": 1.2,
-                     "dash": [6, 4], "show": self._show_baseline} for i in range(self._n)]
+            lines = [{"label": f"q{i + 1} {SHORT[name]}", **_style(name, 1.5 if name == "fltve" else 1.2,
+                                                                    0.9 if name == "fltve" else 0.8, show)}
+                     for name in self._names for i in range(self._n)]
             limits = [{**band, "label": "−1 (q⁻)"}, {**band, "label": "+1 (q⁺)"}]
         else:
             i = self._joint_index() + 1
-            fltve = [{"label": f"q{i} FLTVE (rad)", "stroke": _rgb("fltve"), "width": 2}]
-            conv = [{"label": f"q{i} conventional (rad)", "stroke": _rgb("conventional"), "width": 2, "dash": [6, 4],
-                     "show": self._show_baseline}]
+            lines = [{"label": f"q{i} {SHORT[name]} (rad)", **_style(name, 2, show=show)} for name in self._names]
             limits = [{**band, "label": f"q{i}⁻"}, {**band, "label": f"q{i}⁺"}]
-        return ({"label": "t (s)"}, *limits, *fltve, *conv)
+        return ({"label": "t (s)"}, *limits, *lines)
 
     def _joint_data(self, snapshot: LabSnapshot) -> tuple[np.ndarray, ...]:
         history = snapshot.history
@@ -196,7 +212,9 @@ class LabPlots:
 
     def _caption(self) -> str:
         if self._joint_index() is None:
-            return ("<small>Solid blue: FLTVE (18); dashed purple: conventional (19); "
+            kinds = {"conventional": "dashed purple: conventional (19)", "qp": "dotted cyan: QP IK (pink)"}
+            baselines = "; ".join(kinds[name] for name in self._names[1:])
+            return (f"<small>Solid blue: FLTVE (18); {baselines}; "
                     "red dashes ±1: the limits q⁻, q⁺. A line outside ±1 is a joint outside its band.</small>")
         return "<small>Joint angle in radians between its limits q⁻(t), q⁺(t) (red dashes; they move for a shrinking or oscillating band).</small>"
 
@@ -211,7 +229,7 @@ class LabPlots:
         self.joint_sum.series = self._pair_series()
 
     def set_baseline_visible(self, visible: bool) -> None:
-        """Show or hide the conventional series in every chart (applied at the next update)."""
+        """Show or hide the baseline series in every chart (applied at the next update)."""
         with self._lock:
             self._wanted = (self._wanted[0], bool(visible))
 
@@ -232,7 +250,11 @@ class LabPlots:
         """Push the snapshot's history to the charts (call inside ``server.atomic()``)."""
         self._last = snapshot
         if snapshot.robot.robot is not self._robot:
+            self._names = tuple(view.name for view in snapshot.arms)
             self._switch_robot(snapshot)
+        elif tuple(view.name for view in snapshot.arms) != self._names:  # another baseline
+            self._names = tuple(view.name for view in snapshot.arms)
+            self._restyle()
         with self._lock:
             wanted = self._wanted
         if wanted != (self._choice, self._show_baseline):
@@ -251,7 +273,6 @@ class LabPlots:
         if history.time.size == 0:
             return
         t = history.time
-        fltve, conv = history.arms
-        self.error.data = (t, log_error(fltve.error), log_error(conv.error))
+        self.error.data = (t, *(log_error(arm.error) for arm in history.arms))
         self.joints.data = self._joint_data(snapshot)
-        self.joint_sum.data = (t, fltve.task_value, conv.task_value)
+        self.joint_sum.data = (t, *(arm.task_value for arm in history.arms))

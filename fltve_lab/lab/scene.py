@@ -1,8 +1,8 @@
-"""The 3-D scene: both arms from the robot's URDF, the desired path, traces, target, limit marks.
+"""The 3-D scene: the arms from the robot's URDF, the desired path, traces, target, limit marks.
 
-The FLTVE arm keeps its URDF colours; the conventional baseline is the same URDF as a
-translucent purple ghost overlaid on it (both start at q(t₀) and track the same l_d(t), so the
-difference is what the eye should catch). Joints at a limit get an orange sphere, joints beyond
+The FLTVE arm keeps its URDF colours; each baseline is the same URDF as a translucent ghost
+overlaid on it, purple for the conventional (19), cyan for QP IK (all start at q(t₀) and track
+the same l_d(t), so the difference is what the eye should catch). Joints at a limit get an orange sphere, joints beyond
 it a red one. Everything is drawn from a published :class:`~fltve_lab.lab.snapshot.LabSnapshot`;
 the scene never asks the engine anything.
 """
@@ -29,15 +29,18 @@ __all__ = ["LabScene", "COLORS", "LEGEND", "urdf_model", "camera_pose", "is_plan
 COLORS = {
     "fltve": (31, 119, 180),
     "conventional": (148, 103, 189),
+    "qp": (0, 170, 200),
     "desired": (44, 160, 44),
     "at_limit": (255, 150, 0),
     "beyond": (220, 20, 20),
 }
-"""RGB colours shared by the scene and the plots (FLTVE blue, baseline purple, l_d green)."""
+"""RGB colours shared by the scene and the plots (FLTVE blue, conventional purple, QP IK cyan,
+l_d green)."""
 
 LEGEND = (
-    "<small>**Scene**: solid arm = FLTVE (18); purple ghost = conventional (19); "
-    "green = desired path l_d(t) and target; blue / purple lines = end-effector traces (last 30 s); "
+    "<small>**Scene**: solid arm = FLTVE (18); purple ghost = conventional (19); cyan ghost = QP IK "
+    "(pink), as the **Baseline** control chooses; "
+    "green = desired path l_d(t) and target; blue / purple / cyan lines = end-effector traces (last 30 s); "
     "orange sphere = joint within 1° of a limit, red = beyond it. A dragged target stays within "
     f"{REACH_FRACTION:g} × the arm's reach of its base (faint green circle).</small>"
 )
@@ -110,12 +113,19 @@ def _scale(view: RobotView) -> float:
 
 
 class _Arm:
-    """One rendered arm: its URDF, joint mapping and limit spheres."""
+    """One rendered arm: its URDF, joint mapping and limit spheres.
+
+    Attributes:
+        name: The controller it shows ("fltve", "conventional", "qp").
+        ghost_rgba: Its translucent colour (r, g, b, opacity in 0..1), or None for the URDF's own.
+    """
 
     def __init__(self, server: viser.ViserServer, view: RobotView, name: str, ghost: bool):
         robot = view.robot
+        self.name = name
         self.root = server.scene.add_frame(f"/{name}", show_axes=False)
         override = (*[c / 255 for c in COLORS[name]], GHOST_OPACITY) if ghost else None
+        self.ghost_rgba = override
         self.urdf = ViserUrdf(server, urdf_model(robot), root_node_name=f"/{name}", mesh_color_override=override)
         actuated = self.urdf.get_actuated_joint_names()
         names = list(view.joint_names)
@@ -169,7 +179,8 @@ def _reach_circle(view: RobotView, center: np.ndarray) -> np.ndarray:
 
 class LabScene:
     """Builds the scene and redraws it from snapshots; a snapshot with another robot (the
-    robot dropdown) removes both arms and draws the new robot's URDF twice, with a new camera.
+    robot dropdown) or other arms (the baseline control) removes the arms and draws the URDF
+    once per arm, with a new camera for a new robot.
 
     Args:
         server: The viser server (scene is server-wide: every tab sees the same lab).
@@ -192,22 +203,26 @@ class LabScene:
         self._show_baseline = self._wanted_baseline = True
         self._epoch = -1
         self._robot: Robot | None = None
+        self._names: tuple[str, ...] = ()
         self._build_robot(snapshot)
         self.update(snapshot)
 
     def _build_robot(self, snapshot: LabSnapshot) -> None:
-        """(Re)draw everything that depends on the robot: both arms, grid, traces, target, gizmo."""
+        """(Re)draw everything that depends on the robot and the arms: arms, grid, traces, target, gizmo."""
         server, view = self._server, snapshot.robot
+        new_robot = view.robot is not self._robot
         if self._robot is not None:
             for handle in (*self._arms, self._grid, self._desired, *self._traces, self._target, self._gizmo, self._reach):
                 handle.remove()
         self._robot = view.robot
+        self._names = tuple(arm.name for arm in snapshot.arms)
         self._planar = view.planar
         scale = _scale(view)
         self._grid = server.scene.add_grid("/grid", width=40 * scale, height=40 * scale, cell_size=0.5 * scale,
                                            section_size=scale, plane="xy", position=(0.0, 0.0, -0.06 * scale))
-        self._arms = [_Arm(server, view, "fltve", ghost=False), _Arm(server, view, "conventional", ghost=True)]
-        self._arms[1].root.visible = self._show_baseline
+        self._arms = [_Arm(server, view, arm.name, ghost=i > 0) for i, arm in enumerate(snapshot.arms)]
+        for arm in self._arms[1:]:
+            arm.root.visible = self._show_baseline
         # l_d(t) is drawn wide and the traces thin on top: where tracking is exact (errors of
         # 1e-9 m) both traces lie inside the green band instead of hiding it.
         self._desired = server.scene.add_line_segments("/path/desired", _segments(snapshot.target_scene[None]),
@@ -220,7 +235,8 @@ class LabScene:
                                            thickness=2.0, thickness_units="screen", position=lift)
             for arm in snapshot.arms
         ]
-        self._traces[1].visible = self._show_baseline
+        for trace in self._traces[1:]:
+            trace.visible = self._show_baseline
         self._target = server.scene.add_icosphere("/path/target", radius=0.06 * scale, color=COLORS["desired"],
                                                   position=snapshot.target_scene)
         self._reach = server.scene.add_line_segments("/path/reach", _segments(_reach_circle(view, snapshot.target_scene)),
@@ -246,7 +262,7 @@ class LabScene:
         path_points = snapshot.path_curve if snapshot.path_curve is not None else snapshot.target_scene[None]
         self._reach_points = np.vstack([view.link_points0, path_points])
         self._epoch = -1  # redraw the path at the next update
-        self.set_camera(move_clients=True)
+        self.set_camera(move_clients=new_robot)
 
     @property
     def gizmo(self) -> viser.TransformControlsHandle:
@@ -271,18 +287,19 @@ class LabScene:
                     client.camera.position = tuple(position)
 
     def set_baseline_visible(self, visible: bool) -> None:
-        """Show or hide the conventional ghost, its trace and its limit marks (next update)."""
+        """Show or hide the baseline ghosts, their traces and their limit marks (next update)."""
         self._wanted_baseline = bool(visible)  # a plain attribute write: the display thread applies it
 
     def update(self, snapshot: LabSnapshot) -> None:
         """Redraw from ``snapshot`` (call inside ``server.atomic()``); a new robot is drawn anew."""
-        if snapshot.robot.robot is not self._robot:
+        if snapshot.robot.robot is not self._robot or tuple(arm.name for arm in snapshot.arms) != self._names:
             self._build_robot(snapshot)
         target_mode = snapshot.settings.path == TARGET_PATH
         if self._wanted_baseline != self._show_baseline:
             self._show_baseline = self._wanted_baseline
-            self._arms[1].root.visible = self._show_baseline
-            self._traces[1].visible = self._show_baseline
+            for arm, trace in zip(self._arms[1:], self._traces[1:]):
+                arm.root.visible = self._show_baseline
+                trace.visible = self._show_baseline
         if snapshot.epoch != self._epoch:
             self._epoch = snapshot.epoch
             self._gizmo.visible = target_mode

@@ -26,6 +26,7 @@ __all__ = [
     "RESTART_FIELDS",
     "NOISE_FIELDS",
     "HOME_GAIN_MAX",
+    "BASELINES",
     "PLANAR_WIDTH_DEG",
     "SPATIAL_WIDTH_DEG",
     "default_width_deg",
@@ -43,6 +44,14 @@ DT_CHOICES: tuple[float, ...] = (0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
 NOISE_FIELDS = ("joint_noise_std", "nu_noise_std", "nu_constant", "nu_periodic_amplitude", "nu_periodic_period", "seed")
 """Disturbance settings (:class:`fltve_lab.disturbances.Disturbance`); they apply at once."""
 
+BASELINES: dict[str, tuple[str, ...]] = {
+    "conventional": ("conventional",),
+    "qp": ("qp",),
+    "both": ("conventional", "qp"),
+}
+"""The baseline(s) shown next to FLTVE: the paper's conventional (19), QP-based IK on pink
+(:mod:`fltve_lab.qp_ik`), or both; the value lists the controllers (``RunConfig.algorithm``)."""
+
 LIVE_FIELDS = ("lam", "posture", "task", "speed", "playing", "home_gain", *NOISE_FIELDS)
 """Applied at the next step: λ (controller.gain = λι), the layer-4 task (controller.task),
 FLTVE's home gain (controller.home_gain), the disturbances (controller.disturbance, a fresh
@@ -52,9 +61,9 @@ HOME_GAIN_MAX = 2.0
 """Largest home gain c (1/s) the lab accepts: a fifth of the paper's λ = 10/s (the pull is meant
 to be slow beside the tracking; 0.1/s keeps the paper's band over 20 periods)."""
 
-RESTART_FIELDS = ("dt", "width_deg", "path", "robot", "limits", "formula")
-"""A change restarts both controllers from q(t₀): ι, the limit width and shape, the path, the
-robot, FLTVE's formula."""
+RESTART_FIELDS = ("dt", "width_deg", "path", "robot", "limits", "formula", "baseline")
+"""A change restarts every controller from q(t₀): ι, the limit width and shape, the path, the
+robot, FLTVE's formula, the baseline(s) (so all arms start together)."""
 
 PLANAR_WIDTH_DEG = 15.0
 """Default band half width of a planar arm: the paper's π/12."""
@@ -77,8 +86,8 @@ class LabSettings:
         lam: λ in 1/s; the controllers use h = λι. The paper's h = 0.1 at ι = 0.01 s is λ = 10.
         dt: Sampling gap ι in seconds.
         width_deg: Half width of the joint band q(t₀) ± width, degrees (paper: 15°).
-        posture: Layer 4 keeps the joint sum (A = [1 … 1], B = 0, d = 0), FLTVE only; used when
-            ``task`` is None.
+        posture: Layer 4 keeps the joint sum (A = [1 … 1], B = 0, d = 0), FLTVE and QP IK (the
+            conventional controller has no layer 4); used when ``task`` is None.
         path: One of :data:`LAB_PATHS` ("target": drag the gizmo).
         speed: Playback speed, simulated seconds per wall-clock second.
         playing: Whether simulated time advances with the wall clock.
@@ -94,9 +103,10 @@ class LabSettings:
         nu_constant: c, a constant added to ν.
         nu_periodic_amplitude: a of a sinusoid a sin(2πt/P) added to ν.
         nu_periodic_period: P, seconds.
-        seed: Seed of the noise (both controllers draw their own sequence from it).
+        seed: Seed of the noise (each controller draws its own sequence from it).
         home_gain: c in 1/s of FLTVE's repeatable variant, pulling the self-motion toward q(t₀),
             in [0, :data:`HOME_GAIN_MAX`]; 0 is the paper's minimum-norm step.
+        baseline: Which baseline(s) run next to FLTVE, a key of :data:`BASELINES`.
 
     Raises:
         ConfigurationError: A value is out of range; the message names it and the valid range.
@@ -120,6 +130,7 @@ class LabSettings:
     nu_periodic_period: float = 10.0
     seed: int = 0
     home_gain: float = 0.0
+    baseline: str = "conventional"
 
     def __post_init__(self) -> None:
         for name, value, low, high in (
@@ -138,6 +149,8 @@ class LabSettings:
             raise ConfigurationError(f"unknown path {self.path!r}; choose one of: {', '.join(LAB_PATHS)}")
         if self.limits not in LIMIT_CHOICES:
             raise ConfigurationError(f"unknown limits {self.limits!r}; choose one of: {', '.join(LIMIT_CHOICES)}")
+        if self.baseline not in BASELINES:
+            raise ConfigurationError(f"unknown baseline {self.baseline!r}; choose one of: {', '.join(BASELINES)}")
         if self.formula not in FORMULAS:
             raise ConfigurationError(f"unknown formula {self.formula!r}; choose one of: {', '.join(FORMULAS)}")
         if self.robot is not None and not (isinstance(self.robot, str) and self.robot):
@@ -157,6 +170,11 @@ class LabSettings:
     def gain(self) -> float:
         """h = λι (dimensionless), what the discrete controllers use."""
         return self.lam * self.dt
+
+    @property
+    def algorithms(self) -> tuple[str, ...]:
+        """The controllers that run, FLTVE first: ("fltve", *the baseline's)."""
+        return ("fltve", *BASELINES[self.baseline])
 
     @property
     def task_name(self) -> str:

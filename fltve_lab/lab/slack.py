@@ -3,8 +3,9 @@
 FLTVE's layers 2 and 3 turn the limits into equations with slacks γ, θ:
 q − q⁺ + γ∘γ = 0 and θ∘θ − q + q⁻ = 0, so once they have converged γ² = q⁺ − q and
 θ² = q − q⁻: the squared slack *is* the margin to that limit, and a slack near 0 marks the
-active limit. The tab shows the margin to the nearer limit of every joint over time (both
-algorithms on one chart), and a per-joint table of both margins next to θ², γ².
+active limit. The tab shows the margin to the nearer limit of every FLTVE joint over time, and
+each baseline's worst joint (the conventional (19), QP IK), on one chart, and a per-joint table
+of both margins next to θ², γ².
 Everything is read from published snapshots; nothing here computes the controller.
 """
 
@@ -20,7 +21,10 @@ from fltve_lab.lab.snapshot import ArmView, LabSnapshot
 
 __all__ = ["JointActivity", "limit_activity", "activity_table", "nearest_margin_deg", "SlackPlots"]
 
-_COLORS = {"fltve": "31, 119, 180", "conventional": "148, 103, 189", "at_limit": "#e67e00", "beyond": "#c81e1e"}
+_COLORS = {"fltve": "31, 119, 180", "conventional": "148, 103, 189", "qp": "0, 170, 200",
+           "at_limit": "#e67e00", "beyond": "#c81e1e"}
+_LABELS = {"conventional": "Conventional (19)", "qp": "QP IK (pink)"}
+_DASHES = {"conventional": [6, 4], "qp": [2, 3]}
 
 
 class JointActivity(NamedTuple):
@@ -84,7 +88,7 @@ def _mark(text: str, row: JointActivity, which: str) -> str:
 
 def activity_table(snapshot: LabSnapshot) -> str:
     """Markdown: FLTVE's per-joint margins (degrees) and squared slacks, the active limit
-    highlighted, then the conventional controller's worst joint."""
+    highlighted, then each baseline's worst joint."""
     rows = limit_activity(snapshot.arms[0])
     lines = ["| joint | q − q⁻ (°) | θ² (°) | q⁺ − q (°) | γ² (°) |", "|:--|--:|--:|--:|--:|"]
     for row in rows:
@@ -92,13 +96,15 @@ def activity_table(snapshot: LabSnapshot) -> str:
             f"| q{row.joint} | {_mark(_deg(row.lower_margin), row, 'q⁻')} | {_deg(row.theta_sq)} "
             f"| {_mark(_deg(row.upper_margin), row, 'q⁺')} | {_deg(row.gamma_sq)} |"
         )
-    conventional = snapshot.arms[1]
-    worst = int(np.argmax(-np.minimum(conventional.margin_lower, conventional.margin_upper)))
-    nearest = min(conventional.margin_lower[worst], conventional.margin_upper[worst])
-    state = "outside its band" if nearest < 0 else "inside"
+    baselines = []
+    for arm in snapshot.arms[1:]:
+        worst = int(np.argmax(-np.minimum(arm.margin_lower, arm.margin_upper)))
+        nearest = min(arm.margin_lower[worst], arm.margin_upper[worst])
+        state = "outside its band" if nearest < 0 else "inside"
+        baselines.append(f" {_LABELS[arm.name]}: nearest q{worst + 1}, {_deg(nearest)}° ({state}).")
     lines.append("")
     lines.append(f"<small>FLTVE (18); bold: the nearer limit, orange: active (within the scene's tolerance), "
-                 f"red: beyond. Conventional (19): nearest q{worst + 1}, {_deg(nearest)}° ({state}).</small>")
+                 f"red: beyond.{''.join(baselines)}</small>")
     return "\n".join(lines)
 
 
@@ -117,6 +123,7 @@ class SlackPlots:
 
     def __init__(self, server: viser.ViserServer, snapshot: LabSnapshot):
         self._n = snapshot.robot.n
+        self._names = tuple(arm.name for arm in snapshot.arms)
         self._show_baseline = True
         self.chart = server.gui.add_uplot(
             self._data(snapshot),
@@ -128,7 +135,8 @@ class SlackPlots:
             height=230,
         )
         self.caption = server.gui.add_markdown(
-            "<small>Solid blue: each FLTVE joint; dashed purple: the conventional controller's worst joint; "
+            "<small>Solid blue: each FLTVE joint; dashed purple / dotted cyan: the worst joint of the "
+            "conventional (19) / QP IK baseline; "
             "red dashes: 0 = at a limit (below: outside the band). Once layers 2–3 have converged "
             "γ² = q⁺ − q and θ² = q − q⁻: a vanishing slack is an active limit.</small>"
         )
@@ -137,10 +145,10 @@ class SlackPlots:
     def _series(self) -> tuple[dict, ...]:
         fltve = [{"label": f"q{i + 1} FLTVE", "stroke": f"rgba({_COLORS['fltve']}, 0.9)", "width": 1.5}
                  for i in range(self._n)]
-        conventional = {"label": "worst conventional", "stroke": f"rgba({_COLORS['conventional']}, 0.9)", "width": 2,
-                        "dash": [6, 4], "show": self._show_baseline}
+        baselines = [{"label": f"worst {_LABELS[name]}", "stroke": f"rgba({_COLORS[name]}, 0.9)", "width": 2,
+                      "dash": _DASHES[name], "show": self._show_baseline} for name in self._names[1:]]
         zero = {"label": "0 (limit)", "stroke": "rgba(200, 30, 30, 0.8)", "width": 1.5, "dash": [3, 3]}
-        return ({"label": "t (s)"}, zero, *fltve, conventional)
+        return ({"label": "t (s)"}, zero, *fltve, *baselines)
 
     def _data(self, snapshot: LabSnapshot) -> tuple[np.ndarray, ...]:
         history = snapshot.history
@@ -150,17 +158,18 @@ class SlackPlots:
         else:
             t = history.time
             margins = [nearest_margin_deg(arm.q, history.lower, history.upper) for arm in history.arms]
-        return (t, np.zeros_like(t), *[margins[0][:, i] for i in range(self._n)], margins[1].min(axis=1))
+        return (t, np.zeros_like(t), *[margins[0][:, i] for i in range(self._n)], *[m.min(axis=1) for m in margins[1:]])
 
     def set_baseline_visible(self, visible: bool) -> None:
-        """Show or hide the conventional series (display thread only)."""
+        """Show or hide the baseline series (display thread only)."""
         self._show_baseline = bool(visible)
         self.chart.series = self._series()
 
     def update(self, snapshot: LabSnapshot) -> None:
         """Push the snapshot (call inside ``server.atomic()``); a new robot changes the series."""
-        if snapshot.robot.n != self._n:
-            self._n = snapshot.robot.n
+        names = tuple(arm.name for arm in snapshot.arms)
+        if snapshot.robot.n != self._n or names != self._names:
+            self._n, self._names = snapshot.robot.n, names
             self.chart.series = self._series()
         self.chart.data = self._data(snapshot)
         self.table.content = activity_table(snapshot)

@@ -47,7 +47,8 @@ def test_page_shows_controls_and_plots_and_play_advances_server_time(lab, tmp_pa
                 "Limit width ± (°)",
                 "Path l_d(t)",
                 "Posture task Σq̇ = 0 (layer 4)",
-                "Show baseline (19)",
+                "Show baseline(s)",
+                "Baseline",
                 "Tracking error, log₁₀ e (e in m)",
                 "Joints against their limits",
                 "Joint sum Σq (last link's angle)",
@@ -94,5 +95,29 @@ def test_page_shows_controls_and_plots_and_play_advances_server_time(lab, tmp_pa
             data = Path(download.value.path()).read_bytes()
             names = zipfile.ZipFile(io.BytesIO(data)).namelist()
             assert sorted(names) == ["conventional.csv", "fltve.csv", "lab.json"]
+        finally:
+            browser.close()
+
+
+def test_the_baseline_chosen_in_the_page_runs_with_its_own_readouts(lab):
+    """Choosing "both" in the Baseline dropdown restarts with three arms; the readouts show the
+    QP arm's own numbers, as the server computed them."""
+    expect = sync_api.expect
+    with sync_api.sync_playwright() as playwright:
+        browser = launch_chromium(playwright)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(lab.url)
+            page.get_by_role("button", name="Play", exact=True).wait_for(timeout=60_000)
+            page.locator("input[value='conventional (19)']").first.click()
+            page.get_by_role("option", name="both: (19) and QP IK").click()
+            lab.engine.wait_for(lambda s: [a.name for a in s.arms] == ["fltve", "conventional", "qp"], timeout=30)
+            for _ in range(5):
+                page.get_by_role("button", name="Step", exact=True).click()
+            snapshot = lab.engine.wait_for(lambda s: s.step == 5, timeout=30)
+            qp = snapshot.arms[2]
+            expect(page.get_by_text("QP IK (pink)", exact=True).first).to_be_visible(timeout=20_000)
+            expect(page.get_by_text(f"{qp.error:.2e} m", exact=True).first).to_be_visible(timeout=20_000)
+            assert qp.failure is None and qp.steps == 5
         finally:
             browser.close()
