@@ -43,6 +43,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 from fltve_lab.experiments_qp import BackgroundQpRuns, QP_FIGURE, plot_qp_comparison, qp_section, qp_summary
+from fltve_lab.forked import ForkedCall
 from fltve_lab.formulas import get_formula
 from fltve_lab.long_runs import long_run_section, long_run_study, plot_long_runs
 from fltve_lab.startup_study import STARTS, lookup, startup_section, startup_study
@@ -961,16 +962,6 @@ def _render(jobs: dict[str, FigureJob], out_dir: Path, on_done: Callable[[], Non
     return figures
 
 
-def _render_child(jobs: dict[str, FigureJob], out_dir: Path, send) -> None:
-    """Body of the forked figure process: render, then send ("ok", paths) or ("error", text)."""
-    try:
-        send.send(("ok", {key: str(path) for key, path in _render(jobs, out_dir).items()}))
-    except BaseException as error:  # noqa: BLE001 - reported to the parent, which renders again
-        send.send(("error", f"{type(error).__name__}: {error}"))
-    finally:
-        send.close()
-
-
 def _can_fork() -> bool:
     """Whether figures may render in a forked process: Linux, fork available, more than one CPU."""
     return (
@@ -982,51 +973,34 @@ def _can_fork() -> bool:
 
 
 class _BackgroundFigures:
-    """Figures rendered in a forked child process while this one goes on simulating.
-
-    matplotlib holds the GIL, so a thread would not overlap with the simulations; a forked child
-    shares the finished runs without copying or pickling them and writes the PNGs itself. Where
-    fork is unavailable (or the child fails) the figures are rendered here, in :meth:`result`.
+    """Figures rendered in a forked child process (:class:`fltve_lab.forked.ForkedCall`) while
+    this one goes on simulating; where fork is unavailable (or the child fails) they are
+    rendered here, in :meth:`result`.
     """
 
     def __init__(self, jobs: dict[str, FigureJob], out_dir: Path):
         self.jobs = jobs
         self.out_dir = out_dir
-        self.process = None
-        if _can_fork():
-            context = multiprocessing.get_context("fork")
-            self.receive, send = context.Pipe(duplex=False)
-            for stream in (sys.stdout, sys.stderr):  # nothing buffered may be written twice
-                stream.flush()
-            self.process = context.Process(target=_render_child, args=(jobs, out_dir, send), daemon=True)
-            self.process.start()
-            send.close()
+        self._call = ForkedCall(lambda: _render(jobs, out_dir), parallel=_can_fork())
+
+    @property
+    def process(self):
+        """The child process, or None."""
+        return self._call.process
 
     def result(self, on_done: Callable[[], None] | None = None) -> dict[str, Path]:
         """Wait for the child and return its figures (rendering them here if it could not)."""
-        if self.process is not None:
-            try:
-                status, payload = self.receive.recv()
-            except EOFError:
-                status, payload = "crashed", None
-            finally:
-                self.close()
-            if status == "ok":
-                for _ in payload:
-                    if on_done is not None:
-                        on_done()
-                return {key: Path(path) for key, path in payload.items()}
-        return _render(self.jobs, self.out_dir, on_done)
+        ok, figures = self._call.forked_result()
+        if not ok:
+            return _render(self.jobs, self.out_dir, on_done)
+        for _ in figures:
+            if on_done is not None:
+                on_done()
+        return figures
 
     def close(self) -> None:
         """Join the child (terminating it if this process is leaving early)."""
-        if self.process is None:
-            return
-        process, self.process = self.process, None
-        if process.is_alive() and not self.receive.poll():
-            process.terminate()
-        process.join()
-        self.receive.close()
+        self._call.close()
 
 
 # ------------------------------------------------------------------------- report and json

@@ -18,14 +18,13 @@ hard constraints. :func:`qp_section` states what was measured against that.
 
 from __future__ import annotations
 
-import multiprocessing
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
+from fltve_lab.forked import ForkedCall
 from fltve_lab.robots import Robot
 from fltve_lab.simulate import RunConfig, RunResult, simulate
 
@@ -55,20 +54,9 @@ def qp_runs(dts: tuple[float, ...], duration: float, robot: Robot, progress: Pro
     return runs
 
 
-def _child(dts: tuple[float, ...], duration: float, robot_name: str, send) -> None:
-    """Body of the forked process: run the QP IK runs, send ("ok", runs) or ("error", text)."""
-    from fltve_lab.robots import load_robot
-
-    try:
-        send.send(("ok", qp_runs(dts, duration, load_robot(robot_name), None)))
-    except BaseException as error:  # noqa: BLE001 - reported to the parent, which runs them again
-        send.send(("error", f"{type(error).__name__}: {error}"))
-    finally:
-        send.close()
-
-
 class BackgroundQpRuns:
-    """The QP IK runs in a forked process while reproduce's other runs go on.
+    """The QP IK runs in a forked process (:class:`fltve_lab.forked.ForkedCall`) while
+    reproduce's other runs go on.
 
     QP IK's step is Python (pink) and ~100× the FLTVE's, so its ι = 0.001 s run is the longest of
     reproduce; on 2+ cores it overlaps with the compiled runs instead of adding to them. Where fork
@@ -77,53 +65,27 @@ class BackgroundQpRuns:
     Args:
         dts: Sampling gaps ι, seconds.
         duration: Run length, seconds.
-        robot: The arm (the child loads it again by name).
+        robot: The arm.
         parallel: Fork a child (Linux, 2+ CPUs) or run in :meth:`result`.
     """
 
     DESCRIPTION = "QP IK (pink), ι = 0.1, 0.01, 0.001 s"
 
     def __init__(self, dts: tuple[float, ...], duration: float, robot: Robot, *, parallel: bool):
-        self.dts, self.duration, self.robot = dts, duration, robot
-        self.process = None
-        if parallel:
-            context = multiprocessing.get_context("fork")
-            self.receive, send = context.Pipe(duplex=False)
-            for stream in (sys.stdout, sys.stderr):  # nothing buffered may be written twice
-                stream.flush()
-            self.process = context.Process(target=_child, args=(dts, duration, robot.name, send), daemon=True)
-            self.process.start()
-            send.close()
+        self._call = ForkedCall(lambda: qp_runs(dts, duration, robot, None), parallel=parallel)
 
     def result(self, progress: Progress | None = None) -> dict[str, RunResult]:
         """The runs, by :func:`qp_key` (waits for the child)."""
         if progress is not None:
             progress(self.DESCRIPTION, 0, 1)
-        runs = None
-        if self.process is not None:
-            try:
-                status, payload = self.receive.recv()
-            except EOFError:
-                status, payload = "crashed", None
-            finally:
-                self.close()
-            if status == "ok":
-                runs = payload
-        if runs is None:
-            runs = qp_runs(self.dts, self.duration, self.robot, None)
+        runs = self._call.result()
         if progress is not None:
             progress(self.DESCRIPTION, 1, 1)
         return runs
 
     def close(self) -> None:
         """Join the child (terminating it if reproduce is leaving early)."""
-        if self.process is None:
-            return
-        process, self.process = self.process, None
-        if process.is_alive() and not self.receive.poll():
-            process.terminate()
-        process.join()
-        self.receive.close()
+        self._call.close()
 
 
 def _slope(dts: list[float], errors: list[float]) -> float:
