@@ -71,8 +71,8 @@ NOTE = (
 )
 
 NOISE_NOTE = (
-    "<small>q̂ = q + N(0, σ_q²) is what both controllers measure; w(t) = c + a sin(2πt/P) + N(0, σ_ν²) "
-    "is added to every row of ν (both controllers, each its own seeded draws).</small>"
+    "<small>q̂ = q + N(0, σ_q²) is what every controller measures; w(t) = c + a sin(2πt/P) + N(0, σ_ν²) "
+    "is added to every row of ν (every controller, each its own seeded draws).</small>"
 )
 
 
@@ -156,7 +156,7 @@ class BeyondControls:
                                           initial_value=self._robot_name,
                                           hint="Spatial arms track x, y, z (m = 3) through pinocchio; paths are placed by the core")
             self.task = gui.add_dropdown("Layer-4 task · at once", tuple(TASK_LABELS.values()),
-                                         initial_value=TASK_LABELS[kind], hint="A q̇ + B q = d, FLTVE only")
+                                         initial_value=TASK_LABELS[kind], hint="A q̇ + B q = d: FLTVE layer 4 and QP IK's equality (not the conventional (19))")
             self.lock_joint = gui.add_dropdown("Locked joint k", joints, initial_value=k, visible=kind == "lock")
             self.couple_first = gui.add_dropdown("Coupled joint i", joints, initial_value=i, visible=kind == "couple")
             self.couple_second = gui.add_dropdown("Coupled joint j", joints, initial_value=j, visible=kind == "couple",

@@ -283,7 +283,7 @@ class LabEngine:
         self._wake.set()
 
     def reset(self) -> None:
-        """Restart both controllers from q(t₀) with the requested settings (clears failures)."""
+        """Restart every controller from q(t₀) with the requested settings (clears failures)."""
         with self._lock:
             self._reset_requests += 1
         self._wake.set()
@@ -394,7 +394,7 @@ class LabEngine:
                         # Every live arm failed on the first step (done = 0): publish the failure.
                         changed = changed or not self._any_alive()
                 if self._settings.playing and not self._any_alive():
-                    self._force_pause()  # both controllers failed: nothing left to play
+                    self._force_pause()  # every controller failed: nothing left to play
                     changed = True
                 last_wall, was_playing = started, playing
                 if done or changed:
@@ -619,7 +619,7 @@ class LabEngine:
 
     @staticmethod
     def _warm_up(configs: dict[str, RunConfig], robot: Robot, q0: np.ndarray, target: np.ndarray) -> None:
-        """Step throwaway copies of both controllers once, so a compiled back end (numba)
+        """Step throwaway copies of the controllers once, so a compiled back end (numba)
         compiles (or loads its cache) now, before anyone watches, not on the first Play."""
         for config in configs.values():
             try:
@@ -711,7 +711,7 @@ class LabEngine:
         arm.batch_count = 0
 
     def _record(self, t: float, target: np.ndarray) -> None:
-        """Append one sample of both controllers at t (the state before the step from t)."""
+        """Append one sample of every controller at t (the state before the step from t)."""
         kin, n = self._kinematics, self._n_joints
         lower, upper = self._band.bounds(t)
         self._shared_ring.append(np.concatenate([[t], target, self._to_scene(target), lower, upper]))

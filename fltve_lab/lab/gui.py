@@ -185,7 +185,7 @@ class LabGui:
                                                  "ż_b = −c (q − q(t₀)) toward the start posture; 0 = the paper's "
                                                  "minimum-norm step, which drifts from period to period")
             self.posture = gui.add_checkbox("Posture task Σq̇ = 0 (layer 4)", settings.task_name == "posture",
-                                            hint="FLTVE layer 4: A = [1 … 1], B = 0, d = 0 keeps the joint sum (last link's angle)")
+                                            hint="Layer 4 of FLTVE (and QP IK's equality): A = [1 … 1], B = 0, d = 0 keeps the joint sum (last link's angle)")
         with gui.add_folder("Restarts from q(t₀)"):
             self.dt = gui.add_dropdown("ι (sampling gap, s)", tuple(_dt_label(v) for v in DT_CHOICES),
                                        initial_value=_dt_label(settings.dt), hint="The paper uses 0.1, 0.01 and 0.001 s")
