@@ -206,7 +206,9 @@ def _weighted_jacobian(task: Task, configuration: Configuration) -> np.ndarray:
     """W J of a pink task, W = diag(cost) as in pink's ``Task.compute_qp_objective``."""
     jacobian = task.compute_jacobian(configuration)
     cost = 1.0 if task.cost is None else task.cost
-    return np.broadcast_to(np.asarray(cost, dtype=float), (jacobian.shape[0],))[:, None] * jacobian
+    if np.isscalar(cost):
+        return float(cost) * jacobian
+    return np.asarray(cost, dtype=float)[:, None] * jacobian
 
 
 def _check_backend(name: str) -> str:
@@ -379,9 +381,10 @@ class QpIkController(MultistepController):
         """
         rows = [_weighted_jacobian(task, configuration) for task in tasks]
         rows += [task.compute_jacobian(configuration) for task in constraints]
-        stacked = np.vstack(rows)
-        if self.damping > SINGULAR_RATIO * (np.sum(stacked * stacked) + self.damping):
+        frobenius_sq = sum(float(np.vdot(row, row)) for row in rows)
+        if self.damping > SINGULAR_RATIO * (frobenius_sq + self.damping):
             return  # μ alone bounds the curvature from below (σ²_max ≤ ‖·‖²_F): no SVD needed
+        stacked = np.vstack(rows)
         sigma = np.linalg.svd(stacked, compute_uv=False)
         n = stacked.shape[1]
         sigma_min_sq = sigma[-1] ** 2 if sigma.size >= n else 0.0
