@@ -116,3 +116,23 @@ def test_bad_grids_are_refused_with_the_reason():
         ConfigurationError, match=r"algorithms must be one or more of: fltve, conventional, qp; got \['lqr'\]"
     ):
         run_sweep(algorithms=("lqr",))
+
+
+def test_the_algorithm_is_a_sweep_dimension(tmp_path):
+    """One sweep compares all three controllers cell for cell on the same grid."""
+    result = run_sweep(
+        RunConfig(duration=4.0), gains=(0.1,), widths_deg=(15.0,), postures=(True,),
+        algorithms=("fltve", "conventional", "qp"), out_dir=tmp_path,
+    )
+    assert [cell.config.algorithm for cell in result.cells] == ["fltve", "conventional", "qp"]
+    for cell in result.cells:
+        assert_cell_matches_simulate(cell)
+    qp = result.cells[2]
+    assert qp.engine == "simulate" and qp.max_limit_violation <= 1e-12 and qp.max_posture_drift <= 1e-12
+    with (tmp_path / "sweep.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert [row["algorithm"] for row in rows] == ["fltve", "conventional", "qp"]
+    assert float(rows[2]["steady_error_median"]) == qp.steady_error_median
+    assert sorted(p.name for p in result.figures) == [
+        "heatmap_conventional_dt0.01_posture-on.png", "heatmap_dt0.01_posture-on.png", "heatmap_qp_dt0.01_posture-on.png",
+    ]
