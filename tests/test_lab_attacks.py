@@ -136,6 +136,8 @@ def test_the_robot_dropdown_takes_no_server_path_and_is_no_existence_oracle(lab)
         ("Noise seed", 2**40, 0, "1.09951e+12 is outside [0, 2.14748e+09]"),
         ("σ_q joints (rad)", -0.1, 0.0, "-0.1 is outside [0, 0.1]"),
         ("Simulation", "Explode", "Play", "'Explode' is not one of its options (Play, Pause, Step, Reset)"),
+        ("Baseline", "qp", "conventional (19)",
+         "'qp' is not one of its options (conventional (19), QP IK (pink), both: (19) and QP IK)"),
     ],
 )
 def test_a_value_outside_the_control_is_refused_shown_to_the_sender_and_no_tab_keeps_it(lab, label, bad, in_force, reason):

@@ -200,3 +200,38 @@ def test_the_page_draws_each_baseline_in_its_colour_with_its_own_lines(planar6):
         assert _eventually(lambda: "QP IK" not in lab.gui.readouts.content)
     finally:
         lab.stop()
+
+
+def test_a_baseline_sent_by_a_client_is_checked_then_applied_and_shown_to_every_tab(planar6):
+    """Through viser's own protocol: an option of the control is applied (every tab shows it);
+    a value that is no option was refused before viser applied it (tests/test_lab_attacks.py)."""
+    import asyncio
+
+    from hostile_client import WireClient
+
+    from fltve_lab.lab.app import serve
+
+    lab = serve(planar6, port=0, block=False)
+
+    async def scenario():
+        url = f"ws://127.0.0.1:{lab.port}/"
+        sender, observer = await WireClient.open(url), await WireClient.open(url)
+        await asyncio.gather(sender.ready(), observer.ready())
+        control = sender.find("Baseline")
+        since = len(observer.received)
+        await sender.update(control.uuid, value="both: (19) and QP IK")
+        seen = lambda: [m["updates"]["value"] for m in observer.received[since:]  # noqa: E731
+                        if m.get("type") == "GuiUpdateMessage" and m.get("uuid") == control.uuid]
+        await observer.pump_until(lambda: "both: (19) and QP IK" in seen())
+        for client in (sender, observer):
+            await client.close()
+        return sender.notes()
+
+    try:
+        notes = asyncio.run(scenario())
+        assert notes == []
+        assert lab.engine.settings.baseline == "both"
+        snapshot = lab.engine.wait_for(lambda s: [a.name for a in s.arms] == ["fltve", "conventional", "qp"], 30)
+        assert snapshot.step == 0
+    finally:
+        lab.stop()
