@@ -287,7 +287,7 @@ async def check_lab_works(url: str, origin: str | None = None, timeout: float = 
                    ("Limits q±(t) · restarts", "shrinking ±w → ±w/2 (τ = 10 s)", None),
                    ("FLTVE formula · restarts", "Euler forward", "Euler forward: order 1"),
                    ("σ_q joints (rad)", 1e-4, None), ("Joints shown", "q2 (joint2)", None),
-                   ("Show baseline (19)", False, None)]
+                   ("Baseline", "both: (19) and QP IK", "QP IK (pink)"), ("Show baseline(s)", False, None)]
         for label, value, shows in changes:
             try:
                 control = client.find(label)
