@@ -93,7 +93,8 @@ def h_status(settings: LabSettings) -> tuple[str, bool]:
     tag = "(18)" if settings.formula == "paper" else f"(FLTVE, {fltve.name})"
     tags = {"conventional": f"h < {CONVENTIONAL.stable_h_range[1]:.4f} (19)", "qp": f"h < {EULER.stable_h_range[1]:.0f} (QP IK)"}
     others = "".join(f", {tags[name]}" for name in settings.algorithms[1:])
-    return f"{line}  \nstable for all: h < {fltve.stable_h_range[1]:.4f} {tag}{others}.", False
+    every = "both" if len(settings.algorithms) == 2 else "all"
+    return f"{line}  \nstable for {every}: h < {fltve.stable_h_range[1]:.4f} {tag}{others}.", False
 
 
 def _red(text: str) -> str:
