@@ -136,3 +136,16 @@ def test_the_algorithm_is_a_sweep_dimension(tmp_path):
     assert sorted(p.name for p in result.figures) == [
         "heatmap_conventional_dt0.01_posture-on.png", "heatmap_dt0.01_posture-on.png", "heatmap_qp_dt0.01_posture-on.png",
     ]
+
+
+def test_home_gains_apply_to_the_fltve_cells_and_the_others_run_once_at_zero(tmp_path):
+    result = run_sweep(
+        RunConfig(duration=2.0), gains=(0.1,), widths_deg=(15.0,), postures=(True,),
+        algorithms=("fltve", "qp"), home_gains=(0.0, 0.1), out_dir=tmp_path,
+    )
+    assert [(c.config.algorithm, c.config.home_gain) for c in result.cells] == [("fltve", 0.0), ("fltve", 0.1), ("qp", 0.0)]
+    for cell in result.cells:
+        assert_cell_matches_simulate(cell)
+    assert sorted(p.name for p in result.figures) == [
+        "heatmap_dt0.01_posture-on_c0.1.png", "heatmap_dt0.01_posture-on_c0.png", "heatmap_qp_dt0.01_posture-on.png",
+    ]
