@@ -52,7 +52,7 @@ def main() -> int:
     parser.add_argument("--no-gate", action="store_true", help="allow any number of downloads in flight per client")
     parser.add_argument("--clicks", type=int, default=200)
     args = parser.parse_args()
-    lab = serve("planar6", port=0, block=False, settings=LabSettings(speed=4.0, playing=True))
+    lab = serve("planar6", port=0, block=False, settings=LabSettings(speed=4.0, playing=True), shared=True, draw="server")
     try:
         if args.no_gate:
             lab.gui._downloads.begin = lambda client: True

@@ -55,7 +55,7 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     args = parser.parse_args()
 
-    lab = serve(args.robot, port=0, block=False, settings=LabSettings(dt=args.dt, lam=0.1 / args.dt, speed=args.speed))
+    lab = serve(args.robot, port=0, block=False, shared=True, draw="server", settings=LabSettings(dt=args.dt, lam=0.1 / args.dt, speed=args.speed))
     stop, ready = threading.Event(), threading.Event()
     browser = None
     if args.browser:

@@ -191,7 +191,7 @@ def _sample(lab: LabServer, timers: list[StepTimer], histogram: Histogram, wall0
 def run(seconds: float, every: float, clients: int, robot: str, dt: float) -> dict:
     """Soak the lab; returns the figures and the goal verdicts."""
     settings = LabSettings(dt=dt, lam=0.1 / dt, speed=1.0)
-    lab = serve(robot, port=0, block=False, settings=settings)
+    lab = serve(robot, port=0, block=False, shared=True, draw="server", settings=settings)
     stop, ready = threading.Event(), threading.Event()
     errors: list[str] = []
     browser = threading.Thread(target=_clients, args=(lab.url, clients, stop, ready, errors), daemon=True)

@@ -283,6 +283,26 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 1, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     from fltve_lab.lab.app import serve
 
@@ -291,6 +311,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     serve(
         robot=args.robot, host=args.host, port=args.port, ee_frame=args.ee_frame, token=args.token,
         allowed_origins=tuple(args.allow_origin), allow_share=args.allow_share,
+        shared=args.shared, presenter_token=args.presenter_token, max_sessions=args.max_sessions,
+        idle_s=60.0 * args.idle_minutes,
     )
     return 0
 
@@ -321,6 +343,16 @@ def build_parser() -> argparse.ArgumentParser:
                        help="extra websocket Origin to accept, e.g. a reverse proxy's https://lab.example.org (repeatable)")
     serve.add_argument("--allow-share", action="store_true",
                        help="let clients open viser's public share tunnel (refused server-side by default)")
+    serve.add_argument("--max-sessions", type=_positive_int, default=None, metavar="N",
+                       help="at most N labs at once, one per tab; the next tab is told the lab is full "
+                            "(default: 15 per CPU)")
+    serve.add_argument("--idle-minutes", type=_positive_float, default=30.0, metavar="MINUTES",
+                       help="close a session after this long without input, freeing its memory (default: %(default)s)")
+    serve.add_argument("--shared", action="store_true",
+                       help="lecture mode: one lab for every tab; tabs of this machine (or holders of "
+                            "--presenter-token) drive it, the others follow read-only")
+    serve.add_argument("--presenter-token", default=None, metavar="TOKEN",
+                       help="with --shared: whoever opens the printed presenter URL (?presenter=TOKEN) drives too")
     serve.set_defaults(handler=_cmd_serve)
 
     run = commands.add_parser("run", help="run one experiment headless (defaults: the paper's Section V)")

@@ -297,6 +297,77 @@ class UrdfKinematics:
         return np.array(points + [placement.translation]).reshape(self.n_joints + 1, 3)
 
 
+class JointPlacements:
+    """Placements of URDF joints' child links relative to their parents, for rendering.
+
+    A rendered URDF is a tree of frames, one per joint, each placed relative to its parent
+    link (``T_parent_child``, what a URDF viewer sets). This evaluates them with pinocchio's
+    frame kinematics on the full model of the URDF text (``framesForwardKinematics``, then
+    ``oMf[parent]⁻¹ · oMf[child]`` per joint): the same kinematics the controllers use, not a
+    second implementation. Joints the controllers do not drive stay at 0 clipped into their
+    limits, as :class:`UrdfKinematics` locks them.
+
+    Not thread-safe (one preallocated ``Data``): one instance per thread that renders.
+
+    Args:
+        urdf_text: The robot's (checked) URDF text.
+        joints: (joint name, parent link, child link) of every rendered joint frame, in order.
+        driven: Names of the joints in the order of the controllers' q.
+
+    Raises:
+        RobotError: The URDF does not build, or a link or driven joint is not in it.
+    """
+
+    def __init__(self, urdf_text: str, joints: Sequence[tuple[str, str, str]], driven: Sequence[str]):
+        self.model = build_model(urdf_text)
+        self.data = self.model.createData()
+        frames = {frame.name: index for index, frame in enumerate(self.model.frames)}
+        missing = sorted({link for _, parent, child in joints for link in (parent, child)} - set(frames))
+        if missing:
+            raise RobotError(f"links {missing} of the rendered URDF are not frames of its pinocchio model")
+        self._pairs = [(frames[parent], frames[child]) for _, parent, child in joints]
+        self._config = pin.neutral(self.model)
+        self._slots: list[tuple[int, int]] = []  # (index in q, pinocchio joint id)
+        for index, name in enumerate(driven):
+            if not self.model.existJointName(name):
+                raise RobotError(f"driven joint {name!r} is not in the URDF")
+            self._slots.append((index, self.model.getJointId(name)))
+        driven_ids = {joint_id for _, joint_id in self._slots}
+        for joint_id in range(1, self.model.njoints):
+            joint = self.model.joints[joint_id]
+            if joint_id not in driven_ids and joint.nq == 1:
+                low, high = self.model.lowerPositionLimit[joint.idx_q], self.model.upperPositionLimit[joint.idx_q]
+                self._config[joint.idx_q] = min(max(0.0, low), high)
+
+    def local(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each rendered joint's child link in its parent link's frame at joints q.
+
+        Args:
+            q: The controllers' joint values, radians (or metres), in ``driven`` order.
+
+        Returns:
+            (wxyz, xyz): unit quaternions (k × 4, scalar first) and translations (k × 3, metres).
+        """
+        model, config = self.model, self._config
+        for index, joint_id in self._slots:
+            joint = model.joints[joint_id]
+            if joint.nq == 2:  # continuous: (cos, sin)
+                config[joint.idx_q] = math.cos(q[index])
+                config[joint.idx_q + 1] = math.sin(q[index])
+            else:
+                config[joint.idx_q] = q[index]
+        pin.framesForwardKinematics(model, self.data, config)
+        placements = self.data.oMf
+        wxyz = np.empty((len(self._pairs), 4))
+        xyz = np.empty((len(self._pairs), 3))
+        for row, (parent, child) in enumerate(self._pairs):
+            relative = placements[parent].actInv(placements[child])
+            x, y, z, w = pin.Quaternion(relative.rotation).coeffs()
+            wxyz[row] = (w, x, y, z)
+            xyz[row] = relative.translation
+        return wxyz, xyz
+
+
 def build_model(text: str) -> pin.Model:
     """Pinocchio model (no geometry, so no mesh is read) of checked URDF text.
 

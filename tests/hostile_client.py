@@ -121,7 +121,10 @@ class WireClient:
 
     async def ready(self, timeout: float = 30.0) -> bool:
         """Read until the server has replayed the lab's current state (``ReplayDoneMessage``)."""
-        return await self.pump_until(lambda: any(m.get("type") == "ReplayDoneMessage" for m in self.received), timeout)
+        # A session's page (per-tab GUI) is built after the replay, once the camera is in:
+        # wait for its last control too ("Joints shown", the charts' selector).
+        return await self.pump_until(lambda: any(m.get("type") == "ReplayDoneMessage" for m in self.received)
+                                     and any(c.label == "Joints shown" for c in self.controls.values()), timeout)
 
     def notes(self) -> list[str]:
         """Bodies of the notifications this client was shown."""

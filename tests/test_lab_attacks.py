@@ -32,7 +32,7 @@ def planar6():
 
 @pytest.fixture
 def lab(planar6):
-    server = serve(planar6, port=0, block=False)
+    server = serve(planar6, port=0, block=False, shared=True, draw="server")
     yield server
     server.stop()
 
@@ -205,7 +205,10 @@ def test_an_engine_refusal_puts_every_tab_back_to_the_value_in_force(lab, monkey
         return result
 
     seen, notes = asyncio.run(scenario())
-    assert seen == [12.5, 10.0]  # shown, then back to the value in force
+    # Back to the value in force. viser may never deliver the refused 12.5 to the observer:
+    # its buffer replaces a control's pending value by the newer one (the display's reset), so
+    # the transient shows only when the reset comes after viser's send window.
+    assert seen[-1] == 10.0 and set(seen) <= {12.5, 10.0} and seen in ([12.5, 10.0], [10.0])
     assert notes == ["λ refused for this test"]
     assert lab.gui.lam.value == 10.0 and lab.engine.settings.lam == 10.0
 

@@ -69,7 +69,7 @@ class HeldFactory:
 
 def test_the_page_is_served_while_preparing_and_play_appears_when_ready(planar6):
     factory = HeldFactory()
-    lab = LabServer(planar6, "127.0.0.1", 0, LabSettings(), 1.0, background=True, engine_factory=factory)
+    lab = LabServer(planar6, "127.0.0.1", 0, LabSettings(), 1.0, background=True, engine_factory=factory, shared=True, draw="server")
     try:
         with urllib.request.urlopen(lab.url, timeout=5) as response:
             assert response.status == 200 and b"<html" in response.read().lower()
@@ -92,7 +92,7 @@ def test_the_page_is_served_while_preparing_and_play_appears_when_ready(planar6)
 
 def test_a_failed_preparation_is_shown_in_the_page_and_the_server_keeps_serving(planar6):
     factory = HeldFactory(error=RuntimeError("LLVM ran out of memory"))
-    lab = LabServer(planar6, "127.0.0.1", 0, LabSettings(), 1.0, background=True, engine_factory=factory)
+    lab = LabServer(planar6, "127.0.0.1", 0, LabSettings(), 1.0, background=True, engine_factory=factory, shared=True, draw="server")
     try:
         factory.release.set()
         assert lab.wait_ready(30)
@@ -106,7 +106,7 @@ def test_a_failed_preparation_is_shown_in_the_page_and_the_server_keeps_serving(
 
 def test_stopping_while_preparing_builds_nothing_and_frees_the_port(planar6):
     factory = HeldFactory()
-    lab = LabServer(planar6, "127.0.0.1", 0, LabSettings(), 1.0, background=True, engine_factory=factory)
+    lab = LabServer(planar6, "127.0.0.1", 0, LabSettings(), 1.0, background=True, engine_factory=factory, shared=True, draw="server")
     lab.stop()
     factory.release.set()
     lab._preparer.join(30)

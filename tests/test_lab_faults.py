@@ -311,7 +311,7 @@ def reset_through_the_page(lab: LabServer, q0) -> None:
 @pytest.fixture
 def faulty_lab(planar6):
     kinematics = FaultyKinematics(planar6.kinematics)
-    lab = serve(replace(planar6, kinematics=kinematics), port=0, block=False)
+    lab = serve(replace(planar6, kinematics=kinematics), port=0, block=False, shared=True, draw="server")
     client = WebsocketClient(lab.server)
     yield lab, kinematics, client
     client.close()

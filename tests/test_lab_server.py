@@ -29,13 +29,13 @@ def planar6():
 
 @pytest.fixture
 def lab(planar6):
-    server = serve(planar6, port=0, block=False)
+    server = serve(planar6, port=0, block=False, shared=True, draw="server")
     yield server
     server.stop()
 
 
 def test_serve_prints_the_url_and_binds_localhost(planar6, capsys):
-    lab = serve(planar6, port=0, block=False)
+    lab = serve(planar6, port=0, block=False, shared=True, draw="server")
     try:
         assert lab.url == f"http://127.0.0.1:{lab.port}/"
         assert lab.url in capsys.readouterr().out
@@ -183,7 +183,7 @@ class _FailingKinematics:
 
 def test_injected_failure_pauses_with_a_message_and_the_server_keeps_serving(planar6):
     kinematics = _FailingKinematics(planar6.kinematics)
-    lab = serve(replace(planar6, kinematics=kinematics), port=0, block=False)
+    lab = serve(replace(planar6, kinematics=kinematics), port=0, block=False, shared=True, draw="server")
     try:
         lab.engine.step(20)
         lab.engine.wait_for(lambda s: s.step == 20)
@@ -211,8 +211,8 @@ def test_a_busy_port_is_refused_and_stop_frees_the_port(planar6):
         other.listen()
         busy = other.getsockname()[1]
         with pytest.raises(PortInUseError, match=f"port {busy} on 127.0.0.1 is already in use"):
-            serve(planar6, port=busy, block=False)
-    lab = serve(planar6, port=busy, block=False)
+            serve(planar6, port=busy, block=False, shared=True, draw="server")
+    lab = serve(planar6, port=busy, block=False, shared=True, draw="server")
     assert lab.port == busy
     lab.stop()
     assert not lab.engine.running
@@ -234,7 +234,7 @@ def test_the_lab_server_is_hardened(lab):
 
 
 def test_a_token_is_required_when_set(planar6):
-    lab = serve(planar6, port=0, block=False, token="s3cret-token-123")
+    lab = serve(planar6, port=0, block=False, shared=True, draw="server", token="s3cret-token-123")
     try:
         assert lab.url.endswith("/?token=s3cret-token-123")
         with pytest.raises(urllib.error.HTTPError, match="403"):

@@ -188,7 +188,7 @@ def test_engine_updates_from_many_threads_are_neither_lost_nor_torn(planar6):
 
 
 def test_gui_callbacks_from_many_threads_through_the_server(planar6):
-    lab = serve(planar6, port=0, block=False, settings=LabSettings(dt=0.01, playing=True))
+    lab = serve(planar6, port=0, block=False, shared=True, draw="server", settings=LabSettings(dt=0.01, playing=True))
     watcher = Watcher(lab.engine)
     watcher.start()
     try:

@@ -91,6 +91,12 @@ ERROR_BACKOFF_S = 0.5
 """After an unexpected engine error the thread waits this long before its next tick: a fault
 that repeats must not turn into a loop that burns a core."""
 
+PUBLISH_MIN_S = 0.04
+"""While playing, snapshots are at least this far apart (s): the display's period (25 Hz)."""
+
+PUBLISH_MAX_S = 0.25
+"""... and at most this far apart even when no display takes them (tests, headless use)."""
+
 RECORD_PERIOD_S = 0.01
 """Recorded samples are max(ι, this) simulated seconds apart (plots, traces, download)."""
 
@@ -198,6 +204,10 @@ class LabEngine:
         self._pending_steps = 0
         self._exports: list[Future] = []
         self._thread: threading.Thread | None = None
+        self.on_request: Callable[[], None] = lambda: None
+        """Called on every request from the page (a session's idle clock listens)."""
+        self._driver = None  # a Stepper that ticks this engine instead of its own thread
+        self._ticking = threading.Lock()  # held by a Stepper during this engine's tick
         self._snapshot: LabSnapshot | None = None
 
         # Engine-thread state (built here before the thread exists, then only there).
@@ -211,6 +221,15 @@ class LabEngine:
         self._dropped_s = 0.0
         self._robot_view: RobotView | None = None
         self._target_clamped = False
+        self._last_wall = self._clock()
+        self._debt = 0.0
+        self._was_playing = False
+        self._published_at = -math.inf
+        self._taken = True
+        self.busy_s = 0.0
+        self._tick_stats: tuple[float, float] = (math.nan, math.nan)
+        self._tick_stats_at = -math.inf
+        """Wall seconds spent in :meth:`tick` so far (CPU share per session in the benchmarks)."""
         self._rebuild(self._settings)
         self._publish()
 
@@ -219,6 +238,8 @@ class LabEngine:
     def start(self) -> "LabEngine":
         """Start the engine thread (idempotent); returns self."""
         with self._lock:
+            if self._driver is not None:
+                raise RuntimeError("this engine is ticked by a Stepper")
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="fltve-lab-engine", daemon=True)
                 self._thread.start()
@@ -234,7 +255,9 @@ class LabEngine:
 
     @property
     def running(self) -> bool:
-        """Whether the engine thread is alive."""
+        """Whether the engine thread (its own, or its Stepper's) is alive."""
+        if self._driver is not None:
+            return self._driver.running
         return self._thread is not None and self._thread.is_alive()
 
     @property
@@ -254,6 +277,7 @@ class LabEngine:
             ConfigurationError: Unknown field or invalid value, or a task joint the robot does
                 not have (nothing is changed).
         """
+        self.on_request()
         with self._lock:
             requested = self._requested.with_(**changes)
             if requested.task is not None and requested.robot == self._requested.robot:
@@ -275,6 +299,7 @@ class LabEngine:
 
     def step(self, count: int = 1) -> None:
         """Pause and advance ``count`` sampling gaps ι."""
+        self.on_request()
         if count < 1:
             raise ConfigurationError(f"step count must be >= 1, got {count}")
         with self._lock:
@@ -284,6 +309,7 @@ class LabEngine:
 
     def reset(self) -> None:
         """Restart every controller from q(t₀) with the requested settings (clears failures)."""
+        self.on_request()
         with self._lock:
             self._reset_requests += 1
         self._wake.set()
@@ -299,6 +325,7 @@ class LabEngine:
         Returns:
             The target actually set, in scene coordinates (for the gizmo), or None if ignored.
         """
+        self.on_request()
         point = np.asarray(point, dtype=float).reshape(-1)
         if point.shape != (3,) or not np.all(np.isfinite(point)):
             raise ConfigurationError(f"target must be 3 finite numbers (x, y, z in metres), got {point!r}")
@@ -318,6 +345,7 @@ class LabEngine:
         Returns:
             A future resolving to a :class:`~fltve_lab.lab.snapshot.RecordedRun`.
         """
+        self.on_request()
         future: Future = Future()
         with self._lock:
             self._exports.append(future)
@@ -332,6 +360,15 @@ class LabEngine:
         """The most recently published snapshot."""
         with self._lock:
             assert self._snapshot is not None  # set in __init__
+            return self._snapshot
+
+    def take(self) -> LabSnapshot:
+        """The latest snapshot, for a display: marks it taken, so the engine publishes the next
+        one as soon as the display period allows (a display that falls behind takes fewer and
+        so costs the engine fewer snapshots)."""
+        with self._lock:
+            self._taken = True
+            assert self._snapshot is not None
             return self._snapshot
 
     def wait_for(
@@ -362,60 +399,12 @@ class LabEngine:
     # --------------------------------------------------------------- engine thread
 
     def _run(self) -> None:
-        last_wall = self._clock()
-        debt = 0.0
-        was_playing = False
+        """The engine's own thread (:meth:`start`): one :meth:`tick` per period, asleep when paused."""
         while not self._stop.is_set():
-            started = self._clock()
-            try:
-                changed = self._apply_requests()
-                playing = self._settings.playing and self._any_alive()
-                if playing and not was_playing:
-                    last_wall, debt = started, 0.0  # owe nothing for the time spent paused
-                    self._rate_window.clear()
-                deadline = started + STEP_BUDGET * TICK_S
-                done = 0
-                if playing:
-                    dt = self._settings.dt
-                    debt += self._settings.speed * (started - last_wall) / dt
-                    done = self._advance(int(debt), deadline)
-                    debt -= done
-                    cap = self._settings.speed * MAX_LAG_S / dt
-                    if debt > cap:  # cannot keep up: skip ahead rather than burst, and say so
-                        self._dropped_s += (debt - cap) * dt
-                        debt = cap
-                    self._note_rate(started)
-                else:
-                    pending = self._take_pending_steps()
-                    if pending:
-                        done = self._advance(pending, deadline)
-                        if done < pending and self._any_alive():
-                            self._return_pending_steps(pending - done)
-                        # Every live arm failed on the first step (done = 0): publish the failure.
-                        changed = changed or not self._any_alive()
-                if self._settings.playing and not self._any_alive():
-                    self._force_pause()  # every controller failed: nothing left to play
-                    changed = True
-                last_wall, was_playing = started, playing
-                if done or changed:
-                    self._publish()
-                self._serve_exports()
-            except Exception as error:  # a bug must not kill the lab: pause and say why
-                try:
-                    self._recover(error)
-                except Exception:  # noqa: BLE001 - nothing may end the engine thread
-                    pass
-                was_playing = False
-                self._wake.wait(ERROR_BACKOFF_S)  # never a hot retry loop
-                self._wake.clear()
+            delay = self.tick()
+            if delay == 0.0:
                 continue
-            work = self._clock() - started
-            if was_playing:
-                self._tick_ms.append(np.array([work * 1e3]))
-            if self._has_requests():
-                continue
-            # Sleep to the next tick when playing; until woken (a request or stop) when paused.
-            self._wake.wait(max(0.0, TICK_S - work) if was_playing else None)
+            self._wake.wait(delay)
             self._wake.clear()
 
     def _recover(self, error: BaseException) -> None:
@@ -442,6 +431,83 @@ class LabEngine:
                 self._snapshot = replace(previous, version=self._version, message=(
                     f"{self._message}; then {type(again).__name__} while reporting it"))
                 self._published.notify_all()
+
+    def tick(self) -> float | None:
+        """Do one tick's work: apply requests, run the steps owed, publish, serve exports.
+
+        Called by the engine's own thread, or by a :class:`~fltve_lab.lab.pacing.Stepper` that
+        ticks many sessions' engines in turn from one thread (only one thread ever ticks an
+        engine). Never raises: a failure pauses and is shown in the page.
+
+        Returns:
+            Seconds until this engine wants its next tick: 0 when a request is waiting, about
+            :data:`TICK_S` minus the work when playing, None when paused (wake on a request).
+        """
+        started = self._clock()
+        try:
+            changed = self._apply_requests()
+            playing = self._settings.playing and self._any_alive()
+            if playing and not self._was_playing:
+                self._last_wall, self._debt = started, 0.0  # owe nothing for the time spent paused
+                self._rate_window.clear()
+            deadline = started + STEP_BUDGET * TICK_S
+            done = 0
+            if playing:
+                dt = self._settings.dt
+                self._debt += self._settings.speed * (started - self._last_wall) / dt
+                done = self._advance(int(self._debt), deadline)
+                self._debt -= done
+                cap = self._settings.speed * MAX_LAG_S / dt
+                if self._debt > cap:  # cannot keep up: skip ahead rather than burst, and say so
+                    self._dropped_s += (self._debt - cap) * dt
+                    self._debt = cap
+                self._note_rate(started)
+            else:
+                pending = self._take_pending_steps()
+                if pending:
+                    done = self._advance(pending, deadline)
+                    if done < pending and self._any_alive():
+                        self._return_pending_steps(pending - done)
+                    # Every live arm failed on the first step (done = 0): publish the failure.
+                    changed = changed or not self._any_alive()
+            if self._settings.playing and not self._any_alive():
+                self._force_pause()  # both controllers failed: nothing left to play
+                changed = True
+            self._last_wall, self._was_playing = started, playing
+            # Snapshots cost more than a step: while playing, one per display period at most
+            # (sooner when the display has taken the last one); at once after a change or Step.
+            if changed or (done and (not playing or self._publish_due(started))):
+                self._publish()
+                self._published_at = started
+            self._serve_exports()
+        except Exception as error:  # a bug must not kill the lab: pause and say why
+            try:
+                self._recover(error)
+            except Exception:  # noqa: BLE001 - nothing may end the engine's thread
+                pass
+            self._was_playing = False
+            return ERROR_BACKOFF_S  # never a hot retry loop
+        work = self._clock() - started
+        self.busy_s += work
+        if self._was_playing:
+            self._tick_ms.append(np.array([work * 1e3]))
+        if self._has_requests():
+            return 0.0
+        return max(0.0, TICK_S - work) if self._was_playing else None
+
+    def _publish_due(self, now: float) -> bool:
+        since = now - self._published_at
+        return since >= PUBLISH_MAX_S or (self._taken and since >= PUBLISH_MIN_S)
+
+    @property
+    def playing(self) -> bool:
+        """Whether the simulated clock is advancing (as of the last tick)."""
+        return self._was_playing
+
+    @property
+    def behind(self) -> bool:
+        """Whether the engine owes more than one tick of steps (it is not keeping up)."""
+        return self._was_playing and self._debt * self._settings.dt > self._settings.speed * TICK_S * 1.5
 
     def _any_alive(self) -> bool:
         return any(arm.alive for arm in self._arms)
@@ -596,6 +662,8 @@ class LabEngine:
         self._shared_ring = shared_ring
         self._arm_rings = arm_rings
         self._path_curve = self._sample_curve(path)
+        self._shared_row = np.empty(shared_ring.width)
+        self._arm_row = np.empty(arm_rings[0].width)
         self._step = 0
         self._stepping_s = 0.0
         self._epoch += 1
@@ -671,9 +739,13 @@ class LabEngine:
             if done % 8 == 0 and clock() > deadline:
                 break
         self._stepping_s += clock() - started
+        # The batches are folded when full and before a snapshot or a download reads the run's
+        # worst margin (_publish, _recorded_run): once per tick would cost more than the steps.
+        return done
+
+    def _fold_all(self) -> None:
         for arm in self._arms:
             self._fold(arm)
-        return done
 
     def _failure_hint(self) -> str:
         hints = []
@@ -711,18 +783,36 @@ class LabEngine:
         arm.batch_count = 0
 
     def _record(self, t: float, target: np.ndarray) -> None:
-        """Append one sample of every controller at t (the state before the step from t)."""
-        kin, n = self._kinematics, self._n_joints
+        """Append one sample of every controller at t (the state before the step from t).
+
+        Rows are filled in place (no concatenation): this runs every recorded step of every
+        session. f(q) is the end effector's link point on the tracked axes (one kinematics
+        call per arm, not two).
+        """
+        kin, n, m = self._kinematics, self._n_joints, self._kinematics.task_dim
         lower, upper = self._band.bounds(t)
-        self._shared_ring.append(np.concatenate([[t], target, self._to_scene(target), lower, upper]))
+        row = self._shared_row
+        row[0] = t
+        row[1 : 1 + m] = target
+        row[1 + m : 4 + m] = self._scene_base
+        row[1 + m + np.asarray(self._axes)] = target
+        row[4 + m : 4 + m + n] = lower
+        row[4 + m + n :] = upper
+        self._shared_ring.append(row)
         weights = self._task_view.weights
+        row = self._arm_row
         for arm, ring in zip(self._arms, self._arm_rings):
             state = arm.controller.state
             q = state[:n]
-            slack = state[n:] if state.size == 3 * n else np.full(2 * n, np.nan)
-            position = kin.position(q)
-            error = float(np.linalg.norm(position - target))
-            ring.append(np.concatenate([q, slack, position, kin.link_points(q)[-1], [error, weights @ q]]))
+            ee = kin.link_points(q)[-1]
+            position = ee[self._axes]
+            row[:n] = q
+            row[n : 3 * n] = state[n:] if state.size == 3 * n else np.nan
+            row[3 * n : 3 * n + m] = position
+            row[3 * n + m : 3 * n + m + 3] = ee
+            row[-2] = math.sqrt(float(np.dot(position - target, position - target)))
+            row[-1] = float(weights @ q)
+            ring.append(row)
 
     def _note_rate(self, now: float) -> None:
         window = self._rate_window
@@ -737,15 +827,20 @@ class LabEngine:
             span = window[-1][0] - window[0][0]
             ratio = (window[-1][1] - window[0][1]) / (self._settings.speed * span)
             steps_per_s = (window[-1][2] - window[0][2]) / span
-        ticks = self._tick_ms.view()[:, 0]
+        now = self._clock()
+        if now - self._tick_stats_at >= 1.0 or not self._settings.playing:
+            ticks = self._tick_ms.view()[:, 0]  # percentiles of 500 ticks: once a second is enough
+            self._tick_stats = ((float(np.median(ticks)), float(np.percentile(ticks, 95))) if ticks.size
+                                else (math.nan, math.nan))
+            self._tick_stats_at = now
         behind = bool(self._settings.playing and self._any_alive() and len(window) >= 2
                       and window[-1][0] - window[0][0] >= 0.5 and ratio < 0.95)
         return RealTimeStats(
             ratio=ratio,
             behind=behind,
             steps_per_s=steps_per_s,
-            tick_median_ms=float(np.median(ticks)) if ticks.size else math.nan,
-            tick_p95_ms=float(np.percentile(ticks, 95)) if ticks.size else math.nan,
+            tick_median_ms=self._tick_stats[0],
+            tick_p95_ms=self._tick_stats[1],
             dropped_s=self._dropped_s,
         )
 
@@ -801,6 +896,7 @@ class LabEngine:
 
     def _publish(self) -> None:
         """Build an immutable snapshot and hand it to readers."""
+        self._fold_all()
         t = self._step * self._settings.dt
         target = self._path.position(t)
         self._lower, self._upper = self._band.bounds(t)
@@ -826,6 +922,7 @@ class LabEngine:
         )
         with self._published:
             self._snapshot = snapshot
+            self._taken = False
             self._published.notify_all()
 
     def _serve_exports(self) -> None:
@@ -838,6 +935,7 @@ class LabEngine:
             future.set_result(run)
 
     def _recorded_run(self) -> RecordedRun:
+        self._fold_all()
         n, m = self._n_joints, self._kinematics.task_dim
         shared = self._shared_ring.view()
         bands = 1 + m + 3

@@ -17,7 +17,7 @@ from viser.infra._async_message_buffer import AsyncMessageBuffer
 
 from fltve_lab.errors import FltveError
 from fltve_lab.formulas import CONVENTIONAL, EDGE_MARGIN, EULER, FORMULAS
-from fltve_lab.lab.beyond import FORMULA_LABELS, BeyondControls
+from fltve_lab.lab.beyond import FORMULA_LABELS, BeyondControls, _set
 from fltve_lab.lab.engine import ARM_LABELS, LabEngine
 from fltve_lab.lab.export import EXPORT_NAME, export_zip
 from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
@@ -225,6 +225,12 @@ class LabGui:
                 client.add_notification("Not applied", str(error), color="red", auto_close_seconds=10.0)
             return False
 
+    def _act(self, action: Callable[[], None]) -> None:
+        """Run a Run button's engine command; a refusal (e.g. a lecture viewer's) is shown."""
+        try:
+            action()
+        except FltveError as error:
+            self._error = str(error)
 
     def _set_width(self, width_deg: float) -> None:
         self.width.value = width_deg  # its callback submits the same width: no second restart
@@ -236,7 +242,7 @@ class LabGui:
         baselines = {label: key for key, label in BASELINE_LABELS.items()}
         # Values reaching these callbacks from a client were checked against the control's
         # own options and range by ClientInputs; the engine's LabSettings checks them again.
-        on_client_update(self._inputs, self.run_buttons, lambda event: actions[event.target.value]())
+        on_client_update(self._inputs, self.run_buttons, lambda event: self._act(actions[event.target.value]))
         on_client_update(self._inputs, self.speed, lambda e: self._submit(e.client, speed=float(self.speed.value)))
         on_client_update(self._inputs, self.lam, lambda e: self._submit(e.client, lam=float(self.lam.value)))
         on_client_update(self._inputs, self.home_gain,
@@ -281,12 +287,13 @@ class LabGui:
         clamp = f" · target held at {REACH_FRACTION:g} × reach" if snapshot.target_clamped else ""
         # One short line per item, always four lines: a status that rewraps as its numbers
         # change would shift every control below it 25 times a second.
-        self.status.content = (
+        status = (
             f"**t = {snapshot.time:.3f} s** · step k = {snapshot.step}  \n"
             f"{state}{clamp}  \n"
             f"<small>engine tick {_ms(stats.tick_median_ms)} ms (p95 {_ms(stats.tick_p95_ms)} ms)</small>  \n"
             f"<small>{stats.steps_per_s:.0f} steps/s · display {self._display_rate():.0f} Hz</small>"
         )
+        self.status.content = status
         alerts = [arm.failure for arm in snapshot.arms if arm.failure]
         alerts += [arm.notice for arm in snapshot.arms if arm.notice]
         if stats.behind:
@@ -296,11 +303,11 @@ class LabGui:
             alerts.append(snapshot.message)
         if self._error:
             alerts.append(self._error)
-        self.alert.content = "  \n".join(_red("!") + " " + text for text in alerts)
-        self.alert.visible = bool(alerts)
-        self.readouts.content = _arm_rows(snapshot)
+        _set(self.alert, "content", "  \n".join(_red("!") + " " + text for text in alerts))
+        _set(self.alert, "visible", bool(alerts))
+        _set(self.readouts, "content", _arm_rows(snapshot))
         requested = self._engine.settings
-        self.h_line.content = h_status(requested)[0]
+        _set(self.h_line, "content", h_status(requested)[0])
         self._sync.active = True
         try:  # controls follow what the engine runs (a refused change, a task set elsewhere)
             show_in_force(self._inputs, self.posture, requested.task_name == "posture")

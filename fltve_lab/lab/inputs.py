@@ -240,8 +240,35 @@ class ClientInputs:
             else:
                 self._pending.pop(uuid, None)
 
+    def install_client(self, client: viser.ClientHandle) -> None:
+        """The same checks in front of a tab's own GUI (viser's per-client ``client.gui``, which
+        a session's page is built with; its messages go to the client connection's handler).
+
+        Raises:
+            HardeningError: viser keeps that handler somewhere else (a viser upgrade).
+        """
+        gui = client.gui
+        connection = client._websock_connection
+        handlers = getattr(connection, "_incoming_handlers", {}).get(_messages.GuiUpdateMessage)
+        expected = getattr(gui, "_handle_gui_updates", None)
+        if (handlers is None or expected not in handlers
+                or not isinstance(getattr(gui, "_gui_input_handle_from_uuid", None), dict)):
+            raise HardeningError(
+                f"viser {viser.__version__} no longer handles a tab's GuiUpdateMessage in its GuiApi; "
+                f"cannot check client input (tested with {', '.join(TESTED_VISER)})"
+            )
+
+        async def checked(client_id: int, message: _messages.GuiUpdateMessage) -> None:
+            await self._check(gui, expected, client_id, message)
+
+        connection.unregister_handler(_messages.GuiUpdateMessage, expected)
+        connection.register_handler(_messages.GuiUpdateMessage, checked)
+
     async def _filter(self, client_id: int, message: _messages.GuiUpdateMessage) -> None:
-        gui = self._server.gui
+        assert self._original is not None
+        await self._check(self._server.gui, self._original, client_id, message)
+
+    async def _check(self, gui, original, client_id: int, message: _messages.GuiUpdateMessage) -> None:
         handle = gui._gui_input_handle_from_uuid.get(message.uuid)
         if handle is None or handle._impl.removed:
             self.refusals["unknown"] += 1
@@ -267,8 +294,7 @@ class ClientInputs:
         if impl.uuid in self._watched and (impl.is_button or verdict.value != impl.value) and impl.update_cb:
             with self._lock:
                 self._pending[impl.uuid] = (self._pending.get(impl.uuid, (0, 0.0))[0] + 1, self._clock())
-        assert self._original is not None
-        await self._original(client_id, _messages.GuiUpdateMessage(message.uuid, {"value": verdict.value}))
+        await original(client_id, _messages.GuiUpdateMessage(message.uuid, {"value": verdict.value}))
 
     def _refuse(self, client_id: int, handle: Any, kind: str, reason: str) -> None:
         self.refusals[kind] += 1
@@ -312,5 +338,5 @@ def on_client_update(inputs: ClientInputs | None, handle: Any, callback: Callabl
 def show_in_force(inputs: ClientInputs | None, handle: Any, value: object) -> None:
     """Set ``handle`` to the value in force (every tab), unless a client's accepted change of
     it is still on its way to the engine (it would be overwritten by the older value)."""
-    if inputs is None or not inputs.in_flight(handle):
-        handle.value = value  # viser sends nothing when the value is unchanged
+    if (inputs is None or not inputs.in_flight(handle)) and handle.value != value:
+        handle.value = value  # compared first: even an unchanged assignment costs viser a cast

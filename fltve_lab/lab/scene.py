@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import math
+import threading
 from collections.abc import Callable
 
 import numpy as np
@@ -18,7 +19,7 @@ import viser
 import yourdfpy
 from viser.extras import ViserUrdf
 
-from fltve_lab.kinematics import parse_axes
+from fltve_lab.kinematics import JointPlacements, parse_axes
 from fltve_lab.lab.settings import TARGET_PATH
 from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot, RobotView, robot_view
 from fltve_lab.robots import Robot
@@ -49,6 +50,29 @@ LEGEND = (
 GHOST_OPACITY = 0.4
 TRACE_SECONDS = 30.0
 """Only the last this many simulated seconds of the end-effector traces are drawn."""
+
+
+_MODELS: dict[int, tuple[Robot, yourdfpy.URDF]] = {}
+_MODELS_LOCK = threading.Lock()
+_MODELS_KEPT = 8
+
+
+def shared_urdf_model(robot: Robot) -> yourdfpy.URDF:
+    """The robot's yourdfpy model, loaded once and shared by every tab's scene.
+
+    Safe to share because the scene never poses it (no ``update_cfg``): the joint frames are
+    placed from :class:`~fltve_lab.kinematics.JointPlacements`, so the model is only read, at
+    its zero configuration, when a tab's meshes are built.
+    """
+    with _MODELS_LOCK:
+        kept = _MODELS.get(id(robot))
+        if kept is not None and kept[0] is robot:
+            return kept[1]
+        model = urdf_model(robot)
+        if len(_MODELS) >= _MODELS_KEPT:
+            _MODELS.pop(next(iter(_MODELS)))
+        _MODELS[id(robot)] = (robot, model)
+        return model
 
 
 def urdf_model(robot: Robot) -> yourdfpy.URDF:
@@ -113,34 +137,48 @@ def _scale(view: RobotView) -> float:
 
 
 class _Arm:
-    """One rendered arm: its URDF, joint mapping and limit spheres.
+    """One rendered arm: its URDF meshes, joint frames and limit spheres.
+
+    The meshes come from viser's :class:`ViserUrdf`; their joint frames are placed from the
+    core's kinematics (:class:`~fltve_lab.kinematics.JointPlacements`, pinocchio) rather
+    than by ``ViserUrdf.update_cfg``, whose yourdfpy forward kinematics cost ~2.5 ms per arm
+    and frame. Only frames of moving joints are sent, and only their orientation for a
+    revolute joint (its origin does not move in the parent link).
 
     Attributes:
         name: The controller it shows ("fltve", "conventional", "qp").
         ghost_rgba: Its translucent colour (r, g, b, opacity in 0..1), or None for the URDF's own.
     """
 
-    def __init__(self, server: viser.ViserServer, view: RobotView, name: str, ghost: bool):
+    def __init__(self, target, view: RobotView, name: str, ghost: bool):
         robot = view.robot
         self.name = name
-        self.root = server.scene.add_frame(f"/{name}", show_axes=False)
+        self.root = target.scene.add_frame(f"/{name}", show_axes=False)
         override = (*[c / 255 for c in COLORS[name]], GHOST_OPACITY) if ghost else None
         self.ghost_rgba = override
-        self.urdf = ViserUrdf(server, urdf_model(robot), root_node_name=f"/{name}", mesh_color_override=override)
-        actuated = self.urdf.get_actuated_joint_names()
-        names = list(view.joint_names)
-        # The URDF may have joints the controller does not drive (locked, e.g. fingers): they
-        # stay at 0 clipped into their limits, as the kinematics locked them.
-        limits = self.urdf.get_actuated_joint_limits()
-        self._config = np.array([_clip_zero(*limits[j]) for j in actuated])
-        self._slots = np.array([actuated.index(j) for j in names if j in actuated], dtype=int)
-        self._joints = np.array([names.index(j) for j in names if j in actuated], dtype=int)
+        model = shared_urdf_model(robot)
+        self.urdf = ViserUrdf(target, model, root_node_name=f"/{name}", mesh_color_override=override)
+        joints = list(model.joint_map.values())
+        frames = getattr(self.urdf, "_joint_frames", None)
+        if not isinstance(frames, list) or len(frames) != len(joints):
+            raise RuntimeError(  # viser moved ViserUrdf's frames (an upgrade): fail loudly
+                f"viser {viser.__version__}: ViserUrdf no longer keeps one joint frame per URDF joint "
+                "in _joint_frames (tested with viser 1.1.1)")
+        moving = [i for i, joint in enumerate(joints) if joint.type != "fixed"]
+        self._all_frames = frames
+        self._all_placements = JointPlacements(robot.urdf_text, [(j.name, j.parent, j.child) for j in joints],
+                                               view.joint_names)
+        self._frames = [frames[i] for i in moving]
+        self._prismatic = np.array([joints[i].type == "prismatic" for i in moving])
+        self._placements = JointPlacements(robot.urdf_text, [(joints[i].name, joints[i].parent, joints[i].child)
+                                                              for i in moving], view.joint_names)
         size = 0.09 * _scale(view)
         self.marks = [
-            server.scene.add_icosphere(f"/marks/{name}/{i}", radius=size, color=COLORS["at_limit"], visible=False)
+            target.scene.add_icosphere(f"/marks/{name}/{i}", radius=size, color=COLORS["at_limit"], visible=False)
             for i in range(view.n)
         ]
         self._state: list[tuple[bool, bool]] = [(False, False)] * len(self.marks)
+        self._sent_q: np.ndarray | None = None
 
     def remove(self) -> None:
         """Take the arm out of the scene (before another robot is drawn).
@@ -153,8 +191,19 @@ class _Arm:
             mark.remove()
 
     def update(self, q: np.ndarray, joints: np.ndarray, at_limit: np.ndarray, beyond: np.ndarray, show: bool) -> None:
-        self._config[self._slots] = q[self._joints]
-        self.urdf.update_cfg(self._config)
+        if self._sent_q is None:  # first frame: place every joint frame, fixed ones included
+            wxyz, xyz = self._all_placements.local(q)
+            for frame, rotation, position in zip(self._all_frames, wxyz, xyz):
+                frame.wxyz = rotation
+                frame.position = position
+            self._sent_q = q.copy()
+        elif not np.array_equal(q, self._sent_q):
+            wxyz, xyz = self._placements.local(q)
+            for frame, rotation, position, prismatic in zip(self._frames, wxyz, xyz, self._prismatic):
+                frame.wxyz = rotation
+                if prismatic:
+                    frame.position = position
+            self._sent_q = q.copy()
         for i, mark in enumerate(self.marks):
             state = (bool(at_limit[i]) and show, bool(beyond[i]))
             if state[0]:
@@ -183,7 +232,8 @@ class LabScene:
     once per arm, with a new camera for a new robot.
 
     Args:
-        server: The viser server (scene is server-wide: every tab sees the same lab).
+        server: Where to draw: a tab's :class:`viser.ClientHandle` (its own scene and camera,
+            the lab's sessions) or the :class:`viser.ViserServer` (every tab).
         robot: The initial robot (the snapshot's; kept for the signature, the scene draws
             ``snapshot.robot`` and never touches a robot's kinematics).
         snapshot: The first snapshot (sets the camera and the path).
@@ -193,7 +243,7 @@ class LabScene:
 
     def __init__(
         self,
-        server: viser.ViserServer,
+        server,
         robot: Robot,
         snapshot: LabSnapshot,
         on_target: Callable[[np.ndarray], np.ndarray | None],
@@ -274,17 +324,31 @@ class LabScene:
         switch, for the tabs already open)."""
         fov = math.radians(50.0)
         position, look_at, up = camera_pose(self._reach_points, self._planar, fov)
-        camera = self._server.initial_camera
+        if isinstance(self._server, viser.ClientHandle):  # one tab's own scene: its camera only
+            clients = [self._server]
+        else:
+            camera = self._server.initial_camera
+            camera.fov = fov
+            camera.look_at = tuple(look_at)
+            camera.position = tuple(position)
+            camera.up = tuple(up)
+            clients = list(self._server.get_clients().values()) if move_clients else []
+        for client in clients:
+            with client.atomic():
+                client.camera.up_direction = tuple(up)
+                client.camera.look_at = tuple(look_at)
+                client.camera.position = tuple(position)
+
+    def frame_initial_camera(self) -> None:
+        """Frame this robot for every new tab (the server's initial camera)."""
+        fov = math.radians(50.0)
+        position, look_at, up = camera_pose(self._reach_points, self._planar, fov)
+        server = self._server._viser_server if isinstance(self._server, viser.ClientHandle) else self._server
+        camera = server.initial_camera
         camera.fov = fov
         camera.look_at = tuple(look_at)
         camera.position = tuple(position)
         camera.up = tuple(up)
-        if move_clients:
-            for client in self._server.get_clients().values():
-                with client.atomic():
-                    client.camera.up_direction = tuple(up)
-                    client.camera.look_at = tuple(look_at)
-                    client.camera.position = tuple(position)
 
     def set_baseline_visible(self, visible: bool) -> None:
         """Show or hide the baseline ghosts, their traces and their limit marks (next update)."""

@@ -320,6 +320,11 @@ class Guard:
         # host, with or without the port (then the scheme's default).
         self._allowed_host_ports = frozenset(_origin_host_port(o) for o in self.allowed_origins)
         self._original: Any = None
+        self.router: Any = None
+        """Optional ``router(request) -> Response | Request | None`` run on every request that
+        passed the checks: a Response answers it (a redirect, a refusal), a Request is passed
+        on to viser instead of the original (a rewritten path), None passes it on unchanged.
+        The lab's sessions use it (:mod:`fltve_lab.lab.sessions`)."""
 
     # -- the decision -------------------------------------------------------------------
 
@@ -365,7 +370,9 @@ class Guard:
             )
         if not _is_upgrade(headers):
             params = _query_keys(path)
-            bad = [name for name in FORBIDDEN_PAGE_PARAMS if name in params]
+            bad = [name for name in FORBIDDEN_PAGE_PARAMS if name in params
+                   and not (name == "websocket" and own_websocket_param(urlsplit(path).query, urlsplit(path).path,
+                                                                        host_header))]
             if bad:
                 return Refusal(
                     "query",
@@ -435,7 +442,11 @@ class Guard:
         if _is_upgrade(request.headers):
             # Bound what one client can make the server buffer and decode (viser: 50 MB).
             connection.protocol.max_message_size = MAX_MESSAGE_BYTES
-        response = self._original(connection, request)
+        routed = self.router(request) if self.router is not None else None
+        if isinstance(routed, Response):
+            response = routed
+        else:
+            response = self._original(connection, routed if routed is not None else request)
         if hasattr(response, "__await__"):
             response = await response
         if response is not None:
@@ -494,6 +505,20 @@ class Guard:
     def refuse_share(self, client_id: int, message: object) -> None:
         """Handler for ``ShareUrlRequest`` when sharing is not allowed: count, log, do nothing."""
         self._count("share", f"client {client_id} asked for a public share URL; sharing is disabled (--allow-share)")
+
+
+def own_websocket_param(query: str, path: str, host: str) -> bool:
+    """Whether the page's ``?websocket=`` (if any) names this very page's websocket.
+
+    viser's client puts ``?websocket=ws://host/s/<id>`` in the address bar of every page not at
+    ``/`` (its same-server test in ``SearchParamsUtils.ts`` strips only the first "/"), so a
+    session tab's reload carries it. Pointing at the lab itself it is harmless (a hostile link
+    would point elsewhere); it is stripped by a redirect.
+    """
+    values = parse_qs(query, keep_blank_values=True).get("websocket", [])
+    own = path.rstrip("/")
+    return bool(values) and all(v in (f"ws://{host}{own}", f"wss://{host}{own}") for v in values)
+
 
 
 def _is_upgrade(headers: Headers) -> bool:

@@ -27,7 +27,7 @@ from fltve_lab.lab.headless import launch_chromium
 def lab():
     from fltve_lab.lab.app import serve
 
-    server = serve("planar6", port=0, block=False)
+    server = serve("planar6", port=0, block=False, shared=True, draw="server")
     yield server
     server.stop()
 

@@ -1,0 +1,92 @@
+"""Which page a request gets: a session link for a new tab, the session's page, or "the lab is full".
+
+Runs inside the hardened request hook (:attr:`fltve_lab.lab.security.Guard.router`), after
+the Host, token and Origin checks, for page loads and websocket handshakes alike:
+
+* ``GET /`` (per-tab sessions): 303 to ``/s/<fresh id>/``, or a 503 page saying the lab is
+  full when the cap is reached (a clear page, never a hang). In lecture mode ``/`` is the
+  lecture lab itself.
+* ``GET /s/<id>/``: viser's page (its client then opens ``ws://…/s/<id>``); a link whose id
+  this process did not mint is sent back to ``/`` for a fresh one.
+* websocket ``/s/<id>``: a forged or foreign id is refused (403) before viser sees it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import http
+import html
+from urllib.parse import parse_qsl, urlencode
+
+from websockets.datastructures import Headers
+from websockets.http11 import Request, Response
+
+from fltve_lab.lab.security import own_websocket_param
+from fltve_lab.lab.sessions import SESSION_PREFIX, SessionManager, full_message
+
+__all__ = ["route", "full_page"]
+
+
+def full_page(limit: int) -> bytes:
+    """The HTML page a tab beyond the cap gets (HTTP 503)."""
+    text = html.escape(full_message(limit))
+    return (f"<!doctype html><html lang=en><meta charset=utf-8><title>fltve-lab: the lab is full</title>"
+            f"<body style='font-family:sans-serif;max-width:40em;margin:4em auto'>"
+            f"<h1>The lab is full</h1><p>{text}</p></body></html>").encode()
+
+
+def _response(status: http.HTTPStatus, body: bytes, content_type: str, **headers: str) -> Response:
+    fields = Headers()
+    fields["Content-Type"] = content_type
+    fields["Content-Length"] = str(len(body))
+    fields["Cache-Control"] = "no-store"
+    for name, value in headers.items():
+        fields[name.replace("_", "-")] = value
+    return Response(status.value, status.phrase, fields, body)
+
+
+def _redirect(location: str) -> Response:
+    return _response(http.HTTPStatus.SEE_OTHER, b"", "text/plain", Location=location)
+
+
+def _is_upgrade(request: Request) -> bool:
+    return any(value.strip().lower() == "websocket" for value in request.headers.get_all("Upgrade"))
+
+
+def route(request: Request, sessions: SessionManager, *, shared: bool, lecture=None) -> Response | Request | None:
+    """The answer to ``request`` (a Response), the request viser should serve instead, or None.
+
+    Args:
+        request: The HTTP request or websocket handshake (it passed the security checks).
+        sessions: The lab's sessions (ids are minted and validated there).
+        shared: Lecture mode (``/`` is the lecture lab, not a redirect).
+        lecture: The lecture rules (``shared``): ``/?presenter=TOKEN`` sets the presenter cookie.
+    """
+    path, _, query = request.path.partition("?")
+    ids = sessions.ids
+    session_id = ids.from_path(path)
+    if _is_upgrade(request):
+        if session_id is not None and not ids.valid(session_id):
+            return _response(http.HTTPStatus.FORBIDDEN, b"Forbidden: not a session of this lab.\n", "text/plain")
+        return None  # "/" (a script, or the lecture lab) or a valid session: viser's handshake
+    if path in ("/", "/index.html"):
+        if shared:
+            return lecture.presenter_response(query) if lecture is not None else None
+        if sessions.full:
+            return _response(http.HTTPStatus.SERVICE_UNAVAILABLE, full_page(sessions.max_sessions),
+                             "text/html; charset=utf-8", Retry_After="60")
+        # The query goes along (e.g. ?token=, for a client that keeps no cookie).
+        return _redirect(f"{SESSION_PREFIX}{ids.mint()}/" + (f"?{query}" if query else ""))
+    if session_id is not None:
+        if not ids.valid(session_id):
+            return _redirect("/")
+        if own_websocket_param(query, path, request.headers.get("Host", "")):
+            rest = [(k, v) for k, v in parse_qsl(query, keep_blank_values=True) if k != "websocket"]
+            return _redirect(path + (f"?{urlencode(rest)}" if rest else ""))
+        if sessions.get(session_id) is None and sessions.full:
+            return _response(http.HTTPStatus.SERVICE_UNAVAILABLE, full_page(sessions.max_sessions),
+                             "text/html; charset=utf-8", Retry_After="60")
+        return dataclasses.replace(request, path="/")  # viser's page; its client keeps our path
+    if path.startswith(SESSION_PREFIX):
+        return _redirect("/")
+    return None

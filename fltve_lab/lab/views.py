@@ -1,0 +1,122 @@
+"""What one page shows of one lab: the scene, the control panel and the charts, pushed in frames.
+
+A :class:`LabView` draws an engine's snapshots either for every tab (``target`` the
+:class:`viser.ViserServer`: the lecture lab) or for one tab (a :class:`viser.ClientHandle`:
+that tab's session, built with viser's per-client GUI and scene APIs, so nothing it shows is
+seen by another tab). The display thread calls :meth:`LabView.push`; a view never steps
+anything.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections import deque
+
+import viser
+
+from fltve_lab.lab.engine import LabEngine
+from fltve_lab.lab.gui import LabGui
+from fltve_lab.lab.plots import LabPlots
+from fltve_lab.lab.scene import LabScene
+from fltve_lab.lab.snapshot import LabSnapshot
+from fltve_lab.robots import Robot
+
+__all__ = ["LabView", "PANEL_WIDTH", "PLOT_WIDTH", "CHART_PERIOD_S"]
+
+CHART_PERIOD_S = 0.08
+"""The charts are redrawn at most every this many seconds (12.5 Hz), the scene and readouts
+every frame: a chart refresh costs more than the rest of a frame, and a 60 s window moves
+by less than a pixel in 80 ms."""
+
+PANEL_WIDTH = 340
+PLOT_WIDTH = 420
+
+
+class LabView:
+    """The page of one lab for one tab (or for all tabs).
+
+    Args:
+        target: A tab (:class:`viser.ClientHandle`) or the server (every tab).
+        engine: The lab's engine (callbacks submit settings to it).
+        robot: The robot the engine starts with (its title line).
+        display_hz: The display rate the status line compares with.
+        extra: Called inside the panel after the controls are built (e.g. the lecture-mode
+            lines), with the target's GUI API.
+        inputs: The client-input checks (:class:`~fltve_lab.lab.inputs.ClientInputs`), installed
+            for ``target`` by the caller; the display leaves a control alone while its
+            accepted change is in flight.
+
+    Attributes:
+        scene, gui, plots: The parts of the page.
+        version: Version of the last snapshot pushed (-1: none yet).
+        frames: Wall times of the last pushed frames (the status line's "display Hz").
+        errors: Frames that raised while being pushed (the display carries on).
+    """
+
+    def __init__(self, target, engine: LabEngine, robot: Robot, display_hz: float, extra=None, inputs=None):
+        self.target = target
+        self.engine = engine
+        self.frames: deque[float] = deque(maxlen=int(2 * display_hz))
+        self.version = -1
+        self._pushed_wishes = None
+        self._charted = -1.0
+        self.errors = 0
+        self.last_error: str | None = None
+        snapshot = engine.latest
+        gui = target.gui
+        self.scene = LabScene(target, robot, snapshot, on_target=engine.set_target)
+        gui.main_panel.dock_left()
+        gui.main_panel.set_width(PANEL_WIDTH)
+        self.gui = LabGui(target, engine, f"{robot.name}: {robot.description}",
+                          on_baseline=self._set_baseline, display_rate=self.display_rate, inputs=inputs)
+        if extra is not None:
+            extra(gui)
+        self._plot_panel = gui.add_panel()
+        with self._plot_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
+            self.plots = LabPlots(target, tuple(snapshot.robot.joint_names), snapshot,
+                                  planar=snapshot.robot.planar, panel=self._plot_panel)
+        self._plot_panel.dock_right()
+        self._plot_panel.set_width(PLOT_WIDTH)
+
+    def _set_baseline(self, visible: bool) -> None:
+        self.scene.set_baseline_visible(visible)
+        self.plots.set_baseline_visible(visible)
+
+    def display_rate(self) -> float:
+        """Measured refresh rate of this page (Hz) over the last ~2 s; 0 when idle."""
+        frames = list(self.frames)
+        if len(frames) < 2 or _time.monotonic() - frames[-1] > 1.0:
+            return 0.0
+        return (len(frames) - 1) / (frames[-1] - frames[0])
+
+    def wishes(self) -> tuple:
+        """Page-only state a frame must redraw for even without a new snapshot (a refused
+        input, the baseline checkbox, the joint selector)."""
+        return (self.scene._wanted_baseline, self.plots._wanted, self.gui._error)
+
+    def due(self, snapshot: LabSnapshot) -> bool:
+        """Whether ``snapshot`` (or a wish) has not been drawn yet."""
+        return snapshot.version != self.version or self.wishes() != self._pushed_wishes
+
+    def push(self, snapshot: LabSnapshot) -> bool:
+        """Draw ``snapshot`` in one atomic group of messages; False if the frame raised (it is
+        counted and redone next time: the display must never freeze for good)."""
+        wishes = self.wishes()
+        now = _time.monotonic()
+        charts = now - self._charted >= CHART_PERIOD_S or wishes != self._pushed_wishes or not snapshot.playing
+        try:
+            with self.target.atomic():
+                self.scene.update(snapshot)
+                if charts:
+                    self.plots.update(snapshot)
+                    self._charted = now
+                self.gui.update(snapshot)
+        except Exception as error:
+            # viser's message buffer sets an asyncio Event from this thread, which now and then
+            # races its event loop ("deque mutated during iteration"; the soak met it after 380 s).
+            self.errors += 1
+            self.last_error = f"{type(error).__name__}: {error}"
+            return False
+        self.version, self._pushed_wishes = snapshot.version, wishes
+        self.frames.append(_time.monotonic())
+        return True
