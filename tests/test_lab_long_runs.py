@@ -118,7 +118,7 @@ def _eventually(predicate, timeout=5.0) -> bool:
 
 
 def test_the_page_has_the_home_gain_control_the_drift_readout_and_the_notice(planar6):
-    lab = serve(planar6, port=0, block=False)
+    lab = serve(planar6, port=0, block=False, shared=True, draw="server")
     try:
         gui, engine = lab.gui, lab.engine
         assert (gui.home_gain.min, gui.home_gain.max, gui.home_gain.step, gui.home_gain.value) == (*HOME_GAIN_RANGE, 0.0)
@@ -168,7 +168,7 @@ def test_a_client_home_gain_outside_the_control_is_refused_on_the_server(planar6
 
     from hostile_client import WireClient
 
-    lab = serve(planar6, port=0, block=False)
+    lab = serve(planar6, port=0, block=False, shared=True, draw="server")
     try:
         async def scenario():
             client = await WireClient.open(f"ws://127.0.0.1:{lab.port}/")
@@ -192,7 +192,7 @@ def test_a_client_home_gain_on_the_grid_reaches_the_fltve_controller(planar6):
 
     from hostile_client import WireClient
 
-    lab = serve(planar6, port=0, block=False)
+    lab = serve(planar6, port=0, block=False, shared=True, draw="server")
     try:
         async def scenario():
             client = await WireClient.open(f"ws://127.0.0.1:{lab.port}/")
