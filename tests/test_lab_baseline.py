@@ -164,7 +164,7 @@ def test_the_page_draws_each_baseline_in_its_colour_with_its_own_lines(planar6):
     from fltve_lab.lab.plots import log_error
     from fltve_lab.lab.scene import COLORS
 
-    lab = serve(planar6, port=0, block=False)
+    lab = serve(planar6, port=0, block=False, shared=True, draw="server")
     try:
         lab.engine.update(baseline="both")
         lab.engine.step(200)
@@ -211,7 +211,7 @@ def test_a_baseline_sent_by_a_client_is_checked_then_applied_and_shown_to_every_
 
     from fltve_lab.lab.app import serve
 
-    lab = serve(planar6, port=0, block=False)
+    lab = serve(planar6, port=0, block=False, shared=True, draw="server")
 
     async def scenario():
         url = f"ws://127.0.0.1:{lab.port}/"
