@@ -357,7 +357,9 @@ def test_slack_readout_shows_the_margins_of_the_snapshot(lab):
 def test_a_far_drag_is_clamped_to_the_reach(lab):
     from fltve_lab.lab.snapshot import REACH_FRACTION
 
-    lab.gui.path.value = PATH_LABELS["target"]
+    # Through the engine, not a server-side write to the dropdown: that write's callback runs
+    # in viser's pool and can race the display putting the control back (seen under load).
+    lab.engine.update(path="target")
     lab.engine.wait_for(lambda s: s.settings.path == "target")
     assert _eventually(lambda: lab.scene.gizmo.visible and lab.scene._reach.visible)
     _drag_gizmo(lab, (30.0, 40.0, 0.0))
