@@ -3,9 +3,9 @@
 Prints (medians of per-step wall times, µs):
 
 * FLTVE (18) on planarN, N = 6, 12, 25, 50, posture on, constant band ±15°, the paper's path:
-  literal pinv (numpy), structured Schur complement (numpy), fast (numba, one ``step`` call) —
+  solver="pinv" (the literal pinv of W per step), the printed step (fltve_lab.literal), fast (numba, one ``step`` call) —
   and ratios; and the whole-run compiled loop of ``simulate()`` (µs per step of the loop);
-* the conventional controller (19): numpy (lstsq) and fast;
+* the conventional controller (19): the printed step (pinv of J) and fast;
 * QP-based IK on pink (:mod:`fltve_lab.qp_ik`), same arm, band, posture and path: one
   ``controller.step`` with the daqp and with the proxqp backend (QP build + solve + checks);
 * ``fltve-lab reproduce`` wall time (a subprocess, warm numba cache, best of ``--reproduce-runs``);
@@ -35,8 +35,9 @@ import time
 import numpy as np
 
 from fltve_lab.controllers import ConventionalController, FltveController
-from fltve_lab.fast import warmup
+from fltve_lab.warmup import warmup
 from fltve_lab.limits import ConstantBand
+from fltve_lab.literal import LiteralStep
 from fltve_lab.paths import PaperPath
 from fltve_lab.qp_ik import QpIkController
 from fltve_lab.robots import load_robot
@@ -65,11 +66,11 @@ def controllers_for(n: int):
     band = ConstantBand(q0, np.deg2rad(15.0))
     path = PaperPath(kinematics.position(q0), scale=n / 6.0)
 
-    def fltve(solver, backend):
-        return FltveController(kinematics, q0, dt=0.01, gain=0.1, limits=band, task=PostureTask(), solver=solver, backend=backend)
+    def fltve(solver):
+        return FltveController(kinematics, q0, dt=0.01, gain=0.1, limits=band, task=PostureTask(), solver=solver)
 
-    def conventional(backend):
-        return ConventionalController(kinematics, q0, dt=0.01, gain=0.1, backend=backend)
+    def conventional():
+        return ConventionalController(kinematics, q0, dt=0.01, gain=0.1)
 
     def qp(backend):
         return QpIkController(kinematics, q0, dt=0.01, gain=0.1, limits=band, task=PostureTask(), qp_backend=backend)
@@ -77,11 +78,11 @@ def controllers_for(n: int):
     return path, {
         "qp_daqp": lambda: qp("daqp"),
         "qp_proxqp": lambda: qp("proxqp"),
-        "fltve_pinv": lambda: fltve("pinv", "numpy"),
-        "fltve_structured_numpy": lambda: fltve("structured", "numpy"),
-        "fltve_fast": lambda: fltve("structured", "fast"),
-        "conventional_numpy": lambda: conventional("numpy"),
-        "conventional_fast": lambda: conventional("fast"),
+        "fltve_pinv": lambda: fltve("pinv"),
+        "fltve_literal": lambda: LiteralStep(fltve("structured")),
+        "fltve_fast": lambda: fltve("structured"),
+        "conventional_literal": lambda: LiteralStep(conventional()),
+        "conventional_fast": lambda: conventional(),
     }
 
 
@@ -191,19 +192,20 @@ def main() -> int:
     steps = bench_steps(args.steps)
     print()
     header = (
-        f"{'n':>3} | {'pinv':>8} | {'struct np':>9} | {'fast':>6} | {'sim loop':>8} | {'pinv/fast':>9} | "
-        f"{'conv np':>7} | {'conv fast':>9} | {'conv np/fast':>12}"
+        f"{'n':>3} | {'pinv':>8} | {'literal':>9} | {'fast':>6} | {'sim loop':>8} | {'pinv/fast':>9} | "
+        f"{'conv lit':>8} | {'conv fast':>9} | {'conv lit/fast':>13}"
     )
     print("FLTVE (18) and conventional (19) step, median µs (planarN, posture on, paper path)")
-    print("  fast = one compiled controller.step call; sim loop = simulate()'s whole-run compiled loop")
+    print("  fast = one compiled controller.step call; sim loop = simulate()'s whole-run compiled loop;")
+    print("  pinv = solver='pinv' (compiled ν̃ and update, numpy's pinv of W); literal = fltve_lab.literal (the reference)")
     print(header)
     print("-" * len(header))
     for n, row in steps.items():
         print(
-            f"{n:>3} | {row['fltve_pinv']:8.1f} | {row['fltve_structured_numpy']:9.1f} | {row['fltve_fast']:6.2f} | "
+            f"{n:>3} | {row['fltve_pinv']:8.1f} | {row['fltve_literal']:9.1f} | {row['fltve_fast']:6.2f} | "
             f"{row['fltve_simulate_loop']:8.2f} | {row['fltve_pinv'] / row['fltve_fast']:8.0f}× | "
-            f"{row['conventional_numpy']:7.1f} | {row['conventional_fast']:9.2f} | "
-            f"{row['conventional_numpy'] / row['conventional_fast']:11.0f}×"
+            f"{row['conventional_literal']:8.1f} | {row['conventional_fast']:9.2f} | "
+            f"{row['conventional_literal'] / row['conventional_fast']:12.0f}×"
         )
     print()
     print("QP-based IK (pink) step, median µs, same settings; next to FLTVE (18) and conventional (19) fast steps")

@@ -32,7 +32,7 @@ from fltve_lab.lab.settings import LabSettings
 def _open_browser(url: str, stop: threading.Event, ready: threading.Event) -> None:
     from playwright.sync_api import sync_playwright
 
-    from fltve_lab.lab.headless import launch_chromium
+    from tests.headless import launch_chromium
 
     with sync_playwright() as playwright:
         browser = launch_chromium(playwright)

@@ -40,7 +40,7 @@ import numpy as np
 from _proc import rss_mb  # benchmarks/ is on sys.path when a script runs
 
 from fltve_lab.lab.app import LabServer, serve
-from fltve_lab.lab.headless import launch_chromium
+from tests.headless import launch_chromium
 from fltve_lab.lab.settings import LabSettings
 
 

@@ -16,7 +16,7 @@ Conventional, tracking only:
 
     q_{k+1} = 9/4 J⁺(q_k)(ι l̇_d − h (f(q_k) − l_d)) − 1/8 q_k + 3/4 q_{k−1} + 5/8 q_{k−2} − 1/4 q_{k−3}   (19)
 
-Repeatable variant (issue 14, beyond the paper): with a home gain c > 0 (1/s) FLTVE takes, among
+Repeatable variant (beyond the paper): with a home gain c > 0 (1/s) FLTVE takes, among
 the solutions of W ż = ν, the one nearest to the pull ż_b = [−c (q − q(t₀)); 0; 0] toward the start
 posture, ż = ż_b + W⁺(ν − W ż_b) (:func:`fltve_lab.solvers.nearest_solution`). In (18) the
 increment is ι ż = ι ż_b + W⁺(ν̃ − W ι ż_b): the pull is scaled by ι like ν. c = 0 is exactly the
@@ -36,38 +36,26 @@ from typing import Literal
 import numpy as np
 
 from fltve_lab.disturbances import Disturbance
-from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
-from fltve_lab.formulas import CONVENTIONAL, EULER, PAPER, Formula, get_formula
+from fltve_lab.errors import ConfigurationError, DivergenceError
+from fltve_lab.fast.engine import EXPLOSION_LIMIT, MAX_STEP_CHANGE, ConventionalEngine, FltveEngine, StepEngine
+from fltve_lab.formulas import CONVENTIONAL, PAPER, Formula, get_formula
 from fltve_lab.kinematics import Kinematics, NonFiniteKinematics, checked_kinematics
 from fltve_lab.limits import JointLimits
-from fltve_lab.paths import BackwardDifference
-from fltve_lab.solvers import home_pull, nearest_solution
 from fltve_lab.tasks import LinearTask
 
-__all__ = ["check_home_gain", "MultistepController", "FltveController", "ConventionalController", "STARTUPS", "SOLVERS"]
+__all__ = [
+    "check_home_gain",
+    "MultistepController",
+    "FltveController",
+    "ConventionalController",
+    "STARTUPS",
+    "SOLVERS",
+    "EXPLOSION_LIMIT",
+    "MAX_STEP_CHANGE",
+]
 
 STARTUPS = ("rest", "euler")
 SOLVERS = ("structured", "pinv")
-BACKENDS = ("fast", "numpy")
-"""Step back ends: "fast" (compiled, :mod:`fltve_lab.fast`, same results) or "numpy"."""
-
-EXPLOSION_LIMIT = 1e4
-"""A state entry beyond this (radians or slack units) counts as divergence."""
-
-MAX_STEP_CHANGE = np.pi
-"""A state entry changing by more than half a turn in one sampling gap counts as divergence.
-
-Legitimate motion moves a joint by ι·q̇ per step (≈0.1 rad at ι = 0.1 s on the paper's path);
-an unstable gain grows an oscillation by the spectral radius every step and crosses this fast.
-"""
-
-
-def _check_backend(backend: str) -> str:
-    if backend not in BACKENDS:
-        raise ConfigurationError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
-    return backend
-
-
 def _joint_vector(q0: np.ndarray, n: int) -> np.ndarray:
     """q(t₀) as a float array of the robot's n joints, or a ConfigurationError."""
     q0 = np.asarray(q0, dtype=float)
@@ -84,9 +72,12 @@ def _check_positive(name: str, value: float) -> float:
 
 
 class MultistepController:
-    """Shared machinery: the multistep history, the clock, the online derivative, failure checks.
+    """Shared machinery: the clock, the validated settings and the compiled step they own.
 
-    Subclasses define the state layout and :meth:`_increment`, which returns ι ż_k.
+    The step itself is :mod:`fltve_lab.fast` (one implementation for the lab, ``run``, ``sweep``
+    and ``reproduce``): the controller owns a :class:`~fltve_lab.fast.engine.StepEngine`, the
+    explicit state of its step (history z_k, z_{k−1}, … and the path samples of the backward
+    difference), and hands it its settings every step; nothing else holds that state.
 
     Args:
         kinematics: Forward kinematics f(q) and Jacobian J(q) of the arm.
@@ -120,7 +111,11 @@ class MultistepController:
         self._initial_state = np.array(initial_state, dtype=float)
         if not np.all(np.isfinite(self._initial_state)):
             raise ConfigurationError("initial state must be finite")
+        self.engine: StepEngine = self._new_engine()
         self.reset()
+
+    def _new_engine(self) -> StepEngine:
+        raise NotImplementedError
 
     @property
     def gain(self) -> float:
@@ -139,23 +134,17 @@ class MultistepController:
     def reset(self) -> None:
         """Back to t₀ with z(t₀) and an empty path history."""
         self.step_index = 0
-        self._history = [self._initial_state.copy() for _ in range(self.formula.steps)]
-        self._derivative = BackwardDifference(self.dt)
         if self.disturbance is not None:
             self.disturbance.reset()
-        # backend="fast": the compiled engine owns the history; _history then holds views of it.
-        self._fast = self._fast_engine()
-        if self._fast is not None:
-            self._history = self._fast.reset(self._initial_state)
+        self.engine.reset(self._initial_state)
 
     def prime(self, past_states: np.ndarray | None = None, past_targets: np.ndarray | None = None) -> None:
         """Start from a given history instead of the start-up rule (at t₀ only, before any step).
 
         The multistep formula then reads z(t₋₁), z(t₋₂), … from ``past_states`` instead of
         repeating z(t₀), and the backward difference uses the paper's four-point formula from the
-        first step, with l_d(t₋₁), l_d(t₋₂), l_d(t₋₃) from ``past_targets`` (for issue 14's
-        start-up study: e.g. the continuous solution (10) before t₀,
-        :func:`fltve_lab.reference.continuous_history`).
+        first step, with l_d(t₋₁), l_d(t₋₂), l_d(t₋₃) from ``past_targets`` (the start-up study:
+        e.g. the continuous solution (10) before t₀, :func:`fltve_lab.reference.continuous_history`).
 
         Args:
             past_states: z(t₋₁), z(t₋₂), …, shape (p − 1, width), newest first; None keeps the
@@ -177,41 +166,13 @@ class MultistepController:
                 raise ConfigurationError(
                     f"past states must be {self.formula.steps - 1} finite rows of {width}, got shape {past_states.shape}"
                 )
-            for row, values in zip(self._history[1:], past_states):
-                row[:] = values  # in place: the fast engine's rows are views of its buffer
+            self.engine.prime_states(past_states)
         if past_targets is not None:
             past_targets = np.asarray(past_targets, dtype=float)
             m = self.kinematics.task_dim
             if past_targets.ndim != 2 or past_targets.shape[1] != m or not 1 <= past_targets.shape[0] <= 3:
                 raise ConfigurationError(f"past targets must be 1 to 3 rows of {m}, got shape {past_targets.shape}")
-            self._derivative._samples = [row.copy() for row in past_targets]
-            if self._fast is not None:
-                self._fast.prime_samples(past_targets)
-
-    def _fast_engine(self):
-        """The compiled engine of :mod:`fltve_lab.fast` for this controller, or None for numpy."""
-        if getattr(self, "backend", "numpy") != "fast":
-            return None
-        try:
-            from fltve_lab.fast.engine import for_controller
-        except ImportError:  # numba missing or broken: the numpy path gives the same results
-            return None
-        return for_controller(self, getattr(self, "_fast", None))
-
-    def _measured(self, state: np.ndarray) -> np.ndarray:
-        """The state as the controller sees it: joints with measurement noise, if any."""
-        if self.disturbance is None or self.disturbance.joint_noise_std == 0:
-            return state
-        n = self.kinematics.n_joints
-        measured = state.copy()
-        measured[:n] = self.disturbance.measure(state[:n])
-        return measured
-
-    def _disturb_nu(self, nu_tilde: np.ndarray, t: float) -> np.ndarray:
-        """ν̃ + ι w(t) when a disturbance is set."""
-        if self.disturbance is None:
-            return nu_tilde
-        return nu_tilde + self.dt * self.disturbance.on_nu(t, nu_tilde.size)
+            self.engine.prime_samples(past_targets)
 
     @property
     def time(self) -> float:
@@ -221,69 +182,31 @@ class MultistepController:
     @property
     def state(self) -> np.ndarray:
         """z(t_k) (a copy)."""
-        return self._history[0].copy()
+        return self.engine.hist[0].copy()
 
     @property
     def q(self) -> np.ndarray:
         """Joint angles q(t_k) in radians (a copy)."""
-        return self._history[0][: self.kinematics.n_joints].copy()
-
-    def _increment(self, state: np.ndarray, t: float, target: np.ndarray, target_rate: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        return self.engine.hist[0, : self.kinematics.n_joints].copy()
 
     def step(self, target: np.ndarray) -> np.ndarray:
         """Advance one sampling gap towards l_d(t_k) = ``target``; returns q(t_{k+1}).
 
         Raises:
-            DivergenceError: The step failed (an exception in the kinematics, a non-finite f(q)
-                or J(q), a failed factorisation) or the new state is non-finite or exploding.
-                The controller keeps its last good state, so nothing is lost and :meth:`reset`
-                recovers.
+            DivergenceError: A numerical failure, with its evidence in the message: a non-finite
+                f(q) or J(q), a singular factorisation, a desired point that is not finite, or a
+                new state that is non-finite, exploding or jumping. The controller keeps its last
+                good state, so nothing is lost and :meth:`reset` recovers. Anything else (a bug)
+                propagates as it is.
         """
         try:
-            if self._fast is not None:
-                return self._fast.step(self, target)
-            return self._step_numpy(target)
-        except FltveError:
-            raise
+            q_next = self.engine.step(self, target)
         except NonFiniteKinematics as error:
             raise DivergenceError(self.step_index, self.time, str(error)) from error
         except np.linalg.LinAlgError as error:
             raise DivergenceError(self.step_index, self.time, f"linear algebra failed: {error}") from error
-        except Exception as error:  # noqa: BLE001 - any fault in a step must pause, not kill, a run
-            raise DivergenceError(
-                self.step_index, self.time, f"step failed: {type(error).__name__}: {error}"
-            ) from error
-
-    def _step_numpy(self, target: np.ndarray) -> np.ndarray:
-        t = self.time
-        target = np.asarray(target, dtype=float)
-        if target.shape != (self.kinematics.task_dim,) or not np.all(np.isfinite(target)):
-            raise DivergenceError(self.step_index, t, f"desired point is not {self.kinematics.task_dim} finite numbers")
-        history = self._history
-        with np.errstate(all="ignore"):
-            target_rate = self._derivative.estimate(target)
-            increment = self._increment(self._measured(history[0]), t, target, target_rate)
-            formula = self.formula
-            if self.startup == "euler" and self.step_index < formula.steps - 1:
-                formula = EULER
-            new_state = formula.b * increment
-            for a, past in zip(formula.a, history):
-                new_state += a * past
-        kind = None
-        if not np.all(np.isfinite(new_state)):
-            kind = "nonfinite"
-        elif np.max(np.abs(new_state)) > EXPLOSION_LIMIT:
-            kind = "exploded"
-        elif np.max(np.abs(new_state - history[0])) > MAX_STEP_CHANGE:
-            kind = "jumped"
-        if kind is not None:
-            raise DivergenceError(self.step_index, t, divergence_reason(self, kind, target))
-        self._derivative.push(target)
-        history.insert(0, new_state)
-        del history[self.formula.steps :]
         self.step_index += 1
-        return new_state[: self.kinematics.n_joints].copy()
+        return q_next
 
 
 def check_home_gain(value: float) -> float:
@@ -295,31 +218,6 @@ def check_home_gain(value: float) -> float:
     if not np.isfinite(value) or value < 0:
         raise ConfigurationError(f"home gain c must be a finite number >= 0 in 1/s (0 = the paper's step), got {value}")
     return value
-
-
-def divergence_reason(controller: MultistepController, kind: str, target: np.ndarray) -> str:
-    """Why a new state was rejected, with what a user needs to act on it.
-
-    Args:
-        controller: The controller, still at its last good state z(t_k).
-        kind: "nonfinite", "exploded" or "jumped".
-        target: l_d(t_k).
-    """
-    reason = {
-        "nonfinite": "non-finite state (NaN or inf)",
-        "exploded": f"state exploded beyond {EXPLOSION_LIMIT:g}",
-        "jumped": f"the state jumped by more than {MAX_STEP_CHANGE:.4g} in one step (exploding oscillation)",
-    }[kind]
-    low, high = controller.formula.stable_h_range
-    if not low < controller.gain < high:
-        return reason + f"; h = {controller.gain:g} is outside the stable range ({low:g}, {high:.4f}) of {controller.formula.label}"
-    try:
-        position, jacobian = checked_kinematics(controller.kinematics, controller.q)
-        distance = float(np.linalg.norm(position - target))
-        sigma_min = float(np.linalg.svd(jacobian, compute_uv=False)[-1])
-    except Exception:  # noqa: BLE001 - the diagnosis must never mask the divergence itself
-        return reason
-    return reason + f"; the target is {distance:.3g} m from the end effector and σ_min(J) = {sigma_min:.2g} m/rad"
 
 
 class FltveController(MultistepController):
@@ -334,12 +232,11 @@ class FltveController(MultistepController):
         task: Layer-4 linear task A q̇ + B q = d, or None to switch it off.
         slack0: γ(t₀) = θ(t₀), scalar or shape (n,) (the paper uses 1).
         formula: Discretisation formula; the paper's by default.
-        solver: "structured" (fast, exact where W has full rank) or "pinv" (literal W⁺ν).
+        solver: "structured" (the compiled Schur-complement solve, exact where W has full rank)
+            or "pinv" (every step's increment by the literal SVD pseudo-inverse of (9), the
+            reference; ν̃ and the multistep update are the same compiled code).
         startup: "rest" or "euler", see the module docstring.
         disturbance: Measurement noise and disturbances on ν, or None.
-        backend: "fast" (default: compiled step, :mod:`fltve_lab.fast`) or "numpy". Both give
-            the same trajectories (to 1e-10 over the paper's run); "fast" hands over to numpy
-            for solver="pinv" and active disturbances.
         home_gain: c in 1/s of the pull toward q(t₀) (see the module docstring); 0 is the paper.
     """
 
@@ -357,7 +254,6 @@ class FltveController(MultistepController):
         solver: Literal["structured", "pinv"] = "structured",
         startup: Literal["rest", "euler"] = "rest",
         disturbance: Disturbance | None = None,
-        backend: Literal["fast", "numpy"] = "fast",
         home_gain: float = 0.0,
     ):
         n = kinematics.n_joints
@@ -365,7 +261,6 @@ class FltveController(MultistepController):
         self.home_gain = home_gain
         if solver not in SOLVERS:
             raise ConfigurationError(f"unknown solver {solver!r}; choose one of: {', '.join(SOLVERS)}")
-        self.backend = _check_backend(backend)
         self.limits = limits
         self.task = task
         self.solver = solver
@@ -405,13 +300,13 @@ class FltveController(MultistepController):
     def slack_upper(self) -> np.ndarray:
         """γ(t_k), the upper-limit slack: q⁺ − q = γ∘γ at the ZND equilibrium."""
         n = self.kinematics.n_joints
-        return self._history[0][n : 2 * n].copy()
+        return self.engine.hist[0, n : 2 * n].copy()
 
     @property
     def slack_lower(self) -> np.ndarray:
         """θ(t_k), the lower-limit slack: q − q⁻ = θ∘θ at the ZND equilibrium."""
         n = self.kinematics.n_joints
-        return self._history[0][2 * n :].copy()
+        return self.engine.hist[0, 2 * n :].copy()
 
     def linear_system(
         self, state: np.ndarray, t: float, target: np.ndarray, target_rate: np.ndarray
@@ -438,14 +333,13 @@ class FltveController(MultistepController):
         parts.append(-dt * lower_rate - h * (theta * theta - q + lower))
         return np.vstack(rows), gamma, theta, np.concatenate(parts)
 
-    def _increment(self, state, t, target, target_rate):
-        constraint_rows, gamma, theta, nu_tilde = self.linear_system(state, t, target, target_rate)
-        nu_tilde = self._disturb_nu(nu_tilde, t)
-        pull = None
-        if self._home_gain != 0:
-            n = self.kinematics.n_joints
-            pull = home_pull(state[:n], self._initial_state[:n], self._home_gain * self.dt)
-        return nearest_solution(constraint_rows, gamma, theta, nu_tilde, pull, solver=self.solver)
+    def _new_engine(self) -> FltveEngine:
+        return FltveEngine(self.kinematics, self.formula, self.startup)
+
+    @property
+    def literal_solver(self) -> bool:
+        """Whether each increment is the literal pinv of W (solver="pinv"), the reference."""
+        return self.solver == "pinv"
 
 
 class ConventionalController(MultistepController):
@@ -459,7 +353,6 @@ class ConventionalController(MultistepController):
         formula: Discretisation formula; (19)'s own by default.
         startup: "rest" or "euler".
         disturbance: Measurement noise and disturbances on ν, or None.
-        backend: "fast" (default, compiled) or "numpy"; same trajectories.
     """
 
     def __init__(
@@ -472,16 +365,11 @@ class ConventionalController(MultistepController):
         formula: Formula | str = CONVENTIONAL,
         startup: Literal["rest", "euler"] = "rest",
         disturbance: Disturbance | None = None,
-        backend: Literal["fast", "numpy"] = "fast",
     ):
-        self.backend = _check_backend(backend)
         q0 = _joint_vector(q0, kinematics.n_joints)
         super().__init__(
             kinematics, q0, dt=dt, gain=gain, formula=formula, startup=startup, disturbance=disturbance
         )
 
-    def _increment(self, state, t, target, target_rate):
-        position, jacobian = checked_kinematics(self.kinematics, state)
-        rhs = self._disturb_nu(self.dt * target_rate - self.gain * (position - target), t)
-        return np.linalg.lstsq(jacobian, rhs, rcond=None)[0]
-
+    def _new_engine(self) -> ConventionalEngine:
+        return ConventionalEngine(self.kinematics, self.formula, self.startup)

@@ -1,4 +1,4 @@
-"""Repeatability on a periodic path: how far the joints move per period (issue 14).
+"""Repeatability on a periodic path: how far the joints move per period.
 
 Minimum-norm redundancy resolution is not repeatable: a closed path in task space need not give
 a closed path in joint space, so after each period P of l_d the joints may end elsewhere. With

@@ -47,6 +47,7 @@ from fltve_lab.forked import ForkedCall
 from fltve_lab.formulas import get_formula
 from fltve_lab.long_runs import long_run_section, long_run_study, plot_long_runs
 from fltve_lab.startup_study import STARTS, lookup, startup_section, startup_study
+from fltve_lab.reference import continuous_reference
 from fltve_lab.robots import Robot, load_robot
 from fltve_lab.simulate import RunConfig, RunResult, simulate
 
@@ -249,37 +250,8 @@ def _consistent_slack_config(config: RunConfig) -> RunConfig:
 
 
 def _reference_states(config: RunConfig, times: np.ndarray, lam: float, robot: Robot) -> np.ndarray:
-    """:func:`~fltve_lab.reference.continuous_reference` at REFERENCE_TOLERANCE, compiled where it can be.
-
-    The same integration (DOP853 from z(t₀), same tolerances, same samples) with the right-hand
-    side evaluated by :func:`fltve_lab.fast.runs.continuous_rate_function` (~50× cheaper per
-    evaluation, equal to the numpy one to ~1e-15) for the paper's planar case; anything else,
-    or no numba, integrates the numpy right-hand side through ``continuous_reference`` itself.
-    """
-    from fltve_lab.reference import ContinuousSystem, continuous_reference
-
-    try:
-        from fltve_lab.fast.runs import continuous_rate_function
-    except ImportError:  # numba missing or broken
-        continuous_rate_function = None
-    system = ContinuousSystem(config, lam=lam, robot=robot)
-    rate = continuous_rate_function(system) if continuous_rate_function is not None else None
-    end = float(times[-1]) if len(times) else 0.0
-    if rate is None or end == 0.0:
-        return continuous_reference(
-            config, times, lam=lam, robot=robot, rtol=REFERENCE_TOLERANCE, atol=REFERENCE_TOLERANCE
-        )
-    from scipy.integrate import solve_ivp
-
-    from fltve_lab.errors import DivergenceError
-
-    solution = solve_ivp(
-        rate, (0.0, end), system.initial_state, method="DOP853", t_eval=times,
-        rtol=REFERENCE_TOLERANCE, atol=REFERENCE_TOLERANCE,
-    )
-    if not solution.success:
-        raise DivergenceError(0, float(solution.t[-1]), f"continuous reference (10) failed: {solution.message}")
-    return solution.y.T
+    """:func:`~fltve_lab.reference.continuous_reference` at REFERENCE_TOLERANCE."""
+    return continuous_reference(config, times, lam=lam, robot=robot, rtol=REFERENCE_TOLERANCE, atol=REFERENCE_TOLERANCE)
 
 
 def _overshoot_diagnostics(coarse: RunResult, robot: Robot, progress: Progress | None) -> tuple[dict, RunResult]:

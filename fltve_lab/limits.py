@@ -32,6 +32,10 @@ class JointLimits(Protocol):
 class ConstantBand:
     """A constant band centre ± half_width, the paper's q(t₀) ± π/12.
 
+    Constant means immutable: ``center`` and ``half_width`` are read-only copies (an in-place
+    edit raises ValueError; the compiled step copies a band once, so an edit it could not see
+    must not be possible). Assign new values to change the band: they are validated and frozen.
+
     Args:
         center: Band centre per joint, shape (n,), radians.
         half_width: Half width (scalar or per joint), radians, >= 0.
@@ -41,12 +45,29 @@ class ConstantBand:
     half_width: float | np.ndarray
 
     def __post_init__(self) -> None:
-        self.center = np.asarray(self.center, dtype=float)
-        half = np.broadcast_to(np.asarray(self.half_width, dtype=float), self.center.shape)
+        self._freeze(self.center, self.half_width)
+
+    def __setattr__(self, name: str, value) -> None:
+        if name == "center" and "half_width" in self.__dict__:
+            self._freeze(value, self.half_width)
+        elif name == "half_width" and "center" in self.__dict__:
+            self._freeze(self.center, value)
+        else:
+            object.__setattr__(self, name, value)
+
+    def _freeze(self, center, half_width) -> None:
+        """Validate, copy and make read-only (centre, half width); the rates are zero."""
+        center = np.array(center, dtype=float)
+        half = np.broadcast_to(np.asarray(half_width, dtype=float), center.shape).copy()
         if not np.all(np.isfinite(half)) or np.any(half < 0):
-            raise ConfigurationError(f"limit half-width must be finite and >= 0, got {self.half_width}")
-        self.half_width = half.copy()
-        self._zero = np.zeros_like(self.center)
+            raise ConfigurationError(f"limit half-width must be finite and >= 0, got {half_width}")
+        center.flags.writeable = False
+        half.flags.writeable = False
+        zero = np.zeros_like(center)
+        zero.flags.writeable = False
+        object.__setattr__(self, "center", center)
+        object.__setattr__(self, "half_width", half)
+        object.__setattr__(self, "_zero", zero)
 
     def bounds(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         return self.center - self.half_width, self.center + self.half_width

@@ -1,4 +1,4 @@
-"""Long runs on the paper's path (issue 14): is FLTVE's self-motion repeatable, and the remedy.
+"""Long runs on the paper's path: is FLTVE's self-motion repeatable, and the remedy.
 
 The paper runs 80 s; its path repeats every P = 48 s. This study runs FLTVE (18) on the paper's
 settings (ι = 0.01 s, h = 0.1, band ±15°, posture on) for :data:`CYCLES` periods twice: with the

@@ -57,6 +57,7 @@ from fltve_lab.controllers import MultistepController, _check_positive, _joint_v
 from fltve_lab.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, QpFailure
 from fltve_lab.formulas import EULER
+from fltve_lab.increment_step import IncrementEngine
 from fltve_lab.kinematics import Kinematics, PlanarArm, UrdfKinematics, planar_urdf
 from fltve_lab.limits import JointLimits
 from fltve_lab.tasks import LinearTask
@@ -240,8 +241,6 @@ class QpIkController(MultistepController):
             :data:`BACKEND_TOLERANCES`.
     """
 
-    backend = "numpy"  # no compiled engine: the step is pink's
-
     def __init__(
         self,
         kinematics: Kinematics,
@@ -307,7 +306,7 @@ class QpIkController(MultistepController):
         self._holonomic = None
         if task is None:
             return
-        if hasattr(self, "_history"):  # a live change: anchor at the current joints
+        if hasattr(self, "engine"):  # a live change: anchor at the current joints
             self._anchor = self.model_kinematics.configuration(self.q).copy()
         a, b, d = task.matrices(0.0, n)
         self._task_is_holonomic = not np.any(b) and not np.any(d)
@@ -370,7 +369,7 @@ class QpIkController(MultistepController):
     def next_problem(self, target: np.ndarray) -> qpsolvers.Problem:
         """The QP the next :meth:`step` towards l_d(t_k) = ``target`` will solve (Δq = ι q̇)."""
         target = np.asarray(target, dtype=float)
-        return self.qp_problem(self.state, self.time, target, self._derivative.estimate(target))
+        return self.qp_problem(self.state, self.time, target, self.engine.derivative.estimate(target))
 
     def _check_unique(self, configuration: Configuration, tasks: list, constraints: list, t: float) -> None:
         """Refuse a singular QP: a step that is not unique (the cost is flat along some Δq).
@@ -396,7 +395,15 @@ class QpIkController(MultistepController):
                 None, None,
             )
 
-    def _increment(self, state, t, target, target_rate):
+    def _new_engine(self) -> IncrementEngine:
+        return IncrementEngine(self.kinematics, self.formula, self.startup, self.dt, self.increment)
+
+    def increment(self, state: np.ndarray, t: float, target: np.ndarray, target_rate: np.ndarray) -> np.ndarray:
+        """Δq = ι q̇ of step k: pink's QP at z_k (measured), l_d(t_k), l̇_d(t_k).
+
+        Raises:
+            QpFailure: A singular or infeasible QP, with the problem and the backend's result.
+        """
         configuration, tasks, constraints = self.prepare(state, t, target, target_rate)
         self._check_unique(configuration, tasks, constraints, t)
         try:

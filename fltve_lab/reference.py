@@ -16,11 +16,14 @@ scipy's ``solve_ivp`` (DOP853, rtol = atol = 1e-12 by default).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy.integrate import solve_ivp
 
 from fltve_lab.controllers import FltveController
 from fltve_lab.errors import ConfigurationError, DivergenceError
+from fltve_lab.fast.runs import RATE_STEP, continuous_rate_function
 from fltve_lab.paths import Path
 from fltve_lab.robots import Robot, load_robot
 from fltve_lab.simulate import RunConfig, build_controller, build_path, initial_joints
@@ -28,9 +31,6 @@ from fltve_lab.solvers import home_pull, nearest_solution
 
 __all__ = ["ContinuousSystem", "continuous_history", "continuous_reference", "path_rate"]
 
-RATE_STEP = 2e-3
-"""Step δ (s) of the central difference for l̇_d: truncation δ⁴|l_d⁽⁵⁾|/30 and round-off
-ε|l_d|/δ balance near a few ms on the paper's path (both ≲ 1e-12 m/s)."""
 
 
 def path_rate(path: Path, t: float, step: float = RATE_STEP) -> np.ndarray:
@@ -109,13 +109,19 @@ class ContinuousSystem:
         return self.controller.linear_system(z, t, self.path.position(t), path_rate(self.path, t))
 
     def rate(self, t: float, z: np.ndarray) -> np.ndarray:
-        """ż = W⁺(z) ν(z, t), shape (3n,); with a home gain c, ż_b + W⁺(ν − W ż_b) (issue 14)."""
+        """ż = W⁺(z) ν(z, t), shape (3n,); with a home gain c, ż_b + W⁺(ν − W ż_b)."""
         constraint_rows, gamma, theta, nu = self.nu(t, z)
         controller = self.controller
         pull = None
         if controller.home_gain != 0:
             pull = home_pull(z[: self.n], controller.home, controller.home_gain)
         return nearest_solution(constraint_rows, gamma, theta, nu, pull, solver=controller.solver)
+
+    def compiled_rate(self) -> Callable[[float, np.ndarray], np.ndarray]:
+        """The right-hand side the integrations use: :meth:`rate` compiled where the kernels cover
+        the settings (:func:`fltve_lab.fast.runs.continuous_rate_function`, equal to :meth:`rate`
+        to rounding), else :meth:`rate` itself."""
+        return continuous_rate_function(self) or self.rate
 
     def tracking_error(self, t: float, z: np.ndarray) -> float:
         """‖f(q) − l_d(t)‖ in metres."""
@@ -160,7 +166,7 @@ def continuous_reference(
     if end == 0.0:
         return np.tile(system.initial_state, (times.size, 1))
     solution = solve_ivp(
-        system.rate, (0.0, end), system.initial_state, method="DOP853", t_eval=times, rtol=rtol, atol=atol
+        system.compiled_rate(), (0.0, end), system.initial_state, method="DOP853", t_eval=times, rtol=rtol, atol=atol
     )
     if not solution.success:
         raise DivergenceError(0, float(solution.t[-1]), f"continuous reference (10) failed: {solution.message}")
@@ -183,7 +189,7 @@ def continuous_history(
     system = ContinuousSystem(config, robot=robot, slack0=config.slack0)
     times = -config.dt * np.arange(1, 4)
     solution = solve_ivp(
-        system.rate, (0.0, float(times[-1])), system.initial_state, method="DOP853", t_eval=times, rtol=rtol, atol=atol
+        system.compiled_rate(), (0.0, float(times[-1])), system.initial_state, method="DOP853", t_eval=times, rtol=rtol, atol=atol
     )
     if not solution.success:
         raise DivergenceError(0, 0.0, f"continuous history before t₀ failed: {solution.message}")

@@ -56,7 +56,7 @@ _ERD_ARMS: dict[str, tuple[str, tuple[str, ...], tuple[float, ...] | None]] = {
     "ur10": ("ur_description/urdf/ur10_robot.urdf", ("tool0",), _UR_HOME),
     # Kinova Gen2 j2s6s200: URDF's default pose is folded (σ_min(J) = 0.065 m/rad) and FLTVE
     # diverges within seconds there; this elbow-out pose (σ_min 0.36, inside the URDF limits)
-    # tracks the paper's path and the circle at ±15° and ±30° for 80 s (measured, issue 9).
+    # tracks the paper's path and the circle at ±15° and ±30° for 80 s (measured).
     "kinova": ("kinova_description/robots/kinova.urdf", ("j2s6s200_end_effector",), KINOVA_Q0),
     "xarm7": ("xarm_description/urdf/xarm7.urdf", ("link_eef",), None),
     "z1": ("z1_description/urdf/z1.urdf", ("link06",), None),

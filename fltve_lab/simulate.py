@@ -2,7 +2,7 @@
 
 A run of duration T at sampling gap ι takes K = round(T/ι) steps. After step k (k = 0 … K−1)
 the tracking error is e_k = ‖f(q(t_{k+1})) − l_d(t_{k+1})‖, the paper's Fig. 4 quantity.
-The metrics (:class:`RunMetrics`) follow issue 2's definitions:
+The metrics (:class:`RunMetrics`) are defined as follows:
 
 * ``steady_error_median`` / ``steady_error_max``: median and max of the last half of the K errors;
 * ``max_limit_violation``: max over k = 0 … K and joints of max(q − q⁺, q⁻ − q); positive means
@@ -34,11 +34,13 @@ from fltve_lab.controllers import (
 from fltve_lab.cycles import CycleMetrics, cycle_metrics, path_period
 from fltve_lab.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError
+from fltve_lab.fast.runs import compiled_engine, path_spec, run_simulate_loop, step_and_record
 from fltve_lab.formulas import CONVENTIONAL, EULER, PAPER, get_formula
 from fltve_lab.limits import LIMIT_CHOICES, ConstantBand, JointLimits, make_limits
 from fltve_lab.paths import PATH_CHOICES, Path, make_path, spatial_plane
 from fltve_lab.robots import Robot, load_robot
 from fltve_lab.tasks import LinearTask, make_task
+from fltve_lab.warmup import warmup
 
 QP_BACKEND_NAMES = ("daqp", "proxqp")
 """Kept equal to :data:`fltve_lab.qp_ik.QP_BACKENDS` (tested) so that checking a setting does
@@ -436,34 +438,9 @@ def sample_bounds(limits: JointLimits, times: np.ndarray, n: int) -> tuple[np.nd
 
 def _compiled_loop(controller: MultistepController, path: Path, m: int) -> tuple | None:
     """(engine, path spec) when the whole run can be one compiled loop (fltve_lab.fast.runs), else None."""
-    if getattr(controller, "_fast", None) is None:
-        return None
-    try:
-        from fltve_lab.fast.runs import compiled_engine, path_spec
-    except ImportError:  # numba missing or broken: the per-step loop gives the same results
-        return None
     engine = compiled_engine(controller)
     spec = path_spec(path, m) if engine is not None else None
     return None if spec is None else (engine, spec)
-
-
-def step_and_record(
-    controller: MultistepController, path: Path, states: np.ndarray, desired: np.ndarray, k: int, dt: float
-) -> float:
-    """Step k of a run through the controller: z(t_{k+1}) into ``states``, l_d(t_{k+1}) into ``desired``.
-
-    Returns:
-        The wall time of the controller step alone, seconds.
-
-    Raises:
-        DivergenceError: The step failed; nothing was recorded.
-    """
-    started = _time.perf_counter()
-    controller.step(desired[k])
-    elapsed = _time.perf_counter() - started
-    states[k + 1] = controller.state
-    desired[k + 1] = path.position((k + 1) * dt)
-    return elapsed
 
 
 def _python_loop(
@@ -506,7 +483,7 @@ def simulate(
 
     Two loops give the same result. The compiled loop (:func:`fltve_lab.fast.runs.run_simulate_loop`)
     runs the whole run in one numba call per progress chunk, through the very step kernels of the
-    controller's fast engine; it covers a planar arm on the fast backend with the paper's path or
+    controller's engine; it covers a planar arm (the literal solver aside) with the paper's path or
     a circle, no disturbance, and for FLTVE a constant band with the posture task or none (both
     algorithms, any formula and start-up). A step that needs the pinv/lstsq fallback or
     diverges is run through ``controller.step`` (same fallback, same failure message at the same
@@ -555,13 +532,8 @@ def simulate(
     desired[0] = path.position(0.0)
     report_every = max(1, steps // 200)
     loop = _compiled_loop(controller, path, m) if compiled else None
-    if getattr(controller, "_fast", None) is not None:
-        from fltve_lab.fast import warmup
-
-        warmup()  # load the compiled kernels now, not inside the timed loop
+    warmup()  # load the compiled kernels now, not inside the timed loop
     if loop is not None:
-        from fltve_lab.fast.runs import run_simulate_loop
-
         engine, spec = loop
         done, failure, wall_s, step_times = run_simulate_loop(
             controller, engine, path, spec, states, desired, steps, progress, report_every

@@ -10,7 +10,7 @@ W has the block structure of (9)
 W and ν alike and so leaves W⁺ν unchanged).
 
 :func:`min_norm_pinv` is the literal W⁺ν by SVD, the reference. :func:`min_norm_structured`
-exploits the diagonal slack rows: with y = (W Wᵀ)⁻¹ ν and the per-joint 2 × 2 blocks
+(the compiled kernel of every step, :mod:`fltve_lab.fast.kernels`) exploits the diagonal slack rows: with y = (W Wᵀ)⁻¹ ν and the per-joint 2 × 2 blocks
 M_i = [[1 + 4γ_i², −1], [−1, 1 + 4θ_i²]] eliminated, only the (m + j) × (m + j) Schur complement
 
     S = C diag(w) Cᵀ,   w_i = 4γ_i²θ_i² / (γ_i² + θ_i² + 4γ_i²θ_i²)
@@ -18,7 +18,7 @@ M_i = [[1 + 4γ_i², −1], [−1, 1 + 4θ_i²]] eliminated, only the (m + j) ×
 remains to be solved, and q̇ = w ∘ (Cᵀ y_C) + v with v_i = 4(θ_i² ν⁺_i − γ_i² ν⁻_i)/det M_i.
 No slack is ever divided by, so slacks at zero are fine; w_i → 0 says joint i is pinned at a limit.
 
-:func:`nearest_solution` is the repeatable variant (issue 14): among the solutions of W ż = ν
+:func:`nearest_solution` is the repeatable variant (the home gain): among the solutions of W ż = ν
 the one nearest to a preferred ż_b = [p; 0; 0], ż = ż_b + W⁺(ν − W ż_b). Both solvers need only
 the shifted right-hand side ν − W ż_b = [ν_C − C p; ν⁺ − p; ν⁻ + p] and p added back to q̇.
 
@@ -38,6 +38,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from fltve_lab.fast import kernels as K
+
 __all__ = [
     "assemble_w",
     "home_pull",
@@ -48,13 +50,13 @@ __all__ = [
     "W_EIGEN_FLOOR",
 ]
 
-SCHUR_CONDITION_LIMIT = 1e6
+SCHUR_CONDITION_LIMIT = K.SCHUR_CONDITION_LIMIT
 """Above this condition number of S the structured solver hands over to the pseudo-inverse.
 
 cond(S) = cond(C√w)², so 1e6 keeps the normal-equation solve accurate to about 1e-10.
 """
 
-W_EIGEN_FLOOR = 1e-12
+W_EIGEN_FLOOR = K.W_EIGEN_FLOOR
 """Below this fraction of ‖W‖_F², λ_min(S) or λ_min(M_i) hands over to the pseudo-inverse.
 
 It bounds cond(W)² ≳ 1e12 from below: there the exact solve and pinv (cutoff 1e-15 σ_max) part.
@@ -94,7 +96,10 @@ def min_norm_structured(
     slack_lower: np.ndarray,
     nu: np.ndarray,
 ) -> np.ndarray:
-    """W⁺ν using the slack structure: O(n) work plus an (m + j) × (m + j) solve.
+    """W⁺ν using the slack structure: the compiled kernel of every step, on one system.
+
+    This calls :func:`fltve_lab.fast.kernels.structured_min_norm` (the Schur complement of the
+    module docstring, the only implementation) and :func:`min_norm_pinv` where it falls back.
 
     Args:
         constraint_rows: C = [J; A], shape (r, n).
@@ -104,31 +109,25 @@ def min_norm_structured(
 
     Returns:
         ż = [q̇; γ̇; θ̇], shape (3n,), equal to :func:`min_norm_pinv` of the same system.
+
+    Raises:
+        numpy.linalg.LinAlgError: S has an exactly zero LU pivot.
     """
-    r, n = constraint_rows.shape
-    nu_c, nu_upper, nu_lower = nu[:r], nu[r : r + n], nu[r + n :]
-    g2 = slack_upper * slack_upper
-    t2 = slack_lower * slack_lower
-    det = 4 * g2 + 4 * t2 + 16 * g2 * t2
-    if np.any(det <= 1e-300):
-        return min_norm_pinv(assemble_w(constraint_rows, slack_upper, slack_lower), nu)
-    weight = 16 * g2 * t2 / det
-    v = 4 * (t2 * nu_upper - g2 * nu_lower) / det
-    schur = (constraint_rows * weight) @ constraint_rows.T
-    if not np.all(np.isfinite(schur)):
-        return min_norm_pinv(assemble_w(constraint_rows, slack_upper, slack_lower), nu)
-    singular = np.linalg.svd(schur, compute_uv=False)  # what np.linalg.cond uses
-    condition = singular[0] / singular[-1] if singular[-1] > 0 else np.inf
-    # λ_min(M_i) = det M_i / λ_max(M_i), λ_max(M_i) = 1 + 2(γ² + θ²) + √(4(γ² − θ²)² + 1)
-    block_floor = np.min(det / (1 + 2 * (g2 + t2) + np.sqrt(4 * (g2 - t2) ** 2 + 1)))
-    frobenius2 = np.sum(constraint_rows**2) + 2 * n + 4 * np.sum(g2 + t2)
-    if not condition <= SCHUR_CONDITION_LIMIT or not min(singular[-1], block_floor) >= W_EIGEN_FLOOR * frobenius2:
-        return min_norm_pinv(assemble_w(constraint_rows, slack_upper, slack_lower), nu)
-    multiplier = np.linalg.solve(schur, nu_c - constraint_rows @ v)
-    c = constraint_rows.T @ multiplier
-    y_upper = ((1 + 4 * t2) * (nu_upper - c) + (nu_lower + c)) / det
-    y_lower = ((nu_upper - c) + (1 + 4 * g2) * (nu_lower + c)) / det
-    return np.concatenate([weight * c + v, 2 * slack_upper * y_upper, 2 * slack_lower * y_lower])
+    rows = np.ascontiguousarray(constraint_rows, dtype=float)
+    r, n = rows.shape
+    gamma = np.ascontiguousarray(slack_upper, dtype=float)
+    theta = np.ascontiguousarray(slack_lower, dtype=float)
+    nu = np.ascontiguousarray(nu, dtype=float)
+    out = np.empty(3 * n)
+    status = K.structured_min_norm(
+        rows.ravel(), r, n, gamma, theta, nu, out, np.empty(n), np.empty(n), np.empty(r * r),
+        np.empty(r * r), np.empty(r), np.empty(n),
+    )
+    if status == K.FALLBACK:
+        return min_norm_pinv(assemble_w(rows, gamma, theta), nu)
+    if status == K.SINGULAR:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return out
 
 
 def home_pull(q: np.ndarray, home: np.ndarray, rate: float) -> np.ndarray:

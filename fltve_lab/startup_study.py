@@ -1,4 +1,4 @@
-"""What the start-up does to the paper's run (issue 14): "rest" against starts consistent with (10).
+"""What the start-up does to the paper's run: "rest" against starts consistent with (10).
 
 The multistep formulas need z(t₋₁…t₋₃) and the backward difference l_d(t₋₁…t₋₃); the paper does
 not say where they come from. Three starts are compared on the paper's run at ι = 0.1 s and

@@ -29,11 +29,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path as FilePath
 
+import numba
 import numpy as np
 
 from fltve_lab.controllers import check_home_gain
 from fltve_lab.cycles import path_period
 from fltve_lab.errors import ConfigurationError
+from fltve_lab.fast import runs
+from fltve_lab.formulas import get_formula
 from fltve_lab.kinematics import PlanarArm
 from fltve_lab.paths import CirclePath, PaperPath
 from fltve_lab.robots import Robot, load_robot
@@ -130,13 +133,11 @@ def _positive_values(name: str, values: Sequence[float]) -> tuple[float, ...]:
 
 def _compiled_path(config: RunConfig, robot: Robot, q0: np.ndarray):
     """(kind, params) for the compiled runner, or None if this path is not one it knows."""
-    from fltve_lab.fast.runs import PATH_CIRCLE, PATH_PAPER
-
     path = build_path(config, robot, q0)
     if type(path) is PaperPath and path.dim == 2 and np.array_equal(path.basis, np.eye(2)):
-        return PATH_PAPER, np.array([path.offset[0], path.offset[1], path.scale, 0.0])
+        return runs.PATH_PAPER, np.array([path.offset[0], path.offset[1], path.scale, 0.0])
     if type(path) is CirclePath and path.dim == 2 and np.array_equal(path.basis, np.eye(2)):
-        return PATH_CIRCLE, np.array([path.offset[0], path.offset[1], path.radius, path.period])
+        return runs.PATH_CIRCLE, np.array([path.offset[0], path.offset[1], path.radius, path.period])
     return None
 
 
@@ -242,14 +243,8 @@ def run_sweep(
     started = time.perf_counter()
     done_cells = 0
     if compiled:
-        import numba
-
-        from fltve_lab.fast import runs
-
         kind, params = path_spec
         formula = configs[compiled[0]].formula_name
-        from fltve_lab.formulas import get_formula
-
         f = get_formula(formula)
         coef = np.concatenate([[f.b], f.a])
         euler_steps = f.steps - 1 if base.startup == "euler" else 0

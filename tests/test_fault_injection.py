@@ -5,7 +5,9 @@ The contract every case checks: a step either completes with a finite state, or 
 message, leaves the last good state and step index untouched, and :meth:`reset` recovers.
 Cases: an exception inside the kinematics, NaN and inf from the kinematics, a singular Jacobian
 (straight arm q = 0), slacks at zero, a target far outside the workspace, joint-limit width 0.
-Every case runs on both back ends and, for FLTVE, both solvers.
+Every case runs on both controllers and, for FLTVE, both solvers. A bug (an exception that is
+not a numerical failure) propagates as itself, the state untouched, rather than being disguised
+as a divergence.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 import pytest
 
 from fltve_lab.controllers import ConventionalController, FltveController, MultistepController
-from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
+from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.kinematics import PlanarArm
 from fltve_lab.limits import ConstantBand
 from fltve_lab.tasks import PostureTask
@@ -60,16 +62,15 @@ class FaultyKinematics:
 
 
 KINDS = [("fltve", "structured"), ("fltve", "pinv"), ("conventional", None)]
-BACKENDS = ["numpy", "fast"]
-CASES = [pytest.param(kind, solver, backend, id=f"{kind}-{solver or 'lstsq'}-{backend}") for kind, solver in KINDS for backend in BACKENDS]
+CASES = [pytest.param(kind, solver, id=f"{kind}-{solver or 'lstsq'}") for kind, solver in KINDS]
 
 
-def make(kind: str, solver: str | None, backend: str, kinematics=ARM, q0=Q0, width: float = np.pi / 12, **extra) -> MultistepController:
+def make(kind: str, solver: str | None, kinematics=ARM, q0=Q0, width: float = np.pi / 12, **extra) -> MultistepController:
     if kind == "conventional":
-        return ConventionalController(kinematics, q0, dt=0.01, gain=0.1, backend=backend)
+        return ConventionalController(kinematics, q0, dt=0.01, gain=0.1)
     return FltveController(
         kinematics, q0, dt=0.01, gain=0.1, limits=ConstantBand(q0, width), task=PostureTask(),
-        solver=solver, backend=backend, **extra,
+        solver=solver, **extra,
     )
 
 
@@ -98,22 +99,23 @@ def assert_reset_recovers(controller: MultistepController, q0: np.ndarray, targe
         assert np.all(np.isfinite(controller.step(target)))
 
 
-def warmed_up(kind, solver, backend):
+def warmed_up(kind, solver):
     kinematics = FaultyKinematics(PlanarArm([1.0] * 6))
-    controller = make(kind, solver, backend, kinematics=kinematics)
+    controller = make(kind, solver, kinematics=kinematics)
     target = ARM.position(Q0) + np.array([0.01, 0.01])
     for _ in range(WARM_UP):
         controller.step(target)
     return kinematics, controller, target
 
 
-@pytest.mark.parametrize("kind, solver, backend", CASES)
-def test_exception_in_the_kinematics_keeps_the_last_good_state(kind, solver, backend):
-    kinematics, controller, target = warmed_up(kind, solver, backend)
+@pytest.mark.parametrize("kind, solver", CASES)
+def test_exception_in_the_kinematics_propagates_and_keeps_the_last_good_state(kind, solver):
+    kinematics, controller, target = warmed_up(kind, solver)
     good = controller.state
     kinematics.mode = "raise"
-    # The exception comes back as a package error naming it, and nothing was half-written.
-    with pytest.raises(DivergenceError, match=f"^diverged at step 5 \\(t = 0.05 s\\): step failed: RuntimeError: {FAULT_MESSAGE}$"):
+    # A fault that is not numerical is not a divergence: it propagates as itself (the lab's
+    # engine pauses the arm and shows it), and nothing was half-written.
+    with pytest.raises(RuntimeError, match=f"^{FAULT_MESSAGE}$"):
         controller.step(target)
     np.testing.assert_array_equal(controller.state, good)
     assert controller.step_index == WARM_UP
@@ -123,17 +125,9 @@ def test_exception_in_the_kinematics_keeps_the_last_good_state(kind, solver, bac
     assert_reset_recovers(controller, Q0, target)
 
 
-@pytest.mark.parametrize("kind, solver, backend", CASES[:1] + CASES[-1:])
-def test_exception_in_a_step_is_reported_as_a_package_error(kind, solver, backend):
-    kinematics, controller, target = warmed_up(kind, solver, backend)
-    kinematics.mode = "raise"
-    with pytest.raises(FltveError, match=FAULT_MESSAGE):
-        controller.step(target)
-
-
-@pytest.mark.parametrize("kind, solver, backend", CASES)
-def test_nan_position_from_the_kinematics_is_a_divergence(kind, solver, backend):
-    kinematics, controller, target = warmed_up(kind, solver, backend)
+@pytest.mark.parametrize("kind, solver", CASES)
+def test_nan_position_from_the_kinematics_is_a_divergence(kind, solver):
+    kinematics, controller, target = warmed_up(kind, solver)
     kinematics.mode = "nan position"
     error = run_contract(controller, target, 1)
     assert str(error) == "diverged at step 5 (t = 0.05 s): kinematics returned a non-finite f(q) or J(q) (NaN or inf)"
@@ -141,9 +135,9 @@ def test_nan_position_from_the_kinematics_is_a_divergence(kind, solver, backend)
     assert_reset_recovers(controller, Q0, target)
 
 
-@pytest.mark.parametrize("kind, solver, backend", CASES)
-def test_nan_jacobian_from_the_kinematics_is_a_divergence(kind, solver, backend):
-    kinematics, controller, target = warmed_up(kind, solver, backend)
+@pytest.mark.parametrize("kind, solver", CASES)
+def test_nan_jacobian_from_the_kinematics_is_a_divergence(kind, solver):
+    kinematics, controller, target = warmed_up(kind, solver)
     kinematics.mode = "nan jacobian"
     error = run_contract(controller, target, 1)
     assert error is not None
@@ -168,7 +162,7 @@ _INF_JACOBIAN_SCRIPT = textwrap.dedent(
 
     arm = InfJacobian([1.0] * 6)
     q0 = np.array([3 * np.pi / 4, -np.pi / 2, -np.pi / 4, np.pi / 6, np.pi / 3, -np.pi / 6])
-    controller = FltveController(arm, q0, dt=0.01, gain=0.1, limits=ConstantBand(q0, 0.26), backend="numpy")
+    controller = FltveController(arm, q0, dt=0.01, gain=0.1, limits=ConstantBand(q0, 0.26))
     print("ready", flush=True)
     try:
         controller.step(PlanarArm([1.0] * 6).position(q0))
@@ -192,29 +186,29 @@ def test_inf_jacobian_is_a_divergence_not_a_hang():
         child.wait()
 
 
-@pytest.mark.parametrize("kind, solver, backend", CASES)
+@pytest.mark.parametrize("kind, solver", CASES)
 @pytest.mark.parametrize("offset", [[-0.1, 0.1], [-0.1, 0.0]], ids=["sideways", "radial"])
-def test_singular_jacobian_of_a_straight_arm(kind, solver, backend, offset):
+def test_singular_jacobian_of_a_straight_arm(kind, solver, offset):
     q0 = np.zeros(6)  # stretched along x: J has rank 1, the radial direction is lost
-    controller = make(kind, solver, backend, q0=q0)
+    controller = make(kind, solver, q0=q0)
     target = ARM.position(q0) + np.array(offset)
     run_contract(controller, target, 500)
     assert_reset_recovers(controller, q0, ARM.position(q0))
 
 
-@pytest.mark.parametrize("kind, solver, backend", CASES[:4])
-def test_slacks_at_zero_are_refused_as_a_start(kind, solver, backend):
+@pytest.mark.parametrize("kind, solver", CASES[:2])
+def test_slacks_at_zero_are_refused_as_a_start(kind, solver):
     # Zero slack is a fixed point of (18): W's slack columns vanish, so γ̇ = θ̇ = 0 for ever and
     # the run silently stalls (seen: tracking stuck at 0.042 m). The controller refuses it.
     with pytest.raises(ConfigurationError, match=r"slack0 \(γ\(t₀\) = θ\(t₀\)\) must be nonzero"):
-        make(kind, solver, backend, slack0=0.0)
+        make(kind, solver, slack0=0.0)
     with pytest.raises(ConfigurationError, match="must be nonzero"):
-        make(kind, solver, backend, slack0=np.array([1.0, 1.0, 0.0, 1.0, 1.0, 1.0]))
+        make(kind, solver, slack0=np.array([1.0, 1.0, 0.0, 1.0, 1.0, 1.0]))
 
 
-@pytest.mark.parametrize("kind, solver, backend", CASES)
-def test_target_far_outside_the_workspace(kind, solver, backend):
-    controller = make(kind, solver, backend)
+@pytest.mark.parametrize("kind, solver", CASES)
+def test_target_far_outside_the_workspace(kind, solver):
+    controller = make(kind, solver)
     target = np.array([100.0, 100.0])  # the arm reaches 6 m
     error = run_contract(controller, target, 50)
     assert error is not None and error.step == 0
@@ -223,10 +217,10 @@ def test_target_far_outside_the_workspace(kind, solver, backend):
     assert_reset_recovers(controller, Q0, ARM.position(Q0))
 
 
-@pytest.mark.parametrize("kind, solver, backend", CASES[:4])
+@pytest.mark.parametrize("kind, solver", CASES[:2])
 @pytest.mark.parametrize("offset", [[0.0, 0.0], [0.05, 0.05]], ids=["target-met", "target-moved"])
-def test_limit_width_zero(kind, solver, backend, offset):
-    controller = make(kind, solver, backend, width=0.0)
+def test_limit_width_zero(kind, solver, offset):
+    controller = make(kind, solver, width=0.0)
     target = ARM.position(Q0) + np.array(offset)
     assert run_contract(controller, target, 400) is None
     # Degrades, not dies: the joint sum (layer 4) still holds while the empty band is violated.
@@ -235,9 +229,8 @@ def test_limit_width_zero(kind, solver, backend, offset):
     assert_reset_recovers(controller, Q0, target)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_non_finite_target_is_refused_before_any_work(backend):
-    controller = make("fltve", "structured", backend)
+def test_non_finite_target_is_refused_before_any_work():
+    controller = make("fltve", "structured")
     for bad in ([np.nan, 0.0], [np.inf, 0.0], [1.0, 2.0, 3.0]):
         with pytest.raises(DivergenceError) as info:
             controller.step(np.array(bad))

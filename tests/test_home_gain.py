@@ -21,6 +21,7 @@ from fltve_lab.limits import ConstantBand
 from fltve_lab.paths import PAPER_PATH_PERIOD
 from fltve_lab.reference import ContinuousSystem
 from fltve_lab.simulate import RunConfig, simulate
+from fltve_lab.literal import LiteralStep
 from fltve_lab.solvers import assemble_w, home_pull, min_norm_pinv, min_norm_structured, nearest_solution
 from fltve_lab.sweep import run_sweep
 from fltve_lab.tasks import PostureTask
@@ -56,7 +57,7 @@ def test_zero_home_gain_runs_bit_for_bit_like_the_minimum_norm_kernel():
     arm = PlanarArm([1.0] * 6)
     controller = FltveController(arm, PAPER_Q0, dt=0.01, gain=0.1, limits=ConstantBand(PAPER_Q0, np.pi / 12),
                                  task=PostureTask(), home_gain=0.0)
-    engine = controller._fast
+    engine = controller.engine
     for k in range(50):
         controller.step(arm.position(PAPER_Q0) + 0.01 * np.array([np.sin(0.1 * k), 0.0]))
     n, r = 6, 3
@@ -100,22 +101,20 @@ def test_home_gain_must_be_finite_and_non_negative():
 
 
 @pytest.mark.parametrize("solver", ["structured", "pinv"])
-def test_compiled_and_numpy_paths_agree_with_a_home_gain(solver):
-    """Fast kernel vs numpy over 3000 steps with c = 0.5/s (both solvers on numpy as the reference)."""
+def test_compiled_step_is_the_printed_step_with_a_home_gain(solver):
+    """The compiled step vs the step as printed (literal pinv) over 3000 steps with c = 0.5/s."""
     arm = PlanarArm([1.0] * 6)
     band = ConstantBand(PAPER_Q0, np.pi / 12)
     start = arm.position(PAPER_Q0)
-    runs = []
-    for backend, chosen in (("fast", "structured"), ("numpy", solver)):
-        controller = FltveController(arm, PAPER_Q0, dt=0.01, gain=0.1, limits=band, task=PostureTask(),
-                                     home_gain=0.5, backend=backend, solver=chosen)
-        trace = []
-        for k in range(3000):
-            t = k * 0.01
-            controller.step(start + 0.3 * np.array([np.sin(np.pi * t / 8), np.sin(np.pi * t / 12)]))
-            trace.append(controller.state)
-        runs.append(np.array(trace))
-    np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-10)
+    controller = FltveController(arm, PAPER_Q0, dt=0.01, gain=0.1, limits=band, task=PostureTask(),
+                                 home_gain=0.5, solver=solver)
+    literal = LiteralStep(controller)
+    for k in range(3000):
+        t = k * 0.01
+        target = start + 0.3 * np.array([np.sin(np.pi * t / 8), np.sin(np.pi * t / 12)])
+        controller.step(target)
+        literal.step(target)
+    np.testing.assert_allclose(controller.state, literal.state, rtol=0, atol=1e-10)
 
 
 def test_pinv_fallback_of_the_compiled_step_adds_the_pull():
@@ -123,22 +122,20 @@ def test_pinv_fallback_of_the_compiled_step_adds_the_pull():
     arm = PlanarArm([1.0] * 3)
     q0 = np.zeros(3)
     band = ConstantBand(q0, 0.5)
-    states = []
-    for backend in ("fast", "numpy"):
-        controller = FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, home_gain=2.0, backend=backend,
-                                     slack0=np.array([1.0, 0.8, 1.2]))
-        # White-box: the only singular state that does not diverge at once is q(t₀) itself, where
-        # the pull toward q(t₀) is zero; move the home instead (and have the engine reload it) so the
-        # pull is nonzero on the one step that takes the fallback.
-        controller._initial_state[:3] = [0.05, -0.02, 0.01]
-        if controller._fast is not None:
-            controller._fast._home_set = False
-        controller.step(arm.position(q0) + np.array([-0.01, 0.02]))
-        states.append(controller.state)
-    reference = FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, backend="numpy", slack0=np.array([1.0, 0.8, 1.2]))
-    reference.step(arm.position(q0) + np.array([-0.01, 0.02]))
-    np.testing.assert_allclose(states[0], states[1], rtol=0, atol=1e-13)
-    assert np.max(np.abs(states[1] - reference.state)) > 1e-5  # the pull moved the step
+    controller = FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, home_gain=2.0, slack0=np.array([1.0, 0.8, 1.2]))
+    # White-box: the only singular state that does not diverge at once is q(t₀) itself, where
+    # the pull toward q(t₀) is zero; move the home instead (and have the engine reload it) so the
+    # pull is nonzero on the one step that takes the fallback.
+    controller._initial_state[:3] = [0.05, -0.02, 0.01]
+    controller.engine._home_set = False
+    literal = LiteralStep(controller)
+    target = arm.position(q0) + np.array([-0.01, 0.02])
+    controller.step(target)
+    literal.step(target)
+    reference = FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, slack0=np.array([1.0, 0.8, 1.2]))
+    reference.step(target)
+    np.testing.assert_allclose(controller.state, literal.state, rtol=0, atol=1e-13)
+    assert np.max(np.abs(controller.state - reference.state)) > 1e-5  # the pull moved the step
 
 
 def test_continuous_reference_compiled_rate_equals_numpy_rate_with_a_home_gain():

@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import re
 
 import numpy as np
 import pytest
@@ -24,6 +23,7 @@ from fltve_lab.controllers import ConventionalController, FltveController
 from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
 from fltve_lab.kinematics import PlanarArm
 from fltve_lab.limits import ConstantBand
+from fltve_lab.literal import LiteralStep
 from fltve_lab.solvers import assemble_w, min_norm_pinv, min_norm_structured
 from fltve_lab.tasks import PostureTask
 
@@ -137,7 +137,6 @@ def controller_cases(draw):
     return dict(
         n=n, q0=q0, width=width, centre=centre, slack0=slack0, gain=gain, dt=dt, offset=offset,
         posture=draw(st.booleans()), solver=draw(st.sampled_from(["structured", "pinv"])),
-        backend=draw(st.sampled_from(["fast", "numpy"])),
     )
 
 
@@ -170,7 +169,7 @@ def test_fltve_gives_finite_states_or_a_clear_divergence(case):
     arm = PlanarArm([1.0] * case["n"])
     settings = dict(
         dt=case["dt"], gain=case["gain"], limits=ConstantBand(case["centre"], case["width"]),
-        task=PostureTask() if case["posture"] else None, solver=case["solver"], backend=case["backend"],
+        task=PostureTask() if case["posture"] else None, solver=case["solver"],
     )
     if case["slack0"] == 0:
         # A zero slack is a fixed point that would pin its joint: refused with a clear error.
@@ -189,7 +188,7 @@ def test_fltve_gives_finite_states_or_a_clear_divergence(case):
 @given(controller_cases())
 def test_conventional_gives_finite_states_or_a_clear_divergence(case):
     arm = PlanarArm([1.0] * case["n"])
-    controller = ConventionalController(arm, case["q0"], dt=case["dt"], gain=case["gain"], backend=case["backend"])
+    controller = ConventionalController(arm, case["q0"], dt=case["dt"], gain=case["gain"])
     run_steps(controller, arm.position(case["q0"]) + case["offset"])
     controller.reset()
     np.testing.assert_array_equal(controller.q, case["q0"])
@@ -200,10 +199,9 @@ def test_conventional_gives_finite_states_or_a_clear_divergence(case):
     q0=arrays(float, 4, elements=st.floats(-np.pi, np.pi)),
     width=st.floats(0.01, 1.0),
     gain=st.floats(0.01, 0.2),
-    backend=st.sampled_from(["fast", "numpy"]),
     solver=st.sampled_from(["structured", "pinv"]),
 )
-def test_fltve_at_its_equilibrium_does_not_move(q0, width, gain, backend, solver):
+def test_fltve_at_its_equilibrium_does_not_move(q0, width, gain, solver):
     # Target met, band centred on q0, slacks at the ZND equilibrium γ² = q⁺ − q, θ² = q − q⁻,
     # joint sum held: ν = 0, so ż = 0 and every later state equals z(t₀) up to rounding.
     # Rounding in ν (~eps) is amplified by cond(W) of the system the controller solves, W of (9)
@@ -211,7 +209,7 @@ def test_fltve_at_its_equilibrium_does_not_move(q0, width, gain, backend, solver
     arm = PlanarArm([1.0] * 4)
     controller = FltveController(
         arm, q0, dt=0.01, gain=gain, limits=ConstantBand(q0, width), task=PostureTask(),
-        slack0=np.sqrt(width), solver=solver, backend=backend,
+        slack0=np.sqrt(width), solver=solver,
     )
     start = controller.state
     condition = equilibrium_condition(arm, q0, width)
@@ -223,14 +221,6 @@ def test_fltve_at_its_equilibrium_does_not_move(q0, width, gain, backend, solver
     np.testing.assert_allclose(controller.state, start, rtol=0, atol=1e-13 + 100 * EPS * condition)
 
 
-_NUMBER = re.compile(r"[-+]?\d+(?:\.\d*)?(?:e[-+]?\d+)?")
-
-
-def _split_numbers(message: str) -> tuple[str, list[float]]:
-    """(message with every number replaced by '#', the numbers)."""
-    return _NUMBER.sub("#", message), [float(v) for v in _NUMBER.findall(message)]
-
-
 def equilibrium_condition(arm: PlanarArm, q0: np.ndarray, width: float) -> float:
     """cond(W) at z(t₀) of the equilibrium tests: C = [J; A], γ = θ = √width."""
     rows = np.vstack([arm.jacobian(q0), PostureTask().matrices(0.0, q0.size)[0]])
@@ -238,10 +228,9 @@ def equilibrium_condition(arm: PlanarArm, q0: np.ndarray, width: float) -> float
     return float(np.linalg.cond(assemble_w(rows, slack0, slack0)))
 
 
-@pytest.mark.parametrize("backend", ["fast", "numpy"])
 @pytest.mark.parametrize("solver", ["structured", "pinv"])
 @pytest.mark.parametrize("offset", [0.0, 1e-14, 2.8e-12, 1e-9, 1e-6, 1e-3])
-def test_near_a_task_singularity_rounding_is_amplified_by_cond_w_only(offset, solver, backend):
+def test_near_a_task_singularity_rounding_is_amplified_by_cond_w_only(offset, solver):
     # The decision: near a task singularity (here [J; A] loses rank as q3 → 0 with q2 = 0)
     # the controller keeps solving the exact minimum-norm ż = W⁺ν of (10), with numpy's pinv
     # cutoff (σ < 1e-15 σ_max dropped) and no damping, so it stays equal to the literal solution
@@ -253,7 +242,7 @@ def test_near_a_task_singularity_rounding_is_amplified_by_cond_w_only(offset, so
     width = 0.5
     controller = FltveController(
         arm, q0, dt=0.01, gain=0.1, limits=ConstantBand(q0, width), task=PostureTask(),
-        slack0=np.sqrt(width), solver=solver, backend=backend,
+        slack0=np.sqrt(width), solver=solver,
     )
     start = controller.state
     condition = equilibrium_condition(arm, q0, width)
@@ -267,38 +256,25 @@ def test_near_a_task_singularity_rounding_is_amplified_by_cond_w_only(offset, so
 
 @CONTROLLER_SETTINGS
 @given(controller_cases())
-def test_fast_and_numpy_backends_agree_step_by_step(case):
-    # Both back ends from the same random start: the same steps succeed, the same step fails
-    # (with the same message) and the states agree. Over long runs towards an unreachable
-    # target the closed loop itself amplifies rounding (a 1e-12 change of q0 grows to 0.3 rad
-    # in 200 steps), so the comparison is short and scaled by how far the run has gone.
+def test_compiled_step_agrees_with_the_printed_step_from_random_starts(case):
+    # From the same random start the compiled step and the step as printed (literal pinv)
+    # agree state by state while the run lasts. Over long runs towards an unreachable target
+    # the closed loop itself amplifies rounding (a 1e-12 change of q0 grows to 0.3 rad in 200
+    # steps), so the comparison is short and scaled by how far the run has gone.
     arm = PlanarArm([1.0] * case["n"])
     target = arm.position(case["q0"]) + case["offset"]
     assume(case["slack0"] != 0)  # refused at construction (see the test above)
-    controllers = [
-        FltveController(
-            arm, case["q0"], dt=case["dt"], gain=case["gain"],
-            limits=ConstantBand(case["centre"], case["width"]),
-            task=PostureTask() if case["posture"] else None,
-            slack0=case["slack0"], backend=backend,
-        )
-        for backend in ("fast", "numpy")
-    ]
+    controller = FltveController(
+        arm, case["q0"], dt=case["dt"], gain=case["gain"],
+        limits=ConstantBand(case["centre"], case["width"]),
+        task=PostureTask() if case["posture"] else None,
+        slack0=case["slack0"],
+    )
+    literal = LiteralStep(controller)
     for _ in range(10):
-        outcomes = []
-        for controller in controllers:
-            try:
-                controller.step(target)
-                outcomes.append(None)
-            except DivergenceError as error:
-                outcomes.append(error.reason)
-        assert (outcomes[0] is None) == (outcomes[1] is None), outcomes
-        if outcomes[0] is not None:
-            # Same reason; its numbers are printed to 3 digits, and a distance at rounding level
-            # (8.46e-16 vs 8.2e-16 m, seed 1690458588) may differ between the back ends.
-            words, numbers = zip(*(_split_numbers(reason) for reason in outcomes))
-            assert words[0] == words[1], outcomes
-            np.testing.assert_allclose(numbers[0], numbers[1], rtol=1e-2, atol=1e-12)
+        try:
+            controller.step(target)
+        except DivergenceError:
             break
-        fast, reference = controllers[0].state, controllers[1].state
-        np.testing.assert_allclose(fast, reference, rtol=1e-7, atol=1e-9)
+        literal.step(target)
+        np.testing.assert_allclose(controller.state, literal.state, rtol=1e-7, atol=1e-9)

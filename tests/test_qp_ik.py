@@ -83,7 +83,7 @@ def test_two_backend_controllers_take_the_same_step():
         target = path.position(k * 0.01)
         q_daqp, q_proxqp = first.step(target), second.step(target)
         np.testing.assert_allclose(q_proxqp, q_daqp, rtol=0, atol=1e-8)
-        second._history[0][:] = first.state  # compare step by step, not accumulated drift
+        second.engine.hist[0] = first.state  # compare step by step, not accumulated drift
 
 
 @pytest.mark.parametrize(

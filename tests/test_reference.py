@@ -19,6 +19,7 @@ import pytest
 from fltve_lab.controllers import FltveController
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.paths import PaperPath, make_path
+from fltve_lab.literal import LiteralStep
 from fltve_lab.reference import ContinuousSystem, continuous_history, continuous_reference, path_rate
 from fltve_lab.robots import load_robot
 from fltve_lab.simulate import RunConfig, build_controller, simulate
@@ -197,20 +198,19 @@ def test_prime_rejects_a_history_it_cannot_use(robot):
         build_controller(config.with_(startup="euler"), robot, robot.q0).prime(np.zeros((3, 18)))
 
 
-def test_prime_gives_the_same_run_on_the_compiled_and_numpy_paths(robot):
+def test_a_primed_run_is_the_printed_step_from_that_history(robot):
     config = RunConfig(dt=0.1, duration=20.0)
-    history = continuous_history(config, robot=robot)
-    runs = []
-    for backend in ("fast", "numpy"):
-        controller = build_controller(config, robot, robot.q0)
-        if backend == "numpy":
-            controller.backend = "numpy"
-            controller.reset()
-        controller.prime(*history)
-        path = make_path("paper", robot.kinematics.position(robot.q0))
-        runs.append(np.array([controller.step(path.position(k * 0.1)) for k in range(200)]))
-    np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(runs[0][-1], simulate(config, robot=robot, history=history).q[-1], rtol=0, atol=0)
+    states, targets = continuous_history(config, robot=robot)
+    controller = build_controller(config, robot, robot.q0)
+    controller.prime(states, targets)
+    literal = LiteralStep(controller)
+    literal.history[1:] = list(states)
+    literal.derivative._samples = [row.copy() for row in targets]
+    path = make_path("paper", robot.kinematics.position(robot.q0))
+    compiled = np.array([controller.step(path.position(k * 0.1)) for k in range(200)])
+    printed = np.array([literal.step(path.position(k * 0.1))[:6] for k in range(200)])
+    np.testing.assert_allclose(compiled, printed, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(compiled[-1], simulate(config, robot=robot, history=(states, targets)).q[-1], rtol=0, atol=0)
 
 
 def test_reference_rejects_what_it_cannot_represent(robot):

@@ -642,7 +642,7 @@ def test_concurrent_handshakes_are_all_decided(bare_server):
 def chromium():
     from playwright import sync_api
 
-    from fltve_lab.lab.headless import launch_chromium
+    from headless import launch_chromium
 
     with sync_api.sync_playwright() as playwright:
         browser = launch_chromium(playwright)

@@ -137,19 +137,6 @@ def test_step_us_of_one_compiled_call_is_its_wall_time_per_step():
     assert result.step_us * 1e-6 * steps >= 0.5 * result.wall_s
 
 
-def test_compiled_loop_needs_the_fast_backend():
-    from fltve_lab.robots import load_robot
-
-    config = RunConfig(duration=1.0)
-    robot = load_robot("planar6")
-    q0 = simulate_module.initial_joints(config, robot)
-    controller = simulate_module.build_controller(config, robot, q0)
-    path = simulate_module.build_path(config, robot, q0)
-    assert simulate_module._compiled_loop(controller, path, 2) is not None
-    controller._fast = None  # backend="numpy"
-    assert simulate_module._compiled_loop(controller, path, 2) is None
-
-
 @pytest.mark.parametrize("kind", ["paper", "circle"])
 def test_compiled_path_samples_are_the_python_ones_bit_for_bit(kind):
     from fltve_lab.paths import CirclePath, PaperPath

@@ -3,7 +3,7 @@
 numba's default is to cache compiled kernels next to their source (``fast/__pycache__``). For
 an installed package that folder is ``site-packages/fltve_lab/``: files pip did not install
 there (not in its RECORD) survive ``pip uninstall`` and leave a stray ``fltve_lab`` folder that
-hides a later editable install (issue 9). So, in this one place and before any kernel is
+hides a later editable install. So, in this one place and before any kernel is
 decorated, the cache goes to
 
 1. ``NUMBA_CACHE_DIR`` when the user set it (numba reads it itself), else

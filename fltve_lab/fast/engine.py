@@ -1,30 +1,28 @@
-"""Compiled back ends of :class:`~fltve_lab.controllers.FltveController` and
-:class:`~fltve_lab.controllers.ConventionalController` (``backend="fast"``, the default).
+"""The step of FltveController (18) and ConventionalController (19): its explicit state and its one call.
 
-An engine owns the controller's history as rows of one flat float64 buffer (the controller's
-``_history`` list holds views of those rows, so ``state``, ``q``, ``slack_upper`` and
-``slack_lower`` read the live state without any change) and runs each step in one numba call
-(:mod:`fltve_lab.fast.kernels`).
+A :class:`StepEngine` is owned by its controller and holds the whole state of the step: the
+history z_k, z_{k−1}, … as rows of one flat float64 buffer (:attr:`StepEngine.hist`), the path
+samples of the backward difference, and the scratch blocks of the kernels
+(:mod:`fltve_lab.fast.kernels`); every step is one numba call. The controller hands the engine
+its settings (h, c, band, task, disturbance) at each step; the engine never writes the
+controller.
 
-What runs compiled, and what falls back to Python/numpy within the same step:
+What runs compiled, and what is evaluated in Python before the call:
 
 * kinematics: :class:`~fltve_lab.kinematics.PlanarArm` is evaluated inside the kernel; any other
   :class:`~fltve_lab.kinematics.Kinematics` (e.g. pinocchio's ``UrdfKinematics``) is called once
   per step for f(q), J(q), and the kernel does the rest;
-* limits: a :class:`~fltve_lab.limits.ConstantBand` is read inside the kernel (treated as
-  immutable: assign a new band, or new ``center``/``half_width`` arrays, to change it); any other
-  :class:`~fltve_lab.limits.JointLimits` is evaluated in Python every step (q⁻, q⁺, q̇⁻, q̇⁺);
+* limits: a :class:`~fltve_lab.limits.ConstantBand` (immutable: its arrays are read-only) is
+  copied into the kernel's block once; any other :class:`~fltve_lab.limits.JointLimits` is
+  evaluated every step (q⁻, q⁺, q̇⁻, q̇⁺);
 * task: None and :class:`~fltve_lab.tasks.PostureTask` are constant and cached; any other
-  :class:`~fltve_lab.tasks.LinearTask` is evaluated in Python every step;
-* formula and start-up: any :class:`~fltve_lab.formulas.Formula`, "rest" or "euler";
-* disturbances (:class:`~fltve_lab.disturbances.Disturbance`): the noise is drawn in Python from
-  the same generator in the same order as the numpy path (q̂, then w), the kernel evaluates f, J
-  and the ν̃ rows at q̂ and adds ι w to ν̃;
+  :class:`~fltve_lab.tasks.LinearTask` is evaluated every step;
+* disturbances (:class:`~fltve_lab.disturbances.Disturbance`): the noise is drawn in Python
+  (q̂, then w), the kernel evaluates f, J and the ν̃ rows at q̂ and adds ι w to ν̃;
 * the solve: the Schur complement of :func:`~fltve_lab.solvers.min_norm_structured` with its
-  fallback rule; when it falls back (cond(S) > 1e6, a joint with both slacks at zero) the step
-  calls numpy's literal ``pinv`` (FLTVE) or ``lstsq`` (conventional) for that step only.
-
-The literal ``solver="pinv"`` is never run here: it is the reference and stays on numpy.
+  fallback rule; when it falls back (cond(S) > 1e6, a joint with both slacks at zero), and on
+  every step with ``solver="pinv"``, the increment is the literal pseudo-inverse of W
+  (:func:`~fltve_lab.solvers.min_norm_pinv`; ``lstsq`` for (19)) and the kernel commits it.
 """
 
 from __future__ import annotations
@@ -33,17 +31,28 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from fltve_lab.errors import ConfigurationError, DivergenceError
+from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
 from fltve_lab.fast import kernels as K
-from fltve_lab.kinematics import PlanarArm, checked_kinematics
+from fltve_lab.formulas import Formula
+from fltve_lab.kinematics import Kinematics, NonFiniteKinematics, PlanarArm, checked_kinematics
 from fltve_lab.limits import ConstantBand
 from fltve_lab.solvers import assemble_w, min_norm_pinv
 from fltve_lab.tasks import PostureTask
 
-if TYPE_CHECKING:  # pragma: no cover
+if TYPE_CHECKING:  # pragma: no cover - annotations only: the controllers import this module
     from fltve_lab.controllers import ConventionalController, FltveController, MultistepController
 
-__all__ = ["FltveEngine", "ConventionalEngine", "for_controller", "numpy_only", "hand_over"]
+__all__ = ["StepEngine", "FltveEngine", "ConventionalEngine", "divergence_reason", "EXPLOSION_LIMIT", "MAX_STEP_CHANGE"]
+
+EXPLOSION_LIMIT = K.EXPLOSION_LIMIT
+"""A state entry beyond this (radians or slack units) counts as divergence."""
+
+MAX_STEP_CHANGE = K.MAX_STEP_CHANGE
+"""A state entry changing by more than half a turn in one sampling gap counts as divergence.
+
+Legitimate motion moves a joint by ι·q̇ per step (≈0.1 rad at ι = 0.1 s on the paper's path);
+an unstable gain grows an oscillation by the spectral radius every step and crosses this fast.
+"""
 
 _ORDER = (
     K.O_HIST, K.O_SAMP, K.O_COEF, K.O_COEF_EULER, K.O_BAND, K.O_TASK, K.O_LEN, K.O_C, K.O_NU,
@@ -71,19 +80,26 @@ def _allocate(n: int, m: int, j: int, p: int, width: int) -> tuple[np.ndarray, n
     return np.zeros(max(offset, 1)), ibuf
 
 
-class _Engine:
-    """Buffers, views and the Python half of a compiled step (shared by both controllers)."""
+class StepEngine:
+    """The state of one controller's step (buffers, history, path samples) and its Python half.
+
+    Args:
+        kinematics: The arm (f, J).
+        formula: The multistep formula (its coefficients are written into the buffer).
+        startup: "rest" or "euler" (the first p − 1 steps then use Euler).
+        task_rows: Rows j of the layer-4 task the buffers are sized for (resized when it changes).
+    """
 
     width_factor = 1
 
-    def __init__(self, controller: "MultistepController", task_rows: int = 0):
-        kinematics = controller.kinematics
+    def __init__(self, kinematics: Kinematics, formula: Formula, startup: str, task_rows: int = 0):
         self.n = int(kinematics.n_joints)
         self.m = int(kinematics.task_dim)
         self.kinematics = kinematics
-        self.planar = isinstance(kinematics, PlanarArm)
-        self.formula = controller.formula
-        self.euler_steps = self.formula.steps - 1 if controller.startup == "euler" else 0
+        # Exactly PlanarArm: a subclass may override f, J (the kernel would not see it).
+        self.planar = type(kinematics) is PlanarArm
+        self.formula = formula
+        self.euler_steps = self.formula.steps - 1 if startup == "euler" else 0
         self._build(task_rows)
 
     def _build(self, task_rows: int, keep: tuple[np.ndarray, np.ndarray] | None = None) -> None:
@@ -122,17 +138,16 @@ class _Engine:
             self.samples[:] = samples
             self.ibuf[K.I_NSAMP], self.ibuf[K.I_K] = counters
 
-    def rows(self) -> list[np.ndarray]:
-        """Views of the history rows z_k, z_{k−1}, … (what the controller keeps as ``_history``)."""
-        return [self.hist[i] for i in range(self.hist.shape[0])]
-
-    def reset(self, initial_state: np.ndarray) -> list[np.ndarray]:
-        """Back to t₀: every history row z(t₀) ("rest"), no path samples; returns :meth:`rows`."""
+    def reset(self, initial_state: np.ndarray) -> None:
+        """Back to t₀: every history row z(t₀) ("rest"), no path samples."""
         self.hist[:] = initial_state
         self.samples[:] = 0.0
         self.ibuf[K.I_NSAMP] = 0
         self.ibuf[K.I_K] = 0
-        return self.rows()
+
+    def prime_states(self, past_states: np.ndarray) -> None:
+        """z(t₋₁), z(t₋₂), … (newest first) as the history rows after z(t₀)."""
+        self.hist[1:] = past_states
 
     def prime_samples(self, past_targets: np.ndarray) -> None:
         """l_d(t₋₁), … (newest first) as the path history of the backward difference."""
@@ -178,8 +193,8 @@ class _Engine:
                 raise DivergenceError(controller.step_index, t, f"desired point is not {self.m} finite numbers")
             if status == K.SINGULAR:
                 raise DivergenceError(controller.step_index, t, "linear algebra failed: Singular matrix")
-            raise DivergenceError(controller.step_index, t, _divergence_reason(controller, status, target))
-        controller.step_index += 1
+            kind = {K.NONFINITE: "nonfinite", K.EXPLODED: "exploded"}.get(status, "jumped")
+            raise DivergenceError(controller.step_index, t, divergence_reason(controller, kind, target))
         return self.hist[0, : self.n].copy()
 
     def _commit_increment(self, controller: "MultistepController", target: np.ndarray, increment) -> int:
@@ -187,22 +202,23 @@ class _Engine:
         return K.commit(self.fbuf, self.ibuf, target)
 
 
-class FltveEngine(_Engine):
+class FltveEngine(StepEngine):
     """The compiled step of algorithm (18) for one :class:`FltveController`."""
 
     width_factor = 3
 
-    def __init__(self, controller: "FltveController"):
+    def __init__(self, kinematics: Kinematics, formula: Formula, startup: str):
         self._limits_source: tuple | None = None
         self._task_source: object = _UNSET
-        super().__init__(controller, task_rows=0)
+        super().__init__(kinematics, formula, startup, task_rows=0)
+        self.ibuf[K.I_LITERAL] = 0
 
     def _sync_home(self, controller: "FltveController") -> None:
         """The home gain c and q(t₀) of the repeatable variant into the HOME block (every step: c may change)."""
         home = self.home
-        home[0] = controller._home_gain
+        home[0] = controller.home_gain
         if not self._home_set:  # q(t₀) is fixed; only a rebuilt buffer needs it again
-            home[1:] = controller._initial_state[: self.n]
+            home[1:] = controller.home
             self._home_set = True
 
     def _sync_limits(self, limits, t: float) -> None:
@@ -247,7 +263,6 @@ class FltveEngine(_Engine):
             matrices = (a, b, d)
         if rows != self.j:
             self._build(rows, keep=((self.hist.copy(), self.samples.copy()), (self.ibuf[K.I_NSAMP], self.ibuf[K.I_K])))
-            controller._history = self.rows()
             self._limits_source = None
         if matrices is not None:
             a, b, d = matrices
@@ -259,17 +274,15 @@ class FltveEngine(_Engine):
 
     def step(self, controller: "FltveController", target) -> np.ndarray:
         """One step of (18); see :meth:`MultistepController.step` for the contract."""
-        if numpy_only(controller):
-            hand_over(controller, self)
-            return controller.step(target)
         target = self._target(controller, target)
         t = controller.time
+        self.ibuf[K.I_LITERAL] = int(controller.literal_solver)
         # Task first: a change in its row count reallocates the buffers (and forgets the band).
         self._sync_task(controller, controller.task, t)
         self._sync_limits(controller.limits, t)
         self._sync_home(controller)
         self._disturb(controller, t)
-        h = controller._gain
+        h = controller.gain
         if self.planar:
             status = K.fltve_step_planar(self.fbuf, self.ibuf, target, h, controller.dt)
         else:
@@ -287,19 +300,16 @@ class FltveEngine(_Engine):
         return self._finish(controller, status, target)
 
 
-class ConventionalEngine(_Engine):
+class ConventionalEngine(StepEngine):
     """The compiled step of algorithm (19) for one :class:`ConventionalController`."""
 
     width_factor = 1
 
     def step(self, controller: "ConventionalController", target) -> np.ndarray:
         """One step of (19); see :meth:`MultistepController.step` for the contract."""
-        if numpy_only(controller):
-            hand_over(controller, self)
-            return controller.step(target)
         target = self._target(controller, target)
         self._disturb(controller, controller.time)
-        h = controller._gain
+        h = controller.gain
         if self.planar:
             status = K.conventional_step_planar(self.fbuf, self.ibuf, target, h, controller.dt)
         else:
@@ -314,62 +324,29 @@ class ConventionalEngine(_Engine):
         return self._finish(controller, status, target)
 
 
-def _divergence_reason(controller: "MultistepController", status: int, target: np.ndarray) -> str:
-    """The numpy path's message for a rejected state (one function serves both paths)."""
-    from fltve_lab.controllers import divergence_reason
+def divergence_reason(controller: "MultistepController", kind: str, target: np.ndarray) -> str:
+    """Why a new state was rejected, with what a user needs to act on it.
 
-    kind = {K.NONFINITE: "nonfinite", K.EXPLODED: "exploded"}.get(status, "jumped")
-    return divergence_reason(controller, kind, target)
-
-
-def numpy_only(controller: "MultistepController") -> bool:
-    """Whether this step needs the numpy path: the literal pinv solver (the reference)."""
-    return getattr(controller, "solver", "structured") == "pinv"
-
-
-def hand_over(controller: "MultistepController", engine: "_Engine") -> None:
-    """Give the controller back to the numpy path for good, state and path history intact.
-
-    Used when a setting the kernels do not cover appears mid-run (solver="pinv").
+    Args:
+        controller: The controller, still at its last good state z(t_k).
+        kind: "nonfinite", "exploded" or "jumped".
+        target: l_d(t_k).
     """
-    from fltve_lab.paths import BackwardDifference
-
-    controller._history = [row.copy() for row in engine.rows()]
-    derivative = BackwardDifference(controller.dt)
-    derivative._samples = [engine.samples[i].copy() for i in range(int(engine.ibuf[K.I_NSAMP]))]
-    controller._derivative = derivative
-    controller._fast = None
-
-
-def for_controller(controller: "MultistepController", previous: "_Engine | None" = None) -> "_Engine | None":
-    """The engine for ``controller``, or None when it must run on numpy.
-
-    numpy is used for the literal ``solver="pinv"`` and subclasses that
-    override the maths (``_increment`` or ``linear_system``), which the kernels would not see.
-    ``previous`` is reused when it still fits (reset keeps its buffers).
-    """
-    from fltve_lab.controllers import ConventionalController, FltveController
-
-    if numpy_only(controller):
-        return None
-    kind = type(controller)
-    if isinstance(controller, FltveController):
-        if kind._increment is not FltveController._increment or kind.linear_system is not FltveController.linear_system:
-            return None
-        engine_class = FltveEngine
-    elif isinstance(controller, ConventionalController):
-        if kind._increment is not ConventionalController._increment:
-            return None
-        engine_class = ConventionalEngine
-    else:
-        return None
-    if (
-        type(previous) is engine_class
-        and previous.formula is controller.formula
-        and previous.kinematics is controller.kinematics
-    ):
-        return previous
-    return engine_class(controller)
+    reason = {
+        "nonfinite": "non-finite state (NaN or inf)",
+        "exploded": f"state exploded beyond {EXPLOSION_LIMIT:g}",
+        "jumped": f"the state jumped by more than {MAX_STEP_CHANGE:.4g} in one step (exploding oscillation)",
+    }[kind]
+    low, high = controller.formula.stable_h_range
+    if not low < controller.gain < high:
+        return reason + f"; h = {controller.gain:g} is outside the stable range ({low:g}, {high:.4f}) of {controller.formula.label}"
+    try:
+        position, jacobian = checked_kinematics(controller.kinematics, controller.q)
+        distance = float(np.linalg.norm(position - target))
+        sigma_min = float(np.linalg.svd(jacobian, compute_uv=False)[-1])
+    except (FltveError, NonFiniteKinematics, np.linalg.LinAlgError, ValueError):
+        return reason  # the diagnosis must never mask the divergence itself
+    return reason + f"; the target is {distance:.3g} m from the end effector and σ_min(J) = {sigma_min:.2g} m/rad"
 
 
 class _Unset:

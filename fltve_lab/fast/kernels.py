@@ -6,10 +6,9 @@ computing. Each controller therefore owns one float64 buffer ``fbuf`` and one in
 ``ibuf``; ``ibuf`` holds the sizes and the offsets of every block of ``fbuf`` (slots ``I_*``
 below) and the kernels cut views out of ``fbuf`` (views, never copies: no allocation per step).
 
-Every kernel reproduces the numpy path's arithmetic operation for operation (same formulas, same
-order of additions where numpy's order is defined), so the two paths agree to rounding; only the
-BLAS/LAPACK inner products and the LU factorisation of the small Schur complement may differ in
-the last bits. fastmath is off for the same reason.
+These kernels are the only implementation of the step; the tests compare them with the literal,
+as-printed W⁺ν of (9) (:func:`fltve_lab.solvers.min_norm_pinv`). fastmath is off so that the
+rounding is the same on every machine and in every loop (a step, a run, a sweep).
 
 Status codes returned by the step kernels (the Python side raises the package exceptions):
 
@@ -17,7 +16,7 @@ Status codes returned by the step kernels (the Python side raises the package ex
 * ``FALLBACK``: the Schur complement S is ill-conditioned or a joint has both slacks at zero;
   C, ν̃ are left in the buffer for the literal pseudo-inverse, nothing was committed;
 * ``NONFINITE`` / ``EXPLODED`` / ``JUMPED``: the new state failed the divergence checks of
-  :meth:`MultistepController.step` (non-finite; an entry beyond 1e4; an entry moved by more
+  :meth:`fltve_lab.controllers.MultistepController.step` (non-finite; an entry beyond 1e4; an entry moved by more
   than π in one step), nothing committed;
 * ``SINGULAR``: LU met an exactly zero pivot (numpy's ``solve`` would raise LinAlgError);
 * ``BAD_TARGET``: the desired point is not finite.
@@ -39,10 +38,10 @@ SINGULAR = 4
 BAD_TARGET = 5
 JUMPED = 6
 
-SCHUR_CONDITION_LIMIT = 1e6  # must equal fltve_lab.solvers.SCHUR_CONDITION_LIMIT (tests check)
-W_EIGEN_FLOOR = 1e-12  # must equal fltve_lab.solvers.W_EIGEN_FLOOR (tests check)
-EXPLOSION_LIMIT = 1e4  # must equal fltve_lab.controllers.EXPLOSION_LIMIT (tests check)
-MAX_STEP_CHANGE = math.pi  # must equal fltve_lab.controllers.MAX_STEP_CHANGE (tests check)
+SCHUR_CONDITION_LIMIT = 1e6  # the one definition (fltve_lab.solvers explains and re-exports it)
+W_EIGEN_FLOOR = 1e-12  # the one definition (fltve_lab.solvers explains and re-exports it)
+EXPLOSION_LIMIT = 1e4  # the one definition (fltve_lab.controllers re-exports it)
+MAX_STEP_CHANGE = math.pi  # the one definition (fltve_lab.controllers re-exports it)
 
 # ---- ibuf slots -------------------------------------------------------------------------
 I_N = 0  # joints n
@@ -80,7 +79,8 @@ O_WNU = 30  # r + 2n, disturbance w on ν (ν̃ += ι w when I_DISTURB & 2)
 I_DISTURB = 31  # bit 0: measurement noise, bit 1: ν disturbance (fltve_lab.disturbances)
 O_HOME = 32  # n + 1: home gain c (1/s), then the home posture q(t₀) (FLTVE's repeatable variant)
 O_PULL = 33  # n, p = −c ι (q − q(t₀)), the joint block of ι ż_b (0 when c = 0)
-I_SIZE = 34
+I_LITERAL = 34  # 1: FLTVE's increment is the literal pinv of W every step (solver="pinv"): FALLBACK after ν̃
+I_SIZE = 35
 
 
 # ---- building blocks ----------------------------------------------------------------------
@@ -340,9 +340,9 @@ def lu_solve_inplace(s, r, rhs):
 
 @jit
 def structured_min_norm(c, r, n, gamma, theta, nu, out, weight, v, schur, eig, rhs, cvec):
-    """ż = W⁺ν̃ by the Schur complement of :func:`fltve_lab.solvers.min_norm_structured`.
+    """ż = W⁺ν̃ by the Schur complement (the maths: :mod:`fltve_lab.solvers`).
 
-    C = [J; A] is r × n flat, ν̃ = [ν_C; ν⁺; ν⁻]. Same formulas and fallback rule: returns
+    C = [J; A] is r × n flat, ν̃ = [ν_C; ν⁺; ν⁻]. Returns
     FALLBACK (``out`` untouched) when a joint has det M_i ≤ 1e-300 (both slacks at zero), S is
     not finite, or cond(S) > 1e6 or undefined; SINGULAR on an exactly zero LU pivot; OK with
     ż = [q̇; γ̇; θ̇] (3n) in ``out`` otherwise. Also FALLBACK when W is numerically rank
@@ -633,6 +633,8 @@ def _fltve_after_kinematics(fbuf, ibuf, target, h, dt):
     else:
         for i in range(n):
             pull[i] = 0.0  # the fallback adds this block: it must not hold a stale pull
+    if ibuf[I_LITERAL]:
+        return FALLBACK  # NU holds ν̃ − W ι ż_b and PULL holds p for the literal pinv step
     inc = _block(fbuf, ibuf, O_INC, width)
     status = structured_min_norm(
         c, r, n, gamma, theta, nu, inc, _block(fbuf, ibuf, O_W, n),

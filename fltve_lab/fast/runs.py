@@ -31,14 +31,24 @@ from typing import TYPE_CHECKING, NamedTuple
 import numba
 import numpy as np
 
+from fltve_lab.errors import DivergenceError
 from fltve_lab.fast import kernels as K
 from fltve_lab.fast._jit import jit
+from fltve_lab.fast.engine import ConventionalEngine, FltveEngine
+from fltve_lab.kinematics import PlanarArm
+from fltve_lab.limits import ConstantBand
+from fltve_lab.paths import CirclePath, PaperPath
+from fltve_lab.tasks import PostureTask
+
+RATE_STEP = 2e-3
+"""Step δ (s) of the central difference for l̇_d(t) in (10): truncation δ⁴|l_d⁽⁵⁾|/30 and
+round-off ε|l_d|/δ balance near a few ms on the paper's path (both ≲ 1e-12 m/s)."""
 
 if TYPE_CHECKING:  # pragma: no cover
     from collections.abc import Callable
 
     from fltve_lab.controllers import MultistepController
-    from fltve_lab.fast.engine import _Engine
+    from fltve_lab.fast.engine import StepEngine
     from fltve_lab.paths import Path
     from fltve_lab.reference import ContinuousSystem
 
@@ -338,8 +348,6 @@ class CompiledLoop(NamedTuple):
 
 def path_spec(path: "Path", m: int) -> tuple[int, np.ndarray, np.ndarray, float, float] | None:
     """(kind, offset, flat basis, size, period) of a path :func:`path_point` computes, else None."""
-    from fltve_lab.paths import CirclePath, PaperPath
-
     if type(path) is PaperPath and path.dim == m:
         size, period, kind = float(path.scale), 0.0, PATH_PAPER
     elif type(path) is CirclePath and path.dim == m:
@@ -351,20 +359,16 @@ def path_spec(path: "Path", m: int) -> tuple[int, np.ndarray, np.ndarray, float,
     return kind, offset, basis, size, period
 
 
-def compiled_engine(controller: "MultistepController") -> "_Engine | None":
+def compiled_engine(controller: "MultistepController") -> "StepEngine | None":
     """The controller's fast engine if its whole run can go through :func:`simulate_steps`, else None.
 
-    Covered: a planar arm on the fast backend (structured solver), no active disturbance, and for
+    Covered: a planar arm with the structured solver, no active disturbance, and for
     FLTVE a :class:`~fltve_lab.limits.ConstantBand` with no task or a
     :class:`~fltve_lab.tasks.PostureTask` (the settings the engine caches between steps, so one
     synchronisation before the loop holds for the whole run).
     """
-    from fltve_lab.fast.engine import ConventionalEngine, FltveEngine
-    from fltve_lab.limits import ConstantBand
-    from fltve_lab.tasks import PostureTask
-
-    engine = getattr(controller, "_fast", None)
-    if engine is None or not engine.planar:
+    engine = controller.engine
+    if not engine.planar or getattr(controller, "literal_solver", False):
         return None
     disturbance = controller.disturbance
     if disturbance is not None and disturbance.active:
@@ -379,9 +383,28 @@ def compiled_engine(controller: "MultistepController") -> "_Engine | None":
     return engine
 
 
+def step_and_record(
+    controller: "MultistepController", path: "Path", states: np.ndarray, desired: np.ndarray, k: int, dt: float
+) -> float:
+    """Step k of a run through the controller: z(t_{k+1}) into ``states``, l_d(t_{k+1}) into ``desired``.
+
+    Returns:
+        The wall time of the controller step alone, seconds.
+
+    Raises:
+        DivergenceError: The step failed; nothing was recorded.
+    """
+    started = time.perf_counter()
+    controller.step(desired[k])
+    elapsed = time.perf_counter() - started
+    states[k + 1] = controller.state
+    desired[k + 1] = path.position((k + 1) * dt)
+    return elapsed
+
+
 def run_simulate_loop(
     controller: "MultistepController",
-    engine: "_Engine",
+    engine: "StepEngine",
     path: "Path",
     spec: tuple[int, np.ndarray, np.ndarray, float, float],
     states: np.ndarray,
@@ -405,11 +428,6 @@ def run_simulate_loop(
             compiled call.
         report_every: See ``progress``.
     """
-    from fltve_lab.errors import DivergenceError
-    from fltve_lab.fast.engine import ConventionalEngine
-
-    from fltve_lab.simulate import step_and_record  # simulate imports this module lazily too
-
     kind, offset, basis, size, period = spec
     t = controller.time
     conventional = type(engine) is ConventionalEngine
@@ -418,9 +436,10 @@ def run_simulate_loop(
         engine._sync_task(controller, controller.task, t)
         engine._sync_limits(controller.limits, t)
         engine._sync_home(controller)
+        engine.ibuf[K.I_LITERAL] = 0  # compiled_engine refused the literal solver
     engine._disturb(controller, t)
     fbuf, ibuf = engine.fbuf, engine.ibuf
-    h, dt = float(controller._gain), float(controller.dt)
+    h, dt = float(controller.gain), float(controller.dt)
     step_times = np.empty(steps)
     clock = time.perf_counter
     failure = None
@@ -527,18 +546,13 @@ def continuous_rate_function(system: "ContinuousSystem") -> "Callable[[float, np
     Covered: a planar arm, a :class:`~fltve_lab.limits.ConstantBand`, no task or a
     :class:`~fltve_lab.tasks.PostureTask`, the structured solver. It evaluates l_d and l̇_d
     with the operations of ``system.nu`` (``path.position``, :func:`fltve_lab.reference.path_rate`) and
-    falls back to ``system.rate`` (numpy, literal pinv) where the Schur complement does. The
+    falls back to ``system.rate`` (the literal pinv) where the Schur complement does. The
     path must be one :func:`path_spec` knows (paper, circle).
     The result equals ``system.rate`` to rounding (the kernels agree with numpy to ~1e-15).
     """
-    from fltve_lab.kinematics import PlanarArm
-    from fltve_lab.limits import ConstantBand
-    from fltve_lab.reference import RATE_STEP
-    from fltve_lab.tasks import PostureTask
-
     controller = system.controller
     kinematics = controller.kinematics
-    if not isinstance(kinematics, PlanarArm) or kinematics.task_dim != 2:
+    if type(kinematics) is not PlanarArm or kinematics.task_dim != 2:
         return None
     if type(controller.limits) is not ConstantBand or controller.solver != "structured":
         return None

@@ -26,7 +26,7 @@ pytestmark = pytest.mark.browser
 
 from playwright import sync_api
 
-from fltve_lab.lab.headless import launch_chromium
+from headless import launch_chromium
 
 SCREENSHOT = Path("/tmp/fltve_lab_issue10_csp.png")
 

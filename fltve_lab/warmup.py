@@ -1,0 +1,57 @@
+"""Load (or compile, the first time) every compiled kernel before timing anything."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from fltve_lab.controllers import ConventionalController, FltveController
+from fltve_lab.fast import runs
+from fltve_lab.kinematics import PlanarArm
+from fltve_lab.limits import ConstantBand
+from fltve_lab.paths import PaperPath
+from fltve_lab.tasks import PostureTask
+
+__all__ = ["warmup"]
+
+_WARM = False
+
+
+def warmup() -> float:
+    """Compile (first time) or load from numba's cache every step kernel; returns seconds taken.
+
+    Once per process (later calls return 0.0 at once). Loading from the cache takes ~0.9 s on an
+    idle machine (as the README says), compiling from scratch ~10 s;
+    :func:`fltve_lab.simulate.simulate` calls this before its timed loop so that ``wall_s`` and
+    ``step_us`` measure steps, not compilation.
+    """
+    global _WARM
+    if _WARM:
+        return 0.0
+    started = time.perf_counter()
+    arm = PlanarArm([1.0, 1.0, 1.0])
+    q0 = np.array([0.3, -0.4, 0.5])
+    band = ConstantBand(q0, 0.2)
+    target = arm.position(q0)
+    for task in (PostureTask(), None):
+        FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=task).step(target)
+    ConventionalController(arm, q0, dt=0.01, gain=0.1).step(target)
+    _warm_compiled_loop(arm, q0, band, PostureTask())
+    _WARM = True
+    return time.perf_counter() - started
+
+
+def _warm_compiled_loop(arm, q0, band, task) -> None:
+    """One step of simulate()'s compiled loop for each algorithm (loads simulate_steps)."""
+    path = PaperPath(arm.position(q0))
+    spec = runs.path_spec(path, 2)
+    for controller in (
+        FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=task),
+        ConventionalController(arm, q0, dt=0.01, gain=0.1),
+    ):
+        engine = runs.compiled_engine(controller)
+        states = np.empty((2, controller.state.size))
+        desired = np.empty((2, 2))
+        states[0], desired[0] = controller.state, path.position(0.0)
+        runs.run_simulate_loop(controller, engine, path, spec, states, desired, 1)
