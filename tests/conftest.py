@@ -12,8 +12,17 @@ Hypothesis profiles (chosen by the ``HYPOTHESIS_PROFILE`` environment variable):
 
 import os
 
+import pytest
 from hypothesis import settings
+
+from fltve_lab.robots import Robot, load_robot
 
 settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
 settings.register_profile("fresh", database=None, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+
+@pytest.fixture(scope="session")
+def planar6() -> Robot:
+    """The paper's six-link planar arm (1 m links, q(t₀) of Section V), loaded once per session."""
+    return load_robot("planar6")

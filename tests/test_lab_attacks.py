@@ -22,12 +22,6 @@ from fltve_lab.lab.gui import PATH_LABELS
 from fltve_lab.lab.inputs import LOG_EXCERPT, MAX_NOTIFICATIONS
 from fltve_lab.lab.plots import ALL_JOINTS
 from fltve_lab.lab.security import LOG_LINE_CHARS
-from fltve_lab.robots import load_robot
-
-
-@pytest.fixture(scope="module")
-def planar6():
-    return load_robot("planar6")
 
 
 @pytest.fixture

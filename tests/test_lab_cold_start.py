@@ -17,12 +17,6 @@ from viser import _messages
 from fltve_lab.lab.app import PREPARING_NOTICE, LabServer
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.settings import LabSettings
-from fltve_lab.robots import load_robot
-
-
-@pytest.fixture(scope="module")
-def planar6():
-    return load_robot("planar6")
 
 
 def _page_messages(lab: LabServer) -> list:

@@ -26,11 +26,6 @@ from fltve_lab.robots import load_robot
 from fltve_lab.tasks import PostureTask
 
 
-@pytest.fixture(scope="module")
-def planar6():
-    return load_robot("planar6")
-
-
 @pytest.fixture
 def make_engine(planar6):
     engines: list[LabEngine] = []

@@ -36,7 +36,7 @@ from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import LAM_RANGE, PATH_LABELS, WIDTH_RANGE_DEG
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.lab.snapshot import LabSnapshot
-from fltve_lab.robots import Robot, load_robot
+from fltve_lab.robots import Robot
 
 FAULT = "injected kinematics failure"
 NON_FINITE = "kinematics returned a non-finite f(q) or J(q) (NaN or inf)"
@@ -71,11 +71,6 @@ class FaultyKinematics:
         if self.mode == "nan jacobian":
             jacobian = np.full_like(jacobian, np.nan)
         return position, jacobian
-
-
-@pytest.fixture(scope="module")
-def planar6() -> Robot:
-    return load_robot("planar6")
 
 
 @pytest.fixture
@@ -121,7 +116,12 @@ def assert_reset_recovers(engine: LabEngine, q0, steps: int = 20) -> LabSnapshot
 
 @pytest.mark.parametrize(
     ("mode", "reason"),
-    [("raise", f"step failed: RuntimeError: {FAULT}"), ("nan position", NON_FINITE), ("nan jacobian", NON_FINITE)],
+    # A fault that is not numerical is not called a divergence: the arm pauses with the exception.
+    [
+        ("raise", f"RuntimeError: {FAULT}"),
+        ("nan position", f"diverged at step 10 (t = 0.1 s): {NON_FINITE}"),
+        ("nan jacobian", f"diverged at step 10 (t = 0.1 s): {NON_FINITE}"),
+    ],
 )
 def test_kinematics_fault_pauses_both_with_the_reason_and_reset_recovers(make_engine, planar6, mode, reason):
     kinematics = FaultyKinematics(planar6.kinematics)
@@ -132,8 +132,8 @@ def test_kinematics_fault_pauses_both_with_the_reason_and_reset_recovers(make_en
     engine.play()
     snapshot = engine.wait_for(lambda s: all(arm.failure for arm in s.arms) and not s.playing)
     assert [arm.failure for arm in snapshot.arms] == [
-        f"FLTVE (18) paused: diverged at step 10 (t = 0.1 s): {reason}",
-        f"conventional (19) paused: diverged at step 10 (t = 0.1 s): {reason}",
+        f"FLTVE (18) paused: {reason}",
+        f"conventional (19) paused: {reason}",
     ]
     # Both paused: the clock stopped at the last good step and each keeps its last good state.
     assert snapshot.step == 10 and not engine.settings.playing
@@ -326,7 +326,7 @@ def test_page_shows_an_exception_in_a_step_and_keeps_serving(faulty_lab, planar6
     kinematics.mode = "raise"
     lab.gui.run_buttons.value = "Play"
     snapshot = lab.engine.wait_for(lambda s: all(arm.failure for arm in s.arms) and not s.playing)
-    expected = f"FLTVE (18) paused: diverged at step 10 (t = 0.1 s): step failed: RuntimeError: {FAULT}"
+    expected = f"FLTVE (18) paused: RuntimeError: {FAULT}"
     assert snapshot.arms[0].failure == expected
     assert eventually(lambda: expected in page_alert(lab)), lab.gui.alert.content
     assert eventually(lambda: "paused" in lab.gui.readouts.content)

@@ -20,16 +20,10 @@ from fltve_lab.lab.gui import HOME_GAIN_RANGE
 from fltve_lab.lab.settings import HOME_GAIN_MAX, LabSettings
 from fltve_lab.limits import ConstantBand
 from fltve_lab.paths import PaperPath
-from fltve_lab.robots import load_robot
 from fltve_lab.simulate import RunConfig, simulate
 from fltve_lab.tasks import PostureTask
 
 BAND_LOST_BY = 34_000  # steps at ι = 0.01 s: the paper's scheme first leaves its band in cycle 7 (< 336 s)
-
-
-@pytest.fixture(scope="module")
-def planar6():
-    return load_robot("planar6")
 
 
 @pytest.fixture

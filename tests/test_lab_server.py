@@ -19,12 +19,6 @@ from fltve_lab.lab.app import PortInUseError, serve
 from fltve_lab.lab.gui import LAM_RANGE, PATH_LABELS, RUN_BUTTONS, SPEED_RANGE, WIDTH_RANGE_DEG
 from fltve_lab.lab.plots import ALL_JOINTS
 from fltve_lab.lab.settings import DT_CHOICES
-from fltve_lab.robots import load_robot
-
-
-@pytest.fixture(scope="module")
-def planar6():
-    return load_robot("planar6")
 
 
 @pytest.fixture

@@ -34,7 +34,6 @@ from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import h_status
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.lab.snapshot import LabSnapshot
-from fltve_lab.robots import load_robot
 
 THREADS = 16
 UPDATES = 200
@@ -149,11 +148,6 @@ def check_final(engine: LabEngine, last: dict) -> LabSnapshot:
     assert (engine._arms[0].controller.task is not None) == final.posture
     np.testing.assert_allclose(snapshot.upper - snapshot.lower, 2 * math.radians(final.width_deg), rtol=1e-12)
     return snapshot
-
-
-@pytest.fixture(scope="module")
-def planar6():
-    return load_robot("planar6")
 
 
 def test_engine_updates_from_many_threads_are_neither_lost_nor_torn(planar6):

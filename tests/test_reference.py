@@ -21,15 +21,14 @@ from fltve_lab.errors import ConfigurationError
 from fltve_lab.paths import PaperPath, make_path
 from fltve_lab.literal import LiteralStep
 from fltve_lab.reference import ContinuousSystem, continuous_history, continuous_reference, path_rate
-from fltve_lab.robots import load_robot
 from fltve_lab.simulate import RunConfig, build_controller, simulate
 
 WIDTH = np.deg2rad(15.0)
 
 
 @pytest.fixture(scope="module")
-def robot():
-    return load_robot("planar6")
+def robot(planar6):
+    return planar6
 
 
 class RestingPath:
