@@ -291,14 +291,14 @@ def _fail(path):
 @pytest.mark.parametrize("parallel", [True, False])
 def test_background_figures_write_their_files_or_fail_loudly(tmp_path, monkeypatch, parallel):
     """Forked or not, the jobs' files appear; a failing job raises in the caller, not silently in a child."""
-    monkeypatch.setattr(experiments, "PARALLEL_FIGURES", parallel)
+    monkeypatch.setattr(experiments.figures, "PARALLEL_FIGURES", parallel)
     done = []
-    background = experiments._BackgroundFigures({"fig1": _write("one"), "fig2": _write("two")}, tmp_path)
-    assert (background.process is not None) == experiments._can_fork()
+    background = experiments.figures._BackgroundFigures({"fig1": _write("one"), "fig2": _write("two")}, tmp_path)
+    assert (background.process is not None) == experiments.figures._can_fork()
     figures = background.result(lambda: done.append(1))
     assert {k: p.read_text() for k, p in figures.items()} == {"fig1": "one", "fig2": "two"}
     assert len(done) == 2
-    failing = experiments._BackgroundFigures({"fig1": _fail}, tmp_path)
+    failing = experiments.figures._BackgroundFigures({"fig1": _fail}, tmp_path)
     with pytest.raises(RuntimeError, match="cannot draw fig1_arm.png"):
         failing.result()
     failing.close()

@@ -14,4 +14,4 @@ def test_import_layers_and_the_viser_free_core_hold():
     assert command, "lint-imports (import-linter, in the test extra) is not installed"
     completed = subprocess.run([command, "--no-cache"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert completed.returncode == 0, completed.stdout + completed.stderr
-    assert "Contracts: 2 kept, 0 broken." in completed.stdout
+    assert "Contracts: 3 kept, 0 broken." in completed.stdout

@@ -132,6 +132,7 @@ class StepEngine:
         self.home = block(K.O_HOME, n + 1)  # c (1/s), q(t₀): set by FltveEngine._sync_home
         self.pull = block(K.O_PULL, n)
         self._home_set = False
+        self._literal: bool | None = None  # the I_LITERAL slot's value (None: not written yet)
         if keep is not None:
             (hist, samples), counters = keep
             self.hist[:] = hist
@@ -166,7 +167,7 @@ class StepEngine:
         return target
 
     def _disturb(self, controller: "MultistepController", t: float) -> None:
-        """Draw this step's noise in the numpy path's order: q̂ first, then w on ν (same RNG)."""
+        """Draw this step's noise from the controller's generator: q̂ first, then w on ν (as fltve_lab.literal)."""
         disturbance = controller.disturbance
         flags = 0
         if disturbance is not None and disturbance.active:
@@ -211,7 +212,6 @@ class FltveEngine(StepEngine):
         self._limits_source: tuple | None = None
         self._task_source: object = _UNSET
         super().__init__(kinematics, formula, startup, task_rows=0)
-        self.ibuf[K.I_LITERAL] = 0
 
     def _sync_home(self, controller: "FltveController") -> None:
         """The home gain c and q(t₀) of the repeatable variant into the HOME block (every step: c may change)."""
@@ -276,7 +276,10 @@ class FltveEngine(StepEngine):
         """One step of (18); see :meth:`MultistepController.step` for the contract."""
         target = self._target(controller, target)
         t = controller.time
-        self.ibuf[K.I_LITERAL] = int(controller.literal_solver)
+        literal = controller.solver == "pinv"
+        if literal is not self._literal:  # written only on a change: it costs a µs fraction per step
+            self.ibuf[K.I_LITERAL] = literal
+            self._literal = literal
         # Task first: a change in its row count reallocates the buffers (and forgets the band).
         self._sync_task(controller, controller.task, t)
         self._sync_limits(controller.limits, t)

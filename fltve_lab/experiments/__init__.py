@@ -1,0 +1,171 @@
+"""The paper's Section V experiment, rerun headless: Figs. 1–6, a claims table, results.json.
+
+:func:`reproduce` runs FLTVE (18) and the conventional algorithm (19) on the six-link planar arm
+with the paper's settings (q(t₀) as printed, γ(t₀) = θ(t₀) = 1, band q(t₀) ± π/12, h = 0.1, the
+path as printed, 80 s) at ι = 0.1, 0.01 and 0.001 s, all through
+:func:`fltve_lab.simulate.simulate`. It adds three cheap diagnostics that the claims depend on:
+
+* sensitivity: both algorithms on the paper's path scaled by 1.1 (one period, 48 s at ι = 0.01 s),
+  because on the path as printed the conventional algorithm never leaves the band;
+* the ι = 0.1 s overshoot: the continuous solution (10) at the same λ = h/ι = 1/s
+  (:mod:`fltve_lab.reference`), and FLTVE (18) started with slacks consistent with the band;
+* start-up (:mod:`fltve_lab.startup_study`): FLTVE at ι = 0.1 and 0.01 s from the "rest", "euler"
+  and a history of (10), and which part of "rest" makes the joints converge at first order;
+* long runs (:mod:`fltve_lab.long_runs`, Fig. 7): 20 periods of the path with the paper's step
+  and with the repeatable variant (home gain c), per-cycle joint change and worst margin.
+
+and two studies beyond the paper:
+
+* robustness (Fig. 5), the paper's stated future work: steady error and worst limit margin of both
+  algorithms against measurement noise on the joints (σ_q) and white noise on ν (σ_ν), seeded;
+* formula orders (Fig. 6): FLTVE's steady error against ι at fixed h for the paper's, the
+  conventional and Euler's formula, with the fitted slopes (O(ι^{p+1}) for a p-th order formula);
+* FLTVE vs QP-based IK (Fig. 8, :mod:`fltve_lab.experiments_qp`): the method engineers use, on the
+  same experiment at the paper's three ι.
+
+Everything measured goes to ``results.json``; ``report.md`` puts each claim of the paper next to
+the measurement with a verdict (holds / partly / does not hold) and why.
+
+Modules: :mod:`~fltve_lab.experiments.common` (settings, records), :mod:`~fltve_lab.experiments.runs`,
+:mod:`~fltve_lab.experiments.claims`, :mod:`~fltve_lab.experiments.figures`,
+:mod:`~fltve_lab.experiments.report`; :func:`reproduce` ties them together.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from pathlib import Path
+
+from fltve_lab.experiments.common import (  # the public settings and records, re-exported
+    FORMULA_DTS,
+    FORMULA_DURATION,
+    FORMULA_NAMES,
+    JOINT_NOISE_LEVELS,
+    NU_NOISE_LEVELS,
+    REFERENCE_TOLERANCE,
+    Claim,
+    fit_order,
+)
+from fltve_lab.experiments.runs import _reference_states, formula_key, noise_key
+
+from fltve_lab.experiments.claims import build_claims
+from fltve_lab.experiments.common import (
+    FIGURE_NAMES,
+    PAPER_DTS,
+    Progress,
+    QUICK_DURATION,
+    ReproduceResult,
+    run_key,
+)
+from fltve_lab.experiments.figures import (
+    _BackgroundFigures,
+    _can_fork,
+    _paper_figure_jobs,
+    _render,
+    plot_formula_orders,
+    plot_robustness,
+)
+from fltve_lab.experiments.report import write_report, write_results
+from fltve_lab.experiments.runs import (
+    _extra_runs,
+    _formula_orders,
+    _main_runs,
+    _overshoot_diagnostics,
+    _robustness,
+)
+from fltve_lab.experiments_qp import BackgroundQpRuns
+from fltve_lab.experiments_qp import plot_qp_comparison
+from fltve_lab.experiments_qp import qp_summary
+from fltve_lab.long_runs import long_run_study
+from fltve_lab.long_runs import plot_long_runs
+from fltve_lab.robots import load_robot
+from fltve_lab.startup_study import STARTS
+from fltve_lab.startup_study import lookup
+from fltve_lab.startup_study import startup_study
+
+
+def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: bool = False) -> ReproduceResult:
+    """Rerun the paper's Section V and write Figs. 1–8, ``report.md`` and ``results.json``.
+
+    Beyond the paper's Figs. 1–4 it measures robustness to noise (Fig. 5, the paper's stated future
+    work), the order of each discretisation formula inside FLTVE (Fig. 6), the start-up's effect
+    at ι = 0.1 and 0.01 s, 20-period long runs with and without the home gain (Fig. 7), and
+    FLTVE against QP-based IK (Fig. 8).
+
+    Args:
+        out_dir: Output folder (created if missing).
+        progress: Called as progress(description, done, total) while it runs; each description
+            names one task ("FLTVE (18), ι = 0.01 s", "robustness: joint noise σ_q", "figures", ...)
+            whose ``done`` grows to ``total``.
+        quick: Shorten the paper's runs to 8 s and the robustness runs to 4 s (for tests and smoke
+            checks; not the paper's experiment). The formula-order runs are the same in both modes.
+
+    Returns:
+        Paths written, the claims table, every run and the diagnostics.
+    """
+    started = _time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    robot = load_robot("planar6")
+    duration = QUICK_DURATION if quick else 80.0
+    background_qp = BackgroundQpRuns(PAPER_DTS, duration, robot, parallel=_can_fork())
+    try:
+        runs = _main_runs(duration, robot, progress)
+    except BaseException:
+        background_qp.close()
+        raise
+    total_figures = len(FIGURE_NAMES)
+    finished = []
+
+    def figure_done() -> None:
+        finished.append(None)
+        if progress is not None:
+            progress("figures", len(finished), total_figures)
+
+    if progress is not None:
+        progress("figures", 0, total_figures)
+    background = _BackgroundFigures(_paper_figure_jobs(dict(runs), robot), out_dir)
+    try:
+        runs.update(_extra_runs(quick, robot, progress))
+        overshoot, consistent = _overshoot_diagnostics(runs[run_key("fltve", 0.1)], robot, progress)
+        runs["consistent_slack/fltve@0.1"] = consistent
+        startup = startup_study(robot, QUICK_DURATION if quick else 80.0, progress)
+        overshoot["starts"] = {
+            "paper_slacks": {start: lookup(startup, 0.1, start)["max_limit_violation"] for start in STARTS},
+            "consistent_slacks": {start: lookup(startup, 0.1, start, True)["max_limit_violation"] for start in STARTS},
+        }
+        noise_runs, robustness = _robustness(quick, robot, progress)
+        formula_runs, orders = _formula_orders(robot, progress)
+        long_runs, long_summary = long_run_study(robot, progress)
+        runs.update(noise_runs)
+        runs.update(formula_runs)
+        runs.update(long_runs)
+        runs.update(background_qp.result(progress))
+        versus_qp = qp_summary(runs, PAPER_DTS)
+        claims = build_claims(runs, overshoot)
+        studies = {
+            "fig5": lambda path: plot_robustness(robustness, path),
+            "fig6": lambda path: plot_formula_orders(orders, path),
+            "fig7": lambda path: plot_long_runs(long_summary, path),
+            "fig8": lambda path: plot_qp_comparison(runs, versus_qp, path),
+        }
+        figures = _render(studies, out_dir, figure_done)
+        figures = {**background.result(figure_done), **figures}
+    finally:
+        background.close()
+        background_qp.close()
+    figures = {key: figures[key] for key in FIGURE_NAMES}
+    by_key = {c.key: c for c in claims}
+    diagnostics = {
+        "overshoot_at_0.1": overshoot,
+        "order_fit": by_key["order"].values,
+        "robustness": robustness,
+        "formula_orders": orders,
+        "startup": startup,
+        "long_runs": long_summary,
+        "fltve_vs_qp": versus_qp,
+    }
+    wall_s = _time.perf_counter() - started
+    results = write_results(out_dir / "results.json", claims, runs, diagnostics, quick=quick, wall_s=wall_s)
+    report = write_report(out_dir / "report.md", claims, runs, figures, diagnostics, quick=quick, wall_s=wall_s)
+    return ReproduceResult(out_dir, figures, report, results, claims, runs, diagnostics, wall_s)
