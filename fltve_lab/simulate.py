@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import csv
 import json
-import time as _time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path as FilePath
@@ -34,7 +33,7 @@ from fltve_lab.controllers import (
 from fltve_lab.cycles import CycleMetrics, cycle_metrics, path_period
 from fltve_lab.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError
-from fltve_lab.fast.runs import compiled_engine, path_spec, run_simulate_loop, step_and_record
+from fltve_lab.fast.runs import compiled_engine, path_spec, run_simulate_loop
 from fltve_lab.formulas import CONVENTIONAL, EULER, PAPER, get_formula
 from fltve_lab.limits import LIMIT_CHOICES, ConstantBand, JointLimits, make_limits
 from fltve_lab.paths import PATH_CHOICES, Path, make_path, spatial_plane
@@ -436,41 +435,6 @@ def sample_bounds(limits: JointLimits, times: np.ndarray, n: int) -> tuple[np.nd
     return lower, upper
 
 
-def _compiled_loop(controller: MultistepController, path: Path, m: int) -> tuple | None:
-    """(engine, path spec) when the whole run can be one compiled loop (fltve_lab.fast.runs), else None."""
-    engine = compiled_engine(controller)
-    spec = path_spec(path, m) if engine is not None else None
-    return None if spec is None else (engine, spec)
-
-
-def _python_loop(
-    controller: MultistepController,
-    path: Path,
-    dt: float,
-    states: np.ndarray,
-    desired: np.ndarray,
-    steps: int,
-    progress: Callable[[int, int], None] | None,
-    report_every: int,
-) -> tuple[int, str | None, float, np.ndarray]:
-    """The per-step loop: (steps done, failure, wall time, per-step wall times)."""
-    step_times = np.empty(steps)
-    failure = None
-    done = 0
-    clock = _time.perf_counter
-    loop_start = clock()
-    for k in range(steps):
-        try:
-            step_times[k] = step_and_record(controller, path, states, desired, k, dt)
-        except DivergenceError as error:
-            failure = str(error)
-            break
-        done = k + 1
-        if progress is not None and (done % report_every == 0):
-            progress(done, steps)
-    return done, failure, clock() - loop_start, step_times[:done]
-
-
 def simulate(
     config: RunConfig,
     *,
@@ -531,17 +495,12 @@ def simulate(
     states[0] = controller.state
     desired[0] = path.position(0.0)
     report_every = max(1, steps // 200)
-    loop = _compiled_loop(controller, path, m) if compiled else None
+    engine = compiled_engine(controller) if compiled else None
+    spec = path_spec(path, m) if engine is not None else None
     warmup()  # load the compiled kernels now, not inside the timed loop
-    if loop is not None:
-        engine, spec = loop
-        done, failure, wall_s, step_times = run_simulate_loop(
-            controller, engine, path, spec, states, desired, steps, progress, report_every
-        )
-    else:
-        done, failure, wall_s, step_times = _python_loop(
-            controller, path, config.dt, states, desired, steps, progress, report_every
-        )
+    done, failure, wall_s, step_times = run_simulate_loop(
+        controller, engine, path, spec, states, desired, steps, progress, report_every
+    )
     if progress is not None:
         progress(done, steps)
 

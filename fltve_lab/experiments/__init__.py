@@ -37,51 +37,26 @@ import time as _time
 from pathlib import Path
 
 from fltve_lab.experiments.common import (  # the public settings and records, re-exported
-    FORMULA_DTS,
-    FORMULA_DURATION,
-    FORMULA_NAMES,
-    JOINT_NOISE_LEVELS,
-    NU_NOISE_LEVELS,
-    REFERENCE_TOLERANCE,
-    Claim,
-    fit_order,
+    FORMULA_DTS, FORMULA_DURATION, FORMULA_NAMES, JOINT_NOISE_LEVELS, NU_NOISE_LEVELS,
+    REFERENCE_TOLERANCE, Claim, fit_order,
 )
 from fltve_lab.experiments.runs import _reference_states, formula_key, noise_key
 
 from fltve_lab.experiments.claims import build_claims
 from fltve_lab.experiments.common import (
-    FIGURE_NAMES,
-    PAPER_DTS,
-    Progress,
-    QUICK_DURATION,
-    ReproduceResult,
-    run_key,
+    FIGURE_NAMES, PAPER_DTS, Progress, QUICK_DURATION, ReproduceResult, run_key,
 )
 from fltve_lab.experiments.figures import (
-    _BackgroundFigures,
-    _can_fork,
-    _paper_figure_jobs,
-    _render,
-    plot_formula_orders,
-    plot_robustness,
+    _BackgroundFigures, _can_fork, _paper_figure_jobs, _render, plot_formula_orders, plot_robustness,
 )
 from fltve_lab.experiments.report import write_report, write_results
 from fltve_lab.experiments.runs import (
-    _extra_runs,
-    _formula_orders,
-    _main_runs,
-    _overshoot_diagnostics,
-    _robustness,
+    _extra_runs, _formula_orders, _main_runs, _overshoot_diagnostics, _robustness,
 )
-from fltve_lab.experiments_qp import BackgroundQpRuns
-from fltve_lab.experiments_qp import plot_qp_comparison
-from fltve_lab.experiments_qp import qp_summary
-from fltve_lab.long_runs import long_run_study
-from fltve_lab.long_runs import plot_long_runs
+from fltve_lab.experiments_qp import BackgroundQpRuns, plot_qp_comparison, qp_summary
+from fltve_lab.long_runs import long_run_study, plot_long_runs
 from fltve_lab.robots import load_robot
-from fltve_lab.startup_study import STARTS
-from fltve_lab.startup_study import lookup
-from fltve_lab.startup_study import startup_study
+from fltve_lab.startup_study import STARTS, lookup, startup_study
 
 
 def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: bool = False) -> ReproduceResult:

@@ -5,13 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from fltve_lab.experiments.common import (
-    Claim,
-    FIGURE_DT,
-    PAPER_DTS,
-    PAPER_STEADY_ERRORS,
-    SENSITIVITY_SCALE,
-    fit_order,
-    run_key,
+    Claim, FIGURE_DT, PAPER_DTS, PAPER_STEADY_ERRORS, SENSITIVITY_SCALE, fit_order, run_key,
 )
 from fltve_lab.experiments.runs import _settling, _worst_violation
 from fltve_lab.simulate import RunResult

@@ -13,16 +13,8 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 from fltve_lab.experiments.common import (
-    ALGORITHM_LABELS,
-    COLORS,
-    FIGURE_DT,
-    FIGURE_NAMES,
-    FORMULA_COLORS,
-    FORMULA_NAMES,
-    MAX_PLOT_POINTS,
-    PAPER_DTS,
-    PAPER_STEADY_ERRORS,
-    run_key,
+    ALGORITHM_LABELS, COLORS, FIGURE_DT, FIGURE_NAMES, FORMULA_COLORS, FORMULA_NAMES,
+    MAX_PLOT_POINTS, PAPER_DTS, PAPER_STEADY_ERRORS, run_key,
 )
 from fltve_lab.forked import ForkedCall
 from fltve_lab.robots import Robot

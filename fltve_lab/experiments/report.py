@@ -8,12 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from fltve_lab.experiments.common import (
-    ALGORITHM_LABELS,
-    Claim,
-    ERRATA,
-    FORMULA_NAMES,
-    NOISE_DOMINATES,
-    PAPER_STEADY_ERRORS,
+    ALGORITHM_LABELS, Claim, ERRATA, FORMULA_NAMES, NOISE_DOMINATES, PAPER_STEADY_ERRORS,
     QUICK_DURATION,
 )
 from fltve_lab.experiments.runs import _settling, _worst_violation

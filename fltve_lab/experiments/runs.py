@@ -5,33 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 from fltve_lab.experiments.common import (
-    ALGORITHM_LABELS,
-    FIGURE_DT,
-    FORMULA_DTS,
-    FORMULA_DURATION,
-    FORMULA_NAMES,
-    JOINT_NOISE_LEVELS,
-    NOISE_DOMINATES,
-    NU_NOISE_LEVELS,
-    PAPER_DTS,
-    Progress,
-    QUICK_DURATION,
-    QUICK_ROBUSTNESS_DURATION,
-    REFERENCE_TOLERANCE,
-    ROBUSTNESS_DT,
-    ROBUSTNESS_DURATION,
-    ROBUSTNESS_SEED,
-    SENSITIVITY_DURATION,
-    SENSITIVITY_SCALE,
-    fit_order,
-    run_key,
+    ALGORITHM_LABELS, FIGURE_DT, FORMULA_DTS, FORMULA_DURATION, FORMULA_NAMES, JOINT_NOISE_LEVELS,
+    NOISE_DOMINATES, NU_NOISE_LEVELS, PAPER_DTS, Progress, QUICK_DURATION,
+    QUICK_ROBUSTNESS_DURATION, REFERENCE_TOLERANCE, ROBUSTNESS_DT, ROBUSTNESS_DURATION,
+    ROBUSTNESS_SEED, SENSITIVITY_DURATION, SENSITIVITY_SCALE, fit_order, run_key,
 )
 from fltve_lab.formulas import get_formula
 from fltve_lab.reference import continuous_reference
 from fltve_lab.robots import Robot
-from fltve_lab.simulate import RunConfig
-from fltve_lab.simulate import RunResult
-from fltve_lab.simulate import simulate
+from fltve_lab.simulate import RunConfig, RunResult, simulate
 
 
 def _simulate(config: RunConfig, robot: Robot, description: str, progress: Progress | None) -> RunResult:

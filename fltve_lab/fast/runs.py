@@ -404,22 +404,22 @@ def step_and_record(
 
 def run_simulate_loop(
     controller: "MultistepController",
-    engine: "StepEngine",
+    engine: "StepEngine | None",
     path: "Path",
-    spec: tuple[int, np.ndarray, np.ndarray, float, float],
+    spec: tuple[int, np.ndarray, np.ndarray, float, float] | None,
     states: np.ndarray,
     desired: np.ndarray,
     steps: int,
     progress: "Callable[[int, int], None] | None" = None,
     report_every: int = 1,
 ) -> CompiledLoop:
-    """simulate()'s stepping loop through :func:`simulate_steps`, chunk by chunk.
+    """The one run loop of simulate(): through :func:`simulate_steps` chunk by chunk, or per step.
 
     Args:
         controller: The controller at t₀ (its ``step_index`` is kept in step).
-        engine: ``compiled_engine(controller)``.
-        path: The desired path (used for the rare steps run through ``controller.step``).
-        spec: ``path_spec(path, m)``.
+        engine: ``compiled_engine(controller)``; None: every step through ``controller.step``.
+        path: The desired path (used for the steps run through ``controller.step``).
+        spec: ``path_spec(path, m)``; None: every step through ``controller.step``.
         states: (K+1, width) array, row 0 = z(t₀); rows 1 … done are filled.
         desired: (K+1, m) array, row 0 = l_d(t₀); rows 1 … done are filled.
         steps: K.
@@ -428,36 +428,41 @@ def run_simulate_loop(
             compiled call.
         report_every: See ``progress``.
     """
-    kind, offset, basis, size, period = spec
-    t = controller.time
-    conventional = type(engine) is ConventionalEngine
-    if not conventional:
-        # Task first (a change of its row count reallocates the buffers), as engine.step does.
-        engine._sync_task(controller, controller.task, t)
-        engine._sync_limits(controller.limits, t)
-        engine._sync_home(controller)
-        engine.ibuf[K.I_LITERAL] = 0  # compiled_engine refused the literal solver
-    engine._disturb(controller, t)
-    fbuf, ibuf = engine.fbuf, engine.ibuf
+    compiled = engine is not None and spec is not None
     h, dt = float(controller.gain), float(controller.dt)
+    if compiled:
+        kind, offset, basis, size, period = spec
+        t = controller.time
+        conventional = type(engine) is ConventionalEngine
+        if not conventional:
+            # Task first (a change of its row count reallocates the buffers), as engine.step does.
+            engine._sync_task(controller, controller.task, t)
+            engine._sync_limits(controller.limits, t)
+            engine._sync_home(controller)
+            engine.ibuf[K.I_LITERAL] = 0  # compiled_engine refused the literal solver
+            engine._literal = False
+        engine._disturb(controller, t)
+        fbuf, ibuf = engine.fbuf, engine.ibuf
     step_times = np.empty(steps)
     clock = time.perf_counter
     failure = None
     k = 0
     loop_start = clock()
     while k < steps:
-        stop = min(steps, (k // report_every + 1) * report_every) if progress is not None else steps
-        started = clock()
-        count, status = simulate_steps(
-            fbuf, ibuf, conventional, h, dt, kind, offset, basis, size, period, k, stop, states, desired
-        )
+        count, status = 0, K.FALLBACK  # per step: every step through the controller
+        if compiled:
+            stop = min(steps, (k // report_every + 1) * report_every) if progress is not None else steps
+            started = clock()
+            count, status = simulate_steps(
+                fbuf, ibuf, conventional, h, dt, kind, offset, basis, size, period, k, stop, states, desired
+            )
         if count:
             step_times[k : k + count] = (clock() - started) / count
         controller.step_index += count
         k += count
         if status != K.OK:
-            # A fallback (pinv/lstsq) or a divergence: this one step through the controller, which
-            # does the fallback or raises the DivergenceError with its message (nothing committed).
+            # Per step, a fallback (pinv/lstsq) or a divergence: this one step through the controller,
+            # which does the fallback or raises the DivergenceError with its message (nothing committed).
             try:
                 step_times[k] = step_and_record(controller, path, states, desired, k, dt)
             except DivergenceError as error:
