@@ -27,6 +27,10 @@ Start-up (unstated in the paper): by default the arm is taken to be at rest befo
 missing samples z(t₋₁), z(t₋₂), z(t₋₃) repeat z(t₀) ("rest"). The alternative "euler" builds the
 history with Euler steps z_{k+1} = z_k + ι ż_k until the formula has all its samples. Tests show
 the steady-state results do not depend on the choice: the parasitic roots (|ς| ≈ 0.91) forget it.
+
+The step runs in the compiled kernels (:mod:`fltve_lab.fast`), the only implementation; each
+controller owns the explicit state of its step (:class:`fltve_lab.fast.engine.StepEngine`).
+:mod:`fltve_lab.literal` restates the step as printed, the reference of the tests.
 """
 
 from __future__ import annotations
@@ -311,7 +315,11 @@ class FltveController(MultistepController):
     def linear_system(
         self, state: np.ndarray, t: float, target: np.ndarray, target_rate: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The pieces of W(z) and ν̃ = ιν at z = ``state``, t = t_k (for inspection and solving).
+        """The pieces of W(z) and ν̃ = ιν at z = ``state``, t = t_k, as printed in (9).
+
+        The compiled step computes the same ν̃ in its kernel; this numpy form is what the
+        references read (:mod:`fltve_lab.literal`, the continuous solution (10) of
+        :mod:`fltve_lab.reference`) and what a user inspects.
 
         Returns:
             (C, γ, θ, ν̃) with C = [J(q); A(t)] and ν̃ in the row order of
