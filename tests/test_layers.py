@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_import_layers_and_the_viser_free_core_hold():
-    command = shutil.which("lint-imports")
+    # The script beside this interpreter (a venv need not be activated), else the one on PATH.
+    beside = Path(sys.executable).with_name("lint-imports")
+    command = str(beside) if beside.exists() else shutil.which("lint-imports")
     assert command, "lint-imports (import-linter, in the test extra) is not installed"
     completed = subprocess.run([command, "--no-cache"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert completed.returncode == 0, completed.stdout + completed.stderr
