@@ -90,7 +90,7 @@ def browser_tab(url: str, stop: threading.Event, result: dict) -> None:
     """One real headless Chromium tab playing its own session until ``stop``."""
     from playwright.sync_api import sync_playwright
 
-    from fltve_lab.lab.headless import launch_chromium
+    from tests.headless import launch_chromium
 
     with sync_playwright() as playwright:
         browser = launch_chromium(playwright)

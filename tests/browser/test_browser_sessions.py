@@ -15,7 +15,7 @@ pytestmark = pytest.mark.browser
 
 from playwright import sync_api
 
-from fltve_lab.lab.headless import launch_chromium
+from headless import launch_chromium
 
 
 def _time_shown(page) -> float:
