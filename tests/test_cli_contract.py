@@ -14,7 +14,6 @@ import io
 import json
 import re
 import os
-import resource
 import subprocess
 import sys
 
@@ -128,35 +127,47 @@ def test_json_of_a_good_run_has_the_same_keys_and_no_failure():
     assert done.stderr == ""  # a short run: no progress line
 
 
-def _peak_rss_of(args: list[str], limit_bytes: int) -> tuple[subprocess.CompletedProcess, int]:
-    def limit() -> None:
-        resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
+# Runs argv under an address-space limit and reports its peak RSS. Linux carries a process's peak
+# RSS across fork and exec, so a child forked straight from this pytest process would report the
+# pytest process's own resident size (438 MB once the suite had grown): a small launcher, itself
+# started fresh, forks the CLI and reports that grandchild's peak.
+_LAUNCHER = """
+import os, resource, sys
+limit, report = int(sys.argv[1]), sys.argv[2]
+resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+pid = os.fork()
+if pid == 0:
+    os.execv(sys.executable, [sys.executable, *sys.argv[3:]])
+_, status, usage = os.wait4(pid, 0)
+with open(report, "w") as handle:
+    handle.write(str(usage.ru_maxrss))
+sys.exit(os.waitstatus_to_exitcode(status))
+"""
 
-    child = subprocess.Popen([*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=limit)
-    # Read both pipes to the end, then reap with wait4 to get this child's own peak RSS (KiB).
-    stdout, stderr = child.stdout.read(), child.stderr.read()
-    _, status, usage = os.wait4(child.pid, 0)
-    child.returncode = os.waitstatus_to_exitcode(status)
-    done = subprocess.CompletedProcess(args, child.returncode, stdout.decode(), stderr.decode())
-    return done, usage.ru_maxrss * 1024
+
+def _peak_rss_of(args: list[str], limit_bytes: int, tmp_path) -> tuple[subprocess.CompletedProcess, int]:
+    report = tmp_path / "peak_rss_kib"
+    done = subprocess.run([sys.executable, "-c", _LAUNCHER, str(limit_bytes), str(report), *CLI[1:], *args],
+                          capture_output=True, text=True, timeout=600)
+    return done, int(report.read_text()) * 1024
 
 
-def test_a_run_too_large_for_memory_is_refused_up_front_within_bounded_rss():
+def test_a_run_too_large_for_memory_is_refused_up_front_within_bounded_rss(tmp_path):
     # Under a 3 GiB address-space limit, ι = 1e-5 s for 80 s (8e6 samples, 3.4 GiB of traces) is
     # refused with its estimate before anything is allocated: the child stays near its import
     # footprint. Without the check it died with a MemoryError traceback after allocating.
     limit = 3 << 30
-    done, rss = _peak_rss_of(["run", "--dt", "1e-5", "--json"], limit)
+    done, rss = _peak_rss_of(["run", "--dt", "1e-5", "--json"], limit, tmp_path)
     line = assert_one_line_error(done, "--duration 80 s at --dt 1e-05 s keeps 8e+06 samples of 456 B: about 3.4 GiB")
     assert "choose a --duration of at most" in line
     assert rss < 400 << 20, rss
 
 
-def test_a_run_that_fits_stays_within_its_estimate():
+def test_a_run_that_fits_stays_within_its_estimate(tmp_path):
     # 2e5 steps (planar6 FLTVE: 456 B a sample, 91 MB) must peak within the estimate plus the
     # process's own footprint (~220 MB measured for a 1 s run).
     plan = footprint(200_000, 6, 2, 18, write_trace=False)
-    done, rss = _peak_rss_of(["run", "--dt", "1e-4", "--duration", "20", "--json"], 3 << 30)
+    done, rss = _peak_rss_of(["run", "--dt", "1e-4", "--duration", "20", "--json"], 3 << 30, tmp_path)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["steps"] == 200_000
     assert rss < 300e6 + 1.2 * plan.total, (rss, plan.total)
