@@ -284,7 +284,7 @@ async def check_lab_works(url: str, origin: str | None = None, timeout: float = 
         await until(lambda: client.sim_time() > paused_at, "Step advances t by ι")
 
         changes = [("λ (1/s)", 12.5, "h = λι = 12.5 × 0.01"), ("Speed (sim s / wall s)", 2.0, None),
-                   ("Limit width ± (°)", 20.0, None), ("ι (sampling gap, s)", "0.02", "h = λι = 12.5 × 0.02"),
+                   ("Limit width ± (°)", 20.0, None), ("ι (sampling gap, s)", "0.02", "h = λι = 6.5 × 0.02"),
                    ("Path l_d(t)", "circle (r = 0.5 m)", None), ("Posture task Σq̇ = 0 (layer 4)", False, None),
                    ("Robot · restarts", "planar3", None), ("Layer-4 task · at once", "none", None),
                    ("Limits q±(t) · restarts", "shrinking ±w → ±w/2 (τ = 10 s)", None),

@@ -73,7 +73,8 @@ def test_a_client_cannot_unhook_or_remove_a_control(lab):
         "'Simulation': a client may only send its value, not ['removed']",
         "'λ (1/s)': a client may only send its value, not ['sync_cb', 'value']",
     ]
-    snapshot = lab.engine.wait_for(lambda s: s.step > 10)
+    # a slider's value applies once it has been still for SETTLE_S
+    snapshot = lab.engine.wait_for(lambda s: s.step > 10 and s.settings.lam == 12.5)
     assert snapshot.settings.lam == 12.5 and snapshot.playing
     assert lab.gui.lam._impl.update_cb and not lab.gui.run_buttons._impl.removed
     assert lab.inputs.refusals["field"] == 3
@@ -169,7 +170,8 @@ def test_an_accepted_value_applies_and_every_tab_shows_it(lab):
         return seen
 
     assert asyncio.run(scenario())[-1] == 12.5
-    assert lab.engine.settings.lam == 12.5 and lab.gui.lam.value == 12.5
+    # a slider's value applies once it has been still for SETTLE_S
+    assert lab.engine.wait_for(lambda s: s.settings.lam == 12.5).settings.lam == 12.5 and lab.gui.lam.value == 12.5
 
 
 def test_an_engine_refusal_puts_every_tab_back_to_the_value_in_force(lab, monkeypatch):

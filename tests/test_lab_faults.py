@@ -294,7 +294,7 @@ def assert_still_serving(lab: LabServer, client: WebsocketClient) -> None:
 
 
 def page_alert(lab: LabServer) -> str:
-    return lab.gui.alert.content if lab.gui.alert.visible else ""
+    return lab.gui.alert.content if lab.gui.alerts else ""
 
 
 def reset_through_the_page(lab: LabServer, q0) -> None:
@@ -303,7 +303,7 @@ def reset_through_the_page(lab: LabServer, q0) -> None:
     snapshot = lab.engine.wait_for(lambda s: s.epoch == epoch + 1)
     assert [arm.failure for arm in snapshot.arms] == [None, None]
     np.testing.assert_allclose(snapshot.arms[0].q, q0, rtol=0, atol=0)
-    assert eventually(lambda: not lab.gui.alert.visible), lab.gui.alert.content
+    assert eventually(lambda: not lab.gui.alerts), lab.gui.alert.content
     lab.gui.run_buttons.value = "Step"
     assert lab.engine.wait_for(lambda s: s.step == 1).arms[0].steps == 1
 

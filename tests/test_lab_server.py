@@ -87,12 +87,20 @@ def test_controls_change_what_the_engine_runs(lab):
     lab.gui.dt.value = "0.001"
     snapshot = engine.wait_for(lambda s: s.epoch == 2)
     assert snapshot.settings.dt == 0.001 and snapshot.step == 0
-    assert engine._arms[1].controller.gain == pytest.approx(0.004)  # h = λι with the new ι
+    # "Keep h = λι" (on by default, the paper's way): λ = h/ι = 0.04/0.001
+    assert snapshot.settings.lam == 40.0
+    assert engine._arms[1].controller.gain == pytest.approx(0.04)
+    lab.gui.keep_h.value = False
+    lab.gui.dt.value = "0.01"
+    snapshot = engine.wait_for(lambda s: s.settings.dt == 0.01)
+    assert snapshot.settings.lam == 40.0 and engine._arms[1].controller.gain == pytest.approx(0.4)  # λ kept
+    lab.gui.dt.value = "0.001"
+    engine.wait_for(lambda s: s.settings.dt == 0.001)
     lab.gui.width.value = 20.0
-    snapshot = engine.wait_for(lambda s: s.epoch == 3)
+    snapshot = engine.wait_for(lambda s: s.epoch == 5)
     np.testing.assert_allclose(snapshot.upper - snapshot.lower, 2 * math.radians(20.0), rtol=1e-12)
     lab.gui.speed.value = 2.0
-    assert engine.wait_for(lambda s: s.settings.speed == 2.0).epoch == 3
+    assert engine.wait_for(lambda s: s.settings.speed == 2.0).epoch == 5
     lab.gui.lam.value = 300.0  # h = 0.3: beyond both stable ranges, the page warns
     lab.engine.wait_for(lambda s: s.settings.lam == 300.0)
     assert _eventually(lambda: "outside the stable range" in lab.gui.h_line.content)
@@ -186,7 +194,7 @@ def test_injected_failure_pauses_with_a_message_and_the_server_keeps_serving(pla
         snapshot = lab.engine.wait_for(lambda s: all(arm.failure for arm in s.arms))
         assert "RuntimeError: injected failure" in snapshot.arms[0].failure
         assert snapshot.step == 20 and not snapshot.playing
-        assert _eventually(lambda: lab.gui.alert.visible and "FLTVE (18) paused" in lab.gui.alert.content)
+        assert _eventually(lambda: lab.gui.alerts and "FLTVE (18) paused" in lab.gui.alert.content)
         assert "paused" in lab.gui.readouts.content
         with urllib.request.urlopen(lab.url, timeout=5) as response:
             assert response.status == 200
@@ -194,7 +202,7 @@ def test_injected_failure_pauses_with_a_message_and_the_server_keeps_serving(pla
         lab.gui.run_buttons.value = "Reset"
         recovered = lab.engine.wait_for(lambda s: s.epoch == 2)
         assert [arm.failure for arm in recovered.arms] == [None, None]
-        assert _eventually(lambda: not lab.gui.alert.visible)
+        assert _eventually(lambda: not lab.gui.alerts)
     finally:
         lab.stop()
 

@@ -194,20 +194,23 @@ class BeyondControls:
     def _quiet(self) -> bool:
         return getattr(self._sync, "active", False)
 
-    def _send_task(self, client: viser.ClientHandle | None = None) -> None:
+    def _send_task(self, client: viser.ClientHandle | None, changed, value: str) -> None:
+        """The task the selectors describe, ``changed`` (one of them) now at the client's ``value``."""
         if self._quiet():
             return
-        kind = next(key for key, label in TASK_LABELS.items() if label == self.task.value)
+        task, k, i, j = (value if control is changed else control.value
+                         for control in (self.task, self.lock_joint, self.couple_first, self.couple_second))
+        kind = next(key for key, label in TASK_LABELS.items() if label == task)
         self.lock_joint.visible = kind == "lock"
         self.couple_first.visible = self.couple_second.visible = kind == "couple"
-        if kind == "couple" and self.couple_first.value == self.couple_second.value:
+        if kind == "couple" and i == j:
             return  # wait for two different joints
-        self._submit(client, **_task_spec(kind, self.lock_joint.value, self.couple_first.value, self.couple_second.value))
+        self._submit(client, **_task_spec(kind, k, i, j))
 
-    def _send_robot(self, client: viser.ClientHandle | None = None) -> None:
+    def _send_robot(self, client: viser.ClientHandle | None, name: str) -> None:
         if self._quiet():
             return
-        name = self.robot.value  # one of the dropdown's options (ClientInputs refuses others)
+        # name: one of the dropdown's options (ClientInputs refuses others)
         width = default_width_deg(name.startswith("planar"))
         if self._submit(client, robot=name, width_deg=width):
             self._on_width(width)
@@ -215,19 +218,19 @@ class BeyondControls:
     def _connect(self) -> None:
         limits = {label: key for key, label in LIMIT_LABELS.items()}
         formulas = {label: key for key, label in FORMULA_LABELS.items()}
-        on_client_update(self._inputs, self.robot, lambda e: self._send_robot(e.client))
+        on_client_update(self._inputs, self.robot, lambda e, v: self._send_robot(e.client, v))
         for control in (self.task, self.lock_joint, self.couple_first, self.couple_second):
-            on_client_update(self._inputs, control, lambda e: self._send_task(e.client))
-        on_client_update(self._inputs, self.limits, lambda e: None if self._quiet() else
-                        self._submit(e.client, limits=limits[self.limits.value]))
-        on_client_update(self._inputs, self.formula, lambda e: None if self._quiet() else
-                        self._submit(e.client, formula=formulas[self.formula.value]))
+            on_client_update(self._inputs, control, lambda e, v, control=control: self._send_task(e.client, control, v))
+        on_client_update(self._inputs, self.limits, lambda e, v: None if self._quiet() else
+                        self._submit(e.client, limits=limits[v]))
+        on_client_update(self._inputs, self.formula, lambda e, v: None if self._quiet() else
+                        self._submit(e.client, formula=formulas[v]))
         for name, control in self.noise.items():
             cast = int if name == "seed" else float
-            on_client_update(self._inputs, control, lambda e, name=name, control=control, cast=cast:
-                            None if self._quiet() else self._submit(e.client, **{name: cast(control.value)}))
+            on_client_update(self._inputs, control, lambda e, v, name=name, cast=cast:
+                            None if self._quiet() else self._submit(e.client, **{name: cast(v)}))
 
-    def update(self, snapshot: LabSnapshot, requested: LabSettings) -> None:
+    def update(self, snapshot: LabSnapshot, requested: LabSettings, mark: int | None = None) -> None:
         """Follow the engine: joint selectors for a new robot, the task line, refused changes
         (display thread only; only what differs is sent to the page)."""
         self._sync.active = True
@@ -244,7 +247,7 @@ class BeyondControls:
                       (self.limits, LIMIT_LABELS[requested.limits]), (self.formula, FORMULA_LABELS[requested.formula])]
             values += [(control, type(control.value)(getattr(requested, name))) for name, control in self.noise.items()]
             for control, value in values:
-                show_in_force(self._inputs, control, value)
+                show_in_force(self._inputs, control, value, mark)
             _set(self.lock_joint, "visible", kind == "lock")
             _set(self.couple_first, "visible", kind == "couple")
             _set(self.couple_second, "visible", kind == "couple")

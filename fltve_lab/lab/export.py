@@ -9,7 +9,10 @@ own settings. Differences from a headless trace, stated in ``lab.json``:
   with the band q±(t) at each row (it moves for the shrinking and oscillating bands);
 * the ``error`` column is ‖f(q(t)) − l_d(t)‖ at each row (empty on the first kept row);
 * ``max_limit_violation`` and ``max_posture_drift`` cover every step since t₀, the steady
-  errors only the recorded samples (last half of them), ``steps`` counts every step.
+  errors only the recorded samples (last half of them), ``steps`` counts every step;
+* the settings line's ``duration`` is the simulated time the lab ran (not the headless
+  default of 80 s), and ``step_us`` and ``wall_s`` are null: the lab's stepping time is shared by
+  both controllers and its bookkeeping, not one controller's step (``fltve-lab run`` measures that).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import json
 import math
 import tempfile
 import zipfile
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +38,9 @@ _NOTES = (
     "Rows are recorded samples every max(dt, 0.01 s) over the last 60 s of simulated time. "
     "'error' is |f(q(t)) - l_d(t)| at each row (empty on the first row). "
     "max_limit_violation and max_posture_drift cover every step since t0; "
-    "the steady errors cover the last half of the recorded samples."
+    "the steady errors cover the last half of the recorded samples. "
+    "The settings line's duration is the simulated time the lab ran; step_us and wall_s are null "
+    "(a lab step's wall time is shared by both controllers and the lab's bookkeeping)."
 )
 
 
@@ -52,8 +57,7 @@ def run_result(run: RecordedRun, arm: ArmRecord) -> RunResult:
         max_limit_violation=arm.max_violation,
         max_posture_drift=arm.max_drift,
     )
-    config = arm.config
-    steps = max(run.steps, 1)
+    config = replace(arm.config, duration=run.steps * run.settings.dt)  # what the lab ran, not a default
     return RunResult(
         config=config,
         robot_name=run.robot_name,
@@ -67,8 +71,8 @@ def run_result(run: RecordedRun, arm: ArmRecord) -> RunResult:
         actual=arm.actual,
         errors=errors,
         metrics=metrics,
-        wall_s=run.stepping_s,
-        step_us=run.stepping_s / steps * 1e6,
+        wall_s=math.nan,  # the lab's wall time is both controllers' and its bookkeeping's
+        step_us=math.nan,
         failure=arm.failure,
     )
 

@@ -17,6 +17,7 @@ from viser.infra._async_message_buffer import AsyncMessageBuffer
 
 from fltve_lab.errors import FltveError
 from fltve_lab.formulas import CONVENTIONAL, EDGE_MARGIN, EULER, FORMULAS
+from fltve_lab.lab.advice import PRESETS, band_exit_advice, keep_h_lam
 from fltve_lab.lab.beyond import FORMULA_LABELS, BeyondControls, _set
 from fltve_lab.lab.engine import ARM_LABELS, LabEngine
 from fltve_lab.lab.export import EXPORT_NAME, export_zip
@@ -97,6 +98,35 @@ def h_status(settings: LabSettings) -> tuple[str, bool]:
     return f"{line}  \nstable for {every}: h < {fltve.stable_h_range[1]:.4f} {tag}{others}.", False
 
 
+ALERT_LINES = 7
+"""Height of the alert box in lines of small text. Fixed, whatever it says: an alert that
+appeared above a control would push it from under the pointer (a λ drag moved ~200 px)."""
+
+NO_PRESET = "(choose a preset)"
+
+
+def alert_box(alerts: list[str]) -> str:
+    """The alert area: always :data:`ALERT_LINES` lines tall, scrolling if it says more."""
+    body = "<br>".join(_red("!") + " " + text for text in alerts) if alerts else "&nbsp;"
+    tint = "background:#fff4f4;" if alerts else ""
+    return (f'<div style="height:{ALERT_LINES * 1.3:.1f}em;overflow-y:auto;font-size:0.86em;line-height:1.3em;'
+            f'{tint}">\n\n{body}\n\n</div>')
+
+
+def fltve_label(settings: LabSettings) -> str:
+    """FLTVE named by the formula it runs: (18), or the formula it was switched to."""
+    return "FLTVE (18)" if settings.formula == "paper" else f"FLTVE, {FORMULA_LABELS[settings.formula]} formula"
+
+
+def pace_line(playing: bool, speed: float, ratio: float) -> str:
+    """"playing at ×4 real time (achieved ×3.98)": the asked speed and the sim/wall time kept."""
+    if not playing:
+        return "paused"
+    if not math.isfinite(ratio):
+        return f"playing at ×{speed:g} real time"
+    return f"playing at ×{speed:g} real time (achieved ×{ratio * speed:.2f})"
+
+
 def _red(text: str) -> str:
     return f'<span style="color:#c81e1e"><b>{text}</b></span>'
 
@@ -125,15 +155,17 @@ def _cycle_drift(arm) -> str:
 
 def _arm_rows(snapshot: LabSnapshot) -> str:
     arms = snapshot.arms
+    since = snapshot.task.since
+    drift_name = f"{snapshot.task.quantity} drift since t = {since:.2f} s" if since > 0 else f"{snapshot.task.quantity} drift, run"
     rows = [
         ("error e", [f"{a.error:.2e} m" for a in arms]),
         ("margin now", [_margin(a.margin) for a in arms]),
         ("margin, run", [_margin(a.max_violation) for a in arms]),
-        (f"{snapshot.task.quantity} drift, run", [f"{a.max_drift:.2e} rad" for a in arms]),
+        (drift_name, [f"{a.max_drift:.2e} rad" for a in arms]),
         ("cycle drift", [_cycle_drift(a) for a in arms]),
         ("state", [_red("paused") if a.failure else "running" for a in arms]),
     ]
-    lines = ["| | " + " | ".join(ARM_LABELS[a.name] for a in arms) + " |", "|:--|" + "--:|" * len(arms)]
+    lines = ["| | " + " | ".join(fltve_label(snapshot.settings) if a.name == "fltve" else ARM_LABELS[a.name] for a in arms) + " |", "|:--|" + "--:|" * len(arms)]
     lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in rows]
     return "\n".join(lines)
 
@@ -165,17 +197,19 @@ class LabGui:
         self._downloads = _OneDownloadPerClient()
         self._display_rate = display_rate
         self._error: str | None = None
+        self.alerts: tuple[str, ...] = ()
         self._sync = threading.local()  # set while update() writes controls: their callbacks stay quiet
         settings = engine.settings
         snapshot = engine.latest
         gui = server.gui
-        gui.add_markdown(f"**FLTVE lab** · {title}")
+        self._title = title
+        self.header = gui.add_markdown(f"**FLTVE lab** · {title}")
         with gui.add_folder("Run"):
             self.run_buttons = gui.add_button_group("Simulation", RUN_BUTTONS, hint="Play / Pause the clock, Step one ι, Reset to q(t₀)")
             self.speed = gui.add_slider("Speed (sim s / wall s)", *SPEED_RANGE[:2], SPEED_RANGE[2], settings.speed,
                                         hint="Playback speed: simulated seconds per wall-clock second")
             self.status = gui.add_markdown("")
-            self.alert = gui.add_markdown("", visible=False)
+            self.alert = gui.add_markdown(alert_box([]))
             self.readouts = gui.add_markdown("")
         with gui.add_folder("Controller · applies at once"):
             self.lam = gui.add_slider("λ (1/s)", *LAM_RANGE[:2], LAM_RANGE[2], settings.lam,
@@ -188,8 +222,12 @@ class LabGui:
             self.posture = gui.add_checkbox("Posture task Σq̇ = 0 (layer 4)", settings.task_name == "posture",
                                             hint="Layer 4 of FLTVE (and QP IK's equality): A = [1 … 1], B = 0, d = 0 keeps the joint sum (last link's angle)")
         with gui.add_folder("Restarts from q(t₀)"):
+            self.preset = gui.add_dropdown("Preset", (NO_PRESET, *PRESETS), initial_value=NO_PRESET,
+                                           hint="Path, band and posture measured to keep FLTVE inside its band (planar arms)")
             self.dt = gui.add_dropdown("ι (sampling gap, s)", tuple(_dt_label(v) for v in DT_CHOICES),
                                        initial_value=_dt_label(settings.dt), hint="The paper uses 0.1, 0.01 and 0.001 s")
+            self.keep_h = gui.add_checkbox("Keep h = λι when ι changes", True,
+                                           hint="The paper varies ι at a fixed h = 0.1: λ follows as h/ι")
             self.width = gui.add_slider("Limit width ± (°)", *WIDTH_RANGE_DEG[:2], WIDTH_RANGE_DEG[2], settings.width_deg,
                                         hint="Joint band q(t₀) ± width; the paper uses 15° (π/12)")
             self.path = gui.add_dropdown("Path l_d(t)", tuple(PATH_LABELS.values()), initial_value=PATH_LABELS[settings.path],
@@ -232,6 +270,24 @@ class LabGui:
         except FltveError as error:
             self._error = str(error)
 
+    def _set_dt(self, client: viser.ClientHandle | None, dt: float) -> None:
+        """A new ι; with "keep h", λ = h/ι so the formulas see the same h (the paper's way)."""
+        keep = self._inputs.accepted(self.keep_h, self.keep_h.value) if self._inputs else self.keep_h.value
+        if not keep:
+            self._submit(client, dt=dt)
+            return
+        settings = self._engine.settings
+        lam, clamped = keep_h_lam(settings.gain, dt, LAM_RANGE)
+        if self._submit(client, dt=dt, lam=lam) and clamped and client is not None:
+            client.add_notification("h not kept exactly", f"λ = h/ι = {settings.gain / dt:g} is off the λ slider "
+                                    f"({LAM_RANGE[0]:g}–{LAM_RANGE[1]:g} in steps of {LAM_RANGE[2]:g}); λ = {lam:g} instead",
+                                    color="yellow", auto_close_seconds=8.0)
+
+    def _apply_preset(self, client: viser.ClientHandle | None, label: str) -> None:
+        preset = PRESETS.get(label)
+        if preset is not None:
+            self._submit(client, **preset.changes())
+
     def _set_width(self, width_deg: float) -> None:
         self.width.value = width_deg  # its callback submits the same width: no second restart
 
@@ -242,20 +298,23 @@ class LabGui:
         baselines = {label: key for key, label in BASELINE_LABELS.items()}
         # Values reaching these callbacks from a client were checked against the control's
         # own options and range by ClientInputs; the engine's LabSettings checks them again.
-        on_client_update(self._inputs, self.run_buttons, lambda event: self._act(actions[event.target.value]))
-        on_client_update(self._inputs, self.speed, lambda e: self._submit(e.client, speed=float(self.speed.value)))
-        on_client_update(self._inputs, self.lam, lambda e: self._submit(e.client, lam=float(self.lam.value)))
-        on_client_update(self._inputs, self.home_gain,
-                         lambda e: self._submit(e.client, home_gain=float(self.home_gain.value)))
-        on_client_update(self._inputs, self.posture, lambda e: self._submit(e.client, posture=bool(self.posture.value), task=None))
-        on_client_update(self._inputs, self.dt, lambda e: self._submit(e.client, dt=float(self.dt.value)))
-        on_client_update(self._inputs, self.width, lambda e: self._submit(e.client, width_deg=float(self.width.value)))
-        on_client_update(self._inputs, self.path, lambda e: self._submit(e.client, path=labels[self.path.value]))
+        # Each callback gets the value the client sent (never the handle's, which the display
+        # may have reset meanwhile); sliders apply once still (a drag applies on release).
+        on_client_update(self._inputs, self.run_buttons, lambda e, v: self._act(actions[v]))
+        on_client_update(self._inputs, self.speed, lambda e, v: self._submit(e.client, speed=float(v)), settle=True)
+        on_client_update(self._inputs, self.lam, lambda e, v: self._submit(e.client, lam=float(v)), settle=True)
+        on_client_update(self._inputs, self.home_gain, lambda e, v: self._submit(e.client, home_gain=float(v)), settle=True)
+        on_client_update(self._inputs, self.posture, lambda e, v: self._submit(e.client, posture=bool(v), task=None))
+        on_client_update(self._inputs, self.dt, lambda e, v: self._set_dt(e.client, float(v)))
+        on_client_update(self._inputs, self.width, lambda e, v: self._submit(e.client, width_deg=float(v)), settle=True)
+        on_client_update(self._inputs, self.path, lambda e, v: self._submit(e.client, path=labels[v]))
+        on_client_update(self._inputs, self.preset, lambda e, v: self._apply_preset(e.client, v))
+        on_client_update(self._inputs, self.keep_h, lambda e, v: None)
         # .get: a label that is no option (only possible without ClientInputs) reaches LabSettings
         # as itself and is refused there with the valid choices
-        on_client_update(self._inputs, self.baseline_choice, lambda e: self._submit(
-            e.client, baseline=baselines.get(self.baseline_choice.value, self.baseline_choice.value)))
-        on_client_update(self._inputs, self.baseline, lambda _: on_baseline(bool(self.baseline.value)))
+        on_client_update(self._inputs, self.baseline_choice,
+                         lambda e, v: self._submit(e.client, baseline=baselines.get(v, v)))
+        on_client_update(self._inputs, self.baseline, lambda e, v: on_baseline(bool(v)))
 
         @self.download.on_click
         def _(event: viser.GuiEvent) -> None:
@@ -279,11 +338,10 @@ class LabGui:
     def update(self, snapshot: LabSnapshot) -> None:
         """Rewrite status, alerts and readouts from ``snapshot`` (display thread only)."""
         stats = snapshot.stats
-        if snapshot.playing:
-            pace = f"×{stats.ratio:.2f} of real time" if math.isfinite(stats.ratio) else "starting"
-            state = f"playing, {pace}"
-        else:
-            state = "paused"
+        state = pace_line(snapshot.playing, snapshot.settings.speed, stats.ratio)
+        header = f"**FLTVE lab** · {snapshot.robot.name}: {snapshot.robot.robot.description}"
+        if header != self.header.content:  # the header follows a robot switch
+            self.header.content = header
         clamp = f" · target held at {REACH_FRACTION:g} × reach" if snapshot.target_clamped else ""
         # One short line per item, always four lines: a status that rewraps as its numbers
         # change would shift every control below it 25 times a second.
@@ -303,24 +361,28 @@ class LabGui:
             alerts.append(snapshot.message)
         if self._error:
             alerts.append(self._error)
-        _set(self.alert, "content", "  \n".join(_red("!") + " " + text for text in alerts))
-        _set(self.alert, "visible", bool(alerts))
+        advice = band_exit_advice(snapshot, snapshot.settings)
+        if advice:
+            alerts.append(advice)
+        self.alerts = tuple(alerts)  # what the alert box says (tests, embedding)
+        _set(self.alert, "content", alert_box(alerts))
         _set(self.readouts, "content", _arm_rows(snapshot))
+        mark = self._inputs.mark() if self._inputs is not None else None  # before reading the settings
         requested = self._engine.settings
         _set(self.h_line, "content", h_status(requested)[0])
         self._sync.active = True
         try:  # controls follow what the engine runs (a refused change, a task set elsewhere)
-            show_in_force(self._inputs, self.posture, requested.task_name == "posture")
-            show_in_force(self._inputs, self.width, requested.width_deg)
-            show_in_force(self._inputs, self.lam, requested.lam)
-            show_in_force(self._inputs, self.speed, requested.speed)
-            show_in_force(self._inputs, self.dt, _dt_label(requested.dt))
-            show_in_force(self._inputs, self.path, PATH_LABELS[requested.path])
-            show_in_force(self._inputs, self.home_gain, requested.home_gain)
-            show_in_force(self._inputs, self.baseline_choice, BASELINE_LABELS[requested.baseline])
+            show_in_force(self._inputs, self.posture, requested.task_name == "posture", mark)
+            show_in_force(self._inputs, self.width, requested.width_deg, mark)
+            show_in_force(self._inputs, self.lam, requested.lam, mark)
+            show_in_force(self._inputs, self.speed, requested.speed, mark)
+            show_in_force(self._inputs, self.dt, _dt_label(requested.dt), mark)
+            show_in_force(self._inputs, self.path, PATH_LABELS[requested.path], mark)
+            show_in_force(self._inputs, self.home_gain, requested.home_gain, mark)
+            show_in_force(self._inputs, self.baseline_choice, BASELINE_LABELS[requested.baseline], mark)
         finally:
             self._sync.active = False
-        self.beyond.update(snapshot, requested)
+        self.beyond.update(snapshot, requested, mark)
 
 
 class _OneDownloadPerClient:

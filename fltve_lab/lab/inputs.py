@@ -21,6 +21,15 @@ The checks are per control and per client (the refusal goes to the sender), so p
 sessions can reuse them. :meth:`ClientInputs.in_flight` tells the display thread not to
 overwrite a control whose accepted change has not reached its callback yet.
 
+Changes are never lost (issue 15): viser sets a control's value and only later runs its
+callback in a thread pool, where the display thread may already have written the engine's
+older value back, and where two callbacks of one control may run in either order. So a
+callback never reads ``handle.value``: it gets the last value *accepted here*, in arrival
+order (:meth:`ClientInputs.accepted`), and the display skips a control changed after it read
+the engine's settings (:meth:`ClientInputs.mark`, :func:`show_in_force`). A slider's value is
+applied once it has been still for :data:`SETTLE_S` (``settle=True``): a drag from λ = 10 to
+100 applies 100 on release, not every value on the way.
+
 Internals used (viser 1.1.x, checked by :meth:`ClientInputs.install`, which fails loudly):
 ``server._websock_server._incoming_handlers[GuiUpdateMessage]`` holding exactly
 ``server.gui._handle_gui_updates``, ``server.gui._gui_input_handle_from_uuid`` and
@@ -62,6 +71,10 @@ _GRID_TOLERANCE = 1e-6  # of a step: the client's own float rounding, not a diff
 IN_FLIGHT_S = 2.0
 """An accepted change counts as in flight for at most this long: a callback that never ran
 (its client left between the check and viser's dispatch) must not freeze the control."""
+
+SETTLE_S = 0.35
+"""A slider's value is applied once it has not changed for this long (s): dragging sends a
+value per pixel, and each one applied on its way (a λ of 60 at h = 0.6) can diverge."""
 
 _log = logging.getLogger(__name__)
 
@@ -179,17 +192,24 @@ class ClientInputs:
     Attributes:
         refusals: How many messages were refused, by kind ("field", "value", "unknown",
             "not connected").
+        clock: The clock of :data:`IN_FLIGHT_S` and :data:`SETTLE_S` (seconds; replaceable
+            in tests).
     """
 
     def __init__(self, server: viser.ViserServer, clock: Callable[[], float] = time.monotonic):
         self._server = server
-        self._clock = clock
+        self.clock = clock
         self._original: Callable[..., Any] | None = None
         self._lock = threading.Lock()
         self._pending: dict[str, tuple[int, float]] = {}  # uuid -> (count, when last accepted)
         self._watched: set[str] = set()
         self.refusals: Counter[str] = Counter()
         self._notices: dict[int, tuple[int, Any]] = {}  # client id -> (shown, last handle)
+        self._sequence = 0  # accepted changes so far, in arrival order
+        self._accepted: dict[str, tuple[int, Any]] = {}  # uuid -> (sequence, value) of its last change
+        self._settling: dict[str, tuple[float, Callable[[], None]]] = {}  # uuid -> (since, apply)
+        self._settle_wake = threading.Condition(self._lock)
+        self._settler: threading.Thread | None = None
 
     def install(self) -> "ClientInputs":
         """Put the checks in front of viser's GuiUpdateMessage handler.
@@ -226,9 +246,57 @@ class ClientInputs:
     def in_flight(self, handle: Any) -> bool:
         """Whether an accepted client change of ``handle`` has not reached its callback yet
         (the display must not overwrite it with the engine's older value)."""
+        uuid = handle._impl.uuid
         with self._lock:
-            count, since = self._pending.get(handle._impl.uuid, (0, 0.0))
-        return count > 0 and self._clock() - since < IN_FLIGHT_S
+            count, since = self._pending.get(uuid, (0, 0.0))
+            settling = uuid in self._settling
+        return settling or (count > 0 and self.clock() - since < IN_FLIGHT_S)
+
+    def accepted(self, handle: Any, default: Any = None) -> Any:
+        """The last value a client sent for ``handle`` that passed the checks (arrival order),
+        or ``default`` if none did. Callbacks use it, never ``handle.value``, which the display
+        may have set back to the engine's older value in the meantime."""
+        with self._lock:
+            return self._accepted.get(handle._impl.uuid, (0, default))[1]
+
+    def mark(self) -> int:
+        """A position in the stream of accepted changes; take it *before* reading the engine's
+        settings, and pass it to :func:`show_in_force`."""
+        with self._lock:
+            return self._sequence
+
+    def changed_since(self, handle: Any, mark: int) -> bool:
+        """Whether a client changed ``handle`` after :meth:`mark` returned ``mark``."""
+        with self._lock:
+            return self._accepted.get(handle._impl.uuid, (0, None))[0] > mark
+
+    def settle(self, handle: Any, apply: Callable[[], None]) -> None:
+        """Run ``apply`` once ``handle`` has had no new value for :data:`SETTLE_S`; a newer
+        value replaces an older one still waiting. The control counts as in flight meanwhile."""
+        with self._lock:
+            self._settling[handle._impl.uuid] = (self.clock(), apply)
+            if self._settler is None:
+                self._settler = threading.Thread(target=self._settle_loop, name="fltve-lab-settle", daemon=True)
+                self._settler.start()
+            self._settle_wake.notify()
+
+    def _settle_loop(self) -> None:
+        while True:
+            with self._lock:
+                while not self._settling:
+                    self._settle_wake.wait()
+                now = self.clock()
+                due = [(uuid, since, apply) for uuid, (since, apply) in self._settling.items() if now - since >= SETTLE_S]
+                if not due:
+                    self._settle_wake.wait(0.05)
+            for uuid, since, apply in due:
+                try:
+                    apply()
+                except Exception:  # a failing callback must not stop later ones
+                    _log.exception("a settled control's callback failed")
+                with self._lock:  # in flight until applied (unless a newer value is waiting)
+                    if self._settling.get(uuid, (None, None))[0] == since:
+                        del self._settling[uuid]
 
     def settled(self, handle: Any) -> None:
         """Called by ``handle``'s callback once it has submitted the change."""
@@ -293,7 +361,10 @@ class ClientInputs:
         impl = handle._impl
         if impl.uuid in self._watched and (impl.is_button or verdict.value != impl.value) and impl.update_cb:
             with self._lock:
-                self._pending[impl.uuid] = (self._pending.get(impl.uuid, (0, 0.0))[0] + 1, self._clock())
+                self._pending[impl.uuid] = (self._pending.get(impl.uuid, (0, 0.0))[0] + 1, self.clock())
+        with self._lock:
+            self._sequence += 1
+            self._accepted[impl.uuid] = (self._sequence, verdict.value)
         await original(client_id, _messages.GuiUpdateMessage(message.uuid, {"value": verdict.value}))
 
     def _refuse(self, client_id: int, handle: Any, kind: str, reason: str) -> None:
@@ -318,25 +389,43 @@ class ClientInputs:
             self._notices[client_id] = (shown + 1, handle)
 
 
-def on_client_update(inputs: ClientInputs | None, handle: Any, callback: Callable[[viser.GuiEvent], object]) -> None:
-    """Register ``callback`` for ``handle`` (``on_click`` for buttons), telling ``inputs``
-    when a client's change has been handled (:meth:`ClientInputs.in_flight`)."""
+def on_client_update(
+    inputs: ClientInputs | None,
+    handle: Any,
+    callback: Callable[[viser.GuiEvent, Any], object],
+    settle: bool = False,
+) -> None:
+    """Register ``callback(event, value)`` for ``handle`` (``on_click`` for buttons), telling
+    ``inputs`` when a client's change has been handled (:meth:`ClientInputs.in_flight`).
+
+    ``value`` is the client's accepted value (:meth:`ClientInputs.accepted`), or the handle's
+    own for a change made on the server. With ``settle``, the callback runs once the control has
+    been still for :data:`SETTLE_S`, with the last value (a slider's drag applies on release).
+    """
     if inputs is not None:
         inputs.watch(handle)
 
     def run(event: viser.GuiEvent) -> None:
+        from_client = inputs is not None and event.client is not None
         try:
-            callback(event)
+            value = inputs.accepted(handle, handle.value) if from_client else handle.value
+            if settle and from_client:
+                inputs.settle(handle, lambda: callback(event, inputs.accepted(handle, value)))
+            else:
+                callback(event, value)
         finally:
-            if inputs is not None and event.client is not None:
+            if from_client:
                 inputs.settled(handle)
 
     register = handle.on_click if hasattr(handle, "on_click") else handle.on_update
     register(run)
 
 
-def show_in_force(inputs: ClientInputs | None, handle: Any, value: object) -> None:
+def show_in_force(inputs: ClientInputs | None, handle: Any, value: object, mark: int | None = None) -> None:
     """Set ``handle`` to the value in force (every tab), unless a client's accepted change of
-    it is still on its way to the engine (it would be overwritten by the older value)."""
-    if (inputs is None or not inputs.in_flight(handle)) and handle.value != value:
-        handle.value = value  # compared first: even an unchanged assignment costs viser a cast
+    it is still on its way to the engine, or arrived after ``mark`` (:meth:`ClientInputs.mark`,
+    taken before the engine's settings were read): either would be overwritten by an older value."""
+    if inputs is not None and (inputs.in_flight(handle) or (mark is not None and inputs.changed_since(handle, mark))):
+        return
+    if handle.value != value:  # even an unchanged assignment costs viser a cast
+        handle.value = value

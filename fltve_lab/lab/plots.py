@@ -15,6 +15,7 @@ import threading
 import numpy as np
 import viser
 
+from fltve_lab.lab.charts import StripChart, axis
 from fltve_lab.lab.scene import COLORS
 from fltve_lab.lab.slack import SlackPlots
 from fltve_lab.lab.snapshot import LabSnapshot, TaskView
@@ -87,11 +88,11 @@ def joint_choices(joint_names: tuple[str, ...]) -> tuple[str, ...]:
 
 
 def _x_axis() -> dict:
-    return {"label": "t (s)", "size": 34, "labelSize": 16}
+    return axis("t (s)", 40)
 
 
-def _y_axis(label: str, size: int = 56) -> dict:
-    return {"label": label, "size": size, "labelSize": 16}
+def _y_axis(label: str, size: int = 64) -> dict:
+    return axis(label, size)
 
 
 class LabPlots:
@@ -120,31 +121,31 @@ class LabPlots:
         self._wanted = (self._choice, self._show_baseline)
         choices = joint_choices(joint_names)
         self._choices = choices
-        empty = (np.zeros(1), np.ones(1), np.ones(1))
-        self.error = server.gui.add_uplot(
+        empty = (np.array([snapshot.time]), np.ones(1), np.ones(1))
+        self.error = StripChart(
+            server.gui,
             empty,
             self._pair_series(),
             title="Tracking error, log₁₀ e (e in m)",
-            scales={"x": {"time": False}},
             axes=(_x_axis(), _y_axis("log₁₀ ‖f(q) − l_d‖")),
             height=210,
         )
         self.joint_selector = server.gui.add_dropdown("Joints shown", choices, initial_value=ALL_JOINTS,
                                                       hint="All joints normalised to their band (±1 = limits), or one joint in radians")
-        self.joints = server.gui.add_uplot(
+        self.joints = StripChart(
+            server.gui,
             self._joint_data(snapshot),
             self._joint_series(),
             title="Joints against their limits",
-            scales={"x": {"time": False}},
             axes=(_x_axis(), _y_axis("s = (2q − q⁺ − q⁻)/(q⁺ − q⁻)")),
             legend={"show": False},
             height=230,
         )
-        self.joint_sum = server.gui.add_uplot(
+        self.joint_sum = StripChart(
+            server.gui,
             empty,
             self._pair_series(),
             title=task_title(snapshot.task, planar),
-            scales={"x": {"time": False}},
             axes=(_x_axis(), _y_axis(f"{snapshot.task.quantity} (rad)")),
             height=190,
         )
@@ -220,13 +221,12 @@ class LabPlots:
 
     def _restyle(self) -> None:
         all_joints = self._joint_index() is None
-        self.joints.series = self._joint_series()
-        self.joints.data = self._joint_data(self._last)
-        self.joints.legend = {"show": not all_joints}
-        self.joints.axes = (_x_axis(), _y_axis("s = (2q − q⁺ − q⁻)/(q⁺ − q⁻)" if all_joints else "q (rad)"))
+        self.joints.restyle(series=self._joint_series(), legend={"show": not all_joints},
+                            axes=(_x_axis(), _y_axis("s = (2q − q⁺ − q⁻)/(q⁺ − q⁻)" if all_joints else "q (rad)")))
+        self.joints.push(self._joint_data(self._last))
         self.joint_caption.content = self._caption()
-        self.error.series = self._pair_series()
-        self.joint_sum.series = self._pair_series()
+        self.error.restyle(series=self._pair_series())
+        self.joint_sum.restyle(series=self._pair_series())
 
     def set_baseline_visible(self, visible: bool) -> None:
         """Show or hide the baseline series in every chart (applied at the next update)."""
@@ -265,14 +265,20 @@ class LabPlots:
         title_key = (snapshot.task.name, snapshot.robot.planar)
         if title_key != self._title_key:
             self._title_key = title_key
-            self.joint_sum.title = task_title(snapshot.task, snapshot.robot.planar)
-            self.joint_sum.axes = (_x_axis(), _y_axis(f"{snapshot.task.quantity} (rad)"))
+            self.joint_sum.restyle(title=task_title(snapshot.task, snapshot.robot.planar),
+                                   axes=(_x_axis(), _y_axis(f"{snapshot.task.quantity} (rad)")))
         if self.slack is not None:
             self.slack.update(snapshot)
         history = snapshot.history
-        if history.time.size == 0:
+        if history.time.size == 0:  # just restarted: the state at t, not the last run's curves
+            t = np.array([snapshot.time])
+            errors = [np.array([view.error]) for view in snapshot.arms]
+            values = [np.array([float(snapshot.task.weights @ view.q)]) for view in snapshot.arms]
+            self.error.push((t, *(log_error(error) for error in errors)))
+            self.joints.push(self._joint_data(snapshot))
+            self.joint_sum.push((t, *values))
             return
         t = history.time
-        self.error.data = (t, *(log_error(arm.error) for arm in history.arms))
-        self.joints.data = self._joint_data(snapshot)
-        self.joint_sum.data = (t, *(arm.task_value for arm in history.arms))
+        self.error.push((t, *(log_error(arm.error) for arm in history.arms)))
+        self.joints.push(self._joint_data(snapshot))
+        self.joint_sum.push((t, *(arm.task_value for arm in history.arms)))

@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 import viser
 
+from fltve_lab.lab.charts import StripChart, axis
 from fltve_lab.lab.snapshot import ArmView, LabSnapshot
 
 __all__ = ["JointActivity", "limit_activity", "activity_table", "nearest_margin_deg", "SlackPlots"]
@@ -125,12 +126,12 @@ class SlackPlots:
         self._n = snapshot.robot.n
         self._names = tuple(arm.name for arm in snapshot.arms)
         self._show_baseline = True
-        self.chart = server.gui.add_uplot(
+        self.chart = StripChart(
+            server.gui,
             self._data(snapshot),
             self._series(),
             title="Margin to the nearer limit, min(q⁺ − q, q − q⁻) (°)",
-            scales={"x": {"time": False}},
-            axes=({"label": "t (s)", "size": 34, "labelSize": 16}, {"label": "margin (°)", "size": 56, "labelSize": 16}),
+            axes=(axis("t (s)", 40), axis("margin (°)", 64)),
             legend={"show": False},
             height=230,
         )
@@ -163,13 +164,13 @@ class SlackPlots:
     def set_baseline_visible(self, visible: bool) -> None:
         """Show or hide the baseline series (display thread only)."""
         self._show_baseline = bool(visible)
-        self.chart.series = self._series()
+        self.chart.restyle(series=self._series())
 
     def update(self, snapshot: LabSnapshot) -> None:
         """Push the snapshot (call inside ``server.atomic()``); a new robot changes the series."""
         names = tuple(arm.name for arm in snapshot.arms)
         if snapshot.robot.n != self._n or names != self._names:
             self._n, self._names = snapshot.robot.n, names
-            self.chart.series = self._series()
-        self.chart.data = self._data(snapshot)
+            self.chart.restyle(series=self._series())
+        self.chart.push(self._data(snapshot))
         self.table.content = activity_table(snapshot)

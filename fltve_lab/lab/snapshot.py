@@ -93,6 +93,8 @@ class TaskView(NamedTuple):
         d: d(t), shape (j,).
         weights: w with w·q the plotted quantity: A's first row, or 1 (Σq) when there is none.
         quantity: Its name, "Σq", "q3", "q2 − q4".
+        since: Simulated time (s) from which its drift is counted: 0 after a restart, the
+            time of a live task change otherwise (the page says so).
     """
 
     name: str
@@ -101,13 +103,14 @@ class TaskView(NamedTuple):
     d: np.ndarray
     weights: np.ndarray
     quantity: str
+    since: float = 0.0
 
 
 def task_view(name: str, task: LinearTask | None, n: int, t: float = 0.0) -> TaskView:
     """The :class:`TaskView` of ``task`` (None: no layer 4) for n joints at time t."""
     if task is None:
         empty = np.zeros((0, n))
-        return TaskView(name, empty, empty, np.zeros(0), _frozen(np.ones(n)), "Σq")
+        return TaskView(name, empty, empty, np.zeros(0), _frozen(np.ones(n)), "Σq", float(t))
     a, b, d = (np.asarray(x, dtype=float) for x in task.matrices(t, n))
     kind, _, argument = name.partition(":")
     if kind == "lock":
@@ -117,7 +120,7 @@ def task_view(name: str, task: LinearTask | None, n: int, t: float = 0.0) -> Tas
         quantity = f"q{first} − q{second}"
     else:
         quantity = "Σq"
-    return TaskView(name, _frozen(a), _frozen(b), _frozen(d), _frozen(a[0]), quantity)
+    return TaskView(name, _frozen(a), _frozen(b), _frozen(d), _frozen(a[0]), quantity, float(t))
 
 
 class ArmView(NamedTuple):

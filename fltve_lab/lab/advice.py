@@ -1,0 +1,103 @@
+"""What the page says when FLTVE leaves its band, and presets known to stay inside it.
+
+FLTVE (18) keeps q⁻ ≤ q ≤ q⁺ only while tracking l_d(t) and the layer-4 task can both be met
+inside the band: W⁺ν is the minimum-norm solution, and with no exact one it trades the limits
+away. The paper's own path at ±15° with the posture task is such a feasible case; the circle at
+±15° is not. Whenever FLTVE's run margin becomes positive the page says why and what would
+help (:func:`band_exit_advice`), and offers a preset of :data:`PRESETS`.
+
+Presets were measured with the core (``fltve-lab run --duration 120``, planar6, ι = 0.01 s,
+h = 0.1; worst margin max(q − q⁺, q⁻ − q) over the run, negative = inside):
+
+=====================================  ==================
+paper's path, ±15°, posture on          −0.0007° (the paper's experiment)
+circle, ±45°, posture on                −0.79°
+circle, ±20°, posture off               −0.25°
+=====================================  ==================
+
+(for contrast: circle ±15° posture on +20.7°, ±20° posture on +6.0°, ±15° posture off +0.003°).
+``tests/test_lab_lecturer.py`` re-runs every preset and checks it stays inside.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from fltve_lab.lab.settings import TARGET_PATH, LabSettings
+from fltve_lab.lab.snapshot import LabSnapshot
+
+__all__ = ["Preset", "PRESETS", "band_exit_advice", "keep_h_lam"]
+
+
+class Preset(NamedTuple):
+    """Settings known to keep FLTVE inside its band on the planar arms.
+
+    Attributes:
+        path: Lab path key.
+        width_deg: Band half-width (°).
+        posture: Layer-4 posture task on.
+        margin_deg: Worst margin measured over 120 s (°, negative = inside).
+    """
+
+    path: str
+    width_deg: float
+    posture: bool
+    margin_deg: float
+
+    def changes(self) -> dict:
+        """Settings changes that apply it (the posture choice replaces any other task)."""
+        return {"path": self.path, "width_deg": self.width_deg, "posture": self.posture, "task": None}
+
+
+PRESETS: dict[str, Preset] = {
+    "paper's experiment: ±15°, posture on": Preset("paper", 15.0, True, -0.0007),
+    "circle: ±45°, posture on": Preset("circle", 45.0, True, -0.79),
+    "circle: ±20°, posture off": Preset("circle", 20.0, False, -0.25),
+}
+"""Page label → preset (planar arms; see the module docstring for the measurements)."""
+
+
+def _presets_for(path: str) -> list[str]:
+    return [label for label, preset in PRESETS.items() if preset.path == path]
+
+
+def band_exit_advice(snapshot: LabSnapshot, settings: LabSettings) -> str | None:
+    """One paragraph when FLTVE has left its band during this run, else None.
+
+    Says by how much, why (tracking plus the layer-4 task cannot be met inside this band, or
+    the band moves/shrinks), and what would help (a wider band, the task off, a preset).
+    """
+    fltve = snapshot.arms[0]
+    if fltve.failure is not None or not (fltve.max_violation > 0.0):
+        return None
+    out = math.degrees(fltve.max_violation)
+    has_task = snapshot.task.A.shape[0] > 0
+    task = "the layer-4 task" if snapshot.task.name != "posture" else "the posture task"
+    why = (f"**FLTVE left its ±{settings.width_deg:g}° band** (by up to {out:.2f}° this run): "
+           f"the path{' plus ' + task if has_task else ''} cannot be met inside this band, so the "
+           "minimum-norm solution W⁺ν gives up some limit.")
+    helps = [f"a wider band (Limit width > {settings.width_deg:g}°)"]
+    if has_task:
+        helps.append(f"{task} off" if snapshot.task.name != "posture" else "the posture task off")
+    if settings.limits != "constant":
+        helps.append("a constant band (the moving band narrows what is reachable)")
+    if settings.path == TARGET_PATH:
+        helps.append("a target closer to the arm's start")
+    presets = _presets_for(settings.path) if snapshot.robot.planar else []
+    line = f"{why} What would help: {', or '.join(helps)}."
+    if presets:
+        line += " Known to stay inside: Preset " + " or ".join(f"“{label}”" for label in presets) + "."
+    return line
+
+
+def keep_h_lam(h: float, dt: float, lam_range: tuple[float, float, float]) -> tuple[float, bool]:
+    """λ = h/ι on the λ slider's grid and range, and whether it had to be clamped.
+
+    The paper varies ι at a fixed h = λι (0.1); keeping λ instead would turn h = 0.1 at
+    ι = 0.01 s into h = 1 at ι = 0.1 s, where both controllers diverge in under a second.
+    """
+    low, high, step = lam_range
+    lam = low + step * round((h / dt - low) / step)
+    clamped = min(max(lam, low), high)
+    return float(clamped), clamped != lam or not math.isclose(lam, h / dt, rel_tol=1e-9)
