@@ -1,8 +1,9 @@
 """The 3-D scene: the arms from the robot's URDF, the desired path, traces, target, limit marks.
 
-The FLTVE arm keeps its URDF colours; each baseline is the same URDF as a translucent ghost
-overlaid on it, purple for the conventional (19), cyan for QP IK (all start at q(t₀) and track
-the same l_d(t), so the difference is what the eye should catch). Joints at a limit get an orange sphere, joints beyond
+The FLTVE arm is drawn in FLTVE's blue (a URDF's own orange links and red tip clashed with the
+orange/red limit spheres); each baseline is the same URDF as a translucent ghost overlaid on it,
+purple for the conventional (19), cyan for QP IK: one colour per algorithm, as in the charts (all
+start at q(t₀) and track the same l_d(t), so the difference is what the eye should catch). Joints at a limit get an orange sphere, joints beyond
 it a red one. Everything is drawn from a published :class:`~fltve_lab.lab.snapshot.LabSnapshot`;
 the scene never asks the engine anything.
 """
@@ -39,8 +40,8 @@ COLORS = {
 l_d green)."""
 
 LEGEND = (
-    "<small>**Scene**: solid arm = FLTVE (18); purple ghost = conventional (19); cyan ghost = QP IK "
-    "(pink), as the **Baseline** control chooses; "
+    "<small>**Scene**: solid blue arm = FLTVE; purple ghost = conventional (19); cyan ghost = QP IK "
+    "(pink), as the **Baseline** control chooses (they coincide at t₀); "
     "green = desired path l_d(t) and target; blue / purple / cyan lines = end-effector traces (last 30 s); "
     "orange sphere = joint within 1° of a limit, red = beyond it. A dragged target stays within "
     f"{REACH_FRACTION:g} × the arm's reach of its base (faint green circle).</small>"
@@ -106,7 +107,7 @@ def camera_pose(points: np.ndarray, planar: bool, fov: float) -> tuple[np.ndarra
     if planar:
         tilt = math.radians(20.0)
         direction = np.array([0.0, -math.sin(tilt), math.cos(tilt)])
-        distance = 1.4 * radius / math.tan(0.5 * fov)
+        distance = 1.05 * radius / math.tan(0.5 * fov)  # the work area fills the view
     else:
         direction = np.array([1.0, -0.8, 0.6]) / np.linalg.norm([1.0, -0.8, 0.6])
         distance = 1.1 * radius / (0.6 * math.tan(0.5 * fov))
@@ -154,8 +155,9 @@ class _Arm:
         robot = view.robot
         self.name = name
         self.root = target.scene.add_frame(f"/{name}", show_axes=False)
-        override = (*[c / 255 for c in COLORS[name]], GHOST_OPACITY) if ghost else None
-        self.ghost_rgba = override
+        colour = tuple(c / 255 for c in COLORS[name])
+        override = (*colour, GHOST_OPACITY) if ghost else colour
+        self.ghost_rgba = override if ghost else None
         model = shared_urdf_model(robot)
         self.urdf = ViserUrdf(target, model, root_node_name=f"/{name}", mesh_color_override=override)
         joints = list(model.joint_map.values())
@@ -336,8 +338,11 @@ class LabScene:
         for client in clients:
             with client.atomic():
                 client.camera.up_direction = tuple(up)
-                client.camera.look_at = tuple(look_at)
+                # position first: viser moves look_at along with a new position, so look_at
+                # then position (as before) framed the old robot's point shifted by the move
+                # and left the switching tab looking at empty grid (issue 15).
                 client.camera.position = tuple(position)
+                client.camera.look_at = tuple(look_at)
 
     def frame_initial_camera(self) -> None:
         """Frame this robot for every new tab (the server's initial camera)."""

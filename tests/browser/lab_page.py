@@ -120,7 +120,8 @@ def canvas_pixels(page: sync_api.Page) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB"))
 
 
-def colour_fraction(pixels: np.ndarray, rgb: tuple[int, int, int], tolerance: float = 40.0) -> float:
-    """Fraction of pixels within ``tolerance`` (Euclidean, 0–255 units) of ``rgb``."""
-    distance = np.linalg.norm(pixels.astype(float) - np.array(rgb, dtype=float), axis=-1)
-    return float(np.mean(distance < tolerance))
+def blue_fraction(pixels: np.ndarray) -> float:
+    """Fraction of clearly blue pixels (FLTVE's arm, lit and shaded): B well above R and G.
+    The grid, the background, the green path and the orange/red markers are not blue."""
+    r, g, b = (pixels[..., i].astype(int) for i in range(3))
+    return float(np.mean((b - r > 40) & (b - g > 15)))

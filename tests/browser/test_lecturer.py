@@ -23,7 +23,7 @@ from lab_page import (
     charts,
     choose,
     click_run,
-    colour_fraction,
+    blue_fraction,
     number_box,
     slider_thumb,
     type_number,
@@ -110,24 +110,21 @@ def test_every_chart_shows_its_newest_data_after_every_transition(lab, browser):
 
 
 def test_a_robot_switch_keeps_both_arms_in_the_switching_tab(lab, browser):
-    """Item 3: after each switch the tab that switched shows both arms (pixels of the FLTVE
-    colour and of the ghost's) and its header names the robot."""
-    from fltve_lab.lab.scene import COLORS
-
+    """Item 3: after each switch the tab that switched shows the arm (pixels of FLTVE's blue,
+    the colour no other scene object has) and its header names the robot."""
     page = _open(browser, lab, 1280, 800)
     page.get_by_text("Beyond the paper", exact=True).first.click()
-    before = canvas_pixels(page)
-    fltve0, ghost0 = colour_fraction(before, COLORS["fltve"]), colour_fraction(before, COLORS["conventional"], 60)
-    assert fltve0 > 0.002, f"FLTVE arm hardly visible at the start ({fltve0:.4f} of the view)"
+    fltve0 = blue_fraction(canvas_pixels(page))
+    assert fltve0 > 0.01, f"FLTVE arm hardly visible at the start ({fltve0:.4f} of the view)"
     for robot in ("planar3", "planar12", "planar6"):
         choose(page, "Robot · restarts", robot)
         expect(page.get_by_text(re.compile(rf"FLTVE lab · {robot}\b"))).to_be_visible(timeout=60_000)
         page.wait_for_function(
-            "() => { const t = window.__viserSceneTree.getState(); return Object.keys(t).some(k => k.startsWith('/fltve/')); }",
+            "() => { const t = window.__viserSceneTree.getState(); return Object.keys(t).some(k => k.includes('/fltve/')); }",
             timeout=60_000,
         )
         pixels = canvas_pixels(page)
-        fltve = colour_fraction(pixels, COLORS["fltve"])
+        fltve = blue_fraction(pixels)
         assert fltve > 0.25 * fltve0, f"after switching to {robot} the FLTVE arm covers {fltve:.4f} of the view (start {fltve0:.4f})"
 
 
