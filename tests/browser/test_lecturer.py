@@ -17,6 +17,7 @@ pytestmark = pytest.mark.browser
 from playwright import sync_api
 
 from fltve_lab.lab.headless import launch_chromium
+import lab_page
 from lab_page import (
     assert_windows_cover_data,
     canvas_pixels,
@@ -181,10 +182,44 @@ def test_leaving_the_band_is_explained_and_iota_keeps_h(lab, browser):
     click_run(page, "Play")
     why = page.get_by_text(re.compile(r"FLTVE left its ±15° band"))
     expect(why).to_be_visible(timeout=90_000)
-    text = why.inner_text()
+    text = why.locator("xpath=..").inner_text()  # the paragraph around the bold line
     assert "cannot be met inside this band" in text, text
     assert re.search(r"wider band", text) and re.search(r"posture task off", text), text
     # the suggested preset is one of the page's presets and, applied, keeps FLTVE inside
     choose(page, "Preset", "circle: ±45°, posture on")
     expect(number_box(page, "Limit width ± (°)")).to_have_value("45")
     expect(why).to_be_hidden(timeout=30_000)
+
+
+def test_a_lam_drag_applies_on_release_and_the_layout_stays_still(lab, browser):
+    """Item 5: dragging λ from 10 to 100 changes nothing the controllers run until the slider
+    is still (the settle clock is frozen during the drag, so the check does not depend on how
+    fast the browser moves); the alert that h = 1 then brings does not move the slider."""
+    now = [0.0]
+    lab.inputs.clock = lambda: now[0]
+    page = _open(browser, lab, 1280, 800)
+    type_number(page, "Speed (sim s / wall s)", 1)
+    now[0] += 10.0  # the speed applies
+    click_run(page, "Play")
+    wait_time_beyond(page, 0.5)
+    thumb = slider_thumb(page, "λ (1/s)")
+    track = page.locator(f'[id="{lab_page.control_id(page, "λ (1/s)")}"]').bounding_box()
+    start = thumb.bounding_box()
+    y = start["y"] + start["height"] / 2
+    page.mouse.move(start["x"] + start["width"] / 2, y)
+    page.mouse.down()
+    for lam in range(15, 101, 5):  # λ ∈ [0.5, 300] across the track
+        page.mouse.move(track["x"] + track["width"] * (lam - 0.5) / 299.5, y)
+        expect(number_box(page, "λ (1/s)")).not_to_have_value("10")  # the slider follows the pointer
+    mid = _h_line(page)
+    assert "h = λι = 10 × 0.01 = 0.1" in mid, mid  # the value in force has not changed mid-drag
+    assert "paused" not in page.get_by_text(re.compile("^state")).first.locator("xpath=..").inner_text()
+    page.mouse.up()
+    dragged = float(number_box(page, "λ (1/s)").input_value())
+    assert 90 <= dragged <= 110, dragged
+    before = thumb.bounding_box()["y"]
+    now[0] += 1.0  # still for longer than SETTLE_S: the drag's last value applies
+    expect(page.get_by_text(re.compile(rf"h = λι = {dragged:g} × 0\.01"))).to_be_visible(timeout=30_000)
+    expect(page.get_by_text("outside the stable range").first).to_be_visible(timeout=30_000)
+    expect(page.get_by_text(re.compile(r"FLTVE \(18\) paused")).first).to_be_visible(timeout=60_000)
+    assert thumb.bounding_box()["y"] == before, "the alert moved the slider under the pointer"
