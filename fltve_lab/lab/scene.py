@@ -148,7 +148,7 @@ class _Arm:
 
     Attributes:
         name: The controller it shows ("fltve", "conventional", "qp").
-        ghost_rgba: Its translucent colour (r, g, b, opacity in 0..1), or None for the URDF's own.
+        ghost_rgba: Its translucent colour (r, g, b, opacity in 0..1), or None for FLTVE (opaque, its blue).
     """
 
     def __init__(self, target, view: RobotView, name: str, ghost: bool):
