@@ -98,7 +98,7 @@ def h_status(settings: LabSettings) -> tuple[str, bool]:
     return f"{line}  \nstable for {every}: h < {fltve.stable_h_range[1]:.4f} {tag}{others}.", False
 
 
-ALERT_LINES = 5
+ALERT_LINES = 4
 """Height of the alert box in lines of small text. Fixed, whatever it says: an alert that
 appeared above a control would push it from under the pointer (a λ drag moved ~200 px)."""
 

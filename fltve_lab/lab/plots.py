@@ -128,7 +128,7 @@ class LabPlots:
             self._pair_series(),
             title="Tracking error, log₁₀ e (e in m)",
             axes=(_x_axis(), _y_axis("log₁₀ ‖f(q) − l_d‖")),
-            height=210,
+            height=175,
         )
         self.joint_selector = server.gui.add_dropdown("Joints shown", choices, initial_value=ALL_JOINTS,
                                                       hint="All joints normalised to their band (±1 = limits), or one joint in radians")
@@ -139,7 +139,7 @@ class LabPlots:
             title="Joints against their limits",
             axes=(_x_axis(), _y_axis("s = (2q − q⁺ − q⁻)/(q⁺ − q⁻)")),
             legend={"show": False},
-            height=230,
+            height=190,
         )
         self.joint_sum = StripChart(
             server.gui,
@@ -147,7 +147,7 @@ class LabPlots:
             self._pair_series(),
             title=task_title(snapshot.task, planar),
             axes=(_x_axis(), _y_axis(f"{snapshot.task.quantity} (rad)")),
-            height=190,
+            height=165,
         )
         self.joint_caption = server.gui.add_markdown(self._caption())
         self.slack: SlackPlots | None = None
