@@ -137,6 +137,11 @@ def test_fifty_rapid_changes_all_take_effect(lab, browser):
     """Item 2: 10 typed widths, 50 λ key presses and 51 posture clicks as fast as the browser sends them; the
     page ends showing the last of each, in the control and in the engine's own readouts."""
     page = _open(browser, lab, 1280, 800)
+    for typed in ("5000", "20000"):  # beyond the slider's 300: refused, and not left shown
+        box = number_box(page, "λ (1/s)")
+        box.fill(typed)
+        expect(page.get_by_text(f"'λ (1/s)': {typed} is outside [0.5, 300]").first).to_be_visible(timeout=30_000)
+        expect(box).to_have_value("10")
     click_run(page, "Play")  # the display rewrites controls from the engine all along
     widths = [16 + i for i in range(9)] + [33]
     box = number_box(page, "Limit width ± (°)")
