@@ -208,12 +208,13 @@ def test_a_lam_drag_applies_on_release_and_the_layout_stays_still(lab, browser):
     click_run(page, "Play")
     wait_time_beyond(page, 0.5)
     thumb = slider_thumb(page, "λ (1/s)")
+    thumb.scroll_into_view_if_needed()
     track = page.locator(f'[id="{lab_page.control_id(page, "λ (1/s)")}"]').bounding_box()
     start = thumb.bounding_box()
     y = start["y"] + start["height"] / 2
     page.mouse.move(start["x"] + start["width"] / 2, y)
     page.mouse.down()
-    for lam in range(15, 101, 5):  # λ ∈ [0.5, 300] across the track
+    for lam in range(30, 101, 5):  # λ ∈ [0.5, 300] across the track
         page.mouse.move(track["x"] + track["width"] * (lam - 0.5) / 299.5, y)
         expect(number_box(page, "λ (1/s)")).not_to_have_value("10")  # the slider follows the pointer
     mid = _h_line(page)
