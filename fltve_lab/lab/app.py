@@ -101,7 +101,8 @@ class LabServer:
     other tab follows read-only (:mod:`fltve_lab.lab.lecture`); a viewer can take a copy of the
     lecturer's settings into a session of its own.
 
-    Threads: one :class:`~fltve_lab.lab.pacing.Stepper` ticks every engine; one display thread
+    Threads: each engine runs its own thread (or, with ``engine_threads=False``, one
+    :class:`~fltve_lab.lab.pacing.Stepper` ticks every engine); one display thread
     pushes every page's frames round-robin, at most :data:`DISPLAY_HZ` each, and gives way
     when an engine falls behind (the simulation has priority over the page); viser's own
     threads run the web server and the GUI callbacks, which only submit settings.
