@@ -16,7 +16,7 @@ pytestmark = pytest.mark.browser
 
 from playwright import sync_api
 
-from fltve_lab.lab.headless import launch_chromium
+from headless import launch_chromium
 import lab_page
 from lab_page import (
     assert_windows_cover_data,
