@@ -92,9 +92,10 @@ def test_a_lecture_viewer_sees_its_controls_disabled_and_follows_the_presenter()
             presenter.get_by_role("button", name="Play", exact=True).wait_for(timeout=60_000)
             viewer.goto(base)
             expect(viewer.get_by_text("Following the presenter", exact=False).first).to_be_visible(timeout=60_000)
-            # The viewer's checkboxes and dropdowns are disabled (the posture task, baseline
-            # left alone as view-only); the Run buttons, which viser cannot disable, are hidden.
-            expect(viewer.locator("input.mantine-Checkbox-input[disabled]")).to_have_count(1, timeout=20_000)
+            # The viewer's checkboxes and dropdowns are disabled (the posture task and "keep h
+            # when ι changes"; "Show baseline(s)" left alone as view-only); the Run buttons,
+            # which viser cannot disable, are hidden.
+            expect(viewer.locator("input.mantine-Checkbox-input[disabled]")).to_have_count(2, timeout=20_000)
             expect(viewer.locator("input.mantine-Select-input[disabled]").first).to_be_attached()
             expect(viewer.get_by_role("button", name="Play", exact=True)).to_be_hidden()
             expect(presenter.locator("input.mantine-Checkbox-input[disabled]")).to_have_count(0)
