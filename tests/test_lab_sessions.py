@@ -193,9 +193,11 @@ def test_an_idle_session_is_closed_with_a_message_and_its_memory_freed(planar6):
         run(cycle(6))
         gc.collect()
         second = _rss_mb()
-        # Memory of closed sessions is reused, not kept: a second round of six costs no more.
-        assert second - first < 8.0, (baseline, first, second)
-        assert second - baseline < 20.0, (baseline, first, second)
+        # Memory of closed sessions is reused, not kept. Six kept sessions would cost ~36 MB
+        # (6 MB each, README); a process's RSS inside a long suite moves by several MB on its
+        # own (8.5 MB measured in one CI run), so the bounds are half of what keeping them costs.
+        assert second - first < 18.0, (baseline, first, second)
+        assert second - baseline < 36.0, (baseline, first, second)
     finally:
         lab.stop()
 
