@@ -21,11 +21,11 @@ import time
 import numpy as np
 import qpsolvers
 
-from fltve_lab.limits import ConstantBand
-from fltve_lab.paths import PaperPath
-from fltve_lab.qp_ik import BACKEND_TOLERANCES, DEFAULT_DAMPING, QP_BACKENDS, QpIkController
-from fltve_lab.robots import load_robot
-from fltve_lab.tasks import PostureTask
+from fltve_lab.model.limits import ConstantBand
+from fltve_lab.model.paths import PaperPath
+from fltve_lab.control.qp_ik import BACKEND_TOLERANCES, DEFAULT_DAMPING, QP_BACKENDS, QpIkController
+from fltve_lab.model.robots import load_robot
+from fltve_lab.model.tasks import PostureTask
 
 
 def main() -> int:

@@ -3,10 +3,10 @@
 Prints (medians of per-step wall times, µs):
 
 * FLTVE (18) on planarN, N = 6, 12, 25, 50, posture on, constant band ±15°, the paper's path:
-  solver="pinv" (the literal pinv of W per step), the printed step (fltve_lab.literal), fast (numba, one ``step`` call) —
+  solver="pinv" (the literal pinv of W per step), the printed step (fltve_lab.model.literal), fast (numba, one ``step`` call) —
   and ratios; and the whole-run compiled loop of ``simulate()`` (µs per step of the loop);
 * the conventional controller (19): the printed step (pinv of J) and fast;
-* QP-based IK on pink (:mod:`fltve_lab.qp_ik`), same arm, band, posture and path: one
+* QP-based IK on pink (:mod:`fltve_lab.control.qp_ik`), same arm, band, posture and path: one
   ``controller.step`` with the daqp and with the proxqp backend (QP build + solve + checks);
 * ``fltve-lab reproduce`` wall time (a subprocess, warm numba cache, best of ``--reproduce-runs``);
 * sweep throughput in configuration-steps per second (compiled, all cores, best of ``--sweep-runs``,
@@ -34,16 +34,16 @@ import time
 
 import numpy as np
 
-from fltve_lab.controllers import ConventionalController, FltveController
-from fltve_lab.warmup import warmup
-from fltve_lab.limits import ConstantBand
-from fltve_lab.literal import LiteralStep
-from fltve_lab.paths import PaperPath
-from fltve_lab.qp_ik import QpIkController
-from fltve_lab.robots import load_robot
-from fltve_lab.simulate import RunConfig, simulate
-from fltve_lab.sweep import run_sweep
-from fltve_lab.tasks import PostureTask
+from fltve_lab.control.controllers import ConventionalController, FltveController
+from fltve_lab.run.warmup import warmup
+from fltve_lab.model.limits import ConstantBand
+from fltve_lab.model.literal import LiteralStep
+from fltve_lab.model.paths import PaperPath
+from fltve_lab.control.qp_ik import QpIkController
+from fltve_lab.model.robots import load_robot
+from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.run.sweep import run_sweep
+from fltve_lab.model.tasks import PostureTask
 
 SIZES = (6, 12, 25, 50)
 
@@ -197,7 +197,7 @@ def main() -> int:
     )
     print("FLTVE (18) and conventional (19) step, median µs (planarN, posture on, paper path)")
     print("  fast = one compiled controller.step call; sim loop = simulate()'s whole-run compiled loop;")
-    print("  pinv = solver='pinv' (compiled ν̃ and update, numpy's pinv of W); literal = fltve_lab.literal (the reference)")
+    print("  pinv = solver='pinv' (compiled ν̃ and update, numpy's pinv of W); literal = fltve_lab.model.literal (the reference)")
     print(header)
     print("-" * len(header))
     for n, row in steps.items():

@@ -8,7 +8,7 @@ Usage::
 
 Each run is recorded twice where the code offers two loops (``simulate(compiled=True)`` and the
 per-step loop around ``controller.step``, which is what the lab calls), plus a primed start-up
-(:func:`fltve_lab.reference.continuous_history`). ``compare`` prints the largest absolute
+(:func:`fltve_lab.run.reference.continuous_history`). ``compare`` prints the largest absolute
 difference per run and fails (exit 1) above ``--tolerance`` (1e-12 by default). A run whose
 algorithm the code does not know (e.g. "qp" before it existed) is skipped and listed.
 """
@@ -21,7 +21,7 @@ import sys
 import numpy as np
 
 from fltve_lab.errors import FltveError
-from fltve_lab.simulate import RunConfig, simulate
+from fltve_lab.run.simulate import RunConfig, simulate
 
 _BASE = {"duration": 4.0}
 
@@ -74,7 +74,7 @@ def _arrays(result) -> dict[str, np.ndarray]:
 
 def record(destination: str) -> None:
     """Run every configuration the code knows and save its traces."""
-    from fltve_lab.reference import continuous_history
+    from fltve_lab.run.reference import continuous_history
 
     saved: dict[str, np.ndarray] = {}
     for name, changes in CONFIGS.items():

@@ -36,12 +36,12 @@ def _fail(prog: str, message: str, status: int = EXIT_BAD_INPUT) -> int:
 
 def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags shared by `run` (and mirrored by the lab's controls)."""
-    from fltve_lab.paths import PATH_CHOICES
-    from fltve_lab.robots import ROBOT_CHOICES
+    from fltve_lab.model.paths import PATH_CHOICES
+    from fltve_lab.model.robots import ROBOT_CHOICES
     from fltve_lab.formulas import FORMULAS
-    from fltve_lab.limits import LIMIT_CHOICES
-    from fltve_lab.simulate import ALGORITHMS, QP_BACKEND_NAMES
-    from fltve_lab.tasks import TASK_CHOICES
+    from fltve_lab.model.limits import LIMIT_CHOICES
+    from fltve_lab.run.simulate import ALGORITHMS, QP_BACKEND_NAMES
+    from fltve_lab.model.tasks import TASK_CHOICES
 
     parser.add_argument("--algorithm", choices=ALGORITHMS, default="fltve",
                         help="fltve = algorithm (18), conventional = algorithm (19), qp = QP-based differential IK "
@@ -101,7 +101,7 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _config_from(args: argparse.Namespace):
-    from fltve_lab.simulate import RunConfig
+    from fltve_lab.run.simulate import RunConfig
 
     if args.lam is not None:
         if not (math.isfinite(args.lam) and args.lam > 0):
@@ -151,7 +151,7 @@ def _warn_if_unstable(config) -> None:
 
 def _progress_bar(description: str):
     """Progress on stderr (a bar on a terminal, a line every few seconds otherwise): (context, callback)."""
-    from fltve_lab.progress import progress_reporter
+    from fltve_lab.run.progress import progress_reporter
 
     return progress_reporter(description)
 
@@ -159,9 +159,9 @@ def _progress_bar(description: str):
 def _cmd_run(args: argparse.Namespace) -> int:
     """`run`: every argument is checked first (exit 2, one line); afterwards, with --json,
     stdout carries exactly one JSON object whatever happens, and a divergence exits 1."""
-    from fltve_lab.outputs import check_output_file
-    from fltve_lab.robots import load_robot
-    from fltve_lab.simulate import build_controller, check_memory, initial_joints, save_trace, simulate
+    from fltve_lab.run.outputs import check_output_file
+    from fltve_lab.model.robots import load_robot
+    from fltve_lab.run.simulate import build_controller, check_memory, initial_joints, save_trace, simulate
 
     config = _config_from(args)
     if args.out is not None:
@@ -212,11 +212,11 @@ def _cycle_line(result) -> str:
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from fltve_lab.experiments import reproduce
-    from fltve_lab.outputs import check_output_folder
+    from fltve_lab.run.outputs import check_output_folder
 
     check_output_folder(args.out)
     if not sys.stderr.isatty():
-        from fltve_lab.progress import LineProgress
+        from fltve_lab.run.progress import LineProgress
 
         lines: dict[str, LineProgress] = {}
 
@@ -246,9 +246,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from fltve_lab.outputs import check_output_folder
-    from fltve_lab.simulate import RunConfig
-    from fltve_lab.sweep import run_sweep
+    from fltve_lab.run.outputs import check_output_folder
+    from fltve_lab.run.simulate import RunConfig
+    from fltve_lab.run.sweep import run_sweep
 
     check_output_folder(args.out)
 
@@ -366,7 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--quick", action="store_true", help="short runs (for a smoke test), not the paper's 80 s")
     reproduce.set_defaults(handler=_cmd_reproduce)
 
-    from fltve_lab.simulate import ALGORITHMS, QP_BACKEND_NAMES
+    from fltve_lab.run.simulate import ALGORITHMS, QP_BACKEND_NAMES
 
     sweep = commands.add_parser("sweep", help="grid over algorithm × h × width × posture (× ι × home gain): CSV of metrics and heatmaps")
     sweep.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")

@@ -15,7 +15,7 @@ import os
 import pytest
 from hypothesis import settings
 
-from fltve_lab.robots import Robot, load_robot
+from fltve_lab.model.robots import Robot, load_robot
 
 settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
 settings.register_profile("fresh", database=None, print_blob=True)

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from fltve_lab.controllers import FltveController
+from fltve_lab.control.controllers import FltveController
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.kinematics import PlanarArm
-from fltve_lab.limits import ConstantBand, OscillatingBand, ShrinkingBand
-from fltve_lab.paths import PaperPath, SpatialCurvePath, spatial_plane
-from fltve_lab.simulate import RunConfig, simulate
-from fltve_lab.tasks import CustomTask, make_task
+from fltve_lab.model.kinematics import PlanarArm
+from fltve_lab.model.limits import ConstantBand, OscillatingBand, ShrinkingBand
+from fltve_lab.model.paths import PaperPath, SpatialCurvePath, spatial_plane
+from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.model.tasks import CustomTask, make_task
 
 
 def test_a_locked_joint_keeps_its_value():

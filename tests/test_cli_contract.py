@@ -19,9 +19,9 @@ import sys
 
 import pytest
 
-from fltve_lab.budget import check_fits, footprint
+from fltve_lab.run.budget import check_fits, footprint
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.progress import LineProgress
+from fltve_lab.run.progress import LineProgress
 
 CLI = [sys.executable, "-m", "fltve_lab.cli"]
 

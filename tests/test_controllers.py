@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from fltve_lab.controllers import ConventionalController, FltveController
+from fltve_lab.control.controllers import ConventionalController, FltveController
 from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.formulas import PAPER
-from fltve_lab.kinematics import PlanarArm
-from fltve_lab.limits import ConstantBand
-from fltve_lab.paths import PaperPath
-from fltve_lab.tasks import PostureTask
+from fltve_lab.model.kinematics import PlanarArm
+from fltve_lab.model.limits import ConstantBand
+from fltve_lab.model.paths import PaperPath
+from fltve_lab.model.tasks import PostureTask
 
 Q0 = np.array([3 * np.pi / 4, -np.pi / 2, -np.pi / 4, np.pi / 6, np.pi / 3, -np.pi / 6])
 ARM = PlanarArm([1.0] * 6)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from fltve_lab.cli import main
-from fltve_lab.cycles import CycleMetrics, cycle_metrics, path_period, per_cycle
-from fltve_lab.paths import CirclePath, PaperPath, TargetPath, make_path
+from fltve_lab.run.cycles import CycleMetrics, cycle_metrics, path_period, per_cycle
+from fltve_lab.model.paths import CirclePath, PaperPath, TargetPath, make_path
 
 
 def test_the_paper_path_repeats_every_48_s_and_no_sooner():
@@ -73,7 +73,7 @@ def test_run_json_has_the_same_keys_for_every_path(capsys):
 
 
 def test_tracker_observing_step_by_step_equals_cycle_metrics_of_the_trace():
-    from fltve_lab.cycles import CycleTracker
+    from fltve_lab.run.cycles import CycleTracker
 
     dt, period = 0.01, 0.37  # P/ι = 37: the ends are at steps 37, 74, 111, …
     t = np.arange(0, 5 * period + 0.1, dt)

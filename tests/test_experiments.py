@@ -23,8 +23,8 @@ from fltve_lab.experiments import (
     run_key,
 )
 from fltve_lab.formulas import get_formula
-from fltve_lab.robots import load_robot
-from fltve_lab.simulate import RunConfig, simulate
+from fltve_lab.model.robots import load_robot
+from fltve_lab.run.simulate import RunConfig, simulate
 
 QUICK_S = 8.0
 QUICK_NOISE_S = 4.0
@@ -338,7 +338,7 @@ def test_full_reproduction_verdicts(tmp_path):
 def test_long_runs_section_reports_the_per_cycle_table_of_both_schemes(quick):
     """20 periods: the report's table equals per_cycle() of independent runs; the paper's scheme loses
     its band in cycle 8 (cycle 7 +7e-8 rad, cycle 8 +5.4e-3 rad), the home gain keeps it."""
-    from fltve_lab.cycles import per_cycle
+    from fltve_lab.run.cycles import per_cycle
 
     result, _ = quick
     summary = result.diagnostics["long_runs"]
@@ -395,7 +395,7 @@ def test_qp_section_reports_independent_qp_runs(quick, dt):
 
 
 def test_background_qp_runs_equal_serial_ones():
-    from fltve_lab.experiments_qp import BackgroundQpRuns
+    from fltve_lab.experiments.qp import BackgroundQpRuns
 
     robot = load_robot("planar6")
     forked = BackgroundQpRuns((0.1, 0.01), 4.0, robot, parallel=True).result()

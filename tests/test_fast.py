@@ -8,17 +8,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fltve_lab import solvers
-from fltve_lab.controllers import ConventionalController, FltveController
-from fltve_lab.disturbances import Disturbance
+from fltve_lab.model import solvers
+from fltve_lab.control.controllers import ConventionalController, FltveController
+from fltve_lab.model.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.fast import kernels as K
-from fltve_lab.kinematics import PlanarArm
-from fltve_lab.literal import LiteralStep
-from fltve_lab.limits import ConstantBand, OscillatingBand, ShrinkingBand
-from fltve_lab.paths import BackwardDifference, CirclePath, PaperPath
-from fltve_lab.robots import load_robot
-from fltve_lab.tasks import CoupleJointsTask, LockJointTask, PostureTask
+from fltve_lab.model.kinematics import PlanarArm
+from fltve_lab.model.literal import LiteralStep
+from fltve_lab.model.limits import ConstantBand, OscillatingBand, ShrinkingBand
+from fltve_lab.model.paths import BackwardDifference, CirclePath, PaperPath
+from fltve_lab.model.robots import load_robot
+from fltve_lab.model.tasks import CoupleJointsTask, LockJointTask, PostureTask
 
 PAPER_Q0 = np.array([3 * np.pi / 4, -np.pi / 2, -np.pi / 4, np.pi / 6, np.pi / 3, -np.pi / 6])
 ARM6 = PlanarArm([1.0] * 6)

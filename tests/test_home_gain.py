@@ -12,19 +12,19 @@ import numpy as np
 import pytest
 from scipy.linalg import null_space
 
-from fltve_lab.controllers import FltveController
-from fltve_lab.cycles import per_cycle
+from fltve_lab.control.controllers import FltveController
+from fltve_lab.run.cycles import per_cycle
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.fast import kernels as K
-from fltve_lab.kinematics import PlanarArm
-from fltve_lab.limits import ConstantBand
-from fltve_lab.paths import PAPER_PATH_PERIOD
-from fltve_lab.reference import ContinuousSystem
-from fltve_lab.simulate import RunConfig, simulate
-from fltve_lab.literal import LiteralStep
-from fltve_lab.solvers import assemble_w, home_pull, min_norm_pinv, min_norm_structured, nearest_solution
-from fltve_lab.sweep import run_sweep
-from fltve_lab.tasks import PostureTask
+from fltve_lab.model.kinematics import PlanarArm
+from fltve_lab.model.limits import ConstantBand
+from fltve_lab.model.paths import PAPER_PATH_PERIOD
+from fltve_lab.run.reference import ContinuousSystem
+from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.model.literal import LiteralStep
+from fltve_lab.model.solvers import assemble_w, home_pull, min_norm_pinv, min_norm_structured, nearest_solution
+from fltve_lab.run.sweep import run_sweep
+from fltve_lab.model.tasks import PostureTask
 
 PAPER_Q0 = np.array([3 * np.pi / 4, -np.pi / 2, -np.pi / 4, np.pi / 6, np.pi / 3, -np.pi / 6])
 SEEDS = range(12)

@@ -1,4 +1,4 @@
-"""Tests of fltve_lab.kinematics: closed forms, URDF vs analytic, finite differences."""
+"""Tests of fltve_lab.model.kinematics: closed forms, URDF vs analytic, finite differences."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from fltve_lab.errors import ConfigurationError, FrameNotFound, RobotError
-from fltve_lab.kinematics import Kinematics, PlanarArm, UrdfKinematics, parse_axes, planar_urdf
-from fltve_lab.robots import ASSETS
+from fltve_lab.model.kinematics import Kinematics, PlanarArm, UrdfKinematics, parse_axes, planar_urdf
+from fltve_lab.model.robots import ASSETS
 
 ARM7 = ASSETS / "arm7.urdf"
 

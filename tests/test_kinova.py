@@ -1,7 +1,7 @@
 """`--robot kinova` (issue 9): offered again, from a start pose chosen by measurement.
 
 From the URDF's default pose (folded, σ_min(J) = 0.065 m/rad) FLTVE diverged within seconds in
-every setting tried; from :data:`fltve_lab.robots.KINOVA_Q0` it tracks every path at the
+every setting tried; from :data:`fltve_lab.model.robots.KINOVA_Q0` it tracks every path at the
 paper's accuracy (ι = 0.01 s: ~4e-10 m) inside its band.
 """
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from fltve_lab.lab.beyond import ERD_ROBOTS
-from fltve_lab.robots import KINOVA_Q0, ROBOT_CHOICES, default_q0, load_robot
-from fltve_lab.simulate import RunConfig, simulate
+from fltve_lab.model.robots import KINOVA_Q0, ROBOT_CHOICES, default_q0, load_robot
+from fltve_lab.run.simulate import RunConfig, simulate
 
 
 @pytest.fixture(scope="module")

@@ -14,16 +14,16 @@ import numpy as np
 import pytest
 import qpsolvers
 
-from fltve_lab.controllers import ConventionalController, FltveController
+from fltve_lab.control.controllers import ConventionalController, FltveController
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.engine import ARM_LABELS, LabEngine
 from fltve_lab.lab.gui import BASELINE_LABELS, _arm_rows, h_status
 from fltve_lab.lab.settings import BASELINES, LabSettings
-from fltve_lab.limits import ConstantBand
-from fltve_lab.paths import PaperPath
-from fltve_lab.qp_ik import QpIkController
-from fltve_lab.robots import load_robot
-from fltve_lab.tasks import PostureTask
+from fltve_lab.model.limits import ConstantBand
+from fltve_lab.model.paths import PaperPath
+from fltve_lab.control.qp_ik import QpIkController
+from fltve_lab.model.robots import load_robot
+from fltve_lab.model.tasks import PostureTask
 
 
 @pytest.fixture(scope="module")

@@ -14,16 +14,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fltve_lab.controllers import ConventionalController, FltveController
+from fltve_lab.control.controllers import ConventionalController, FltveController
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.export import export_zip
 from fltve_lab.lab.ring import RingBuffer
 from fltve_lab.lab.settings import LabSettings
-from fltve_lab.limits import ConstantBand
-from fltve_lab.paths import CirclePath, PaperPath
-from fltve_lab.robots import load_robot
-from fltve_lab.tasks import PostureTask
+from fltve_lab.model.limits import ConstantBand
+from fltve_lab.model.paths import CirclePath, PaperPath
+from fltve_lab.model.robots import load_robot
+from fltve_lab.model.tasks import PostureTask
 
 
 @pytest.fixture
@@ -305,7 +305,7 @@ def test_export_writes_both_controllers_in_save_trace_format(make_engine):
 
 def headless_run(config, robot, steps):
     """Both of the core's controllers for ``config`` (build_controller/build_path), stepped."""
-    from fltve_lab.simulate import build_controller, build_path
+    from fltve_lab.run.simulate import build_controller, build_path
 
     q0 = np.array(robot.q0)
     fltve = build_controller(config, robot, q0)
@@ -316,7 +316,7 @@ def headless_run(config, robot, steps):
 
 
 def test_switching_to_arm7_runs_what_build_controller_builds(make_engine):
-    from fltve_lab.simulate import RunConfig
+    from fltve_lab.run.simulate import RunConfig
 
     engine = make_engine(dt=0.01)
     engine.step(30)
@@ -349,8 +349,8 @@ def test_a_locked_joint_stays_at_its_value(make_engine, planar6):
 
 
 def test_a_task_change_applies_at_once_like_the_core(make_engine, planar6):
-    from fltve_lab.simulate import RunConfig, build_controller, build_path
-    from fltve_lab.tasks import CoupleJointsTask
+    from fltve_lab.run.simulate import RunConfig, build_controller, build_path
+    from fltve_lab.model.tasks import CoupleJointsTask
 
     engine = make_engine(dt=0.01)
     engine.step(200)
@@ -376,7 +376,7 @@ def test_a_task_change_applies_at_once_like_the_core(make_engine, planar6):
 
 
 def test_the_shrinking_band_is_the_cores_and_is_respected(make_engine, planar6):
-    from fltve_lab.limits import ShrinkingBand
+    from fltve_lab.model.limits import ShrinkingBand
 
     # ±30° → ±15°: the paper's path stays feasible (from ±15° to ±7.5° it is not: FLTVE, like the
     # headless core run, then leaves the band by 8°).
@@ -397,7 +397,7 @@ def test_the_shrinking_band_is_the_cores_and_is_respected(make_engine, planar6):
 
 
 def test_noise_settings_reach_the_controllers_at_once(make_engine, planar6):
-    from fltve_lab.simulate import RunConfig
+    from fltve_lab.run.simulate import RunConfig
 
     engine = make_engine(dt=0.01)
     noise = dict(joint_noise_std=1e-5, nu_noise_std=1e-3, nu_constant=2e-4, nu_periodic_amplitude=1e-3,

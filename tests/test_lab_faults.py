@@ -36,7 +36,7 @@ from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import LAM_RANGE, PATH_LABELS, WIDTH_RANGE_DEG
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.lab.snapshot import LabSnapshot
-from fltve_lab.robots import Robot
+from fltve_lab.model.robots import Robot
 
 FAULT = "injected kinematics failure"
 NON_FINITE = "kinematics returned a non-finite f(q) or J(q) (NaN or inf)"

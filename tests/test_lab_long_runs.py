@@ -11,17 +11,17 @@ import time
 import numpy as np
 import pytest
 
-from fltve_lab.controllers import FltveController
-from fltve_lab.cycles import per_cycle
+from fltve_lab.control.controllers import FltveController
+from fltve_lab.run.cycles import per_cycle
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.app import serve
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import HOME_GAIN_RANGE
 from fltve_lab.lab.settings import HOME_GAIN_MAX, LabSettings
-from fltve_lab.limits import ConstantBand
-from fltve_lab.paths import PaperPath
-from fltve_lab.simulate import RunConfig, simulate
-from fltve_lab.tasks import PostureTask
+from fltve_lab.model.limits import ConstantBand
+from fltve_lab.model.paths import PaperPath
+from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.model.tasks import PostureTask
 
 BAND_LOST_BY = 34_000  # steps at ι = 0.01 s: the paper's scheme first leaves its band in cycle 7 (< 336 s)
 

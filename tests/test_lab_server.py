@@ -288,7 +288,7 @@ def test_switching_robot_rebuilds_scene_plots_and_controls(lab):
 
 def test_task_preset_from_the_page_applies_at_once(lab):
     from fltve_lab.lab.beyond import TASK_LABELS
-    from fltve_lab.tasks import LockJointTask
+    from fltve_lab.model.tasks import LockJointTask
 
     lab.engine.step(50)
     lab.engine.wait_for(lambda s: s.step == 50)

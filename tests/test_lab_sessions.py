@@ -19,7 +19,7 @@ from fltve_lab.lab.app import LabServer, release_memory
 from fltve_lab.lab.lecture import VIEWER_NOTE
 from fltve_lab.lab.sessions import SessionIds, full_message, idle_message
 from fltve_lab.lab.settings import LabSettings
-from fltve_lab.robots import load_robot
+from fltve_lab.model.robots import load_robot
 from tests.wire import Tab, http_get, open_tab
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")

@@ -1,6 +1,6 @@
 """The compiled step (the only one) against the step as printed with the literal pinv of W (9).
 
-Every path the step can take is run here against :class:`fltve_lab.literal.LiteralStep`:
+Every path the step can take is run here against :class:`fltve_lab.model.literal.LiteralStep`:
 planar kinematics inside the kernel and pinocchio's outside it, each band kind, each task,
 both formulas' start-ups, the home gain, disturbances, the literal solver, a structured step
 that falls back to pinv (a singular start), and settings changed between steps. They agree to
@@ -12,13 +12,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fltve_lab.controllers import FltveController
-from fltve_lab.limits import ConstantBand
-from fltve_lab.literal import LiteralStep
-from fltve_lab.paths import CirclePath
-from fltve_lab.tasks import PostureTask
-from fltve_lab.robots import load_robot
-from fltve_lab.simulate import RunConfig, build_controller, build_path, initial_joints
+from fltve_lab.control.controllers import FltveController
+from fltve_lab.model.limits import ConstantBand
+from fltve_lab.model.literal import LiteralStep
+from fltve_lab.model.paths import CirclePath
+from fltve_lab.model.tasks import PostureTask
+from fltve_lab.model.robots import load_robot
+from fltve_lab.run.simulate import RunConfig, build_controller, build_path, initial_joints
 
 TOLERANCE = 1e-10
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.paths import BackwardDifference, CirclePath, PaperPath, TargetPath, make_path
+from fltve_lab.model.paths import BackwardDifference, CirclePath, PaperPath, TargetPath, make_path
 
 
 def test_paper_path_as_printed():

@@ -19,13 +19,13 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from fltve_lab.controllers import ConventionalController, FltveController
+from fltve_lab.control.controllers import ConventionalController, FltveController
 from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
-from fltve_lab.kinematics import PlanarArm
-from fltve_lab.limits import ConstantBand
-from fltve_lab.literal import LiteralStep
-from fltve_lab.solvers import assemble_w, min_norm_pinv, min_norm_structured
-from fltve_lab.tasks import PostureTask
+from fltve_lab.model.kinematics import PlanarArm
+from fltve_lab.model.limits import ConstantBand
+from fltve_lab.model.literal import LiteralStep
+from fltve_lab.model.solvers import assemble_w, min_norm_pinv, min_norm_structured
+from fltve_lab.model.tasks import PostureTask
 
 # Generous enough to find edge cases, small enough that the file runs in a few seconds.
 SOLVER_SETTINGS = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])

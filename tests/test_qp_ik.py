@@ -1,4 +1,4 @@
-"""QP-based differential IK (fltve_lab.qp_ik): against independent computations.
+"""QP-based differential IK (fltve_lab.control.qp_ik): against independent computations.
 
 The damped least-squares identity used below. With no inequality active (a wide band) and no
 layer-4 task, pink's QP is unconstrained:
@@ -26,13 +26,13 @@ import pytest
 import qpsolvers
 
 from fltve_lab.errors import ConfigurationError, DivergenceError, QpFailure
-from fltve_lab.kinematics import PlanarArm, UrdfKinematics, planar_urdf
-from fltve_lab.limits import ConstantBand, OscillatingBand, ShrinkingBand
-from fltve_lab.paths import PaperPath
-from fltve_lab.qp_ik import BACKEND_TOLERANCES, DEFAULT_DAMPING, QP_BACKENDS, QpIkController
-from fltve_lab.robots import PAPER_Q0
-from fltve_lab.simulate import QP_BACKEND_NAMES, RunConfig, simulate
-from fltve_lab.tasks import LockJointTask, PostureTask
+from fltve_lab.model.kinematics import PlanarArm, UrdfKinematics, planar_urdf
+from fltve_lab.model.limits import ConstantBand, OscillatingBand, ShrinkingBand
+from fltve_lab.model.paths import PaperPath
+from fltve_lab.control.qp_ik import BACKEND_TOLERANCES, DEFAULT_DAMPING, QP_BACKENDS, QpIkController
+from fltve_lab.model.robots import PAPER_Q0
+from fltve_lab.run.simulate import QP_BACKEND_NAMES, RunConfig, simulate
+from fltve_lab.model.tasks import LockJointTask, PostureTask
 
 ARM = PlanarArm([1.0] * 6)
 BAND = np.deg2rad(15.0)

@@ -16,12 +16,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fltve_lab.controllers import FltveController
+from fltve_lab.control.controllers import FltveController
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.paths import PaperPath, make_path
-from fltve_lab.literal import LiteralStep
-from fltve_lab.reference import ContinuousSystem, continuous_history, continuous_reference, path_rate
-from fltve_lab.simulate import RunConfig, build_controller, simulate
+from fltve_lab.model.paths import PaperPath, make_path
+from fltve_lab.model.literal import LiteralStep
+from fltve_lab.run.reference import ContinuousSystem, continuous_history, continuous_reference, path_rate
+from fltve_lab.run.simulate import RunConfig, build_controller, simulate
 
 WIDTH = np.deg2rad(15.0)
 

@@ -1,4 +1,4 @@
-"""Tests of fltve_lab.robots and fltve_lab.urdf_safety."""
+"""Tests of fltve_lab.model.robots and fltve_lab.model.urdf_safety."""
 
 from __future__ import annotations
 
@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import yourdfpy
 
-import fltve_lab.robots as robots
-import fltve_lab.urdf_safety as urdf_safety
+import fltve_lab.model.robots as robots
+import fltve_lab.model.urdf_safety as urdf_safety
 from fltve_lab.errors import FrameNotFound, RobotError
-from fltve_lab.kinematics import PlanarArm, UrdfKinematics, planar_urdf
-from fltve_lab.robots import ROBOT_CHOICES, default_q0, load_robot
-from fltve_lab.urdf_safety import filename_handler, resolve_resource
+from fltve_lab.model.kinematics import PlanarArm, UrdfKinematics, planar_urdf
+from fltve_lab.model.robots import ROBOT_CHOICES, default_q0, load_robot
+from fltve_lab.model.urdf_safety import filename_handler, resolve_resource
 
 
 def conditioning(jacobian: np.ndarray) -> float:

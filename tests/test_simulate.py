@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.simulate import RunConfig, compute_metrics, save_trace, simulate
+from fltve_lab.run.simulate import RunConfig, compute_metrics, save_trace, simulate
 
 
 def test_metrics_on_a_hand_made_trace():

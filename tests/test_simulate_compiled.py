@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fltve_lab import simulate as simulate_module
+from fltve_lab.run import simulate as simulate_module
 from fltve_lab.fast import runs
-from fltve_lab.simulate import RunConfig, simulate
+from fltve_lab.run.simulate import RunConfig, simulate
 
 TRACES = ("time", "q", "slack_upper", "slack_lower", "lower", "upper", "desired", "actual", "errors")
 
@@ -139,8 +139,8 @@ def test_step_us_of_one_compiled_call_is_its_wall_time_per_step():
 
 @pytest.mark.parametrize("kind", ["paper", "circle"])
 def test_compiled_path_samples_are_the_python_ones_bit_for_bit(kind):
-    from fltve_lab.paths import CirclePath, PaperPath
-    from fltve_lab.reference import path_rate
+    from fltve_lab.model.paths import CirclePath, PaperPath
+    from fltve_lab.run.reference import path_rate
 
     angle = 0.7
     basis = np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
@@ -157,7 +157,7 @@ def test_compiled_path_samples_are_the_python_ones_bit_for_bit(kind):
 
 @pytest.mark.parametrize("posture", [True, False])
 def test_compiled_continuous_rate_equals_the_reference_system(posture):
-    from fltve_lab.reference import ContinuousSystem
+    from fltve_lab.run.reference import ContinuousSystem
 
     system = ContinuousSystem(RunConfig(dt=0.1, posture=posture))
     rate = runs.continuous_rate_function(system)
@@ -175,8 +175,8 @@ def test_compiled_continuous_rate_equals_the_reference_system(posture):
 
 def test_reproduce_reference_states_equal_continuous_reference():
     from fltve_lab import experiments
-    from fltve_lab.reference import continuous_reference
-    from fltve_lab.robots import load_robot
+    from fltve_lab.run.reference import continuous_reference
+    from fltve_lab.model.robots import load_robot
 
     robot = load_robot("planar6")
     config = RunConfig(dt=0.1, duration=20.0)

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from scipy.linalg import null_space
 
-from fltve_lab.kinematics import PlanarArm
-from fltve_lab.solvers import (
+from fltve_lab.model.kinematics import PlanarArm
+from fltve_lab.model.solvers import (
     SCHUR_CONDITION_LIMIT,
     W_EIGEN_FLOOR,
     assemble_w,

@@ -1,4 +1,4 @@
-"""Gaps of fltve_lab.urdf_safety closed for issue 5's bad-URDF bullet (the older checks are in
+"""Gaps of fltve_lab.model.urdf_safety closed for issue 5's bad-URDF bullet (the older checks are in
 tests/test_robots.py): non-finite or absurd numbers, zero axes, inverted limits, joint and tag
 floods, entity declarations inside COLLADA meshes, and the scene reading meshes only from inside
 the robot folder.
@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 import yourdfpy
 
-import fltve_lab.kinematics as kinematics_module
-import fltve_lab.urdf_safety as urdf_safety
+import fltve_lab.model.kinematics as kinematics_module
+import fltve_lab.model.urdf_safety as urdf_safety
 from fltve_lab.errors import RobotError
 from fltve_lab.lab.scene import urdf_model
-from fltve_lab.robots import example_robot_data_root, load_robot
-from fltve_lab.urdf_safety import (
+from fltve_lab.model.robots import example_robot_data_root, load_robot
+from fltve_lab.model.urdf_safety import (
     MAX_URDF_ELEMENTS,
     MAX_URDF_JOINTS,
     check_collada_file,

@@ -3,15 +3,15 @@
 :func:`reproduce` runs FLTVE (18) and the conventional algorithm (19) on the six-link planar arm
 with the paper's settings (q(t₀) as printed, γ(t₀) = θ(t₀) = 1, band q(t₀) ± π/12, h = 0.1, the
 path as printed, 80 s) at ι = 0.1, 0.01 and 0.001 s, all through
-:func:`fltve_lab.simulate.simulate`. It adds three cheap diagnostics that the claims depend on:
+:func:`fltve_lab.run.simulate.simulate`. It adds three cheap diagnostics that the claims depend on:
 
 * sensitivity: both algorithms on the paper's path scaled by 1.1 (one period, 48 s at ι = 0.01 s),
   because on the path as printed the conventional algorithm never leaves the band;
 * the ι = 0.1 s overshoot: the continuous solution (10) at the same λ = h/ι = 1/s
-  (:mod:`fltve_lab.reference`), and FLTVE (18) started with slacks consistent with the band;
-* start-up (:mod:`fltve_lab.startup_study`): FLTVE at ι = 0.1 and 0.01 s from the "rest", "euler"
+  (:mod:`fltve_lab.run.reference`), and FLTVE (18) started with slacks consistent with the band;
+* start-up (:mod:`fltve_lab.experiments.startup`): FLTVE at ι = 0.1 and 0.01 s from the "rest", "euler"
   and a history of (10), and which part of "rest" makes the joints converge at first order;
-* long runs (:mod:`fltve_lab.long_runs`, Fig. 7): 20 periods of the path with the paper's step
+* long runs (:mod:`fltve_lab.experiments.long_runs`, Fig. 7): 20 periods of the path with the paper's step
   and with the repeatable variant (home gain c), per-cycle joint change and worst margin.
 
 and two studies beyond the paper:
@@ -20,7 +20,7 @@ and two studies beyond the paper:
   algorithms against measurement noise on the joints (σ_q) and white noise on ν (σ_ν), seeded;
 * formula orders (Fig. 6): FLTVE's steady error against ι at fixed h for the paper's, the
   conventional and Euler's formula, with the fitted slopes (O(ι^{p+1}) for a p-th order formula);
-* FLTVE vs QP-based IK (Fig. 8, :mod:`fltve_lab.experiments_qp`): the method engineers use, on the
+* FLTVE vs QP-based IK (Fig. 8, :mod:`fltve_lab.experiments.qp`): the method engineers use, on the
   same experiment at the paper's three ι.
 
 Everything measured goes to ``results.json``; ``report.md`` puts each claim of the paper next to
@@ -53,10 +53,10 @@ from fltve_lab.experiments.report import write_report, write_results
 from fltve_lab.experiments.runs import (
     _extra_runs, _formula_orders, _main_runs, _overshoot_diagnostics, _robustness,
 )
-from fltve_lab.experiments_qp import BackgroundQpRuns, plot_qp_comparison, qp_summary
-from fltve_lab.long_runs import long_run_study, plot_long_runs
-from fltve_lab.robots import load_robot
-from fltve_lab.startup_study import STARTS, lookup, startup_study
+from fltve_lab.experiments.qp import BackgroundQpRuns, plot_qp_comparison, qp_summary
+from fltve_lab.experiments.long_runs import long_run_study, plot_long_runs
+from fltve_lab.model.robots import load_robot
+from fltve_lab.experiments.startup import STARTS, lookup, startup_study
 
 
 def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: bool = False) -> ReproduceResult:

@@ -8,8 +8,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fltve_lab.experiments_qp import QP_FIGURE
-from fltve_lab.simulate import RunResult
+from fltve_lab.experiments.qp import QP_FIGURE
+from fltve_lab.run.simulate import RunResult
 
 
 __all__ = [

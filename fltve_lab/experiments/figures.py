@@ -16,9 +16,9 @@ from fltve_lab.experiments.common import (
     ALGORITHM_LABELS, COLORS, FIGURE_DT, FIGURE_NAMES, FORMULA_COLORS, FORMULA_NAMES,
     MAX_PLOT_POINTS, PAPER_DTS, PAPER_STEADY_ERRORS, run_key,
 )
-from fltve_lab.forked import ForkedCall
-from fltve_lab.robots import Robot
-from fltve_lab.simulate import RunResult
+from fltve_lab.experiments.forked import ForkedCall
+from fltve_lab.model.robots import Robot
+from fltve_lab.run.simulate import RunResult
 
 PARALLEL_FIGURES = True
 """Render Figs. 1–4 in a forked process while the later runs go on (Linux, 2+ CPUs); False: serially."""
@@ -284,7 +284,7 @@ def _can_fork() -> bool:
 
 
 class _BackgroundFigures:
-    """Figures rendered in a forked child process (:class:`fltve_lab.forked.ForkedCall`) while
+    """Figures rendered in a forked child process (:class:`fltve_lab.experiments.forked.ForkedCall`) while
     this one goes on simulating; where fork is unavailable (or the child fails) they are
     rendered here, in :meth:`result`.
     """

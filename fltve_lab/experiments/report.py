@@ -12,10 +12,10 @@ from fltve_lab.experiments.common import (
     QUICK_DURATION,
 )
 from fltve_lab.experiments.runs import _settling, _worst_violation
-from fltve_lab.experiments_qp import qp_section
-from fltve_lab.long_runs import long_run_section
-from fltve_lab.simulate import RunResult
-from fltve_lab.startup_study import startup_section
+from fltve_lab.experiments.qp import qp_section
+from fltve_lab.experiments.long_runs import long_run_section
+from fltve_lab.run.simulate import RunResult
+from fltve_lab.experiments.startup import startup_section
 
 
 def _cell(text: str) -> str:

@@ -11,9 +11,9 @@ from fltve_lab.experiments.common import (
     ROBUSTNESS_SEED, SENSITIVITY_DURATION, SENSITIVITY_SCALE, fit_order, run_key,
 )
 from fltve_lab.formulas import get_formula
-from fltve_lab.reference import continuous_reference
-from fltve_lab.robots import Robot
-from fltve_lab.simulate import RunConfig, RunResult, simulate
+from fltve_lab.run.reference import continuous_reference
+from fltve_lab.model.robots import Robot
+from fltve_lab.run.simulate import RunConfig, RunResult, simulate
 
 
 def _simulate(config: RunConfig, robot: Robot, description: str, progress: Progress | None) -> RunResult:
@@ -37,7 +37,7 @@ def _main_runs(duration: float, robot: Robot, progress: Progress | None) -> dict
 
 
 def _extra_runs(quick: bool, robot: Robot, progress: Progress | None) -> dict[str, RunResult]:
-    """Sensitivity to the path's size (the start-up check is :func:`fltve_lab.startup_study.startup_study`)."""
+    """Sensitivity to the path's size (the start-up check is :func:`fltve_lab.experiments.startup.startup_study`)."""
     duration = QUICK_DURATION if quick else SENSITIVITY_DURATION
     runs = {}
     for algorithm in ("fltve", "conventional"):
@@ -75,7 +75,7 @@ def _consistent_slack_config(config: RunConfig) -> RunConfig:
 
 
 def _reference_states(config: RunConfig, times: np.ndarray, lam: float, robot: Robot) -> np.ndarray:
-    """:func:`~fltve_lab.reference.continuous_reference` at REFERENCE_TOLERANCE."""
+    """:func:`~fltve_lab.run.reference.continuous_reference` at REFERENCE_TOLERANCE."""
     return continuous_reference(config, times, lam=lam, robot=robot, rtol=REFERENCE_TOLERANCE, atol=REFERENCE_TOLERANCE)
 
 

@@ -9,20 +9,20 @@ controller.
 
 What runs compiled, and what is evaluated in Python before the call:
 
-* kinematics: :class:`~fltve_lab.kinematics.PlanarArm` is evaluated inside the kernel; any other
-  :class:`~fltve_lab.kinematics.Kinematics` (e.g. pinocchio's ``UrdfKinematics``) is called once
+* kinematics: :class:`~fltve_lab.model.kinematics.PlanarArm` is evaluated inside the kernel; any other
+  :class:`~fltve_lab.model.kinematics.Kinematics` (e.g. pinocchio's ``UrdfKinematics``) is called once
   per step for f(q), J(q), and the kernel does the rest;
-* limits: a :class:`~fltve_lab.limits.ConstantBand` (immutable: its arrays are read-only) is
-  copied into the kernel's block once; any other :class:`~fltve_lab.limits.JointLimits` is
+* limits: a :class:`~fltve_lab.model.limits.ConstantBand` (immutable: its arrays are read-only) is
+  copied into the kernel's block once; any other :class:`~fltve_lab.model.limits.JointLimits` is
   evaluated every step (q⁻, q⁺, q̇⁻, q̇⁺);
-* task: None and :class:`~fltve_lab.tasks.PostureTask` are constant and cached; any other
-  :class:`~fltve_lab.tasks.LinearTask` is evaluated every step;
-* disturbances (:class:`~fltve_lab.disturbances.Disturbance`): the noise is drawn in Python
+* task: None and :class:`~fltve_lab.model.tasks.PostureTask` are constant and cached; any other
+  :class:`~fltve_lab.model.tasks.LinearTask` is evaluated every step;
+* disturbances (:class:`~fltve_lab.model.disturbances.Disturbance`): the noise is drawn in Python
   (q̂, then w), the kernel evaluates f, J and the ν̃ rows at q̂ and adds ι w to ν̃;
-* the solve: the Schur complement of :func:`~fltve_lab.solvers.min_norm_structured` with its
+* the solve: the Schur complement of :func:`~fltve_lab.model.solvers.min_norm_structured` with its
   fallback rule; when it falls back (cond(S) > 1e6, a joint with both slacks at zero), and on
   every step with ``solver="pinv"``, the increment is the literal pseudo-inverse of W
-  (:func:`~fltve_lab.solvers.min_norm_pinv`; ``lstsq`` for (19)) and the kernel commits it.
+  (:func:`~fltve_lab.model.solvers.min_norm_pinv`; ``lstsq`` for (19)) and the kernel commits it.
 """
 
 from __future__ import annotations
@@ -34,13 +34,13 @@ import numpy as np
 from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
 from fltve_lab.fast import kernels as K
 from fltve_lab.formulas import Formula
-from fltve_lab.kinematics import Kinematics, NonFiniteKinematics, PlanarArm, checked_kinematics
-from fltve_lab.limits import ConstantBand
-from fltve_lab.solvers import assemble_w, min_norm_pinv
-from fltve_lab.tasks import PostureTask
+from fltve_lab.model.kinematics import Kinematics, NonFiniteKinematics, PlanarArm, checked_kinematics
+from fltve_lab.model.limits import ConstantBand
+from fltve_lab.model.solvers import assemble_w, min_norm_pinv
+from fltve_lab.model.tasks import PostureTask
 
 if TYPE_CHECKING:  # pragma: no cover - annotations only: the controllers import this module
-    from fltve_lab.controllers import ConventionalController, FltveController, MultistepController
+    from fltve_lab.control.controllers import ConventionalController, FltveController, MultistepController
 
 __all__ = ["StepEngine", "FltveEngine", "ConventionalEngine", "divergence_reason", "EXPLOSION_LIMIT", "MAX_STEP_CHANGE"]
 
@@ -167,7 +167,7 @@ class StepEngine:
         return target
 
     def _disturb(self, controller: "MultistepController", t: float) -> None:
-        """Draw this step's noise from the controller's generator: q̂ first, then w on ν (as fltve_lab.literal)."""
+        """Draw this step's noise from the controller's generator: q̂ first, then w on ν (as fltve_lab.model.literal)."""
         disturbance = controller.disturbance
         flags = 0
         if disturbance is not None and disturbance.active:

@@ -7,7 +7,7 @@ computing. Each controller therefore owns one float64 buffer ``fbuf`` and one in
 below) and the kernels cut views out of ``fbuf`` (views, never copies: no allocation per step).
 
 These kernels are the only implementation of the step; the tests compare them with the literal,
-as-printed W⁺ν of (9) (:func:`fltve_lab.solvers.min_norm_pinv`). fastmath is off so that the
+as-printed W⁺ν of (9) (:func:`fltve_lab.model.solvers.min_norm_pinv`). fastmath is off so that the
 rounding is the same on every machine and in every loop (a step, a run, a sweep).
 
 Status codes returned by the step kernels (the Python side raises the package exceptions):
@@ -16,7 +16,7 @@ Status codes returned by the step kernels (the Python side raises the package ex
 * ``FALLBACK``: the Schur complement S is ill-conditioned or a joint has both slacks at zero;
   C, ν̃ are left in the buffer for the literal pseudo-inverse, nothing was committed;
 * ``NONFINITE`` / ``EXPLODED`` / ``JUMPED``: the new state failed the divergence checks of
-  :meth:`fltve_lab.controllers.MultistepController.step` (non-finite; an entry beyond 1e4; an entry moved by more
+  :meth:`fltve_lab.control.controllers.MultistepController.step` (non-finite; an entry beyond 1e4; an entry moved by more
   than π in one step), nothing committed;
 * ``SINGULAR``: LU met an exactly zero pivot (numpy's ``solve`` would raise LinAlgError);
 * ``BAD_TARGET``: the desired point is not finite.
@@ -38,10 +38,10 @@ SINGULAR = 4
 BAD_TARGET = 5
 JUMPED = 6
 
-SCHUR_CONDITION_LIMIT = 1e6  # the one definition (fltve_lab.solvers explains and re-exports it)
-W_EIGEN_FLOOR = 1e-12  # the one definition (fltve_lab.solvers explains and re-exports it)
-EXPLOSION_LIMIT = 1e4  # the one definition (fltve_lab.controllers re-exports it)
-MAX_STEP_CHANGE = math.pi  # the one definition (fltve_lab.controllers re-exports it)
+SCHUR_CONDITION_LIMIT = 1e6  # the one definition (fltve_lab.model.solvers explains and re-exports it)
+W_EIGEN_FLOOR = 1e-12  # the one definition (fltve_lab.model.solvers explains and re-exports it)
+EXPLOSION_LIMIT = 1e4  # the one definition (fltve_lab.control.controllers re-exports it)
+MAX_STEP_CHANGE = math.pi  # the one definition (fltve_lab.control.controllers re-exports it)
 
 # ---- ibuf slots -------------------------------------------------------------------------
 I_N = 0  # joints n
@@ -76,7 +76,7 @@ O_RATE = 27  # m, l̇_d estimate
 O_POS = 28  # m, f(q)
 O_QHAT = 29  # n, measured joints q̂ = q + noise (used for f, J and the ν̃ rows when I_DISTURB & 1)
 O_WNU = 30  # r + 2n, disturbance w on ν (ν̃ += ι w when I_DISTURB & 2)
-I_DISTURB = 31  # bit 0: measurement noise, bit 1: ν disturbance (fltve_lab.disturbances)
+I_DISTURB = 31  # bit 0: measurement noise, bit 1: ν disturbance (fltve_lab.model.disturbances)
 O_HOME = 32  # n + 1: home gain c (1/s), then the home posture q(t₀) (FLTVE's repeatable variant)
 O_PULL = 33  # n, p = −c ι (q − q(t₀)), the joint block of ι ż_b (0 when c = 0)
 I_LITERAL = 34  # 1: FLTVE's increment is the literal pinv of W every step (solver="pinv"): FALLBACK after ν̃
@@ -340,7 +340,7 @@ def lu_solve_inplace(s, r, rhs):
 
 @jit
 def structured_min_norm(c, r, n, gamma, theta, nu, out, weight, v, schur, eig, rhs, cvec):
-    """ż = W⁺ν̃ by the Schur complement (the maths: :mod:`fltve_lab.solvers`).
+    """ż = W⁺ν̃ by the Schur complement (the maths: :mod:`fltve_lab.model.solvers`).
 
     C = [J; A] is r × n flat, ν̃ = [ν_C; ν⁺; ν⁻]. Returns
     FALLBACK (``out`` untouched) when a joint has det M_i ≤ 1e-300 (both slacks at zero), S is
@@ -474,7 +474,7 @@ def fltve_nu(n, m, j, q, gamma, theta, target, rate, pos, band, band_mode, task,
 
 @jit
 def home_pull_rhs(c, r, n, q, home, rate, nu, pull):
-    """The repeatable variant's right-hand side, as :func:`fltve_lab.solvers.nearest_solution`.
+    """The repeatable variant's right-hand side, as :func:`fltve_lab.model.solvers.nearest_solution`.
 
     p = −rate (q − home) into ``pull`` (rate = c ι for (18), c for (10)), and ν̃ − W [p; 0; 0]
     = [ν_C − C p; ν⁺ − p; ν⁻ + p] in place of ``nu``; the caller adds p to q̇ after the solve.

@@ -1,6 +1,6 @@
-"""Whole runs compiled end to end: :func:`fltve_lab.simulate.simulate`'s loop, and sweeps in parallel.
+"""Whole runs compiled end to end: :func:`fltve_lab.run.simulate.simulate`'s loop, and sweeps in parallel.
 
-:func:`simulate_steps` is the stepping loop of :func:`~fltve_lab.simulate.simulate` for a planar
+:func:`simulate_steps` is the stepping loop of :func:`~fltve_lab.run.simulate.simulate` for a planar
 arm on the paper's path or a circle (any 2-D basis): it calls the very step kernels the
 controller's engine calls (:func:`~fltve_lab.fast.kernels.fltve_step_planar`,
 :func:`~fltve_lab.fast.kernels.conventional_step_planar`) on the engine's own buffers, stores
@@ -13,9 +13,9 @@ The rest of this module runs whole FLTVE sweeps in parallel over configurations 
 
 One configuration is a planar arm at q(t₀) with a constant band q(t₀) ± w, the posture task on
 or off, a sampling gap ι, a gain h, and the paper's path or a circle through f(q(t₀)). The run is
-exactly :func:`fltve_lab.simulate.simulate` of the same :class:`~fltve_lab.simulate.RunConfig`
+exactly :func:`fltve_lab.run.simulate.simulate` of the same :class:`~fltve_lab.run.simulate.RunConfig`
 (same kernels as the controller's fast step, same start-up, same divergence checks, the metrics
-of :func:`~fltve_lab.simulate.compute_metrics`), without storing the traces: the errors of the
+of :func:`~fltve_lab.run.simulate.compute_metrics`), without storing the traces: the errors of the
 last half are kept for the median, everything else is a running max.
 
 The rare pinv fallback runs inside the kernel through numba's ``np.linalg.pinv`` (LAPACK gesdd
@@ -35,10 +35,10 @@ from fltve_lab.errors import DivergenceError
 from fltve_lab.fast import kernels as K
 from fltve_lab.fast._jit import jit
 from fltve_lab.fast.engine import ConventionalEngine, FltveEngine
-from fltve_lab.kinematics import PlanarArm
-from fltve_lab.limits import ConstantBand
-from fltve_lab.paths import CirclePath, PaperPath
-from fltve_lab.tasks import PostureTask
+from fltve_lab.model.kinematics import PlanarArm
+from fltve_lab.model.limits import ConstantBand
+from fltve_lab.model.paths import CirclePath, PaperPath
+from fltve_lab.model.tasks import PostureTask
 
 RATE_STEP = 2e-3
 """Step δ (s) of the central difference for l̇_d(t) in (10): truncation δ⁴|l_d⁽⁵⁾|/30 and
@@ -47,10 +47,10 @@ round-off ε|l_d|/δ balance near a few ms on the paper's path (both ≲ 1e-12 m
 if TYPE_CHECKING:  # pragma: no cover
     from collections.abc import Callable
 
-    from fltve_lab.controllers import MultistepController
+    from fltve_lab.control.controllers import MultistepController
     from fltve_lab.fast.engine import StepEngine
-    from fltve_lab.paths import Path
-    from fltve_lab.reference import ContinuousSystem
+    from fltve_lab.model.paths import Path
+    from fltve_lab.run.reference import ContinuousSystem
 
 __all__ = ["PATH_PAPER", "PATH_CIRCLE", "OUT_FIELDS", "CompiledLoop", "compiled_engine", "path_point", "path_spec", "run_simulate_loop", "simulate_steps", "sweep_planar_fltve"]
 
@@ -70,7 +70,7 @@ OUT_FIELDS = (
     "cycle_change",
 )
 """Columns of the ``out`` array of :func:`sweep_planar_fltve` (status: a kernels status code;
-cycles and cycle_change as :func:`fltve_lab.cycles.cycle_metrics`, cycle_change NaN before the
+cycles and cycle_change as :func:`fltve_lab.run.cycles.cycle_metrics`, cycle_change NaN before the
 first period ends)."""
 
 
@@ -93,7 +93,7 @@ def _path(kind, params, t, out):
 
 @jit
 def path_point(kind, offset, basis, size, period, t, out):
-    """l_d(t) of :class:`~fltve_lab.paths.PaperPath` (kind 0) or :class:`~fltve_lab.paths.CirclePath` (1).
+    """l_d(t) of :class:`~fltve_lab.model.paths.PaperPath` (kind 0) or :class:`~fltve_lab.model.paths.CirclePath` (1).
 
     Same expressions in the same order as their ``position`` methods (offset + size (u b₀ + v b₁),
     b the 2 × m basis flat), so the samples are the Python ones bit for bit. ``size`` is the
@@ -182,7 +182,7 @@ def run_planar_fltve(
 
     ``home_gain`` is c (1/s) of the repeatable variant, pulling toward q(t₀) (0: the paper's step).
     ``period`` is the path's P in seconds: cycle k ends at step round(kP/ι), as
-    :func:`fltve_lab.cycles.cycle_end_step`.
+    :func:`fltve_lab.run.cycles.cycle_end_step`.
     """
     n = q0.shape[0]
     m = 2
@@ -363,8 +363,8 @@ def compiled_engine(controller: "MultistepController") -> "StepEngine | None":
     """The controller's fast engine if its whole run can go through :func:`simulate_steps`, else None.
 
     Covered: a planar arm with the structured solver, no active disturbance, and for
-    FLTVE a :class:`~fltve_lab.limits.ConstantBand` with no task or a
-    :class:`~fltve_lab.tasks.PostureTask` (the settings the engine caches between steps, so one
+    FLTVE a :class:`~fltve_lab.model.limits.ConstantBand` with no task or a
+    :class:`~fltve_lab.model.tasks.PostureTask` (the settings the engine caches between steps, so one
     synchronisation before the loop holds for the whole run).
     """
     engine = controller.engine
@@ -480,7 +480,7 @@ def run_simulate_loop(
 
 @jit
 def path_rate_point(kind, offset, basis, size, period, t, step, out, work):
-    """l̇_d(t) by :func:`fltve_lab.reference.path_rate`'s central difference, same operations.
+    """l̇_d(t) by :func:`fltve_lab.run.reference.path_rate`'s central difference, same operations.
 
     [8 (l(t+δ) − l(t−δ)) − (l(t+2δ) − l(t−2δ))] / (12 δ); ``work`` holds 4 × m scratch.
     """
@@ -504,7 +504,7 @@ def continuous_rate_planar(
     With ``home_gain`` c > 0 (1/s): ż = ż_b + W⁺(ν − W ż_b), ż_b = [−c (q − home); 0; 0].
 
     The same kernels as the FLTVE step with ι = 1 and h = λ, which turns ν̃ into ν exactly as
-    :class:`fltve_lab.reference.ContinuousSystem` does with its controller; l_d(t) by
+    :class:`fltve_lab.run.reference.ContinuousSystem` does with its controller; l_d(t) by
     :func:`path_point` and l̇_d(t) by :func:`path_rate_point` (central difference of step δ).
     ``band`` is the engine's (centre, half width) block, ``task`` the j × (2n + 1) rows
     [A | B | d], ``work`` scratch of at least 14 + r n + (r + 2n) + 4n + 2 r² + r (r = 2 + j).
@@ -546,11 +546,11 @@ def continuous_rate_planar(
 
 
 def continuous_rate_function(system: "ContinuousSystem") -> "Callable[[float, np.ndarray], np.ndarray] | None":
-    """A compiled ``rate(t, z)`` for a :class:`~fltve_lab.reference.ContinuousSystem`, or None.
+    """A compiled ``rate(t, z)`` for a :class:`~fltve_lab.run.reference.ContinuousSystem`, or None.
 
-    Covered: a planar arm, a :class:`~fltve_lab.limits.ConstantBand`, no task or a
-    :class:`~fltve_lab.tasks.PostureTask`, the structured solver. It evaluates l_d and l̇_d
-    with the operations of ``system.nu`` (``path.position``, :func:`fltve_lab.reference.path_rate`) and
+    Covered: a planar arm, a :class:`~fltve_lab.model.limits.ConstantBand`, no task or a
+    :class:`~fltve_lab.model.tasks.PostureTask`, the structured solver. It evaluates l_d and l̇_d
+    with the operations of ``system.nu`` (``path.position``, :func:`fltve_lab.run.reference.path_rate`) and
     falls back to ``system.rate`` (the literal pinv) where the Schur complement does. The
     path must be one :func:`path_spec` knows (paper, circle).
     The result equals ``system.rate`` to rounding (the kernels agree with numpy to ~1e-15).

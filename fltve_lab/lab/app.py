@@ -35,7 +35,7 @@ from fltve_lab.lab.security import Guard, ServePolicy, harden, page_url, serve_p
 from fltve_lab.lab.sessions import GRACE_S, IDLE_S, LabFull, LabSession, SessionManager, default_max_sessions
 from fltve_lab.lab.settings import LabSettings, default_width_deg
 from fltve_lab.lab.views import LabView
-from fltve_lab.robots import Robot, load_robot
+from fltve_lab.model.robots import Robot, load_robot
 
 __all__ = ["serve", "LabServer", "PortInUseError", "DISPLAY_HZ", "PREPARING_NOTICE"]
 

@@ -19,7 +19,7 @@ from fltve_lab.formulas import FORMULAS
 from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
 from fltve_lab.lab.settings import LabSettings, default_width_deg
 from fltve_lab.lab.snapshot import LabSnapshot, TaskView
-from fltve_lab.robots import example_robot_data_root
+from fltve_lab.model.robots import example_robot_data_root
 
 __all__ = [
     "BeyondControls",
@@ -38,7 +38,7 @@ BUILTIN_ROBOTS = ("planar6", "planar3", "planar12", "arm7")
 ERD_ROBOTS = ("panda", "ur3", "ur5", "ur10", "kinova", "xarm7", "z1")
 """example-robot-data arms offered when that package is installed: each tracks the paper's
 path, the circle and the 3-D curve at the 30° default band (kinova from its own start pose
-:data:`fltve_lab.robots.KINOVA_Q0`; the URDF's default pose diverged within seconds)."""
+:data:`fltve_lab.model.robots.KINOVA_Q0`; the URDF's default pose diverged within seconds)."""
 
 TASK_LABELS = {"posture": "posture Σq̇ = 0", "lock": "lock joint k", "couple": "couple joints i, j", "none": "none"}
 """Layer-4 presets in the page (``lock`` and ``couple`` take their joints from the selectors)."""
@@ -48,7 +48,7 @@ LIMIT_LABELS = {
     "shrinking": "shrinking ±w → ±w/2 (τ = 10 s)",
     "oscillating": "oscillating: centre ± w/3 (P = 20 s)",
 }
-"""Band shapes q±(t) of :func:`fltve_lab.limits.make_limits`, w = the limit width."""
+"""Band shapes q±(t) of :func:`fltve_lab.model.limits.make_limits`, w = the limit width."""
 
 FORMULA_LABELS = {"paper": "paper's (18)", "conventional": "conventional (19)'s", "euler": "Euler forward"}
 """FLTVE's discretisation formulas (:data:`fltve_lab.formulas.FORMULAS`)."""

@@ -1,7 +1,7 @@
 """What the lab says when FLTVE loses its band after a long run: drift of the self-motion (issue 14).
 
 On a periodic path FLTVE's minimum-norm steps are not repeatable: the joints end elsewhere after
-every period (:mod:`fltve_lab.cycles`), and on the paper's path the band that held for 80 s is lost
+every period (:mod:`fltve_lab.run.cycles`), and on the paper's path the band that held for 80 s is lost
 after about seven periods (6 minutes at speed 1). That is not the limit layers failing but the
 self-motion wandering; the remedy is the home gain c (``FltveController.home_gain``). The engine
 records when FLTVE first leaves its band (:class:`BandLoss`); :func:`band_loss_notice` says why.

@@ -1,7 +1,7 @@
 """The lab's engine: one thread that owns the controllers and the simulated clock.
 
 The controllers are FLTVE (18) and the baseline(s) of ``LabSettings.baseline``: the
-conventional (19), QP-based IK (:mod:`fltve_lab.qp_ik`) or both; ``snapshot.arms`` lists them in
+conventional (19), QP-based IK (:mod:`fltve_lab.control.qp_ik`) or both; ``snapshot.arms`` lists them in
 the order of ``LabSettings.algorithms`` (FLTVE first).
 
 Concurrency model (DESIGN.md): nothing but the engine thread touches a controller, a path or
@@ -21,7 +21,7 @@ pauses that controller only, keeping its last good state; the other carries on. 
 restart) recovers. A restart the core refuses (e.g. a robot that does not load, a task joint
 the new robot lacks) changes nothing and says why in the page.
 
-Everything the controllers run is built by the core from a :class:`~fltve_lab.simulate.RunConfig`
+Everything the controllers run is built by the core from a :class:`~fltve_lab.run.simulate.RunConfig`
 (``build_controller``, ``build_path``, ``build_task``; the band is the FLTVE controller's own
 ``build_limits`` band), so a lab run equals a headless run of the same config.
 """
@@ -39,10 +39,10 @@ from typing import cast
 
 import numpy as np
 
-from fltve_lab.controllers import FltveController, MultistepController
+from fltve_lab.control.controllers import FltveController, MultistepController
 from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
-from fltve_lab.cycles import CycleTracker, path_period
-from fltve_lab.kinematics import parse_axes
+from fltve_lab.run.cycles import CycleTracker, path_period
+from fltve_lab.model.kinematics import parse_axes
 from fltve_lab.lab.drift import BandLoss, band_loss_notice
 from fltve_lab.lab.ring import RingBuffer
 from fltve_lab.lab.settings import NOISE_FIELDS, RESTART_FIELDS, TARGET_PATH, LabSettings
@@ -60,10 +60,10 @@ from fltve_lab.lab.snapshot import (
     robot_view,
     task_view,
 )
-from fltve_lab.limits import JointLimits
-from fltve_lab.paths import Path, TargetPath
-from fltve_lab.robots import Robot, load_robot
-from fltve_lab.simulate import (
+from fltve_lab.model.limits import JointLimits
+from fltve_lab.model.paths import Path, TargetPath
+from fltve_lab.model.robots import Robot, load_robot
+from fltve_lab.run.simulate import (
     RunConfig,
     build_controller,
     build_path,
@@ -71,7 +71,7 @@ from fltve_lab.simulate import (
     compute_metrics,
     sample_bounds,
 )
-from fltve_lab.tasks import make_task
+from fltve_lab.model.tasks import make_task
 
 __all__ = ["LabEngine", "TICK_S", "STEP_BUDGET", "MAX_LAG_S", "RECORD_PERIOD_S", "WINDOW_S", "ARM_LABELS"]
 
@@ -167,12 +167,12 @@ class LabEngine:
     """Both controllers, the clock and the history, driven by one background thread.
 
     Args:
-        robot: The arm (kinematics, q(t₀)); see :func:`fltve_lab.robots.load_robot`.
+        robot: The arm (kinematics, q(t₀)); see :func:`fltve_lab.model.robots.load_robot`.
         settings: Initial settings; ``settings.robot`` None (the default) means ``robot``.
         path_scale: Size of the paper's path and the circle relative to the paper's.
         clock: Wall clock in seconds (injectable for tests).
         loader: Loads a robot by name when the user switches (default
-            :func:`fltve_lab.robots.load_robot`); each robot is loaded once and kept.
+            :func:`fltve_lab.model.robots.load_robot`); each robot is loaded once and kept.
     """
 
     def __init__(

@@ -20,11 +20,11 @@ import viser
 import yourdfpy
 from viser.extras import ViserUrdf
 
-from fltve_lab.kinematics import JointPlacements, parse_axes
+from fltve_lab.model.kinematics import JointPlacements, parse_axes
 from fltve_lab.lab.settings import TARGET_PATH
 from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot, RobotView, robot_view
-from fltve_lab.robots import Robot
-from fltve_lab.urdf_safety import filename_handler
+from fltve_lab.model.robots import Robot
+from fltve_lab.model.urdf_safety import filename_handler
 
 __all__ = ["LabScene", "COLORS", "LEGEND", "urdf_model", "camera_pose", "is_planar"]
 
@@ -62,7 +62,7 @@ def shared_urdf_model(robot: Robot) -> yourdfpy.URDF:
     """The robot's yourdfpy model, loaded once and shared by every tab's scene.
 
     Safe to share because the scene never poses it (no ``update_cfg``): the joint frames are
-    placed from :class:`~fltve_lab.kinematics.JointPlacements`, so the model is only read, at
+    placed from :class:`~fltve_lab.model.kinematics.JointPlacements`, so the model is only read, at
     its zero configuration, when a tab's meshes are built.
     """
     with _MODELS_LOCK:
@@ -141,7 +141,7 @@ class _Arm:
     """One rendered arm: its URDF meshes, joint frames and limit spheres.
 
     The meshes come from viser's :class:`ViserUrdf`; their joint frames are placed from the
-    core's kinematics (:class:`~fltve_lab.kinematics.JointPlacements`, pinocchio) rather
+    core's kinematics (:class:`~fltve_lab.model.kinematics.JointPlacements`, pinocchio) rather
     than by ``ViserUrdf.update_cfg``, whose yourdfpy forward kinematics cost ~2.5 ms per arm
     and frame. Only frames of moving joints are sent, and only their orientation for a
     revolute joint (its origin does not move in the parent link).

@@ -10,12 +10,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 
-from fltve_lab.disturbances import Disturbance
+from fltve_lab.model.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.formulas import FORMULAS
-from fltve_lab.limits import LIMIT_CHOICES
-from fltve_lab.paths import PATH_CHOICES
-from fltve_lab.tasks import make_task
+from fltve_lab.model.limits import LIMIT_CHOICES
+from fltve_lab.model.paths import PATH_CHOICES
+from fltve_lab.model.tasks import make_task
 
 __all__ = [
     "LabSettings",
@@ -42,7 +42,7 @@ DT_CHOICES: tuple[float, ...] = (0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
 """Sampling gaps ι (s) offered in the page; the paper uses 0.1, 0.01 and 0.001."""
 
 NOISE_FIELDS = ("joint_noise_std", "nu_noise_std", "nu_constant", "nu_periodic_amplitude", "nu_periodic_period", "seed")
-"""Disturbance settings (:class:`fltve_lab.disturbances.Disturbance`); they apply at once."""
+"""Disturbance settings (:class:`fltve_lab.model.disturbances.Disturbance`); they apply at once."""
 
 BASELINES: dict[str, tuple[str, ...]] = {
     "conventional": ("conventional",),
@@ -50,7 +50,7 @@ BASELINES: dict[str, tuple[str, ...]] = {
     "both": ("conventional", "qp"),
 }
 """The baseline(s) shown next to FLTVE: the paper's conventional (19), QP-based IK on pink
-(:mod:`fltve_lab.qp_ik`), or both; the value lists the controllers (``RunConfig.algorithm``)."""
+(:mod:`fltve_lab.control.qp_ik`), or both; the value lists the controllers (``RunConfig.algorithm``)."""
 
 LIVE_FIELDS = ("lam", "posture", "task", "speed", "playing", "home_gain", *NOISE_FIELDS)
 """Applied at the next step: λ (controller.gain = λι), the layer-4 task (controller.task),
@@ -91,11 +91,11 @@ class LabSettings:
         path: One of :data:`LAB_PATHS` ("target": drag the gizmo).
         speed: Playback speed, simulated seconds per wall-clock second.
         playing: Whether simulated time advances with the wall clock.
-        robot: Robot name (:func:`fltve_lab.robots.load_robot`); None: the engine's own robot.
+        robot: Robot name (:func:`fltve_lab.model.robots.load_robot`); None: the engine's own robot.
         task: Layer-4 preset "lock:K" or "couple:I,J" (1-based joints); None follows
             ``posture``. "posture" and "none" are stored as ``posture`` with ``task`` None.
         limits: Band shape q±(t): "constant", "shrinking" (±w to ±w/2, τ = 10 s) or
-            "oscillating" (centre ± w/3, period 20 s); see :func:`fltve_lab.limits.make_limits`.
+            "oscillating" (centre ± w/3, period 20 s); see :func:`fltve_lab.model.limits.make_limits`.
         formula: FLTVE's discretisation formula, a key of :data:`fltve_lab.formulas.FORMULAS`
             (the conventional controller keeps its own (19)).
         joint_noise_std: σ_q of the noise on the measured joints, radians.

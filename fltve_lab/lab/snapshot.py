@@ -11,11 +11,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fltve_lab.cycles import CycleMetrics
+from fltve_lab.run.cycles import CycleMetrics
 from fltve_lab.lab.settings import LabSettings
-from fltve_lab.robots import Robot
-from fltve_lab.simulate import RunConfig, reach
-from fltve_lab.tasks import LinearTask
+from fltve_lab.model.robots import Robot
+from fltve_lab.run.simulate import RunConfig, reach
+from fltve_lab.model.tasks import LinearTask
 
 __all__ = [
     "ArmView",
@@ -148,7 +148,7 @@ class ArmView(NamedTuple):
         steps: Steps this controller has taken since t₀.
         failure: None, or why this controller is paused (it keeps its last good state).
         cycles: Completed periods of the path and ‖q(t_c) − q(t_c − P)‖_∞ over the last one
-            (:class:`~fltve_lab.cycles.CycleMetrics`; None, None for the dragged target).
+            (:class:`~fltve_lab.run.cycles.CycleMetrics`; None, None for the dragged target).
         notice: FLTVE only: why the band was lost after a long run, and the remedy
             (:func:`~fltve_lab.lab.drift.band_loss_notice`), or None.
     """

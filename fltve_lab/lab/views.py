@@ -19,7 +19,7 @@ from fltve_lab.lab.gui import LabGui
 from fltve_lab.lab.plots import LabPlots
 from fltve_lab.lab.scene import LabScene
 from fltve_lab.lab.snapshot import LabSnapshot
-from fltve_lab.robots import Robot
+from fltve_lab.model.robots import Robot
 
 __all__ = ["LabView", "PANEL_WIDTH", "PLOT_WIDTH", "CHART_PERIOD_S"]
 

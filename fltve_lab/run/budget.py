@@ -1,6 +1,6 @@
 """Memory budget of a headless run: refuse up front a run whose traces would not fit.
 
-:func:`fltve_lab.simulate.simulate` keeps every sample t_k, k = 0 … K (K = round(T/ι)), so its
+:func:`fltve_lab.run.simulate.simulate` keeps every sample t_k, k = 0 … K (K = round(T/ι)), so its
 memory grows linearly with K. The peak is reached while the metrics are computed: the state
 trace z (3n wide for FLTVE, n for the conventional algorithm), l_d and f(q) (m each), the band
 q⁻, q⁺ (n each), the errors, times and per-step timings, and three n-wide temporaries of the

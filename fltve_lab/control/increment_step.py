@@ -2,7 +2,7 @@
 
 FLTVE (18) and the conventional step (19) run in the compiled kernels
 (:class:`fltve_lab.fast.engine.StepEngine`). A controller whose increment ι ż_k comes from a
-library (pink's QP, :mod:`fltve_lab.qp_ik`) owns an :class:`IncrementEngine` instead: the same
+library (pink's QP, :mod:`fltve_lab.control.qp_ik`) owns an :class:`IncrementEngine` instead: the same
 interface (history, priming, the divergence checks and messages), with the increment a callable.
 """
 
@@ -16,11 +16,11 @@ import numpy as np
 from fltve_lab.errors import DivergenceError
 from fltve_lab.fast.engine import EXPLOSION_LIMIT, MAX_STEP_CHANGE, divergence_reason
 from fltve_lab.formulas import EULER, Formula
-from fltve_lab.kinematics import Kinematics
-from fltve_lab.paths import BackwardDifference
+from fltve_lab.model.kinematics import Kinematics
+from fltve_lab.model.paths import BackwardDifference
 
 if TYPE_CHECKING:  # pragma: no cover - annotations only: the controllers import this module
-    from fltve_lab.controllers import MultistepController
+    from fltve_lab.control.controllers import MultistepController
 
 __all__ = ["IncrementEngine"]
 

@@ -9,7 +9,7 @@
   ``"panda"``, ``"ur3"``, ``"ur5"``, ``"ur10"``, ``"kinova"``, ``"xarm7"``, ``"z1"``;
 * a path to a ``.urdf`` file.
 
-Every URDF file, shipped or not, is checked by :mod:`fltve_lab.urdf_safety` before any
+Every URDF file, shipped or not, is checked by :mod:`fltve_lab.model.urdf_safety` before any
 parser sees it.
 """
 
@@ -25,10 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from fltve_lab.errors import RobotError
-from fltve_lab.kinematics import Kinematics, PlanarArm, UrdfKinematics, build_model, planar_urdf
-from fltve_lab.urdf_safety import read_urdf_file
+from fltve_lab.model.kinematics import Kinematics, PlanarArm, UrdfKinematics, build_model, planar_urdf
+from fltve_lab.model.urdf_safety import read_urdf_file
 
-ASSETS = Path(__file__).resolve().parent / "assets"
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
 
 #: The paper's initial joint angles (Section V), radians.
 PAPER_Q0 = np.array([3 * math.pi / 4, -math.pi / 2, -math.pi / 4, math.pi / 6, math.pi / 3, -math.pi / 6])

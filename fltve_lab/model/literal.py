@@ -7,8 +7,8 @@ exploited and no speed sought, so that the tests can hold the kernels against it
     FLTVE (18):        z_{k+1} = Σ_i a_i z_{k−i} + b W⁺(z_k) ν̃_k      (W, ν̃ of (9), ι ν = ν̃)
     conventional (19): q_{k+1} = Σ_i a_i q_{k−i} + b J⁺(q_k) (ι l̇_d,k − h (f(q_k) − l_d,k))
 
-with W⁺ the SVD pseudo-inverse (:func:`fltve_lab.solvers.min_norm_pinv`), l̇_d,k the paper's
-backward difference (:class:`fltve_lab.paths.BackwardDifference`), the same start-up rules and,
+with W⁺ the SVD pseudo-inverse (:func:`fltve_lab.model.solvers.min_norm_pinv`), l̇_d,k the paper's
+backward difference (:class:`fltve_lab.model.paths.BackwardDifference`), the same start-up rules and,
 with a home gain c, ι ż = ι ż_b + W⁺(ν̃ − W ι ż_b). A :class:`LiteralStep` reads the settings of
 the controller it mirrors (gain, band, task, home gain, disturbance) but none of its state.
 """
@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from fltve_lab.controllers import FltveController, MultistepController
+from fltve_lab.control.controllers import FltveController, MultistepController
 from fltve_lab.formulas import EULER
-from fltve_lab.kinematics import checked_kinematics
-from fltve_lab.paths import BackwardDifference
-from fltve_lab.solvers import assemble_w, home_pull, min_norm_pinv
+from fltve_lab.model.kinematics import checked_kinematics
+from fltve_lab.model.paths import BackwardDifference
+from fltve_lab.model.solvers import assemble_w, home_pull, min_norm_pinv
 
 __all__ = ["LiteralStep"]
 

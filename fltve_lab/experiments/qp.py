@@ -1,6 +1,6 @@
 """`reproduce`'s section "FLTVE vs QP-based IK": the method engineers use, on the paper's experiment.
 
-QP-based differential IK (:mod:`fltve_lab.qp_ik`, pink + daqp) runs the paper's Section V
+QP-based differential IK (:mod:`fltve_lab.control.qp_ik`, pink + daqp) runs the paper's Section V
 experiment (same arm, q(t₀), band q(t₀) ± π/12, posture task, path, online l̇_d, h = 0.1) at
 ι = 0.1, 0.01, 0.001 s, next to the FLTVE (18) and conventional (19) runs that ``reproduce``
 already has. For each algorithm and ι it reports, as measured on this machine in one run:
@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from fltve_lab.forked import ForkedCall
-from fltve_lab.robots import Robot
-from fltve_lab.simulate import RunConfig, RunResult, simulate
+from fltve_lab.experiments.forked import ForkedCall
+from fltve_lab.model.robots import Robot
+from fltve_lab.run.simulate import RunConfig, RunResult, simulate
 
 __all__ = ["QP_ALGORITHMS", "QP_FIGURE", "BackgroundQpRuns", "qp_key", "qp_runs", "qp_summary", "plot_qp_comparison", "qp_section"]
 
@@ -55,7 +55,7 @@ def qp_runs(dts: tuple[float, ...], duration: float, robot: Robot, progress: Pro
 
 
 class BackgroundQpRuns:
-    """The QP IK runs in a forked process (:class:`fltve_lab.forked.ForkedCall`) while
+    """The QP IK runs in a forked process (:class:`fltve_lab.experiments.forked.ForkedCall`) while
     reproduce's other runs go on.
 
     QP IK's step is Python (pink) and ~100× the FLTVE's, so its ι = 0.001 s run is the longest of

@@ -1,9 +1,9 @@
 """The continuous-time solution (10), ż = W⁺(z) ν(z, t), integrated by an ODE solver.
 
 This is the reference the discrete algorithm (18) approximates. It is built from the same
-pieces as :class:`fltve_lab.controllers.FltveController` (same kinematics, joint band, layer-4
-task and W⁺ν solver, via :meth:`~fltve_lab.controllers.FltveController.linear_system` and
-:mod:`fltve_lab.solvers`), with two differences that make it the *continuous* solution:
+pieces as :class:`fltve_lab.control.controllers.FltveController` (same kinematics, joint band, layer-4
+task and W⁺ν solver, via :meth:`~fltve_lab.control.controllers.FltveController.linear_system` and
+:mod:`fltve_lab.model.solvers`), with two differences that make it the *continuous* solution:
 
 * ν itself rather than ν̃ = ιν: ``linear_system`` returns ν̃ = ι ν with h = λι in place of λ,
   so a controller built with ι = 1 s and h = λ returns ν exactly;
@@ -21,13 +21,13 @@ from collections.abc import Callable
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from fltve_lab.controllers import FltveController
+from fltve_lab.control.controllers import FltveController
 from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.fast.runs import RATE_STEP, continuous_rate_function
-from fltve_lab.paths import Path
-from fltve_lab.robots import Robot, load_robot
-from fltve_lab.simulate import RunConfig, build_controller, build_path, initial_joints
-from fltve_lab.solvers import home_pull, nearest_solution
+from fltve_lab.model.paths import Path
+from fltve_lab.model.robots import Robot, load_robot
+from fltve_lab.run.simulate import RunConfig, build_controller, build_path, initial_joints
+from fltve_lab.model.solvers import home_pull, nearest_solution
 
 __all__ = ["ContinuousSystem", "continuous_history", "continuous_reference", "path_rate"]
 
@@ -57,7 +57,7 @@ class ContinuousSystem:
 
     Args:
         config: Run settings; ``algorithm`` must be "fltve". The band, layer-4 task, solver,
-            path and q(t₀) are taken from it exactly as :func:`fltve_lab.simulate.simulate` does.
+            path and q(t₀) are taken from it exactly as :func:`fltve_lab.run.simulate.simulate` does.
         lam: λ in 1/s; by default the configuration's h/ι.
         robot: A loaded robot; by default ``load_robot(config.robot, config.ee_frame, config.axes)``.
         slack0: γ(t₀) = θ(t₀) (the paper uses 1), scalar or shape (n,).
@@ -181,7 +181,7 @@ def continuous_history(
     (10) is integrated backward from z(t₀) at λ = h/ι (the path is defined before t₀ too), so the
     history the multistep formula reads lies on the same solution the run then follows, and the
     backward difference has its four samples from the first step
-    (:meth:`fltve_lab.controllers.MultistepController.prime`).
+    (:meth:`fltve_lab.control.controllers.MultistepController.prime`).
 
     Returns:
         (past states, shape (3, 3n), z(−ι), z(−2ι), z(−3ι); past targets, shape (3, m)).

@@ -21,8 +21,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fltve_lab.budget import check_fits, footprint
-from fltve_lab.controllers import (
+from fltve_lab.run.budget import check_fits, footprint
+from fltve_lab.control.controllers import (
     SOLVERS,
     STARTUPS,
     ConventionalController,
@@ -30,19 +30,19 @@ from fltve_lab.controllers import (
     FltveController,
     MultistepController,
 )
-from fltve_lab.cycles import CycleMetrics, cycle_metrics, path_period
-from fltve_lab.disturbances import Disturbance
+from fltve_lab.run.cycles import CycleMetrics, cycle_metrics, path_period
+from fltve_lab.model.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.fast.runs import compiled_engine, path_spec, run_simulate_loop
 from fltve_lab.formulas import CONVENTIONAL, EULER, PAPER, get_formula
-from fltve_lab.limits import LIMIT_CHOICES, ConstantBand, JointLimits, make_limits
-from fltve_lab.paths import PATH_CHOICES, Path, make_path, spatial_plane
-from fltve_lab.robots import Robot, load_robot
-from fltve_lab.tasks import LinearTask, make_task
-from fltve_lab.warmup import warmup
+from fltve_lab.model.limits import LIMIT_CHOICES, ConstantBand, JointLimits, make_limits
+from fltve_lab.model.paths import PATH_CHOICES, Path, make_path, spatial_plane
+from fltve_lab.model.robots import Robot, load_robot
+from fltve_lab.model.tasks import LinearTask, make_task
+from fltve_lab.run.warmup import warmup
 
 QP_BACKEND_NAMES = ("daqp", "proxqp")
-"""Kept equal to :data:`fltve_lab.qp_ik.QP_BACKENDS` (tested) so that checking a setting does
+"""Kept equal to :data:`fltve_lab.control.qp_ik.QP_BACKENDS` (tested) so that checking a setting does
 not import pink."""
 
 __all__ = [
@@ -60,7 +60,7 @@ __all__ = [
 
 ALGORITHMS = ("fltve", "conventional", "qp")
 """fltve = algorithm (18), conventional = algorithm (19), qp = QP-based differential IK on pink
-(:mod:`fltve_lab.qp_ik`)."""
+(:mod:`fltve_lab.control.qp_ik`)."""
 
 
 @dataclass(frozen=True)
@@ -74,10 +74,10 @@ class RunConfig:
         width_deg: Half width of the joint band q(t₀) ± width, degrees (paper: 15° = π/12).
         posture: Layer 4 on (joint sum constant) or off. FLTVE and QP IK (the conventional
             controller has no layer 4).
-        path: Desired path name, one of :data:`fltve_lab.paths.PATH_CHOICES`.
+        path: Desired path name, one of :data:`fltve_lab.model.paths.PATH_CHOICES`.
         duration: Run length T in seconds (paper: 80 s).
         q0: q(t₀) in radians; None uses the robot's default (the paper's for planar6).
-        robot: Robot name or URDF path (see :func:`fltve_lab.robots.load_robot`).
+        robot: Robot name or URDF path (see :func:`fltve_lab.model.robots.load_robot`).
         ee_frame: End-effector frame for a URDF robot.
         formula: Discretisation formula name; None uses the algorithm's own (QP IK is
             one-step, "euler", and takes no other).
@@ -85,7 +85,7 @@ class RunConfig:
         startup: Multistep start-up, "rest" or "euler".
         path_scale: Size of the path relative to the paper's (spatial arms: also scaled to reach).
         task: Layer-4 preset ("posture", "lock:K", "couple:I,J", "none"); None follows ``posture``.
-        limits: Band shape, one of :data:`fltve_lab.limits.LIMIT_CHOICES`.
+        limits: Band shape, one of :data:`fltve_lab.model.limits.LIMIT_CHOICES`.
         axes: Tracked axes of a URDF robot ("xy", "xyz", ...); None: the robot's default.
         joint_noise_std: σ_q of measurement noise on the joints, radians.
         nu_noise_std: σ_ν of white noise on ν.
@@ -96,7 +96,7 @@ class RunConfig:
         slack0: γ(t₀) = θ(t₀) of the FLTVE slacks (the paper: 1).
         home_gain: c in 1/s of FLTVE's repeatable variant, ż = ż_b + W⁺(ν − W ż_b) with
             ż_b = [−c (q − q(t₀)); 0; 0]; 0 is the paper's minimum-norm step. FLTVE only.
-        qp_backend: QP IK's qpsolvers backend, one of :data:`fltve_lab.qp_ik.QP_BACKENDS`.
+        qp_backend: QP IK's qpsolvers backend, one of :data:`fltve_lab.control.qp_ik.QP_BACKENDS`.
     """
 
     algorithm: str = "fltve"
@@ -248,7 +248,7 @@ class RunResult:
         step_us: Median wall time of one controller step, microseconds.
         failure: None, or why the run stopped early (the traces end at the last good state).
         cycles: Completed periods of a periodic path and the joint change over the last one
-            (:mod:`fltve_lab.cycles`); both None for a path without a period.
+            (:mod:`fltve_lab.run.cycles`); both None for a path without a period.
     """
 
     config: RunConfig
@@ -321,7 +321,7 @@ def compute_metrics(
 
 
 def check_memory(config: RunConfig, robot: Robot, *, write_trace: bool = False) -> None:
-    """Refuse, before any allocation, a run whose traces would not fit (:mod:`fltve_lab.budget`).
+    """Refuse, before any allocation, a run whose traces would not fit (:mod:`fltve_lab.run.budget`).
 
     Raises:
         ConfigurationError: The estimate, the budget and the longest duration that fits.
@@ -352,7 +352,7 @@ def build_path(config: RunConfig, robot: Robot, q0: np.ndarray) -> Path:
     """The configured path, starting at c = f(q(t₀)).
 
     For a spatial arm (3 tracked axes) the curve lies in the vertical plane facing the base
-    (:func:`fltve_lab.paths.spatial_plane`) and is scaled by reach/6 m, so that the paper's
+    (:func:`fltve_lab.model.paths.spatial_plane`) and is scaled by reach/6 m, so that the paper's
     path keeps the proportion it has for the 6 m planar arm.
     """
     start = robot.kinematics.position(q0)
@@ -378,7 +378,7 @@ def build_task(config: RunConfig, robot: Robot) -> LinearTask | None:
 def build_controller(config: RunConfig, robot: Robot, q0: np.ndarray) -> MultistepController:
     """The configured controller at q(t₀)."""
     if config.algorithm == "qp":
-        from fltve_lab.qp_ik import QpIkController
+        from fltve_lab.control.qp_ik import QpIkController
 
         return QpIkController(
             robot.kinematics,
@@ -465,8 +465,8 @@ def simulate(
         compiled: Use the compiled loop where it covers the settings (False: always per step,
             e.g. to compare the two).
         history: (past states, past targets) to start from instead of the start-up rule
-            (:meth:`~fltve_lab.controllers.MultistepController.prime`), e.g.
-            :func:`fltve_lab.reference.continuous_history`; None: ``config.startup``.
+            (:meth:`~fltve_lab.control.controllers.MultistepController.prime`), e.g.
+            :func:`fltve_lab.run.reference.continuous_history`; None: ``config.startup``.
 
     Returns:
         The traces and metrics. A run that diverges stops there: ``failure`` says when and why

@@ -18,7 +18,7 @@ Conventional, tracking only:
 
 Repeatable variant (beyond the paper): with a home gain c > 0 (1/s) FLTVE takes, among
 the solutions of W ż = ν, the one nearest to the pull ż_b = [−c (q − q(t₀)); 0; 0] toward the start
-posture, ż = ż_b + W⁺(ν − W ż_b) (:func:`fltve_lab.solvers.nearest_solution`). In (18) the
+posture, ż = ż_b + W⁺(ν − W ż_b) (:func:`fltve_lab.model.solvers.nearest_solution`). In (18) the
 increment is ι ż = ι ż_b + W⁺(ν̃ − W ι ż_b): the pull is scaled by ι like ν. c = 0 is exactly the
 paper's minimum-norm step. Minimum-norm redundancy resolution is not repeatable (a closed path in
 task space need not close in joint space); the pull makes the self-motion converge to a periodic one.
@@ -30,7 +30,7 @@ the steady-state results do not depend on the choice: the parasitic roots (|ς| 
 
 The step runs in the compiled kernels (:mod:`fltve_lab.fast`), the only implementation; each
 controller owns the explicit state of its step (:class:`fltve_lab.fast.engine.StepEngine`).
-:mod:`fltve_lab.literal` restates the step as printed, the reference of the tests.
+:mod:`fltve_lab.model.literal` restates the step as printed, the reference of the tests.
 """
 
 from __future__ import annotations
@@ -39,13 +39,13 @@ from typing import Literal
 
 import numpy as np
 
-from fltve_lab.disturbances import Disturbance
+from fltve_lab.model.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.fast.engine import EXPLOSION_LIMIT, MAX_STEP_CHANGE, ConventionalEngine, FltveEngine, StepEngine
 from fltve_lab.formulas import CONVENTIONAL, PAPER, Formula, get_formula
-from fltve_lab.kinematics import Kinematics, NonFiniteKinematics, checked_kinematics
-from fltve_lab.limits import JointLimits
-from fltve_lab.tasks import LinearTask
+from fltve_lab.model.kinematics import Kinematics, NonFiniteKinematics, checked_kinematics
+from fltve_lab.model.limits import JointLimits
+from fltve_lab.model.tasks import LinearTask
 
 __all__ = [
     "check_home_gain",
@@ -148,7 +148,7 @@ class MultistepController:
         The multistep formula then reads z(t₋₁), z(t₋₂), … from ``past_states`` instead of
         repeating z(t₀), and the backward difference uses the paper's four-point formula from the
         first step, with l_d(t₋₁), l_d(t₋₂), l_d(t₋₃) from ``past_targets`` (the start-up study:
-        e.g. the continuous solution (10) before t₀, :func:`fltve_lab.reference.continuous_history`).
+        e.g. the continuous solution (10) before t₀, :func:`fltve_lab.run.reference.continuous_history`).
 
         Args:
             past_states: z(t₋₁), z(t₋₂), …, shape (p − 1, width), newest first; None keeps the
@@ -318,12 +318,12 @@ class FltveController(MultistepController):
         """The pieces of W(z) and ν̃ = ιν at z = ``state``, t = t_k, as printed in (9).
 
         The compiled step computes the same ν̃ in its kernel; this numpy form is what the
-        references read (:mod:`fltve_lab.literal`, the continuous solution (10) of
-        :mod:`fltve_lab.reference`) and what a user inspects.
+        references read (:mod:`fltve_lab.model.literal`, the continuous solution (10) of
+        :mod:`fltve_lab.run.reference`) and what a user inspects.
 
         Returns:
             (C, γ, θ, ν̃) with C = [J(q); A(t)] and ν̃ in the row order of
-            :func:`fltve_lab.solvers.assemble_w`.
+            :func:`fltve_lab.model.solvers.assemble_w`.
         """
         n = self.kinematics.n_joints
         q, gamma, theta = state[:n], state[n : 2 * n], state[2 * n :]

@@ -6,12 +6,12 @@ import time
 
 import numpy as np
 
-from fltve_lab.controllers import ConventionalController, FltveController
+from fltve_lab.control.controllers import ConventionalController, FltveController
 from fltve_lab.fast import runs
-from fltve_lab.kinematics import PlanarArm
-from fltve_lab.limits import ConstantBand
-from fltve_lab.paths import PaperPath
-from fltve_lab.tasks import PostureTask
+from fltve_lab.model.kinematics import PlanarArm
+from fltve_lab.model.limits import ConstantBand
+from fltve_lab.model.paths import PaperPath
+from fltve_lab.model.tasks import PostureTask
 
 __all__ = ["warmup"]
 
@@ -23,7 +23,7 @@ def warmup() -> float:
 
     Once per process (later calls return 0.0 at once). Loading from the cache takes ~0.9 s on an
     idle machine (as the README says), compiling from scratch ~10 s;
-    :func:`fltve_lab.simulate.simulate` calls this before its timed loop so that ``wall_s`` and
+    :func:`fltve_lab.run.simulate.simulate` calls this before its timed loop so that ``wall_s`` and
     ``step_us`` measure steps, not compilation.
     """
     global _WARM

@@ -12,7 +12,7 @@ Huang, IEEE SMC, 1983). The pull acts only within the solution set of W ż = ν,
 and posture are solved exactly as before; no separate "literature" remedy is needed beside it.
 
 Per cycle k it reports the joint change ‖q(kP) − q((k−1)P)‖_∞ and the worst margin
-max(q − q⁺, q⁻ − q) (:func:`fltve_lab.cycles.per_cycle`), plus a figure and a report section.
+max(q − q⁺, q⁻ − q) (:func:`fltve_lab.run.cycles.per_cycle`), plus a figure and a report section.
 """
 
 from __future__ import annotations
@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from fltve_lab.cycles import per_cycle
-from fltve_lab.paths import PAPER_PATH_PERIOD
-from fltve_lab.robots import Robot
-from fltve_lab.simulate import RunConfig, RunResult, simulate
+from fltve_lab.run.cycles import per_cycle
+from fltve_lab.model.paths import PAPER_PATH_PERIOD
+from fltve_lab.model.robots import Robot
+from fltve_lab.run.simulate import RunConfig, RunResult, simulate
 
 __all__ = ["CYCLES", "HOME_GAIN", "long_run_configs", "long_run_study", "long_run_section", "plot_long_runs"]
 

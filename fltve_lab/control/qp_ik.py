@@ -53,14 +53,14 @@ from pink.exceptions import NoSolutionFound
 from pink.limits import Limit
 from pink.tasks import LinearHolonomicTask, Task
 
-from fltve_lab.controllers import MultistepController, _check_positive, _joint_vector
-from fltve_lab.disturbances import Disturbance
+from fltve_lab.control.controllers import MultistepController, _check_positive, _joint_vector
+from fltve_lab.model.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, QpFailure
 from fltve_lab.formulas import EULER
-from fltve_lab.increment_step import IncrementEngine
-from fltve_lab.kinematics import Kinematics, PlanarArm, UrdfKinematics, planar_urdf
-from fltve_lab.limits import JointLimits
-from fltve_lab.tasks import LinearTask
+from fltve_lab.control.increment_step import IncrementEngine
+from fltve_lab.model.kinematics import Kinematics, PlanarArm, UrdfKinematics, planar_urdf
+from fltve_lab.model.limits import JointLimits
+from fltve_lab.model.tasks import LinearTask
 
 __all__ = [
     "QP_BACKENDS",
@@ -114,7 +114,7 @@ def pinocchio_kinematics(kinematics: Kinematics) -> UrdfKinematics:
     """The pinocchio model pink needs, for any arm the package knows.
 
     A :class:`UrdfKinematics` is returned as is; a :class:`PlanarArm` with equal links gets the
-    model of :func:`fltve_lab.kinematics.planar_urdf` (same f and J, frame "ee", axes "xy").
+    model of :func:`fltve_lab.model.kinematics.planar_urdf` (same f and J, frame "ee", axes "xy").
 
     Raises:
         ConfigurationError: A planar arm with unequal links (no URDF is generated for it) or

@@ -1,12 +1,12 @@
 """Parameter sweeps: a grid over algorithm × home gain c × ι × posture × width × h, run as a batch.
 
 The algorithm is a dimension, so one sweep compares the FLTVE (18), the conventional controller
-(19) and QP-based IK (:mod:`fltve_lab.qp_ik`) cell for cell on the same grid. The home gain c of
+(19) and QP-based IK (:mod:`fltve_lab.control.qp_ik`) cell for cell on the same grid. The home gain c of
 FLTVE's repeatable variant is FLTVE's alone: the other algorithms run once, at c = 0.
 
-Each grid cell is one :class:`~fltve_lab.simulate.RunConfig` and gets the metrics of
-:func:`~fltve_lab.simulate.compute_metrics` (steady tracking error median/max over the last half,
-worst limit margin, posture drift), exactly as :func:`~fltve_lab.simulate.simulate` would report
+Each grid cell is one :class:`~fltve_lab.run.simulate.RunConfig` and gets the metrics of
+:func:`~fltve_lab.run.simulate.compute_metrics` (steady tracking error median/max over the last half,
+worst limit margin, posture drift), exactly as :func:`~fltve_lab.run.simulate.simulate` would report
 them. For a planar arm with the paper's path or a circle, a constant band, posture on/off and no
 disturbance, all cells run compiled and in parallel over the CPU cores
 (:func:`fltve_lab.fast.runs.sweep_planar_fltve`); anything else (URDF robots, time-variant bands,
@@ -32,15 +32,15 @@ from pathlib import Path as FilePath
 import numba
 import numpy as np
 
-from fltve_lab.controllers import check_home_gain
-from fltve_lab.cycles import path_period
+from fltve_lab.control.controllers import check_home_gain
+from fltve_lab.run.cycles import path_period
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.fast import runs
 from fltve_lab.formulas import get_formula
-from fltve_lab.kinematics import PlanarArm
-from fltve_lab.paths import CirclePath, PaperPath
-from fltve_lab.robots import Robot, load_robot
-from fltve_lab.simulate import ALGORITHMS, RunConfig, build_path, initial_joints, simulate
+from fltve_lab.model.kinematics import PlanarArm
+from fltve_lab.model.paths import CirclePath, PaperPath
+from fltve_lab.model.robots import Robot, load_robot
+from fltve_lab.run.simulate import ALGORITHMS, RunConfig, build_path, initial_joints, simulate
 
 __all__ = ["SweepCell", "SweepResult", "run_sweep", "CSV_COLUMNS"]
 
@@ -53,7 +53,7 @@ CSV_COLUMNS = (
 
 @dataclass(frozen=True)
 class SweepCell:
-    """One grid cell: its settings and metrics (the definitions of :mod:`fltve_lab.simulate`).
+    """One grid cell: its settings and metrics (the definitions of :mod:`fltve_lab.run.simulate`).
 
     Attributes:
         config: The run's settings.
@@ -65,7 +65,7 @@ class SweepCell:
         fallback_steps: Steps whose W⁺ν took the pinv fallback (compiled engine only; −1 unknown).
         engine: "compiled" or "simulate".
         failure: None, or why the run stopped early.
-        cycles: Completed periods of the path (None: no period; :mod:`fltve_lab.cycles`).
+        cycles: Completed periods of the path (None: no period; :mod:`fltve_lab.run.cycles`).
         cycle_change: ‖q(t_c) − q(t_c − P)‖_∞ over the last completed period, radians, or None.
     """
 
@@ -192,7 +192,7 @@ def run_sweep(
         home_gains: Home gains c (1/s) of FLTVE's repeatable variant (0 = the paper's step);
             default ``(base.home_gain,)``. Heatmaps are drawn per value. FLTVE only: the other
             algorithms run at c = 0.
-        algorithms: Any of :data:`fltve_lab.simulate.ALGORITHMS`; default ``(base.algorithm,)``.
+        algorithms: Any of :data:`fltve_lab.run.simulate.ALGORITHMS`; default ``(base.algorithm,)``.
         out_dir: Where to write ``sweep.csv`` and ``heatmap_*.png`` (created); None writes nothing.
         figures: Whether to draw the heatmaps (needs ``out_dir``).
         progress: Called as progress(done_cells, total_cells) after each batch.

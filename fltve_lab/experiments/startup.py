@@ -9,7 +9,7 @@ not say where they come from. Three starts are compared on the paper's run at ι
   k = 0, then first- and second-order backward differences;
 * "euler": Euler steps until the history is full;
 * "history of (10)": z and l_d at t₋₁…t₋₃ from the continuous solution (10) integrated backward
-  (:func:`fltve_lab.reference.continuous_history`), the paper's four-point difference from k = 0.
+  (:func:`fltve_lab.run.reference.continuous_history`), the paper's four-point difference from k = 0.
 
 And the convergence of q_ι(2 s) to (10) at λ = 10/s as ι halves, with the exact l̇_d alone (path
 samples before t₀, z(t₀) still repeated) and with the whole history of (10): which part of the
@@ -22,9 +22,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from fltve_lab.reference import continuous_history, continuous_reference
-from fltve_lab.robots import Robot
-from fltve_lab.simulate import RunConfig, RunResult, simulate
+from fltve_lab.run.reference import continuous_history, continuous_reference
+from fltve_lab.model.robots import Robot
+from fltve_lab.run.simulate import RunConfig, RunResult, simulate
 
 __all__ = ["STARTUP_DTS", "STARTS", "startup_study", "startup_section"]
 
