@@ -19,7 +19,7 @@ USER lab
 WORKDIR /home/lab
 ENV NUMBA_CACHE_DIR=/home/lab/.cache/numba
 # Compile the fast controller kernels now, so the first Play does not wait for numba.
-RUN python -c "from fltve_lab.run.simulate import RunConfig, simulate; [simulate(RunConfig(algorithm=a, duration=0.05)) for a in ('fltve', 'conventional')]"
+RUN python -c "from fltve_lab.run.config import RunConfig; from fltve_lab.run.simulate import simulate; [simulate(RunConfig(algorithm=a, duration=0.05)) for a in ('fltve', 'conventional')]"
 
 EXPOSE 8080
 CMD ["fltve-lab", "serve", "--host", "0.0.0.0", "--port", "8080"]

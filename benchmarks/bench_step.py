@@ -41,7 +41,8 @@ from fltve_lab.model.literal import LiteralStep
 from fltve_lab.model.paths import PaperPath
 from fltve_lab.control.qp_ik import QpIkController
 from fltve_lab.model.robots import load_robot
-from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.simulate import simulate
 from fltve_lab.run.sweep import run_sweep
 from fltve_lab.model.tasks import PostureTask
 

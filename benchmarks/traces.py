@@ -21,7 +21,8 @@ import sys
 import numpy as np
 
 from fltve_lab.errors import FltveError
-from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.simulate import simulate
 
 _BASE = {"duration": 4.0}
 

@@ -40,7 +40,7 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     from fltve_lab.model.robots import ROBOT_CHOICES
     from fltve_lab.formulas import FORMULAS
     from fltve_lab.model.limits import LIMIT_CHOICES
-    from fltve_lab.run.simulate import ALGORITHMS, QP_BACKEND_NAMES
+    from fltve_lab.run.config import ALGORITHMS, QP_BACKEND_NAMES
     from fltve_lab.model.tasks import TASK_CHOICES
 
     parser.add_argument("--algorithm", choices=ALGORITHMS, default="fltve",
@@ -101,7 +101,7 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _config_from(args: argparse.Namespace):
-    from fltve_lab.run.simulate import RunConfig
+    from fltve_lab.run.config import RunConfig
 
     if args.lam is not None:
         if not (math.isfinite(args.lam) and args.lam > 0):
@@ -161,7 +161,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     stdout carries exactly one JSON object whatever happens, and a divergence exits 1."""
     from fltve_lab.run.outputs import check_output_file
     from fltve_lab.model.robots import load_robot
-    from fltve_lab.run.simulate import build_controller, check_memory, initial_joints, save_trace, simulate
+    from fltve_lab.run.config import build_controller, initial_joints
+    from fltve_lab.run.results import save_trace
+    from fltve_lab.run.simulate import check_memory, simulate
 
     config = _config_from(args)
     if args.out is not None:
@@ -247,7 +249,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from fltve_lab.run.outputs import check_output_folder
-    from fltve_lab.run.simulate import RunConfig
+    from fltve_lab.run.config import RunConfig
     from fltve_lab.run.sweep import run_sweep
 
     check_output_folder(args.out)
@@ -366,7 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--quick", action="store_true", help="short runs (for a smoke test), not the paper's 80 s")
     reproduce.set_defaults(handler=_cmd_reproduce)
 
-    from fltve_lab.run.simulate import ALGORITHMS, QP_BACKEND_NAMES
+    from fltve_lab.run.config import ALGORITHMS, QP_BACKEND_NAMES
 
     sweep = commands.add_parser("sweep", help="grid over algorithm × h × width × posture (× ι × home gain): CSV of metrics and heatmaps")
     sweep.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")

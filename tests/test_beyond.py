@@ -8,7 +8,8 @@ from fltve_lab.errors import ConfigurationError
 from fltve_lab.model.kinematics import PlanarArm
 from fltve_lab.model.limits import ConstantBand, OscillatingBand, ShrinkingBand
 from fltve_lab.model.paths import PaperPath, SpatialCurvePath, spatial_plane
-from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.simulate import simulate
 from fltve_lab.model.tasks import CustomTask, make_task
 
 

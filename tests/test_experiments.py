@@ -24,7 +24,8 @@ from fltve_lab.experiments import (
 )
 from fltve_lab.formulas import get_formula
 from fltve_lab.model.robots import load_robot
-from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.simulate import simulate
 
 QUICK_S = 8.0
 QUICK_NOISE_S = 4.0

@@ -20,7 +20,8 @@ from fltve_lab.model.kinematics import PlanarArm
 from fltve_lab.model.limits import ConstantBand
 from fltve_lab.model.paths import PAPER_PATH_PERIOD
 from fltve_lab.run.reference import ContinuousSystem
-from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.simulate import simulate
 from fltve_lab.model.literal import LiteralStep
 from fltve_lab.model.solvers import assemble_w, home_pull, min_norm_pinv, min_norm_structured, nearest_solution
 from fltve_lab.run.sweep import run_sweep

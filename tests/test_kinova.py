@@ -10,7 +10,8 @@ import pytest
 
 from fltve_lab.lab.beyond import ERD_ROBOTS
 from fltve_lab.model.robots import KINOVA_Q0, ROBOT_CHOICES, default_q0, load_robot
-from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.simulate import simulate
 
 
 @pytest.fixture(scope="module")

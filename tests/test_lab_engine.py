@@ -305,7 +305,7 @@ def test_export_writes_both_controllers_in_save_trace_format(make_engine):
 
 def headless_run(config, robot, steps):
     """Both of the core's controllers for ``config`` (build_controller/build_path), stepped."""
-    from fltve_lab.run.simulate import build_controller, build_path
+    from fltve_lab.run.config import build_controller, build_path
 
     q0 = np.array(robot.q0)
     fltve = build_controller(config, robot, q0)
@@ -316,7 +316,7 @@ def headless_run(config, robot, steps):
 
 
 def test_switching_to_arm7_runs_what_build_controller_builds(make_engine):
-    from fltve_lab.run.simulate import RunConfig
+    from fltve_lab.run.config import RunConfig
 
     engine = make_engine(dt=0.01)
     engine.step(30)
@@ -349,7 +349,7 @@ def test_a_locked_joint_stays_at_its_value(make_engine, planar6):
 
 
 def test_a_task_change_applies_at_once_like_the_core(make_engine, planar6):
-    from fltve_lab.run.simulate import RunConfig, build_controller, build_path
+    from fltve_lab.run.config import RunConfig, build_controller, build_path
     from fltve_lab.model.tasks import CoupleJointsTask
 
     engine = make_engine(dt=0.01)
@@ -397,7 +397,7 @@ def test_the_shrinking_band_is_the_cores_and_is_respected(make_engine, planar6):
 
 
 def test_noise_settings_reach_the_controllers_at_once(make_engine, planar6):
-    from fltve_lab.run.simulate import RunConfig
+    from fltve_lab.run.config import RunConfig
 
     engine = make_engine(dt=0.01)
     noise = dict(joint_noise_std=1e-5, nu_noise_std=1e-3, nu_constant=2e-4, nu_periodic_amplitude=1e-3,

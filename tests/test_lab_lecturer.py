@@ -24,7 +24,8 @@ from fltve_lab.lab.gui import LAM_RANGE
 from fltve_lab.lab.inputs import SETTLE_S, ClientInputs, on_client_update, show_in_force
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.model.robots import load_robot
-from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.simulate import simulate
 
 
 @pytest.fixture

@@ -20,7 +20,8 @@ from fltve_lab.lab.gui import HOME_GAIN_RANGE
 from fltve_lab.lab.settings import HOME_GAIN_MAX, LabSettings
 from fltve_lab.model.limits import ConstantBand
 from fltve_lab.model.paths import PaperPath
-from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.simulate import simulate
 from fltve_lab.model.tasks import PostureTask
 
 BAND_LOST_BY = 34_000  # steps at ι = 0.01 s: the paper's scheme first leaves its band in cycle 7 (< 336 s)

@@ -18,7 +18,7 @@ from fltve_lab.model.literal import LiteralStep
 from fltve_lab.model.paths import CirclePath
 from fltve_lab.model.tasks import PostureTask
 from fltve_lab.model.robots import load_robot
-from fltve_lab.run.simulate import RunConfig, build_controller, build_path, initial_joints
+from fltve_lab.run.config import RunConfig, build_controller, build_path, initial_joints
 
 TOLERANCE = 1e-10
 

@@ -31,7 +31,8 @@ from fltve_lab.model.limits import ConstantBand, OscillatingBand, ShrinkingBand
 from fltve_lab.model.paths import PaperPath
 from fltve_lab.control.qp_ik import BACKEND_TOLERANCES, DEFAULT_DAMPING, QP_BACKENDS, QpIkController
 from fltve_lab.model.robots import PAPER_Q0
-from fltve_lab.run.simulate import QP_BACKEND_NAMES, RunConfig, simulate
+from fltve_lab.run.config import QP_BACKEND_NAMES, RunConfig
+from fltve_lab.run.simulate import simulate
 from fltve_lab.model.tasks import LockJointTask, PostureTask
 
 ARM = PlanarArm([1.0] * 6)

@@ -21,7 +21,8 @@ from fltve_lab.errors import ConfigurationError
 from fltve_lab.model.paths import PaperPath, make_path
 from fltve_lab.model.literal import LiteralStep
 from fltve_lab.run.reference import ContinuousSystem, continuous_history, continuous_reference, path_rate
-from fltve_lab.run.simulate import RunConfig, build_controller, simulate
+from fltve_lab.run.config import RunConfig, build_controller
+from fltve_lab.run.simulate import simulate
 
 WIDTH = np.deg2rad(15.0)
 

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.run.simulate import RunConfig, compute_metrics, save_trace, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.results import compute_metrics, save_trace
+from fltve_lab.run.simulate import simulate
 
 
 def test_metrics_on_a_hand_made_trace():

@@ -11,7 +11,8 @@ import pytest
 
 from fltve_lab.run import simulate as simulate_module
 from fltve_lab.fast import runs
-from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.simulate import simulate
 
 TRACES = ("time", "q", "slack_upper", "slack_lower", "lower", "upper", "desired", "actual", "errors")
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.run.simulate import RunConfig, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.simulate import simulate
 from fltve_lab.run.sweep import CSV_COLUMNS, run_sweep
 
 METRICS = ("steady_error_median", "steady_error_max", "max_limit_violation", "max_posture_drift")

@@ -8,7 +8,7 @@ from fltve_lab.experiments.common import (
     Claim, FIGURE_DT, PAPER_DTS, PAPER_STEADY_ERRORS, SENSITIVITY_SCALE, fit_order, run_key,
 )
 from fltve_lab.experiments.runs import _settling, _worst_violation
-from fltve_lab.run.simulate import RunResult
+from fltve_lab.run.results import RunResult
 
 
 def _decades(measured: float, claimed: float) -> float:

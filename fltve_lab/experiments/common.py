@@ -9,7 +9,7 @@ from typing import NamedTuple
 import numpy as np
 
 from fltve_lab.experiments.qp import QP_FIGURE
-from fltve_lab.run.simulate import RunResult
+from fltve_lab.run.results import RunResult
 
 
 __all__ = [

@@ -18,7 +18,7 @@ from fltve_lab.experiments.common import (
 )
 from fltve_lab.experiments.forked import ForkedCall
 from fltve_lab.model.robots import Robot
-from fltve_lab.run.simulate import RunResult
+from fltve_lab.run.results import RunResult
 
 PARALLEL_FIGURES = True
 """Render Figs. 1–4 in a forked process while the later runs go on (Linux, 2+ CPUs); False: serially."""

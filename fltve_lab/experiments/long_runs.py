@@ -26,7 +26,9 @@ from matplotlib.figure import Figure
 from fltve_lab.run.cycles import per_cycle
 from fltve_lab.model.paths import PAPER_PATH_PERIOD
 from fltve_lab.model.robots import Robot
-from fltve_lab.run.simulate import RunConfig, RunResult, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.results import RunResult
+from fltve_lab.run.simulate import simulate
 
 __all__ = ["CYCLES", "HOME_GAIN", "long_run_configs", "long_run_study", "long_run_section", "plot_long_runs"]
 

@@ -26,7 +26,9 @@ from matplotlib.figure import Figure
 
 from fltve_lab.experiments.forked import ForkedCall
 from fltve_lab.model.robots import Robot
-from fltve_lab.run.simulate import RunConfig, RunResult, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.results import RunResult
+from fltve_lab.run.simulate import simulate
 
 __all__ = ["QP_ALGORITHMS", "QP_FIGURE", "BackgroundQpRuns", "qp_key", "qp_runs", "qp_summary", "plot_qp_comparison", "qp_section"]
 

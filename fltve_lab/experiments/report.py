@@ -14,7 +14,7 @@ from fltve_lab.experiments.common import (
 from fltve_lab.experiments.runs import _settling, _worst_violation
 from fltve_lab.experiments.qp import qp_section
 from fltve_lab.experiments.long_runs import long_run_section
-from fltve_lab.run.simulate import RunResult
+from fltve_lab.run.results import RunResult
 from fltve_lab.experiments.startup import startup_section
 
 

@@ -13,7 +13,9 @@ from fltve_lab.experiments.common import (
 from fltve_lab.formulas import get_formula
 from fltve_lab.run.reference import continuous_reference
 from fltve_lab.model.robots import Robot
-from fltve_lab.run.simulate import RunConfig, RunResult, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.results import RunResult
+from fltve_lab.run.simulate import simulate
 
 
 def _simulate(config: RunConfig, robot: Robot, description: str, progress: Progress | None) -> RunResult:

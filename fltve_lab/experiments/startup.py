@@ -24,7 +24,9 @@ import numpy as np
 
 from fltve_lab.run.reference import continuous_history, continuous_reference
 from fltve_lab.model.robots import Robot
-from fltve_lab.run.simulate import RunConfig, RunResult, simulate
+from fltve_lab.run.config import RunConfig
+from fltve_lab.run.results import RunResult
+from fltve_lab.run.simulate import simulate
 
 __all__ = ["STARTUP_DTS", "STARTS", "startup_study", "startup_section"]
 

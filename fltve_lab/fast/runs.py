@@ -13,9 +13,9 @@ The rest of this module runs whole FLTVE sweeps in parallel over configurations 
 
 One configuration is a planar arm at q(t₀) with a constant band q(t₀) ± w, the posture task on
 or off, a sampling gap ι, a gain h, and the paper's path or a circle through f(q(t₀)). The run is
-exactly :func:`fltve_lab.run.simulate.simulate` of the same :class:`~fltve_lab.run.simulate.RunConfig`
+exactly :func:`fltve_lab.run.simulate.simulate` of the same :class:`~fltve_lab.run.config.RunConfig`
 (same kernels as the controller's fast step, same start-up, same divergence checks, the metrics
-of :func:`~fltve_lab.run.simulate.compute_metrics`), without storing the traces: the errors of the
+of :func:`~fltve_lab.run.results.compute_metrics`), without storing the traces: the errors of the
 last half are kept for the median, everything else is a running max.
 
 The rare pinv fallback runs inside the kernel through numba's ``np.linalg.pinv`` (LAPACK gesdd

@@ -21,7 +21,7 @@ pauses that controller only, keeping its last good state; the other carries on. 
 restart) recovers. A restart the core refuses (e.g. a robot that does not load, a task joint
 the new robot lacks) changes nothing and says why in the page.
 
-Everything the controllers run is built by the core from a :class:`~fltve_lab.run.simulate.RunConfig`
+Everything the controllers run is built by the core from a :class:`~fltve_lab.run.config.RunConfig`
 (``build_controller``, ``build_path``, ``build_task``; the band is the FLTVE controller's own
 ``build_limits`` band), so a lab run equals a headless run of the same config.
 """
@@ -63,14 +63,9 @@ from fltve_lab.lab.snapshot import (
 from fltve_lab.model.limits import JointLimits
 from fltve_lab.model.paths import Path, TargetPath
 from fltve_lab.model.robots import Robot, load_robot
-from fltve_lab.run.simulate import (
-    RunConfig,
-    build_controller,
-    build_path,
-    build_task,
-    compute_metrics,
-    sample_bounds,
-)
+from fltve_lab.run.config import RunConfig, build_controller, build_path, build_task
+from fltve_lab.run.results import compute_metrics
+from fltve_lab.run.simulate import sample_bounds
 from fltve_lab.model.tasks import make_task
 
 __all__ = ["LabEngine", "TICK_S", "STEP_BUDGET", "MAX_LAG_S", "RECORD_PERIOD_S", "WINDOW_S", "ARM_LABELS"]

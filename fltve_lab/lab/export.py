@@ -1,7 +1,7 @@
 """"Download run": the recorded window of both controllers as CSV, in the headless format.
 
 The download is a zip of ``fltve.csv`` and ``conventional.csv``, each written by
-:func:`fltve_lab.run.simulate.save_trace` (its ``# settings: {json}`` line, then one row per sample),
+:func:`fltve_lab.run.results.save_trace` (its ``# settings: {json}`` line, then one row per sample),
 so a lab run and a ``fltve-lab run`` trace read the same way, plus ``lab.json`` with the lab's
 own settings. Differences from a headless trace, stated in ``lab.json``:
 
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from fltve_lab.lab.snapshot import ArmRecord, RecordedRun
-from fltve_lab.run.simulate import RunMetrics, RunResult, compute_metrics, save_trace
+from fltve_lab.run.results import RunMetrics, RunResult, compute_metrics, save_trace
 
 __all__ = ["run_result", "export_zip", "EXPORT_NAME"]
 

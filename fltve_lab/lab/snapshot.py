@@ -14,7 +14,7 @@ import numpy as np
 from fltve_lab.run.cycles import CycleMetrics
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.model.robots import Robot
-from fltve_lab.run.simulate import RunConfig, reach
+from fltve_lab.run.config import RunConfig, reach
 from fltve_lab.model.tasks import LinearTask
 
 __all__ = [

@@ -26,7 +26,7 @@ from fltve_lab.errors import ConfigurationError, DivergenceError
 from fltve_lab.fast.runs import RATE_STEP, continuous_rate_function
 from fltve_lab.model.paths import Path
 from fltve_lab.model.robots import Robot, load_robot
-from fltve_lab.run.simulate import RunConfig, build_controller, build_path, initial_joints
+from fltve_lab.run.config import RunConfig, build_controller, build_path, initial_joints
 from fltve_lab.model.solvers import home_pull, nearest_solution
 
 __all__ = ["ContinuousSystem", "continuous_history", "continuous_reference", "path_rate"]

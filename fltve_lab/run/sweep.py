@@ -4,8 +4,8 @@ The algorithm is a dimension, so one sweep compares the FLTVE (18), the conventi
 (19) and QP-based IK (:mod:`fltve_lab.control.qp_ik`) cell for cell on the same grid. The home gain c of
 FLTVE's repeatable variant is FLTVE's alone: the other algorithms run once, at c = 0.
 
-Each grid cell is one :class:`~fltve_lab.run.simulate.RunConfig` and gets the metrics of
-:func:`~fltve_lab.run.simulate.compute_metrics` (steady tracking error median/max over the last half,
+Each grid cell is one :class:`~fltve_lab.run.config.RunConfig` and gets the metrics of
+:func:`~fltve_lab.run.results.compute_metrics` (steady tracking error median/max over the last half,
 worst limit margin, posture drift), exactly as :func:`~fltve_lab.run.simulate.simulate` would report
 them. For a planar arm with the paper's path or a circle, a constant band, posture on/off and no
 disturbance, all cells run compiled and in parallel over the CPU cores
@@ -40,7 +40,8 @@ from fltve_lab.formulas import get_formula
 from fltve_lab.model.kinematics import PlanarArm
 from fltve_lab.model.paths import CirclePath, PaperPath
 from fltve_lab.model.robots import Robot, load_robot
-from fltve_lab.run.simulate import ALGORITHMS, RunConfig, build_path, initial_joints, simulate
+from fltve_lab.run.config import ALGORITHMS, RunConfig, build_path, initial_joints
+from fltve_lab.run.simulate import simulate
 
 __all__ = ["SweepCell", "SweepResult", "run_sweep", "CSV_COLUMNS"]
 
@@ -192,7 +193,7 @@ def run_sweep(
         home_gains: Home gains c (1/s) of FLTVE's repeatable variant (0 = the paper's step);
             default ``(base.home_gain,)``. Heatmaps are drawn per value. FLTVE only: the other
             algorithms run at c = 0.
-        algorithms: Any of :data:`fltve_lab.run.simulate.ALGORITHMS`; default ``(base.algorithm,)``.
+        algorithms: Any of :data:`fltve_lab.run.config.ALGORITHMS`; default ``(base.algorithm,)``.
         out_dir: Where to write ``sweep.csv`` and ``heatmap_*.png`` (created); None writes nothing.
         figures: Whether to draw the heatmaps (needs ``out_dir``).
         progress: Called as progress(done_cells, total_cells) after each batch.
