@@ -39,7 +39,8 @@ import numpy as np
 
 from _proc import rss_mb  # benchmarks/ is on sys.path when a script runs
 
-from fltve_lab.lab.app import LabServer, serve
+from fltve_lab.lab.app import serve
+from fltve_lab.lab.server import LabServer
 from tests.headless import launch_chromium
 from fltve_lab.lab.settings import LabSettings
 
@@ -171,7 +172,7 @@ def _sample(lab: LabServer, timers: list[StepTimer], histogram: Histogram, wall0
     steps = np.concatenate([timer.take() for timer in timers])
     histogram.add(steps)
     snapshot = lab.engine.latest
-    ticks = lab.engine._tick_ms.view()[:, 0]  # the engine's last 500 ticks (≈ 10 s when playing)
+    ticks = lab.engine._pacer._tick_ms.view()[:, 0]  # the engine's last 500 ticks (≈ 10 s when playing)
     return Sample(
         wall_s=time.perf_counter() - wall0,
         sim_s=snapshot.time - sim0,
@@ -202,7 +203,7 @@ def run(seconds: float, every: float, clients: int, robot: str, dt: float) -> di
         if errors:
             raise RuntimeError(f"the Chromium clients failed to start: {errors[0]}")
         # Wrap before Play, while the engine thread sleeps paused: it is the only caller after.
-        timers = [StepTimer(arm.controller) for arm in lab.engine._arms]
+        timers = [StepTimer(arm.controller) for arm in lab.engine._run.arms]
         histogram = Histogram()
         lab.engine.play()
         start = lab.engine.wait_for(lambda s: s.playing, timeout=10)

@@ -16,7 +16,8 @@ import qpsolvers
 
 from fltve_lab.controllers import ConventionalController, FltveController
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.lab.engine import ARM_LABELS, LabEngine
+from fltve_lab.lab.arms import ARM_LABELS
+from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import BASELINE_LABELS, _arm_rows, h_status
 from fltve_lab.lab.settings import BASELINES, LabSettings
 from fltve_lab.limits import ConstantBand

@@ -14,7 +14,7 @@ import urllib.request
 import pytest
 from viser import _messages
 
-from fltve_lab.lab.app import PREPARING_NOTICE, LabServer
+from fltve_lab.lab.server import PREPARING_NOTICE, LabServer
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.settings import LabSettings
 

@@ -228,7 +228,7 @@ def test_history_memory_stays_flat_over_long_runs(make_engine):
     engine = make_engine(dt=0.1, lam=1.0)  # record every step: 600 samples fill the 60 s window
     engine.step(700)
     steps_done(engine, 700)
-    rings = engine._arm_rings + [engine._shared_ring]
+    rings = engine._run.recorder.arm_rings + [engine._run.recorder.shared]
     arrays = [ring._data for ring in rings]
     sizes = [ring._data.nbytes for ring in rings]
     engine.step(700)
@@ -359,7 +359,7 @@ def test_a_task_change_applies_at_once_like_the_core(make_engine, planar6):
     engine.step(1300)
     snapshot = steps_done(engine, 1500)
     assert snapshot.epoch == 1, "a task change must not restart the run"
-    assert engine._fltve.task == CoupleJointsTask(1, 3)
+    assert engine._run.fltve.task == CoupleJointsTask(1, 3)
     config = RunConfig(dt=0.01, gain=0.1)
     q0 = np.array(planar6.q0)
     fltve, path = build_controller(config, planar6, q0), build_path(config, planar6, q0)
@@ -406,7 +406,7 @@ def test_noise_settings_reach_the_controllers_at_once(make_engine, planar6):
     engine.step(300)
     snapshot = steps_done(engine, 300)
     assert snapshot.epoch == 1, "disturbances apply without a restart"
-    for arm in engine._arms:
+    for arm in engine._run.arms:
         disturbance = arm.controller.disturbance
         assert {name: getattr(disturbance, name) for name in noise} == noise
     config = RunConfig(dt=0.01, gain=0.1, **noise)
@@ -418,7 +418,7 @@ def test_noise_settings_reach_the_controllers_at_once(make_engine, planar6):
     engine.wait_for(lambda s: s.settings.joint_noise_std == 0.0)
     engine.step(1)
     steps_done(engine, 301)
-    assert all(arm.controller.disturbance is None for arm in engine._arms)
+    assert all(arm.controller.disturbance is None for arm in engine._run.arms)
 
 
 def test_formula_choice_changes_the_fltve_formula_only(make_engine):
@@ -428,8 +428,8 @@ def test_formula_choice_changes_the_fltve_formula_only(make_engine):
     engine = make_engine(dt=0.01)
     engine.update(formula="euler")
     snapshot = engine.wait_for(lambda s: s.epoch == 2)
-    assert engine._fltve.formula is EULER and engine._arms[1].controller.formula is CONVENTIONAL
-    assert engine._configs["fltve"].formula_name == "euler"
+    assert engine._run.fltve.formula is EULER and engine._run.arms[1].controller.formula is CONVENTIONAL
+    assert engine._run.configs["fltve"].formula_name == "euler"
     # h = 0.26: beyond the paper's formula (h < 0.2397), inside Euler's (h < 2) and (19)'s (h < 0.2808).
     assert h_status(LabSettings(lam=26.0, formula="paper"))[1] is True
     line, warns = h_status(LabSettings(lam=26.0, formula="euler"))

@@ -31,7 +31,8 @@ from viser import _messages
 from websockets.asyncio.client import connect
 
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.lab.app import LabServer, serve
+from fltve_lab.lab.app import serve
+from fltve_lab.lab.server import LabServer
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import LAM_RANGE, PATH_LABELS, WIDTH_RANGE_DEG
 from fltve_lab.lab.settings import LabSettings
@@ -343,8 +344,8 @@ def test_page_shows_a_gizmo_dragged_out_of_reach_and_keeps_serving(faulty_lab, p
     _drag_gizmo(lab, np.array([100.0, 100.0, 0.0]))  # the arm reaches 6 m
     # The scene hands the drag to the engine from viser's callback pool: wait until it landed,
     # or the target would jump mid-run (a different fault: an infinite l̇_d).
-    assert eventually(lambda: not np.allclose(lab.engine._path.position(0.0), start.target))
-    np.testing.assert_allclose(lab.engine._path.position(0.0), [0.98 * 6 / np.sqrt(2)] * 2, rtol=1e-12)
+    assert eventually(lambda: not np.allclose(lab.engine._run.path.position(0.0), start.target))
+    np.testing.assert_allclose(lab.engine._run.path.position(0.0), [0.98 * 6 / np.sqrt(2)] * 2, rtol=1e-12)
     lab.engine.step(400)
     snapshot = lab.engine.wait_for(lambda s: s.step == 400, timeout=30)
     assert snapshot.arms[0].failure is not None and snapshot.arms[1].failure is None
@@ -422,18 +423,18 @@ def test_a_restart_that_fails_unexpectedly_is_tried_once_and_the_engine_survives
     # The hostile trial: a restart that raised MemoryError (ι = 1e-12) was retried every tick
     # at full CPU; then robot = planar12 failed after the robot had been swapped in, so the
     # error handler's own _publish() raised and the engine thread died for good.
-    import fltve_lab.lab.engine as engine_module
+    import fltve_lab.lab.recorder as recorder_module
 
     engine = make_engine(planar6, dt=0.01)
     rebuilds = CountingRebuilds(engine)
-    real_ring, failing = engine_module.RingBuffer, [True]
+    real_ring, failing = recorder_module.RingBuffer, [True]
 
     def ring(capacity: int, width: int):
         if failing[0]:
             raise MemoryError("injected: no memory for the history")
         return real_ring(capacity, width)
 
-    monkeypatch.setattr(engine_module, "RingBuffer", ring)
+    monkeypatch.setattr(recorder_module, "RingBuffer", ring)
     engine.update(dt=0.001)
     snapshot = engine.wait_for(lambda s: s.message is not None)
     assert snapshot.message == "not applied: MemoryError: injected: no memory for the history"
@@ -457,7 +458,7 @@ def test_the_trials_tiny_sampling_gap_no_longer_asks_for_terabytes(make_engine, 
     engine.update(dt=1e-12)
     snapshot = engine.wait_for(lambda s: s.epoch == 2)
     assert snapshot.message is None and snapshot.settings.dt == 1e-12
-    assert max(arm.batch.shape[0] for arm in engine._arms) == engine_module_max_batch()
+    assert max(arm.batch.shape[0] for arm in engine._run.arms) == engine_module_max_batch()
     engine.update(robot="planar12")
     assert engine.wait_for(lambda s: s.robot.n == 12).epoch == 3
     engine.step(3)
@@ -466,7 +467,7 @@ def test_the_trials_tiny_sampling_gap_no_longer_asks_for_terabytes(make_engine, 
 
 
 def engine_module_max_batch() -> int:
-    from fltve_lab.lab.engine import MAX_BATCH
+    from fltve_lab.lab.arms import MAX_BATCH
 
     return MAX_BATCH
 

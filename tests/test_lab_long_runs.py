@@ -125,7 +125,7 @@ def test_the_page_has_the_home_gain_control_the_drift_readout_and_the_notice(pla
         assert _eventually(lambda: gui.alert.visible and "drift of the self-motion" in gui.alert.content)
         gui.home_gain.value = 0.1  # the control reaches FLTVE's controller at once
         engine.wait_for(lambda s: s.settings.home_gain == 0.1)
-        assert engine._arms[0].controller.home_gain == 0.1 and engine.latest.epoch == 1
+        assert engine._run.arms[0].controller.home_gain == 0.1 and engine.latest.epoch == 1
         gui.lam.value = 23.6  # h = 0.236: inside (0, 0.2397) but within 5 % of it
         engine.wait_for(lambda s: s.settings.lam == 23.6)
         assert _eventually(lambda: "within 5% of the stable limit" in gui.h_line.content
@@ -176,7 +176,7 @@ def test_a_client_home_gain_outside_the_control_is_refused_on_the_server(planar6
 
         notes = asyncio.run(scenario())
         assert len(notes) == 1 and notes[0].startswith(f"'Home gain c (1/s)': {reason}")
-        assert lab.engine.settings.home_gain == 0.0 and lab.engine._arms[0].controller.home_gain == 0.0
+        assert lab.engine.settings.home_gain == 0.0 and lab.engine._run.arms[0].controller.home_gain == 0.0
     finally:
         lab.stop()
 
@@ -197,6 +197,6 @@ def test_a_client_home_gain_on_the_grid_reaches_the_fltve_controller(planar6):
 
         asyncio.run(scenario())
         lab.engine.wait_for(lambda s: s.settings.home_gain == 0.25)
-        assert lab.engine._arms[0].controller.home_gain == 0.25 and lab.gui.home_gain.value == 0.25
+        assert lab.engine._run.arms[0].controller.home_gain == 0.25 and lab.gui.home_gain.value == 0.25
     finally:
         lab.stop()

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from viser import _messages
 
-from fltve_lab.lab.app import PortInUseError, serve
+from fltve_lab.lab.app import serve
+from fltve_lab.lab.server import PortInUseError
 from fltve_lab.lab.gui import LAM_RANGE, PATH_LABELS, RUN_BUTTONS, SPEED_RANGE, WIDTH_RANGE_DEG
 from fltve_lab.lab.plots import ALL_JOINTS
 from fltve_lab.lab.settings import DT_CHOICES
@@ -82,18 +83,18 @@ def test_controls_change_what_the_engine_runs(lab):
     lab.gui.posture.value = False
     snapshot = engine.wait_for(lambda s: s.settings.lam == 4.0 and not s.settings.posture)
     assert snapshot.epoch == 1, "λ and the posture task apply without a restart"
-    assert engine._arms[0].controller.gain == pytest.approx(0.04)
-    assert engine._arms[0].controller.task is None
+    assert engine._run.arms[0].controller.gain == pytest.approx(0.04)
+    assert engine._run.arms[0].controller.task is None
     lab.gui.dt.value = "0.001"
     snapshot = engine.wait_for(lambda s: s.epoch == 2)
     assert snapshot.settings.dt == 0.001 and snapshot.step == 0
     # "Keep h = λι" (on by default, the paper's way): λ = h/ι = 0.04/0.001
     assert snapshot.settings.lam == 40.0
-    assert engine._arms[1].controller.gain == pytest.approx(0.04)
+    assert engine._run.arms[1].controller.gain == pytest.approx(0.04)
     lab.gui.keep_h.value = False
     lab.gui.dt.value = "0.01"
     snapshot = engine.wait_for(lambda s: s.settings.dt == 0.01)
-    assert snapshot.settings.lam == 40.0 and engine._arms[1].controller.gain == pytest.approx(0.4)  # λ kept
+    assert snapshot.settings.lam == 40.0 and engine._run.arms[1].controller.gain == pytest.approx(0.4)  # λ kept
     lab.gui.dt.value = "0.001"
     engine.wait_for(lambda s: s.settings.dt == 0.001)
     lab.gui.width.value = 20.0
@@ -155,7 +156,7 @@ def test_dragging_the_gizmo_changes_the_desired_path(lab):
     assert _eventually(lambda: lab.scene.gizmo.visible)
     goal = start.target_scene + np.array([-0.4, 0.25, 0.0])
     _drag_gizmo(lab, goal)
-    assert _eventually(lambda: np.allclose(lab.engine._path.position(0.0), goal[:2], atol=1e-12))
+    assert _eventually(lambda: np.allclose(lab.engine._run.path.position(0.0), goal[:2], atol=1e-12))
     lab.engine.step(400)
     snapshot = lab.engine.wait_for(lambda s: s.step == 400)
     np.testing.assert_allclose(snapshot.target, goal[:2], rtol=0, atol=1e-12)
@@ -296,7 +297,7 @@ def test_task_preset_from_the_page_applies_at_once(lab):
     beyond.task.value = TASK_LABELS["lock"]
     beyond.lock_joint.value = "2"
     snapshot = lab.engine.wait_for(lambda s: s.task.name == "lock:2")
-    assert snapshot.epoch == 1 and lab.engine._fltve.task == LockJointTask(1)
+    assert snapshot.epoch == 1 and lab.engine._run.fltve.task == LockJointTask(1)
     assert _eventually(lambda: "A = [0 1 0 0 0 0]" in beyond.task_line.content)
     assert _eventually(lambda: lab.gui.posture.value is False and beyond.lock_joint.visible)
     assert _eventually(lambda: lab.plots.joint_sum.title == "q2 (layer-4 task lock:2: held constant)")
@@ -313,7 +314,7 @@ def test_limits_formula_and_noise_from_the_page(lab):
     assert lab.engine.wait_for(lambda s: s.settings.limits == "oscillating").epoch == 2
     beyond.formula.value = FORMULA_LABELS["euler"]
     assert lab.engine.wait_for(lambda s: s.settings.formula == "euler").epoch == 3
-    assert lab.engine._fltve.formula is EULER
+    assert lab.engine._run.fltve.formula is EULER
     assert _eventually(lambda: "Euler forward: order 1, stable for 0 < h < 2.0000" in beyond.formula_line.content)
     beyond.noise["joint_noise_std"].value = 1e-4
     beyond.noise["seed"].value = 5
@@ -321,7 +322,7 @@ def test_limits_formula_and_noise_from_the_page(lab):
     assert snapshot.epoch == 3, "noise applies at once"
     lab.engine.step(1)
     lab.engine.wait_for(lambda s: s.step == 1)
-    disturbance = lab.engine._fltve.disturbance
+    disturbance = lab.engine._run.fltve.disturbance
     assert (disturbance.joint_noise_std, disturbance.seed) == (1e-4, 5)
     lab.engine.step(500)
     snapshot = lab.engine.wait_for(lambda s: s.step == 501, timeout=30)

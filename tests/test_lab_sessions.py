@@ -15,7 +15,8 @@ import weakref
 import numpy as np
 import pytest
 
-from fltve_lab.lab.app import LabServer, release_memory
+from fltve_lab.lab.server import LabServer
+from fltve_lab.lab.sessions import release_memory
 from fltve_lab.lab.lecture import VIEWER_NOTE
 from fltve_lab.lab.sessions import SessionIds, full_message, idle_message
 from fltve_lab.lab.settings import LabSettings
@@ -90,7 +91,7 @@ def test_two_tabs_are_two_labs_each_engine_runs_its_own_lambda(planar6):
             for tab, lam in ((first, 4.0), (second, 17.5)):
                 engine = session_of(lab, tab).engine
                 engine.wait_for(lambda s, lam=lam: s.settings.lam == lam, timeout=10)
-                gains = [arm.controller.gain for arm in engine._arms]
+                gains = [arm.controller.gain for arm in engine._run.arms]
                 np.testing.assert_allclose(gains, [lam * 0.01] * 2, rtol=0, atol=1e-15)
             # Play in the first tab runs the first lab only.
             session_of(lab, first).engine.wait_for(lambda s: s.time > 0.2, timeout=10)
@@ -337,7 +338,7 @@ def test_one_stepper_thread_can_tick_every_session(planar6):
     """The other engine design (LabServer(engine_threads=False)): one Stepper ticks every
     session's engine; each keeps its own clock and λ, and a paused one costs no ticks."""
     from fltve_lab.lab.engine import LabEngine
-    from fltve_lab.lab.pacing import Stepper
+    from fltve_lab.lab.stepper import Stepper
 
     stepper = Stepper().start()
     engines = [LabEngine(planar6, LabSettings(lam=lam)) for lam in (4.0, 8.0, 12.0)]
@@ -353,7 +354,7 @@ def test_one_stepper_thread_can_tick_every_session(planar6):
         engines[2].step(7)
         assert engines[2].wait_for(lambda s: s.step == 7).step == 7
         for engine, lam in zip(engines, (4.0, 8.0, 12.0)):
-            np.testing.assert_allclose([arm.controller.gain for arm in engine._arms], [lam * 0.01] * 2, atol=1e-15)
+            np.testing.assert_allclose([arm.controller.gain for arm in engine._run.arms], [lam * 0.01] * 2, atol=1e-15)
         assert stepper.ticks > ticks and stepper.engines == 3
         stepper.remove(engines[0])
         assert stepper.engines == 2

@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -17,4 +18,6 @@ def test_import_layers_and_the_viser_free_core_hold():
     assert command, "lint-imports (import-linter, in the test extra) is not installed"
     completed = subprocess.run([command, "--no-cache"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert completed.returncode == 0, completed.stdout + completed.stderr
-    assert "Contracts: 3 kept, 0 broken." in completed.stdout
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
+    assert len(contracts) >= 4  # the package's layers, experiments/, lab/ and the viser-free core
+    assert f"Contracts: {len(contracts)} kept, 0 broken." in completed.stdout

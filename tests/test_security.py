@@ -22,17 +22,9 @@ from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.lab import security
-from fltve_lab.lab.security import (
-    Guard,
-    HardeningError,
-    harden,
-    is_loopback,
-    make_token,
-    normalize_origin,
-    page_url,
-    token_cookie_name,
-)
+from fltve_lab.lab import policy, security
+from fltve_lab.lab.policy import is_loopback, make_token, normalize_origin, page_url, token_cookie_name
+from fltve_lab.lab.security import Guard, HardeningError, harden
 
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 TOKEN = "s3cret-token_for.tests"
@@ -427,8 +419,8 @@ def test_a_malformed_cookie_from_another_app_does_not_hide_the_token(bare_server
 
 def test_cookie_values():
     name = "fltve_lab_token_8080"
-    assert security.cookie_values([f'a=1; {name}="q-1"; b', f"{name}=q-2"], name) == ["q-1", "q-2"]
-    assert security.cookie_values(["garbage without equals", f" {name} = v "], name) == ["v"]
+    assert policy.cookie_values([f'a=1; {name}="q-1"; b', f"{name}=q-2"], name) == ["q-1", "q-2"]
+    assert policy.cookie_values(["garbage without equals", f" {name} = v "], name) == ["v"]
 
 
 def test_an_allowed_origin_matches_its_scheme_and_port_only():
@@ -496,7 +488,7 @@ def test_harden_twice_is_refused(bare_server):
 
 def test_viser_internals_are_where_harden_expects(bare_server):
     """Fails loudly when a viser upgrade moves a hook harden() relies on (tested: 1.1.1)."""
-    ws_server = security._find_websocket_server(bare_server)
+    ws_server = security.find_websocket_server(bare_server)
     assert ws_server.process_request.__name__ == "viser_http_server"
     assert _messages.ShareUrlRequest in bare_server._websock_server._incoming_handlers
     assert "share.viser.studio" in viser._viser.ViserServer.request_share_url.__code__.co_consts
@@ -510,7 +502,7 @@ def test_viser_internals_are_where_harden_expects(bare_server):
 
 
 def test_serve_policy_checks_port_token_and_origins_and_tokens_a_network_bind():
-    from fltve_lab.lab.security import serve_policy
+    from fltve_lab.lab.policy import serve_policy
 
     for port in (99999, -1, 8080.0, True):
         with pytest.raises(ConfigurationError) as info:
@@ -520,14 +512,14 @@ def test_serve_policy_checks_port_token_and_origins_and_tokens_a_network_bind():
         serve_policy("127.0.0.1", 8080, token="short")
     assert serve_policy("127.0.0.1", 0) == ("127.0.0.1", 0, None, False, ())
     network = serve_policy("0.0.0.0", 8080, allowed_origins="https://Lab.Example.org")
-    assert network.token_generated and security._TOKEN_PATTERN.fullmatch(network.token)
+    assert network.token_generated and policy.TOKEN_PATTERN.fullmatch(network.token)
     assert network.allowed_origins == ("https://lab.example.org:443",)
     assert serve_policy("0.0.0.0", 8080).token != network.token  # fresh each start
     assert serve_policy("0.0.0.0", 8080, token="mine-1234") == ("0.0.0.0", 8080, "mine-1234", False, ())
 
 
 def test_harden_refuses_changed_internals(bare_server, monkeypatch):
-    ws_server = security._find_websocket_server(bare_server)
+    ws_server = security.find_websocket_server(bare_server)
     monkeypatch.setattr(ws_server, "process_request", lambda connection, request: None)
     with pytest.raises(HardeningError, match=r"^viser's HTTP hook is .*expected its viser_http_server"):
         harden(bare_server)
@@ -599,13 +591,13 @@ def test_bad_token_is_a_configuration_error(bare_server):
     with pytest.raises(ConfigurationError, match="got 12"):
         harden(bare_server, token="has space &x")
     # Nothing was installed by the failed calls.
-    assert security._find_websocket_server(bare_server).process_request.__name__ == "viser_http_server"
+    assert security.find_websocket_server(bare_server).process_request.__name__ == "viser_http_server"
 
 
 def test_make_token_is_random_and_url_safe():
     tokens = {make_token() for _ in range(50)}
     assert len(tokens) == 50
-    assert all(security._TOKEN_PATTERN.fullmatch(t) and len(t) == 32 for t in tokens)
+    assert all(policy.TOKEN_PATTERN.fullmatch(t) and len(t) == 32 for t in tokens)
 
 
 def test_page_url():

@@ -19,7 +19,8 @@ from fltve_lab.errors import FltveError
 from fltve_lab.formulas import CONVENTIONAL, EDGE_MARGIN, EULER, FORMULAS
 from fltve_lab.lab.advice import PRESETS, band_exit_advice, keep_h_lam
 from fltve_lab.lab.beyond import FORMULA_LABELS, BeyondControls, _set
-from fltve_lab.lab.engine import ARM_LABELS, LabEngine
+from fltve_lab.lab.arms import ARM_LABELS
+from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.export import EXPORT_NAME, export_zip
 from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
 from fltve_lab.lab.scene import LEGEND

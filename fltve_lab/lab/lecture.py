@@ -37,7 +37,8 @@ from websockets.datastructures import Headers
 from websockets.http11 import Response
 
 from fltve_lab.errors import FltveError
-from fltve_lab.lab.security import TESTED_VISER, HardeningError, _host_port, is_loopback
+from fltve_lab.lab.policy import host_port, is_loopback
+from fltve_lab.lab.security import TESTED_VISER, HardeningError
 from fltve_lab.lab.sessions import SESSION_PREFIX, SessionManager
 
 __all__ = ["Lecture", "ReadOnly", "ReadOnlyEngine", "VIEWER_NOTE", "PRESENTER_PARAM", "presenter_cookie_name",
@@ -168,7 +169,7 @@ class Lecture:
         except Exception:
             peer = ""
         try:
-            host, _ = _host_port(headers.get("Host", ""), "http")
+            host, _ = host_port(headers.get("Host", ""), "http")
         except ValueError:
             return False
         if self._local and is_loopback(str(peer)) and is_loopback(host):

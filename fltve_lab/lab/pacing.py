@@ -1,185 +1,155 @@
-"""One thread that ticks every session's engine in turn (the classroom's engine design).
+"""Real-time pacing of one engine: how many steps a tick owes, and whether it keeps up.
 
-Each :class:`~fltve_lab.lab.engine.LabEngine` can run its own thread (:meth:`LabEngine.start`),
-which is what the lab does by default. Thirty sessions are then thirty threads each waking 50
-times a second to fight for the GIL; a :class:`Stepper` instead owns one thread that calls
-:meth:`LabEngine.tick` on every engine that is due, round-robin, and sleeps until the next
-one is due (a paused engine is never due until a request wakes it). Pacing stays per engine
-(each owes ``speed × Δwall / ι`` steps since its own last tick), so a late tick catches up
-its steps instead of losing simulated time. ``benchmarks/classroom.py --engine stepper``
-measures it against the default: on this shared 2-core machine, under other jobs' load, thirty
-threads got more CPU and kept real time better than the one stepper (README "Sessions"), so
-the lab uses ``LabServer(engine_threads=False)`` only when asked.
+Every tick (about 50 Hz) an engine owes ``speed × Δwall / ι`` steps and runs them in one
+batch, but stops stepping after :data:`STEP_BUDGET` of the tick so the GIL is left to the web
+server and the display. Debt beyond :data:`MAX_LAG_S` of wall time is dropped rather than
+caught up in a burst, and the measured ratio of simulated to wall time says honestly whether
+the engine keeps up ("behind real time" in the page).
 
-The stepper's load (the share of wall time spent ticking over the last second) and whether
-any engine is behind real time tell the display when to give way: the simulation has
-priority over the page.
+All of it reads one injected wall clock (seconds), so a test drives the pacing with a clock of
+its own and never depends on how fast the machine is.
 """
 
 from __future__ import annotations
 
 import math
-import threading
-import time as _time
 from collections import deque
 from collections.abc import Callable
 
-from fltve_lab.lab.engine import TICK_S, LabEngine
+import numpy as np
 
-__all__ = ["Stepper"]
+from fltve_lab.lab.ring import RingBuffer
+from fltve_lab.lab.snapshot import RealTimeStats
 
-_LOAD_WINDOW_S = 1.0
+__all__ = ["Pacer", "TICK_S", "STEP_BUDGET", "MAX_LAG_S", "PUBLISH_MIN_S", "PUBLISH_MAX_S"]
 
-MANY = 8
-"""From this many engines on, each is ticked every 40 ms instead of 20 ms."""
+TICK_S = 0.02
+"""Engine tick (s): steps are batched per tick; parameters apply at tick boundaries."""
 
+STEP_BUDGET = 0.7
+"""Fraction of a tick the engine may spend stepping; the rest is left to the server."""
 
-class _StepperWake:
-    """Stands in for an engine's wake event: a request makes the engine due at once."""
+MAX_LAG_S = 0.25
+"""Wall-time debt (s) beyond which owed steps are dropped instead of caught up."""
 
-    def __init__(self, stepper: "Stepper", engine: LabEngine):
-        self._stepper = stepper
-        self._engine = engine
+PUBLISH_MIN_S = 0.04
+"""While playing, snapshots are at least this far apart (s): the display's period (25 Hz)."""
 
-    def set(self) -> None:
-        self._stepper._make_due(self._engine)
+PUBLISH_MAX_S = 0.25
+"""... and at most this far apart even when no display takes them (tests, headless use)."""
 
-    def clear(self) -> None:  # the stepper's own event is cleared by its loop
-        pass
-
-    def wait(self, timeout: float | None = None) -> bool:  # never waited on: the stepper sleeps
-        return False
+_RATE_WINDOW_S = 2.0
 
 
-class Stepper:
-    """Ticks many engines from one thread.
+class Pacer:
+    """The step debt, the simulated/wall-time ratio and the tick durations of one engine.
+
+    Touched by the thread that ticks the engine only (its own, or a Stepper's).
 
     Args:
-        clock: Monotonic wall clock in seconds (the engines' own clocks pace the simulation).
-        name: Thread name.
+        clock: Wall clock in seconds (injectable for tests).
 
     Attributes:
-        ticks: Engine ticks run so far.
+        clock: The wall clock.
+        playing: Whether the last tick advanced simulated time.
+        dropped_s: Simulated seconds skipped since the last restart because the engine could
+            not keep up.
+        published_at: Wall time of the last published snapshot.
+        taken: Whether a display took the last snapshot (then the next may come sooner).
     """
 
-    def __init__(self, clock: Callable[[], float] = _time.perf_counter, name: str = "fltve-lab-stepper"):
-        self._clock = clock
-        self._name = name
-        self._lock = threading.Lock()
-        self._due: dict[LabEngine, float] = {}
-        self._order: list[LabEngine] = []
-        self._event = threading.Event()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._busy: deque[tuple[float, float]] = deque()
-        self.ticks = 0
-        self.cpu_s = 0.0
-        """CPU seconds the thread has used (``time.thread_time``), for the benchmarks."""
+    def __init__(self, clock: Callable[[], float]):
+        self.clock = clock
+        self.playing = False
+        self.dropped_s = 0.0
+        self.published_at = -math.inf
+        self.taken = True
+        self._last_wall = clock()
+        self._debt = 0.0
+        self._rate_window: deque[tuple[float, float, int]] = deque()
+        self._tick_ms = RingBuffer(500, 1)
+        self._tick_stats: tuple[float, float] = (math.nan, math.nan)
+        self._tick_stats_at = -math.inf
 
-    def start(self) -> "Stepper":
-        """Start the thread (idempotent); returns self."""
-        with self._lock:
-            if self._thread is None:
-                self._thread = threading.Thread(target=self._run, name=self._name, daemon=True)
-                self._thread.start()
-        return self
+    def restart(self) -> None:
+        """A restart from q(t₀): nothing dropped yet, no rate measured yet."""
+        self.dropped_s = 0.0
+        self._rate_window.clear()
 
-    def stop(self, timeout: float = 5.0) -> None:
-        """Stop the thread; the engines keep their state (and stop being ticked)."""
-        self._stop.set()
-        self._event.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
+    def clear_rate(self) -> None:
+        """Forget the measured rate (the speed changed: the old window would mislead)."""
+        self._rate_window.clear()
 
-    @property
-    def running(self) -> bool:
-        """Whether the thread is alive."""
-        return self._thread is not None and self._thread.is_alive()
+    def owed(self, now: float, speed: float, dt: float) -> int:
+        """Whole steps owed at wall time ``now`` by a playing engine at ``speed`` × real time, ι = ``dt``.
 
-    def add(self, engine: LabEngine) -> None:
-        """Tick ``engine`` from now on (it must not run its own thread)."""
-        if engine._thread is not None:
-            raise RuntimeError("this engine already runs its own thread")
-        engine._wake = _StepperWake(self, engine)
-        engine._driver = self
-        with self._lock:
-            self._due[engine] = -math.inf
-            self._order.append(engine)
-        self._event.set()
+        The first playing tick after a pause owes nothing for the time spent paused.
+        """
+        if not self.playing:
+            self._last_wall, self._debt = now, 0.0
+            self._rate_window.clear()
+        self._debt += speed * (now - self._last_wall) / dt
+        return int(self._debt)
 
-    def remove(self, engine: LabEngine) -> None:
-        """Stop ticking ``engine`` (its session closed); waits for a tick in progress."""
-        with self._lock:
-            self._due.pop(engine, None)
-            if engine in self._order:
-                self._order.remove(engine)
-        with engine._ticking:
-            pass  # a tick in progress on the stepper's thread has finished
+    def paid(self, done: int, now: float, speed: float, dt: float, step: int) -> None:
+        """``done`` of the owed steps ran (the engine is now at ``step``): drop debt beyond
+        :data:`MAX_LAG_S` (skip ahead rather than burst, and say so) and note the rate."""
+        self._debt -= done
+        cap = speed * MAX_LAG_S / dt
+        if self._debt > cap:
+            self.dropped_s += (self._debt - cap) * dt
+            self._debt = cap
+        window = self._rate_window
+        window.append((now, step * dt, step))
+        while len(window) > 2 and now - window[0][0] > _RATE_WINDOW_S:
+            window.popleft()
 
-    @property
-    def engines(self) -> int:
-        """How many engines are ticked."""
-        with self._lock:
-            return len(self._order)
+    def end_tick(self, started: float, playing: bool) -> None:
+        """The tick that began at ``started`` is over; ``playing`` is what it did."""
+        self._last_wall, self.playing = started, playing
 
-    @staticmethod
-    def _period(engines: int) -> float:
-        """Seconds between two ticks of a playing engine: the engine's own 20 ms for a few
-        sessions, 40 ms from :data:`MANY` on (twice the steps per tick: each tick has a fixed
-        cost, and a classroom pays it 30 times over; the display shows 25 Hz at most anyway)."""
-        return 0.0 if engines < MANY else 2 * TICK_S - 0.005
+    def worked(self, seconds: float) -> None:
+        """A tick took ``seconds`` of wall time (the page's tick percentiles, while playing)."""
+        if self.playing:
+            self._tick_ms.append(np.array([seconds * 1e3]))
 
-    def _make_due(self, engine: LabEngine) -> None:
-        with self._lock:
-            if engine in self._due:
-                self._due[engine] = -math.inf
-        self._event.set()
+    def publish_due(self, now: float) -> bool:
+        """Whether a playing engine should publish a snapshot at ``now``: one per display period
+        at most (sooner when the display has taken the last one), at least every PUBLISH_MAX_S."""
+        since = now - self.published_at
+        return since >= PUBLISH_MAX_S or (self.taken and since >= PUBLISH_MIN_S)
 
-    def load(self) -> float:
-        """Share of wall time the thread spent ticking over the last second (0–1)."""
-        now = self._clock()
-        with self._lock:
-            while self._busy and now - self._busy[0][0] > _LOAD_WINDOW_S:
-                self._busy.popleft()
-            busy = sum(work for _, work in self._busy)
-        return min(1.0, busy / _LOAD_WINDOW_S)
+    def behind(self, speed: float, dt: float) -> bool:
+        """Whether the engine owes more than one tick of steps (it is not keeping up)."""
+        return self.playing and self._debt * dt > speed * TICK_S * 1.5
 
-    def behind(self) -> bool:
-        """Whether any engine owes more than a tick of steps (the display then gives way)."""
-        with self._lock:
-            engines = list(self._order)
-        return any(engine.behind for engine in engines)
+    def stats(self, playing: bool, speed: float, alive: bool) -> RealTimeStats:
+        """The page's real-time readout: ratio over the last ~2 s, steps/s, tick percentiles.
 
-    def _run(self) -> None:
-        start = 0
-        while not self._stop.is_set():
-            self._event.clear()  # before the pass: a request during it makes the wait return at once
-            with self._lock:
-                order = list(self._order)
-            # Rotate where each pass starts, so a saturated pass does not always serve the
-            # same engines first.
-            if order:
-                start = (start + 1) % len(order)
-                order = order[start:] + order[:start]
-            began = self._clock()
-            for engine in order:
-                now = self._clock()
-                with self._lock:
-                    due = self._due.get(engine)
-                if due is None or due > now:
-                    continue
-                with engine._ticking:
-                    delay = engine.tick()
-                self.ticks += 1
-                with self._lock:
-                    if engine in self._due and self._due[engine] <= now:  # not woken meanwhile
-                        self._due[engine] = math.inf if delay is None else now + max(delay, self._period(len(order)))
-            order = engine = None  # hold no closed session's engine while asleep
-            self.cpu_s = _time.thread_time()
-            finished = self._clock()
-            with self._lock:
-                self._busy.append((finished, finished - began))
-                upcoming = min(self._due.values(), default=math.inf)
-            wait = upcoming - self._clock()
-            if wait > 0:
-                self._event.wait(None if math.isinf(wait) else wait)
+        Args:
+            playing: Whether the settings say play.
+            speed: Requested speed (× real time).
+            alive: Whether any controller can still step.
+        """
+        window = self._rate_window
+        ratio, steps_per_s = math.nan, 0.0
+        if playing and len(window) >= 2 and window[-1][0] > window[0][0]:
+            span = window[-1][0] - window[0][0]
+            ratio = (window[-1][1] - window[0][1]) / (speed * span)
+            steps_per_s = (window[-1][2] - window[0][2]) / span
+        now = self.clock()
+        if now - self._tick_stats_at >= 1.0 or not playing:
+            ticks = self._tick_ms.view()[:, 0]  # percentiles of 500 ticks: once a second is enough
+            self._tick_stats = ((float(np.median(ticks)), float(np.percentile(ticks, 95))) if ticks.size
+                                else (math.nan, math.nan))
+            self._tick_stats_at = now
+        behind = bool(playing and alive and len(window) >= 2
+                      and window[-1][0] - window[0][0] >= 0.5 and ratio < 0.95)
+        return RealTimeStats(
+            ratio=ratio,
+            behind=behind,
+            steps_per_s=steps_per_s,
+            tick_median_ms=self._tick_stats[0],
+            tick_p95_ms=self._tick_stats[1],
+            dropped_s=self.dropped_s,
+        )

@@ -21,7 +21,7 @@ from urllib.parse import parse_qsl, urlencode
 from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
-from fltve_lab.lab.security import own_websocket_param
+from fltve_lab.lab.policy import own_websocket_param
 from fltve_lab.lab.sessions import SESSION_PREFIX, SessionManager, full_message
 
 __all__ = ["route", "full_page"]

@@ -21,6 +21,8 @@ the next tab is told the lab is full.
 from __future__ import annotations
 
 import base64
+import ctypes
+import gc
 import hashlib
 import hmac
 import math
@@ -46,6 +48,7 @@ __all__ = [
     "SESSION_PREFIX",
     "full_message",
     "idle_message",
+    "release_memory",
 ]
 
 GRACE_S = 600.0
@@ -313,3 +316,13 @@ class SessionManager:
             self.closed += 1
             with session.lock:
                 session.views.clear()
+
+
+def release_memory() -> None:
+    """Collect closed sessions' cycles and hand free heap back to the OS (glibc keeps freed
+    arenas otherwise, so RSS would not show that a closed session's memory was freed)."""
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: nothing to trim
+        pass

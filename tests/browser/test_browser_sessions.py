@@ -75,7 +75,7 @@ def test_two_tabs_of_one_browser_are_two_labs_and_a_reload_resumes(tmp_path):
 
 
 def test_a_lecture_viewer_sees_its_controls_disabled_and_follows_the_presenter():
-    from fltve_lab.lab.app import LabServer
+    from fltve_lab.lab.server import LabServer
     from fltve_lab.lab.settings import LabSettings
     from fltve_lab.robots import load_robot
 

@@ -1,0 +1,129 @@
+"""The lab's recording: samples of every controller in bounded ring buffers.
+
+One shared ring holds t, l_d(t), the desired point in the scene and the band q⁻(t), q⁺(t); one
+ring per controller holds q, its slacks γ, θ (FLTVE's z = [q; γ; θ]), f(q), the end effector
+in the scene, ‖f(q) − l_d‖ and the task quantity w·q. The plots read a decimated view
+(:meth:`Recorder.history`), a download the whole window at full resolution.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from fltve_lab.lab.ring import RingBuffer
+from fltve_lab.lab.snapshot import ArmHistory, History
+
+__all__ = ["Recorder", "RECORD_PERIOD_S", "WINDOW_S", "DISPLAY_POINTS"]
+
+RECORD_PERIOD_S = 0.01
+"""Recorded samples are max(ι, this) simulated seconds apart (plots, traces, download)."""
+
+WINDOW_S = 60.0
+"""Simulated seconds of history kept in the ring buffers."""
+
+DISPLAY_POINTS = 600
+"""At most this many points per series go to the page (decimated from the rings)."""
+
+
+class Recorder:
+    """Ring buffers of the last :data:`WINDOW_S` simulated seconds of one run.
+
+    Args:
+        kinematics: The robot's kinematics (``task_dim`` m, ``link_points``).
+        n: Joints.
+        axes: The tracked scene axes of f(q) (m of x, y, z).
+        scene_base: The scene point whose untracked axes the desired point keeps (metres).
+        arms: How many controllers are recorded.
+        dt: Sampling gap ι (s).
+
+    Attributes:
+        every: A sample is recorded every this many steps.
+        shared: The ring of t, l_d, the desired scene point and the band.
+        arm_rings: One ring per controller.
+    """
+
+    def __init__(self, kinematics, n: int, axes, scene_base: np.ndarray, arms: int, dt: float):
+        self.every = max(1, round(RECORD_PERIOD_S / dt))
+        capacity = int(math.ceil(WINDOW_S / (self.every * dt)))
+        m = kinematics.task_dim
+        self._kinematics, self._n, self._m = kinematics, n, m
+        self._axes, self._scene_base = axes, scene_base
+        self.shared = RingBuffer(capacity, 1 + m + 3 + 2 * n)
+        self.arm_rings = [RingBuffer(capacity, 3 * n + m + 5) for _ in range(arms)]
+        self._shared_row = np.empty(self.shared.width)
+        self._arm_row = np.empty(self.arm_rings[0].width)
+
+    def record(self, t: float, target: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+               states: Sequence[np.ndarray], weights: np.ndarray) -> None:
+        """Append one sample of every controller at t (the state before the step from t).
+
+        Rows are filled in place (no concatenation): this runs every recorded step of every
+        session. f(q) is the end effector's link point on the tracked axes (one kinematics
+        call per arm, not two).
+
+        Args:
+            t: Simulated time (s).
+            target: l_d(t) on the tracked axes.
+            lower, upper: The band q⁻(t), q⁺(t) (rad).
+            states: Each controller's state (q, or FLTVE's z = [q; γ; θ]), in ring order.
+            weights: w of the task quantity w·q.
+        """
+        kin, n, m = self._kinematics, self._n, self._m
+        row = self._shared_row
+        row[0] = t
+        row[1 : 1 + m] = target
+        row[1 + m : 4 + m] = self._scene_base
+        row[1 + m + np.asarray(self._axes)] = target
+        row[4 + m : 4 + m + n] = lower
+        row[4 + m + n :] = upper
+        self.shared.append(row)
+        row = self._arm_row
+        for state, ring in zip(states, self.arm_rings):
+            q = state[:n]
+            ee = kin.link_points(q)[-1]
+            position = ee[self._axes]
+            row[:n] = q
+            row[n : 3 * n] = state[n:] if state.size == 3 * n else np.nan
+            row[3 * n : 3 * n + m] = position
+            row[3 * n + m : 3 * n + m + 3] = ee
+            row[-2] = math.sqrt(float(np.dot(position - target, position - target)))
+            row[-1] = float(weights @ q)
+            ring.append(row)
+
+    def history(self) -> History:
+        """At most :data:`DISPLAY_POINTS` evenly spaced samples of the window, for the plots."""
+        n, m = self._n, self._m
+        stride = max(1, math.ceil(len(self.shared) / DISPLAY_POINTS))
+        picked = self.shared.indices(stride)
+        shared = self.shared.rows(picked)
+        arms = []
+        for ring in self.arm_rings:
+            rows = ring.rows(picked)
+            q = rows[:, :n]
+            arms.append(ArmHistory(q=q, ee=rows[:, 3 * n + m : 3 * n + m + 3], error=rows[:, -2],
+                                   joint_sum=q.sum(axis=1), task_value=rows[:, -1]))
+        bands = 1 + m + 3
+        return History(time=shared[:, 0], desired=shared[:, 1 + m : bands], lower=shared[:, bands : bands + n],
+                       upper=shared[:, bands + n :], arms=tuple(arms))
+
+    def shared_columns(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The whole window: t, l_d(t), q⁻(t), q⁺(t) (one row per sample)."""
+        n, m = self._n, self._m
+        shared = self.shared.view()
+        bands = 1 + m + 3
+        return shared[:, 0], shared[:, 1 : 1 + m], shared[:, bands : bands + n], shared[:, bands + n :]
+
+    def arm_columns(self, index: int, fltve: bool) -> dict[str, np.ndarray | None]:
+        """The whole window of controller ``index``: q, γ, θ (FLTVE only), f(q), the error."""
+        n, m = self._n, self._m
+        rows = self.arm_rings[index].view()
+        return {
+            "q": rows[:, :n],
+            "slack_upper": rows[:, n : 2 * n] if fltve else None,
+            "slack_lower": rows[:, 2 * n : 3 * n] if fltve else None,
+            "actual": rows[:, 3 * n : 3 * n + m],
+            "error": rows[:, -2],
+        }

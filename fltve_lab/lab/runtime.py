@@ -1,0 +1,289 @@
+"""One build of the lab from its settings: robot, controllers, path, band, task and recording.
+
+Everything the controllers run is built by the core from a :class:`~fltve_lab.simulate.RunConfig`
+(``build_controller``, ``build_path``, ``build_task``; the band is the FLTVE controller's own
+``build_limits`` band), so a lab run equals a headless run of the same config. A restart from
+q(t₀) builds a new :class:`Runtime`; live changes (λ, the task, noise, the home gain) edit the
+running one between two steps.
+
+Only the thread that ticks the engine touches a runtime (DESIGN.md, the lab's concurrency model).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import cast
+
+import numpy as np
+
+from fltve_lab.controllers import FltveController
+from fltve_lab.cycles import path_period
+from fltve_lab.errors import DivergenceError
+from fltve_lab.kinematics import parse_axes
+from fltve_lab.lab.arms import ARM_LABELS, MAX_BATCH, ArmRun, limit_tolerance
+from fltve_lab.lab.pacing import TICK_S
+from fltve_lab.lab.recorder import Recorder
+from fltve_lab.lab.settings import NOISE_FIELDS, TARGET_PATH, LabSettings
+from fltve_lab.lab.snapshot import REACH_FRACTION, ArmRecord, RecordedRun, RobotView, TaskView, robot_view, task_view
+from fltve_lab.limits import JointLimits
+from fltve_lab.paths import Path, TargetPath
+from fltve_lab.robots import Robot
+from fltve_lab.simulate import RunConfig, build_controller, build_path
+
+__all__ = ["Runtime", "run_config", "clamp_to_reach"]
+
+
+def clamp_to_reach(point: np.ndarray, base: np.ndarray, reach: float) -> tuple[np.ndarray, bool]:
+    """``point`` pulled back onto the ball of radius :data:`REACH_FRACTION` × ``reach`` around
+    ``base`` if it lies outside (same axes for both, metres); and whether it was pulled back.
+
+    A target beyond the reach has no exact solution with every joint inside its band; a drag
+    there would make FLTVE diverge every time instead of stretching towards it.
+    """
+    offset = point - base
+    distance = float(np.linalg.norm(offset))
+    limit = REACH_FRACTION * reach
+    if distance <= limit:
+        return point, False
+    return base + offset * (limit / distance), True
+
+
+def run_config(algorithm: str, settings: LabSettings, robot: Robot, path_scale: float) -> RunConfig:
+    """The headless :class:`RunConfig` equivalent to the lab settings for one controller.
+
+    FLTVE runs ``settings.formula``; the conventional controller keeps its own (19), QP IK is
+    one-step (Euler).
+    """
+    return RunConfig(
+        algorithm=algorithm,
+        dt=settings.dt,
+        gain=settings.gain,
+        width_deg=settings.width_deg,
+        posture=settings.posture,
+        task=settings.task_name,
+        limits=settings.limits,
+        formula=settings.formula if algorithm == "fltve" else None,
+        home_gain=settings.home_gain if algorithm == "fltve" else 0.0,
+        path=settings.path,
+        duration=max(80.0, settings.dt),
+        q0=tuple(float(v) for v in robot.q0),
+        robot=robot.name,
+        ee_frame=robot.ee_frame,
+        axes=robot.axes,
+        path_scale=path_scale,
+        **{name: getattr(settings, name) for name in NOISE_FIELDS},
+    )
+
+
+def warm_up(configs: dict[str, RunConfig], robot: Robot, q0: np.ndarray, target: np.ndarray) -> None:
+    """Step throwaway copies of the controllers once, so a compiled back end (numba)
+    compiles (or loads its cache) now, before anyone watches, not on the first Play."""
+    for config in configs.values():
+        try:
+            build_controller(config, robot, q0).step(target)
+        except DivergenceError:
+            pass  # the real run will say so where the user sees it
+
+
+class Runtime:
+    """The controllers of one run from q(t₀) and everything they are measured against.
+
+    Build it with :meth:`build`.
+
+    Attributes:
+        robot, kinematics, q0, robot_view, n: The arm, its kinematics, q(t₀) (rad), its
+            description for the page, its joint count.
+        axes, scene_base: The tracked scene axes and the end effector at q(t₀) in the scene
+            (the untracked axes of l_d(t)).
+        configs: The headless config of each controller.
+        arms: The controllers' runtimes, FLTVE first.
+        fltve: FLTVE's controller.
+        band, lower, upper: The band and its bounds at the last published time (rad).
+        tolerance: "At the limit" distance (rad).
+        path: l_d(t).
+        target_frame: (path, axes, base, reach, scene base), read in one go by other threads.
+        task_view: FLTVE's layer-4 task as the page shows it.
+        recorder: The ring buffers.
+        path_curve: The fixed path in the scene, or None for the target.
+        dt: ι (s).
+        step: Steps taken since q(t₀).
+        stepping_s: Wall seconds spent stepping.
+    """
+
+    def __init__(self, robot: Robot, q0: np.ndarray, view: RobotView, configs: dict[str, RunConfig],
+                 arms: list[ArmRun], path: Path, settings: LabSettings, clock: Callable[[], float]):
+        self.robot, self.kinematics, self.q0, self.robot_view = robot, robot.kinematics, q0, view
+        self.n = view.n
+        self.axes = parse_axes(robot.axes)
+        self.scene_base = view.link_points0[-1].copy()  # untracked scene axes of l_d(t): the EE at q(t₀)
+        self.configs = configs
+        self.arms = arms
+        self.fltve = cast(FltveController, arms[0].controller)
+        self.band: JointLimits = self.fltve.limits
+        self.lower, self.upper = self.band.bounds(0.0)
+        self.tolerance = limit_tolerance(math.radians(settings.width_deg))
+        self.path = path
+        self.target_frame = (path, self.axes, view.base.copy(), view.reach, self.scene_base)
+        self.dt = settings.dt
+        self.step = 0
+        self.stepping_s = 0.0
+        self._clock = clock
+        self._target_path = settings.path == TARGET_PATH
+        self.recorder = Recorder(robot.kinematics, view.n, self.axes, self.scene_base, len(arms), settings.dt)
+        self.set_task_view(settings.task_name, self.fltve.task, restart_drift=False)
+        self.path_curve = self._sample_curve(path)
+
+    @classmethod
+    def build(cls, settings: LabSettings, robot: Robot, path_scale: float, view: RobotView | None,
+              clock: Callable[[], float]) -> "Runtime":
+        """Build a run from q(t₀): new controllers, path, band and empty history.
+
+        Args:
+            settings: The settings to run.
+            robot: The robot they name.
+            path_scale: Size of the paths relative to the paper's.
+            view: The robot's view if it is the running robot's (not rebuilt, no warm-up), or None.
+            clock: Wall clock (s) for the time spent stepping.
+
+        Raises:
+            FltveError: The core refuses the settings (nothing is changed: the caller keeps
+                the running build).
+        """
+        q0 = np.array(robot.q0, dtype=float)
+        configs = {name: run_config(name, settings, robot, path_scale) for name in settings.algorithms}
+        controllers = {name: build_controller(config, robot, q0) for name, config in configs.items()}
+        path = build_path(configs["fltve"], robot, q0)
+        if view is None:
+            view = robot_view(robot)
+            warm_up(configs, robot, q0, path.position(0.0))
+        # The fold buffer only batches the margin / drift bookkeeping; capped so a tiny ι or a
+        # high speed cannot ask for an absurd allocation.
+        batch = min(int(TICK_S / settings.dt * 4 * max(1.0, settings.speed)) + 16, MAX_BATCH)
+        period = path_period(path)
+        arms = [ArmRun(name, controllers[name], q0, batch, period) for name in configs]
+        return cls(robot, q0, view, configs, arms, path, settings, clock)
+
+    def set_task_view(self, name: str, task, restart_drift: bool) -> None:
+        """Describe FLTVE's layer-4 task for the page and restart the task drift: from q(t₀)
+        at a restart, from each arm's q now at a live task change."""
+        t = self.step * self.dt if restart_drift else 0.0
+        if restart_drift:
+            for arm in self.arms:
+                self.fold(arm)  # the steps so far count against the old task's quantity
+        self.task_view: TaskView = task_view(name, task, self.n, t)
+        weights = self.task_view.weights
+        for arm in self.arms:
+            arm.task_reference = float(weights @ (arm.controller.q if restart_drift else self.q0))
+            arm.max_drift = 0.0
+
+    def _sample_curve(self, path: Path) -> np.ndarray | None:
+        """The whole fixed path in the scene (one period), or None for the target."""
+        if isinstance(path, TargetPath):
+            return None
+        period = float(getattr(path, "period", 48.0))  # the paper's path repeats every 48 s
+        times = np.linspace(0.0, period, 961)
+        return np.array([self.to_scene(path.position(t)) for t in times])
+
+    def to_scene(self, point: np.ndarray) -> np.ndarray:
+        """A point of the tracked axes (metres) in the scene."""
+        scene = self.scene_base.copy()
+        scene[self.axes] = point
+        return scene
+
+    def any_alive(self) -> bool:
+        """Whether any controller still steps."""
+        return any(arm.alive for arm in self.arms)
+
+    def advance(self, count: int, deadline: float) -> int:
+        """Run up to ``count`` steps of the live controllers; stop early at ``deadline``."""
+        path, dt, clock = self.path, self.dt, self._clock
+        arms = [arm for arm in self.arms if arm.alive]
+        done = 0
+        started = clock()
+        while done < count and arms:
+            k = self.step
+            target = path.position(k * dt)
+            if k % self.recorder.every == 0:
+                self.record(k * dt, target)
+            for arm in arms:
+                if arm.batch_count == arm.batch.shape[0]:
+                    self.fold(arm)
+                try:
+                    q = arm.batch[arm.batch_count] = arm.controller.step(target)
+                    arm.batch_time[arm.batch_count] = (k + 1) * dt
+                    arm.batch_count += 1
+                    arm.cycles.observe(k + 1, q)
+                except DivergenceError as error:
+                    arm.failure = f"{ARM_LABELS[arm.name]} paused: {error}{self._failure_hint()}"
+                except Exception as error:  # e.g. a kinematics bug: pause this arm, keep serving
+                    arm.failure = f"{ARM_LABELS[arm.name]} paused: {type(error).__name__}: {error}"
+            arms = [arm for arm in arms if arm.alive]
+            if not arms:
+                break  # both paused: the clock stops at the last step either could take
+            self.step += 1
+            done += 1
+            if done % 8 == 0 and clock() > deadline:
+                break
+        self.stepping_s += clock() - started
+        # The batches are folded when full and before a snapshot or a download reads the run's
+        # worst margin (publishing, recorded_run): once per tick would cost more than the steps.
+        return done
+
+    def fold(self, arm: ArmRun) -> None:
+        """Fold ``arm``'s batch into its worst margin and task drift."""
+        arm.fold(self.band, self.n, self.task_view.weights)
+
+    def fold_all(self) -> None:
+        """Fold every arm's batch (before anything reads the worst margins)."""
+        for arm in self.arms:
+            self.fold(arm)
+
+    def _failure_hint(self) -> str:
+        hints = []
+        n, m = self.n, self.kinematics.task_dim
+        rows = self.task_view.A.shape[0]
+        if m + rows >= n:
+            hints.append(f"with n = {n} joints, tracking (m = {m}) and the layer-4 task ({rows} row) leave no "
+                         "freedom to respect the limits: set the task to none, widen the band or take more joints")
+        if self._target_path:
+            hints.append(f"the dragged target is kept within {REACH_FRACTION:g} × reach, but it may still be out of "
+                         "reach with every joint inside its band (FLTVE then has no exact solution), or it moved too fast")
+        return "".join(f"; {hint}" for hint in hints)
+
+    def record(self, t: float, target: np.ndarray) -> None:
+        """Record every controller at t (the state before the step from t)."""
+        lower, upper = self.band.bounds(t)
+        self.recorder.record(t, target, lower, upper, [arm.controller.state for arm in self.arms],
+                             self.task_view.weights)
+
+    def recorded_run(self, settings: LabSettings, path_scale: float) -> RecordedRun:
+        """The recorded window at full resolution, for a download."""
+        self.fold_all()
+        time, desired, lower, upper = self.recorder.shared_columns()
+        records = []
+        for index, arm in enumerate(self.arms):
+            records.append(
+                ArmRecord(
+                    name=arm.name,
+                    **self.recorder.arm_columns(index, arm.name == "fltve"),
+                    steps=arm.controller.step_index,
+                    max_violation=arm.max_violation,
+                    max_drift=arm.max_drift,
+                    failure=arm.failure,
+                    config=self.configs[arm.name],
+                )
+            )
+        return RecordedRun(
+            settings=settings,
+            steps=self.step,
+            stepping_s=self.stepping_s,
+            robot_name=self.robot.name,
+            path_scale=path_scale,
+            q0=self.q0.copy(),
+            time=time,
+            desired=desired,
+            lower=lower,
+            upper=upper,
+            arms=tuple(records),
+        )
