@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.wire import open_tab
+from tests.wire import http_get, open_tab
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "deploy" / "haproxy.cfg"
@@ -46,6 +46,24 @@ def wait_port(port: int, timeout: float = 60.0) -> None:
     raise TimeoutError(f"nothing listens on port {port}")
 
 
+def wait_lab(port: int, timeout: float = 60.0) -> None:
+    """Wait until the lab on ``port`` routes pages: ``GET /`` answers 303 to a fresh session.
+
+    A lab listens (viser binds its port) a moment before its routing is in place; a page fetched
+    in between would be viser's bare page at ``/``, a tab without a session id in its URL.
+    """
+    wait_port(port, timeout)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if http_get(f"http://127.0.0.1:{port}", "/")[0] == 303:
+                return
+        except OSError:
+            pass
+        time.sleep(0.1)
+    raise TimeoutError(f"the lab on port {port} does not route pages yet")
+
+
 @pytest.fixture
 def two_labs_behind_haproxy():
     haproxy = shutil.which("haproxy") or ("/usr/sbin/haproxy" if os.path.exists("/usr/sbin/haproxy") else None)
@@ -60,7 +78,7 @@ def two_labs_behind_haproxy():
                 [sys.executable, "-m", "fltve_lab.cli", "serve", "--port", str(port), "--max-sessions", "15"],
                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
         for port in ports:  # HAProxy's health check must find both up from its start
-            wait_port(port)
+            wait_lab(port)
         proxy_port = free_port()
         proxy_env = dict(env, FLTVE_PROXY_BIND=f"127.0.0.1:{proxy_port}", FLTVE_LAB_1=f"127.0.0.1:{ports[0]}",
                          FLTVE_LAB_2=f"127.0.0.1:{ports[1]}")
