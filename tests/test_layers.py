@@ -19,5 +19,5 @@ def test_import_layers_and_the_viser_free_core_hold():
     completed = subprocess.run([command, "--no-cache"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert completed.returncode == 0, completed.stdout + completed.stderr
     contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
-    assert len(contracts) >= 4  # the package's layers, experiments/, lab/ and the viser-free core
+    assert len(contracts) >= 7  # the package's layers, one per layered subpackage, the viser-free core
     assert f"Contracts: {len(contracts)} kept, 0 broken." in completed.stdout

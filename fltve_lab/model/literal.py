@@ -15,13 +15,17 @@ the controller it mirrors (gain, band, task, home gain, disturbance) but none of
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from fltve_lab.control.controllers import FltveController, MultistepController
 from fltve_lab.formulas import EULER
 from fltve_lab.model.kinematics import checked_kinematics
 from fltve_lab.model.paths import BackwardDifference
 from fltve_lab.model.solvers import assemble_w, home_pull, min_norm_pinv
+
+if TYPE_CHECKING:  # the controllers (a layer above) are read, never imported
+    from fltve_lab.control.controllers import MultistepController
 
 __all__ = ["LiteralStep"]
 
@@ -55,7 +59,7 @@ class LiteralStep:
         if disturbance is not None and disturbance.joint_noise_std != 0:
             state = state.copy()
             state[:n] = disturbance.measure(state[:n])
-        if isinstance(like, FltveController):
+        if hasattr(like, "linear_system"):  # FLTVE (18): W and ν̃ of (9); the conventional (19) has none
             rows, gamma, theta, nu = like.linear_system(state, t, target, target_rate)
             if disturbance is not None:
                 nu = nu + like.dt * disturbance.on_nu(t, nu.size)
