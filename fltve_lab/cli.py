@@ -3,7 +3,7 @@
 Bad input gets one line naming the problem and the valid choices, and exit status 2, before any
 work starts (output paths, memory of the traces, robot files included); a run that diverges says
 when and why on stderr and exits 1, and with ``--json`` still prints its one JSON object. Heavy modules (viser, matplotlib) are
-imported only by the subcommand that needs them.
+imported only by the subcommand that needs them (the experiments for `reproduce`, the lab for `serve`).
 """
 
 from __future__ import annotations
@@ -17,6 +17,17 @@ from pathlib import Path
 
 from fltve_lab import __version__
 from fltve_lab.errors import ConfigurationError, FltveError
+from fltve_lab.formulas import FORMULAS, gain_warning, get_formula
+from fltve_lab.model.limits import LIMIT_CHOICES
+from fltve_lab.model.paths import PATH_CHOICES
+from fltve_lab.model.robots import ROBOT_CHOICES, load_robot
+from fltve_lab.model.tasks import TASK_CHOICES
+from fltve_lab.run.config import ALGORITHMS, QP_BACKEND_NAMES, RunConfig, build_controller, initial_joints
+from fltve_lab.run.outputs import check_output_file, check_output_folder
+from fltve_lab.run.progress import LineProgress, progress_reporter
+from fltve_lab.run.results import save_trace
+from fltve_lab.run.simulate import check_memory, simulate
+from fltve_lab.run.sweep import run_sweep
 
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1
@@ -36,13 +47,6 @@ def _fail(prog: str, message: str, status: int = EXIT_BAD_INPUT) -> int:
 
 def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags shared by `run` (and mirrored by the lab's controls)."""
-    from fltve_lab.model.paths import PATH_CHOICES
-    from fltve_lab.model.robots import ROBOT_CHOICES
-    from fltve_lab.formulas import FORMULAS
-    from fltve_lab.model.limits import LIMIT_CHOICES
-    from fltve_lab.run.config import ALGORITHMS, QP_BACKEND_NAMES
-    from fltve_lab.model.tasks import TASK_CHOICES
-
     parser.add_argument("--algorithm", choices=ALGORITHMS, default="fltve",
                         help="fltve = algorithm (18), conventional = algorithm (19), qp = QP-based differential IK "
                              "on pink (band and layer 4 as hard constraints) (default: %(default)s)")
@@ -101,8 +105,6 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _config_from(args: argparse.Namespace):
-    from fltve_lab.run.config import RunConfig
-
     if args.lam is not None:
         if not (math.isfinite(args.lam) and args.lam > 0):
             raise ConfigurationError(
@@ -142,8 +144,6 @@ def _config_from(args: argparse.Namespace):
 
 
 def _warn_if_unstable(config) -> None:
-    from fltve_lab.formulas import gain_warning, get_formula
-
     warning = gain_warning(get_formula(config.formula_name), config.gain)
     if warning is not None:
         print(f"warning: {warning}", file=sys.stderr)
@@ -151,20 +151,12 @@ def _warn_if_unstable(config) -> None:
 
 def _progress_bar(description: str):
     """Progress on stderr (a bar on a terminal, a line every few seconds otherwise): (context, callback)."""
-    from fltve_lab.run.progress import progress_reporter
-
     return progress_reporter(description)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     """`run`: every argument is checked first (exit 2, one line); afterwards, with --json,
     stdout carries exactly one JSON object whatever happens, and a divergence exits 1."""
-    from fltve_lab.run.outputs import check_output_file
-    from fltve_lab.model.robots import load_robot
-    from fltve_lab.run.config import build_controller, initial_joints
-    from fltve_lab.run.results import save_trace
-    from fltve_lab.run.simulate import check_memory, simulate
-
     config = _config_from(args)
     if args.out is not None:
         check_output_file(args.out)
@@ -213,13 +205,10 @@ def _cycle_line(result) -> str:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from fltve_lab.experiments import reproduce
-    from fltve_lab.run.outputs import check_output_folder
+    from fltve_lab.experiments import reproduce  # deferred: matplotlib and the figures cost ~2 s to import
 
     check_output_folder(args.out)
     if not sys.stderr.isatty():
-        from fltve_lab.run.progress import LineProgress
-
         lines: dict[str, LineProgress] = {}
 
         def report(description: str, done: int, total: int) -> None:
@@ -229,6 +218,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         print(f"wrote {args.out}/report.md, results.json and figures")
         return 0
 
+    # deferred: rich draws bars only on a terminal
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -248,10 +238,6 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from fltve_lab.run.outputs import check_output_folder
-    from fltve_lab.run.config import RunConfig
-    from fltve_lab.run.sweep import run_sweep
-
     check_output_folder(args.out)
 
     base = RunConfig(
@@ -306,7 +292,7 @@ def _positive_float(text: str) -> float:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    from fltve_lab.lab.app import serve
+    from fltve_lab.lab.app import serve  # deferred: viser and its client only for `serve`
 
     # serve() validates host, port, token and origins (serve_policy) before anything starts,
     # and generates a token when the lab is bound beyond loopback: one policy for both.
@@ -320,8 +306,6 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 
 def _cmd_formulas(args: argparse.Namespace) -> int:
-    from fltve_lab.formulas import FORMULAS
-
     for formula in FORMULAS.values():
         roots = ", ".join(f"{abs(r):.4f}" for r in formula.characteristic_roots())
         print(f"{formula.name:<13} {formula.describe()}; |roots of ρ| = {roots}; zero-stable: {formula.zero_stable}")
@@ -367,8 +351,6 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
     reproduce.add_argument("--quick", action="store_true", help="short runs (for a smoke test), not the paper's 80 s")
     reproduce.set_defaults(handler=_cmd_reproduce)
-
-    from fltve_lab.run.config import ALGORITHMS, QP_BACKEND_NAMES
 
     sweep = commands.add_parser("sweep", help="grid over algorithm × h × width × posture (× ι × home gain): CSV of metrics and heatmaps")
     sweep.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")

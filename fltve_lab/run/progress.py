@@ -51,6 +51,7 @@ def progress_reporter(label: str, stream: TextIO | None = None) -> tuple[Abstrac
     stream = sys.stderr if stream is None else stream
     if not stream.isatty():
         return nullcontext(), LineProgress(label, stream)
+    # deferred: rich draws bars only on a terminal
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 

@@ -336,7 +336,7 @@ _TITLES = {"fltve": "FLTVE", "conventional": "conventional (19)", "qp": "QP IK"}
 
 
 def _heatmaps(result, out_dir, gains, widths, postures, dts, home_gains, algorithms=("fltve",)) -> list[FilePath]:
-    import matplotlib
+    import matplotlib  # deferred: only a sweep that writes figures pays for matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
