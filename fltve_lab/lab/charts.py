@@ -1,6 +1,6 @@
 """A strip chart on viser's uPlot element whose x window always covers its data.
 
-Why (issue 15): viser 1.1's uPlot component keeps the x window *relative* to the data's
+Why: viser 1.1's uPlot component keeps the x window *relative* to the data's
 extent across pushes (``xScaleState`` in ``UplotComponent.tsx``) and re-applies it in a React
 effect. A chart in a hidden tab has width 0; the effect's ``setScale`` then commits a
 degenerate window, which the next push carries over as a relative window: after a tab switch

@@ -1,4 +1,4 @@
-"""What the lab says when FLTVE loses its band after a long run: drift of the self-motion (issue 14).
+"""What the lab says when FLTVE loses its band after a long run: drift of the self-motion.
 
 On a periodic path FLTVE's minimum-norm steps are not repeatable: the joints end elsewhere after
 every period (:mod:`fltve_lab.run.cycles`), and on the paper's path the band that held for 80 s is lost

@@ -21,7 +21,7 @@ The checks are per control and per client (the refusal goes to the sender), so p
 sessions can reuse them. :meth:`ClientInputs.in_flight` tells the display thread not to
 overwrite a control whose accepted change has not reached its callback yet.
 
-Changes are never lost (issue 15): viser sets a control's value and only later runs its
+Changes are never lost: viser sets a control's value and only later runs its
 callback in a thread pool, where the display thread may already have written the engine's
 older value back, and where two callbacks of one control may run in either order. So a
 callback never reads ``handle.value``: it gets the last value *accepted here*, in arrival

@@ -340,7 +340,7 @@ class LabScene:
                 client.camera.up_direction = tuple(up)
                 # position first: viser moves look_at along with a new position, so look_at
                 # then position (as before) framed the old robot's point shifted by the move
-                # and left the switching tab looking at empty grid (issue 15).
+                # and left the switching tab looking at empty grid.
                 client.camera.position = tuple(position)
                 client.camera.look_at = tuple(look_at)
 

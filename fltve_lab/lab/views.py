@@ -28,7 +28,7 @@ CHART_PERIOD_S = 0.08
 every frame: a chart refresh costs more than the rest of a frame, and a 60 s window moves
 by less than a pixel in 80 ms."""
 
-PANEL_WIDTH = 320  # with the charts at 360: a 344-px 3-D view at 1024 × 768 (issue 15)
+PANEL_WIDTH = 320  # with the charts at 360: a 344-px 3-D view at 1024 × 768
 PLOT_WIDTH = 360
 
 
