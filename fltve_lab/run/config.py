@@ -248,40 +248,21 @@ def build_task(config: RunConfig, robot: Robot) -> LinearTask | None:
 
 def build_controller(config: RunConfig, robot: Robot, q0: np.ndarray) -> MultistepController:
     """The configured controller at q(t₀)."""
+    shared = {"dt": config.dt, "gain": config.gain, "disturbance": config.disturbance()}
+    if config.algorithm == "conventional":
+        return ConventionalController(robot.kinematics, q0, formula=config.formula_name, startup=config.startup, **shared)
+    banded = {"limits": build_limits(config, q0), "task": build_task(config, robot), **shared}
     if config.algorithm == "qp":
         from fltve_lab.control.qp_ik import QpIkController  # deferred: pink and its QP solvers add ~0.2 s to every run
 
-        return QpIkController(
-            robot.kinematics,
-            q0,
-            dt=config.dt,
-            gain=config.gain,
-            limits=build_limits(config, q0),
-            task=build_task(config, robot),
-            qp_backend=config.qp_backend,
-            disturbance=config.disturbance(),
-        )
-    if config.algorithm == "conventional":
-        return ConventionalController(
-            robot.kinematics,
-            q0,
-            dt=config.dt,
-            gain=config.gain,
-            formula=config.formula_name,
-            startup=config.startup,
-            disturbance=config.disturbance(),
-        )
+        return QpIkController(robot.kinematics, q0, qp_backend=config.qp_backend, **banded)
     return FltveController(
         robot.kinematics,
         q0,
-        dt=config.dt,
-        gain=config.gain,
-        limits=build_limits(config, q0),
-        task=build_task(config, robot),
         formula=config.formula_name,
         solver=config.solver,
         startup=config.startup,
-        disturbance=config.disturbance(),
         slack0=config.slack0,
         home_gain=config.home_gain,
+        **banded,
     )

@@ -123,10 +123,6 @@ class ContinuousSystem:
         to rounding), else :meth:`rate` itself."""
         return continuous_rate_function(self) or self.rate
 
-    def tracking_error(self, t: float, z: np.ndarray) -> float:
-        """‖f(q) − l_d(t)‖ in metres."""
-        return float(np.linalg.norm(self.robot.kinematics.position(z[: self.n]) - self.path.position(t)))
-
 
 def continuous_reference(
     config: RunConfig,
