@@ -22,7 +22,8 @@ from fltve_lab.model.limits import LIMIT_CHOICES
 from fltve_lab.model.paths import PATH_CHOICES
 from fltve_lab.model.robots import ROBOT_CHOICES, load_robot
 from fltve_lab.model.tasks import TASK_CHOICES
-from fltve_lab.run.config import ALGORITHMS, QP_BACKEND_NAMES, RunConfig, build_controller, initial_joints
+from fltve_lab.control.controllers import QP_BACKENDS
+from fltve_lab.run.config import ALGORITHMS, RunConfig, build_controller, initial_joints
 from fltve_lab.run.outputs import check_output_file, check_output_folder
 from fltve_lab.run.progress import LineProgress, progress_reporter
 from fltve_lab.run.results import save_trace
@@ -79,7 +80,7 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
                         help="multistep start-up: arm at rest before t₀, or Euler steps (default: %(default)s)")
     parser.add_argument("--path-scale", type=float, default=1.0, metavar="S",
                         help="path size relative to the paper's (spatial arms are also scaled to reach) (default: %(default)s)")
-    parser.add_argument("--qp-backend", choices=QP_BACKEND_NAMES, default="daqp",
+    parser.add_argument("--qp-backend", choices=QP_BACKENDS, default="daqp",
                         help="QP solver of --algorithm qp (qpsolvers backend) (default: %(default)s)")
     parser.add_argument("--axes", default=None, metavar="AXES",
                         help="tracked axes of a URDF robot, e.g. xy or xyz (default: the robot's)")
@@ -367,7 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--algorithm", nargs="+", choices=ALGORITHMS, default=["fltve"],
                        help="controllers to sweep, one grid each, e.g. --algorithm fltve conventional qp "
                             "(default: fltve; the grid's compiled fast path is FLTVE's)")
-    sweep.add_argument("--qp-backend", choices=QP_BACKEND_NAMES, default="daqp",
+    sweep.add_argument("--qp-backend", choices=QP_BACKENDS, default="daqp",
                        help="QP solver of the qp cells (default: %(default)s)")
     sweep.add_argument("--robot", default="planar6", help="robot (as in `run`)")
     sweep.add_argument("--ee-frame", default=None, metavar="NAME", help="end-effector frame of a URDF robot")

@@ -31,7 +31,7 @@ from fltve_lab.model.limits import ConstantBand, OscillatingBand, ShrinkingBand
 from fltve_lab.model.paths import PaperPath
 from fltve_lab.control.qp_ik import BACKEND_TOLERANCES, DEFAULT_DAMPING, QP_BACKENDS, QpIkController
 from fltve_lab.model.robots import PAPER_Q0
-from fltve_lab.run.config import QP_BACKEND_NAMES, RunConfig
+from fltve_lab.run.config import RunConfig
 from fltve_lab.run.simulate import simulate
 from fltve_lab.model.tasks import LockJointTask, PostureTask
 
@@ -53,10 +53,6 @@ def backward_difference(samples: list[np.ndarray], dt: float) -> np.ndarray:
     """l̇_d(t_k) from l_d(t_k), l_d(t_{k−1}), ... (newest first), the paper's weights and start-up."""
     weights = {1: [0.0], 2: [1.0, -1.0], 3: [1.5, -2.0, 0.5], 4: [11 / 6, -3.0, 1.5, -1 / 3]}[min(len(samples), 4)]
     return sum(w * s for w, s in zip(weights, samples)) / dt
-
-
-def test_backend_lists_agree():
-    assert QP_BACKEND_NAMES == QP_BACKENDS
 
 
 @pytest.mark.parametrize("task", [PostureTask(), None], ids=["posture", "no-task"])

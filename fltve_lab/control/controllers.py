@@ -54,12 +54,18 @@ __all__ = [
     "ConventionalController",
     "STARTUPS",
     "SOLVERS",
+    "QP_BACKENDS",
     "EXPLOSION_LIMIT",
     "MAX_STEP_CHANGE",
 ]
 
 STARTUPS = ("rest", "euler")
 SOLVERS = ("structured", "pinv")
+QP_BACKENDS = ("daqp", "proxqp")
+"""QP IK's backends (qpsolvers names; both are core dependencies): here, so that a setting is
+checked without importing pink (:mod:`fltve_lab.control.qp_ik`)."""
+
+
 def _joint_vector(q0: np.ndarray, n: int) -> np.ndarray:
     """q(t₀) as a float array of the robot's n joints, or a ConfigurationError."""
     q0 = np.asarray(q0, dtype=float)

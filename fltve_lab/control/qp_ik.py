@@ -53,7 +53,7 @@ from pink.exceptions import NoSolutionFound
 from pink.limits import Limit
 from pink.tasks import LinearHolonomicTask, Task
 
-from fltve_lab.control.controllers import MultistepController, _check_positive, _joint_vector
+from fltve_lab.control.controllers import QP_BACKENDS, MultistepController, _check_positive, _joint_vector
 from fltve_lab.model.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, QpFailure
 from fltve_lab.formulas import EULER
@@ -73,9 +73,6 @@ __all__ = [
     "QpIkController",
     "pinocchio_kinematics",
 ]
-
-QP_BACKENDS: tuple[str, ...] = ("daqp", "proxqp")
-"""QP backends offered (qpsolvers names); both are core dependencies of fltve-lab."""
 
 _INSTALL_HINTS = {"daqp": "pip install daqp", "proxqp": "pip install proxsuite"}
 

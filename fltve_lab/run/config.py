@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from fltve_lab.control.controllers import (
+    QP_BACKENDS,
     SOLVERS,
     STARTUPS,
     ConventionalController,
@@ -29,7 +30,6 @@ from fltve_lab.model.tasks import LinearTask, make_task
 
 __all__ = [
     "ALGORITHMS",
-    "QP_BACKEND_NAMES",
     "RunConfig",
     "build_controller",
     "build_limits",
@@ -39,9 +39,6 @@ __all__ = [
     "reach",
 ]
 
-QP_BACKEND_NAMES = ("daqp", "proxqp")
-"""Kept equal to :data:`fltve_lab.control.qp_ik.QP_BACKENDS` (tested) so that checking a setting does
-not import pink."""
 
 ALGORITHMS = ("fltve", "conventional", "qp")
 """fltve = algorithm (18), conventional = algorithm (19), qp = QP-based differential IK on pink
@@ -81,7 +78,7 @@ class RunConfig:
         slack0: γ(t₀) = θ(t₀) of the FLTVE slacks (the paper: 1).
         home_gain: c in 1/s of FLTVE's repeatable variant, ż = ż_b + W⁺(ν − W ż_b) with
             ż_b = [−c (q − q(t₀)); 0; 0]; 0 is the paper's minimum-norm step. FLTVE only.
-        qp_backend: QP IK's qpsolvers backend, one of :data:`fltve_lab.control.qp_ik.QP_BACKENDS`.
+        qp_backend: QP IK's qpsolvers backend, one of :data:`fltve_lab.control.controllers.QP_BACKENDS`.
     """
 
     algorithm: str = "fltve"
@@ -135,9 +132,9 @@ class RunConfig:
                 raise ConfigurationError(
                     f"--formula {self.formula} does not apply to qp: QP IK is a one-step (euler) method; omit --formula"
                 )
-        if self.qp_backend not in QP_BACKEND_NAMES:
+        if self.qp_backend not in QP_BACKENDS:
             raise ConfigurationError(
-                f"unknown QP backend {self.qp_backend!r}; choose one of: {', '.join(QP_BACKEND_NAMES)}"
+                f"unknown QP backend {self.qp_backend!r}; choose one of: {', '.join(QP_BACKENDS)}"
             )
         if self.limits not in LIMIT_CHOICES:
             raise ConfigurationError(f"unknown limits {self.limits!r}; choose one of: {', '.join(LIMIT_CHOICES)}")
