@@ -6,6 +6,11 @@ one type, show its message and carry on. Each message names the problem and the 
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import TypeVar
+
+_Choice = TypeVar("_Choice")
+
 
 class FltveError(Exception):
     """Base class of every fltve-lab error."""
@@ -13,6 +18,29 @@ class FltveError(Exception):
 
 class ConfigurationError(FltveError, ValueError):
     """A setting is out of range or of the wrong shape (bad user input)."""
+
+
+class UnknownChoice(ConfigurationError):
+    """A setting names none of its valid choices.
+
+    Attributes:
+        setting: What was set, e.g. "path".
+        value: The value given.
+        choices: The valid values.
+    """
+
+    def __init__(self, setting: str, value: object, choices: Iterable[str]):
+        self.setting = setting
+        self.value = value
+        self.choices = tuple(choices)
+        super().__init__(f"unknown {setting} {value!r}; choose one of: {', '.join(self.choices)}")
+
+
+def check_choice(setting: str, value: _Choice, choices: Iterable[str]) -> _Choice:
+    """``value`` if it is one of ``choices``, else :class:`UnknownChoice` naming them all."""
+    if value not in tuple(choices):
+        raise UnknownChoice(setting, value, choices)
+    return value
 
 
 class RobotError(FltveError):

@@ -28,7 +28,7 @@ from math import factorial
 
 import numpy as np
 
-from fltve_lab.errors import ConfigurationError
+from fltve_lab.errors import ConfigurationError, UnknownChoice
 
 __all__ = ["Formula", "PAPER", "CONVENTIONAL", "EULER", "FORMULAS", "EDGE_MARGIN", "gain_warning", "get_formula"]
 
@@ -218,9 +218,7 @@ def get_formula(name: str | Formula) -> Formula:
     try:
         return FORMULAS[name]
     except KeyError:
-        raise ConfigurationError(
-            f"unknown formula {name!r}; choose one of: {', '.join(FORMULAS)}"
-        ) from None
+        raise UnknownChoice("formula", name, FORMULAS) from None
 
 
 def gain_warning(formula: Formula, h: float, margin: float = EDGE_MARGIN) -> str | None:

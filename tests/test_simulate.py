@@ -6,7 +6,11 @@ import json
 import numpy as np
 import pytest
 
-from fltve_lab.errors import ConfigurationError
+from fltve_lab.control.controllers import SOLVERS
+from fltve_lab.errors import ConfigurationError, UnknownChoice
+from fltve_lab.formulas import FORMULAS
+from fltve_lab.model.limits import LIMIT_CHOICES
+from fltve_lab.model.paths import PATH_CHOICES
 from fltve_lab.run.config import RunConfig
 from fltve_lab.run.results import compute_metrics, save_trace
 from fltve_lab.run.simulate import simulate
@@ -94,6 +98,24 @@ def test_a_diverging_run_stops_and_says_why():
 def test_bad_settings_are_refused(changes, message):
     with pytest.raises(ConfigurationError, match=message):
         RunConfig(**changes)
+
+
+@pytest.mark.parametrize(
+    "changes, setting, value, choices",
+    [
+        (dict(path="spiral"), "path", "spiral", PATH_CHOICES),
+        (dict(solver="qr"), "solver", "qr", SOLVERS),
+        (dict(limits="wobbly"), "limits", "wobbly", LIMIT_CHOICES),
+        (dict(formula="rk4"), "formula", "rk4", tuple(FORMULAS)),
+    ],
+)
+def test_an_unknown_choice_carries_the_setting_the_value_and_every_valid_choice(changes, setting, value, choices):
+    with pytest.raises(UnknownChoice) as caught:
+        RunConfig(**changes)
+    error = caught.value
+    assert (error.setting, error.value, error.choices) == (setting, value, choices)
+    assert str(error) == f"unknown {setting} {value!r}; choose one of: {', '.join(choices)}"
+    assert isinstance(error, ConfigurationError)  # what the CLI and the lab catch
 
 
 def test_metrics_of_a_window_use_the_runs_own_joint_sum():

@@ -40,7 +40,7 @@ from typing import Literal
 import numpy as np
 
 from fltve_lab.model.disturbances import Disturbance
-from fltve_lab.errors import ConfigurationError, DivergenceError
+from fltve_lab.errors import ConfigurationError, DivergenceError, check_choice
 from fltve_lab.fast.engine import EXPLOSION_LIMIT, MAX_STEP_CHANGE, ConventionalEngine, FltveEngine, StepEngine
 from fltve_lab.formulas import CONVENTIONAL, PAPER, Formula, get_formula
 from fltve_lab.model.kinematics import Kinematics, NonFiniteKinematics, checked_kinematics
@@ -110,13 +110,11 @@ class MultistepController:
         startup: Literal["rest", "euler"] = "rest",
         disturbance: Disturbance | None = None,
     ):
-        if startup not in STARTUPS:
-            raise ConfigurationError(f"unknown start-up {startup!r}; choose one of: {', '.join(STARTUPS)}")
+        self.startup = check_choice("start-up", startup, STARTUPS)
         self.kinematics = kinematics
         self.dt = _check_positive("sampling gap ι (dt)", dt)
         self.gain = gain
         self.formula = get_formula(formula)
-        self.startup = startup
         self.disturbance = disturbance
         self._initial_state = np.array(initial_state, dtype=float)
         if not np.all(np.isfinite(self._initial_state)):
@@ -269,11 +267,9 @@ class FltveController(MultistepController):
         n = kinematics.n_joints
         q0 = _joint_vector(q0, n)
         self.home_gain = home_gain
-        if solver not in SOLVERS:
-            raise ConfigurationError(f"unknown solver {solver!r}; choose one of: {', '.join(SOLVERS)}")
+        self.solver = check_choice("solver", solver, SOLVERS)
         self.limits = limits
         self.task = task
-        self.solver = solver
         slack = np.broadcast_to(np.asarray(slack0, dtype=float), (n,))
         if np.any(slack == 0):
             # γ̇ = 2γ y and θ̇ = 2θ y (the slack columns of W⁺ scale with γ, θ): a slack at exactly

@@ -55,7 +55,7 @@ from pink.tasks import LinearHolonomicTask, Task
 
 from fltve_lab.control.controllers import QP_BACKENDS, MultistepController, _check_positive, _joint_vector
 from fltve_lab.model.disturbances import Disturbance
-from fltve_lab.errors import ConfigurationError, QpFailure
+from fltve_lab.errors import ConfigurationError, QpFailure, check_choice
 from fltve_lab.formulas import EULER
 from fltve_lab.control.increment_step import IncrementEngine
 from fltve_lab.model.kinematics import Kinematics, PlanarArm, UrdfKinematics, planar_urdf
@@ -210,8 +210,7 @@ def _weighted_jacobian(task: Task, configuration: Configuration) -> np.ndarray:
 
 
 def _check_backend(name: str) -> str:
-    if name not in QP_BACKENDS:
-        raise ConfigurationError(f"unknown QP backend {name!r}; choose one of: {', '.join(QP_BACKENDS)}")
+    check_choice("QP backend", name, QP_BACKENDS)
     if name not in qpsolvers.available_solvers:
         raise ConfigurationError(f"QP backend {name!r} is not installed; {_INSTALL_HINTS[name]}")
     return name
@@ -257,8 +256,7 @@ class QpIkController(MultistepController):
     ):
         n = kinematics.n_joints
         q0 = _joint_vector(q0, n)
-        if task_as not in TASK_MODES:
-            raise ConfigurationError(f"unknown task mode {task_as!r}; choose one of: {', '.join(TASK_MODES)}")
+        check_choice("task mode", task_as, TASK_MODES)
         damping = float(damping)
         if not (np.isfinite(damping) and damping >= 0):
             raise ConfigurationError(f"QP damping μ must be a finite number >= 0, got {damping}")

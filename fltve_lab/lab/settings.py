@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, fields, replace
 
 from fltve_lab.model.disturbances import Disturbance
-from fltve_lab.errors import ConfigurationError
+from fltve_lab.errors import ConfigurationError, check_choice
 from fltve_lab.formulas import FORMULAS
 from fltve_lab.model.limits import LIMIT_CHOICES
 from fltve_lab.model.paths import PATH_CHOICES
@@ -145,14 +145,10 @@ class LabSettings:
                 and math.isfinite(self.home_gain) and 0 <= self.home_gain <= HOME_GAIN_MAX):
             raise ConfigurationError(f"home gain c (1/s) must be in [0, {HOME_GAIN_MAX:g}], got {self.home_gain!r}")
         object.__setattr__(self, "home_gain", float(self.home_gain))
-        if self.path not in LAB_PATHS:
-            raise ConfigurationError(f"unknown path {self.path!r}; choose one of: {', '.join(LAB_PATHS)}")
-        if self.limits not in LIMIT_CHOICES:
-            raise ConfigurationError(f"unknown limits {self.limits!r}; choose one of: {', '.join(LIMIT_CHOICES)}")
-        if self.baseline not in BASELINES:
-            raise ConfigurationError(f"unknown baseline {self.baseline!r}; choose one of: {', '.join(BASELINES)}")
-        if self.formula not in FORMULAS:
-            raise ConfigurationError(f"unknown formula {self.formula!r}; choose one of: {', '.join(FORMULAS)}")
+        check_choice("path", self.path, LAB_PATHS)
+        check_choice("limits", self.limits, LIMIT_CHOICES)
+        check_choice("baseline", self.baseline, BASELINES)
+        check_choice("formula", self.formula, FORMULAS)
         if self.robot is not None and not (isinstance(self.robot, str) and self.robot):
             raise ConfigurationError(f"robot must be a robot name, got {self.robot!r}")
         if self.task is not None:

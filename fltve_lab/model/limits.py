@@ -11,7 +11,7 @@ from typing import Protocol
 
 import numpy as np
 
-from fltve_lab.errors import ConfigurationError
+from fltve_lab.errors import ConfigurationError, UnknownChoice
 
 __all__ = ["JointLimits", "ConstantBand", "ShrinkingBand", "OscillatingBand", "LIMIT_CHOICES", "make_limits"]
 
@@ -177,4 +177,4 @@ def make_limits(name: str, center: np.ndarray, half_width: float) -> JointLimits
         return ShrinkingBand(center, half_width, half_width / 2, time_constant=10.0)
     if name == "oscillating":
         return OscillatingBand(center, half_width, half_width / 3, period=20.0)
-    raise ConfigurationError(f"unknown limits {name!r}; choose one of: {', '.join(LIMIT_CHOICES)}")
+    raise UnknownChoice("limits", name, LIMIT_CHOICES)

@@ -17,7 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
-from fltve_lab.errors import ConfigurationError
+from fltve_lab.errors import ConfigurationError, UnknownChoice
 
 __all__ = [
     "Path",
@@ -282,4 +282,4 @@ def make_path(name: str, offset: np.ndarray, *, scale: float = 1.0, basis: np.nd
         return SpatialCurvePath(offset, scale=scale, basis=basis)
     if name == "target":
         return TargetPath(offset)
-    raise ConfigurationError(f"unknown path {name!r}; choose one of: {', '.join(PATH_CHOICES)}")
+    raise UnknownChoice("path", name, PATH_CHOICES)

@@ -12,7 +12,7 @@ from typing import Protocol
 
 import numpy as np
 
-from fltve_lab.errors import ConfigurationError
+from fltve_lab.errors import ConfigurationError, UnknownChoice
 
 __all__ = [
     "LinearTask",
@@ -157,4 +157,4 @@ def make_task(spec: str) -> LinearTask | None:
     except ValueError as error:
         if isinstance(error, ConfigurationError):
             raise
-    raise ConfigurationError(f"unknown task {spec!r}; choose one of: {', '.join(TASK_CHOICES)}")
+    raise UnknownChoice("task", spec, TASK_CHOICES)

@@ -20,7 +20,7 @@ from fltve_lab.control.controllers import (
     MultistepController,
     check_home_gain,
 )
-from fltve_lab.errors import ConfigurationError
+from fltve_lab.errors import ConfigurationError, check_choice
 from fltve_lab.formulas import CONVENTIONAL, EULER, PAPER, get_formula
 from fltve_lab.model.disturbances import Disturbance
 from fltve_lab.model.limits import LIMIT_CHOICES, JointLimits, make_limits
@@ -109,10 +109,7 @@ class RunConfig:
     qp_backend: str = "daqp"
 
     def __post_init__(self) -> None:
-        if self.algorithm not in ALGORITHMS:
-            raise ConfigurationError(
-                f"unknown algorithm {self.algorithm!r}; choose one of: {', '.join(ALGORITHMS)}"
-            )
+        check_choice("algorithm", self.algorithm, ALGORITHMS)
         for name, value in (("sampling gap --dt (s)", self.dt), ("--duration (s)", self.duration), ("gain --h", self.gain)):
             if not (np.isfinite(value) and value > 0):
                 raise ConfigurationError(f"{name} must be a positive number, got {value}")
@@ -120,24 +117,17 @@ class RunConfig:
             raise ConfigurationError(f"--duration ({self.duration} s) must be at least one sampling gap ({self.dt} s)")
         if not (np.isfinite(self.width_deg) and 0 <= self.width_deg <= 180):
             raise ConfigurationError(f"--width-deg must be between 0 and 180 degrees, got {self.width_deg}")
-        if self.path not in PATH_CHOICES:
-            raise ConfigurationError(f"unknown path {self.path!r}; choose one of: {', '.join(PATH_CHOICES)}")
-        if self.solver not in SOLVERS:
-            raise ConfigurationError(f"unknown solver {self.solver!r}; choose one of: {', '.join(SOLVERS)}")
-        if self.startup not in STARTUPS:
-            raise ConfigurationError(f"unknown start-up {self.startup!r}; choose one of: {', '.join(STARTUPS)}")
+        check_choice("path", self.path, PATH_CHOICES)
+        check_choice("solver", self.solver, SOLVERS)
+        check_choice("start-up", self.startup, STARTUPS)
         if self.formula is not None:
             get_formula(self.formula)
             if self.algorithm == "qp" and self.formula != EULER.name:
                 raise ConfigurationError(
                     f"--formula {self.formula} does not apply to qp: QP IK is a one-step (euler) method; omit --formula"
                 )
-        if self.qp_backend not in QP_BACKENDS:
-            raise ConfigurationError(
-                f"unknown QP backend {self.qp_backend!r}; choose one of: {', '.join(QP_BACKENDS)}"
-            )
-        if self.limits not in LIMIT_CHOICES:
-            raise ConfigurationError(f"unknown limits {self.limits!r}; choose one of: {', '.join(LIMIT_CHOICES)}")
+        check_choice("QP backend", self.qp_backend, QP_BACKENDS)
+        check_choice("limits", self.limits, LIMIT_CHOICES)
         object.__setattr__(self, "home_gain", check_home_gain(self.home_gain))
         if self.home_gain != 0 and self.algorithm != "fltve":
             raise ConfigurationError(
