@@ -28,7 +28,9 @@ the measurement with a verdict (holds / partly / does not hold) and why.
 
 Modules: :mod:`~fltve_lab.experiments.common` (settings, records), :mod:`~fltve_lab.experiments.runs`,
 :mod:`~fltve_lab.experiments.claims`, :mod:`~fltve_lab.experiments.figures`,
-:mod:`~fltve_lab.experiments.report`; :func:`reproduce` ties them together.
+:mod:`~fltve_lab.experiments.report`; the sections :mod:`~fltve_lab.experiments.startup`,
+:mod:`~fltve_lab.experiments.long_runs` and :mod:`~fltve_lab.experiments.qp`; figures and QP runs in a
+forked process (:mod:`~fltve_lab.experiments.forked`). :func:`reproduce` ties them together.
 """
 
 from __future__ import annotations
