@@ -61,29 +61,26 @@ def footprint(steps: int, n_joints: int, task_dim: int, state_size: int, *, writ
     return RunFootprint(samples, floats * _FLOAT, float(samples) * floats * _FLOAT)
 
 
-def _meminfo_available() -> float | None:
+def _proc_bytes(path: str, key: str) -> float | None:
+    """The value of a "key: N kB" line of a /proc file, in bytes, or None."""
     try:
-        with open("/proc/meminfo") as handle:
+        with open(path) as handle:
             for line in handle:
-                if line.startswith("MemAvailable:"):
+                if line.startswith(key):
                     return float(line.split()[1]) * 1024
     except OSError:
         pass
+    return None
+
+
+def _meminfo_available() -> float | None:
+    available = _proc_bytes("/proc/meminfo", "MemAvailable:")
+    if available is not None:
+        return available
     try:
         return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
     except (ValueError, OSError, AttributeError):
         return None
-
-
-def _mapped_bytes() -> float:
-    try:
-        with open("/proc/self/status") as handle:
-            for line in handle:
-                if line.startswith("VmSize:"):
-                    return float(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 0.0
 
 
 def _cgroup_available() -> float | None:
@@ -104,7 +101,7 @@ def available_bytes() -> float | None:
     limits = [value for value in (_meminfo_available(), _cgroup_available()) if value is not None]
     soft, _ = resource.getrlimit(resource.RLIMIT_AS)
     if soft != resource.RLIM_INFINITY:
-        limits.append(max(0.0, soft - _mapped_bytes()))
+        limits.append(max(0.0, soft - (_proc_bytes("/proc/self/status", "VmSize:") or 0.0)))
     return min(limits) if limits else None
 
 
