@@ -25,7 +25,7 @@ from fltve_lab.model.tasks import TASK_CHOICES
 from fltve_lab.control.controllers import QP_BACKENDS
 from fltve_lab.run.config import ALGORITHMS, RunConfig, build_controller, initial_joints
 from fltve_lab.run.outputs import check_output_file, check_output_folder
-from fltve_lab.run.progress import LineProgress, progress_reporter
+from fltve_lab.run.progress import progress_reporter, stage_reporter
 from fltve_lab.run.results import save_trace
 from fltve_lab.run.simulate import check_memory, simulate
 from fltve_lab.run.sweep import run_sweep
@@ -150,11 +150,6 @@ def _warn_if_unstable(config) -> None:
         print(f"warning: {warning}", file=sys.stderr)
 
 
-def _progress_bar(description: str):
-    """Progress on stderr (a bar on a terminal, a line every few seconds otherwise): (context, callback)."""
-    return progress_reporter(description)
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
     """`run`: every argument is checked first (exit 2, one line); afterwards, with --json,
     stdout carries exactly one JSON object whatever happens, and a divergence exits 1."""
@@ -165,7 +160,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     check_memory(config, robot, write_trace=args.out is not None)
     build_controller(config, robot, initial_joints(config, robot))  # robot-specific settings (task rows, q0)
     _warn_if_unstable(config)
-    progress, update = _progress_bar(f"{args.prog}: {config.algorithm} ι={config.dt:g} s")
+    progress, update = progress_reporter(f"{args.prog}: {config.algorithm} ι={config.dt:g} s")
     with progress:
         result = simulate(config, robot=robot, progress=update)
     if args.out is not None:
@@ -209,29 +204,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from fltve_lab.experiments import reproduce  # deferred: matplotlib and the figures cost ~2 s to import
 
     check_output_folder(args.out)
-    if not sys.stderr.isatty():
-        lines: dict[str, LineProgress] = {}
-
-        def report(description: str, done: int, total: int) -> None:
-            lines.setdefault(description, LineProgress(f"{args.prog}: {description}", sys.stderr))(done, total)
-
-        reproduce(Path(args.out), progress=report, quick=args.quick)
-        print(f"wrote {args.out}/report.md, results.json and figures")
-        return 0
-
-    # deferred: rich draws bars only on a terminal
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    progress = Progress(TextColumn("{task.description:<40}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                        TimeElapsedColumn(), console=Console(stderr=True))
-    tasks: dict[str, int] = {}
-
-    def update(description: str, done: int, total: int) -> None:
-        if description not in tasks:
-            tasks[description] = progress.add_task(description, total=total)
-        progress.update(tasks[description], completed=done, total=total)
-
+    progress, update = stage_reporter(args.prog)
     with progress:
         reproduce(Path(args.out), progress=update, quick=args.quick)
     print(f"wrote {args.out}/report.md, results.json and figures")
@@ -247,7 +220,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         limits=args.limits, dt=args.dt[0], qp_backend=args.qp_backend,
     )
     postures = tuple(value == "on" for value in args.posture)
-    progress, update = _progress_bar(f"{args.prog}")
+    progress, update = progress_reporter(f"{args.prog}")
     with progress:
         result = run_sweep(
             base, gains=args.h, widths_deg=args.width_deg, postures=postures, dts=args.dt,

@@ -21,7 +21,7 @@ import pytest
 
 from fltve_lab.run.budget import check_fits, footprint
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.run.progress import LineProgress
+from fltve_lab.run.progress import LineProgress, stage_reporter
 
 CLI = [sys.executable, "-m", "fltve_lab.cli"]
 
@@ -191,6 +191,25 @@ def test_progress_lines_when_stderr_is_not_a_terminal():
     assert stream.getvalue().splitlines() == [
         "fltve-lab run: fltve ι=1e-05 s: 3000/8000 steps (38 %)",
         "fltve-lab run: fltve ι=1e-05 s: 6000/8000 steps (75 %)",
+    ]
+
+
+def test_reproduce_progress_is_one_line_series_per_stage_when_stderr_is_not_a_terminal():
+    now = [0.0]
+    stream = io.StringIO()
+    context, report = stage_reporter("fltve-lab reproduce", stream, clock=lambda: now[0])
+    with context:
+        report("FLTVE (18), ι = 0.01 s", 0, 8000)  # each stage's clock starts at its first report
+        now[0] = 3.0
+        report("figures", 0, 8)
+        now[0] = 6.0
+        report("FLTVE (18), ι = 0.01 s", 4000, 8000)  # 6 s into this stage
+        report("figures", 2, 8)  # 3 s into this one: quiet
+        now[0] = 8.0
+        report("figures", 4, 8)
+    assert stream.getvalue().splitlines() == [
+        "fltve-lab reproduce: FLTVE (18), ι = 0.01 s: 4000/8000 steps (50 %)",
+        "fltve-lab reproduce: figures: 4/8 steps (50 %)",
     ]
 
 

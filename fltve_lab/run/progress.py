@@ -12,7 +12,7 @@ from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from typing import TextIO
 
-__all__ = ["LINE_PERIOD_S", "LineProgress", "progress_reporter"]
+__all__ = ["LINE_PERIOD_S", "LineProgress", "progress_reporter", "stage_reporter"]
 
 LINE_PERIOD_S = 5.0
 """Seconds between two progress lines when stderr is not a terminal."""
@@ -63,5 +63,34 @@ def progress_reporter(label: str, stream: TextIO | None = None) -> tuple[Abstrac
 
     def update(done: int, total: int) -> None:
         progress.update(task, completed=done, total=total)
+
+    return progress, update
+
+
+def stage_reporter(
+    label: str, stream: TextIO | None = None, clock: Callable[[], float] = time.monotonic
+) -> tuple[AbstractContextManager, Callable[[str, int, int], None]]:
+    """(context manager, callback(stage, done, total)) for work in named stages (`reproduce`):
+    a bar per stage on a terminal, a :class:`LineProgress` per stage otherwise (``clock`` is theirs)."""
+    stream = sys.stderr if stream is None else stream
+    if not stream.isatty():
+        lines: dict[str, LineProgress] = {}
+
+        def report(stage: str, done: int, total: int) -> None:
+            lines.setdefault(stage, LineProgress(f"{label}: {stage}", stream, clock=clock))(done, total)
+
+        return nullcontext(), report
+    # deferred: rich draws bars only on a terminal
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    progress = Progress(TextColumn("{task.description:<40}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                        TimeElapsedColumn(), console=Console(file=stream))
+    tasks: dict[str, int] = {}
+
+    def update(stage: str, done: int, total: int) -> None:
+        if stage not in tasks:
+            tasks[stage] = progress.add_task(stage, total=total)
+        progress.update(tasks[stage], completed=done, total=total)
 
     return progress, update
