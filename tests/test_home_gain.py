@@ -15,7 +15,9 @@ from scipy.linalg import null_space
 from fltve_lab.control.controllers import FltveController
 from fltve_lab.run.cycles import per_cycle
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.fast import kernels as K
+from fltve_lab.numerics import status as S
+from fltve_lab.numerics.min_norm import structured_min_norm
+from fltve_lab.numerics.state import new_step_state
 from fltve_lab.model.kinematics import PlanarArm
 from fltve_lab.model.limits import ConstantBand
 from fltve_lab.model.paths import PAPER_PATH_PERIOD
@@ -63,10 +65,11 @@ def test_zero_home_gain_runs_bit_for_bit_like_the_minimum_norm_kernel():
         controller.step(arm.position(PAPER_Q0) + 0.01 * np.array([np.sin(0.1 * k), 0.0]))
     n, r = 6, 3
     out = np.empty(3 * n)
-    scratch = [np.empty(s) for s in (n, n, r * r, r * r, r, n)]
-    status = K.structured_min_norm(engine.c_rows.ravel().copy(), r, n, engine.hist[1, n:2 * n].copy(),
-                                   engine.hist[1, 2 * n:].copy(), engine.nu.copy(), out, *scratch)
-    assert status == K.OK
+    system = new_step_state(n, r, 0, 1, 3 * n, 0)  # a fresh state holding only C and ν̃
+    system.arrays().constraint_rows[:] = engine.c_rows.ravel()
+    system.arrays().nu[:] = engine.nu
+    status = structured_min_norm(system, engine.hist[1, n:2 * n].copy(), engine.hist[1, 2 * n:].copy(), out)
+    assert status == S.OK
     np.testing.assert_array_equal(out, engine.inc)
     np.testing.assert_array_equal(engine.pull, np.zeros(n))
 
@@ -140,7 +143,7 @@ def test_pinv_fallback_of_the_compiled_step_adds_the_pull():
 
 
 def test_continuous_reference_compiled_rate_equals_numpy_rate_with_a_home_gain():
-    from fltve_lab.fast.runs import continuous_rate_function
+    from fltve_lab.run.compiled_runs import continuous_rate_function
 
     system = ContinuousSystem(RunConfig(home_gain=0.2))
     rate = continuous_rate_function(system)

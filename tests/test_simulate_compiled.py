@@ -1,4 +1,4 @@
-"""simulate()'s compiled loop (fltve_lab.fast.runs.run_simulate_loop) against its per-step loop.
+"""simulate()'s compiled loop (fltve_lab.run.compiled_runs.run_simulate_loop) against its per-step loop.
 
 The compiled loop must give the very same RunResult: traces to 1e-12 (in practice bit for bit,
 the same kernels run), metrics, failure message and step, progress calls; only the timings differ.
@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from fltve_lab.run import simulate as simulate_module
-from fltve_lab.fast import runs
+from fltve_lab.numerics import planar
+from fltve_lab.run import compiled_runs as runs
 from fltve_lab.run.config import RunConfig
 from fltve_lab.run.simulate import simulate
 
@@ -21,13 +22,13 @@ TRACES = ("time", "q", "slack_upper", "slack_lower", "lower", "upper", "desired"
 def compiled_calls(monkeypatch):
     """Counts the calls of the compiled chunk kernel (proves which loop ran)."""
     calls = []
-    kernel = runs.simulate_steps
+    kernel = runs.run_steps
 
     def counting(*args):
-        calls.append(args[-4:-2])  # (first, stop)
+        calls.append(args[5:7])  # (first, stop) of run_steps(state, conventional, gain, dt, path, first, stop, ...)
         return kernel(*args)
 
-    monkeypatch.setattr(runs, "simulate_steps", counting)
+    monkeypatch.setattr(runs, "run_steps", counting)
     return calls
 
 
@@ -147,11 +148,11 @@ def test_compiled_path_samples_are_the_python_ones_bit_for_bit(kind):
     basis = np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
     offset = np.array([1.3, -0.4])
     path = PaperPath(offset, scale=1.7, basis=basis) if kind == "paper" else CirclePath(offset, radius=0.3, period=7.0, basis=basis)
-    spec = runs.path_spec(path, 2)
+    spec = runs.planar_path(path, 2)
     point, rate, work = np.zeros(2), np.zeros(2), np.zeros(8)
     for t in np.random.default_rng(1).uniform(0, 100, size=200):
-        runs.path_point(*spec, t, point)
-        runs.path_rate_point(*spec, t, 2e-3, rate, work)
+        planar.path_point(spec, t, point)
+        planar.path_rate_point(spec, t, 2e-3, rate, work)
         assert np.array_equal(point, path.position(t))
         assert np.array_equal(rate, path_rate(path, t, 2e-3))
 

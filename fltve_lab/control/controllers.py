@@ -28,8 +28,8 @@ missing samples z(t₋₁), z(t₋₂), z(t₋₃) repeat z(t₀) ("rest"). The 
 history with Euler steps z_{k+1} = z_k + ι ż_k until the formula has all its samples. Tests show
 the steady-state results do not depend on the choice: the parasitic roots (|ς| ≈ 0.91) forget it.
 
-The step runs in the compiled kernels (:mod:`fltve_lab.fast`), the only implementation; each
-controller owns the explicit state of its step (:class:`fltve_lab.fast.engine.StepEngine`).
+The step runs in the compiled kernels (:mod:`fltve_lab.numerics`), the only implementation; each
+controller owns the explicit state of its step (:class:`fltve_lab.control.step_engine.StepEngine`).
 :mod:`fltve_lab.model.literal` restates the step as printed, the reference of the tests.
 """
 
@@ -41,7 +41,7 @@ import numpy as np
 
 from fltve_lab.model.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError
-from fltve_lab.fast.engine import EXPLOSION_LIMIT, MAX_STEP_CHANGE, ConventionalEngine, FltveEngine, StepEngine
+from fltve_lab.control.step_engine import EXPLOSION_LIMIT, MAX_STEP_CHANGE, ConventionalEngine, FltveEngine, StepEngine
 from fltve_lab.formulas import CONVENTIONAL, PAPER, Formula, get_formula
 from fltve_lab.model.kinematics import Kinematics, NonFiniteKinematics, checked_kinematics
 from fltve_lab.model.limits import JointLimits
@@ -78,8 +78,8 @@ def _check_positive(name: str, value: float) -> float:
 class MultistepController:
     """Shared machinery: the clock, the validated settings and the compiled step they own.
 
-    The step itself is :mod:`fltve_lab.fast` (one implementation for the lab, ``run``, ``sweep``
-    and ``reproduce``): the controller owns a :class:`~fltve_lab.fast.engine.StepEngine`, the
+    The step itself is :mod:`fltve_lab.numerics` (one implementation for the lab, ``run``, ``sweep``
+    and ``reproduce``): the controller owns a :class:`~fltve_lab.control.step_engine.StepEngine`, the
     explicit state of its step (history z_k, z_{k−1}, … and the path samples of the backward
     difference), and hands it its settings every step; nothing else holds that state.
 

@@ -1,7 +1,7 @@
 """The step state of a multistep controller whose increment is not compiled (QP-based IK on pink).
 
 FLTVE (18) and the conventional step (19) run in the compiled kernels
-(:class:`fltve_lab.fast.engine.StepEngine`). A controller whose increment ι ż_k comes from a
+(:class:`fltve_lab.control.step_engine.StepEngine`). A controller whose increment ι ż_k comes from a
 library (pink's QP, :mod:`fltve_lab.control.qp_ik`) owns an :class:`IncrementEngine` instead: the same
 interface (history, priming, the divergence checks and messages), with the increment a callable.
 """
@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from fltve_lab.errors import DivergenceError
-from fltve_lab.fast.engine import EXPLOSION_LIMIT, MAX_STEP_CHANGE, divergence_reason
+from fltve_lab.control.step_engine import EXPLOSION_LIMIT, MAX_STEP_CHANGE, divergence_reason
 from fltve_lab.formulas import EULER, Formula
 from fltve_lab.model.kinematics import Kinematics
 from fltve_lab.model.paths import BackwardDifference

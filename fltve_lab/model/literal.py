@@ -1,6 +1,6 @@
 """The steps (18) and (19) as printed, with the literal pseudo-inverse: the reference of the tests.
 
-The controllers step through the compiled kernels (:mod:`fltve_lab.fast`), the one
+The controllers step through the compiled kernels (:mod:`fltve_lab.numerics`), the one
 implementation. This module restates each step in the paper's own terms, with no structure
 exploited and no speed sought, so that the tests can hold the kernels against it:
 

@@ -10,7 +10,7 @@ W has the block structure of (9)
 W and ν alike and so leaves W⁺ν unchanged).
 
 :func:`min_norm_pinv` is the literal W⁺ν by SVD, the reference. :func:`min_norm_structured`
-(the compiled kernel of every step, :mod:`fltve_lab.fast.kernels`) exploits the diagonal slack rows: with y = (W Wᵀ)⁻¹ ν and the per-joint 2 × 2 blocks
+(the compiled kernel of every step, :mod:`fltve_lab.numerics.min_norm`) exploits the diagonal slack rows: with y = (W Wᵀ)⁻¹ ν and the per-joint 2 × 2 blocks
 M_i = [[1 + 4γ_i², −1], [−1, 1 + 4θ_i²]] eliminated, only the (m + j) × (m + j) Schur complement
 
     S = C diag(w) Cᵀ,   w_i = 4γ_i²θ_i² / (γ_i² + θ_i² + 4γ_i²θ_i²)
@@ -38,7 +38,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from fltve_lab.fast import kernels as K
+from fltve_lab.numerics import status as S
+from fltve_lab.numerics.min_norm import structured_min_norm
+from fltve_lab.numerics.state import new_step_state
 
 __all__ = [
     "assemble_w",
@@ -50,13 +52,13 @@ __all__ = [
     "W_EIGEN_FLOOR",
 ]
 
-SCHUR_CONDITION_LIMIT = K.SCHUR_CONDITION_LIMIT
+SCHUR_CONDITION_LIMIT = S.SCHUR_CONDITION_LIMIT
 """Above this condition number of S the structured solver hands over to the pseudo-inverse.
 
 cond(S) = cond(C√w)², so 1e6 keeps the normal-equation solve accurate to about 1e-10.
 """
 
-W_EIGEN_FLOOR = K.W_EIGEN_FLOOR
+W_EIGEN_FLOOR = S.W_EIGEN_FLOOR
 """Below this fraction of ‖W‖_F², λ_min(S) or λ_min(M_i) hands over to the pseudo-inverse.
 
 It bounds cond(W)² ≳ 1e12 from below: there the exact solve and pinv (cutoff 1e-15 σ_max) part.
@@ -98,7 +100,7 @@ def min_norm_structured(
 ) -> np.ndarray:
     """W⁺ν using the slack structure: the compiled kernel of every step, on one system.
 
-    This calls :func:`fltve_lab.fast.kernels.structured_min_norm` (the Schur complement of the
+    This calls :func:`fltve_lab.numerics.min_norm.structured_min_norm` (the Schur complement of the
     module docstring, the only implementation) and :func:`min_norm_pinv` where it falls back.
 
     Args:
@@ -118,14 +120,15 @@ def min_norm_structured(
     gamma = np.ascontiguousarray(slack_upper, dtype=float)
     theta = np.ascontiguousarray(slack_lower, dtype=float)
     nu = np.ascontiguousarray(nu, dtype=float)
+    state = new_step_state(n, r, 0, 1, 3 * n, 0)  # a state sized for r constraint rows C
+    arrays = state.arrays()
+    arrays.constraint_rows[:] = rows.ravel()
+    arrays.nu[:] = nu
     out = np.empty(3 * n)
-    status = K.structured_min_norm(
-        rows.ravel(), r, n, gamma, theta, nu, out, np.empty(n), np.empty(n), np.empty(r * r),
-        np.empty(r * r), np.empty(r), np.empty(n),
-    )
-    if status == K.FALLBACK:
+    status = structured_min_norm(state, gamma, theta, out)
+    if status == S.FALLBACK:
         return min_norm_pinv(assemble_w(rows, gamma, theta), nu)
-    if status == K.SINGULAR:
+    if status == S.SINGULAR:
         raise np.linalg.LinAlgError("Singular matrix")
     return out
 

@@ -23,9 +23,9 @@ from scipy.integrate import solve_ivp
 
 from fltve_lab.control.controllers import FltveController
 from fltve_lab.errors import ConfigurationError, DivergenceError
-from fltve_lab.fast.runs import RATE_STEP, continuous_rate_function
 from fltve_lab.model.paths import Path
 from fltve_lab.model.robots import Robot, load_robot
+from fltve_lab.run.compiled_runs import RATE_STEP, continuous_rate_function
 from fltve_lab.run.config import RunConfig, build_controller, build_path, initial_joints
 from fltve_lab.model.solvers import home_pull, nearest_solution
 
@@ -119,7 +119,7 @@ class ContinuousSystem:
 
     def compiled_rate(self) -> Callable[[float, np.ndarray], np.ndarray]:
         """The right-hand side the integrations use: :meth:`rate` compiled where the kernels cover
-        the settings (:func:`fltve_lab.fast.runs.continuous_rate_function`, equal to :meth:`rate`
+        the settings (:func:`fltve_lab.run.compiled_runs.continuous_rate_function`, equal to :meth:`rate`
         to rounding), else :meth:`rate` itself."""
         return continuous_rate_function(self) or self.rate
 

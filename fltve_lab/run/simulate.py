@@ -8,9 +8,9 @@ from collections.abc import Callable
 import numpy as np
 
 from fltve_lab.control.controllers import FltveController
-from fltve_lab.fast.runs import compiled_engine, path_spec, run_simulate_loop
 from fltve_lab.model.limits import ConstantBand, JointLimits
 from fltve_lab.model.robots import Robot, load_robot
+from fltve_lab.run.compiled_runs import compiled_engine, planar_path, run_simulate_loop
 from fltve_lab.run.budget import check_fits, footprint
 from fltve_lab.run.config import RunConfig, build_controller, build_limits, build_path, initial_joints
 from fltve_lab.run.cycles import cycle_metrics, path_period
@@ -60,7 +60,7 @@ def simulate(
 ) -> RunResult:
     """Run one experiment headless.
 
-    Two loops give the same result. The compiled loop (:func:`fltve_lab.fast.runs.run_simulate_loop`)
+    Two loops give the same result. The compiled loop (:func:`fltve_lab.run.compiled_runs.run_simulate_loop`)
     runs the whole run in one numba call per progress chunk, through the very step kernels of the
     controller's engine; it covers a planar arm (the literal solver aside) with the paper's path or
     a circle, no disturbance, and for FLTVE a constant band with the posture task or none (both
@@ -111,10 +111,10 @@ def simulate(
     desired[0] = path.position(0.0)
     report_every = max(1, steps // 200)
     engine = compiled_engine(controller) if compiled else None
-    spec = path_spec(path, m) if engine is not None else None
+    planar = planar_path(path, m) if engine is not None else None
     warmup()  # load the compiled kernels now, not inside the timed loop
     done, failure, wall_s, step_times = run_simulate_loop(
-        controller, engine, path, spec, states, desired, steps, progress, report_every
+        controller, engine, path, planar, states, desired, steps, progress, report_every
     )
     if progress is not None:
         progress(done, steps)

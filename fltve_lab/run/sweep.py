@@ -9,7 +9,7 @@ Each grid cell is one :class:`~fltve_lab.run.config.RunConfig` and gets the metr
 worst limit margin, posture drift), exactly as :func:`~fltve_lab.run.simulate.simulate` would report
 them. For a planar arm with the paper's path or a circle, a constant band, posture on/off and no
 disturbance, all cells run compiled and in parallel over the CPU cores
-(:func:`fltve_lab.fast.runs.sweep_planar_fltve`); anything else (URDF robots, time-variant bands,
+(:func:`fltve_lab.numerics.loop.sweep_planar_fltve`, the one run loop in parallel); anything else (URDF robots, time-variant bands,
 other tasks, disturbances, solver="pinv") runs cell by cell through :func:`simulate`. A cell that
 diverges is re-run through :func:`simulate` so its metrics cover the steps it did take, and its
 ``failure`` says when and why.
@@ -35,11 +35,11 @@ import numpy as np
 from fltve_lab.control.controllers import check_home_gain
 from fltve_lab.run.cycles import path_period
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.fast import runs
 from fltve_lab.formulas import get_formula
 from fltve_lab.model.kinematics import PlanarArm
-from fltve_lab.model.paths import CirclePath, PaperPath
 from fltve_lab.model.robots import Robot, load_robot
+from fltve_lab.numerics.loop import SUMMARY_FIELDS, sweep_planar_fltve
+from fltve_lab.run.compiled_runs import planar_path
 from fltve_lab.run.config import ALGORITHMS, RunConfig, build_path, initial_joints
 from fltve_lab.run.simulate import simulate
 
@@ -130,16 +130,6 @@ def _positive_values(name: str, values: Sequence[float]) -> tuple[float, ...]:
     if not values or not all(np.isfinite(v) and v > 0 for v in values):
         raise ConfigurationError(f"{name} must be one or more positive numbers, got {list(values)}")
     return values
-
-
-def _compiled_path(config: RunConfig, robot: Robot, q0: np.ndarray):
-    """(kind, params) for the compiled runner, or None if this path is not one it knows."""
-    path = build_path(config, robot, q0)
-    if type(path) is PaperPath and path.dim == 2 and np.array_equal(path.basis, np.eye(2)):
-        return runs.PATH_PAPER, np.array([path.offset[0], path.offset[1], path.scale, 0.0])
-    if type(path) is CirclePath and path.dim == 2 and np.array_equal(path.basis, np.eye(2)):
-        return runs.PATH_CIRCLE, np.array([path.offset[0], path.offset[1], path.radius, path.period])
-    return None
 
 
 def _compilable(config: RunConfig, robot: Robot) -> bool:
@@ -237,14 +227,13 @@ def run_sweep(
 
     cells: list[SweepCell | None] = [None] * len(configs)
     compiled = [i for i, c in enumerate(configs) if _compilable(c, robot)]
-    path_spec = _compiled_path(base, robot, q0) if compiled else None
+    planar = planar_path(build_path(base, robot, q0), 2) if compiled else None
     period = path_period(build_path(base, robot, q0)) if compiled else None
-    if path_spec is None:
+    if planar is None:
         compiled = []
     started = time.perf_counter()
     done_cells = 0
     if compiled:
-        kind, params = path_spec
         formula = configs[compiled[0]].formula_name
         f = get_formula(formula)
         coef = np.concatenate([[f.b], f.a])
@@ -257,7 +246,7 @@ def run_sweep(
             ]
         )
         steps = np.array([configs[i].steps for i in compiled], dtype=np.int64)
-        out = np.zeros((len(compiled), len(runs.OUT_FIELDS)))
+        out = np.zeros((len(compiled), len(SUMMARY_FIELDS)))
         # batches of similar cost, so progress moves and the cores stay balanced
         start = 0
         while start < len(compiled):
@@ -270,8 +259,8 @@ def run_sweep(
             # static halves leave one core idle; on a shared machine a descheduled thread would
             # also hold up its whole half.
             with numba.parallel_chunksize(1):
-                runs.sweep_planar_fltve(
-                    lengths, q0, float(base.slack0), table[start:stop], steps[start:stop], kind, params, period,
+                sweep_planar_fltve(
+                    lengths, q0, float(base.slack0), table[start:stop], steps[start:stop], planar, period,
                     coef, euler_steps, out[start:stop],
                 )
             done_cells += stop - start

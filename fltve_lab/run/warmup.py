@@ -7,11 +7,11 @@ import time
 import numpy as np
 
 from fltve_lab.control.controllers import ConventionalController, FltveController
-from fltve_lab.fast import runs
 from fltve_lab.model.kinematics import PlanarArm
 from fltve_lab.model.limits import ConstantBand
 from fltve_lab.model.paths import PaperPath
 from fltve_lab.model.tasks import PostureTask
+from fltve_lab.run import compiled_runs as runs
 
 __all__ = ["warmup"]
 
@@ -43,9 +43,9 @@ def warmup() -> float:
 
 
 def _warm_compiled_loop(arm, q0, band, task) -> None:
-    """One step of simulate()'s compiled loop for each algorithm (loads simulate_steps)."""
+    """One step of simulate()'s compiled loop for each algorithm (loads run_steps)."""
     path = PaperPath(arm.position(q0))
-    spec = runs.path_spec(path, 2)
+    planar = runs.planar_path(path, 2)
     for controller in (
         FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=task),
         ConventionalController(arm, q0, dt=0.01, gain=0.1),
@@ -54,4 +54,4 @@ def _warm_compiled_loop(arm, q0, band, task) -> None:
         states = np.empty((2, controller.state.size))
         desired = np.empty((2, 2))
         states[0], desired[0] = controller.state, path.position(0.0)
-        runs.run_simulate_loop(controller, engine, path, spec, states, desired, 1)
+        runs.run_simulate_loop(controller, engine, path, planar, states, desired, 1)

@@ -1,11 +1,11 @@
 """The step of FltveController (18) and ConventionalController (19): its explicit state and its one call.
 
-A :class:`StepEngine` is owned by its controller and holds the whole state of the step: the
-history z_k, z_{k−1}, … as rows of one flat float64 buffer (:attr:`StepEngine.hist`), the path
-samples of the backward difference, and the scratch blocks of the kernels
-(:mod:`fltve_lab.fast.kernels`); every step is one numba call. The controller hands the engine
-its settings (h, c, band, task, disturbance) at each step; the engine never writes the
-controller.
+A :class:`StepEngine` is owned by its controller and holds the whole state of the step, one
+:class:`~fltve_lab.numerics.state.StepState` (the history z_k, z_{k−1}, …, the path samples of
+the backward difference, the band and task rows, and the kernels' scratch, as named fields);
+every step is one numba call (:mod:`fltve_lab.numerics.step`) on that state plus the step's
+settings as scalars. The controller hands the engine its settings (h, c, band, task,
+disturbance) at each step; the engine never writes the controller.
 
 What runs compiled, and what is evaluated in Python before the call:
 
@@ -27,67 +27,47 @@ What runs compiled, and what is evaluated in Python before the call:
 
 from __future__ import annotations
 
+from functools import cache
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba.core import types
 
 from fltve_lab.errors import ConfigurationError, DivergenceError, FltveError
-from fltve_lab.fast import kernels as K
 from fltve_lab.formulas import Formula
 from fltve_lab.model.kinematics import Kinematics, NonFiniteKinematics, PlanarArm, checked_kinematics
 from fltve_lab.model.limits import ConstantBand
 from fltve_lab.model.solvers import assemble_w, min_norm_pinv
 from fltve_lab.model.tasks import PostureTask
+from fltve_lab.numerics import status as S
+from fltve_lab.numerics._jit import specialisation
+from fltve_lab.numerics.multistep import commit
+from fltve_lab.numerics.state import STEP_STATE_TYPE, StepState, new_step_state, set_step_counters, set_step_settings, step_counters
+from fltve_lab.numerics.status import EXPLOSION_LIMIT, MAX_STEP_CHANGE
+from fltve_lab.numerics.step import conventional_step, fltve_step
 
 if TYPE_CHECKING:  # pragma: no cover - annotations only: the controllers import this module
     from fltve_lab.control.controllers import ConventionalController, FltveController, MultistepController
 
 __all__ = ["StepEngine", "FltveEngine", "ConventionalEngine", "divergence_reason", "EXPLOSION_LIMIT", "MAX_STEP_CHANGE"]
 
-EXPLOSION_LIMIT = K.EXPLOSION_LIMIT
-"""A state entry beyond this (radians or slack units) counts as divergence."""
-
-MAX_STEP_CHANGE = K.MAX_STEP_CHANGE
-"""A state entry changing by more than half a turn in one sampling gap counts as divergence.
-
-Legitimate motion moves a joint by ι·q̇ per step (≈0.1 rad at ι = 0.1 s on the paper's path);
-an unstable gain grows an oscillation by the spectral radius every step and crosses this fast.
-"""
-
-_ORDER = (
-    K.O_HIST, K.O_SAMP, K.O_COEF, K.O_COEF_EULER, K.O_BAND, K.O_TASK, K.O_LEN, K.O_C, K.O_NU,
-    K.O_INC, K.O_NEW, K.O_W, K.O_V, K.O_S, K.O_A, K.O_RHS, K.O_CV, K.O_RATE, K.O_POS, K.O_QHAT,
-    K.O_WNU, K.O_HOME, K.O_PULL,
-)
-
-
-def _allocate(n: int, m: int, j: int, p: int, width: int) -> tuple[np.ndarray, np.ndarray]:
-    """fbuf, ibuf for the given sizes, with the offsets of every block set."""
-    r = m + j
-    sizes = {
-        K.O_HIST: p * width, K.O_SAMP: 3 * m, K.O_COEF: p + 1, K.O_COEF_EULER: 2, K.O_BAND: 4 * n,
-        K.O_TASK: j * (2 * n + 1), K.O_LEN: n, K.O_C: r * n, K.O_NU: r + 2 * n, K.O_INC: width,
-        K.O_NEW: width, K.O_W: n, K.O_V: n, K.O_S: r * r, K.O_A: r * r, K.O_RHS: r, K.O_CV: n,
-        K.O_RATE: m, K.O_POS: m, K.O_QHAT: n, K.O_WNU: r + 2 * n,
-        K.O_HOME: n + 1, K.O_PULL: n,
-    }
-    ibuf = np.zeros(K.I_SIZE, dtype=np.int64)
-    offset = 0
-    for slot in _ORDER:
-        ibuf[slot] = offset
-        offset += sizes[slot]
-    ibuf[K.I_N], ibuf[K.I_M], ibuf[K.I_J], ibuf[K.I_P], ibuf[K.I_WIDTH] = n, m, j, p, width
-    return np.zeros(max(offset, 1)), ibuf
-
 
 class StepEngine:
-    """The state of one controller's step (buffers, history, path samples) and its Python half.
+    """One controller's :class:`~fltve_lab.numerics.state.StepState` and the Python half of its step.
+
+    Attributes:
+        state: The StepState every kernel call receives (rebuilt when the task's row count changes).
+        hist: Its history as a (p, width) numpy view, row 0 = z_k.
+        samples: The path samples l_d(t_{k−1}), … as a (3, m) view.
+        band, task_block, c_rows, nu, inc, measured, nu_disturbance, pull: Views of the state's
+            ``band`` (4, n), ``task`` (j, 2n + 1), ``constraint_rows`` (r, n), ``nu``,
+            ``increment``, ``measured``, ``nu_disturbance`` and ``pull``.
 
     Args:
         kinematics: The arm (f, J).
-        formula: The multistep formula (its coefficients are written into the buffer).
+        formula: The multistep formula (its coefficients are written into the state).
         startup: "rest" or "euler" (the first p − 1 steps then use Euler).
-        task_rows: Rows j of the layer-4 task the buffers are sized for (resized when it changes).
+        task_rows: Rows j of the layer-4 task the state is sized for (rebuilt when it changes).
     """
 
     width_factor = 1
@@ -102,49 +82,42 @@ class StepEngine:
         self.euler_steps = self.formula.steps - 1 if startup == "euler" else 0
         self._build(task_rows)
 
-    def _build(self, task_rows: int, keep: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    def _build(self, task_rows: int, keep: tuple[np.ndarray, np.ndarray, tuple[int, int]] | None = None) -> None:
         n, m, p = self.n, self.m, self.formula.steps
         width = self.width_factor * n
         self.j = task_rows
-        self.fbuf, self.ibuf = _allocate(n, m, task_rows, p, width)
-        self.ibuf[K.I_PCOEF] = p
-        self.ibuf[K.I_EULER_STEPS] = self.euler_steps
-        fbuf, ibuf = self.fbuf, self.ibuf
-
-        def block(slot: int, size: int) -> np.ndarray:
-            return fbuf[ibuf[slot] : ibuf[slot] + size]
-
-        r = m + task_rows
-        self.hist = block(K.O_HIST, p * width).reshape(p, width)
-        self.samples = block(K.O_SAMP, 3 * m).reshape(3, m)
-        block(K.O_COEF, p + 1)[:] = np.concatenate([[self.formula.b], self.formula.a])
-        block(K.O_COEF_EULER, 2)[:] = (1.0, 1.0)
-        self.band = block(K.O_BAND, 4 * n).reshape(4, n)
-        self.task_block = block(K.O_TASK, task_rows * (2 * n + 1)).reshape(task_rows, 2 * n + 1)
+        self.state: StepState = new_step_state(n, m, task_rows, p, width, self.euler_steps)
+        arrays = self.state.arrays()
+        arrays.coefficients[:] = np.concatenate([[self.formula.b], self.formula.a])
         if self.planar:
-            block(K.O_LEN, n)[:] = self.kinematics.link_lengths
-        self.c_rows = block(K.O_C, r * n).reshape(r, n)
-        self.nu = block(K.O_NU, r + 2 * n)
-        self.inc = block(K.O_INC, width)
-        self.new = block(K.O_NEW, width)
-        self.measured = block(K.O_QHAT, n)
-        self.nu_disturbance = block(K.O_WNU, (r + 2 * n) if self.width_factor == 3 else m)
-        self.home = block(K.O_HOME, n + 1)  # c (1/s), q(t₀): set by FltveEngine._sync_home
-        self.pull = block(K.O_PULL, n)
+            arrays.link_lengths[:] = self.kinematics.link_lengths
+        self.hist = arrays.history.reshape(p, width)
+        self.samples = arrays.samples.reshape(3, m)
+        self.band = arrays.band.reshape(4, n)
+        self.task_block = arrays.task.reshape(task_rows, 2 * n + 1)
+        self.c_rows = arrays.constraint_rows.reshape(m + task_rows, n)
+        self.nu = arrays.nu
+        self.inc = arrays.increment
+        self.measured = arrays.measured
+        self.nu_disturbance = arrays.nu_disturbance
+        self.home = arrays.home  # q(t₀): set by FltveEngine._sync_home
+        self.pull = arrays.pull
         self._home_set = False
-        self._literal: bool | None = None  # the I_LITERAL slot's value (None: not written yet)
+        self._band_mode = 0
+        self._noisy = False
+        self._disturbed = False
+        self._written: tuple | None = None  # (c, literal) last written with the flags; None: write again
         if keep is not None:
-            (hist, samples), counters = keep
+            hist, samples, counters = keep
             self.hist[:] = hist
             self.samples[:] = samples
-            self.ibuf[K.I_NSAMP], self.ibuf[K.I_K] = counters
+            set_step_counters(self.state, *counters)
 
     def reset(self, initial_state: np.ndarray) -> None:
         """Back to t₀: every history row z(t₀) ("rest"), no path samples."""
         self.hist[:] = initial_state
         self.samples[:] = 0.0
-        self.ibuf[K.I_NSAMP] = 0
-        self.ibuf[K.I_K] = 0
+        set_step_counters(self.state, 0, 0)
 
     def prime_states(self, past_states: np.ndarray) -> None:
         """z(t₋₁), z(t₋₂), … (newest first) as the history rows after z(t₀)."""
@@ -154,7 +127,8 @@ class StepEngine:
         """l_d(t₋₁), … (newest first) as the path history of the backward difference."""
         self.samples[:] = 0.0
         self.samples[: past_targets.shape[0]] = past_targets
-        self.ibuf[K.I_NSAMP] = past_targets.shape[0]
+        step_count, _ = step_counters(self.state)
+        set_step_counters(self.state, step_count, past_targets.shape[0])
 
     def _target(self, controller: "MultistepController", target) -> np.ndarray:
         target = np.asarray(target, dtype=np.float64)
@@ -169,18 +143,29 @@ class StepEngine:
     def _disturb(self, controller: "MultistepController", t: float) -> None:
         """Draw this step's noise from the controller's generator: q̂ first, then w on ν (as fltve_lab.model.literal)."""
         disturbance = controller.disturbance
-        flags = 0
+        noisy = disturbed = False
         if disturbance is not None and disturbance.active:
             if disturbance.joint_noise_std != 0:
                 self.measured[:] = disturbance.measure(self.hist[0, : self.n])
-                flags |= 1
-            w = disturbance.on_nu(t, self.nu_disturbance.size)
-            self.nu_disturbance[:] = w
-            flags |= 2
-        self.ibuf[K.I_DISTURB] = flags
+                noisy = True
+            self.nu_disturbance[:] = disturbance.on_nu(t, self.nu_disturbance.size)
+            disturbed = True
+        if noisy is not self._noisy or disturbed is not self._disturbed:
+            self._noisy, self._disturbed = noisy, disturbed
+            self._written = None
+
+    def _sync_settings(self, home_gain: float, literal: bool) -> None:
+        """Write c, the band mode, the disturbance flags and the literal flag, only when they change.
+
+        A write is a numba call (~0.5 µs); the check costs a few attribute reads.
+        """
+        written = self._written
+        if written is None or written[0] != home_gain or written[1] is not literal:
+            set_step_settings(self.state, float(home_gain), self._band_mode, self._noisy, self._disturbed, literal)
+            self._written = (home_gain, literal)
 
     def _kinematics(self) -> tuple[np.ndarray, np.ndarray]:
-        q = self.measured if self.ibuf[K.I_DISTURB] & 1 else self.hist[0, : self.n]
+        q = self.measured if self._noisy else self.hist[0, : self.n]
         position, jacobian = checked_kinematics(self.kinematics, q.copy())
         return (
             np.ascontiguousarray(position, dtype=np.float64),
@@ -188,19 +173,19 @@ class StepEngine:
         )
 
     def _finish(self, controller: "MultistepController", status: int, target: np.ndarray) -> np.ndarray:
-        if status != K.OK:
+        if status != S.OK:
             t = controller.time
-            if status == K.BAD_TARGET:
+            if status == S.BAD_TARGET:
                 raise DivergenceError(controller.step_index, t, f"desired point is not {self.m} finite numbers")
-            if status == K.SINGULAR:
+            if status == S.SINGULAR:
                 raise DivergenceError(controller.step_index, t, "linear algebra failed: Singular matrix")
-            kind = {K.NONFINITE: "nonfinite", K.EXPLODED: "exploded"}.get(status, "jumped")
+            kind = {S.NONFINITE: "nonfinite", S.EXPLODED: "exploded"}.get(status, "jumped")
             raise DivergenceError(controller.step_index, t, divergence_reason(controller, kind, target))
         return self.hist[0, : self.n].copy()
 
     def _commit_increment(self, controller: "MultistepController", target: np.ndarray, increment) -> int:
         self.inc[:] = increment
-        return K.commit(self.fbuf, self.ibuf, target)
+        return commit(self.state, target)
 
 
 class FltveEngine(StepEngine):
@@ -214,11 +199,9 @@ class FltveEngine(StepEngine):
         super().__init__(kinematics, formula, startup, task_rows=0)
 
     def _sync_home(self, controller: "FltveController") -> None:
-        """The home gain c and q(t₀) of the repeatable variant into the HOME block (every step: c may change)."""
-        home = self.home
-        home[0] = controller.home_gain
-        if not self._home_set:  # q(t₀) is fixed; only a rebuilt buffer needs it again
-            home[1:] = controller.home
+        """q(t₀) of the repeatable variant into the state (fixed: only a rebuilt state needs it again)."""
+        if not self._home_set:
+            self.home[:] = controller.home
             self._home_set = True
 
     def _sync_limits(self, limits, t: float) -> None:
@@ -232,7 +215,7 @@ class FltveEngine(StepEngine):
                 raise ConfigurationError(f"joint band has {center.size} centres for a robot of {self.n} joints")
             self.band[0] = center
             self.band[1] = limits.half_width
-            self.ibuf[K.I_BAND_MODE] = 0
+            self._set_band_mode(0)
             self._limits_source = source
             return
         self._limits_source = None
@@ -243,7 +226,12 @@ class FltveEngine(StepEngine):
         band[1] = upper
         band[2] = lower_rate
         band[3] = upper_rate
-        self.ibuf[K.I_BAND_MODE] = 1
+        self._set_band_mode(1)
+
+    def _set_band_mode(self, mode: int) -> None:
+        if mode != self._band_mode:
+            self._band_mode = mode
+            self._written = None
 
     def _sync_task(self, controller: "FltveController", task, t: float) -> None:
         if task is self._task_source:
@@ -262,7 +250,8 @@ class FltveEngine(StepEngine):
                 )
             matrices = (a, b, d)
         if rows != self.j:
-            self._build(rows, keep=((self.hist.copy(), self.samples.copy()), (self.ibuf[K.I_NSAMP], self.ibuf[K.I_K])))
+            step_count, sample_count = step_counters(self.state)
+            self._build(rows, keep=(self.hist.copy(), self.samples.copy(), (step_count, sample_count)))
             self._limits_source = None
         if matrices is not None:
             a, b, d = matrices
@@ -272,31 +261,29 @@ class FltveEngine(StepEngine):
         # Only tasks known to be constant are cached; any other is asked again every step.
         self._task_source = task if (task is None or type(task) is PostureTask) else _UNSET
 
-    def step(self, controller: "FltveController", target) -> np.ndarray:
-        """One step of (18); see :meth:`MultistepController.step` for the contract."""
-        target = self._target(controller, target)
+    def sync(self, controller: "FltveController") -> None:
+        """The controller's settings at t_k into the state: task, band, q(t₀), disturbance, flags."""
         t = controller.time
-        literal = controller.solver == "pinv"
-        if literal is not self._literal:  # written only on a change: it costs a µs fraction per step
-            self.ibuf[K.I_LITERAL] = literal
-            self._literal = literal
-        # Task first: a change in its row count reallocates the buffers (and forgets the band).
+        # Task first: a change in its row count rebuilds the state (and forgets the band).
         self._sync_task(controller, controller.task, t)
         self._sync_limits(controller.limits, t)
         self._sync_home(controller)
         self._disturb(controller, t)
-        h = controller.gain
-        if self.planar:
-            status = K.fltve_step_planar(self.fbuf, self.ibuf, target, h, controller.dt)
-        else:
-            position, jacobian = self._kinematics()
-            status = K.fltve_step_given(self.fbuf, self.ibuf, target, position, jacobian, h, controller.dt)
-        if status == K.FALLBACK:
+        self._sync_settings(controller.home_gain, controller.solver == "pinv")
+
+    def step(self, controller: "FltveController", target) -> np.ndarray:
+        """One step of (18); see :meth:`MultistepController.step` for the contract."""
+        target = self._target(controller, target)
+        self.sync(controller)
+        t = controller.time
+        position, jacobian = (None, None) if self.planar else self._kinematics()
+        status = _compiled(fltve_step, self.planar)(self.state, target, position, jacobian, controller.gain, controller.dt)
+        if status == S.FALLBACK:
             n = self.n
             gamma, theta = self.hist[0, n : 2 * n], self.hist[0, 2 * n :]
             try:
                 increment = min_norm_pinv(assemble_w(self.c_rows, gamma, theta), self.nu)
-                increment[:n] += self.pull  # NU holds ν̃ − W ι ż_b, PULL p (zero when c = 0)
+                increment[:n] += self.pull  # nu holds ν̃ − W ι ż_b, pull p (zero when c = 0)
             except np.linalg.LinAlgError as error:
                 raise DivergenceError(controller.step_index, t, f"linear algebra failed: {error}") from error
             status = self._commit_increment(controller, target, increment)
@@ -308,23 +295,39 @@ class ConventionalEngine(StepEngine):
 
     width_factor = 1
 
+    def sync(self, controller: "ConventionalController") -> None:
+        """The controller's disturbance at t_k into the state."""
+        self._disturb(controller, controller.time)
+        self._sync_settings(0.0, False)
+
     def step(self, controller: "ConventionalController", target) -> np.ndarray:
         """One step of (19); see :meth:`MultistepController.step` for the contract."""
         target = self._target(controller, target)
-        self._disturb(controller, controller.time)
-        h = controller.gain
-        if self.planar:
-            status = K.conventional_step_planar(self.fbuf, self.ibuf, target, h, controller.dt)
-        else:
-            position, jacobian = self._kinematics()
-            status = K.conventional_step_given(self.fbuf, self.ibuf, target, position, jacobian, h, controller.dt)
-        if status == K.FALLBACK:
+        self.sync(controller)
+        position, jacobian = (None, None) if self.planar else self._kinematics()
+        status = _compiled(conventional_step, self.planar)(
+            self.state, target, position, jacobian, controller.gain, controller.dt
+        )
+        if status == S.FALLBACK:
             try:
                 increment = np.linalg.lstsq(self.c_rows.copy(), self.nu[: self.m].copy(), rcond=None)[0]
             except np.linalg.LinAlgError as error:
                 raise DivergenceError(controller.step_index, controller.time, f"linear algebra failed: {error}") from error
             status = self._commit_increment(controller, target, increment)
         return self._finish(controller, status, target)
+
+
+@cache
+def _compiled(kernel, planar: bool):
+    """The step kernel's specialisation for (state, target, f, J, h, ι): f, J None for a planar arm.
+
+    Bound once per process, so that a step pays no per-call type dispatch (see
+    :func:`~fltve_lab.numerics._jit.specialisation`); :meth:`StepEngine._target` and
+    :meth:`StepEngine._kinematics` make the arrays C-contiguous float64 as the signature says.
+    """
+    vector = types.float64[::1]
+    kinematics = (types.none, types.none) if planar else (vector, types.float64[:, ::1])
+    return specialisation(kernel, STEP_STATE_TYPE, vector, *kinematics, types.float64, types.float64)
 
 
 def divergence_reason(controller: "MultistepController", kind: str, target: np.ndarray) -> str:

@@ -12,7 +12,12 @@ from fltve_lab.model import solvers
 from fltve_lab.control.controllers import ConventionalController, FltveController
 from fltve_lab.model.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError
-from fltve_lab.fast import kernels as K
+from fltve_lab.numerics import status as S
+from fltve_lab.numerics.min_norm import structured_min_norm
+from fltve_lab.numerics.multistep import backward_difference
+from fltve_lab.numerics.planar import planar_kinematics
+from fltve_lab.numerics.small_matrices import certainly_well_conditioned, symmetric_condition
+from fltve_lab.numerics.state import new_step_state
 from fltve_lab.model.kinematics import PlanarArm
 from fltve_lab.model.literal import LiteralStep
 from fltve_lab.model.limits import ConstantBand, OscillatingBand, ShrinkingBand
@@ -34,7 +39,7 @@ def test_planar_kinematics_kernel_matches_planar_arm(seed, n):
     arm = PlanarArm(rng.uniform(0.3, 1.5, size=n))
     q = rng.uniform(-np.pi, np.pi, size=n)
     position, jacobian = np.zeros(2), np.zeros(2 * n)
-    K.planar_kinematics(np.array(arm.link_lengths), q, position, jacobian)
+    planar_kinematics(np.array(arm.link_lengths), q, position, jacobian)
     expected_position, expected_jacobian = arm.position_and_jacobian(q)
     np.testing.assert_allclose(position, expected_position, rtol=0, atol=1e-14)
     np.testing.assert_allclose(jacobian.reshape(2, n), expected_jacobian, rtol=0, atol=1e-14)
@@ -47,7 +52,7 @@ def test_backward_difference_kernel_matches_the_online_estimate():
     history = np.zeros(9)
     for k, sample in enumerate(samples):
         rate = np.zeros(3)
-        K.backward_difference(sample, history, min(k, 3), 0.01, rate)
+        backward_difference(sample, history, min(k, 3), 0.01, rate)
         np.testing.assert_allclose(rate, reference.push(sample), rtol=1e-15, atol=1e-12)
         history[3:] = history[:6].copy()
         history[:3] = sample
@@ -62,23 +67,23 @@ def test_symmetric_condition_matches_numpy_cond(r, log_cond):
     s = (basis * eigenvalues) @ basis.T
     work = np.zeros(r * r)
     expected = np.linalg.cond(s)
-    got = K.symmetric_condition(s.ravel().copy(), r, work)
+    got = symmetric_condition(s.ravel().copy(), r, work)
     # Near the 1e6 fallback limit (within a factor 10) Jacobi gives numpy's value to 1e-9; away
     # from it the closed form (r ≤ 3) is good to ~eps·cond, which cannot change the decision.
     if 2e5 < expected < 5e6:
         np.testing.assert_allclose(got, expected, rtol=1e-9)
     elif expected < 1e8:
         np.testing.assert_allclose(got, expected, rtol=max(1e-12, 1e-12 * expected))
-    assert (got <= K.SCHUR_CONDITION_LIMIT) == (expected <= K.SCHUR_CONDITION_LIMIT)
+    assert (got <= S.SCHUR_CONDITION_LIMIT) == (expected <= S.SCHUR_CONDITION_LIMIT)
 
 
 def test_symmetric_condition_of_singular_and_zero_matrices_is_inf_and_nan_like_numpy():
     work = np.zeros(9)
     singular = np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 2.0]])
-    assert K.symmetric_condition(singular.ravel(), 3, work) > 1e15
-    assert np.isnan(K.symmetric_condition(np.zeros(9), 3, work))
-    assert np.isnan(K.symmetric_condition(np.zeros(4), 2, np.zeros(4)))
-    assert K.symmetric_condition(np.array([2.0, 0.0, 0.0, 0.0]), 2, np.zeros(4)) == np.inf
+    assert symmetric_condition(singular.ravel(), 3, work) > 1e15
+    assert np.isnan(symmetric_condition(np.zeros(9), 3, work))
+    assert np.isnan(symmetric_condition(np.zeros(4), 2, np.zeros(4)))
+    assert symmetric_condition(np.array([2.0, 0.0, 0.0, 0.0]), 2, np.zeros(4)) == np.inf
 
 
 @pytest.mark.parametrize("r", [2, 3])
@@ -86,7 +91,7 @@ def test_cheap_condition_bounds_never_pass_a_matrix_the_exact_test_rejects(r):
     # certainly_well_conditioned may only say True where the exact extremes would pass both the
     # condition limit and the floor, so skipping them cannot change a fallback decision.
     rng = np.random.default_rng(r)
-    limit = K.SCHUR_CONDITION_LIMIT
+    limit = S.SCHUR_CONDITION_LIMIT
     passed = 0
     for log_cond in np.linspace(0, 9, 400):
         basis, _ = np.linalg.qr(rng.normal(size=(r, r)))
@@ -95,22 +100,22 @@ def test_cheap_condition_bounds_never_pass_a_matrix_the_exact_test_rejects(r):
         s = (basis * eigenvalues) @ basis.T
         singular = np.linalg.svd(s, compute_uv=False)
         for floor in (0.0, singular[-1] / 3, singular[-1], singular[-1] * 3):
-            if K.certainly_well_conditioned(s.ravel().copy(), r, floor):
+            if certainly_well_conditioned(s.ravel().copy(), r, floor):
                 passed += 1
                 assert singular[0] / singular[-1] <= limit and singular[-1] >= floor, (log_cond, floor)
     assert passed > 100  # and it does decide the common, well-conditioned case
-    assert not K.certainly_well_conditioned(np.zeros(r * r), r, 0.0)
-    assert not K.certainly_well_conditioned(-np.eye(r).ravel(), r, 0.0)
+    assert not certainly_well_conditioned(np.zeros(r * r), r, 0.0)
+    assert not certainly_well_conditioned(-np.eye(r).ravel(), r, 0.0)
 
 
 def kernel_solve(rows, gamma, theta, nu):
     """structured_min_norm kernel on fresh buffers; returns (status, ż)."""
     r, n = rows.shape
     out = np.zeros(3 * n)
-    status = K.structured_min_norm(
-        rows.ravel().copy(), r, n, gamma.copy(), theta.copy(), nu.copy(), out,
-        np.zeros(n), np.zeros(n), np.zeros(r * r), np.zeros(r * r), np.zeros(r), np.zeros(n),
-    )
+    state = new_step_state(n, r, 0, 1, 3 * n, 0)  # r constraint rows C, no task
+    state.arrays().constraint_rows[:] = rows.ravel()
+    state.arrays().nu[:] = nu
+    status = structured_min_norm(state, gamma.copy(), theta.copy(), out)
     return status, out
 
 
@@ -130,7 +135,7 @@ def test_structured_kernel_equals_the_literal_pinv(seed, shape):
     n, r = shape
     rows, gamma, theta, nu = random_system(seed, n, r)
     status, fast = kernel_solve(rows, gamma, theta, nu)
-    assert status == K.OK
+    assert status == S.OK
     np.testing.assert_allclose(fast, solvers.min_norm_pinv(solvers.assemble_w(rows, gamma, theta), nu), rtol=0, atol=1e-10)
 
 
@@ -147,10 +152,10 @@ def test_structured_kernel_falls_back_where_w_or_s_is_near_rank_deficient(seed):
     }
     for label, (c, g, t) in cases.items():
         status, _ = kernel_solve(c, g, t, nu)
-        assert status == K.FALLBACK, label
+        assert status == S.FALLBACK, label
     # and a joint pinned at one limit only (γ = 0, θ ≠ 0) is no reason to fall back
     status, fast = kernel_solve(rows, _set(gamma, 0, 0.0), theta, nu)
-    assert status == K.OK
+    assert status == S.OK
     pinned = _set(gamma, 0, 0.0)
     np.testing.assert_allclose(fast, solvers.min_norm_pinv(solvers.assemble_w(rows, pinned, theta), nu), rtol=0, atol=1e-10)
 
@@ -168,10 +173,10 @@ def test_structured_kernel_agrees_with_pinv_for_slacks_near_zero(seed, tiny):
     gamma, theta = _set(gamma, 1, tiny), _set(theta, 4, -tiny)
     status, fast = kernel_solve(rows, gamma, theta, nu)
     expected = solvers.min_norm_pinv(solvers.assemble_w(rows, gamma, theta), nu)
-    if status == K.OK:
+    if status == S.OK:
         np.testing.assert_allclose(fast, expected, rtol=0, atol=1e-10 * max(1.0, np.max(np.abs(expected))))
     else:
-        assert status == K.FALLBACK
+        assert status == S.FALLBACK
 
 
 # ---- controllers ------------------------------------------------------------------------------

@@ -1,6 +1,6 @@
 """numba ``njit`` whose on-disk cache never lives inside the installed package.
 
-numba's default is to cache compiled kernels next to their source (``fast/__pycache__``). For
+numba's default is to cache compiled kernels next to their source (``numerics/__pycache__``). For
 an installed package that folder is ``site-packages/fltve_lab/``: files pip did not install
 there (not in its RECORD) survive ``pip uninstall`` and leave a stray ``fltve_lab`` folder that
 hides a later editable install. So, in this one place and before any kernel is
@@ -28,7 +28,7 @@ from pathlib import Path
 import numba
 from numba.core import config as _numba_config
 
-__all__ = ["jit", "cache_dir", "user_cache_dir", "CACHING"]
+__all__ = ["jit", "specialisation", "cache_dir", "user_cache_dir", "CACHING"]
 
 CACHING: bool = True
 """Whether kernels are cached on disk (False only if no directory at all was writable)."""
@@ -83,8 +83,8 @@ def cache_dir() -> str | None:
 def jit(function: Callable | None = None, **options) -> Callable:
     """``numba.njit(cache=True, fastmath=False, **options)`` caching in :func:`cache_dir`.
 
-    fastmath stays off on purpose: the fast path must reproduce the numpy path's rounding
-    (trajectories agree to 1e-10), so no reassociation or flush-to-zero.
+    fastmath stays off on purpose: the kernels must keep the rounding of the literal reference
+    (trajectories agree to 1e-10) and the same in every loop, so no reassociation or flush-to-zero.
     """
 
     def decorate(func: Callable) -> Callable:
@@ -99,3 +99,15 @@ def jit(function: Callable | None = None, **options) -> Callable:
     if function is not None:
         return decorate(function)
     return decorate
+
+
+def specialisation(dispatcher: Callable, *arg_types) -> Callable:
+    """The compiled entry point of ``dispatcher`` for these numba argument types (compiled or loaded from the cache).
+
+    ``Dispatcher.compile(signature)`` returns the specialisation itself: calling it skips numba's
+    per-call type dispatch, which for a structref argument (the
+    :class:`~fltve_lab.numerics.state.StepState`) is a Python-level ``typeof`` costing ~0.4 µs,
+    a third of a planar step. The caller must pass arguments of exactly these types (C-contiguous
+    float64 arrays where the signature says so); nothing checks them.
+    """
+    return dispatcher.compile(tuple(arg_types))
