@@ -180,3 +180,23 @@ def test_bad_input_is_named():
         ConventionalController(ARM, Q0, dt=0.0, gain=0.1)
     with pytest.raises(ConfigurationError, match="unknown solver 'qr'; choose one of: structured, pinv"):
         paper_controller(solver="qr")
+
+
+def test_the_literal_solver_takes_every_step_from_the_first(monkeypatch):
+    """solver="pinv": each increment is the literal pinv of W, the first step too.
+
+    The first step sizes the state for the posture task's row; before the named state, that
+    rebuild reset the literal flag, so step 0 alone went through the Schur complement.
+    """
+    from fltve_lab.control import step_engine
+
+    calls = []
+    literal_pinv = step_engine.min_norm_pinv
+    monkeypatch.setattr(step_engine, "min_norm_pinv", lambda w, nu: calls.append(w.shape) or literal_pinv(w, nu))
+    arm = PlanarArm([1.0] * 6)
+    q0 = np.array([3 * np.pi / 4, -np.pi / 2, -np.pi / 4, np.pi / 6, np.pi / 3, -np.pi / 6])
+    controller = FltveController(arm, q0, dt=0.01, gain=0.1, limits=ConstantBand(q0, np.pi / 12), task=PostureTask(), solver="pinv")
+    path = PaperPath(arm.position(q0))
+    for k in range(3):
+        controller.step(path.position(0.01 * k))
+    assert calls == [(3 + 12, 18)] * 3  # W is (m + j + 2n) × 3n at every step
