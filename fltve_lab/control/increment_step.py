@@ -1,9 +1,10 @@
-"""The step state of a multistep controller whose increment is not compiled (QP-based IK on pink).
+"""The step of a multistep controller whose increment is not compiled (QP-based IK on pink).
 
-FLTVE (18) and the conventional step (19) run in the compiled kernels
-(:class:`fltve_lab.control.step_engine.StepEngine`). A controller whose increment ι ż_k comes from a
-library (pink's QP, :mod:`fltve_lab.control.qp_ik`) owns an :class:`IncrementEngine` instead: the same
-interface (history, priming, the divergence checks and messages), with the increment a callable.
+FLTVE (18) and the conventional step (19) compute their increment ι ż_k in the compiled kernels
+(:class:`fltve_lab.control.step_engine.StepEngine`). A controller whose increment comes from a
+library (pink's QP, :mod:`fltve_lab.control.qp_ik`) owns an :class:`IncrementEngine`: the same
+step state, priming, online l̇_d, multistep update, divergence checks and messages
+(:func:`fltve_lab.numerics.multistep.commit`), with the increment a Python callable.
 """
 
 from __future__ import annotations
@@ -13,11 +14,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fltve_lab.control.step_engine import StepEngine
 from fltve_lab.errors import DivergenceError
-from fltve_lab.control.step_engine import EXPLOSION_LIMIT, MAX_STEP_CHANGE, divergence_reason
-from fltve_lab.formulas import EULER, Formula
+from fltve_lab.formulas import Formula
 from fltve_lab.model.kinematics import Kinematics
-from fltve_lab.model.paths import BackwardDifference
+from fltve_lab.numerics.multistep import backward_difference
+from fltve_lab.numerics.state import step_counters
 
 if TYPE_CHECKING:  # pragma: no cover - annotations only: the controllers import this module
     from fltve_lab.control.controllers import MultistepController
@@ -28,8 +30,8 @@ Increment = Callable[[np.ndarray, float, np.ndarray, np.ndarray], np.ndarray]
 """increment(z_k as measured, t_k, l_d(t_k), l̇_d(t_k)) → ι ż_k."""
 
 
-class IncrementEngine:
-    """History z_k, z_{k−1}, …, the online l̇_d and the multistep update around a Python increment.
+class IncrementEngine(StepEngine):
+    """A :class:`StepEngine` whose increment ι ż_k is ``increment`` (called in Python every step).
 
     Args:
         kinematics: The arm (only its sizes are used here).
@@ -39,62 +41,27 @@ class IncrementEngine:
         increment: The controller's ι ż_k (see :data:`Increment`).
     """
 
-    planar = False  # never a compiled whole-run loop
-
     def __init__(self, kinematics: Kinematics, formula: Formula, startup: str, dt: float, increment: Increment):
-        self.n = int(kinematics.n_joints)
-        self.m = int(kinematics.task_dim)
-        self.formula = formula
-        self.startup = startup
+        self.dt = float(dt)
         self.increment = increment
-        self.derivative = BackwardDifference(dt)
-        self.hist = np.zeros((formula.steps, 0))
+        super().__init__(kinematics, formula, startup)
+        self.planar = False  # the increment is Python: never a compiled whole-run loop
 
-    def reset(self, initial_state: np.ndarray) -> None:
-        """Back to t₀: every history row z(t₀) ("rest"), no path samples."""
-        self.hist = np.tile(np.asarray(initial_state, dtype=float), (self.formula.steps, 1))
-        self.derivative.reset()
-
-    def prime_states(self, past_states: np.ndarray) -> None:
-        """z(t₋₁), z(t₋₂), … (newest first) as the history rows after z(t₀)."""
-        self.hist[1:] = past_states
-
-    def prime_samples(self, past_targets: np.ndarray) -> None:
-        """l_d(t₋₁), … (newest first) as the path history of the backward difference."""
-        self.derivative.reset()
-        for row in past_targets[::-1]:
-            self.derivative.push(row)
+    def target_rate(self, target: np.ndarray) -> np.ndarray:
+        """l̇_d(t_k) by the paper's backward difference, were ``target`` = l_d(t_k) the next sample."""
+        rate = np.empty(self.m)
+        backward_difference(target, self.samples.reshape(-1), step_counters(self.state)[1], self.dt, rate)
+        return rate
 
     def step(self, controller: "MultistepController", target) -> np.ndarray:
         """One step of the formula with the controller's increment; returns q(t_{k+1})."""
-        t = controller.time
-        target = np.asarray(target, dtype=float)
-        if target.shape != (self.m,) or not np.all(np.isfinite(target)):
-            raise DivergenceError(controller.step_index, t, f"desired point is not {self.m} finite numbers")
-        state = self.hist[0]
+        target = self._target(controller, target)
+        if not np.all(np.isfinite(target)):
+            raise DivergenceError(controller.step_index, controller.time, f"desired point is not {self.m} finite numbers")
+        measured = self.hist[0].copy()
         disturbance = controller.disturbance
-        measured = state
         if disturbance is not None and disturbance.joint_noise_std != 0:
-            measured = state.copy()
-            measured[: self.n] = disturbance.measure(state[: self.n])
+            measured[: self.n] = disturbance.measure(measured[: self.n])
         with np.errstate(all="ignore"):
-            rate = self.derivative.estimate(target)
-            increment = self.increment(measured, t, target, rate)
-            formula = self.formula
-            if self.startup == "euler" and controller.step_index < formula.steps - 1:
-                formula = EULER
-            new_state = formula.b * increment
-            for a, past in zip(formula.a, self.hist):
-                new_state += a * past
-        kind = None
-        if not np.all(np.isfinite(new_state)):
-            kind = "nonfinite"
-        elif np.max(np.abs(new_state)) > EXPLOSION_LIMIT:
-            kind = "exploded"
-        elif np.max(np.abs(new_state - state)) > MAX_STEP_CHANGE:
-            kind = "jumped"
-        if kind is not None:
-            raise DivergenceError(controller.step_index, t, divergence_reason(controller, kind, target))
-        self.derivative.push(target)
-        self.hist = np.vstack([new_state[None, :], self.hist[:-1]])
-        return new_state[: self.n].copy()
+            increment = self.increment(measured, controller.time, target, self.target_rate(target))
+        return self._finish(controller, self._commit_increment(controller, target, increment), target)

@@ -364,7 +364,7 @@ class QpIkController(MultistepController):
     def next_problem(self, target: np.ndarray) -> qpsolvers.Problem:
         """The QP the next :meth:`step` towards l_d(t_k) = ``target`` will solve (Δq = ι q̇)."""
         target = np.asarray(target, dtype=float)
-        return self.qp_problem(self.state, self.time, target, self.engine.derivative.estimate(target))
+        return self.qp_problem(self.state, self.time, target, self.engine.target_rate(target))
 
     def _check_unique(self, configuration: Configuration, tasks: list, constraints: list, t: float) -> None:
         """Refuse a singular QP: a step that is not unique (the cost is flat along some Δq).
