@@ -336,8 +336,15 @@ class LabGui:
             finally:
                 self._downloads.sent(client)
 
-    def update(self, snapshot: LabSnapshot) -> None:
-        """Rewrite status, alerts and readouts from ``snapshot`` (display thread only)."""
+    def update(self, snapshot: LabSnapshot, full: bool = True) -> None:
+        """Rewrite status, alerts and readouts from ``snapshot`` (display thread only).
+
+        Args:
+            snapshot: What to show.
+            full: False: the status line only (a display frame between two refreshes of the
+                panel, see :data:`~fltve_lab.lab.views.SLOW_PERIOD_S`); True: also alerts,
+                readouts, h line and the controls following the engine.
+        """
         stats = snapshot.stats
         state = pace_line(snapshot.playing, snapshot.settings.speed, stats.ratio)
         header = f"**FLTVE lab** · {snapshot.robot.name}: {snapshot.robot.robot.description}"
@@ -353,6 +360,8 @@ class LabGui:
             f"<small>{stats.steps_per_s:.0f} steps/s · display {self._display_rate():.0f} Hz</small>"
         )
         self.status.content = status
+        if not full:
+            return
         alerts = [arm.failure for arm in snapshot.arms if arm.failure]
         alerts += [arm.notice for arm in snapshot.arms if arm.notice]
         if stats.behind:

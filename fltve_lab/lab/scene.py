@@ -359,8 +359,15 @@ class LabScene:
         """Show or hide the baseline ghosts, their traces and their limit marks (next update)."""
         self._wanted_baseline = bool(visible)  # a plain attribute write: the display thread applies it
 
-    def update(self, snapshot: LabSnapshot) -> None:
-        """Redraw from ``snapshot`` (call inside ``server.atomic()``); a new robot is drawn anew."""
+    def update(self, snapshot: LabSnapshot, traces: bool = True) -> None:
+        """Redraw from ``snapshot`` (call inside ``server.atomic()``); a new robot is drawn anew.
+
+        Args:
+            snapshot: What to draw.
+            traces: Also redraw the end-effector traces and a dragged target's path (False:
+                only the arms, limit marks and target; the traces then follow at the slower
+                rate of the charts, :data:`~fltve_lab.lab.views.SLOW_PERIOD_S`).
+        """
         if snapshot.robot.robot is not self._robot or tuple(arm.name for arm in snapshot.arms) != self._names:
             self._build_robot(snapshot)
         target_mode = snapshot.settings.path == TARGET_PATH
@@ -378,11 +385,12 @@ class LabScene:
             if snapshot.path_curve is not None:
                 self._desired.points = _segments(snapshot.path_curve)
         history = snapshot.history
-        keep = history.time >= snapshot.time - TRACE_SECONDS
-        if target_mode:
+        keep = history.time >= snapshot.time - TRACE_SECONDS if traces else None
+        if traces and target_mode:
             self._desired.points = _segments(history.desired[keep])
         for i, (arm, view) in enumerate(zip(self._arms, snapshot.arms)):
             show = i == 0 or self._show_baseline
             arm.update(view.q, view.link_points[:-1], view.at_limit, view.beyond, show)
-            self._traces[i].points = _segments(history.arms[i].ee[keep])
+            if traces:
+                self._traces[i].points = _segments(history.arms[i].ee[keep])
         self._target.position = tuple(snapshot.target_scene)

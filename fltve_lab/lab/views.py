@@ -9,8 +9,10 @@ anything.
 
 from __future__ import annotations
 
+import math
 import time as _time
 from collections import deque
+from collections.abc import Callable
 
 import viser
 
@@ -21,12 +23,21 @@ from fltve_lab.lab.scene import LabScene
 from fltve_lab.lab.snapshot import LabSnapshot
 from fltve_lab.model.robots import Robot
 
-__all__ = ["LabView", "PANEL_WIDTH", "PLOT_WIDTH", "CHART_PERIOD_S"]
+__all__ = ["LabView", "PANEL_WIDTH", "PLOT_WIDTH", "SLOW_PERIOD_S", "CHART_PERIOD_S"]
 
-CHART_PERIOD_S = 0.08
-"""The charts are redrawn at most every this many seconds (12.5 Hz), the scene and readouts
-every frame: a chart refresh costs more than the rest of a frame, and a 60 s window moves
-by less than a pixel in 80 ms."""
+SLOW_PERIOD_S = 0.2
+"""The slow layer of a page (charts, end-effector traces, readouts, alerts, the controls that
+follow the engine) is redrawn at most every this many seconds (5 Hz); a display frame (the
+arms, limit marks, target and the status line with t) every time. Measured per frame and
+session (``benchmarks/frame_cost.py``, README "Capacity"): a slow refresh costs several
+frames, a 60 s chart window moves by about a pixel in 200 ms, and numbers that change 25
+times a second cannot be read anyway. A change the user made (a wish: the joint selector, the
+baseline checkbox, a refused input), a restart and a paused snapshot redraw it at once."""
+
+_SLOW_SLACK_S = 0.01  # a quarter of a 25-Hz frame: frames 40 ms apart make every fifth a slow one, not every sixth
+
+CHART_PERIOD_S = SLOW_PERIOD_S
+"""The charts' refresh period (the slow layer's; kept under its old name)."""
 
 PANEL_WIDTH = 320  # with the charts at 360: a 344-px 3-D view at 1024 × 768 (issue 15)
 PLOT_WIDTH = 360
@@ -45,6 +56,7 @@ class LabView:
         inputs: The client-input checks (:class:`~fltve_lab.lab.inputs.ClientInputs`), installed
             for ``target`` by the caller; the display leaves a control alone while its
             accepted change is in flight.
+        clock: Monotonic wall clock in seconds (the slow layer's period; injectable for tests).
 
     Attributes:
         scene, gui, plots: The parts of the page.
@@ -53,13 +65,18 @@ class LabView:
         errors: Frames that raised while being pushed (the display carries on).
     """
 
-    def __init__(self, target, engine: LabEngine, robot: Robot, display_hz: float, extra=None, inputs=None):
+    def __init__(self, target, engine: LabEngine, robot: Robot, display_hz: float, extra=None, inputs=None,
+                 clock: Callable[[], float] = _time.monotonic):
         self.target = target
         self.engine = engine
+        self._clock = clock
         self.frames: deque[float] = deque(maxlen=int(2 * display_hz))
         self.version = -1
+        self.slow_frames = 0
+        """Frames that also redrew the slow layer (charts, traces, readouts)."""
         self._pushed_wishes = None
-        self._charted = -1.0
+        self._charted = -math.inf
+        self._epoch = -1
         self.errors = 0
         self.last_error: str | None = None
         snapshot = engine.latest
@@ -85,7 +102,7 @@ class LabView:
     def display_rate(self) -> float:
         """Measured refresh rate of this page (Hz) over the last ~2 s; 0 when idle."""
         frames = list(self.frames)
-        if len(frames) < 2 or _time.monotonic() - frames[-1] > 1.0:
+        if len(frames) < 2 or self._clock() - frames[-1] > 1.0:
             return 0.0
         return (len(frames) - 1) / (frames[-1] - frames[0])
 
@@ -99,24 +116,32 @@ class LabView:
         return snapshot.version != self.version or self.wishes() != self._pushed_wishes
 
     def push(self, snapshot: LabSnapshot) -> bool:
-        """Draw ``snapshot`` in one atomic group of messages; False if the frame raised (it is
-        counted and redone next time: the display must never freeze for good)."""
+        """Draw ``snapshot`` in one atomic group of messages (one websocket window); False if
+        the frame raised (it is counted and redone next time: the display must never freeze
+        for good).
+
+        Every frame sends the arms' joint frames, the limit marks, the target and the status
+        line (t, k: what a frame is, also for ``benchmarks/classroom.py``); at most every
+        :data:`SLOW_PERIOD_S` it also sends the slow layer."""
         wishes = self.wishes()
-        now = _time.monotonic()
-        charts = now - self._charted >= CHART_PERIOD_S or wishes != self._pushed_wishes or not snapshot.playing
+        now = self._clock()
+        slow = (now - self._charted >= SLOW_PERIOD_S - _SLOW_SLACK_S or wishes != self._pushed_wishes or not snapshot.playing
+                or snapshot.epoch != self._epoch)
         try:
             with self.target.atomic():
-                self.scene.update(snapshot)
-                if charts:
+                self.scene.update(snapshot, traces=slow)
+                if slow:
                     self.plots.update(snapshot)
-                    self._charted = now
-                self.gui.update(snapshot)
+                self.gui.update(snapshot, full=slow)
         except Exception as error:
             # viser's message buffer sets an asyncio Event from this thread, which now and then
             # races its event loop ("deque mutated during iteration"; the soak met it after 380 s).
             self.errors += 1
             self.last_error = f"{type(error).__name__}: {error}"
             return False
+        if slow:
+            self._charted, self._epoch = now, snapshot.epoch
+            self.slow_frames += 1
         self.version, self._pushed_wishes = snapshot.version, wishes
-        self.frames.append(_time.monotonic())
+        self.frames.append(self._clock())
         return True
