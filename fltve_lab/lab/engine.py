@@ -36,7 +36,7 @@ from dataclasses import replace
 import numpy as np
 
 from fltve_lab.errors import ConfigurationError, FltveError
-from fltve_lab.lab.pacing import STEP_BUDGET, TICK_S, Pacer
+from fltve_lab.lab.pacing import HISTORY_PERIOD_S, STEP_BUDGET, TICK_S, Pacer
 from fltve_lab.lab.runtime import Runtime, clamp_to_reach, run_config
 from fltve_lab.lab.settings import RESTART_FIELDS, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import LabSnapshot
@@ -113,6 +113,12 @@ class LabEngine:
         self._pacer = Pacer(clock)
         self._run: Runtime | None = None
         self._target_clamped = False
+        self.tick_s = TICK_S
+        """Seconds between two ticks while playing on its own thread (the server sets
+        :func:`~fltve_lab.lab.pacing.tick_period` of the number of sessions)."""
+        self._history = None  # the last decimated history published, of epoch _history_epoch
+        self._history_epoch = -1
+        self._history_at = -math.inf
         self.busy_s = 0.0
         """Wall seconds spent in :meth:`tick` so far (CPU share per session in the benchmarks)."""
         self._rebuild(self._settings)
@@ -326,7 +332,7 @@ class LabEngine:
 
         Returns:
             Seconds until this engine wants its next tick: 0 when a request is waiting, about
-            :data:`~fltve_lab.lab.pacing.TICK_S` minus the work when playing, None when paused
+            :attr:`tick_s` minus the work when playing, None when paused
             (wake on a request).
         """
         pacer = self._pacer
@@ -335,7 +341,7 @@ class LabEngine:
             changed = self._apply_requests()
             run = self._run
             playing = self._settings.playing and run.any_alive()
-            deadline = started + STEP_BUDGET * TICK_S
+            deadline = started + STEP_BUDGET * self.tick_s
             done = 0
             if playing:
                 speed, dt = self._settings.speed, self._settings.dt
@@ -356,7 +362,11 @@ class LabEngine:
             # Snapshots cost more than a step: while playing, one per display period at most
             # (sooner when the display has taken the last one); at once after a change or Step.
             if changed or (done and (not playing or pacer.publish_due(started))):
-                self._publish()
+                # A tenth of a tick early is on time: ticks 20 ms apart refresh every 200 ms.
+                full = changed or not playing or started - self._history_at >= HISTORY_PERIOD_S - 0.1 * TICK_S
+                self._publish(full)
+                if full:
+                    self._history_at = started
                 pacer.published_at = started
             self._serve_exports()
         except Exception as error:  # a bug must not kill the lab: pause and say why
@@ -371,7 +381,7 @@ class LabEngine:
         pacer.worked(work)
         if self._has_requests():
             return 0.0
-        return max(0.0, TICK_S - work) if pacer.playing else None
+        return max(0.0, self.tick_s - work) if pacer.playing else None
 
     @property
     def playing(self) -> bool:
@@ -478,10 +488,18 @@ class LabEngine:
         self._message = None
         self._settings = settings
 
-    def _publish(self) -> None:
-        """Build an immutable snapshot and hand it to readers."""
+    def _publish(self, full: bool = True) -> None:
+        """Build an immutable snapshot and hand it to readers.
+
+        Args:
+            full: Also fold the steps into the worst margin / drift and rebuild the decimated
+                history (:data:`~fltve_lab.lab.pacing.HISTORY_PERIOD_S`); False reuses the last
+                history (the same object, so a display can tell that its charts are current).
+        """
         run = self._run
-        run.fold_all()
+        if full or self._history is None or self._history_epoch != self._epoch:
+            run.fold_all()
+            self._history, self._history_epoch = run.recorder.history(), self._epoch
         t = run.step * self._settings.dt
         target = run.path.position(t)
         run.lower, run.upper = run.band.bounds(t)
@@ -498,7 +516,7 @@ class LabEngine:
             upper=run.upper.copy(),
             arms=tuple(arm.view(run.kinematics, run.n, run.lower, run.upper, run.task_view, run.tolerance, target)
                        for arm in run.arms),
-            history=run.recorder.history(),
+            history=self._history,
             path_curve=run.path_curve,
             stats=self._pacer.stats(self._settings.playing, self._settings.speed, run.any_alive()),
             robot=run.robot_view,

@@ -21,7 +21,8 @@ import numpy as np
 from fltve_lab.lab.ring import RingBuffer
 from fltve_lab.lab.snapshot import RealTimeStats
 
-__all__ = ["Pacer", "TICK_S", "STEP_BUDGET", "MAX_LAG_S", "PUBLISH_MIN_S", "PUBLISH_MAX_S"]
+__all__ = ["Pacer", "TICK_S", "STEP_BUDGET", "MAX_LAG_S", "PUBLISH_MIN_S", "PUBLISH_MAX_S", "HISTORY_PERIOD_S",
+           "MANY", "tick_period"]
 
 TICK_S = 0.02
 """Engine tick (s): steps are batched per tick; parameters apply at tick boundaries."""
@@ -38,7 +39,29 @@ PUBLISH_MIN_S = 0.04
 PUBLISH_MAX_S = 0.25
 """... and at most this far apart even when no display takes them (tests, headless use)."""
 
+MANY = 8
+"""From this many sessions on, each engine ticks every 2 × :data:`TICK_S` (40 ms) instead of
+every :data:`TICK_S` (:func:`tick_period`)."""
+
+HISTORY_PERIOD_S = 0.2
+"""While playing, a snapshot's decimated history (the charts' and traces' data) and the worst
+margin / drift folds are rebuilt at most this often (5 Hz, the display's slow layer); the
+snapshots in between carry the last history and fresh arm states. A paused engine, a change
+or a Step rebuilds them every time."""
+
 _RATE_WINDOW_S = 2.0
+
+
+def tick_period(engines: int) -> float:
+    """Seconds between two ticks of a playing engine when ``engines`` sessions run at once.
+
+    :data:`TICK_S` for a few sessions; from :data:`MANY` on twice that (twice the steps per
+    tick): each tick has a fixed cost (waking the thread, taking the GIL from the others,
+    reading the requests), which a classroom pays thirty times over; a snapshot per 40 ms is
+    still the display's 25 Hz. Measured with 30 sessions (README "Capacity"): the engines'
+    CPU fell from 0.42 to 0.29 cores.
+    """
+    return TICK_S if engines < MANY else 2 * TICK_S
 
 
 class Pacer:
@@ -117,7 +140,8 @@ class Pacer:
         """Whether a playing engine should publish a snapshot at ``now``: one per display period
         at most (sooner when the display has taken the last one), at least every PUBLISH_MAX_S."""
         since = now - self.published_at
-        return since >= PUBLISH_MAX_S or (self.taken and since >= PUBLISH_MIN_S)
+        # A tenth of a tick early is on time: ticks 40 ms apart (tick_period) publish every tick.
+        return since >= PUBLISH_MAX_S or (self.taken and since >= PUBLISH_MIN_S - 0.1 * TICK_S)
 
     def behind(self, speed: float, dt: float) -> bool:
         """Whether the engine owes more than one tick of steps (it is not keeping up)."""

@@ -13,10 +13,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from fltve_lab.kinematics import PlanarArm
 from fltve_lab.lab.ring import RingBuffer
 from fltve_lab.lab.snapshot import ArmHistory, History
 
-__all__ = ["Recorder", "RECORD_PERIOD_S", "WINDOW_S", "DISPLAY_POINTS"]
+__all__ = ["Recorder", "RECORD_PERIOD_S", "WINDOW_S", "DISPLAY_POINTS", "end_effectors"]
 
 RECORD_PERIOD_S = 0.01
 """Recorded samples are max(ι, this) simulated seconds apart (plots, traces, download)."""
@@ -28,11 +29,26 @@ DISPLAY_POINTS = 600
 """At most this many points per series go to the page (decimated from the rings)."""
 
 
+def end_effectors(kinematics, qs: np.ndarray) -> np.ndarray:
+    """The end effector (the last link point, metres, 3-D) of each configuration in ``qs``
+    (K × n): one batched f(q) for a planar arm (its points lie at z = 0), else one
+    ``link_points`` per row."""
+    if isinstance(kinematics, PlanarArm):
+        ee = np.zeros((qs.shape[0], 3))
+        ee[:, :2] = kinematics.positions(qs)
+        return ee
+    ee = np.empty((qs.shape[0], 3))
+    for k, q in enumerate(qs):
+        ee[k] = kinematics.link_points(q)[-1]
+    return ee
+
+
 class Recorder:
     """Ring buffers of the last :data:`WINDOW_S` simulated seconds of one run.
 
     Args:
-        kinematics: The robot's kinematics (``task_dim`` m, ``link_points``).
+        kinematics: The robot's kinematics (``task_dim`` m, ``link_points``; a
+            :class:`~fltve_lab.kinematics.PlanarArm`'s batched ``positions``).
         n: Joints.
         axes: The tracked scene axes of f(q) (m of x, y, z).
         scene_base: The scene point whose untracked axes the desired point keeps (metres).
@@ -50,51 +66,70 @@ class Recorder:
         capacity = int(math.ceil(WINDOW_S / (self.every * dt)))
         m = kinematics.task_dim
         self._kinematics, self._n, self._m = kinematics, n, m
-        self._axes, self._scene_base = axes, scene_base
+        self._axes = np.asarray(axes, dtype=np.int64)
         self.shared = RingBuffer(capacity, 1 + m + 3 + 2 * n)
         self.arm_rings = [RingBuffer(capacity, 3 * n + m + 5) for _ in range(arms)]
         self._shared_row = np.empty(self.shared.width)
-        self._arm_row = np.empty(self.arm_rings[0].width)
+        self._shared_row[1 + m : 4 + m] = scene_base  # the untracked axes of the desired point never change
+        self._desired_columns = 1 + m + self._axes
+        self._arm_row = np.full(self.arm_rings[0].width, np.nan)
+        self._derived = 0  # samples (global index) whose f(q), end effector and error are filled in
 
     def record(self, t: float, target: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                states: Sequence[np.ndarray], weights: np.ndarray) -> None:
         """Append one sample of every controller at t (the state before the step from t).
 
-        Rows are filled in place (no concatenation): this runs every recorded step of every
-        session. f(q) is the end effector's link point on the tracked axes (one kinematics
-        call per arm, not two).
+        This runs every recorded step of every session, so it only copies: rows are filled in
+        place, and the kinematic columns (f(q), the end effector, ‖f(q) − l_d‖) are computed
+        for all new samples at once when something reads the rings (:meth:`_derive`: one
+        batched f(q) for a planar arm instead of one kinematics call per arm and sample).
 
         Args:
             t: Simulated time (s).
             target: l_d(t) on the tracked axes.
             lower, upper: The band q⁻(t), q⁺(t) (rad).
             states: Each controller's state (q, or FLTVE's z = [q; γ; θ]), in ring order.
-            weights: w of the task quantity w·q.
+            weights: w of the task quantity w·q (in force now: kept per sample).
         """
-        kin, n, m = self._kinematics, self._n, self._m
+        n, m = self._n, self._m
         row = self._shared_row
         row[0] = t
         row[1 : 1 + m] = target
-        row[1 + m : 4 + m] = self._scene_base
-        row[1 + m + np.asarray(self._axes)] = target
+        row[self._desired_columns] = target
         row[4 + m : 4 + m + n] = lower
         row[4 + m + n :] = upper
         self.shared.append(row)
         row = self._arm_row
         for state, ring in zip(states, self.arm_rings):
             q = state[:n]
-            ee = kin.link_points(q)[-1]
-            position = ee[self._axes]
             row[:n] = q
             row[n : 3 * n] = state[n:] if state.size == 3 * n else np.nan
-            row[3 * n : 3 * n + m] = position
-            row[3 * n + m : 3 * n + m + 3] = ee
-            row[-2] = math.sqrt(float(np.dot(position - target, position - target)))
             row[-1] = float(weights @ q)
             ring.append(row)
 
+    def _derive(self) -> None:
+        """Fill f(q), the end effector and the error of the samples recorded since the last
+        call (those still in the window), all at once."""
+        total = self.shared.total
+        start = max(self._derived, total - self.shared.capacity)
+        self._derived = total
+        if start >= total:
+            return
+        n, m = self._n, self._m
+        picked = np.arange(start, total)
+        targets = self.shared.rows(picked)[:, 1 : 1 + m]
+        for ring in self.arm_rings:
+            ee = end_effectors(self._kinematics, ring.rows(picked)[:, :n])
+            position = ee[:, self._axes]
+            derived = np.empty((picked.size, m + 4))
+            derived[:, :m] = position
+            derived[:, m : m + 3] = ee
+            derived[:, -1] = np.sqrt(np.sum((position - targets) ** 2, axis=1))
+            ring.assign(picked, 3 * n, derived)
+
     def history(self) -> History:
         """At most :data:`DISPLAY_POINTS` evenly spaced samples of the window, for the plots."""
+        self._derive()
         n, m = self._n, self._m
         stride = max(1, math.ceil(len(self.shared) / DISPLAY_POINTS))
         picked = self.shared.indices(stride)
@@ -118,6 +153,7 @@ class Recorder:
 
     def arm_columns(self, index: int, fltve: bool) -> dict[str, np.ndarray | None]:
         """The whole window of controller ``index``: q, γ, θ (FLTVE only), f(q), the error."""
+        self._derive()
         n, m = self._n, self._m
         rows = self.arm_rings[index].view()
         return {

@@ -68,6 +68,12 @@ class RingBuffer:
             picked = np.append(picked, self._total - 1)
         return picked
 
+    def assign(self, indices: np.ndarray, column: int, values: np.ndarray) -> None:
+        """Overwrite columns ``column …`` of the kept rows with the given global indices
+        (from :meth:`indices`) by ``values`` (one row of values per index)."""
+        values = np.asarray(values, dtype=float)
+        self._data[np.asarray(indices, dtype=np.int64) % self.capacity, column : column + values.shape[1]] = values
+
     def rows(self, indices: np.ndarray) -> np.ndarray:
         """Copies of the rows with the given global indices (from :meth:`indices`)."""
         return self._data[np.asarray(indices, dtype=np.int64) % self.capacity].copy()

@@ -24,6 +24,7 @@ from fltve_lab.errors import ConfigurationError, FltveError
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.inputs import ClientInputs
 from fltve_lab.lab.lecture import Lecture, ReadOnlyEngine, disable_inputs
+from fltve_lab.lab.pacing import tick_period
 from fltve_lab.lab.policy import ServePolicy, page_url, serve_policy
 from fltve_lab.lab.routing import route
 from fltve_lab.lab.security import TESTED_VISER, Guard, HardeningError, harden
@@ -235,6 +236,17 @@ class LabServer:
         engine = session.engine
         engine.on_request = lambda: self.sessions.touch(session)
         self._drive(engine)
+        self._pace_engines(opening=engine)
+
+    def _pace_engines(self, opening: LabEngine | None = None) -> None:
+        """Give every session's engine (and ``opening``'s, not listed yet) the tick period for
+        this many sessions: 40 ms from :data:`~fltve_lab.lab.pacing.MANY` on."""
+        engines = [session.engine for session in self.sessions.sessions()]
+        if opening is not None and opening not in engines:
+            engines.append(opening)
+        period = tick_period(len(engines))
+        for engine in engines:
+            engine.tick_s = period
 
     def _drive(self, engine: LabEngine) -> None:
         """Run ``engine``: its own thread, or the shared stepper's."""
@@ -267,6 +279,7 @@ class LabServer:
             session.engine.stop()
         else:
             self.stepper.remove(session.engine)
+        self._pace_engines()
 
     # ------------------------------------------------------------------ start-up
 

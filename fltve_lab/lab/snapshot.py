@@ -248,7 +248,9 @@ class LabSnapshot:
         lower: q⁻(t_k), radians, shape (n,).
         upper: q⁺(t_k), radians, shape (n,).
         arms: (FLTVE, conventional) views.
-        history: Recent samples, decimated to at most the engine's display point count.
+        history: Recent samples, decimated to at most the engine's display point count;
+            while playing rebuilt at most every ``HISTORY_PERIOD_S`` (0.2 s), the snapshots
+            in between carrying the same object (arms and clock are always current).
         path_curve: The whole desired path in the scene for a fixed path, shape (k, 3); None
             for the draggable target (its history is in ``history.desired``).
         stats: Real-time figures.

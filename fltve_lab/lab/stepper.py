@@ -25,14 +25,11 @@ from collections import deque
 from collections.abc import Callable
 
 from fltve_lab.lab.engine import LabEngine
-from fltve_lab.lab.pacing import TICK_S
+from fltve_lab.lab.pacing import MANY, TICK_S
 
 __all__ = ["Stepper"]
 
 _LOAD_WINDOW_S = 1.0
-
-MANY = 8
-"""From this many engines on, each is ticked every 40 ms instead of 20 ms."""
 
 
 class _StepperWake:

@@ -23,7 +23,7 @@ from fltve_lab.lab.scene import LabScene
 from fltve_lab.lab.snapshot import LabSnapshot
 from fltve_lab.model.robots import Robot
 
-__all__ = ["LabView", "PANEL_WIDTH", "PLOT_WIDTH", "SLOW_PERIOD_S", "CHART_PERIOD_S"]
+__all__ = ["LabView", "PANEL_WIDTH", "PLOT_WIDTH", "SLOW_PERIOD_S", "SLOW_EVERY", "CHART_PERIOD_S"]
 
 SLOW_PERIOD_S = 0.2
 """The slow layer of a page (charts, end-effector traces, readouts, alerts, the controls that
@@ -33,6 +33,11 @@ session (``benchmarks/frame_cost.py``, README "Capacity"): a slow refresh costs 
 frames, a 60 s chart window moves by about a pixel in 200 ms, and numbers that change 25
 times a second cannot be read anyway. A change the user made (a wish: the joint selector, the
 baseline checkbox, a refused input), a restart and a paused snapshot redraw it at once."""
+
+SLOW_EVERY = 3
+"""... and at most every this many frames: when frames are fewer than 15 a second (a
+saturated classroom), a slow refresh every frame would cost the frame rate most; this keeps
+the slow layer's share of a frame bounded (it then refreshes at a third of the frame rate)."""
 
 _SLOW_SLACK_S = 0.01  # a quarter of a 25-Hz frame: frames 40 ms apart make every fifth a slow one, not every sixth
 
@@ -77,6 +82,8 @@ class LabView:
         self._pushed_wishes = None
         self._charted = -math.inf
         self._epoch = -1
+        self._charted_history = None
+        self._since_slow = 0  # frames pushed since the last slow one
         self.errors = 0
         self.last_error: str | None = None
         snapshot = engine.latest
@@ -121,12 +128,16 @@ class LabView:
         for good).
 
         Every frame sends the arms' joint frames, the limit marks, the target and the status
-        line (t, k: what a frame is, also for ``benchmarks/classroom.py``); at most every
-        :data:`SLOW_PERIOD_S` it also sends the slow layer."""
+        line (t, k: what a frame is, also for ``benchmarks/classroom.py``); with a new history,
+        at most every :data:`SLOW_PERIOD_S` and every :data:`SLOW_EVERY` frames, it also sends
+        the slow layer."""
         wishes = self.wishes()
         now = self._clock()
-        slow = (now - self._charted >= SLOW_PERIOD_S - _SLOW_SLACK_S or wishes != self._pushed_wishes or not snapshot.playing
-                or snapshot.epoch != self._epoch)
+        # The engine rebuilds the history at the same 5 Hz (HISTORY_PERIOD_S): a slow frame
+        # waits for a new one rather than re-sending the charts it already shows.
+        new_history = snapshot.history is not self._charted_history
+        slow = ((new_history and now - self._charted >= SLOW_PERIOD_S - _SLOW_SLACK_S and self._since_slow >= SLOW_EVERY - 1)
+                or wishes != self._pushed_wishes or not snapshot.playing or snapshot.epoch != self._epoch)
         try:
             with self.target.atomic():
                 self.scene.update(snapshot, traces=slow)
@@ -140,8 +151,11 @@ class LabView:
             self.last_error = f"{type(error).__name__}: {error}"
             return False
         if slow:
-            self._charted, self._epoch = now, snapshot.epoch
+            self._charted, self._epoch, self._charted_history = now, snapshot.epoch, snapshot.history
             self.slow_frames += 1
+            self._since_slow = 0
+        else:
+            self._since_slow += 1
         self.version, self._pushed_wishes = snapshot.version, wishes
         self.frames.append(self._clock())
         return True
