@@ -9,7 +9,12 @@ own session at ι = 0.01 s, plus one real headless Chromium tab (also playing). 
 measured window it reports, per session, the simulated/wall-time ratio (from the t of the
 status lines the tab received) and the frames per second received, and for the server process
 its CPU (share of one core) and RSS per session (above the process with no session), plus the
-machine's load average (other work on the machine shows there). ``--processes 2`` runs two lab
+machine's load average (other work on the machine shows there), and what the benchmark itself
+costs: its own process (the N protocol tabs: zstd + msgpack of each window's metadata, the
+binary chart arrays are never decoded) and the Chromium tab with Playwright's driver. A frame
+is a new status line ("t = … s"): the lab sends it in the same websocket window as the arms'
+joint frames, every display frame; charts, traces and readouts follow at ≤ 5 Hz (README
+"Capacity"). ``--processes 2`` runs two lab
 processes behind ``deploy/haproxy.cfg`` (HAProxy installed) and sums their CPU and RSS. The goal (issue 12, on this
 2-core machine): 30 sessions, every one ≥ 0.98 of real time and ≥ 10 frames/s, < 25 MB each.
 Exit status 1 if a goal is missed.
@@ -46,6 +51,34 @@ def _proc(pid: int) -> tuple[float, float]:
     with open(f"/proc/{pid}/status") as status:
         rss = next(int(line.split()[1]) / 1024 for line in status if line.startswith("VmRSS:"))
     return cpu, rss
+
+
+def _descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (children, their children …)."""
+    found, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
+        kids = []
+        try:
+            for task in os.listdir(f"/proc/{parent}/task"):  # a child belongs to the thread that started it
+                with open(f"/proc/{parent}/task/{task}/children") as children:
+                    kids += [int(kid) for kid in children.read().split()]
+        except OSError:
+            pass
+        found += kids
+        todo += kids
+    return found
+
+
+def _cpu_of(pids: list[int]) -> float:
+    """CPU seconds of the processes ``pids`` (those that still exist)."""
+    total = 0.0
+    for pid in pids:
+        try:
+            total += _proc(pid)[0]
+        except (OSError, StopIteration):
+            pass
+    return total
 
 
 def free_port() -> int:
@@ -118,11 +151,16 @@ async def classroom(url: str, sessions: int, seconds: float, pids: list[int], id
         tab.frames.clear()
         tab.sim_times.clear()
     cpu0 = sum(_proc(pid)[0] for pid in pids)
+    # The browser: every process below this one that is not a lab (Playwright's driver, Chromium).
+    labs = set(pids) | {kid for pid in pids for kid in _descendants(pid)}
+    browser = [pid for pid in _descendants(os.getpid()) if pid not in labs]
+    browser0, own0 = _cpu_of(browser), time.process_time()
     wall0 = time.monotonic()
     load0 = os.getloadavg()[0]
     await asyncio.gather(*(tab.pump(seconds) for tab in tabs))
     wall = time.monotonic() - wall0
     cpu1 = sum(_proc(pid)[0] for pid in pids)
+    own1, browser1 = time.process_time(), _cpu_of(browser)
     rss = sum(_proc(pid)[1] for pid in pids)
     rows = []
     for tab in tabs:
@@ -144,6 +182,8 @@ async def classroom(url: str, sessions: int, seconds: float, pids: list[int], id
         "fps_min": min(r["fps"] for r in rows),
         "fps_median": statistics.median(r["fps"] for r in rows),
         "server_cpu_cores": (cpu1 - cpu0) / wall,
+        "clients_cpu_cores": (own1 - own0) / wall,
+        "browser_cpu_cores": (browser1 - browser0) / wall,
         "server_rss_mb": rss,
         "idle_rss_mb": idle_rss,
         "rss_per_session_mb": (rss - idle_rss) / (sessions + 1),
@@ -204,6 +244,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"lab process(es): {result['server_cpu_cores']:.2f} cores, RSS {result['server_rss_mb']:.0f} MB "
               f"({result['idle_rss_mb']:.0f} MB without sessions, {result['rss_per_session_mb']:.1f} MB per session; "
               f"goal < {GOAL_MB})")
+        print(f"benchmark's own tabs (this process): {result['clients_cpu_cores']:.2f} cores; "
+              f"the Chromium tab (with Playwright's driver): {result['browser_cpu_cores']:.2f} cores")
         print(f"browser tab: {browser.get('status', 'no status read')!r}")
         print("goals met" if met else "GOALS MISSED")
     return 0 if met else 1

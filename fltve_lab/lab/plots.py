@@ -121,7 +121,7 @@ class LabPlots:
         self._wanted = (self._choice, self._show_baseline)
         choices = joint_choices(joint_names)
         self._choices = choices
-        empty = (np.array([snapshot.time]), np.ones(1), np.ones(1))
+        empty = (np.array([snapshot.time]), *(np.ones(1) for _ in snapshot.arms))  # one series per arm
         self.error = StripChart(
             server.gui,
             empty,
