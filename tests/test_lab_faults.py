@@ -383,11 +383,11 @@ def test_display_thread_survives_an_exception_while_pushing_a_frame(faulty_lab):
     original = lab.scene.update
     raised = threading.Event()
 
-    def update_once_failing(snapshot):
+    def update_once_failing(snapshot, **options):
         if not raised.is_set():
             raised.set()
             raise RuntimeError("deque mutated during iteration")
-        return original(snapshot)
+        return original(snapshot, **options)
 
     lab.scene.update = update_once_failing  # instance attribute: this lab's scene only
     lab.engine.step(5)
@@ -483,11 +483,11 @@ def test_an_exception_in_the_engines_error_path_does_not_kill_it(make_engine, pl
             raise RuntimeError("injected fault in a tick")
         return LabEngine._apply_requests(engine)
 
-    def failing_publish():
+    def failing_publish(*args):
         if failures["publish"] and not failures["apply"]:  # the first publish after the fault: the error path's
             failures["publish"] -= 1
             raise RuntimeError("injected fault in the error path")
-        publish()
+        publish(*args)
 
     engine._apply_requests = failing_apply
     engine._publish = failing_publish
