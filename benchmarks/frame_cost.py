@@ -41,7 +41,7 @@ import zstandard  # noqa: E402
 from fltve_lab.lab.engine import LabEngine  # noqa: E402
 from fltve_lab.lab.settings import LabSettings  # noqa: E402
 from fltve_lab.lab.views import LabView  # noqa: E402
-from fltve_lab.robots import load_robot  # noqa: E402
+from fltve_lab.model.robots import load_robot  # noqa: E402
 from tests.wire import decode_window  # noqa: E402
 
 FRAME_S = 0.04

@@ -17,13 +17,13 @@ import pytest
 import viser
 from viser import _messages
 
-from fltve_lab.kinematics import PlanarArm
+from fltve_lab.model.kinematics import PlanarArm
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.pacing import HISTORY_PERIOD_S, MANY, TICK_S, tick_period
 from fltve_lab.lab.recorder import Recorder, end_effectors
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.lab.views import SLOW_EVERY, SLOW_PERIOD_S, LabView
-from fltve_lab.robots import load_robot
+from fltve_lab.model.robots import load_robot
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 

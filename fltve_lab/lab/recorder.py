@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fltve_lab.kinematics import PlanarArm
+from fltve_lab.model.kinematics import PlanarArm
 from fltve_lab.lab.ring import RingBuffer
 from fltve_lab.lab.snapshot import ArmHistory, History
 
@@ -48,7 +48,7 @@ class Recorder:
 
     Args:
         kinematics: The robot's kinematics (``task_dim`` m, ``link_points``; a
-            :class:`~fltve_lab.kinematics.PlanarArm`'s batched ``positions``).
+            :class:`~fltve_lab.model.kinematics.PlanarArm`'s batched ``positions``).
         n: Joints.
         axes: The tracked scene axes of f(q) (m of x, y, z).
         scene_base: The scene point whose untracked axes the desired point keeps (metres).
