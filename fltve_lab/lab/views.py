@@ -23,7 +23,7 @@ from fltve_lab.lab.scene import LabScene
 from fltve_lab.lab.snapshot import LabSnapshot
 from fltve_lab.model.robots import Robot
 
-__all__ = ["LabView", "PANEL_WIDTH", "PLOT_WIDTH", "SLOW_PERIOD_S", "SLOW_EVERY", "CHART_PERIOD_S"]
+__all__ = ["LabView", "PANEL_WIDTH", "PLOT_WIDTH", "SLOW_PERIOD_S", "SLOW_EVERY"]
 
 SLOW_PERIOD_S = 0.2
 """The slow layer of a page (charts, end-effector traces, readouts, alerts, the controls that
@@ -40,9 +40,6 @@ saturated classroom), a slow refresh every frame would cost the frame rate most;
 the slow layer's share of a frame bounded (it then refreshes at a third of the frame rate)."""
 
 _SLOW_SLACK_S = 0.01  # a quarter of a 25-Hz frame: frames 40 ms apart make every fifth a slow one, not every sixth
-
-CHART_PERIOD_S = SLOW_PERIOD_S
-"""The charts' refresh period (the slow layer's; kept under its old name)."""
 
 PANEL_WIDTH = 320  # with the charts at 360: a 344-px 3-D view at 1024 × 768 (issue 15)
 PLOT_WIDTH = 360
