@@ -23,13 +23,13 @@ from fltve_lab.lab.arms import ARM_LABELS
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.export import EXPORT_NAME, export_zip
 from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
-from fltve_lab.lab.scene import LEGEND
+from fltve_lab.lab.scene import LAYOUTS, LEGEND, SIDE_BY_SIDE
 from fltve_lab.lab.security import TESTED_VISER, HardeningError
 from fltve_lab.lab.settings import DT_CHOICES, HOME_GAIN_MAX, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot
 
 __all__ = ["LabGui", "PATH_LABELS", "BASELINE_LABELS", "LAM_RANGE", "WIDTH_RANGE_DEG", "SPEED_RANGE", "HOME_GAIN_RANGE",
-           "h_status"]
+           "h_status", "arm_state"]
 
 PATH_LABELS = {"paper": "paper's path (as printed)", "circle": "circle (r = 0.5 m)",
                "curve3d": "3-D curve (spatial arms)", TARGET_PATH: "drag target (gizmo)"}
@@ -154,6 +154,16 @@ def _cycle_drift(arm) -> str:
     return f"{change:.1e} rad ({cycles} per.)"
 
 
+def arm_state(arm, playing: bool) -> str:
+    """A controller's state as the readout says it: "paused (failed)" in red after a failed step
+    (it stays paused when the clock plays), else "paused" whenever the lab's clock is stopped
+    (Pause, Step, a fresh start) and "running" only while it plays (it said "running" while the
+    lab was paused: issue 15)."""
+    if arm.failure:
+        return _red("paused (failed)")
+    return "running" if playing else "paused"
+
+
 def _arm_rows(snapshot: LabSnapshot) -> str:
     arms = snapshot.arms
     since = snapshot.task.since
@@ -164,7 +174,7 @@ def _arm_rows(snapshot: LabSnapshot) -> str:
         ("margin, run", [_margin(a.max_violation) for a in arms]),
         (drift_name, [f"{a.max_drift:.2e} rad" for a in arms]),
         ("cycle drift", [_cycle_drift(a) for a in arms]),
-        ("state", [_red("paused") if a.failure else "running" for a in arms]),
+        ("state", [arm_state(a, snapshot.playing) for a in arms]),
     ]
     lines = ["| | " + " | ".join(fltve_label(snapshot.settings) if a.name == "fltve" else ARM_LABELS[a.name] for a in arms) + " |", "|:--|" + "--:|" * len(arms)]
     lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in rows]
@@ -192,6 +202,7 @@ class LabGui:
         on_baseline: Callable[[bool], None],
         display_rate: Callable[[], float],
         inputs: ClientInputs | None = None,
+        on_layout: Callable[[str], None] | None = None,
     ):
         self._engine = engine
         self._inputs = inputs
@@ -240,11 +251,17 @@ class LabGui:
         self.beyond = BeyondControls(server, settings, snapshot, self._submit, self._set_width, inputs)
         with gui.add_folder("View & data"):
             self.baseline = gui.add_checkbox("Show baseline(s)", True, hint="The baseline controllers' ghosts, traces and plot lines")
+            self.layout = gui.add_dropdown("Baseline arms", LAYOUTS, initial_value=SIDE_BY_SIDE,
+                                           hint="Side by side: each baseline stands beside FLTVE with its own path "
+                                                "and target; overlay: the baselines' ghosts on top of FLTVE")
             gui.add_markdown(LEGEND)
             self.download = gui.add_button("Download run (CSV)", icon=viser.Icon.DOWNLOAD,
                                            hint="Zip of fltve.csv and one CSV per baseline (save_trace format) with the settings")
         gui.add_markdown(HELP)
         self._connect(on_baseline)
+        if on_layout is not None:
+            # an option the dropdown does not offer is refused by ClientInputs before this runs
+            on_client_update(self._inputs, self.layout, lambda e, v: on_layout(str(v)))
 
     def _submit(self, client: viser.ClientHandle | None = None, /, **changes) -> bool:
         """Send changes to the engine; False (and the reason in the page) if refused.
@@ -336,8 +353,9 @@ class LabGui:
             finally:
                 self._downloads.sent(client)
 
-    def update(self, snapshot: LabSnapshot) -> None:
-        """Rewrite status, alerts and readouts from ``snapshot`` (display thread only)."""
+    def update(self, snapshot: LabSnapshot, notes: tuple[str, ...] = ()) -> None:
+        """Rewrite status, alerts and readouts from ``snapshot`` (display thread only); ``notes``
+        are the page's own alerts (a dragged target outside the band's region)."""
         stats = snapshot.stats
         state = pace_line(snapshot.playing, snapshot.settings.speed, stats.ratio)
         header = f"**FLTVE lab** · {snapshot.robot.name}: {snapshot.robot.robot.description}"
@@ -362,6 +380,7 @@ class LabGui:
             alerts.append(snapshot.message)
         if self._error:
             alerts.append(self._error)
+        alerts += [note for note in notes if note]
         advice = band_exit_advice(snapshot, snapshot.settings)
         if advice:
             alerts.append(advice)

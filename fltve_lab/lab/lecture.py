@@ -273,7 +273,7 @@ class Lecture:
             self._told.discard(client.client_id)
 
 
-VIEW_ONLY_LABELS = ("Download run (CSV)", "Joints shown", "Show baseline (19)", "Show baseline(s)", "Take a copy")
+VIEW_ONLY_LABELS = ("Download run (CSV)", "Joints shown", "Baseline arms", "Show baseline (19)", "Show baseline(s)", "Take a copy")
 """A viewer's controls that change only its own page (or read), left enabled."""
 
 

@@ -20,13 +20,17 @@ import viser
 import yourdfpy
 from viser.extras import ViserUrdf
 
-from fltve_lab.model.kinematics import JointPlacements, parse_axes
+from fltve_lab.errors import ConfigurationError, FltveError
+from fltve_lab.lab.arms import ARM_LABELS
 from fltve_lab.lab.settings import TARGET_PATH
 from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot, RobotView, robot_view
+from fltve_lab.model.kinematics import JointPlacements, PlanarArm, parse_axes
+from fltve_lab.model.limits import BandWorkspace, band_workspace
 from fltve_lab.model.robots import Robot
 from fltve_lab.model.urdf_safety import filename_handler
 
-__all__ = ["LabScene", "COLORS", "LEGEND", "urdf_model", "camera_pose", "is_planar"]
+__all__ = ["LabScene", "COLORS", "LEGEND", "LAYOUTS", "OVERLAY", "SIDE_BY_SIDE", "urdf_model", "camera_pose",
+           "side_spacing", "is_planar"]
 
 COLORS = {
     "fltve": (31, 119, 180),
@@ -41,12 +45,30 @@ l_d green)."""
 
 LEGEND = (
     "<small>**Scene**: solid blue arm = FLTVE; purple ghost = conventional (19); cyan ghost = QP IK "
-    "(pink), as the **Baseline** control chooses (they coincide at t₀); "
+    "(pink), as the **Baseline** control chooses, each standing beside FLTVE with its own copy of the path "
+    "and target, or overlaid on it (**Baseline arms**; overlaid they coincide at t₀); "
     "green = desired path l_d(t) and target; blue / purple / cyan lines = end-effector traces (last 30 s); "
     "orange sphere = joint within 1° of a limit, red = beyond it. A dragged target stays within "
     f"{REACH_FRACTION:g} × the arm's reach of its base (faint green circle).</small>"
 )
 """What the scene's colours mean (shown in the page)."""
+
+SIDE_BY_SIDE = "side by side"
+OVERLAY = "overlay"
+LAYOUTS = (SIDE_BY_SIDE, OVERLAY)
+"""How the baseline arms are placed: beside FLTVE (each with its own copy of the path, target,
+trace and limit marks; at t₀ the arms coincide, so an overlay shows one arm) or on top of it.
+Side by side is the default: from the back row of a lecture room two arms apart read at once,
+where the overlay's ghost is hard to see until the controllers differ."""
+
+FOV_DEG = 50.0
+"""The camera's vertical field of view (degrees)."""
+
+SIDE_GAP = 0.25
+"""Clear gap between two side-by-side work areas, as a fraction of the arm's reach."""
+
+REGION_SAMPLES = 12000
+"""Joint draws for the drag target's reachable region (about a fifth survive the posture task)."""
 
 GHOST_OPACITY = 0.4
 TRACE_SECONDS = 30.0
@@ -92,26 +114,54 @@ def urdf_model(robot: Robot) -> yourdfpy.URDF:
     )
 
 
-def camera_pose(points: np.ndarray, planar: bool, fov: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(position, look_at, up) that frames ``points`` (k × 3, metres) and the base.
+def camera_pose(points: np.ndarray, planar: bool, fov: float,
+                aspect: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(position, look_at, up) that frames ``points`` (k × 3, metres) and the base in a view
+    of vertical field of view ``fov`` (rad) and width/height ``aspect``.
 
     A planar arm lies in the x–y plane: look down on it from +z, tilted 20° towards −y so the
-    page reads like a table seen from the front; its extent is mostly vertical on the screen.
-    A spatial arm is seen from the front-right; it must fit the narrow width left between the
-    two side panels (about 0.6 of the height), so it is framed by that width.
+    page reads like a table seen from the front. A spatial arm is seen from the front-right.
+    The distance is the least at which every point projects inside the view with a 10 % margin
+    on each side, for the tab's own canvas (``aspect`` from its camera: a 1024 × 768 window
+    leaves a 336 × 768 view between the panels, where a fit to the height cut the arm off);
+    None assumes a view 0.6 times as wide as high (a tab whose canvas is not known yet).
     """
     points = np.vstack([points, np.zeros(3)])
-    low, high = points.min(axis=0), points.max(axis=0)
-    center = 0.5 * (low + high)
-    radius = max(0.5 * float(np.linalg.norm(high - low)), 0.5)
     if planar:
         tilt = math.radians(20.0)
         direction = np.array([0.0, -math.sin(tilt), math.cos(tilt)])
-        distance = 1.05 * radius / math.tan(0.5 * fov)  # the work area fills the view
     else:
         direction = np.array([1.0, -0.8, 0.6]) / np.linalg.norm([1.0, -0.8, 0.6])
-        distance = 1.1 * radius / (0.6 * math.tan(0.5 * fov))
-    return center + distance * direction, center, np.array([0.0, 0.0, 1.0])
+    up = np.array([0.0, 0.0, 1.0])
+    right = np.cross(up, direction)
+    right /= np.linalg.norm(right)
+    screen_up = np.cross(direction, right)
+    x, y = points @ right, points @ screen_up
+    # centre the box the points span on the screen, then back off until it fits
+    center = 0.5 * (x.min() + x.max()) * right + 0.5 * (y.min() + y.max()) * screen_up
+    center += float(np.mean(points @ direction)) * direction
+    relative = points - center
+    depth = relative @ direction  # towards the camera
+    tan_v = math.tan(0.5 * fov) / 1.1
+    tan_h = tan_v * (0.6 if aspect is None or not math.isfinite(aspect) or aspect <= 0 else aspect)
+    needed = np.maximum(np.abs(relative @ right) / tan_h, np.abs(relative @ screen_up) / tan_v) + depth
+    distance = max(float(needed.max()), 1.0)
+    return center + distance * direction, center, up
+
+
+def side_spacing(points: np.ndarray, reach: float, planar: bool) -> float:
+    """Sideways distance (m, along +x) between the arms shown side by side.
+
+    The width of the work area (the arm at q(t₀), its path and its base: ``points``) plus a
+    clear gap of :data:`SIDE_GAP` × reach, so the two arms, their paths and traces never
+    overlap while each stays near its start (a controller that swings far, e.g. to a dragged
+    target, may still cross into the neighbour's area).
+    """
+    points = np.vstack([points, np.zeros(3)])
+    width = float(np.ptp(points[:, 0]))
+    if not planar:  # seen from the front-right, depth along y also takes screen width
+        width = max(width, float(np.ptp(points[:, 1])))
+    return width + SIDE_GAP * reach
 
 
 def is_planar(robot: Robot) -> bool:
@@ -181,6 +231,15 @@ class _Arm:
         ]
         self._state: list[tuple[bool, bool]] = [(False, False)] * len(self.marks)
         self._sent_q: np.ndarray | None = None
+        self.offset = np.zeros(3)
+
+    def place(self, offset: np.ndarray) -> None:
+        """Move the whole arm (meshes and limit marks) by ``offset`` (m): side by side."""
+        offset = np.asarray(offset, dtype=float)
+        if np.array_equal(offset, self.offset):
+            return
+        self.offset = offset.copy()
+        self.root.position = tuple(float(v) for v in offset)  # the marks follow at the next update
 
     def remove(self) -> None:
         """Take the arm out of the scene (before another robot is drawn).
@@ -209,7 +268,7 @@ class _Arm:
         for i, mark in enumerate(self.marks):
             state = (bool(at_limit[i]) and show, bool(beyond[i]))
             if state[0]:
-                mark.position = joints[i]
+                mark.position = joints[i] + self.offset
             if state != self._state[i]:
                 mark.visible = state[0]
                 mark.color = COLORS["beyond"] if state[1] else COLORS["at_limit"]
@@ -233,6 +292,16 @@ class LabScene:
     robot dropdown) or other arms (the baseline control) removes the arms and draws the URDF
     once per arm, with a new camera for a new robot.
 
+    Side by side (:data:`LAYOUTS`), each baseline arm stands :func:`side_spacing` further along
+    +x with its own copy of the desired path and target, and its trace and limit marks move
+    with it; a label over each arm names its controller. The camera frames every arm for the
+    tab's own canvas (its aspect as the tab reports it), and is framed again when the canvas
+    changes shape while the user has not moved the camera.
+
+    For the drag target on a planar arm the region FLTVE can reach inside its band (and its
+    layer-4 task) is drawn as faint green dots (:func:`fltve_lab.model.limits.band_workspace`), and a
+    target dragged outside it is named in :attr:`drag_warning` before the drag is released.
+
     Args:
         server: Where to draw: a tab's :class:`viser.ClientHandle` (its own scene and camera,
             the lab's sessions) or the :class:`viser.ViserServer` (every tab).
@@ -253,47 +322,75 @@ class LabScene:
         self._server = server
         self._on_target = on_target
         self._show_baseline = self._wanted_baseline = True
+        self._layout = self._wanted_layout = SIDE_BY_SIDE
         self._epoch = -1
         self._robot: Robot | None = None
         self._names: tuple[str, ...] = ()
+        self._framed: tuple[np.ndarray, float | None] | None = None  # (position, aspect) last framed
+        self._aspect: float | None = None
+        self._region: BandWorkspace | None = None
+        self._region_key: tuple | None = None
+        self.drag_warning: str | None = None
+        """Why a dragged target cannot be reached inside the band (shown in the page), or None."""
         self._build_robot(snapshot)
         self.update(snapshot)
+        if isinstance(server, viser.ClientHandle):  # after the build: the callback frames what is built
+            server.camera.on_update(self._camera_reported)
+
+    # ------------------------------------------------------------------ building
 
     def _build_robot(self, snapshot: LabSnapshot) -> None:
-        """(Re)draw everything that depends on the robot and the arms: arms, grid, traces, target, gizmo."""
+        """(Re)draw everything that depends on the robot and the arms: arms, grid, paths, traces,
+        targets, labels, gizmo."""
         server, view = self._server, snapshot.robot
         new_robot = view.robot is not self._robot
         if self._robot is not None:
-            for handle in (*self._arms, self._grid, self._desired, *self._traces, self._target, self._gizmo, self._reach):
+            for handle in (*self._arms, self._grid, self._desired, *self._traces, self._target, self._gizmo, self._reach,
+                           *self._copies, *self._labels, self._cloud):
                 handle.remove()
         self._robot = view.robot
         self._names = tuple(arm.name for arm in snapshot.arms)
         self._planar = view.planar
-        scale = _scale(view)
-        self._grid = server.scene.add_grid("/grid", width=40 * scale, height=40 * scale, cell_size=0.5 * scale,
+        scale = self._size = _scale(view)
+        self._grid = server.scene.add_grid("/grid", width=60 * scale, height=40 * scale, cell_size=0.5 * scale,
                                            section_size=scale, plane="xy", position=(0.0, 0.0, -0.06 * scale))
         self._arms = [_Arm(server, view, arm.name, ghost=i > 0) for i, arm in enumerate(snapshot.arms)]
-        for arm in self._arms[1:]:
-            arm.root.visible = self._show_baseline
         # l_d(t) is drawn wide and the traces thin on top: where tracking is exact (errors of
         # 1e-9 m) both traces lie inside the green band instead of hiding it.
         self._desired = server.scene.add_line_segments("/path/desired", _segments(snapshot.target_scene[None]),
                                                        COLORS["desired"], thickness=7.0, thickness_units="screen")
         # A planar arm is seen from +z: lift the traces a little towards the camera so they
         # are drawn over the coplanar desired path rather than fighting it for depth.
-        lift = (0.0, 0.0, 0.02 * scale) if self._planar else (0.0, 0.0, 0.0)
+        self._lift = np.array([0.0, 0.0, 0.02 * scale]) if self._planar else np.zeros(3)
         self._traces = [
             server.scene.add_line_segments(f"/path/{arm.name}", _segments(snapshot.target_scene[None]), COLORS[arm.name],
-                                           thickness=2.0, thickness_units="screen", position=lift)
+                                           thickness=2.0, thickness_units="screen", position=tuple(self._lift))
             for arm in snapshot.arms
         ]
-        for trace in self._traces[1:]:
-            trace.visible = self._show_baseline
         self._target = server.scene.add_icosphere("/path/target", radius=0.06 * scale, color=COLORS["desired"],
                                                   position=snapshot.target_scene)
+        # each baseline's own desired path and target, drawn beside FLTVE's when side by side
+        # (removing a copy's frame removes its path and target: viser removes descendants)
+        self._copies, self._copy_desired, self._copy_targets = [], [], []
+        for arm in snapshot.arms[1:]:
+            self._copies.append(server.scene.add_frame(f"/beside/{arm.name}", show_axes=False, visible=False))
+            self._copy_desired.append(server.scene.add_line_segments(
+                f"/beside/{arm.name}/desired", _segments(snapshot.target_scene[None]), COLORS["desired"],
+                thickness=7.0, thickness_units="screen"))
+            self._copy_targets.append(server.scene.add_icosphere(f"/beside/{arm.name}/target", radius=0.06 * scale,
+                                                                 color=COLORS["desired"]))
+        self._labels = [
+            server.scene.add_label(f"/labels/{arm.name}", self._label_text(arm.name, snapshot), anchor="bottom-center",
+                                   font_screen_scale=1.6, visible=False)
+            for arm in snapshot.arms
+        ]
         self._reach = server.scene.add_line_segments("/path/reach", _segments(_reach_circle(view, snapshot.target_scene)),
                                                      (150, 200, 150), thickness=1.5, thickness_units="screen",
                                                      visible=False)
+        self._cloud = server.scene.add_point_cloud("/path/band_region", np.zeros((1, 3), np.float32),
+                                                   colors=(150, 210, 150), point_size=0.03 * scale, visible=False)
+        self._region = None
+        self._region_key = None
         tracked = parse_axes(view.robot.axes)
         self._gizmo = server.scene.add_transform_controls(
             "/target_gizmo",
@@ -306,28 +403,98 @@ class LabScene:
 
         @self._gizmo.on_update
         def _(event: viser.TransformControlsEvent) -> None:
-            placed = self._on_target(np.asarray(event.target.position, dtype=float))
+            position = np.asarray(event.target.position, dtype=float)
+            placed = self._on_target(position)
+            self._check_drag(placed if placed is not None else position)
             if getattr(event, "phase", "update") == "end" and placed is not None:
                 # At release, snap the handle onto the clamped target if the drag went beyond reach.
                 event.target.position = tuple(float(v) for v in placed)
 
         path_points = snapshot.path_curve if snapshot.path_curve is not None else snapshot.target_scene[None]
         self._reach_points = np.vstack([view.link_points0, path_points])
+        self._spacing = side_spacing(self._reach_points, view.reach, self._planar)
+        self._arm_reach = view.reach
+        self._direction = self._side_direction()
+        self._label_height = float(np.max(self._reach_points[:, 1 if self._planar else 2])) + 0.3 * scale
+        self._layout = None  # placed at the next update
         self._epoch = -1  # redraw the path at the next update
-        self.set_camera(move_clients=new_robot)
+        self._new_robot = new_robot
+
+    @staticmethod
+    def _label_text(name: str, snapshot: LabSnapshot) -> str:
+        if name == "fltve":
+            return "FLTVE (18)" if snapshot.settings.formula == "paper" else f"FLTVE ({snapshot.settings.formula})"
+        return ARM_LABELS[name]
+
+    def _offsets(self, layout: str | None, direction: np.ndarray | None = None) -> list[np.ndarray]:
+        """Where each arm stands: FLTVE at the origin, baseline i at i × spacing along
+        ``direction`` (default: the one :meth:`_side_direction` chose)."""
+        if layout != SIDE_BY_SIDE:
+            return [np.zeros(3) for _ in self._arms]
+        direction = self._direction if direction is None else direction
+        return [i * direction for i in range(len(self._arms))]
+
+    def _side_direction(self) -> np.ndarray:
+        """Beside (+x) or, in a tall narrow view, below (−y, planar arms): whichever lets the
+        camera come closer, i.e. shows the arms larger. A 1024 × 768 window leaves a view of
+        336 × 768 px between the panels, where two arms next to each other would be tiny."""
+        across = np.array([self._spacing, 0.0, 0.0])
+        if not self._planar or len(self._arms) < 2:
+            return across
+        height = float(np.ptp(np.vstack([self._reach_points, np.zeros(3)])[:, 1]))
+        down = np.array([0.0, -(height + SIDE_GAP * self._arm_reach), 0.0])
+        fov = math.radians(FOV_DEG)
+
+        def distance(direction: np.ndarray) -> float:
+            points = np.vstack([self._reach_points + i * direction for i in range(len(self._arms))])
+            position, look_at, _ = camera_pose(points, self._planar, fov, self._aspect)
+            return float(np.linalg.norm(position - look_at))
+
+        return down if distance(down) < distance(across) else across
+
+    def _place(self, layout: str) -> None:
+        """Put every arm, its trace, its path copy and its label where ``layout`` wants them."""
+        side = layout == SIDE_BY_SIDE
+        offsets = self._offsets(layout)
+        for i, (arm, trace, offset) in enumerate(zip(self._arms, self._traces, offsets)):
+            arm.place(offset)
+            trace.position = tuple(float(v) for v in self._lift + offset)
+            shown = i == 0 or self._show_baseline
+            arm.root.visible = shown
+            trace.visible = shown
+            label = self._labels[i]
+            label.visible = side and shown
+            top = offset.copy()
+            if self._planar:  # above the work area's middle, on the screen's vertical
+                top += [float(np.mean(self._reach_points[:, 0])), self._label_height, 0.0]
+            else:
+                top[2] += self._label_height
+            label.position = tuple(float(v) for v in top)
+        for copy, offset in zip(self._copies, offsets[1:]):
+            copy.position = tuple(float(v) for v in offset)
+            copy.visible = side and self._show_baseline
+        self._layout = layout
+
+    # ------------------------------------------------------------------ camera
 
     @property
     def gizmo(self) -> viser.TransformControlsHandle:
         """The draggable target (visible for the "target" path)."""
         return self._gizmo
 
+    def _framed_points(self) -> np.ndarray:
+        """The work areas of every arm shown, where they stand (the camera frames them all)."""
+        offsets = self._offsets(self._layout) if self._show_baseline else self._offsets(None)[:1]
+        return np.vstack([self._reach_points + offset for offset in offsets])
+
     def set_camera(self, move_clients: bool = False) -> None:
-        """Frame the arm and its path for new tabs and for "reset view" (and, after a robot
+        """Frame every arm and its path for new tabs and for "reset view" (and, after a robot
         switch, for the tabs already open)."""
-        fov = math.radians(50.0)
-        position, look_at, up = camera_pose(self._reach_points, self._planar, fov)
+        fov = math.radians(FOV_DEG)
+        position, look_at, up = camera_pose(self._framed_points(), self._planar, fov, self._aspect)
         if isinstance(self._server, viser.ClientHandle):  # one tab's own scene: its camera only
             clients = [self._server]
+            self._framed = (position, self._aspect)
         else:
             camera = self._server.initial_camera
             camera.fov = fov
@@ -344,10 +511,35 @@ class LabScene:
                 client.camera.position = tuple(position)
                 client.camera.look_at = tuple(look_at)
 
+    def _camera_reported(self, camera) -> None:
+        """A tab's camera message: note a canvas that changed shape (the first report, a resized
+        window, a collapsed panel) if the user has not moved the camera since the lab framed it;
+        the display thread then places the arms and frames them again (:attr:`view_shape`).
+        Runs in viser's thread pool and only writes attributes."""
+        try:
+            aspect = float(camera.aspect)
+            position = np.asarray(camera.position, dtype=float)
+        except (AssertionError, ZeroDivisionError, ValueError):  # no canvas size yet
+            return
+        if not math.isfinite(aspect) or aspect <= 0:
+            return
+        framed = self._framed
+        if framed is not None and framed[1] is not None and abs(aspect / framed[1] - 1.0) < 0.03:
+            return
+        moved = framed is not None and framed[1] is not None and (
+            np.linalg.norm(position - framed[0]) > 1e-3 * max(1.0, float(np.linalg.norm(framed[0]))))
+        if not moved:
+            self._aspect = aspect
+
+    @property
+    def view_shape(self) -> float | None:
+        """The aspect of the tab's canvas the scene frames for (None: not reported yet)."""
+        return self._aspect
+
     def frame_initial_camera(self) -> None:
         """Frame this robot for every new tab (the server's initial camera)."""
-        fov = math.radians(50.0)
-        position, look_at, up = camera_pose(self._reach_points, self._planar, fov)
+        fov = math.radians(FOV_DEG)
+        position, look_at, up = camera_pose(self._framed_points(), self._planar, fov, self._aspect)
         server = self._server._viser_server if isinstance(self._server, viser.ClientHandle) else self._server
         camera = server.initial_camera
         camera.fov = fov
@@ -355,20 +547,101 @@ class LabScene:
         camera.position = tuple(position)
         camera.up = tuple(up)
 
+    # ------------------------------------------------------------------ page state
+
     def set_baseline_visible(self, visible: bool) -> None:
         """Show or hide the baseline ghosts, their traces and their limit marks (next update)."""
         self._wanted_baseline = bool(visible)  # a plain attribute write: the display thread applies it
+
+    def set_layout(self, layout: str) -> None:
+        """"side by side" or "overlay" (:data:`LAYOUTS`), applied at the next update.
+
+        Raises:
+            ConfigurationError: Any other value (the choices are named).
+        """
+        if layout not in LAYOUTS:
+            raise ConfigurationError(f"view must be one of {', '.join(LAYOUTS)}, got {layout!r}")
+        self._wanted_layout = layout
+
+    @property
+    def layout(self) -> str:
+        """The layout asked for (drawn at the next update)."""
+        return self._wanted_layout
+
+    # ------------------------------------------------------------------ the drag target's region
+
+    def _update_region(self, snapshot: LabSnapshot, target_mode: bool) -> None:
+        """Draw the region FLTVE can reach inside its band for the drag target (planar arms)."""
+        view = snapshot.robot
+        kinematics = view.robot.kinematics
+        # Only analytic planar kinematics (pure numpy, no shared state) are evaluated here, in
+        # the display thread; a pinocchio model belongs to the engine thread.
+        usable = target_mode and isinstance(kinematics, PlanarArm)
+        task = snapshot.task
+        holonomic = task.A.shape[0] > 0 and not np.any(task.B) and not np.any(task.d)
+        key = (snapshot.epoch, task.name) if usable else None
+        if key == self._region_key:
+            return
+        self._region_key = key
+        self._region = None
+        self.drag_warning = None
+        if key is None:
+            self._cloud.visible = False
+            return
+        try:
+            region = band_workspace(kinematics, snapshot.lower, snapshot.upper,
+                                    task_rows=task.A if holonomic else None, anchor=snapshot.arms[0].q,
+                                    samples=REGION_SAMPLES)
+        except FltveError:
+            self._cloud.visible = False
+            return
+        axes = parse_axes(view.robot.axes)
+        points = np.tile(np.asarray(snapshot.target_scene, dtype=float), (region.points.shape[0], 1))
+        points[:, axes] = region.points
+        self._region = region
+        self._region_task = task.quantity if holonomic else None
+        self._cloud.points = points.astype(np.float32)
+        self._cloud.colors = np.tile(np.array([[150, 210, 150]], np.uint8), (points.shape[0], 1))
+        self._cloud.visible = True
+
+    def _check_drag(self, position: np.ndarray) -> None:
+        """Set :attr:`drag_warning` while the dragged target lies outside the band's region."""
+        region = self._region
+        if region is None or self._robot is None:
+            self.drag_warning = None
+            return
+        axes = parse_axes(self._robot.axes)
+        point = np.asarray(position, dtype=float)[axes]
+        if region.reachable(point):
+            self.drag_warning = None
+            return
+        held = f" with {self._region_task} held (layer 4)" if self._region_task else ""
+        self.drag_warning = (
+            f"**Target outside FLTVE's reach inside its band**: {region.distance(point):.2f} m beyond the green dots "
+            f"(what the joints reach inside q⁻ ≤ q ≤ q⁺{held}). Released here, FLTVE cannot follow without "
+            "leaving its band; widen the band or turn the task off to reach it.")
+
+    # ------------------------------------------------------------------ frames
 
     def update(self, snapshot: LabSnapshot) -> None:
         """Redraw from ``snapshot`` (call inside ``server.atomic()``); a new robot is drawn anew."""
         if snapshot.robot.robot is not self._robot or tuple(arm.name for arm in snapshot.arms) != self._names:
             self._build_robot(snapshot)
         target_mode = snapshot.settings.path == TARGET_PATH
-        if self._wanted_baseline != self._show_baseline:
+        reshaped = self._framed is not None and self._aspect != self._framed[1]
+        if reshaped:  # the tab's canvas changed shape: beside or below, then frame again
+            self._direction = self._side_direction()
+        if self._wanted_baseline != self._show_baseline or self._wanted_layout != self._layout or reshaped:
             self._show_baseline = self._wanted_baseline
-            for arm, trace in zip(self._arms[1:], self._traces[1:]):
-                arm.root.visible = self._show_baseline
-                trace.visible = self._show_baseline
+            moved = self._wanted_layout != self._layout or reshaped
+            self._place(self._wanted_layout)
+            for i, label in enumerate(self._labels):
+                label.text = self._label_text(self._names[i], snapshot)
+            if moved:
+                self._epoch = -1  # the baselines' path copies are drawn afresh
+            if moved or self._new_robot:
+                self.set_camera(move_clients=self._new_robot)
+                self._new_robot = False
         if snapshot.epoch != self._epoch:
             self._epoch = snapshot.epoch
             self._gizmo.visible = target_mode
@@ -377,12 +650,24 @@ class LabScene:
                 self._gizmo.position = tuple(snapshot.target_scene)
             if snapshot.path_curve is not None:
                 self._desired.points = _segments(snapshot.path_curve)
+                self._copy_path_points(self._desired.points)
+        self._update_region(snapshot, target_mode)
         history = snapshot.history
         keep = history.time >= snapshot.time - TRACE_SECONDS
         if target_mode:
             self._desired.points = _segments(history.desired[keep])
+            self._copy_path_points(self._desired.points)
         for i, (arm, view) in enumerate(zip(self._arms, snapshot.arms)):
             show = i == 0 or self._show_baseline
             arm.update(view.q, view.link_points[:-1], view.at_limit, view.beyond, show)
             self._traces[i].points = _segments(history.arms[i].ee[keep])
         self._target.position = tuple(snapshot.target_scene)
+        if self._layout == SIDE_BY_SIDE:
+            for target in self._copy_targets:
+                target.position = tuple(snapshot.target_scene)
+
+    def _copy_path_points(self, segments: np.ndarray) -> None:
+        """The baselines' own copies of l_d(t) (drawn only side by side)."""
+        if self._layout == SIDE_BY_SIDE:
+            for path in self._copy_desired:
+                path.points = segments

@@ -68,7 +68,8 @@ class LabView:
         gui.main_panel.dock_left()
         gui.main_panel.set_width(PANEL_WIDTH)
         self.gui = LabGui(target, engine, f"{robot.name}: {robot.description}",
-                          on_baseline=self._set_baseline, display_rate=self.display_rate, inputs=inputs)
+                          on_baseline=self._set_baseline, display_rate=self.display_rate, inputs=inputs,
+                          on_layout=self.scene.set_layout)
         if extra is not None:
             extra(gui)
         self._plot_panel = gui.add_panel()
@@ -91,8 +92,10 @@ class LabView:
 
     def wishes(self) -> tuple:
         """Page-only state a frame must redraw for even without a new snapshot (a refused
-        input, the baseline checkbox, the joint selector)."""
-        return (self.scene._wanted_baseline, self.plots._wanted, self.gui._error)
+        input, the baseline checkbox, the arms' layout, a drag outside the band, the joint selector)."""
+        return (self.scene._wanted_baseline, self.scene.layout, self.scene.view_shape, self.scene.drag_warning,
+                self.plots._wanted,
+                self.gui._error)
 
     def due(self, snapshot: LabSnapshot) -> bool:
         """Whether ``snapshot`` (or a wish) has not been drawn yet."""
@@ -110,7 +113,7 @@ class LabView:
                 if charts:
                     self.plots.update(snapshot)
                     self._charted = now
-                self.gui.update(snapshot)
+                self.gui.update(snapshot, notes=(self.scene.drag_warning,))
         except Exception as error:
             # viser's message buffer sets an asyncio Event from this thread, which now and then
             # races its event loop ("deque mutated during iteration"; the soak met it after 380 s).

@@ -7,13 +7,14 @@ exactly as in the paper's equations (5) and (7).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
 from fltve_lab.errors import ConfigurationError
 
-__all__ = ["JointLimits", "ConstantBand", "ShrinkingBand", "OscillatingBand", "LIMIT_CHOICES", "make_limits"]
+__all__ = ["JointLimits", "ConstantBand", "ShrinkingBand", "OscillatingBand", "LIMIT_CHOICES", "make_limits",
+           "BandWorkspace", "band_workspace"]
 
 
 class JointLimits(Protocol):
@@ -178,3 +179,111 @@ def make_limits(name: str, center: np.ndarray, half_width: float) -> JointLimits
     if name == "oscillating":
         return OscillatingBand(center, half_width, half_width / 3, period=20.0)
     raise ConfigurationError(f"unknown limits {name!r}; choose one of: {', '.join(LIMIT_CHOICES)}")
+
+
+class BandWorkspace(NamedTuple):
+    """End-effector points reachable with every joint inside a band (and a holonomic task).
+
+    Attributes:
+        points: f(q) of the sampled joints, shape (K, m), metres (m tracked axes).
+        joints: The sampled q, shape (K, n), radians; each satisfies q⁻ ≤ q ≤ q⁺ and A q = A q_a.
+        spacing: How finely the sample covers the region (m): the 95th percentile of the
+            distances from each distinct point to its nearest other one; :meth:`reachable`'s unit.
+    """
+
+    points: np.ndarray
+    joints: np.ndarray
+    spacing: float
+
+    def distance(self, point: np.ndarray) -> float:
+        """Distance (m) from ``point`` (m tracked coordinates) to the nearest sampled point."""
+        point = np.asarray(point, dtype=float).reshape(-1)
+        if point.shape != (self.points.shape[1],) or not np.all(np.isfinite(point)):
+            raise ConfigurationError(f"point must be {self.points.shape[1]} finite numbers (m), got {point!r}")
+        return float(np.sqrt(np.min(np.sum((self.points - point) ** 2, axis=1))))
+
+    def reachable(self, point: np.ndarray, slack: float = 2.0) -> bool:
+        """Whether ``point`` lies within ``slack`` × :attr:`spacing` of the sampled region."""
+        return self.distance(point) <= slack * self.spacing
+
+
+def band_workspace(
+    kinematics,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    *,
+    task_rows: np.ndarray | None = None,
+    anchor: np.ndarray | None = None,
+    samples: int = 4000,
+    seed: int = 0,
+) -> BandWorkspace:
+    """Sample the end-effector region reachable inside the band q⁻ ≤ q ≤ q⁺ (layers 2–3).
+
+    Joints are drawn in the band, half of their coordinates uniformly and half on a bound (so
+    the region's edges, reached with joints at their limits, are sampled as densely as its
+    inside), and mapped through the kinematics' own f(q). With ``task_rows`` A (a layer-4 task
+    A q̇ = 0 with B = 0, d = 0, which holds A q at its value A q_a) each draw is projected onto
+    {q : A q = A q_a} (q ← q − A⁺ (A q − A q_a)) and kept only if still inside the band: what
+    FLTVE can reach while meeting layers 2–4 (the posture task fixes the last link's angle).
+
+    Args:
+        kinematics: Has ``position(q)`` (or a vectorised ``positions(qs)``), f in metres.
+        lower: q⁻, shape (n,), radians.
+        upper: q⁺, shape (n,), radians, ≥ q⁻.
+        task_rows: A, shape (j, n), or None (no layer 4).
+        anchor: q_a, shape (n,), inside the band (needed with ``task_rows``).
+        samples: Draws (before the task's rejections), ≥ 1.
+        seed: Seed of the draws (the region is the same for the same arguments).
+
+    Returns:
+        The :class:`BandWorkspace`.
+
+    Raises:
+        ConfigurationError: Shapes that do not match, q⁻ > q⁺, no anchor for a task, or no
+            draw satisfying the task inside the band.
+    """
+    lower = np.asarray(lower, dtype=float).reshape(-1)
+    upper = np.asarray(upper, dtype=float).reshape(-1)
+    n = lower.size
+    if upper.shape != (n,) or not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
+        raise ConfigurationError(f"q⁻ and q⁺ must be finite and of one length, got {lower.shape} and {upper.shape}")
+    if np.any(lower > upper):
+        raise ConfigurationError("q⁻ must not exceed q⁺ in any joint")
+    if int(samples) < 1:
+        raise ConfigurationError(f"samples must be at least 1, got {samples}")
+    rng = np.random.default_rng(seed)
+    fraction = rng.uniform(size=(int(samples), n))
+    on_bound = rng.uniform(size=fraction.shape) < 0.5
+    qs = np.where(on_bound, np.where(fraction < 0.5, lower, upper), lower + fraction * (upper - lower))
+    if task_rows is not None:
+        rows = np.atleast_2d(np.asarray(task_rows, dtype=float))
+        if rows.shape[1:] != (n,):
+            raise ConfigurationError(f"task rows A must have {n} columns, got shape {rows.shape}")
+        if anchor is None:
+            raise ConfigurationError("a task needs the anchor q_a whose A q_a it holds")
+        anchor = np.asarray(anchor, dtype=float).reshape(-1)
+        if anchor.shape != (n,):
+            raise ConfigurationError(f"anchor q_a must have {n} entries, got {anchor.shape}")
+        qs = qs - (qs @ rows.T - anchor @ rows.T) @ np.linalg.pinv(rows).T
+        tolerance = 1e-12 * max(1.0, float(np.max(np.abs(upper - lower))))
+        qs = qs[np.all((qs >= lower - tolerance) & (qs <= upper + tolerance), axis=1)]
+        qs = np.clip(qs, lower, upper)
+        if qs.shape[0] == 0:
+            raise ConfigurationError("no joints inside the band satisfy the task: the band is too narrow for it")
+    if hasattr(kinematics, "positions"):
+        points = np.asarray(kinematics.positions(qs), dtype=float)
+    else:
+        points = np.array([kinematics.position(q) for q in qs], dtype=float)
+    return BandWorkspace(points, qs, _spacing(points))
+
+
+def _spacing(points: np.ndarray) -> float:
+    """95th percentile of the nearest-neighbour distances of the distinct ``points`` (k × m),
+    metres (0 for a single point): the sparse inside of the region, not its dense edges."""
+    distinct = np.unique(np.round(points, 12), axis=0)
+    if distinct.shape[0] < 2:
+        return 0.0
+    from scipy.spatial import cKDTree  # only here: the rest of the module needs no scipy
+
+    distances, _ = cKDTree(distinct).query(distinct, k=2)
+    return float(np.percentile(distances[:, 1], 95))
