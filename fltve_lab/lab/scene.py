@@ -388,7 +388,7 @@ class LabScene:
                                                      (150, 200, 150), thickness=1.5, thickness_units="screen",
                                                      visible=False)
         self._cloud = server.scene.add_point_cloud("/path/band_region", np.zeros((1, 3), np.float32),
-                                                   colors=(150, 210, 150), point_size=0.03 * scale, visible=False)
+                                                   colors=(150, 210, 150), point_size=0.02 * scale, visible=False)
         self._region = None
         self._region_key = None
         tracked = parse_axes(view.robot.axes)
@@ -562,6 +562,10 @@ class LabScene:
         if layout not in LAYOUTS:
             raise ConfigurationError(f"view must be one of {', '.join(LAYOUTS)}, got {layout!r}")
         self._wanted_layout = layout
+
+    def arm_offsets(self) -> list[np.ndarray]:
+        """Where each arm of the last snapshot stands as drawn (m; FLTVE first, at the origin)."""
+        return [arm.offset.copy() for arm in self._arms]
 
     @property
     def layout(self) -> str:

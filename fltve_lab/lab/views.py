@@ -16,6 +16,7 @@ import viser
 
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import LabGui
+from fltve_lab.lab.page_script import install_page_script
 from fltve_lab.lab.plots import LabPlots
 from fltve_lab.lab.scene import LabScene
 from fltve_lab.lab.snapshot import LabSnapshot
@@ -64,6 +65,7 @@ class LabView:
         self.last_error: str | None = None
         snapshot = engine.latest
         gui = target.gui
+        install_page_script(target)  # accessible slider names, tooltips that close on a press
         self.scene = LabScene(target, robot, snapshot, on_target=engine.set_target)
         gui.main_panel.dock_left()
         gui.main_panel.set_width(PANEL_WIDTH)

@@ -125,3 +125,40 @@ def blue_fraction(pixels: np.ndarray) -> float:
     The grid, the background, the green path and the orange/red markers are not blue."""
     r, g, b = (pixels[..., i].astype(int) for i in range(3))
     return float(np.mean((b - r > 40) & (b - g > 15)))
+
+
+def purple_fraction(pixels: np.ndarray) -> float:
+    """Fraction of the conventional (19) ghost's pale purple (its colour at 40 % opacity over
+    the light background, e.g. (232, 215, 242)): B and R above G, and not FLTVE's blue."""
+    return float(np.mean(purple_mask(pixels)))
+
+
+def blue_mask(pixels: np.ndarray) -> np.ndarray:
+    """The pixels :func:`blue_fraction` counts."""
+    r, g, b = (pixels[..., i].astype(int) for i in range(3))
+    return (b - r > 40) & (b - g > 15)
+
+
+def purple_mask(pixels: np.ndarray) -> np.ndarray:
+    """The pixels :func:`purple_fraction` counts."""
+    r, g, b = (pixels[..., i].astype(int) for i in range(3))
+    return (b - g > 12) & (r - g > 8) & ~blue_mask(pixels)
+
+
+def project(points: np.ndarray, camera, width: float, height: float) -> np.ndarray:
+    """Pixel coordinates (k × 2, x right, y down) of world points (k × 3, m) in a canvas of
+    ``width`` × ``height`` CSS px seen by a viser camera (``position``, ``look_at``,
+    ``up_direction``, vertical ``fov`` in rad), as three.js' perspective camera projects them."""
+    position = np.asarray(camera.position, dtype=float)
+    forward = np.asarray(camera.look_at, dtype=float) - position
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, np.asarray(camera.up_direction, dtype=float))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    relative = np.asarray(points, dtype=float) - position
+    depth = relative @ forward
+    tan_v = np.tan(0.5 * float(camera.fov))
+    tan_h = tan_v * width / height
+    x = (relative @ right) / (depth * tan_h)
+    y = (relative @ up) / (depth * tan_v)
+    return np.column_stack([(x + 1) * 0.5 * width, (1 - y) * 0.5 * height])

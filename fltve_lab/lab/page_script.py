@@ -1,0 +1,124 @@
+"""Accessible names for viser's sliders and tooltips that close on a click (issue 15).
+
+viser 1.1.1's client (``viser/client/src/components/Slider.tsx`` and ``common.tsx``) labels a
+control with ``<label for=uuid>``, which names dropdowns, checkboxes and number inputs (their
+``<input id=uuid>``) but not a slider: the ``id`` sits on Mantine's slider root (a ``<div>``,
+not labelable), its thumb (``role="slider"``) gets ``aria-label=""`` and the number box beside
+it no id at all, so a screen reader announces "slider" with no name. Its hints are Mantine
+tooltips that open on hover and close only when the pointer leaves, so after a click on a
+control the tooltip stays over it (and over the dropdown that the click opened). viser offers
+no label or aria hook for either.
+
+The least invasive fix is a small script the lab sends each page through viser's own
+``RunJavascriptMessage`` (how viser itself installs plotly.js; same origin, so the page's
+Content-Security-Policy, which confines connections, is untouched): it names every slider's
+thumb and number box from the visible label, and hides tooltips from a press until the
+pointer moves to another control. It depends on viser 1.1.1's DOM (label → slider root →
+thumb and number box in one row): :func:`install_page_script` refuses another viser version
+loudly, and ``tests/browser/test_lecturer_view.py`` reads the names through Playwright's
+accessibility tree, so a client that changes its DOM fails that test.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import viser
+from viser import _messages
+
+from fltve_lab.lab.security import HardeningError
+
+__all__ = ["PAGE_SCRIPT", "PAGE_SCRIPT_VISER", "install_page_script", "NUMBER_BOX_SUFFIX"]
+
+PAGE_SCRIPT_VISER = ("1.1.1",)
+"""viser versions whose client DOM :data:`PAGE_SCRIPT` was written against."""
+
+NUMBER_BOX_SUFFIX = ", value"
+"""A slider's number box is named "<label>, value" (the thumb: "<label>")."""
+
+PAGE_SCRIPT = r"""
+(() => {
+  if (window.__fltveLabPage) return;
+  window.__fltveLabPage = { named: 0, unnamed: [] };
+  const state = window.__fltveLabPage;
+  // Name each slider (its thumb) and the number box beside it after the visible label.
+  const nameControls = () => {
+    let named = 0;
+    const unnamed = [];
+    for (const label of document.querySelectorAll("label[for]")) {
+      const root = document.getElementById(label.htmlFor);
+      if (!root) continue;
+      const text = label.textContent.trim();
+      const thumb = root.querySelector('[role="slider"]');
+      if (!thumb) continue;  // a dropdown, checkbox or number input: <label for> names it
+      if (thumb.getAttribute("aria-label") !== text) thumb.setAttribute("aria-label", text);
+      const box = root.parentElement && root.parentElement.querySelector("input:not([type=hidden])");
+      if (box) {
+        const boxName = text + "__SUFFIX__";
+        if (box.getAttribute("aria-label") !== boxName) box.setAttribute("aria-label", boxName);
+      } else {
+        unnamed.push(text);
+      }
+      named += 1;
+    }
+    state.named = named;
+    if (unnamed.length && String(unnamed) !== String(state.unnamed)) {
+      console.error("fltve-lab: the viser client's slider layout changed; no number box beside", unnamed);
+    }
+    state.unnamed = unnamed;
+  };
+  let queued = false;
+  new MutationObserver(() => {
+    if (queued) return;
+    queued = true;
+    requestAnimationFrame(() => { queued = false; nameControls(); });
+  }).observe(document.body, { childList: true, subtree: true });
+  nameControls();
+
+  // Tooltips: hidden from a press until the pointer enters another control.
+  const style = document.createElement("style");
+  style.textContent = "html.fltve-pressed .mantine-Tooltip-tooltip { display: none !important; }";
+  document.head.appendChild(style);
+  let pressed = null;
+  const controlOf = (element) => {
+    let node = element;
+    for (let i = 0; node && i < 8; i += 1, node = node.parentElement) {
+      if (node.querySelector && node.querySelector("label")) return node;
+    }
+    return element && element.parentElement ? element.parentElement.parentElement || element : element;
+  };
+  document.addEventListener("pointerdown", (event) => {
+    pressed = controlOf(event.target);
+    document.documentElement.classList.add("fltve-pressed");
+  }, true);
+  document.addEventListener("pointerover", (event) => {
+    if (pressed && !pressed.contains(event.target) && !event.target.closest(".mantine-Tooltip-tooltip")) {
+      pressed = null;
+      document.documentElement.classList.remove("fltve-pressed");
+    }
+  }, true);
+})();
+""".replace("__SUFFIX__", NUMBER_BOX_SUFFIX)
+"""Runs once per page (a second copy returns at once); ``window.__fltveLabPage.named`` counts
+the sliders it named (read by the browser test)."""
+
+
+def install_page_script(target) -> None:
+    """Send :data:`PAGE_SCRIPT` to one tab (a :class:`viser.ClientHandle`) or every tab (the
+    :class:`viser.ViserServer`, whose message buffer hands it to tabs that connect later).
+
+    Raises:
+        HardeningError: A viser version the script was not written against, or one without
+            ``RunJavascriptMessage(source)``: the names would silently be missing.
+    """
+    message = getattr(_messages, "RunJavascriptMessage", None)
+    fields = [field.name for field in dataclasses.fields(message)] if message is not None else []
+    if viser.__version__ not in PAGE_SCRIPT_VISER or fields != ["source"]:
+        raise HardeningError(
+            f"viser {viser.__version__}: the page script that names sliders and closes tooltips was written for "
+            f"viser {', '.join(PAGE_SCRIPT_VISER)}'s client DOM and RunJavascriptMessage(source); check "
+            "fltve_lab/lab/page_script.py against the new client and extend PAGE_SCRIPT_VISER")
+    interface = getattr(target.gui, "_websock_interface", None)
+    if interface is None or not hasattr(interface, "queue_message"):
+        raise HardeningError(f"viser {viser.__version__}: the GUI API no longer keeps its _websock_interface")
+    interface.queue_message(message(source=PAGE_SCRIPT))
