@@ -168,3 +168,52 @@ def test_the_csv_settings_line_describes_the_lab_run(planar6):
     settings = json.loads(first.removeprefix("# settings: "))
     np.testing.assert_allclose(settings["settings"]["duration"], 2.5, rtol=1e-12)
     assert settings["step_us"] is None and settings["wall_s"] is None
+
+
+@pytest.mark.parametrize("aspect", [0.4375, 0.912, 1.6, None])
+@pytest.mark.parametrize("planar", [True, False])
+def test_the_camera_fits_every_point_inside_the_view_with_its_margin(aspect, planar):
+    """camera_pose backs off just enough: every point projects within 1/1.1 of the half-view
+    (a pinhole with the vertical fov and the canvas' aspect), and one point is on that margin."""
+    from fltve_lab.lab.scene import camera_pose
+
+    rng = np.random.default_rng(7)
+    points = rng.uniform(-3, 3, size=(40, 3)) + [5.0, 2.0, 0.0]
+    if planar:
+        points[:, 2] = 0.0
+    fov = math.radians(50.0)
+    position, look_at, up = camera_pose(points, planar, fov, aspect)
+    forward = (look_at - position) / np.linalg.norm(look_at - position)
+    right = np.cross(forward, up)
+    right /= np.linalg.norm(right)
+    screen_up = np.cross(right, forward)
+    seen = np.vstack([points, np.zeros(3)]) - position
+    depth = seen @ forward
+    tan_v = math.tan(0.5 * fov)
+    x = (seen @ right) / (depth * tan_v * (aspect or 0.6))
+    y = (seen @ screen_up) / (depth * tan_v)
+    extent = max(np.abs(x).max(), np.abs(y).max())
+    np.testing.assert_allclose(extent, 1 / 1.1, rtol=1e-9)
+    # centred: the box the points span on the screen is symmetric about the middle on one axis
+    assert min(abs(x.max() + x.min()), abs(y.max() + y.min())) < 0.2
+
+
+def test_a_bad_arms_layout_is_refused_with_the_choices():
+    from fltve_lab.errors import ConfigurationError
+    from fltve_lab.lab.scene import LabScene
+
+    with pytest.raises(ConfigurationError, match="view must be one of side by side, overlay, got 'sideways'"):
+        LabScene.set_layout(object.__new__(LabScene), "sideways")
+
+
+def test_the_readout_state_follows_the_clock_and_a_failure():
+    from fltve_lab.lab.gui import arm_state
+
+    class Arm:
+        failure = None
+
+    assert arm_state(Arm(), playing=False) == "paused"
+    assert arm_state(Arm(), playing=True) == "running"
+    failed = Arm()
+    failed.failure = "FLTVE (18) paused: diverged"
+    assert "paused (failed)" in arm_state(failed, playing=True)

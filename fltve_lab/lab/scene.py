@@ -13,6 +13,7 @@ from __future__ import annotations
 import io
 import math
 import threading
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -67,8 +68,9 @@ FOV_DEG = 50.0
 SIDE_GAP = 0.25
 """Clear gap between two side-by-side work areas, as a fraction of the arm's reach."""
 
-REGION_SAMPLES = 12000
-"""Joint draws for the drag target's reachable region (about a fifth survive the posture task)."""
+REGION_SAMPLES = 40000
+"""Joint draws for the drag target's reachable region: about a fifth survive the posture task on
+planar6 (7500 points, 0.06 s); the distance to the region's edge then varies by < 0.03 m between seeds."""
 
 GHOST_OPACITY = 0.4
 TRACE_SECONDS = 30.0
@@ -328,6 +330,7 @@ class LabScene:
         self._names: tuple[str, ...] = ()
         self._framed: tuple[np.ndarray, float | None] | None = None  # (position, aspect) last framed
         self._aspect: float | None = None
+        self._placed: deque[np.ndarray] = deque(maxlen=4)  # camera positions the lab set last
         self._region: BandWorkspace | None = None
         self._region_key: tuple | None = None
         self.drag_warning: str | None = None
@@ -495,6 +498,7 @@ class LabScene:
         if isinstance(self._server, viser.ClientHandle):  # one tab's own scene: its camera only
             clients = [self._server]
             self._framed = (position, self._aspect)
+            self._placed.append(position)
         else:
             camera = self._server.initial_camera
             camera.fov = fov
@@ -526,8 +530,11 @@ class LabScene:
         framed = self._framed
         if framed is not None and framed[1] is not None and abs(aspect / framed[1] - 1.0) < 0.03:
             return
-        moved = framed is not None and framed[1] is not None and (
-            np.linalg.norm(position - framed[0]) > 1e-3 * max(1.0, float(np.linalg.norm(framed[0]))))
+        # A report may still carry a position the lab set a frame earlier (the canvas resized
+        # while the new pose was on its way): only a position the lab never set is the user's.
+        moved = framed is not None and framed[1] is not None and not any(
+            np.linalg.norm(position - placed) <= 1e-3 * max(1.0, float(np.linalg.norm(placed)))
+            for placed in list(self._placed))
         if not moved:
             self._aspect = aspect
 

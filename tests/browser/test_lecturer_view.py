@@ -47,10 +47,21 @@ def browser():
         chromium.close()
 
 
-def _open(browser, lab, width: int, height: int):
+@pytest.fixture
+def tabs():
+    """Tabs a test opens, closed after it (software WebGL in every open tab would slow the next)."""
+    opened: list = []
+    yield opened
+    for page in opened:
+        page.close()
+
+
+def _open(browser, lab, width: int, height: int, tabs: list):
     """A fresh tab (its own session), its session's view and the server's handle of the tab."""
     known = set(lab.server.get_clients())
     page = browser.new_page(viewport={"width": width, "height": height})
+    tabs.append(page)
+    page.set_default_timeout(120_000)  # software WebGL on a shared machine: clicks can wait long
     page.goto(lab.url)
     page.get_by_role("button", name="Play", exact=True).wait_for(timeout=120_000)
     client = next(c for i, c in lab.server.get_clients().items() if i not in known)
@@ -72,7 +83,9 @@ def _framed(page, view, client, timeout: float = 60_000) -> dict:
                 and np.linalg.norm(np.asarray(client.camera.position) - scene._framed[0]) < 1e-3 * np.linalg.norm(scene._framed[0]):
             return rect
         deadline += 1
-        assert deadline < timeout / 100, f"the lab never framed the arms for a {expected:.3f} canvas"
+        assert deadline < timeout / 100, (f"the lab never framed the arms for a {expected:.3f} canvas: it framed for "
+                                          f"{scene._framed and scene._framed[1]} (reported {scene.view_shape}), the camera is at "
+                                          f"{client.camera.position}, the lab put it at {scene._framed and scene._framed[0]}")
         page.wait_for_timeout(100)
 
 
@@ -94,10 +107,10 @@ def _arm_points(view, engine) -> np.ndarray:
     return np.vstack([arm.link_points + offset for arm, offset in zip(snapshot.arms, view.scene.arm_offsets())])
 
 
-def test_side_by_side_shows_both_arms_apart_at_t0_and_overlay_puts_them_together(lab, browser):
+def test_side_by_side_shows_both_arms_apart_at_t0_and_overlay_puts_them_together(lab, browser, tabs):
     """Item 1: at t = 0 the overlay shows one arm (the conventional ghost on FLTVE); side by
     side, the default, shows two, labelled, their tips hundreds of pixels apart."""
-    page, view, client, engine = _open(browser, lab, 1600, 1000)
+    page, view, client, engine = _open(browser, lab, 1600, 1000, tabs)
     rect = _framed(page, view, client)
     expect(page.locator(f'[id="{lab_page.control_id(page, "Baseline arms")}"]')).to_have_value("side by side")
     tips = project(_tips(view, engine), client.camera, rect["width"], rect["height"])
@@ -128,18 +141,10 @@ def test_side_by_side_shows_both_arms_apart_at_t0_and_overlay_puts_them_together
     assert not view.scene._copies[0].visible
 
 
-def test_a_bad_layout_is_refused_on_the_server(lab):
-    from fltve_lab.errors import ConfigurationError
-    from fltve_lab.lab.scene import LabScene
-
-    with pytest.raises(ConfigurationError, match="view must be one of side by side, overlay, got 'sideways'"):
-        LabScene.set_layout(object.__new__(LabScene), "sideways")
-
-
-def test_dragging_the_target_outside_the_band_warns_before_release(lab, browser):
+def test_dragging_the_target_outside_the_band_warns_before_release(lab, browser, tabs):
     """Item 2: the green dots show what FLTVE reaches inside ±15° with the posture task; a
     1.3 m drag to the right leaves them, and the page says so while the button is still down."""
-    page, view, client, engine = _open(browser, lab, 1600, 1000)
+    page, view, client, engine = _open(browser, lab, 1600, 1000, tabs)
     choose(page, "Path l_d(t)", "drag target (gizmo)")
     for _ in range(600):
         if view.scene._region is not None and view.scene._gizmo.visible:
@@ -173,10 +178,10 @@ def test_dragging_the_target_outside_the_band_warns_before_release(lab, browser)
     page.mouse.up()
 
 
-def test_sliders_and_number_boxes_have_names_and_a_press_closes_a_tooltip(lab, browser):
+def test_sliders_and_number_boxes_have_names_and_a_press_closes_a_tooltip(lab, browser, tabs):
     """Item 3: viser's sliders had no accessible name (aria-label=""), their number boxes none,
     and a tooltip stayed over the control after a click."""
-    page, view, client, engine = _open(browser, lab, 1600, 1000)
+    page, view, client, engine = _open(browser, lab, 1600, 1000, tabs)
     for label in ("Speed (sim s / wall s)", "λ (1/s)", "Home gain c (1/s)", "Limit width ± (°)"):
         slider = page.get_by_role("slider", name=label, exact=True)
         expect(slider).to_have_count(1, timeout=60_000)
@@ -196,10 +201,10 @@ def test_sliders_and_number_boxes_have_names_and_a_press_closes_a_tooltip(lab, b
     expect(page.locator(".mantine-Tooltip-tooltip", has_text="The paper varies ι at a fixed h")).to_be_visible(timeout=30_000)
 
 
-def test_at_1024x768_every_arm_lies_inside_the_3d_view(lab, browser):
+def test_at_1024x768_every_arm_lies_inside_the_3d_view(lab, browser, tabs):
     """Item 4: the 336-px view between the panels used to cut the arm off; now the camera is
     framed for the tab's own canvas and the arms stand one below the other there."""
-    page, view, client, engine = _open(browser, lab, 1024, 768)
+    page, view, client, engine = _open(browser, lab, 1024, 768, tabs)
     rect = _framed(page, view, client)
     assert rect["width"] < 0.5 * rect["height"], rect  # the narrow view this is about
     points = project(_arm_points(view, engine), client.camera, rect["width"], rect["height"])
@@ -219,9 +224,9 @@ def test_at_1024x768_every_arm_lies_inside_the_3d_view(lab, browser):
     expect(third).to_be_in_viewport()
 
 
-def test_the_readout_says_paused_while_the_lab_is_paused(lab, browser):
+def test_the_readout_says_paused_while_the_lab_is_paused(lab, browser, tabs):
     """Item 5: the readout's state row said "running" while the clock stood still."""
-    page, view, client, engine = _open(browser, lab, 1280, 800)
+    page, view, client, engine = _open(browser, lab, 1280, 800, tabs)
     row = page.get_by_role("row").filter(has_text=re.compile(r"^\s*state"))
     expect(row).to_have_text(re.compile(r"^\s*state\s*paused\s*paused\s*$"), timeout=60_000)
     click_run(page, "Play")
