@@ -543,6 +543,17 @@ class LabScene:
         """The aspect of the tab's canvas the scene frames for (None: not reported yet)."""
         return self._aspect
 
+    def poll_camera(self) -> float | None:
+        """Read the tab's last camera report (display thread) and return :attr:`view_shape`.
+
+        The report that a tab sends when it connects can arrive before this scene has
+        registered its camera callback, and a tab reports again only when its camera moves,
+        so waiting for a callback alone could leave a narrow tab framed for no canvas at all.
+        """
+        if isinstance(self._server, viser.ClientHandle):
+            self._camera_reported(self._server.camera)
+        return self._aspect
+
     def frame_initial_camera(self) -> None:
         """Frame this robot for every new tab (the server's initial camera)."""
         fov = math.radians(FOV_DEG)

@@ -94,8 +94,9 @@ class LabView:
 
     def wishes(self) -> tuple:
         """Page-only state a frame must redraw for even without a new snapshot (a refused
-        input, the baseline checkbox, the arms' layout, a drag outside the band, the joint selector)."""
-        return (self.scene._wanted_baseline, self.scene.layout, self.scene.view_shape, self.scene.drag_warning,
+        input, the baseline checkbox, the arms' layout, the shape of the tab's canvas (read from its
+        camera here), a drag outside the band, the joint selector)."""
+        return (self.scene._wanted_baseline, self.scene.layout, self.scene.poll_camera(), self.scene.drag_warning,
                 self.plots._wanted,
                 self.gui._error)
 
