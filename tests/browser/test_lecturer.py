@@ -116,7 +116,8 @@ def test_a_robot_switch_keeps_both_arms_in_the_switching_tab(lab, browser):
     page = _open(browser, lab, 1280, 800)
     page.get_by_text("Beyond the paper", exact=True).first.click()
     fltve0 = blue_fraction(canvas_pixels(page))
-    assert fltve0 > 0.01, f"FLTVE arm hardly visible at the start ({fltve0:.4f} of the view)"
+    # side by side (the default) the view holds two arms, each about 0.6 % of a 1280 × 800 view
+    assert fltve0 > 0.003, f"FLTVE arm hardly visible at the start ({fltve0:.4f} of the view)"
     for robot in ("planar3", "planar12", "planar6"):
         choose(page, "Robot · restarts", robot)
         expect(page.get_by_text(re.compile(rf"FLTVE lab · {robot}\b"))).to_be_visible(timeout=60_000)
