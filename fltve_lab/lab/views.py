@@ -18,6 +18,7 @@ import viser
 
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import LabGui
+from fltve_lab.lab.page_script import install_page_script
 from fltve_lab.lab.plots import LabPlots
 from fltve_lab.lab.scene import LabScene
 from fltve_lab.lab.snapshot import LabSnapshot
@@ -85,11 +86,13 @@ class LabView:
         self.last_error: str | None = None
         snapshot = engine.latest
         gui = target.gui
+        install_page_script(target)  # accessible slider names, tooltips that close on a press
         self.scene = LabScene(target, robot, snapshot, on_target=engine.set_target)
         gui.main_panel.dock_left()
         gui.main_panel.set_width(PANEL_WIDTH)
         self.gui = LabGui(target, engine, f"{robot.name}: {robot.description}",
-                          on_baseline=self._set_baseline, display_rate=self.display_rate, inputs=inputs)
+                          on_baseline=self._set_baseline, display_rate=self.display_rate, inputs=inputs,
+                          on_layout=self.scene.set_layout)
         if extra is not None:
             extra(gui)
         self._plot_panel = gui.add_panel()
@@ -112,8 +115,11 @@ class LabView:
 
     def wishes(self) -> tuple:
         """Page-only state a frame must redraw for even without a new snapshot (a refused
-        input, the baseline checkbox, the joint selector)."""
-        return (self.scene._wanted_baseline, self.plots._wanted, self.gui._error)
+        input, the baseline checkbox, the arms' layout, the shape of the tab's canvas (read from its
+        camera here), a drag outside the band, the joint selector)."""
+        return (self.scene._wanted_baseline, self.scene.layout, self.scene.poll_camera(), self.scene.drag_warning,
+                self.plots._wanted,
+                self.gui._error)
 
     def due(self, snapshot: LabSnapshot) -> bool:
         """Whether ``snapshot`` (or a wish) has not been drawn yet."""
@@ -140,7 +146,7 @@ class LabView:
                 self.scene.update(snapshot, traces=slow)
                 if slow:
                     self.plots.update(snapshot)
-                self.gui.update(snapshot, full=slow)
+                self.gui.update(snapshot, full=slow, notes=(self.scene.drag_warning,))
         except Exception as error:
             # viser's message buffer sets an asyncio Event from this thread, which now and then
             # races its event loop ("deque mutated during iteration"; the soak met it after 380 s).
