@@ -26,3 +26,26 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 def planar6() -> Robot:
     """The paper's six-link planar arm (1 m links, q(t₀) of Section V), loaded once per session."""
     return load_robot("planar6")
+
+
+class FakeClock:
+    """A wall clock (seconds) that moves only when a test moves it: what the lab's engines,
+    pacing and session timeouts read instead of the machine's clock, so no test depends on how
+    fast the machine is."""
+
+    def __init__(self, now: float = 1000.0):
+        self.now = float(now)
+
+    def __call__(self) -> float:
+        return self.now
+
+    def advance(self, seconds: float) -> float:
+        """Move the clock ``seconds`` forward; returns the new time."""
+        self.now += seconds
+        return self.now
+
+
+@pytest.fixture
+def fake_clock() -> FakeClock:
+    """A fresh :class:`FakeClock` at t = 1000 s."""
+    return FakeClock()

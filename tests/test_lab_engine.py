@@ -7,7 +7,6 @@ import csv
 import io
 import json
 import math
-import time
 import zipfile
 from dataclasses import replace
 
@@ -17,6 +16,7 @@ import pytest
 from fltve_lab.control.controllers import ConventionalController, FltveController
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.engine import LabEngine
+from fltve_lab.lab.pacing import MAX_LAG_S, PUBLISH_MAX_S, TICK_S
 from fltve_lab.lab.export import export_zip
 from fltve_lab.lab.ring import RingBuffer
 from fltve_lab.lab.settings import LabSettings
@@ -141,12 +141,14 @@ def test_unstable_h_pauses_only_that_controller_and_reset_recovers(make_engine):
     assert snapshot.arms[0].steps == 100 and snapshot.arms[0].error < 1e-4
 
 
-def test_both_failing_stops_the_clock_and_pauses(make_engine):
-    engine = make_engine(dt=0.1, lam=10.0, playing=True)  # h = 1: both formulas unstable
-    snapshot = engine.wait_for(lambda s: all(arm.failure for arm in s.arms) and not s.playing, timeout=30)
-    assert not engine.settings.playing
+def test_both_failing_stops_the_clock_and_pauses(planar6, fake_clock):
+    engine = LabEngine(planar6, LabSettings(dt=0.1, lam=10.0, playing=True), clock=fake_clock)  # h = 1: unstable
+    published = tick_like_the_engine_thread(engine, fake_clock, 1.0)
+    snapshot = published[-1][1]
+    assert all(arm.failure for arm in snapshot.arms) and not snapshot.playing and not engine.settings.playing
     step = snapshot.step
-    time.sleep(0.2)
+    fake_clock.advance(5.0)
+    assert engine.tick() is None, "nothing left to play: the engine sleeps"
     assert engine.latest.step == step
 
 
@@ -242,39 +244,91 @@ def test_history_memory_stays_flat_over_long_runs(make_engine):
     assert snapshot.history.time.size <= 601
 
 
-def test_paused_engine_does_not_spin(make_engine):
-    engine = make_engine(dt=0.001)
+def tick_like_the_engine_thread(engine: LabEngine, clock, seconds: float, max_ticks: int = 100_000):
+    """Tick ``engine`` as its own thread does, on a fake clock: after each tick the clock moves by
+    the delay the tick asked for (the thread's wait); a display takes every snapshot. Stops
+    after ``seconds`` of the clock, or when the engine asks to sleep until a request (paused).
+
+    Returns:
+        (wall time at the start of the tick that published it, snapshot) for every snapshot
+        published, in order.
+    """
+    published = []
+    version = engine.latest.version
+    end = clock() + seconds
+    for _ in range(max_ticks):
+        if clock() >= end:
+            return published
+        started = clock()
+        delay = engine.tick()
+        snapshot = engine.take()
+        if snapshot.version != version:
+            version = snapshot.version
+            published.append((started, snapshot))
+        if delay is None:
+            return published  # paused: the thread sleeps until a request
+        clock.advance(delay)
+    raise AssertionError(f"{max_ticks} ticks did not cover {seconds} s of the clock")
+
+
+def test_a_paused_engine_asks_to_sleep_until_a_request(planar6, fake_clock):
+    engine = LabEngine(planar6, LabSettings(dt=0.001), clock=fake_clock)  # ticked here, no thread
     engine.step(5)
-    steps_done(engine, 5)
-    time.sleep(0.2)
-    cpu = time.process_time()
-    time.sleep(1.0)
-    used = time.process_time() - cpu
-    assert used < 0.05, f"paused lab used {used:.3f} s of CPU in 1 s"
+    assert engine.tick() is None, "paused with nothing to do: the thread waits on its event, no timeout"
+    assert engine.latest.step == 5
+    fake_clock.advance(10.0)
+    assert engine.tick() is None and engine.latest.step == 5, "time spent paused owes no steps"
+    engine.play()
+    assert engine.tick() == pytest.approx(TICK_S), "playing: the next tick one period later"
 
 
-def test_keeps_real_time_at_dt_0001(make_engine):
-    engine = make_engine(dt=0.001, playing=True)
-    time.sleep(3.0)
-    snapshot = engine.latest
-    assert snapshot.stats.ratio > 0.95 and not snapshot.stats.behind, snapshot.stats
-    assert snapshot.time == pytest.approx(3.0, abs=0.3)
+@pytest.mark.parametrize("speed", [1.0, 2.0])
+def test_pacing_runs_the_steps_the_clock_owes(planar6, fake_clock, speed):
+    # ι = 1 ms: every 20 ms tick owes speed × 20 steps; the engine runs them all (the steps cost
+    # no time on this clock), so simulated time is speed × wall time since Play, to one step.
+    dt = 0.001
+    engine = LabEngine(planar6, LabSettings(dt=dt, speed=speed, playing=True), clock=fake_clock)
+    started = fake_clock()
+    published = tick_like_the_engine_thread(engine, fake_clock, 3.0)
+    assert len(published) >= 3.0 / PUBLISH_MAX_S, "snapshots at the display's pace, not only at the end"
+    for wall, snapshot in published:
+        assert abs(snapshot.time - speed * (wall - started)) <= dt * (1 + 1e-9), (wall - started, snapshot.time)
+    wall, last = published[-1]
+    assert wall - started > 2.9
+    np.testing.assert_allclose(last.stats.ratio, 1.0, atol=dt / 2.0)  # one step in a 2 s window
+    np.testing.assert_allclose(last.stats.steps_per_s, speed / dt, rtol=1e-3)
+    assert not last.stats.behind and last.stats.dropped_s == 0.0 and not engine.behind
 
 
 class _SlowKinematics(_FailingKinematics):
+    """Each Jacobian evaluation takes 2 ms of the engine's clock."""
+
+    def __init__(self, inner, clock):
+        super().__init__(inner, fail_after=10**9)
+        self.clock = clock
+
     def position_and_jacobian(self, q):
-        time.sleep(0.002)
+        self.clock.advance(0.002)
         return self._inner.position_and_jacobian(q)
 
 
-def test_reports_behind_real_time_honestly(make_engine, planar6):
-    robot = replace(planar6, kinematics=_SlowKinematics(planar6.kinematics, 0))
-    engine = make_engine(robot=robot, dt=0.001, playing=True)  # ≥ 4 ms per step pair: ≤ 250 steps/s
-    snapshot = engine.wait_for(lambda s: s.stats.behind, timeout=10)
-    assert snapshot.stats.ratio < 0.5
-    assert snapshot.stats.steps_per_s < 300
-    time.sleep(1.0)
-    assert engine.latest.stats.dropped_s > 0.3
+def test_reports_behind_real_time_honestly(planar6, fake_clock):
+    # Two controllers × 2 ms = 4 ms per step at ι = 1 ms; the step budget of a tick is
+    # 0.7 × 20 ms = 14 ms, checked every 8 steps: a tick runs 8 steps in 32 ms, so simulated
+    # time runs at 8/32 = 1/4 of real time, 250 steps/s, and the debt beyond 0.25 s is dropped.
+    robot = replace(planar6, kinematics=_SlowKinematics(planar6.kinematics, fake_clock))
+    engine = LabEngine(robot, LabSettings(dt=0.001, playing=True), clock=fake_clock)
+    published = tick_like_the_engine_thread(engine, fake_clock, 3.0)
+    behind = [snapshot for _, snapshot in published if snapshot.stats.behind]
+    assert behind, "the page is told it is behind real time"
+    first_wall = next(wall for wall, snapshot in published if snapshot.stats.behind)
+    assert first_wall - published[0][0] < 1.0  # said within a second (the ratio needs 0.5 s of window)
+    last = published[-1][1]
+    np.testing.assert_allclose(last.stats.ratio, 0.25, rtol=0.02)
+    np.testing.assert_allclose(last.stats.steps_per_s, 250.0, rtol=0.02)
+    assert engine.behind
+    # Owed 1 s per wall second, ran 0.25 s; the debt is capped at MAX_LAG_S and the rest dropped.
+    np.testing.assert_allclose(last.stats.dropped_s, 0.75 * 3.0 - MAX_LAG_S, atol=0.1)
 
 
 def test_export_writes_both_controllers_in_save_trace_format(make_engine):

@@ -40,7 +40,7 @@ UPDATES = 200
 REFUSED_EVERY = 50  # every 50th call of a thread submits λ = -1, which must be refused
 PAUSE_S = 0.002  # between two calls of a thread: spreads the 3,200 calls over many engine ticks
 SWITCH_INTERVAL_S = 1e-5  # the GIL changes hands every 10 µs: threads interleave inside a call
-TIME_LIMIT_S = 20.0
+TIME_LIMIT_S = 20.0  # a thread still running after this long is hung (a liveness bound, not a speed test)
 
 
 def tagged(j: int) -> dict:
@@ -176,7 +176,6 @@ def test_engine_updates_from_many_threads_are_neither_lost_nor_torn(planar6):
     assert counts == {"accepted": THREADS * UPDATES, "refused": THREADS * (UPDATES // REFUSED_EVERY)}
     assert len(watcher.seen) > 10, "the engine published while it was hammered"
     assert 1 < snapshot.epoch <= THREADS * UPDATES + 1  # width changes restart; bursts coalesce
-    assert elapsed < TIME_LIMIT_S
     print(f"\nengine: {counts['accepted']} accepted + {counts['refused']} refused updates from {THREADS} threads "
           f"in {elapsed:.2f} s; {len(watcher.seen)} snapshots checked; {snapshot.epoch - 1} restarts applied")
 
@@ -203,6 +202,5 @@ def test_gui_callbacks_from_many_threads_through_the_server(planar6):
         watcher.done.set()
         lab.stop()
     assert counts == {"accepted": THREADS * UPDATES, "refused": THREADS * (UPDATES // REFUSED_EVERY)}
-    assert elapsed < TIME_LIMIT_S
     print(f"\nserver: {counts['accepted']} + {counts['refused']} GUI submissions in {elapsed:.2f} s; "
           f"{len(watcher.seen)} snapshots checked")
