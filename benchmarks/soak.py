@@ -172,7 +172,7 @@ def _sample(lab: LabServer, timers: list[StepTimer], histogram: Histogram, wall0
     steps = np.concatenate([timer.take() for timer in timers])
     histogram.add(steps)
     snapshot = lab.engine.latest
-    ticks = lab.engine._pacer._tick_ms.view()[:, 0]  # the engine's last 500 ticks (≈ 10 s when playing)
+    ticks = lab.engine.pacer.tick_ms  # the engine's last 500 ticks (≈ 10 s when playing)
     return Sample(
         wall_s=time.perf_counter() - wall0,
         sim_s=snapshot.time - sim0,
@@ -203,7 +203,7 @@ def run(seconds: float, every: float, clients: int, robot: str, dt: float) -> di
         if errors:
             raise RuntimeError(f"the Chromium clients failed to start: {errors[0]}")
         # Wrap before Play, while the engine thread sleeps paused: it is the only caller after.
-        timers = [StepTimer(arm.controller) for arm in lab.engine._run.arms]
+        timers = [StepTimer(arm.controller) for arm in lab.engine.runtime.arms]
         histogram = Histogram()
         lab.engine.play()
         start = lab.engine.wait_for(lambda s: s.playing, timeout=10)
@@ -222,7 +222,7 @@ def run(seconds: float, every: float, clients: int, robot: str, dt: float) -> di
         wall = time.perf_counter() - wall0
         rss1, load1, cpu = rss_mb(), load_average(), time.process_time() - cpu0
         engine_alive = lab.engine.running
-        display_alive = lab._display.is_alive()
+        display_alive = lab.display_running
         display_errors, last_display_error = lab.display_errors, lab.last_display_error
         failures = [arm.failure for arm in snapshot.arms if arm.failure]
         lab.engine.pause()

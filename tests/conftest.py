@@ -15,6 +15,9 @@ import os
 import pytest
 from hypothesis import settings
 
+from doubles import FakeClock
+from fltve_lab.lab.engine import LabEngine
+from fltve_lab.lab.settings import LabSettings
 from fltve_lab.model.robots import Robot, load_robot
 
 settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
@@ -28,24 +31,34 @@ def planar6() -> Robot:
     return load_robot("planar6")
 
 
-class FakeClock:
-    """A wall clock (seconds) that moves only when a test moves it: what the lab's engines,
-    pacing and session timeouts read instead of the machine's clock, so no test depends on how
-    fast the machine is."""
-
-    def __init__(self, now: float = 1000.0):
-        self.now = float(now)
-
-    def __call__(self) -> float:
-        return self.now
-
-    def advance(self, seconds: float) -> float:
-        """Move the clock ``seconds`` forward; returns the new time."""
-        self.now += seconds
-        return self.now
+@pytest.fixture
+def fake_clock() -> FakeClock:
+    """A fresh :class:`~doubles.FakeClock` at t = 1000 s."""
+    return FakeClock()
 
 
 @pytest.fixture
-def fake_clock() -> FakeClock:
-    """A fresh :class:`FakeClock` at t = 1000 s."""
-    return FakeClock()
+def make_engine(planar6):
+    """``make(robot=None, **settings)``: a started :class:`LabEngine` (planar6 by default),
+    stopped after the test; every engine's thread must have ended by then."""
+    engines: list[LabEngine] = []
+
+    def make(robot: Robot | None = None, **settings) -> LabEngine:
+        engine = LabEngine(robot or planar6, LabSettings(**settings)).start()
+        engines.append(engine)
+        return engine
+
+    yield make
+    for engine in engines:
+        engine.stop()
+    assert all(not engine.running for engine in engines)
+
+
+@pytest.fixture
+def server():
+    """A bare viser server on loopback, port chosen by the OS (no lab in it), stopped after."""
+    import viser  # only the tests that ask for it import viser
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield server
+    server.stop()

@@ -12,38 +12,20 @@ import time
 
 import numpy as np
 import pytest
+from doubles import eventually
 import qpsolvers
 
 from fltve_lab.control.controllers import ConventionalController, FltveController
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.arms import ARM_LABELS
-from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import BASELINE_LABELS, _arm_rows, h_status
 from fltve_lab.lab.settings import BASELINES, LabSettings
 from fltve_lab.model.limits import ConstantBand
 from fltve_lab.model.paths import PaperPath
 from fltve_lab.control.qp_ik import QpIkController
-from fltve_lab.model.robots import load_robot
 from fltve_lab.model.tasks import PostureTask
 
 
-@pytest.fixture(scope="module")
-def planar6():
-    return load_robot("planar6")
-
-
-@pytest.fixture
-def make_engine(planar6):
-    engines: list[LabEngine] = []
-
-    def make(**settings) -> LabEngine:
-        engine = LabEngine(planar6, LabSettings(**settings)).start()
-        engines.append(engine)
-        return engine
-
-    yield make
-    for engine in engines:
-        engine.stop()
 
 
 def headless(robot, names, dt=0.01, gain=0.1):
@@ -151,15 +133,6 @@ def test_page_labels_cover_every_baseline():
     assert len(set(BASELINE_LABELS.values())) == len(BASELINES)
 
 
-def _eventually(predicate, timeout: float = 20.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
-
-
 def test_the_page_draws_each_baseline_in_its_colour_with_its_own_lines(planar6):
     from fltve_lab.lab.app import serve
     from fltve_lab.lab.plots import log_error
@@ -171,7 +144,7 @@ def test_the_page_draws_each_baseline_in_its_colour_with_its_own_lines(planar6):
         lab.engine.step(200)
         snapshot = lab.engine.wait_for(lambda s: s.step == 200 and len(s.arms) == 3, 60)
         plots, scene = lab.plots, lab.scene
-        assert _eventually(lambda: [s["label"] for s in plots.error.series]
+        assert eventually(lambda: [s["label"] for s in plots.error.series]
                            == ["t (s)", "FLTVE (18)", "conventional (19)", "QP IK (pink)"])
         strokes = [s["stroke"] for s in plots.error.series[1:]]
         assert strokes == [f"rgba({r}, {g}, {b}, 1.0)" for r, g, b in (COLORS[n] for n in ("fltve", "conventional", "qp"))]
@@ -180,25 +153,25 @@ def test_the_page_draws_each_baseline_in_its_colour_with_its_own_lines(planar6):
         assert len(plots.joint_sum.series) == 4
         assert len(plots.slack.chart.series) == 1 + 1 + 6 + 2  # t, 0, FLTVE joints, worst of each baseline
         # the charts show the snapshot's numbers: the QP line is the QP arm's log₁₀ error
-        assert _eventually(lambda: plots.error.data[0].size == lab.engine.latest.history.time.size
+        assert eventually(lambda: plots.error.data[0].size == lab.engine.latest.history.time.size
                            and lab.engine.latest.step == 200)
         latest = lab.engine.latest
         np.testing.assert_allclose(plots.error.data[3], log_error(latest.history.arms[2].error))
         np.testing.assert_allclose(plots.joint_sum.data[3], latest.history.arms[2].task_value)
         # three arms in the scene, the baselines as ghosts of their own colour
-        assert [arm.name for arm in scene._arms] == ["fltve", "conventional", "qp"]
-        assert scene._arms[0].ghost_rgba is None
-        ghosts = [arm.ghost_rgba[:3] for arm in scene._arms[1:]]
+        assert [arm.name for arm in scene.arms] == ["fltve", "conventional", "qp"]
+        assert scene.arms[0].ghost_rgba is None
+        ghosts = [arm.ghost_rgba[:3] for arm in scene.arms[1:]]
         assert ghosts == [tuple(c / 255 for c in COLORS[n]) for n in ("conventional", "qp")] and ghosts[0] != ghosts[1]
-        for trace, name in zip(scene._traces, ("fltve", "conventional", "qp")):
+        for trace, name in zip(scene.traces, ("fltve", "conventional", "qp")):
             np.testing.assert_array_equal(np.unique(trace.colors.reshape(-1, 3), axis=0), [COLORS[name]])
-        assert _eventually(lambda: "QP IK (pink)" in lab.gui.readouts.content)
+        assert eventually(lambda: "QP IK (pink)" in lab.gui.readouts.content)
         assert f"{latest.arms[2].error:.2e} m" in lab.gui.readouts.content
         # back to one baseline: the QP arm, its trace and its lines go
         lab.engine.update(baseline="conventional")
-        assert _eventually(lambda: [arm.name for arm in scene._arms] == ["fltve", "conventional"])
-        assert _eventually(lambda: len(plots.error.series) == 3)
-        assert _eventually(lambda: "QP IK" not in lab.gui.readouts.content)
+        assert eventually(lambda: [arm.name for arm in scene.arms] == ["fltve", "conventional"])
+        assert eventually(lambda: len(plots.error.series) == 3)
+        assert eventually(lambda: "QP IK" not in lab.gui.readouts.content)
     finally:
         lab.stop()
 

@@ -12,10 +12,11 @@ import threading
 import urllib.request
 
 import pytest
+from doubles import eventually
 from viser import _messages
 
-from fltve_lab.lab.server import PREPARING_NOTICE, LabServer
 from fltve_lab.lab.engine import LabEngine
+from fltve_lab.lab.server import PREPARING_NOTICE, LabServer
 from fltve_lab.lab.settings import LabSettings
 
 
@@ -103,6 +104,6 @@ def test_stopping_while_preparing_builds_nothing_and_frees_the_port(planar6):
     lab = LabServer(planar6, "127.0.0.1", 0, LabSettings(), 1.0, background=True, engine_factory=factory, shared=True, draw="server")
     lab.stop()
     factory.release.set()
-    lab._preparer.join(30)
+    assert eventually(lambda: not lab.preparing, 30), "the preparing thread ends once the factory returns"
     assert not hasattr(lab, "engine")
     assert not lab.ready.is_set()

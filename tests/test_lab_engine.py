@@ -13,6 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from doubles import FAULT, FaultyKinematics
 from fltve_lab.control.controllers import ConventionalController, FltveController
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.engine import LabEngine
@@ -26,18 +27,6 @@ from fltve_lab.model.robots import load_robot
 from fltve_lab.model.tasks import PostureTask
 
 
-@pytest.fixture
-def make_engine(planar6):
-    engines: list[LabEngine] = []
-
-    def make(robot=None, **settings) -> LabEngine:
-        engine = LabEngine(robot or planar6, LabSettings(**settings)).start()
-        engines.append(engine)
-        return engine
-
-    yield make
-    for engine in engines:
-        engine.stop()
 
 
 def headless_pair(robot, dt=0.01, gain=0.1, width_deg=15.0, posture=True):
@@ -152,38 +141,15 @@ def test_both_failing_stops_the_clock_and_pauses(planar6, fake_clock):
     assert engine.latest.step == step
 
 
-class _FailingKinematics:
-    """Wraps a robot's kinematics and raises after a number of Jacobian evaluations."""
-
-    def __init__(self, inner, fail_after: int):
-        self._inner, self.fail_after, self.calls = inner, fail_after, 0
-        self.n_joints, self.task_dim, self.joint_names = inner.n_joints, inner.task_dim, inner.joint_names
-
-    def position(self, q):
-        return self._inner.position(q)
-
-    def jacobian(self, q):
-        return self.position_and_jacobian(q)[1]
-
-    def position_and_jacobian(self, q):
-        self.calls += 1
-        if self.calls > self.fail_after:
-            raise RuntimeError("injected kinematics failure")
-        return self._inner.position_and_jacobian(q)
-
-    def link_points(self, q):
-        return self._inner.link_points(q)
-
-
 def test_injected_exception_pauses_with_message(make_engine, planar6):
-    kinematics = _FailingKinematics(planar6.kinematics, fail_after=10**9)
+    kinematics = FaultyKinematics(planar6.kinematics, fail_after=10**9)
     robot = replace(planar6, kinematics=kinematics)
     engine = make_engine(robot=robot, dt=0.01)
     kinematics.calls, kinematics.fail_after = 0, 60  # warm-up done; fail during the 31st step pair
     engine.step(100)
     snapshot = engine.wait_for(lambda s: all(arm.failure for arm in s.arms))
     for arm in snapshot.arms:
-        assert "RuntimeError: injected kinematics failure" in arm.failure
+        assert f"RuntimeError: {FAULT}" in arm.failure
     assert snapshot.step == 30
     assert engine.running, "the engine thread survives"
 
@@ -214,10 +180,10 @@ def test_settings_are_validated_with_clear_messages():
 
 def test_ring_buffer_is_bounded_and_ordered():
     ring = RingBuffer(5, 2)
-    data = ring._data
+    data = ring.storage
     for i in range(12):
         ring.append(np.array([i, -i]))
-    assert len(ring) == 5 and ring.total == 12 and ring._data is data
+    assert len(ring) == 5 and ring.total == 12 and ring.storage is data
     np.testing.assert_array_equal(ring.view()[:, 0], [7, 8, 9, 10, 11])
     # Decimation is aligned to the global index and always keeps the newest row.
     np.testing.assert_array_equal(ring.indices(stride=3), [9, 11])
@@ -230,13 +196,13 @@ def test_history_memory_stays_flat_over_long_runs(make_engine):
     engine = make_engine(dt=0.1, lam=1.0)  # record every step: 600 samples fill the 60 s window
     engine.step(700)
     steps_done(engine, 700)
-    rings = engine._run.recorder.arm_rings + [engine._run.recorder.shared]
-    arrays = [ring._data for ring in rings]
-    sizes = [ring._data.nbytes for ring in rings]
+    rings = engine.runtime.recorder.arm_rings + [engine.runtime.recorder.shared]
+    arrays = [ring.storage for ring in rings]
+    sizes = [ring.storage.nbytes for ring in rings]
     engine.step(700)
     snapshot = steps_done(engine, 1400)
-    assert all(ring._data is array for ring, array in zip(rings, arrays))
-    assert [ring._data.nbytes for ring in rings] == sizes
+    assert all(ring.storage is array for ring, array in zip(rings, arrays))
+    assert [ring.storage.nbytes for ring in rings] == sizes
     assert all(len(ring) == ring.capacity == 600 for ring in rings)
     # Samples are taken at t_k before each step: the window holds t = 80.0 … 139.9 s.
     assert snapshot.history.time[0] == pytest.approx(80.0)
@@ -300,7 +266,7 @@ def test_pacing_runs_the_steps_the_clock_owes(planar6, fake_clock, speed):
     assert not last.stats.behind and last.stats.dropped_s == 0.0 and not engine.behind
 
 
-class _SlowKinematics(_FailingKinematics):
+class _SlowKinematics(FaultyKinematics):
     """Each Jacobian evaluation takes 2 ms of the engine's clock."""
 
     def __init__(self, inner, clock):
@@ -309,7 +275,7 @@ class _SlowKinematics(_FailingKinematics):
 
     def position_and_jacobian(self, q):
         self.clock.advance(0.002)
-        return self._inner.position_and_jacobian(q)
+        return self.inner.position_and_jacobian(q)
 
 
 def test_reports_behind_real_time_honestly(planar6, fake_clock):
@@ -413,7 +379,7 @@ def test_a_task_change_applies_at_once_like_the_core(make_engine, planar6):
     engine.step(1300)
     snapshot = steps_done(engine, 1500)
     assert snapshot.epoch == 1, "a task change must not restart the run"
-    assert engine._run.fltve.task == CoupleJointsTask(1, 3)
+    assert engine.runtime.fltve.task == CoupleJointsTask(1, 3)
     config = RunConfig(dt=0.01, gain=0.1)
     q0 = np.array(planar6.q0)
     fltve, path = build_controller(config, planar6, q0), build_path(config, planar6, q0)
@@ -460,7 +426,7 @@ def test_noise_settings_reach_the_controllers_at_once(make_engine, planar6):
     engine.step(300)
     snapshot = steps_done(engine, 300)
     assert snapshot.epoch == 1, "disturbances apply without a restart"
-    for arm in engine._run.arms:
+    for arm in engine.runtime.arms:
         disturbance = arm.controller.disturbance
         assert {name: getattr(disturbance, name) for name in noise} == noise
     config = RunConfig(dt=0.01, gain=0.1, **noise)
@@ -472,7 +438,7 @@ def test_noise_settings_reach_the_controllers_at_once(make_engine, planar6):
     engine.wait_for(lambda s: s.settings.joint_noise_std == 0.0)
     engine.step(1)
     steps_done(engine, 301)
-    assert all(arm.controller.disturbance is None for arm in engine._run.arms)
+    assert all(arm.controller.disturbance is None for arm in engine.runtime.arms)
 
 
 def test_formula_choice_changes_the_fltve_formula_only(make_engine):
@@ -482,8 +448,8 @@ def test_formula_choice_changes_the_fltve_formula_only(make_engine):
     engine = make_engine(dt=0.01)
     engine.update(formula="euler")
     snapshot = engine.wait_for(lambda s: s.epoch == 2)
-    assert engine._run.fltve.formula is EULER and engine._run.arms[1].controller.formula is CONVENTIONAL
-    assert engine._run.configs["fltve"].formula_name == "euler"
+    assert engine.runtime.fltve.formula is EULER and engine.runtime.arms[1].controller.formula is CONVENTIONAL
+    assert engine.runtime.configs["fltve"].formula_name == "euler"
     # h = 0.26: beyond the paper's formula (h < 0.2397), inside Euler's (h < 2) and (19)'s (h < 0.2808).
     assert h_status(LabSettings(lam=26.0, formula="paper"))[1] is True
     line, warns = h_status(LabSettings(lam=26.0, formula="euler"))

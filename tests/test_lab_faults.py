@@ -25,6 +25,7 @@ from dataclasses import replace
 import msgspec
 import numpy as np
 import pytest
+from doubles import FAULT, FaultyKinematics, eventually
 from test_lab_server import _drag_gizmo  # the message a browser sends while dragging
 from test_security import SUBPROTOCOL, open_ws
 from viser import _messages
@@ -32,61 +33,12 @@ from websockets.asyncio.client import connect
 
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.app import serve
-from fltve_lab.lab.server import LabServer
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import LAM_RANGE, PATH_LABELS, WIDTH_RANGE_DEG
-from fltve_lab.lab.settings import LabSettings
+from fltve_lab.lab.server import LabServer
 from fltve_lab.lab.snapshot import LabSnapshot
-from fltve_lab.model.robots import Robot
 
-FAULT = "injected kinematics failure"
 NON_FINITE = "kinematics returned a non-finite f(q) or J(q) (NaN or inf)"
-
-
-class FaultyKinematics:
-    """A robot's kinematics whose f(q), J(q) fail on demand (``mode``); else passed through.
-
-    Not a PlanarArm, so the compiled back end calls it every step (its faults reach the step).
-    """
-
-    def __init__(self, inner):
-        self._inner = inner
-        self.n_joints, self.task_dim, self.joint_names = inner.n_joints, inner.task_dim, inner.joint_names
-        self.mode: str | None = None
-
-    def position(self, q):
-        return self._inner.position(q)
-
-    def jacobian(self, q):
-        return self.position_and_jacobian(q)[1]
-
-    def link_points(self, q):
-        return self._inner.link_points(q)
-
-    def position_and_jacobian(self, q):
-        position, jacobian = self._inner.position_and_jacobian(q)
-        if self.mode == "raise":
-            raise RuntimeError(FAULT)
-        if self.mode == "nan position":
-            position = np.full_like(position, np.nan)
-        if self.mode == "nan jacobian":
-            jacobian = np.full_like(jacobian, np.nan)
-        return position, jacobian
-
-
-@pytest.fixture
-def make_engine(planar6):
-    engines: list[LabEngine] = []
-
-    def make(robot: Robot | None = None, **settings) -> LabEngine:
-        engine = LabEngine(robot or planar6, LabSettings(**settings)).start()
-        engines.append(engine)
-        return engine
-
-    yield make
-    for engine in engines:
-        engine.stop()
-    assert all(not engine.running for engine in engines)
 
 
 def settled(engine: LabEngine, steps: int, timeout: float = 30.0) -> LabSnapshot:
@@ -273,15 +225,6 @@ class WebsocketClient:
         self._thread.join(5)
 
 
-def eventually(predicate, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
-
-
 def assert_still_serving(lab: LabServer, client: WebsocketClient) -> None:
     """The page loads, a new websocket connects, the old one is still connected and fed."""
     with urllib.request.urlopen(lab.url, timeout=5) as response:
@@ -344,8 +287,8 @@ def test_page_shows_a_gizmo_dragged_out_of_reach_and_keeps_serving(faulty_lab, p
     _drag_gizmo(lab, np.array([100.0, 100.0, 0.0]))  # the arm reaches 6 m
     # The scene hands the drag to the engine from viser's callback pool: wait until it landed,
     # or the target would jump mid-run (a different fault: an infinite l̇_d).
-    assert eventually(lambda: not np.allclose(lab.engine._run.path.position(0.0), start.target))
-    np.testing.assert_allclose(lab.engine._run.path.position(0.0), [0.98 * 6 / np.sqrt(2)] * 2, rtol=1e-12)
+    assert eventually(lambda: not np.allclose(lab.engine.runtime.path.position(0.0), start.target))
+    np.testing.assert_allclose(lab.engine.runtime.path.position(0.0), [0.98 * 6 / np.sqrt(2)] * 2, rtol=1e-12)
     lab.engine.step(400)
     snapshot = lab.engine.wait_for(lambda s: s.step == 400, timeout=30)
     assert snapshot.arms[0].failure is not None and snapshot.arms[1].failure is None
@@ -396,27 +339,13 @@ def test_display_thread_survives_an_exception_while_pushing_a_frame(faulty_lab):
     # raised is set just before the exception leaves update(): wait for the loop to count it.
     assert eventually(lambda: lab.display_errors == 1)
     assert lab.last_display_error == "RuntimeError: deque mutated during iteration"
-    assert lab._display.is_alive(), "the display thread died"
+    assert lab.display_running, "the display thread died"
     # The skipped frame is pushed again: the page shows step 5 after all.
     assert eventually(lambda: "step k = 5" in lab.gui.status.content), lab.gui.status.content
     assert_still_serving(lab, client)
 
 
 # --- the engine thread survives anything, including its own error path (issue 10) ----------
-
-
-class CountingRebuilds:
-    """Counts the engine's restart attempts (a retry loop shows as a growing count)."""
-
-    def __init__(self, engine: LabEngine):
-        self.count = 0
-        original = engine._rebuild
-
-        def counted(settings):
-            self.count += 1
-            return original(settings)
-
-        engine._rebuild = counted
 
 
 def test_a_restart_that_fails_unexpectedly_is_tried_once_and_the_engine_survives(make_engine, planar6, monkeypatch):
@@ -426,11 +355,11 @@ def test_a_restart_that_fails_unexpectedly_is_tried_once_and_the_engine_survives
     import fltve_lab.lab.recorder as recorder_module
 
     engine = make_engine(planar6, dt=0.01)
-    rebuilds = CountingRebuilds(engine)
-    real_ring, failing = recorder_module.RingBuffer, [True]
+    real_ring, failing, attempts = recorder_module.RingBuffer, [True], [0]
 
-    def ring(capacity: int, width: int):
+    def ring(capacity: int, width: int):  # every restart allocates its history first
         if failing[0]:
+            attempts[0] += 1
             raise MemoryError("injected: no memory for the history")
         return real_ring(capacity, width)
 
@@ -444,7 +373,7 @@ def test_a_restart_that_fails_unexpectedly_is_tried_once_and_the_engine_survives
     assert engine.running
     assert snapshot.robot.name == "planar6" and snapshot.robot.n == 6  # nothing half-replaced
     time.sleep(0.5)  # a retry loop would run hundreds of restarts in this time
-    assert rebuilds.count == 2
+    assert attempts[0] == 2, "each refused restart was tried once"
     failing[0] = False
     assert_reset_recovers(engine, planar6.q0)
     engine.update(robot="planar12")  # a sound request still applies afterwards
@@ -458,7 +387,7 @@ def test_the_trials_tiny_sampling_gap_no_longer_asks_for_terabytes(make_engine, 
     engine.update(dt=1e-12)
     snapshot = engine.wait_for(lambda s: s.epoch == 2)
     assert snapshot.message is None and snapshot.settings.dt == 1e-12
-    assert max(arm.batch.shape[0] for arm in engine._run.arms) == engine_module_max_batch()
+    assert max(arm.batch.shape[0] for arm in engine.runtime.arms) == engine_module_max_batch()
     engine.update(robot="planar12")
     assert engine.wait_for(lambda s: s.robot.n == 12).epoch == 3
     engine.step(3)

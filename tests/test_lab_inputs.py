@@ -14,13 +14,6 @@ from fltve_lab.lab.inputs import IN_FLIGHT_S, MAX_TEXT_CHARS, ClientInputs, Inpu
 from fltve_lab.lab.security import HardeningError
 
 
-@pytest.fixture
-def server():
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield server
-    server.stop()
-
-
 def refused(handle, value) -> str:
     with pytest.raises(InputRefused) as info:
         check_value(handle, value)
@@ -78,7 +71,7 @@ def test_in_flight_until_settled_or_expired(server):
 
     def deliver(value) -> None:
         message = _messages.GuiUpdateMessage(slider._impl.uuid, {"value": value})
-        asyncio.run_coroutine_threadsafe(inputs._filter(7, message), server._event_loop).result(timeout=5)
+        asyncio.run_coroutine_threadsafe(inputs.handle_gui_update(7, message), server._event_loop).result(timeout=5)
 
     deliver(6.0)
     assert inputs.in_flight(slider) and slider.value == 6.0

@@ -12,7 +12,6 @@ import time
 import zipfile
 
 import numpy as np
-import pytest
 import viser
 from viser import _messages
 
@@ -23,21 +22,8 @@ from fltve_lab.lab.export import export_zip
 from fltve_lab.lab.gui import LAM_RANGE
 from fltve_lab.lab.inputs import SETTLE_S, ClientInputs, on_client_update, show_in_force
 from fltve_lab.lab.settings import LabSettings
-from fltve_lab.model.robots import load_robot
 from fltve_lab.run.config import RunConfig
 from fltve_lab.run.simulate import simulate
-
-
-@pytest.fixture
-def server():
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield server
-    server.stop()
-
-
-@pytest.fixture(scope="module")
-def planar6():
-    return load_robot("planar6")
 
 
 def test_the_x_window_always_covers_the_data_and_moves_by_whole_steps():
@@ -113,7 +99,7 @@ def test_a_new_iota_keeps_h_on_the_lam_grid():
 
 def _deliver(server, inputs, handle, client_id, value) -> None:
     message = _messages.GuiUpdateMessage(handle._impl.uuid, {"value": value})
-    asyncio.run_coroutine_threadsafe(inputs._filter(client_id, message), server._event_loop).result(timeout=5)
+    asyncio.run_coroutine_threadsafe(inputs.handle_gui_update(client_id, message), server._event_loop).result(timeout=5)
 
 
 class _Client:

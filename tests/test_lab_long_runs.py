@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from doubles import eventually
 
 from fltve_lab.control.controllers import FltveController
 from fltve_lab.run.cycles import per_cycle
@@ -27,18 +28,6 @@ from fltve_lab.model.tasks import PostureTask
 BAND_LOST_BY = 34_000  # steps at ι = 0.01 s: the paper's scheme first leaves its band in cycle 7 (< 336 s)
 
 
-@pytest.fixture
-def make_engine(planar6):
-    engines: list[LabEngine] = []
-
-    def make(**settings) -> LabEngine:
-        engine = LabEngine(planar6, LabSettings(**settings)).start()
-        engines.append(engine)
-        return engine
-
-    yield make
-    for engine in engines:
-        engine.stop()
 
 
 def _run_steps(engine: LabEngine, count: int, chunk: int = 4000):
@@ -103,36 +92,27 @@ def test_with_the_home_gain_the_band_holds_and_nothing_is_flagged(make_engine):
     assert fltve.cycles.cycles == 7 and fltve.cycles.cycle_change < 2e-5  # issue: 1.5e-5 after cycle 7
 
 
-def _eventually(predicate, timeout=5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
-
-
 def test_the_page_has_the_home_gain_control_the_drift_readout_and_the_notice(planar6):
     lab = serve(planar6, port=0, block=False, shared=True, draw="server")
     try:
         gui, engine = lab.gui, lab.engine
         assert (gui.home_gain.min, gui.home_gain.max, gui.home_gain.step, gui.home_gain.value) == (*HOME_GAIN_RANGE, 0.0)
         assert gui.home_gain.label == "Home gain c (1/s)"
-        assert _eventually(lambda: "| cycle drift | – (first period) |" in gui.readouts.content)
+        assert eventually(lambda: "| cycle drift | – (first period) |" in gui.readouts.content)
         _run_steps(engine, BAND_LOST_BY)
         snapshot = engine.latest
         change = snapshot.arms[0].cycles.cycle_change
-        assert _eventually(lambda: f"| cycle drift | {change:.1e} rad (7 per.) |" in gui.readouts.content)
-        assert _eventually(lambda: gui.alert.visible and "drift of the self-motion" in gui.alert.content)
+        assert eventually(lambda: f"| cycle drift | {change:.1e} rad (7 per.) |" in gui.readouts.content)
+        assert eventually(lambda: gui.alert.visible and "drift of the self-motion" in gui.alert.content)
         gui.home_gain.value = 0.1  # the control reaches FLTVE's controller at once
         engine.wait_for(lambda s: s.settings.home_gain == 0.1)
-        assert engine._run.arms[0].controller.home_gain == 0.1 and engine.latest.epoch == 1
+        assert engine.runtime.arms[0].controller.home_gain == 0.1 and engine.latest.epoch == 1
         gui.lam.value = 23.6  # h = 0.236: inside (0, 0.2397) but within 5 % of it
         engine.wait_for(lambda s: s.settings.lam == 23.6)
-        assert _eventually(lambda: "within 5% of the stable limit" in gui.h_line.content
+        assert eventually(lambda: "within 5% of the stable limit" in gui.h_line.content
                            and "keep h below 0.2277" in gui.h_line.content)
         gui.lam.value = 10.0
-        assert _eventually(lambda: "stable for both" in gui.h_line.content)
+        assert eventually(lambda: "stable for both" in gui.h_line.content)
     finally:
         lab.stop()
 
@@ -177,7 +157,7 @@ def test_a_client_home_gain_outside_the_control_is_refused_on_the_server(planar6
 
         notes = asyncio.run(scenario())
         assert len(notes) == 1 and notes[0].startswith(f"'Home gain c (1/s)': {reason}")
-        assert lab.engine.settings.home_gain == 0.0 and lab.engine._run.arms[0].controller.home_gain == 0.0
+        assert lab.engine.settings.home_gain == 0.0 and lab.engine.runtime.arms[0].controller.home_gain == 0.0
     finally:
         lab.stop()
 
@@ -198,6 +178,6 @@ def test_a_client_home_gain_on_the_grid_reaches_the_fltve_controller(planar6):
 
         asyncio.run(scenario())
         lab.engine.wait_for(lambda s: s.settings.home_gain == 0.25)
-        assert lab.engine._run.arms[0].controller.home_gain == 0.25 and lab.gui.home_gain.value == 0.25
+        assert lab.engine.runtime.arms[0].controller.home_gain == 0.25 and lab.gui.home_gain.value == 0.25
     finally:
         lab.stop()

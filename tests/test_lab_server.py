@@ -13,12 +13,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from doubles import FAULT, FaultyKinematics, eventually
 from viser import _messages
 
 from fltve_lab.lab.app import serve
-from fltve_lab.lab.server import PortInUseError
 from fltve_lab.lab.gui import LAM_RANGE, PATH_LABELS, RUN_BUTTONS, SPEED_RANGE, WIDTH_RANGE_DEG
 from fltve_lab.lab.plots import ALL_JOINTS
+from fltve_lab.lab.server import PortInUseError
 from fltve_lab.lab.settings import DT_CHOICES
 
 
@@ -83,18 +84,18 @@ def test_controls_change_what_the_engine_runs(lab):
     lab.gui.posture.value = False
     snapshot = engine.wait_for(lambda s: s.settings.lam == 4.0 and not s.settings.posture)
     assert snapshot.epoch == 1, "λ and the posture task apply without a restart"
-    assert engine._run.arms[0].controller.gain == pytest.approx(0.04)
-    assert engine._run.arms[0].controller.task is None
+    assert engine.runtime.arms[0].controller.gain == pytest.approx(0.04)
+    assert engine.runtime.arms[0].controller.task is None
     lab.gui.dt.value = "0.001"
     snapshot = engine.wait_for(lambda s: s.epoch == 2)
     assert snapshot.settings.dt == 0.001 and snapshot.step == 0
     # "Keep h = λι" (on by default, the paper's way): λ = h/ι = 0.04/0.001
     assert snapshot.settings.lam == 40.0
-    assert engine._run.arms[1].controller.gain == pytest.approx(0.04)
+    assert engine.runtime.arms[1].controller.gain == pytest.approx(0.04)
     lab.gui.keep_h.value = False
     lab.gui.dt.value = "0.01"
     snapshot = engine.wait_for(lambda s: s.settings.dt == 0.01)
-    assert snapshot.settings.lam == 40.0 and engine._run.arms[1].controller.gain == pytest.approx(0.4)  # λ kept
+    assert snapshot.settings.lam == 40.0 and engine.runtime.arms[1].controller.gain == pytest.approx(0.4)  # λ kept
     lab.gui.dt.value = "0.001"
     engine.wait_for(lambda s: s.settings.dt == 0.001)
     lab.gui.width.value = 20.0
@@ -104,22 +105,11 @@ def test_controls_change_what_the_engine_runs(lab):
     assert engine.wait_for(lambda s: s.settings.speed == 2.0).epoch == 5
     lab.gui.lam.value = 300.0  # h = 0.3: beyond both stable ranges, the page warns
     lab.engine.wait_for(lambda s: s.settings.lam == 300.0)
-    assert _eventually(lambda: "outside the stable range" in lab.gui.h_line.content)
-
-
-def _eventually(predicate, timeout=3.0) -> bool:
-    import time
-
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
+    assert eventually(lambda: "outside the stable range" in lab.gui.h_line.content)
 
 
 def test_play_advances_the_engine_and_the_scene_follows(lab):
-    fltve_arm = lab.scene._arms[0]
+    fltve_arm = lab.scene.arms[0]
     frames = fltve_arm.urdf._joint_frames
     before = [np.array(frame.wxyz) for frame in frames]
     lab.gui.run_buttons.value = "Play"
@@ -127,11 +117,11 @@ def test_play_advances_the_engine_and_the_scene_follows(lab):
     assert snapshot.playing
     lab.gui.run_buttons.value = "Pause"
     paused = lab.engine.wait_for(lambda s: not s.playing)
-    assert _eventually(lambda: lab.gui.status.content.startswith(f"**t = {paused.time:.3f} s**"))
+    assert eventually(lambda: lab.gui.status.content.startswith(f"**t = {paused.time:.3f} s**"))
     after = [np.array(frame.wxyz) for frame in frames]
     assert max(np.abs(a - b).max() for a, b in zip(after, before)) > 1e-3, "the arm moved in the scene"
-    np.testing.assert_allclose(lab.scene._target.position, paused.target_scene, atol=1e-6)
-    trace = lab.scene._traces[0].points
+    np.testing.assert_allclose(lab.scene.target.position, paused.target_scene, atol=1e-6)
+    trace = lab.scene.traces[0].points
     assert trace.shape[0] > 10 and trace.shape[1:] == (2, 3)
     np.testing.assert_allclose(trace[-1, 1], paused.history.arms[0].ee[-1], atol=1e-6)
     lab.gui.run_buttons.value = "Step"
@@ -153,49 +143,29 @@ def _drag_gizmo(lab, position) -> None:
 def test_dragging_the_gizmo_changes_the_desired_path(lab):
     lab.gui.path.value = PATH_LABELS["target"]
     start = lab.engine.wait_for(lambda s: s.settings.path == "target")
-    assert _eventually(lambda: lab.scene.gizmo.visible)
+    assert eventually(lambda: lab.scene.gizmo.visible)
     goal = start.target_scene + np.array([-0.4, 0.25, 0.0])
     _drag_gizmo(lab, goal)
-    assert _eventually(lambda: np.allclose(lab.engine._run.path.position(0.0), goal[:2], atol=1e-12))
+    assert eventually(lambda: np.allclose(lab.engine.runtime.path.position(0.0), goal[:2], atol=1e-12))
     lab.engine.step(400)
     snapshot = lab.engine.wait_for(lambda s: s.step == 400)
     np.testing.assert_allclose(snapshot.target, goal[:2], rtol=0, atol=1e-12)
     assert snapshot.arms[0].error < 1e-6, "FLTVE reached the dragged target"
-    assert _eventually(lambda: np.allclose(lab.scene._desired.points[-1, 1], goal, atol=1e-6))
-
-
-class _FailingKinematics:
-    def __init__(self, inner):
-        self._inner, self.armed = inner, False
-        self.n_joints, self.task_dim, self.joint_names = inner.n_joints, inner.task_dim, inner.joint_names
-
-    def position(self, q):
-        return self._inner.position(q)
-
-    def jacobian(self, q):
-        return self.position_and_jacobian(q)[1]
-
-    def position_and_jacobian(self, q):
-        if self.armed:
-            raise RuntimeError("injected failure")
-        return self._inner.position_and_jacobian(q)
-
-    def link_points(self, q):
-        return self._inner.link_points(q)
+    assert eventually(lambda: np.allclose(lab.scene.desired.points[-1, 1], goal, atol=1e-6))
 
 
 def test_injected_failure_pauses_with_a_message_and_the_server_keeps_serving(planar6):
-    kinematics = _FailingKinematics(planar6.kinematics)
+    kinematics = FaultyKinematics(planar6.kinematics)
     lab = serve(replace(planar6, kinematics=kinematics), port=0, block=False, shared=True, draw="server")
     try:
         lab.engine.step(20)
         lab.engine.wait_for(lambda s: s.step == 20)
-        kinematics.armed = True
+        kinematics.mode = "raise"
         lab.gui.run_buttons.value = "Play"
         snapshot = lab.engine.wait_for(lambda s: all(arm.failure for arm in s.arms))
-        assert "RuntimeError: injected failure" in snapshot.arms[0].failure
+        assert f"RuntimeError: {FAULT}" in snapshot.arms[0].failure
         assert snapshot.step == 20 and not snapshot.playing
-        assert _eventually(lambda: lab.gui.alerts and "FLTVE (18) paused" in lab.gui.alert.content)
+        assert eventually(lambda: lab.gui.alerts and "FLTVE (18) paused" in lab.gui.alert.content)
         assert "paused" in lab.gui.readouts.content
         with urllib.request.urlopen(lab.url, timeout=5) as response:
             assert response.status == 200
@@ -203,7 +173,7 @@ def test_injected_failure_pauses_with_a_message_and_the_server_keeps_serving(pla
         lab.gui.run_buttons.value = "Reset"
         recovered = lab.engine.wait_for(lambda s: s.epoch == 2)
         assert [arm.failure for arm in recovered.arms] == [None, None]
-        assert _eventually(lambda: not lab.gui.alerts)
+        assert eventually(lambda: not lab.gui.alerts)
     finally:
         lab.stop()
 
@@ -268,22 +238,22 @@ def test_beyond_the_paper_folder_starts_closed_with_its_controls(lab):
 
 
 def test_switching_robot_rebuilds_scene_plots_and_controls(lab):
-    old_arm = lab.scene._arms[0]
+    old_arm = lab.scene.arms[0]
     lab.gui.beyond.robot.value = "arm7"
     snapshot = lab.engine.wait_for(lambda s: s.robot.name == "arm7", timeout=60)
     assert snapshot.settings.width_deg == 30.0 and snapshot.step == 0
-    assert _eventually(lambda: lab.scene._arms[0] is not old_arm, timeout=10)
+    assert eventually(lambda: lab.scene.arms[0] is not old_arm, timeout=10)
     assert old_arm.root._impl.removed, "the planar arm left the scene"
     assert lab.gui.width.value == 30.0
-    assert _eventually(lambda: len(lab.plots.joints.series) == 1 + 2 + 2 * 7)
+    assert eventually(lambda: len(lab.plots.joints.series) == 1 + 2 + 2 * 7)
     assert len(lab.plots.joint_selector.options) == 8
-    assert _eventually(lambda: lab.plots.joint_sum.title == "Σq (layer-4 quantity)")
-    assert _eventually(lambda: len(lab.gui.beyond.lock_joint.options) == 7)
+    assert eventually(lambda: lab.plots.joint_sum.title == "Σq (layer-4 quantity)")
+    assert eventually(lambda: len(lab.gui.beyond.lock_joint.options) == 7)
     assert len(lab.plots.slack.chart.series) == 1 + 1 + 7 + 1
     lab.engine.step(100)
     stepped = lab.engine.wait_for(lambda s: s.step == 100, timeout=30)
     assert stepped.arms[0].failure is None and stepped.arms[0].error < 1e-5  # still converging at t = 1 s
-    assert _eventually(lambda: not np.allclose(lab.scene._arms[0].urdf._joint_frames[1].wxyz,
+    assert eventually(lambda: not np.allclose(lab.scene.arms[0].urdf._joint_frames[1].wxyz,
                                                old_arm.urdf._joint_frames[1].wxyz))
 
 
@@ -297,10 +267,10 @@ def test_task_preset_from_the_page_applies_at_once(lab):
     beyond.task.value = TASK_LABELS["lock"]
     beyond.lock_joint.value = "2"
     snapshot = lab.engine.wait_for(lambda s: s.task.name == "lock:2")
-    assert snapshot.epoch == 1 and lab.engine._run.fltve.task == LockJointTask(1)
-    assert _eventually(lambda: "A = [0 1 0 0 0 0]" in beyond.task_line.content)
-    assert _eventually(lambda: lab.gui.posture.value is False and beyond.lock_joint.visible)
-    assert _eventually(lambda: lab.plots.joint_sum.title == "q2 (layer-4 task lock:2: held constant)")
+    assert snapshot.epoch == 1 and lab.engine.runtime.fltve.task == LockJointTask(1)
+    assert eventually(lambda: "A = [0 1 0 0 0 0]" in beyond.task_line.content)
+    assert eventually(lambda: lab.gui.posture.value is False and beyond.lock_joint.visible)
+    assert eventually(lambda: lab.plots.joint_sum.title == "q2 (layer-4 task lock:2: held constant)")
     lab.gui.posture.value = True  # the paper's checkbox brings the posture task back
     assert lab.engine.wait_for(lambda s: s.task.name == "posture").epoch == 1
 
@@ -314,15 +284,15 @@ def test_limits_formula_and_noise_from_the_page(lab):
     assert lab.engine.wait_for(lambda s: s.settings.limits == "oscillating").epoch == 2
     beyond.formula.value = FORMULA_LABELS["euler"]
     assert lab.engine.wait_for(lambda s: s.settings.formula == "euler").epoch == 3
-    assert lab.engine._run.fltve.formula is EULER
-    assert _eventually(lambda: "Euler forward: order 1, stable for 0 < h < 2.0000" in beyond.formula_line.content)
+    assert lab.engine.runtime.fltve.formula is EULER
+    assert eventually(lambda: "Euler forward: order 1, stable for 0 < h < 2.0000" in beyond.formula_line.content)
     beyond.noise["joint_noise_std"].value = 1e-4
     beyond.noise["seed"].value = 5
     snapshot = lab.engine.wait_for(lambda s: s.settings.seed == 5 and s.settings.joint_noise_std == 1e-4)
     assert snapshot.epoch == 3, "noise applies at once"
     lab.engine.step(1)
     lab.engine.wait_for(lambda s: s.step == 1)
-    disturbance = lab.engine._run.fltve.disturbance
+    disturbance = lab.engine.runtime.fltve.disturbance
     assert (disturbance.joint_noise_std, disturbance.seed) == (1e-4, 5)
     lab.engine.step(500)
     snapshot = lab.engine.wait_for(lambda s: s.step == 501, timeout=30)
@@ -343,7 +313,7 @@ def _table_numbers(content: str) -> np.ndarray:
 def test_slack_readout_shows_the_margins_of_the_snapshot(lab):
     lab.engine.step(700)
     snapshot = lab.engine.wait_for(lambda s: s.step == 700, timeout=30)
-    assert _eventually(lambda: "q − q⁻ (°)" in lab.plots.slack.table.content
+    assert eventually(lambda: "q − q⁻ (°)" in lab.plots.slack.table.content
                        and f"{math.degrees(snapshot.upper[0] - snapshot.arms[0].q[0]):.2f}" in lab.plots.slack.table.content)
     numbers = _table_numbers(lab.plots.slack.table.content)
     fltve = snapshot.arms[0]
@@ -364,11 +334,11 @@ def test_a_far_drag_is_clamped_to_the_reach(lab):
     # in viser's pool and can race the display putting the control back (seen under load).
     lab.engine.update(path="target")
     lab.engine.wait_for(lambda s: s.settings.path == "target")
-    assert _eventually(lambda: lab.scene.gizmo.visible and lab.scene._reach.visible)
+    assert eventually(lambda: lab.scene.gizmo.visible and lab.scene.reach.visible)
     _drag_gizmo(lab, (30.0, 40.0, 0.0))
     lab.engine.step(5)
     snapshot = lab.engine.wait_for(lambda s: s.step == 5)
     assert np.linalg.norm(snapshot.target - snapshot.robot.base[:2]) <= REACH_FRACTION * snapshot.robot.reach * (1 + 1e-12)
     np.testing.assert_allclose(snapshot.target, REACH_FRACTION * 6.0 * np.array([0.6, 0.8]), rtol=1e-12)
     assert snapshot.target_clamped
-    assert _eventually(lambda: "target held at 0.98 × reach" in lab.gui.status.content)
+    assert eventually(lambda: "target held at 0.98 × reach" in lab.gui.status.content)

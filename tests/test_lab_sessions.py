@@ -15,30 +15,13 @@ import weakref
 import numpy as np
 import pytest
 
-from fltve_lab.lab.server import LabServer
-from fltve_lab.lab.sessions import release_memory
 from fltve_lab.lab.lecture import VIEWER_NOTE
-from fltve_lab.lab.sessions import SessionIds, full_message, idle_message
+from fltve_lab.lab.server import LabServer
+from fltve_lab.lab.sessions import SessionIds, full_message, idle_message, release_memory
 from fltve_lab.lab.settings import LabSettings
-from fltve_lab.model.robots import load_robot
 from tests.wire import Tab, http_get, open_tab
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
-
-
-@pytest.fixture(scope="module")
-def planar6():
-    return load_robot("planar6")
-
-
-class FakeClock:
-    """The sessions' clock, moved by hand."""
-
-    def __init__(self):
-        self.now = 1000.0
-
-    def __call__(self) -> float:
-        return self.now
 
 
 def make_lab(robot, **options) -> LabServer:
@@ -91,7 +74,7 @@ def test_two_tabs_are_two_labs_each_engine_runs_its_own_lambda(planar6):
             for tab, lam in ((first, 4.0), (second, 17.5)):
                 engine = session_of(lab, tab).engine
                 engine.wait_for(lambda s, lam=lam: s.settings.lam == lam, timeout=10)
-                gains = [arm.controller.gain for arm in engine._run.arms]
+                gains = [arm.controller.gain for arm in engine.runtime.arms]
                 np.testing.assert_allclose(gains, [lam * 0.01] * 2, rtol=0, atol=1e-15)
             # Play in the first tab runs the first lab only.
             session_of(lab, first).engine.wait_for(lambda s: s.time > 0.2, timeout=10)
@@ -162,8 +145,8 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-def test_an_idle_session_is_closed_with_a_message_and_its_memory_freed(planar6):
-    clock = FakeClock()
+def test_an_idle_session_is_closed_with_a_message_and_its_memory_freed(planar6, fake_clock):
+    clock = fake_clock
     lab = make_lab(planar6, clock=clock, idle_s=600.0, grace_s=300.0)
     try:
         async def cycle(count: int) -> list:
@@ -203,8 +186,8 @@ def test_an_idle_session_is_closed_with_a_message_and_its_memory_freed(planar6):
         lab.stop()
 
 
-def test_a_tab_without_tabs_for_the_grace_period_is_closed(planar6):
-    clock = FakeClock()
+def test_a_tab_without_tabs_for_the_grace_period_is_closed(planar6, fake_clock):
+    clock = fake_clock
     lab = make_lab(planar6, clock=clock, grace_s=600.0)
     try:
         async def scenario():
@@ -354,7 +337,7 @@ def test_one_stepper_thread_can_tick_every_session(planar6):
         engines[2].step(7)
         assert engines[2].wait_for(lambda s: s.step == 7).step == 7
         for engine, lam in zip(engines, (4.0, 8.0, 12.0)):
-            np.testing.assert_allclose([arm.controller.gain for arm in engine._run.arms], [lam * 0.01] * 2, atol=1e-15)
+            np.testing.assert_allclose([arm.controller.gain for arm in engine.runtime.arms], [lam * 0.01] * 2, atol=1e-15)
         assert stepper.ticks > ticks and stepper.engines == 3
         stepper.remove(engines[0])
         assert stepper.engines == 2

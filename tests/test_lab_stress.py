@@ -143,9 +143,9 @@ def check_final(engine: LabEngine, last: dict) -> LabSnapshot:
     snapshot = engine.wait_for(lambda s: s.settings == final, timeout=10)
     engine.pause()
     engine.wait_for(lambda s: not s.playing)
-    assert [arm.controller.gain for arm in engine._run.arms] == [final.gain, final.gain]
+    assert [arm.controller.gain for arm in engine.runtime.arms] == [final.gain, final.gain]
     assert final.gain == final.lam * 0.01
-    assert (engine._run.arms[0].controller.task is not None) == final.posture
+    assert (engine.runtime.arms[0].controller.task is not None) == final.posture
     np.testing.assert_allclose(snapshot.upper - snapshot.lower, 2 * math.radians(final.width_deg), rtol=1e-12)
     return snapshot
 

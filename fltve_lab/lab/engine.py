@@ -389,6 +389,17 @@ class LabEngine:
         return self._pacer.playing
 
     @property
+    def runtime(self) -> Runtime:
+        """The run being stepped (controllers, path, band, recording), for inspection only:
+        nothing but the thread that ticks the engine may change or step it."""
+        return self._run
+
+    @property
+    def pacer(self) -> Pacer:
+        """The engine's real-time pacing (step debt, measured rate, tick durations)."""
+        return self._pacer
+
+    @property
     def behind(self) -> bool:
         """Whether the engine owes more than one tick of steps (it is not keeping up)."""
         return self._pacer.behind(self._settings.speed, self._settings.dt)

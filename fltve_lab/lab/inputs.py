@@ -230,7 +230,7 @@ class ClientInputs:
             )
         self._original = expected
         websock.unregister_handler(_messages.GuiUpdateMessage, expected)
-        websock.register_handler(_messages.GuiUpdateMessage, self._filter)
+        websock.register_handler(_messages.GuiUpdateMessage, self.handle_gui_update)
 
         @self._server.on_client_disconnect
         def _(client: viser.ClientHandle) -> None:
@@ -332,7 +332,9 @@ class ClientInputs:
         connection.unregister_handler(_messages.GuiUpdateMessage, expected)
         connection.register_handler(_messages.GuiUpdateMessage, checked)
 
-    async def _filter(self, client_id: int, message: _messages.GuiUpdateMessage) -> None:
+    async def handle_gui_update(self, client_id: int, message: _messages.GuiUpdateMessage) -> None:
+        """viser's handler of ``GuiUpdateMessage`` for the server-wide GUI, as installed: checks
+        the client's value, then hands it to viser's own handler (runs on viser's event loop)."""
         assert self._original is not None
         await self._check(self._server.gui, self._original, client_id, message)
 

@@ -94,6 +94,11 @@ class Pacer:
         self._tick_stats: tuple[float, float] = (math.nan, math.nan)
         self._tick_stats_at = -math.inf
 
+    @property
+    def tick_ms(self) -> np.ndarray:
+        """Wall time (ms) of the last ≤ 500 playing ticks, oldest first."""
+        return self._tick_ms.view()[:, 0]
+
     def restart(self) -> None:
         """A restart from q(t₀): nothing dropped yet, no rate measured yet."""
         self.dropped_s = 0.0
@@ -163,7 +168,7 @@ class Pacer:
             steps_per_s = (window[-1][2] - window[0][2]) / span
         now = self.clock()
         if now - self._tick_stats_at >= 1.0 or not playing:
-            ticks = self._tick_ms.view()[:, 0]  # percentiles of 500 ticks: once a second is enough
+            ticks = self.tick_ms  # percentiles of 500 ticks: once a second is enough
             self._tick_stats = ((float(np.median(ticks)), float(np.percentile(ticks, 95))) if ticks.size
                                 else (math.nan, math.nan))
             self._tick_stats_at = now

@@ -36,6 +36,11 @@ class RingBuffer:
         return self._data.shape[1]
 
     @property
+    def storage(self) -> np.ndarray:
+        """The preallocated rows (capacity × width), oldest overwritten first; for inspection."""
+        return self._data
+
+    @property
     def total(self) -> int:
         """Rows appended since the last :meth:`clear` (including overwritten ones)."""
         return self._total

@@ -321,6 +321,31 @@ class LabScene:
         """The draggable target (visible for the "target" path)."""
         return self._gizmo
 
+    @property
+    def arms(self) -> tuple:
+        """The drawn arms, in the order of ``snapshot.arms`` (FLTVE first)."""
+        return tuple(self._arms)
+
+    @property
+    def traces(self) -> tuple:
+        """Each arm's end-effector trace (line segments), in the order of :attr:`arms`."""
+        return tuple(self._traces)
+
+    @property
+    def desired(self) -> viser.LineSegmentsHandle:
+        """The desired path l_d(t) (line segments)."""
+        return self._desired
+
+    @property
+    def target(self) -> viser.IcosphereHandle:
+        """The desired point l_d(t) now."""
+        return self._target
+
+    @property
+    def reach(self) -> viser.LineSegmentsHandle:
+        """The reach circle (visible for the "target" path)."""
+        return self._reach
+
     def set_camera(self, move_clients: bool = False) -> None:
         """Frame the arm and its path for new tabs and for "reset view" (and, after a robot
         switch, for the tabs already open)."""

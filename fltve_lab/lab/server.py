@@ -460,6 +460,17 @@ class LabServer:
         self.last_display_error = view.last_error
         return False
 
+    @property
+    def display_running(self) -> bool:
+        """Whether the display thread is alive (it never dies of a frame's error)."""
+        return self._display is not None and self._display.is_alive()
+
+    @property
+    def preparing(self) -> bool:
+        """Whether the background thread that builds the first engine is still at work."""
+        preparer = getattr(self, "_preparer", None)
+        return preparer is not None and preparer.is_alive()
+
     def display_rate(self) -> float:
         """The lecture lab's refresh rate (Hz) over the last ~2 s (``shared`` only; 0 else)."""
         session = getattr(self, "lecture_session", None)
