@@ -15,6 +15,7 @@ import threading
 import numpy as np
 import viser
 
+from fltve_lab.lab.arms import ARM_LABELS
 from fltve_lab.lab.charts import StripChart, axis
 from fltve_lab.lab.scene import COLORS
 from fltve_lab.lab.slack import SlackPlots
@@ -31,8 +32,8 @@ ERROR_FLOOR = 1e-16
 _CLIP = 3.0  # normalised joints are clipped to ±3 so a diverged arm does not flatten the rest
 
 
-LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)", "qp": "QP IK (pink)"}
-"""Series labels of the controllers (the engine's ARM_LABELS; not imported: plots need no engine)."""
+LABELS = ARM_LABELS
+"""Series labels of the controllers (their names in the page)."""
 
 SHORT = {"fltve": "FLTVE", "conventional": "conventional", "qp": "QP IK"}
 

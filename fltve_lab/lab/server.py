@@ -2,8 +2,8 @@
 
 Cold start: with ``background=True`` (what ``fltve-lab serve`` uses) the page is served at once
 and says "preparing the controllers …" while a preparing thread builds the engine, whose first
-build compiles the numba kernels (~9 s with an empty cache); the controls, Play included, appear
-when it is done (``LabServer.ready``).
+build compiles the numba kernels (5–30 s with an empty cache, a warm start under a second); the
+controls, Play included, appear when it is done (``LabServer.ready``).
 
 Threads: each engine steps its controllers (:mod:`fltve_lab.lab.engine`); one display thread
 pushes scene, charts and readouts at :data:`DISPLAY_HZ` inside ``server.atomic()``, whatever ι
