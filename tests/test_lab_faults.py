@@ -36,6 +36,7 @@ from fltve_lab.lab.app import serve
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import LAM_RANGE, PATH_LABELS, WIDTH_RANGE_DEG
 from fltve_lab.lab.server import LabServer
+from fltve_lab.lab.settings import LabSettings
 from fltve_lab.lab.snapshot import LabSnapshot
 
 NON_FINITE = "kinematics returned a non-finite f(q) or J(q) (NaN or inf)"
@@ -348,13 +349,13 @@ def test_display_thread_survives_an_exception_while_pushing_a_frame(faulty_lab):
 # --- the engine thread survives anything, including its own error path (issue 10) ----------
 
 
-def test_a_restart_that_fails_unexpectedly_is_tried_once_and_the_engine_survives(make_engine, planar6, monkeypatch):
+def test_a_restart_that_fails_unexpectedly_is_tried_once_and_the_engine_survives(planar6, fake_clock, monkeypatch):
     # The hostile trial: a restart that raised MemoryError (ι = 1e-12) was retried every tick
     # at full CPU; then robot = planar12 failed after the robot had been swapped in, so the
     # error handler's own _publish() raised and the engine thread died for good.
     import fltve_lab.lab.recorder as recorder_module
 
-    engine = make_engine(planar6, dt=0.01)
+    engine = LabEngine(planar6, LabSettings(dt=0.01), clock=fake_clock)  # ticked here, then by its thread
     real_ring, failing, attempts = recorder_module.RingBuffer, [True], [0]
 
     def ring(capacity: int, width: int):  # every restart allocates its history first
@@ -365,19 +366,27 @@ def test_a_restart_that_fails_unexpectedly_is_tried_once_and_the_engine_survives
 
     monkeypatch.setattr(recorder_module, "RingBuffer", ring)
     engine.update(dt=0.001)
-    snapshot = engine.wait_for(lambda s: s.message is not None)
+    assert engine.tick() is None, "the refusal is published and the engine sleeps: no retry"
+    snapshot = engine.latest
     assert snapshot.message == "not applied: MemoryError: injected: no memory for the history"
     assert snapshot.settings.dt == 0.01 and engine.settings.dt == 0.01  # the request is withdrawn
     engine.update(robot="planar12")
-    snapshot = engine.wait_for(lambda s: s.version > snapshot.version and s.message is not None)
-    assert engine.running
+    engine.tick()
+    snapshot = engine.latest
     assert snapshot.robot.name == "planar6" and snapshot.robot.n == 6  # nothing half-replaced
-    time.sleep(0.5)  # a retry loop would run hundreds of restarts in this time
+    assert snapshot.message is not None
+    for _ in range(100):  # a retry loop would restart at every one of these ticks
+        fake_clock.advance(0.02)
+        assert engine.tick() is None
     assert attempts[0] == 2, "each refused restart was tried once"
     failing[0] = False
-    assert_reset_recovers(engine, planar6.q0)
-    engine.update(robot="planar12")  # a sound request still applies afterwards
-    assert engine.wait_for(lambda s: s.robot.n == 12).settings.robot == "planar12"
+    engine.start()
+    try:
+        assert_reset_recovers(engine, planar6.q0)
+        engine.update(robot="planar12")  # a sound request still applies afterwards
+        assert engine.wait_for(lambda s: s.robot.n == 12).settings.robot == "planar12"
+    finally:
+        engine.stop()
 
 
 def test_the_trials_tiny_sampling_gap_no_longer_asks_for_terabytes(make_engine, planar6):

@@ -11,10 +11,10 @@ import math
 import numpy as np
 
 from fltve_lab.control.controllers import MultistepController
-from fltve_lab.run.cycles import CycleTracker
 from fltve_lab.lab.drift import BandLoss, band_loss_notice
 from fltve_lab.lab.snapshot import ArmView, TaskView
 from fltve_lab.model.limits import JointLimits
+from fltve_lab.run.cycles import CycleTracker
 from fltve_lab.run.results import compute_metrics
 from fltve_lab.run.simulate import sample_bounds
 

@@ -37,12 +37,11 @@ import numpy as np
 
 from fltve_lab.errors import ConfigurationError, FltveError
 from fltve_lab.lab.pacing import HISTORY_PERIOD_S, STEP_BUDGET, TICK_S, Pacer
-from fltve_lab.lab.runtime import Runtime, clamp_to_reach, run_config
+from fltve_lab.lab.runtime import Runtime, clamp_to_reach
 from fltve_lab.lab.settings import RESTART_FIELDS, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import LabSnapshot
 from fltve_lab.model.paths import TargetPath
 from fltve_lab.model.robots import Robot, load_robot
-from fltve_lab.run.config import build_task
 from fltve_lab.model.tasks import make_task
 
 __all__ = ["LabEngine", "ERROR_BACKOFF_S"]
@@ -450,22 +449,7 @@ class LabEngine:
                 self._message = f"not applied: {_excerpt(reason)}"
             return True
         if requested != self._settings:
-            run = self._run
-            configs = {name: run_config(name, requested, self.robot, self.path_scale) for name in run.configs}
-            run.configs = configs
-            if requested.lam != self._settings.lam:
-                for arm in run.arms:
-                    arm.controller.gain = requested.gain
-            if requested.task_name != self._settings.task_name:
-                for arm in run.arms:  # FLTVE and QP IK have a layer 4; (19) has none
-                    if hasattr(arm.controller, "task"):
-                        arm.controller.task = build_task(configs[arm.name], self.robot)
-                run.set_task_view(requested.task_name, run.fltve.task, restart_drift=True)
-            if requested.noise_changed(self._settings):
-                for arm in run.arms:  # a fresh seeded sequence from this step on
-                    arm.controller.disturbance = configs[arm.name].disturbance()
-            if requested.home_gain != self._settings.home_gain:
-                run.fltve.home_gain = requested.home_gain  # the pull toward q(t₀), from the next step
+            self._run.apply_live(self._settings, requested, self.path_scale)
             if requested.speed != self._settings.speed:
                 self._pacer.clear_rate()
             self._settings = requested

@@ -18,18 +18,18 @@ from typing import cast
 import numpy as np
 
 from fltve_lab.control.controllers import FltveController
-from fltve_lab.run.cycles import path_period
 from fltve_lab.errors import DivergenceError
-from fltve_lab.model.kinematics import parse_axes
 from fltve_lab.lab.arms import ARM_LABELS, MAX_BATCH, ArmRun, limit_tolerance
 from fltve_lab.lab.pacing import TICK_S
 from fltve_lab.lab.recorder import Recorder
 from fltve_lab.lab.settings import NOISE_FIELDS, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import REACH_FRACTION, ArmRecord, RecordedRun, RobotView, TaskView, robot_view, task_view
+from fltve_lab.model.kinematics import parse_axes
 from fltve_lab.model.limits import JointLimits
 from fltve_lab.model.paths import Path, TargetPath
 from fltve_lab.model.robots import Robot
-from fltve_lab.run.config import RunConfig, build_controller, build_path
+from fltve_lab.run.config import RunConfig, build_controller, build_path, build_task
+from fltve_lab.run.cycles import path_period
 
 __all__ = ["Runtime", "run_config", "clamp_to_reach"]
 
@@ -163,6 +163,25 @@ class Runtime:
         period = path_period(path)
         arms = [ArmRun(name, controllers[name], q0, batch, period) for name in configs]
         return cls(robot, q0, view, configs, arms, path, settings, clock)
+
+    def apply_live(self, old: LabSettings, new: LabSettings, path_scale: float) -> None:
+        """Go from ``old`` to ``new`` settings that need no restart (λ, the task, noise, the home
+        gain), between two steps: every controller keeps its state."""
+        configs = {name: run_config(name, new, self.robot, path_scale) for name in self.configs}
+        self.configs = configs
+        if new.lam != old.lam:
+            for arm in self.arms:
+                arm.controller.gain = new.gain
+        if new.task_name != old.task_name:
+            for arm in self.arms:  # FLTVE and QP IK have a layer 4; (19) has none
+                if hasattr(arm.controller, "task"):
+                    arm.controller.task = build_task(configs[arm.name], self.robot)
+            self.set_task_view(new.task_name, self.fltve.task, restart_drift=True)
+        if new.noise_changed(old):
+            for arm in self.arms:  # a fresh seeded sequence from this step on
+                arm.controller.disturbance = configs[arm.name].disturbance()
+        if new.home_gain != old.home_gain:
+            self.fltve.home_gain = new.home_gain  # the pull toward q(t₀), from the next step
 
     def set_task_view(self, name: str, task, restart_drift: bool) -> None:
         """Describe FLTVE's layer-4 task for the page and restart the task drift: from q(t₀)
