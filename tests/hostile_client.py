@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import math
 import re
 import sys
 import time
@@ -29,41 +28,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import msgspec
-import viser
-import zstandard
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
-
-SUBPROTOCOL = f"viser-v{viser.__version__}"
-_DECOMPRESS = zstandard.ZstdDecompressor()
-
-
-def decode_window(raw: bytes) -> list[dict]:
-    """The messages of one server window (``_message_producer``'s framing)."""
-    size = int.from_bytes(raw[:8], "little")
-    compressed = int.from_bytes(raw[8:16], "little")
-    inner = _DECOMPRESS.decompress(raw[16 : 16 + compressed], max_output_size=size)
-    return list(msgspec.msgpack.decode(inner)["messages"])
-
-
-@dataclass
-class Control:
-    """A GUI element as the page knows it: its uuid, kind, props and current value."""
-
-    uuid: str
-    kind: str
-    props: dict
-    value: Any = None
-
-    @property
-    def label(self) -> str:
-        return str(self.props.get("label", ""))
-
-    @property
-    def content(self) -> str:
-        """A markdown element's text (viser's prop ``_markdown``)."""
-        return str(self.props.get("_markdown", ""))
-
+from wire import SUBPROTOCOL, Control, decode_window  # the protocol as the session tests speak it
 
 @dataclass
 class WireClient:
