@@ -2,8 +2,8 @@
 
 Cold start: with ``background=True`` (what ``fltve-lab serve`` uses) the page is served at once
 and says "preparing the controllers …" while a preparing thread builds the engine, whose first
-build compiles the numba kernels (~9 s with an empty cache); the controls, Play included, appear
-when it is done (``LabServer.ready``).
+build compiles the numba kernels (5–30 s with an empty cache, a warm start under a second); the
+controls, Play included, appear when it is done (``LabServer.ready``).
 
 Threads: each engine steps its controllers (:mod:`fltve_lab.lab.engine`); one display thread
 pushes scene, charts and readouts at :data:`DISPLAY_HZ` inside ``server.atomic()``, whatever ι
@@ -459,6 +459,17 @@ class LabServer:
         self.display_errors += 1
         self.last_display_error = view.last_error
         return False
+
+    @property
+    def display_running(self) -> bool:
+        """Whether the display thread is alive (it never dies of a frame's error)."""
+        return self._display is not None and self._display.is_alive()
+
+    @property
+    def preparing(self) -> bool:
+        """Whether the background thread that builds the first engine is still at work."""
+        preparer = getattr(self, "_preparer", None)
+        return preparer is not None and preparer.is_alive()
 
     def display_rate(self) -> float:
         """The lecture lab's refresh rate (Hz) over the last ~2 s (``shared`` only; 0 else)."""
