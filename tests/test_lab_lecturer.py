@@ -12,6 +12,7 @@ import time
 import zipfile
 
 import numpy as np
+import pytest
 import viser
 from viser import _messages
 
