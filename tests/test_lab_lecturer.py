@@ -203,4 +203,4 @@ def test_the_readout_state_follows_the_clock_and_a_failure():
     assert arm_state(Arm(), playing=True) == "running"
     failed = Arm()
     failed.failure = "FLTVE (18) paused: diverged"
-    assert "paused (failed)" in arm_state(failed, playing=True)
+    assert ">failed<" in arm_state(failed, playing=True)

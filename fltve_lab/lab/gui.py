@@ -155,12 +155,11 @@ def _cycle_drift(arm) -> str:
 
 
 def arm_state(arm, playing: bool) -> str:
-    """A controller's state as the readout says it: "paused (failed)" in red after a failed step
+    """A controller's state as the readout says it: "failed" in red after a failed step
     (it stays paused when the clock plays), else "paused" whenever the lab's clock is stopped
-    (Pause, Step, a fresh start) and "running" only while it plays (it said "running" while the
-    lab was paused: issue 15)."""
+    (Pause, Step, a fresh start) and "running" only while it plays."""
     if arm.failure:
-        return _red("paused (failed)")
+        return _red("failed")  # one short word: a wrapped cell would move every control below
     return "running" if playing else "paused"
 
 

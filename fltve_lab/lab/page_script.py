@@ -1,4 +1,4 @@
-"""Accessible names for viser's sliders and tooltips that close on a click (issue 15).
+"""Accessible names for viser's sliders and tooltips that close on a click.
 
 viser 1.1.1's client (``viser/client/src/components/Slider.tsx`` and ``common.tsx``) labels a
 control with ``<label for=uuid>``, which names dropdowns, checkboxes and number inputs (their
