@@ -136,7 +136,7 @@ def test_page_labels_cover_every_baseline():
 def test_the_page_draws_each_baseline_in_its_colour_with_its_own_lines(planar6):
     from fltve_lab.lab.app import serve
     from fltve_lab.lab.plots import log_error
-    from fltve_lab.lab.scene import COLORS
+    from fltve_lab.lab.arm_meshes import COLORS
 
     lab = serve(planar6, port=0, block=False, shared=True, draw="server")
     try:

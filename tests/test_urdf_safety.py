@@ -20,7 +20,7 @@ import yourdfpy
 import fltve_lab.model.kinematics as kinematics_module
 import fltve_lab.model.urdf_safety as urdf_safety
 from fltve_lab.errors import RobotError
-from fltve_lab.lab.scene import urdf_model
+from fltve_lab.lab.arm_meshes import urdf_model
 from fltve_lab.model.robots import example_robot_data_root, load_robot
 from fltve_lab.model.urdf_safety import (
     MAX_URDF_ELEMENTS,

@@ -23,7 +23,8 @@ from fltve_lab.lab.arms import ARM_LABELS
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.export import EXPORT_NAME, export_zip
 from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
-from fltve_lab.lab.scene import LAYOUTS, LEGEND, SIDE_BY_SIDE
+from fltve_lab.lab.layout import LAYOUTS, SIDE_BY_SIDE
+from fltve_lab.lab.scene import LEGEND
 from fltve_lab.lab.security import TESTED_VISER, HardeningError
 from fltve_lab.lab.settings import DT_CHOICES, HOME_GAIN_MAX, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot

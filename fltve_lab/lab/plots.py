@@ -17,7 +17,7 @@ import viser
 
 from fltve_lab.lab.arms import ARM_LABELS
 from fltve_lab.lab.charts import StripChart, axis
-from fltve_lab.lab.scene import COLORS
+from fltve_lab.lab.arm_meshes import COLORS
 from fltve_lab.lab.slack import SlackPlots
 from fltve_lab.lab.snapshot import LabSnapshot, TaskView
 

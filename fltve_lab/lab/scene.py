@@ -10,39 +10,27 @@ the scene never asks the engine anything.
 
 from __future__ import annotations
 
-import io
 import math
-import threading
 from collections import deque
 from collections.abc import Callable
 
 import numpy as np
 import viser
-import yourdfpy
-from viser.extras import ViserUrdf
 
-from fltve_lab.errors import ConfigurationError, FltveError
+from fltve_lab.errors import ConfigurationError
+from fltve_lab.lab.arm_meshes import COLORS, UrdfArm, arm_scale
 from fltve_lab.lab.arms import ARM_LABELS
+from fltve_lab.lab.camera import FOV_DEG, camera_pose
+from fltve_lab.lab.layout import LAYOUTS, SIDE_BY_SIDE, side_direction, side_spacing
+from fltve_lab.lab.region import band_region, drag_warning_text, reach_circle, region_usable
 from fltve_lab.lab.settings import TARGET_PATH
-from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot, RobotView, robot_view
-from fltve_lab.model.kinematics import JointPlacements, PlanarArm, parse_axes
-from fltve_lab.model.limits import BandWorkspace, band_workspace
+from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot, robot_view
+from fltve_lab.model.kinematics import parse_axes
+from fltve_lab.model.limits import BandWorkspace
 from fltve_lab.model.robots import Robot
-from fltve_lab.model.urdf_safety import filename_handler
 
-__all__ = ["LabScene", "COLORS", "LEGEND", "LAYOUTS", "OVERLAY", "SIDE_BY_SIDE", "urdf_model", "camera_pose",
-           "side_spacing", "is_planar"]
+__all__ = ["LabScene", "LEGEND", "is_planar"]
 
-COLORS = {
-    "fltve": (31, 119, 180),
-    "conventional": (148, 103, 189),
-    "qp": (0, 170, 200),
-    "desired": (44, 160, 44),
-    "at_limit": (255, 150, 0),
-    "beyond": (220, 20, 20),
-}
-"""RGB colours shared by the scene and the plots (FLTVE blue, conventional purple, QP IK cyan,
-l_d green)."""
 
 LEGEND = (
     "<small>**Scene**: solid blue arm = FLTVE; purple ghost = conventional (19); cyan ghost = QP IK "
@@ -54,116 +42,8 @@ LEGEND = (
 )
 """What the scene's colours mean (shown in the page)."""
 
-SIDE_BY_SIDE = "side by side"
-OVERLAY = "overlay"
-LAYOUTS = (SIDE_BY_SIDE, OVERLAY)
-"""How the baseline arms are placed: beside FLTVE (each with its own copy of the path, target,
-trace and limit marks; at t₀ the arms coincide, so an overlay shows one arm) or on top of it.
-Side by side is the default: from the back row of a lecture room two arms apart read at once,
-where the overlay's ghost is hard to see until the controllers differ."""
-
-FOV_DEG = 50.0
-"""The camera's vertical field of view (degrees)."""
-
-SIDE_GAP = 0.25
-"""Clear gap between two side-by-side work areas, as a fraction of the arm's reach."""
-
-REGION_SAMPLES = 40000
-"""Joint draws for the drag target's reachable region: about a fifth survive the posture task on
-planar6 (7500 points, 0.06 s); the distance to the region's edge then varies by < 0.03 m between seeds."""
-
-GHOST_OPACITY = 0.4
 TRACE_SECONDS = 30.0
 """Only the last this many simulated seconds of the end-effector traces are drawn."""
-
-
-_MODELS: dict[int, tuple[Robot, yourdfpy.URDF]] = {}
-_MODELS_LOCK = threading.Lock()
-_MODELS_KEPT = 8
-
-
-def shared_urdf_model(robot: Robot) -> yourdfpy.URDF:
-    """The robot's yourdfpy model, loaded once and shared by every tab's scene.
-
-    Safe to share because the scene never poses it (no ``update_cfg``): the joint frames are
-    placed from :class:`~fltve_lab.model.kinematics.JointPlacements`, so the model is only read, at
-    its zero configuration, when a tab's meshes are built.
-    """
-    with _MODELS_LOCK:
-        kept = _MODELS.get(id(robot))
-        if kept is not None and kept[0] is robot:
-            return kept[1]
-        model = urdf_model(robot)
-        if len(_MODELS) >= _MODELS_KEPT:
-            _MODELS.pop(next(iter(_MODELS)))
-        _MODELS[id(robot)] = (robot, model)
-        return model
-
-
-def urdf_model(robot: Robot) -> yourdfpy.URDF:
-    """A yourdfpy model of the robot's (already safety-checked) URDF, meshes resolved."""
-    handler = None
-    if robot.urdf_dir is not None:
-        # Not yourdfpy's magic handler: it also looks in the cwd and every parent folder, so a
-        # mesh missing from the robot folder could be read from outside it.
-        handler = filename_handler(robot.urdf_dir)
-    return yourdfpy.URDF.load(
-        io.BytesIO(robot.urdf_text.encode("utf-8")),  # lxml refuses str with an encoding line
-        build_scene_graph=True,
-        load_meshes=True,
-        filename_handler=handler,
-        mesh_dir=str(robot.urdf_dir or ""),
-    )
-
-
-def camera_pose(points: np.ndarray, planar: bool, fov: float,
-                aspect: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(position, look_at, up) that frames ``points`` (k × 3, metres) and the base in a view
-    of vertical field of view ``fov`` (rad) and width/height ``aspect``.
-
-    A planar arm lies in the x–y plane: look down on it from +z, tilted 20° towards −y so the
-    page reads like a table seen from the front. A spatial arm is seen from the front-right.
-    The distance is the least at which every point projects inside the view with a 10 % margin
-    on each side, for the tab's own canvas (``aspect`` from its camera: a 1024 × 768 window
-    leaves a 336 × 768 view between the panels, where a fit to the height cut the arm off);
-    None assumes a view 0.6 times as wide as high (a tab whose canvas is not known yet).
-    """
-    points = np.vstack([points, np.zeros(3)])
-    if planar:
-        tilt = math.radians(20.0)
-        direction = np.array([0.0, -math.sin(tilt), math.cos(tilt)])
-    else:
-        direction = np.array([1.0, -0.8, 0.6]) / np.linalg.norm([1.0, -0.8, 0.6])
-    up = np.array([0.0, 0.0, 1.0])
-    right = np.cross(up, direction)
-    right /= np.linalg.norm(right)
-    screen_up = np.cross(direction, right)
-    x, y = points @ right, points @ screen_up
-    # centre the box the points span on the screen, then back off until it fits
-    center = 0.5 * (x.min() + x.max()) * right + 0.5 * (y.min() + y.max()) * screen_up
-    center += float(np.mean(points @ direction)) * direction
-    relative = points - center
-    depth = relative @ direction  # towards the camera
-    tan_v = math.tan(0.5 * fov) / 1.1
-    tan_h = tan_v * (0.6 if aspect is None or not math.isfinite(aspect) or aspect <= 0 else aspect)
-    needed = np.maximum(np.abs(relative @ right) / tan_h, np.abs(relative @ screen_up) / tan_v) + depth
-    distance = max(float(needed.max()), 1.0)
-    return center + distance * direction, center, up
-
-
-def side_spacing(points: np.ndarray, reach: float, planar: bool) -> float:
-    """Sideways distance (m, along +x) between the arms shown side by side.
-
-    The width of the work area (the arm at q(t₀), its path and its base: ``points``) plus a
-    clear gap of :data:`SIDE_GAP` × reach, so the two arms, their paths and traces never
-    overlap while each stays near its start (a controller that swings far, e.g. to a dragged
-    target, may still cross into the neighbour's area).
-    """
-    points = np.vstack([points, np.zeros(3)])
-    width = float(np.ptp(points[:, 0]))
-    if not planar:  # seen from the front-right, depth along y also takes screen width
-        width = max(width, float(np.ptp(points[:, 1])))
-    return width + SIDE_GAP * reach
 
 
 def is_planar(robot: Robot) -> bool:
@@ -178,123 +58,12 @@ def _segments(points: np.ndarray) -> np.ndarray:
     return np.stack([points[:-1], points[1:]], axis=1).astype(np.float32)
 
 
-def _clip_zero(lower: float | None, upper: float | None) -> float:
-    """0 clipped into [lower, upper] (either may be missing)."""
-    value = 0.0 if lower is None else max(0.0, lower)
-    return value if upper is None else min(value, upper)
-
-
-def _scale(view: RobotView) -> float:
-    """Mean link length at q(t₀), metres: the size of markers, grid cells and the gizmo."""
-    return float(np.mean(np.linalg.norm(np.diff(view.link_points0, axis=0), axis=1))) or 1.0
-
-
-class _Arm:
-    """One rendered arm: its URDF meshes, joint frames and limit spheres.
-
-    The meshes come from viser's :class:`ViserUrdf`; their joint frames are placed from the
-    core's kinematics (:class:`~fltve_lab.model.kinematics.JointPlacements`, pinocchio) rather
-    than by ``ViserUrdf.update_cfg``, whose yourdfpy forward kinematics cost ~2.5 ms per arm
-    and frame. Only frames of moving joints are sent, and only their orientation for a
-    revolute joint (its origin does not move in the parent link).
-
-    Attributes:
-        name: The controller it shows ("fltve", "conventional", "qp").
-        ghost_rgba: Its translucent colour (r, g, b, opacity in 0..1), or None for FLTVE (opaque, its blue).
-    """
-
-    def __init__(self, target, view: RobotView, name: str, ghost: bool):
-        robot = view.robot
-        self.name = name
-        self.root = target.scene.add_frame(f"/{name}", show_axes=False)
-        colour = tuple(c / 255 for c in COLORS[name])
-        override = (*colour, GHOST_OPACITY) if ghost else colour
-        self.ghost_rgba = override if ghost else None
-        model = shared_urdf_model(robot)
-        self.urdf = ViserUrdf(target, model, root_node_name=f"/{name}", mesh_color_override=override)
-        joints = list(model.joint_map.values())
-        frames = getattr(self.urdf, "_joint_frames", None)
-        if not isinstance(frames, list) or len(frames) != len(joints):
-            raise RuntimeError(  # viser moved ViserUrdf's frames (an upgrade): fail loudly
-                f"viser {viser.__version__}: ViserUrdf no longer keeps one joint frame per URDF joint "
-                "in _joint_frames (tested with viser 1.1.1)")
-        moving = [i for i, joint in enumerate(joints) if joint.type != "fixed"]
-        self._all_frames = frames
-        self._all_placements = JointPlacements(robot.urdf_text, [(j.name, j.parent, j.child) for j in joints],
-                                               view.joint_names)
-        self._frames = [frames[i] for i in moving]
-        self._prismatic = np.array([joints[i].type == "prismatic" for i in moving])
-        self._placements = JointPlacements(robot.urdf_text, [(joints[i].name, joints[i].parent, joints[i].child)
-                                                              for i in moving], view.joint_names)
-        size = 0.09 * _scale(view)
-        self.marks = [
-            target.scene.add_icosphere(f"/marks/{name}/{i}", radius=size, color=COLORS["at_limit"], visible=False)
-            for i in range(view.n)
-        ]
-        self._state: list[tuple[bool, bool]] = [(False, False)] * len(self.marks)
-        self._sent_q: np.ndarray | None = None
-        self.offset = np.zeros(3)
-
-    def place(self, offset: np.ndarray) -> None:
-        """Move the whole arm (meshes and limit marks) by ``offset`` (m): side by side."""
-        offset = np.asarray(offset, dtype=float)
-        if np.array_equal(offset, self.offset):
-            return
-        self.offset = offset.copy()
-        self.root.position = tuple(float(v) for v in offset)  # the marks follow at the next update
-
-    def remove(self) -> None:
-        """Take the arm out of the scene (before another robot is drawn).
-
-        Removing the root frame removes the whole URDF under it (viser removes descendants);
-        ``ViserUrdf.remove`` would remove some nodes twice and warn.
-        """
-        self.root.remove()
-        for mark in self.marks:
-            mark.remove()
-
-    def update(self, q: np.ndarray, joints: np.ndarray, at_limit: np.ndarray, beyond: np.ndarray, show: bool) -> None:
-        if self._sent_q is None:  # first frame: place every joint frame, fixed ones included
-            wxyz, xyz = self._all_placements.local(q)
-            for frame, rotation, position in zip(self._all_frames, wxyz, xyz):
-                frame.wxyz = rotation
-                frame.position = position
-            self._sent_q = q.copy()
-        elif not np.array_equal(q, self._sent_q):
-            wxyz, xyz = self._placements.local(q)
-            for frame, rotation, position, prismatic in zip(self._frames, wxyz, xyz, self._prismatic):
-                frame.wxyz = rotation
-                if prismatic:
-                    frame.position = position
-            self._sent_q = q.copy()
-        for i, mark in enumerate(self.marks):
-            state = (bool(at_limit[i]) and show, bool(beyond[i]))
-            if state[0]:
-                mark.position = joints[i] + self.offset
-            if state != self._state[i]:
-                mark.visible = state[0]
-                mark.color = COLORS["beyond"] if state[1] else COLORS["at_limit"]
-                self._state[i] = state
-
-
-def _reach_circle(view: RobotView, center: np.ndarray) -> np.ndarray:
-    """The circle of radius REACH_FRACTION × reach around the base, through the target's
-    height for a spatial arm (in the x–y plane for a planar one), as a closed polyline."""
-    angles = np.linspace(0.0, 2 * math.pi, 97)
-    radius = REACH_FRACTION * view.reach
-    z = view.base[2] if view.planar else center[2]
-    height = z - view.base[2]
-    radius = math.sqrt(max(radius**2 - height**2, 0.0))
-    return np.column_stack([view.base[0] + radius * np.cos(angles), view.base[1] + radius * np.sin(angles),
-                            np.full(angles.size, z)])
-
-
 class LabScene:
     """Builds the scene and redraws it from snapshots; a snapshot with another robot (the
     robot dropdown) or other arms (the baseline control) removes the arms and draws the URDF
     once per arm, with a new camera for a new robot.
 
-    Side by side (:data:`LAYOUTS`), each baseline arm stands :func:`side_spacing` further along
+    Side by side (:data:`~fltve_lab.lab.layout.LAYOUTS`), each baseline arm stands :func:`~fltve_lab.lab.layout.side_spacing` further along
     +x with its own copy of the desired path and target, and its trace and limit marks move
     with it; a label over each arm names its controller. The camera frames every arm for the
     tab's own canvas (its aspect as the tab reports it), and is framed again when the canvas
@@ -354,10 +123,10 @@ class LabScene:
         self._robot = view.robot
         self._names = tuple(arm.name for arm in snapshot.arms)
         self._planar = view.planar
-        scale = self._size = _scale(view)
+        scale = self._size = arm_scale(view)
         self._grid = server.scene.add_grid("/grid", width=60 * scale, height=40 * scale, cell_size=0.5 * scale,
                                            section_size=scale, plane="xy", position=(0.0, 0.0, -0.06 * scale))
-        self._arms = [_Arm(server, view, arm.name, ghost=i > 0) for i, arm in enumerate(snapshot.arms)]
+        self._arms = [UrdfArm(server, view, arm.name, ghost=i > 0) for i, arm in enumerate(snapshot.arms)]
         # l_d(t) is drawn wide and the traces thin on top: where tracking is exact (errors of
         # 1e-9 m) both traces lie inside the green band instead of hiding it.
         self._desired = server.scene.add_line_segments("/path/desired", _segments(snapshot.target_scene[None]),
@@ -387,7 +156,7 @@ class LabScene:
                                    font_screen_scale=1.6, visible=False)
             for arm in snapshot.arms
         ]
-        self._reach = server.scene.add_line_segments("/path/reach", _segments(_reach_circle(view, snapshot.target_scene)),
+        self._reach = server.scene.add_line_segments("/path/reach", _segments(reach_circle(view, snapshot.target_scene)),
                                                      (150, 200, 150), thickness=1.5, thickness_units="screen",
                                                      visible=False)
         self._cloud = server.scene.add_point_cloud("/path/band_region", np.zeros((1, 3), np.float32),
@@ -438,22 +207,9 @@ class LabScene:
         return [i * direction for i in range(len(self._arms))]
 
     def _side_direction(self) -> np.ndarray:
-        """Beside (+x) or, in a tall narrow view, below (−y, planar arms): whichever lets the
-        camera come closer, i.e. shows the arms larger. A 1024 × 768 window leaves a view of
-        336 × 768 px between the panels, where two arms next to each other would be tiny."""
-        across = np.array([self._spacing, 0.0, 0.0])
-        if not self._planar or len(self._arms) < 2:
-            return across
-        height = float(np.ptp(np.vstack([self._reach_points, np.zeros(3)])[:, 1]))
-        down = np.array([0.0, -(height + SIDE_GAP * self._arm_reach), 0.0])
-        fov = math.radians(FOV_DEG)
-
-        def distance(direction: np.ndarray) -> float:
-            points = np.vstack([self._reach_points + i * direction for i in range(len(self._arms))])
-            position, look_at, _ = camera_pose(points, self._planar, fov, self._aspect)
-            return float(np.linalg.norm(position - look_at))
-
-        return down if distance(down) < distance(across) else across
+        """Beside or below FLTVE (:func:`~fltve_lab.lab.layout.side_direction`) for this arm and canvas."""
+        return side_direction(self._reach_points, self._spacing, self._arm_reach, self._planar, len(self._arms),
+                              self._aspect)
 
     def _place(self, layout: str) -> None:
         """Put every arm, its trace, its path copy and its label where ``layout`` wants them."""
@@ -597,7 +353,7 @@ class LabScene:
         self._wanted_baseline = bool(visible)  # a plain attribute write: the display thread applies it
 
     def set_layout(self, layout: str) -> None:
-        """"side by side" or "overlay" (:data:`LAYOUTS`), applied at the next update.
+        """"side by side" or "overlay" (:data:`~fltve_lab.lab.layout.LAYOUTS`), applied at the next update.
 
         Raises:
             ConfigurationError: Any other value (the choices are named).
@@ -619,54 +375,27 @@ class LabScene:
 
     def _update_region(self, snapshot: LabSnapshot, target_mode: bool) -> None:
         """Draw the region FLTVE can reach inside its band for the drag target (planar arms)."""
-        view = snapshot.robot
-        kinematics = view.robot.kinematics
-        # Only analytic planar kinematics (pure numpy, no shared state) are evaluated here, in
-        # the display thread; a pinocchio model belongs to the engine thread.
-        usable = target_mode and isinstance(kinematics, PlanarArm)
-        task = snapshot.task
-        holonomic = task.A.shape[0] > 0 and not np.any(task.B) and not np.any(task.d)
-        key = (snapshot.epoch, task.name) if usable else None
+        key = (snapshot.epoch, snapshot.task.name) if region_usable(snapshot, target_mode) else None
         if key == self._region_key:
             return
         self._region_key = key
         self._region = None
         self.drag_warning = None
-        if key is None:
+        drawn = band_region(snapshot) if key is not None else None
+        if drawn is None:
             self._cloud.visible = False
             return
-        try:
-            region = band_workspace(kinematics, snapshot.lower, snapshot.upper,
-                                    task_rows=task.A if holonomic else None, anchor=snapshot.arms[0].q,
-                                    samples=REGION_SAMPLES)
-        except FltveError:
-            self._cloud.visible = False
-            return
-        axes = parse_axes(view.robot.axes)
-        points = np.tile(np.asarray(snapshot.target_scene, dtype=float), (region.points.shape[0], 1))
-        points[:, axes] = region.points
-        self._region = region
-        self._region_task = task.quantity if holonomic else None
+        self._region, self._region_task, points = drawn
         self._cloud.points = points.astype(np.float32)
         self._cloud.colors = np.tile(np.array([[150, 210, 150]], np.uint8), (points.shape[0], 1))
         self._cloud.visible = True
 
     def _check_drag(self, position: np.ndarray) -> None:
         """Set :attr:`drag_warning` while the dragged target lies outside the band's region."""
-        region = self._region
-        if region is None or self._robot is None:
+        if self._region is None or self._robot is None:
             self.drag_warning = None
             return
-        axes = parse_axes(self._robot.axes)
-        point = np.asarray(position, dtype=float)[axes]
-        if region.reachable(point):
-            self.drag_warning = None
-            return
-        held = f" with {self._region_task} held (layer 4)" if self._region_task else ""
-        self.drag_warning = (
-            f"**Target outside FLTVE's reach inside its band**: {region.distance(point):.2f} m beyond the green dots "
-            f"(what the joints reach inside q⁻ ≤ q ≤ q⁺{held}). Released here, FLTVE cannot follow without "
-            "leaving its band; widen the band or turn the task off to reach it.")
+        self.drag_warning = drag_warning_text(self._region, self._region_task, self._robot.axes, position)
 
     # ------------------------------------------------------------------ frames
 
