@@ -274,7 +274,7 @@ def test_page_shows_an_exception_in_a_step_and_keeps_serving(faulty_lab, planar6
     expected = f"FLTVE (18) paused: RuntimeError: {FAULT}"
     assert snapshot.arms[0].failure == expected
     assert eventually(lambda: expected in page_alert(lab)), lab.gui.alert.content
-    assert eventually(lambda: "paused" in lab.gui.readouts.content)
+    assert eventually(lambda: "<b>failed</b>" in lab.gui.readouts.content)
     assert lab.engine.running
     assert_still_serving(lab, client)
     kinematics.mode = None

@@ -166,7 +166,7 @@ def test_injected_failure_pauses_with_a_message_and_the_server_keeps_serving(pla
         assert f"RuntimeError: {FAULT}" in snapshot.arms[0].failure
         assert snapshot.step == 20 and not snapshot.playing
         assert eventually(lambda: lab.gui.alerts and "FLTVE (18) paused" in lab.gui.alert.content)
-        assert "paused" in lab.gui.readouts.content
+        assert "<b>failed</b>" in lab.gui.readouts.content  # the failed arm's state
         with urllib.request.urlopen(lab.url, timeout=5) as response:
             assert response.status == 200
         kinematics.armed = False
