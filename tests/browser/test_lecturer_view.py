@@ -162,9 +162,15 @@ def test_dragging_the_target_outside_the_band_warns_before_release(lab, browser,
     page.mouse.move(*goal, steps=12)
     warning = page.get_by_text("Target outside FLTVE's reach inside its band")
     expect(warning).to_be_visible(timeout=60_000)  # the button is still down
-    shown = re.search(r"([\d.]+) m beyond the green dots", page.get_by_text("m beyond the green dots").inner_text())
-    dragged = np.asarray(view.scene._gizmo.position, dtype=float)
-    np.testing.assert_allclose(float(shown.group(1)), region.distance(dragged[:2]), atol=0.006)
+    # The text follows the gizmo at the panel's refresh rate: wait for the one of its last position.
+    for _ in range(300):
+        shown = float(re.search(r"([\d.]+) m beyond the green dots",
+                                page.get_by_text("m beyond the green dots").inner_text()).group(1))
+        expected = region.distance(np.asarray(view.scene._gizmo.position, dtype=float)[:2])
+        if abs(shown - expected) <= 0.006:
+            break
+        page.wait_for_timeout(100)
+    np.testing.assert_allclose(shown, expected, atol=0.006)
     page.mouse.up()
     page.mouse.move(*grab)  # back inside: the warning goes
     page.mouse.down()
