@@ -19,6 +19,7 @@ from fltve_lab.lab.lecture import VIEWER_NOTE
 from fltve_lab.lab.server import LabServer
 from fltve_lab.lab.sessions import SessionIds, full_message, idle_message, release_memory
 from fltve_lab.lab.settings import LabSettings
+from tests.doubles import eventually
 from tests.wire import Tab, http_get, open_tab
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -171,8 +172,9 @@ def test_an_idle_session_is_closed_with_a_message_and_its_memory_freed(planar6, 
         gc.collect()
         baseline = _rss_mb()
         engines = run(cycle(6))
-        gc.collect()
-        assert all(ref() is None for ref in engines), "a closed session's engine is freed"
+        # An engine's thread and the display's round in progress let go of it once they end.
+        assert eventually(lambda: gc.collect() >= 0 and all(ref() is None for ref in engines)), \
+            "a closed session's engine is freed"
         first = _rss_mb()
         run(cycle(6))
         gc.collect()
