@@ -13,7 +13,8 @@ The least invasive fix is a small script the lab sends each page through viser's
 ``RunJavascriptMessage`` (how viser itself installs plotly.js; same origin, so the page's
 Content-Security-Policy, which confines connections, is untouched): it names every slider's
 thumb and number box from the visible label, and hides tooltips from a press until the
-pointer moves to another control. It depends on viser 1.1.1's DOM (label → slider root →
+pointer moves to another control; it also darkens the control labels (viser's "dimmed" grey is
+below normal contrast guidelines). It depends on viser 1.1.1's DOM (label → slider root →
 thumb and number box in one row): :func:`install_page_script` refuses another viser version
 loudly, and ``tests/browser/test_lecturer_view.py`` reads the names through Playwright's
 accessibility tree, so a client that changes its DOM fails that test.
@@ -28,13 +29,16 @@ from viser import _messages
 
 from fltve_lab.lab.security import HardeningError
 
-__all__ = ["PAGE_SCRIPT", "PAGE_SCRIPT_VISER", "install_page_script", "NUMBER_BOX_SUFFIX"]
+__all__ = ["PAGE_SCRIPT", "PAGE_SCRIPT_VISER", "install_page_script", "NUMBER_BOX_SUFFIX", "LABEL_COLOR"]
 
 PAGE_SCRIPT_VISER = ("1.1.1",)
 """viser versions whose client DOM :data:`PAGE_SCRIPT` was written against."""
 
 NUMBER_BOX_SUFFIX = ", value"
 """A slider's number box is named "<label>, value" (the thumb: "<label>")."""
+
+LABEL_COLOR = "#3b4147"
+"""Control labels' colour (10.4:1 on white; viser's "dimmed" grey is 3.3:1)."""
 
 PAGE_SCRIPT = r"""
 (() => {
@@ -77,7 +81,10 @@ PAGE_SCRIPT = r"""
 
   // Tooltips: hidden from a press until the pointer enters another control.
   const style = document.createElement("style");
-  style.textContent = "html.fltve-pressed .mantine-Tooltip-tooltip { display: none !important; }";
+  // Control labels: viser draws them in Mantine's "dimmed" grey (#868e96, 3.3:1 on white, below
+  // the 4.5:1 of WCAG AA for text this size); LABEL_COLOR reads from the back of a room.
+  style.textContent = "html.fltve-pressed .mantine-Tooltip-tooltip { display: none !important; }\n"
+    + "label[for] { color: __LABEL_COLOR__; }";
   document.head.appendChild(style);
   let pressed = null;
   const controlOf = (element) => {
@@ -98,7 +105,7 @@ PAGE_SCRIPT = r"""
     }
   }, true);
 })();
-""".replace("__SUFFIX__", NUMBER_BOX_SUFFIX)
+""".replace("__SUFFIX__", NUMBER_BOX_SUFFIX).replace("__LABEL_COLOR__", LABEL_COLOR)
 """Runs once per page (a second copy returns at once); ``window.__fltveLabPage.named`` counts
 the sliders it named (read by the browser test)."""
 

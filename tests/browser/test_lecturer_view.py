@@ -207,6 +207,24 @@ def test_sliders_and_number_boxes_have_names_and_a_press_closes_a_tooltip(lab, b
     expect(page.locator(".mantine-Tooltip-tooltip", has_text="The paper varies ι at a fixed h")).to_be_visible(timeout=30_000)
 
 
+def _relative_luminance(rgb: tuple[float, float, float]) -> float:
+    """WCAG 2 relative luminance of an sRGB colour (0–255 channels)."""
+    linear = [c / 12.92 if c <= 0.03928 else ((c + 0.055) / 1.055) ** 2.4 for c in np.asarray(rgb) / 255.0]
+    return 0.2126 * linear[0] + 0.7152 * linear[1] + 0.0722 * linear[2]
+
+
+def test_control_labels_meet_the_normal_text_contrast(lab, browser, tabs):
+    """Medium item: viser draws control labels in Mantine's "dimmed" grey (3.3:1 on the white
+    panel); a lecture's back row needs at least WCAG AA's 4.5:1 for text of this size."""
+    page, view, client, engine = _open(browser, lab, 1600, 1000, tabs)
+    expect(page.get_by_role("slider", name="λ (1/s)", exact=True)).to_have_count(1, timeout=60_000)
+    for label in ("λ (1/s)", "Speed (sim s / wall s)", "Path l_d(t)", "Posture task Σq̇ = 0 (layer 4)"):
+        colour = page.locator("label[for]", has_text=label).first.evaluate("e => getComputedStyle(e).color")
+        rgb = tuple(float(v) for v in re.findall(r"[\d.]+", colour)[:3])
+        ratio = (1.0 + 0.05) / (_relative_luminance(rgb) + 0.05)  # on the panel's white
+        assert ratio >= 4.5, f"{label!r} is drawn in {colour}: contrast {ratio:.2f}:1 on white"
+
+
 def test_at_1024x768_every_arm_lies_inside_the_3d_view(lab, browser, tabs):
     """Item 4: the 336-px view between the panels used to cut the arm off; now the camera is
     framed for the tab's own canvas and the arms stand one below the other there."""
