@@ -38,7 +38,11 @@ CASES = {
     # 2 s: later a slack grazes zero as the band closes in and rounding grows by cond(W) (the
     # structured and the literal solve part at 1e-2 by 4 s, as both numpy solvers did before).
     "fltve-lock-shrinking": {"task": "lock:2", "limits": "shrinking", "duration": 2.0},
-    "fltve-couple-oscillating": {"task": "couple:1,2", "limits": "oscillating", "duration": 4.0},
+    # 1.8 s: from about 1.82 s, with θ₅ near 0.03, the two parts grow ×3-10 a step from 1e-14
+    # (while cond(W) stays ≈ 25): the run is locally sensitive, so where it ends up by 4 s
+    # depends on the pinv's last-bit rounding, which changes with the LAPACK build (2.2e-10 by
+    # 4 s with numpy 2.4.6's; it passed at 4 s with the build CI installed before).
+    "fltve-couple-oscillating": {"task": "couple:1,2", "limits": "oscillating", "duration": 1.8},
     "fltve-circle": {"path": "circle"},
     "fltve-target": {"path": "target"},
     # 0.7 s: then slacks pass through zero (γ(t₀) = 1 ≫ √width) and each crossing is a
