@@ -72,8 +72,9 @@ class Watcher(threading.Thread):
         version = -1
         deadline = time.monotonic() + 2 * TIME_LIMIT_S  # bounded even if the test misbehaves
         while not self.done.is_set() and time.monotonic() < deadline:
-            snapshot = self.engine.wait_newer(version, 0.2)
-            if snapshot.version == version:
+            try:
+                snapshot = self.engine.wait_for(lambda s, seen=version: s.version > seen, timeout=0.2)
+            except TimeoutError:
                 continue
             version = snapshot.version
             try:

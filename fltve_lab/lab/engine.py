@@ -118,8 +118,6 @@ class LabEngine:
         self._history = None  # the last decimated history published, of epoch _history_epoch
         self._history_epoch = -1
         self._history_at = -math.inf
-        self.busy_s = 0.0
-        """Wall seconds spent in :meth:`tick` so far (CPU share per session in the benchmarks)."""
         self._rebuild(self._settings)
         self._publish()
 
@@ -279,13 +277,6 @@ class LabEngine:
                 self._published.wait(left)
             return self._snapshot
 
-    def wait_newer(self, version: int, timeout: float) -> LabSnapshot:
-        """The latest snapshot once its version exceeds ``version``, or after ``timeout`` s."""
-        with self._published:
-            if self._snapshot.version <= version:
-                self._published.wait(timeout)
-            return self._snapshot
-
     # --------------------------------------------------------------- engine thread
 
     def _run_thread(self) -> None:
@@ -376,7 +367,6 @@ class LabEngine:
             pacer.playing = False
             return ERROR_BACKOFF_S  # never a hot retry loop
         work = self._clock() - started
-        self.busy_s += work
         pacer.worked(work)
         if self._has_requests():
             return 0.0
@@ -495,29 +485,11 @@ class LabEngine:
         if full or self._history is None or self._history_epoch != self._epoch:
             run.fold_all()
             self._history, self._history_epoch = run.recorder.history(), self._epoch
-        t = run.step * self._settings.dt
-        target = run.path.position(t)
-        run.lower, run.upper = run.band.bounds(t)
         self._version += 1
-        snapshot = LabSnapshot(
-            version=self._version,
-            epoch=self._epoch,
-            settings=self._settings,
-            step=run.step,
-            time=t,
-            target=target,
-            target_scene=run.to_scene(target),
-            lower=run.lower.copy(),
-            upper=run.upper.copy(),
-            arms=tuple(arm.view(run.kinematics, run.n, run.lower, run.upper, run.task_view, run.tolerance, target)
-                       for arm in run.arms),
-            history=self._history,
-            path_curve=run.path_curve,
+        snapshot = run.snapshot(
+            self._settings, version=self._version, epoch=self._epoch, history=self._history,
             stats=self._pacer.stats(self._settings.playing, self._settings.speed, run.any_alive()),
-            robot=run.robot_view,
-            task=run.task_view,
-            target_clamped=self._target_clamped and self._settings.path == TARGET_PATH,
-            message=self._message,
+            target_clamped=self._target_clamped and self._settings.path == TARGET_PATH, message=self._message,
         )
         with self._published:
             self._snapshot = snapshot

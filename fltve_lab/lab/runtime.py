@@ -23,7 +23,9 @@ from fltve_lab.lab.arms import ARM_LABELS, MAX_BATCH, ArmRun, limit_tolerance
 from fltve_lab.lab.pacing import TICK_S
 from fltve_lab.lab.recorder import Recorder
 from fltve_lab.lab.settings import NOISE_FIELDS, TARGET_PATH, LabSettings
-from fltve_lab.lab.snapshot import REACH_FRACTION, ArmRecord, RecordedRun, RobotView, TaskView, robot_view, task_view
+from fltve_lab.lab.snapshot import (
+    REACH_FRACTION, ArmRecord, LabSnapshot, RecordedRun, RobotView, TaskView, robot_view, task_view,
+)
 from fltve_lab.model.kinematics import parse_axes
 from fltve_lab.model.limits import JointLimits
 from fltve_lab.model.paths import Path, TargetPath
@@ -275,6 +277,19 @@ class Runtime:
         lower, upper = self.band.bounds(t)
         self.recorder.record(t, target, lower, upper, [arm.controller.state for arm in self.arms],
                              self.task_view.weights)
+
+    def snapshot(self, settings: LabSettings, **published) -> LabSnapshot:
+        """The run as it stands, for the page: the arms, the target and the band at the current
+        time (stored as :attr:`lower`, :attr:`upper`); ``published`` holds the fields the engine
+        keeps (version, epoch, history, stats, target_clamped, message)."""
+        t = self.step * settings.dt
+        target = self.path.position(t)
+        self.lower, self.upper = self.band.bounds(t)
+        arms = tuple(arm.view(self.kinematics, self.n, self.lower, self.upper, self.task_view, self.tolerance, target)
+                     for arm in self.arms)
+        return LabSnapshot(settings=settings, step=self.step, time=t, target=target, target_scene=self.to_scene(target),
+                           lower=self.lower.copy(), upper=self.upper.copy(), arms=arms, path_curve=self.path_curve,
+                           robot=self.robot_view, task=self.task_view, **published)
 
     def recorded_run(self, settings: LabSettings, path_scale: float) -> RecordedRun:
         """The recorded window at full resolution, for a download."""

@@ -69,6 +69,8 @@ __all__ = [
     "harden",
     "find_websocket_server",
     "TESTED_VISER",
+    "live_connections",
+    "request_path",
 ]
 
 #: viser versions whose internals this module was written against (checked by the tests).
@@ -136,16 +138,8 @@ class Guard(RequestPolicy):
             "share").
     """
 
-    def __init__(
-        self,
-        *,
-        port: int,
-        loopback_bind: bool,
-        allowed_origins: Sequence[str] = (),
-        token: str | None = None,
-        allow_share: bool = False,
-    ):
-        super().__init__(port=port, loopback_bind=loopback_bind, allowed_origins=allowed_origins, token=token)
+    def __init__(self, *, allow_share: bool = False, **policy: Any):
+        super().__init__(**policy)  # port, loopback_bind, allowed_origins, token
         self.allow_share = bool(allow_share)
         self.refusals: Counter[str] = Counter()
         self._lock = threading.Lock()
@@ -349,3 +343,20 @@ def harden(
 def _close_soon(connection: ServerConnection) -> None:
     """Close one connection from inside the server's event loop (policy violation, 1008)."""
     asyncio.ensure_future(connection.close(1008, "the lab's security settings changed; reconnect"))
+
+
+def live_connections(server: viser.ViserServer) -> dict:
+    """viser's map of client id → websockets connection (viser 1.1.x), checked loudly: it is
+    how a tab's URL path (its session id) reaches the lab."""
+    connections = getattr(getattr(server, "_websock_server", None), "_live_connections", None)
+    if not isinstance(connections, dict):
+        raise HardeningError(f"viser {viser.__version__} no longer keeps _websock_server._live_connections; "
+                             f"cannot tell which session a tab belongs to (tested with {', '.join(TESTED_VISER)})")
+    return connections
+
+
+def request_path(connections: dict, client_id: int) -> str:
+    """The URL path a tab connected with (``/`` if unknown): its session id, if any."""
+    connection = connections.get(client_id)
+    request = getattr(connection, "request", None)
+    return getattr(request, "path", "/") or "/"

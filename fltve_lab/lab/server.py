@@ -27,7 +27,7 @@ from fltve_lab.lab.lecture import Lecture, ReadOnlyEngine, disable_inputs
 from fltve_lab.lab.pacing import tick_period
 from fltve_lab.lab.policy import ServePolicy, page_url, serve_policy
 from fltve_lab.lab.routing import route
-from fltve_lab.lab.security import TESTED_VISER, Guard, HardeningError, harden
+from fltve_lab.lab.security import Guard, harden, live_connections, request_path
 from fltve_lab.lab.sessions import (
     GRACE_S,
     IDLE_S,
@@ -185,7 +185,7 @@ class LabServer:
                 self.server, token=token, allowed_origins=self.policy.allowed_origins, allow_share=allow_share
             )
             self.inputs = ClientInputs(self.server).install()
-            self._connections = _live_connections(self.server)
+            self._connections = live_connections(self.server)
             self.lecture = (Lecture(self.server, self.sessions, presenter_token, self._connections, local_presenter,
                                     gate=draw == "server")
                             if self.shared else None)
@@ -199,7 +199,6 @@ class LabServer:
                               else f"{self.url}{'&' if '?' in self.url else '?'}presenter={presenter_token}")
         self.display_errors = 0
         self.last_display_error: str | None = None
-        self.display_cpu_s = 0.0
         self._stop = threading.Event()
         self._display: threading.Thread | None = None
         self._prepared = threading.Lock()  # stop() and the end of _prepare never interleave
@@ -355,7 +354,7 @@ class LabServer:
             return
         if notice is not None:
             notice.remove()
-        path = _request_path(self._connections, client.client_id)
+        path = request_path(self._connections, client.client_id)
         session_id = self.sessions.ids.from_path(path)
         if self.shared and session_id is None:
             if self.draw == "server":
@@ -442,7 +441,6 @@ class LabServer:
                 self.display_errors += 1
                 self.last_display_error = f"{type(error).__name__}: {error}"
             session = view = views = snapshot = None  # hold no closed session while resting
-            self.display_cpu_s = _time.thread_time()
             work = _time.monotonic() - started
             rest = max(0.0, period - work)
             if self._behind():
@@ -495,18 +493,3 @@ class LabServer:
     def __exit__(self, *args) -> None:
         self.stop()
 
-
-def _live_connections(server: viser.ViserServer) -> dict:
-    """viser's map of client id → websockets connection (viser 1.1.x), checked loudly: it is
-    how a tab's URL path (its session id) reaches the lab."""
-    connections = getattr(getattr(server, "_websock_server", None), "_live_connections", None)
-    if not isinstance(connections, dict):
-        raise HardeningError(f"viser {viser.__version__} no longer keeps _websock_server._live_connections; "
-                             f"cannot tell which session a tab belongs to (tested with {', '.join(TESTED_VISER)})")
-    return connections
-
-
-def _request_path(connections: dict, client_id: int) -> str:
-    connection = connections.get(client_id)
-    request = getattr(connection, "request", None)
-    return getattr(request, "path", "/") or "/"
