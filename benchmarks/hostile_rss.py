@@ -35,12 +35,12 @@ async def flood(url: str, clicks: int, strings: int) -> float:
     download = client.find("Download run (CSV)").uuid
     robot = client.find("Robot · restarts").uuid
     for _ in range(clicks):
-        await client.update(download, value=True)
+        await client.send_update(download, value=True)
     await asyncio.sleep(5.0)  # let the server build and queue whatever it will
     during = rss_mb()
     for _ in range(strings):
         try:
-            await client.update(robot, value="x" * (40 << 20))
+            await client.send_update(robot, value="x" * (40 << 20))
         except Exception:  # noqa: BLE001 - the server closes us at the size cap (1009)
             break
     await client.close()

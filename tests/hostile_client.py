@@ -21,123 +21,43 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import re
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
+from urllib.parse import urlsplit
 
 import msgspec
-from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
-from wire import SUBPROTOCOL, Control, decode_window  # the protocol as the session tests speak it
+from wire import Tab  # the protocol as the session tests speak it
+
 
 @dataclass
-class WireClient:
-    """One viser websocket client: sends client messages, keeps the GUI state it is sent."""
+class WireClient(Tab):
+    """A script, not a page: it opens the websocket URL it is given (no page load, no cookies,
+    any Origin or none) and may send updates no page sends (any uuid, any field)."""
 
-    ws: ClientConnection
-    controls: dict[str, Control] = field(default_factory=dict)
-    notifications: list[dict] = field(default_factory=list)
-    received: list[dict] = field(default_factory=list)
-    closed: bool = False
+    url: str = ""
 
     @classmethod
     async def open(cls, url: str, origin: str | None = None) -> "WireClient":
-        ws = await connect(url, origin=origin, subprotocols=[SUBPROTOCOL], max_size=None, open_timeout=10,
-                           close_timeout=1)
-        client = cls(ws)
-        # viser counts a client as connected once it reports its camera, as its client does
-        # on connect (CameraControls.tsx); until then no callback runs for it.
-        await client.send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, -3.0, 2.0],
-                           "fov": 1.0, "near": 0.01, "far": 1000.0, "image_height": 800, "image_width": 1200,
-                           "look_at": [0.0, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0]})
+        client = cls(base=f"http://{urlsplit(url).netloc}", path=urlsplit(url).path or "/", cookies={}, url=url)
+        await client.connect(origin or False)
         return client
 
-    async def send(self, message: dict) -> None:
-        await self.ws.send(msgspec.msgpack.encode(message))
+    def ws_url(self) -> str:
+        return self.url  # as given, query (a token) included
 
-    async def update(self, uuid: str, **updates) -> None:
-        """What viser's client sends when the user changes a control."""
+    async def send_update(self, uuid: str, **updates: Any) -> None:
+        """A ``GuiUpdateMessage`` as given (the page sends only a known control's value)."""
         await self.send({"type": "GuiUpdateMessage", "uuid": uuid, "updates": updates})
-
-    async def pump(self, seconds: float) -> None:
-        """Read and apply the server's messages for ``seconds``."""
-        deadline = time.monotonic() + seconds
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                raw = await asyncio.wait_for(self.ws.recv(), timeout=left)
-            except (asyncio.TimeoutError, TimeoutError):
-                return
-            except ConnectionClosed:
-                self.closed = True
-                return
-            if isinstance(raw, bytes):
-                for message in decode_window(raw):
-                    self.received.append(message)
-                    self._apply(message)
-
-    async def pump_until(self, predicate, timeout: float = 20.0) -> bool:
-        """Read the server's messages until ``predicate()`` holds (or ``timeout`` s pass)."""
-        deadline = time.monotonic() + timeout
-        while not predicate():
-            if time.monotonic() > deadline or self.closed:
-                return False
-            await self.pump(0.1)
-        return True
 
     async def ready(self, timeout: float = 30.0) -> bool:
         """Read until the server has replayed the lab's current state (``ReplayDoneMessage``)."""
         # A session's page (per-tab GUI) is built after the replay, once the camera is in:
         # wait for its last control too ("Joints shown", the charts' selector).
-        return await self.pump_until(lambda: any(m.get("type") == "ReplayDoneMessage" for m in self.received)
-                                     and any(c.label == "Joints shown" for c in self.controls.values()), timeout)
-
-    def notes(self) -> list[str]:
-        """Bodies of the notifications this client was shown."""
-        return [str(n["props"]["body"]) for n in self.notifications]
-
-    def _apply(self, message: dict) -> None:
-        kind = message.get("type", "")
-        uuid = message.get("uuid")
-        if kind.startswith("Gui") and kind.endswith("Message") and "props" in message and uuid:
-            self.controls[uuid] = Control(uuid, kind, dict(message["props"]), message.get("value"))
-        elif kind == "GuiUpdateMessage" and uuid in self.controls:
-            control = self.controls[uuid]
-            for name, value in message["updates"].items():
-                if name == "value":
-                    control.value = value
-                else:
-                    control.props[name] = value
-        elif kind == "GuiRemoveMessage":
-            self.controls.pop(uuid, None)
-        elif kind == "NotificationShowMessage":
-            self.notifications.append(message)
-
-    def find(self, label: str) -> Control:
-        matches = [c for c in self.controls.values() if c.label == label]
-        if len(matches) != 1:
-            raise LookupError(f"{len(matches)} controls labelled {label!r}; known: {sorted(c.label for c in self.controls.values())}")
-        return matches[0]
-
-    def markdown(self, pattern: str) -> str:
-        """The content of the one markdown element matching ``pattern`` (a regex)."""
-        for control in self.controls.values():
-            if control.kind == "GuiMarkdownMessage" and re.search(pattern, control.content):
-                return control.content
-        raise LookupError(f"no markdown matches {pattern!r}")
-
-    def sim_time(self) -> float:
-        """t from the status line ("**t = 1.234 s** · step k = ...")."""
-        match = re.search(r"t = ([0-9.]+) s", self.markdown(r"step k = "))
-        assert match is not None
-        return float(match.group(1))
-
-    async def close(self) -> None:
-        try:
-            await self.ws.close()
-        except Exception:  # noqa: BLE001 - the server may already have dropped us (it should)
-            pass
+        return await self.until(lambda: self.replayed and any(c.label == "Joints shown" for c in self.controls.values()),
+                                timeout)
 
 
 # ---------------------------------------------------------------- the attacks
@@ -175,19 +95,19 @@ async def attack(url: str, seconds: float, origin: str | None = None) -> dict[st
             for label, values in BAD_VALUES.items():
                 uuid = client.find(label).uuid
                 for value in values:
-                    await client.update(uuid, value=value)
+                    await client.send_update(uuid, value=value)
                     sent["bad values"] += 1
             for label in ("λ (1/s)", "Simulation", "Robot · restarts"):
                 uuid = client.find(label).uuid
                 for updates in INTERNAL_FIELDS:
-                    await client.update(uuid, **updates)
+                    await client.send_update(uuid, **updates)
                     sent["internal fields"] += 1
             await client.send({"type": "GuiUpdateMessage", "uuid": client.find("λ (1/s)").uuid, "updates": [1, 2]})
             await client.send({"type": "GuiUpdateMessage", "uuid": "no-such-control", "updates": {"value": 1}})
             sent["malformed"] += 2
             download = client.find("Download run (CSV)").uuid
             for _ in range(50):  # clicks from a client that never reads its downloads
-                await client.update(download, value=True)
+                await client.send_update(download, value=True)
                 sent["downloads"] += 1
             await asyncio.sleep(0.3)  # not reading: the server's buffer for us is all it has
         except ConnectionClosed:
@@ -221,33 +141,26 @@ async def check_lab_works(url: str, origin: str | None = None, timeout: float = 
     client = await WireClient.open(url, origin)
     try:
         await client.ready()
-        run = client.find("Simulation").uuid
 
         async def until(predicate, what: str) -> bool:
-            deadline = time.monotonic() + timeout
-            while time.monotonic() < deadline:
-                await client.pump(0.2)
-                try:
-                    if predicate():
-                        return True
-                except LookupError:
-                    pass
+            if await client.until(predicate, timeout):
+                return True
             problems.append(f"not within {timeout:g} s: {what}")
             return False
 
-        await client.update(run, value="Reset")
+        await client.update("Simulation", "Reset")
         await until(lambda: client.sim_time() == 0.0, "Reset brings t back to 0")
-        await client.update(run, value="Play")
+        await client.update("Simulation", "Play")
         if await until(lambda: client.sim_time() > 0.3, "Play advances t"):
             start = client.sim_time()
             await until(lambda: client.sim_time() > start + 0.3, "t keeps advancing")
-        await client.update(run, value="Pause")
+        await client.update("Simulation", "Pause")
         await until(lambda: "paused" in client.markdown(r"step k = ").splitlines()[1], "Pause shows paused")
         paused_at = client.sim_time()
         await client.pump(0.5)
         if client.sim_time() != paused_at:
             problems.append("Pause does not stop t")
-        await client.update(run, value="Step")
+        await client.update("Simulation", "Step")
         await until(lambda: client.sim_time() > paused_at, "Step advances t by ι")
 
         changes = [("λ (1/s)", 12.5, "h = λι = 12.5 × 0.01"), ("Speed (sim s / wall s)", 2.0, None),
@@ -260,20 +173,21 @@ async def check_lab_works(url: str, origin: str | None = None, timeout: float = 
                    ("Baseline", "both: (19) and QP IK", "QP IK (pink)"), ("Show baseline(s)", False, None)]
         for label, value, shows in changes:
             try:
-                control = client.find(label)
+                await client.update(label, value)
             except LookupError as error:
                 problems.append(str(error))
                 continue
-            await client.update(control.uuid, value=value)
             # The server echoes an accepted value to the other clients, not to the sender: the
             # effect is checked where the page shows it, or by a second reading of the state.
             if shows is not None:
                 await until(lambda shows=shows: any(shows in c.content for c in client.controls.values()),
                             f"{label} = {value!r} shows {shows!r}")
-        await client.update(run, value="Reset")
-        await client.update(run, value="Play")
+            if label == "Robot · restarts":  # the display thread then resets "Joints shown" to this arm's
+                await until(lambda: len(client.find("Joints shown").props["options"]) == 1 + 3, "planar3's joints offered")
+        await client.update("Simulation", "Reset")
+        await client.update("Simulation", "Play")
         await until(lambda: client.sim_time() > 0.3, "Play advances t after every control changed")
-        await client.update(run, value="Pause")
+        await client.update("Simulation", "Pause")
     finally:
         await client.close()
     return problems

@@ -55,13 +55,13 @@ def test_a_client_cannot_unhook_or_remove_a_control(lab):
     async def scenario():
         attacker, observer = await two_clients(lab)
         lam, run = attacker.find("λ (1/s)").uuid, attacker.find("Simulation").uuid
-        await attacker.update(lam, update_cb=[])
-        await attacker.update(run, removed=True)
-        await attacker.update(lam, value=20.0, sync_cb=None)  # a value smuggled with a field
-        await attacker.pump_until(lambda: len(attacker.notifications) >= 3)
+        await attacker.send_update(lam, update_cb=[])
+        await attacker.send_update(run, removed=True)
+        await attacker.send_update(lam, value=20.0, sync_cb=None)  # a value smuggled with a field
+        await attacker.until(lambda: len(attacker.notifications) >= 3)
         # The other tab drives the lab as before.
-        await observer.update(lam, value=12.5)
-        await observer.update(run, value="Play")
+        await observer.send_update(lam, value=12.5)
+        await observer.send_update(run, value="Play")
         notes = attacker.notes()
         for client in (attacker, observer):
             await client.close()
@@ -96,8 +96,8 @@ def test_the_robot_dropdown_takes_no_server_path_and_is_no_existence_oracle(lab)
         robot = attacker.find("Robot · restarts").uuid
         since = len(observer.received)
         for path in paths:
-            await attacker.update(robot, value=path)
-        await asyncio.gather(attacker.pump_until(lambda: len(attacker.notifications) >= len(paths)), observer.pump(0.5))
+            await attacker.send_update(robot, value=path)
+        await asyncio.gather(attacker.until(lambda: len(attacker.notifications) >= len(paths)), observer.pump(0.5))
         seen = values_seen(observer, robot, since)
         notes = attacker.notes()
         resets = values_seen(attacker, robot, 0)
@@ -140,8 +140,8 @@ def test_a_value_outside_the_control_is_refused_shown_to_the_sender_and_no_tab_k
         attacker, observer = await two_clients(lab)
         control = attacker.find(label)
         since = len(observer.received)
-        await attacker.update(control.uuid, value=bad)
-        await asyncio.gather(attacker.pump_until(lambda: attacker.notifications and values_seen(attacker, control.uuid, 0)),
+        await attacker.send_update(control.uuid, value=bad)
+        await asyncio.gather(attacker.until(lambda: attacker.notifications and values_seen(attacker, control.uuid, 0)),
                              observer.pump(0.5))
         result = (attacker.notes(), values_seen(attacker, control.uuid, 0),
                   values_seen(observer, control.uuid, since))
@@ -162,8 +162,8 @@ def test_an_accepted_value_applies_and_every_tab_shows_it(lab):
         attacker, observer = await two_clients(lab)
         lam = attacker.find("λ (1/s)").uuid
         since = len(observer.received)
-        await attacker.update(lam, value=12.5)
-        await observer.pump_until(lambda: 12.5 in values_seen(observer, lam, since))
+        await attacker.send_update(lam, value=12.5)
+        await observer.until(lambda: 12.5 in values_seen(observer, lam, since))
         seen = values_seen(observer, lam, since)
         for client in (attacker, observer):
             await client.close()
@@ -192,9 +192,9 @@ def test_an_engine_refusal_puts_every_tab_back_to_the_value_in_force(lab, monkey
         attacker, observer = await two_clients(lab)
         lam = attacker.find("λ (1/s)").uuid
         since = len(observer.received)
-        await attacker.update(lam, value=12.5)
-        await asyncio.gather(attacker.pump_until(lambda: attacker.notifications),
-                             observer.pump_until(lambda: values_seen(observer, lam, since)[-1:] == [10.0]))
+        await attacker.send_update(lam, value=12.5)
+        await asyncio.gather(attacker.until(lambda: attacker.notifications),
+                             observer.until(lambda: values_seen(observer, lam, since)[-1:] == [10.0]))
         result = values_seen(observer, lam, since), attacker.notes()
         for client in (attacker, observer):
             await client.close()
@@ -213,11 +213,11 @@ def test_an_unknown_joints_shown_value_cannot_freeze_the_page(lab):
     # "joint 99" used to raise in every display frame: status, readouts and charts froze.
     async def scenario():
         attacker, observer = await two_clients(lab)
-        await attacker.update(attacker.find("Joints shown").uuid, value="joint 99")
-        await attacker.pump_until(lambda: attacker.notifications)
+        await attacker.send_update(attacker.find("Joints shown").uuid, value="joint 99")
+        await attacker.until(lambda: attacker.notifications)
         t0 = observer.sim_time()
         lab.engine.step(25)
-        await observer.pump_until(lambda: observer.sim_time() == 0.25)
+        await observer.until(lambda: observer.sim_time() == 0.25)
         t1 = observer.sim_time()
         for client in (attacker, observer):
             await client.close()
@@ -246,7 +246,7 @@ def test_a_client_that_never_reported_its_camera_changes_nothing(lab):
         lam = observer.find("λ (1/s)").uuid
         from websockets.asyncio.client import connect
 
-        from hostile_client import SUBPROTOCOL
+        from wire import SUBPROTOCOL
         import msgspec
 
         since = len(observer.received)
@@ -268,8 +268,8 @@ def test_refusal_notifications_per_client_are_bounded(lab):
         await attacker.ready()
         lam = attacker.find("λ (1/s)").uuid
         for _ in range(3 * MAX_NOTIFICATIONS):
-            await attacker.update(lam, value=1e9)
-        await attacker.pump_until(lambda: lab.inputs.refusals["value"] == 3 * MAX_NOTIFICATIONS)
+            await attacker.send_update(lam, value=1e9)
+        await attacker.until(lambda: lab.inputs.refusals["value"] == 3 * MAX_NOTIFICATIONS)
         await attacker.pump(0.5)  # anything beyond the bound would have been queued by now
         count = len(attacker.notifications)
         await attacker.close()
@@ -295,13 +295,13 @@ def test_one_download_in_flight_per_client(lab, monkeypatch):
         await client.ready()
         download = client.find("Download run (CSV)").uuid
         for _ in range(200):  # and never read
-            await client.update(download, value=True)
+            await client.send_update(download, value=True)
         await asyncio.sleep(1.5)
 
         def starts() -> list:
             return [m for m in client.received if m.get("type") == "FileTransferStartDownload"]
 
-        await client.pump_until(lambda: built and len(starts()) == len(built)
+        await client.until(lambda: built and len(starts()) == len(built)
                                 and any("still on its way" in note for note in client.notes()))
         waits = [note for note in client.notes() if "still on its way" in note]
         starts = starts()
@@ -317,8 +317,8 @@ def test_one_download_in_flight_per_client(lab, monkeypatch):
         await client.ready()
         download = client.find("Download run (CSV)").uuid
         for k in (1, 2):
-            await client.update(download, value=True)
-            await client.pump_until(lambda k=k: len([m for m in client.received
+            await client.send_update(download, value=True)
+            await client.until(lambda k=k: len([m for m in client.received
                                                      if m.get("type") == "FileTransferStartDownload"]) == k)
         starts = [m for m in client.received if m.get("type") == "FileTransferStartDownload"]
         await client.close()
@@ -331,8 +331,8 @@ def test_a_download_before_anything_was_recorded_is_explained(lab):
     async def scenario():
         client = await WireClient.open(url_of(lab))
         await client.ready()
-        await client.update(client.find("Download run (CSV)").uuid, value=True)
-        await client.pump_until(lambda: client.notifications)
+        await client.send_update(client.find("Download run (CSV)").uuid, value=True)
+        await client.until(lambda: client.notifications)
         notes = client.notes()
         await client.close()
         return notes
@@ -348,11 +348,11 @@ def test_log_lines_quote_bounded_excerpts(lab, caplog):
 
         client = await WireClient.open(url_of(lab))
         await client.ready()
-        await client.update(client.find("Robot · restarts").uuid, value="z" * 200_000)
-        await client.update(client.find("λ (1/s)").uuid, value="9" * 200_000)
-        await client.pump_until(lambda: lab.inputs.refusals["value"] == 2)
+        await client.send_update(client.find("Robot · restarts").uuid, value="z" * 200_000)
+        await client.send_update(client.find("λ (1/s)").uuid, value="9" * 200_000)
+        await client.until(lambda: lab.inputs.refusals["value"] == 2)
         await client.ws.send(msgspec.msgpack.encode({"type": "NoSuchMessage" + "x" * 200_000}))
-        await client.pump_until(lambda: client.closed)  # viser drops a client it cannot decode
+        await client.until(lambda: client.closed)  # viser drops a client it cannot decode
         await client.close()
 
     asyncio.run(scenario())

@@ -193,10 +193,10 @@ def test_a_baseline_sent_by_a_client_is_checked_then_applied_and_shown_to_every_
         await asyncio.gather(sender.ready(), observer.ready())
         control = sender.find("Baseline")
         since = len(observer.received)
-        await sender.update(control.uuid, value="both: (19) and QP IK")
+        await sender.send_update(control.uuid, value="both: (19) and QP IK")
         seen = lambda: [m["updates"]["value"] for m in observer.received[since:]  # noqa: E731
                         if m.get("type") == "GuiUpdateMessage" and m.get("uuid") == control.uuid]
-        await observer.pump_until(lambda: "both: (19) and QP IK" in seen())
+        await observer.until(lambda: "both: (19) and QP IK" in seen())
         for client in (sender, observer):
             await client.close()
         return sender.notes()

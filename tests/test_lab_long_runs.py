@@ -149,8 +149,8 @@ def test_a_client_home_gain_outside_the_control_is_refused_on_the_server(planar6
             client = await WireClient.open(f"ws://127.0.0.1:{lab.port}/")
             await client.ready()
             control = client.find("Home gain c (1/s)")
-            await client.update(control.uuid, value=bad)
-            await client.pump_until(lambda: client.notifications)
+            await client.send_update(control.uuid, value=bad)
+            await client.until(lambda: client.notifications)
             notes = client.notes()
             await client.close()
             return notes
@@ -172,7 +172,7 @@ def test_a_client_home_gain_on_the_grid_reaches_the_fltve_controller(planar6):
         async def scenario():
             client = await WireClient.open(f"ws://127.0.0.1:{lab.port}/")
             await client.ready()
-            await client.update(client.find("Home gain c (1/s)").uuid, value=0.25)
+            await client.send_update(client.find("Home gain c (1/s)").uuid, value=0.25)
             await client.pump(0.3)
             await client.close()
 

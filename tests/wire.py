@@ -67,6 +67,7 @@ class Tab:
         cookies: Cookies the tab's browser holds (name → value).
         frames: Wall times at which the status line changed (one per display frame).
         sim_times: The simulated time t of each such frame.
+        received: Every message the server sent, in order.
     """
 
     base: str
@@ -77,6 +78,7 @@ class Tab:
     notifications: list[dict] = field(default_factory=list)
     frames: list[float] = field(default_factory=list)
     sim_times: list[float] = field(default_factory=list)
+    received: list[dict] = field(default_factory=list)
     replayed: bool = False
     closed: bool = False
 
@@ -85,12 +87,21 @@ class Tab:
         match = re.fullmatch(r"/s/([^/]+)/?", self.path.partition("?")[0])
         return match.group(1) if match else None
 
-    async def connect(self, origin: bool = True) -> None:
-        """Open the websocket the page's script opens, and report a camera."""
-        split = urlsplit(self.base)
-        ws_url = f"ws://{split.netloc}{self.path.partition('?')[0].rstrip('/')}"
+    def ws_url(self) -> str:
+        """The websocket the page's script opens: the page path without its query."""
+        return f"ws://{urlsplit(self.base).netloc}{self.path.partition('?')[0].rstrip('/')}"
+
+    async def connect(self, origin: bool | str = True) -> None:
+        """Open the websocket the page's script opens, and report a camera (viser counts a
+        client as connected from then on, as its client does on connect: CameraControls.tsx).
+
+        Args:
+            origin: True sends the page's own Origin, a string that Origin, False none (a script).
+        """
         headers = {"Cookie": "; ".join(f"{k}={v}" for k, v in self.cookies.items())} if self.cookies else None
-        self.ws = await connect(ws_url, origin=f"http://{split.netloc}" if origin else None, subprotocols=[SUBPROTOCOL],
+        if origin is True:
+            origin = f"http://{urlsplit(self.base).netloc}"
+        self.ws = await connect(self.ws_url(), origin=origin or None, subprotocols=[SUBPROTOCOL],
                                 additional_headers=headers, max_size=None, open_timeout=20, close_timeout=1)
         self.controls, self.replayed, self.closed = {}, False, False
         await self.send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, -3.0, 2.0],
@@ -120,6 +131,7 @@ class Tab:
             if isinstance(raw, bytes):
                 now = time.monotonic()
                 for message in decode_window(raw):
+                    self.received.append(message)
                     self._apply(message, now)
 
     async def until(self, predicate, timeout: float = 30.0) -> bool:
@@ -176,6 +188,10 @@ class Tab:
             if control.kind == "GuiMarkdownMessage" and re.search(pattern, control.content):
                 return control.content
         raise LookupError(f"no markdown matches {pattern!r}")
+
+    def notes(self) -> list[str]:
+        """Bodies of the notifications this tab was shown."""
+        return [str(n["props"]["body"]) for n in self.notifications]
 
     def sim_time(self) -> float:
         """t from the status line."""

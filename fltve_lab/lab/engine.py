@@ -259,9 +259,7 @@ class LabEngine:
             assert self._snapshot is not None
             return self._snapshot
 
-    def wait_for(
-        self, predicate: Callable[[LabSnapshot], bool], timeout: float = 10.0
-    ) -> LabSnapshot:
+    def wait_for(self, predicate: Callable[[LabSnapshot], bool], timeout: float = 10.0) -> LabSnapshot:
         """Block until a published snapshot satisfies ``predicate``.
 
         Raises:
@@ -342,7 +340,8 @@ class LabEngine:
                 if pending:
                     done = run.advance(pending, deadline)
                     if done < pending and run.any_alive():
-                        self._return_pending_steps(pending - done)
+                        with self._lock:  # the rest at the next tick
+                            self._pending_steps += pending - done
                     # Every live arm failed on the first step (done = 0): publish the failure.
                     changed = changed or not run.any_alive()
             if self._settings.playing and not run.any_alive():
@@ -393,27 +392,22 @@ class LabEngine:
         """Whether the engine owes more than one tick of steps (it is not keeping up)."""
         return self._pacer.behind(self._settings.speed, self._settings.dt)
 
+    def _changes_waiting(self) -> bool:
+        """Whether a settings change or a reset is requested but not applied (hold the lock)."""
+        return self._requested != self._settings or self._reset_requests != self._applied_resets
+
     def _has_requests(self) -> bool:
         with self._lock:
-            return bool(
-                self._pending_steps
-                or self._exports
-                or self._requested != self._settings
-                or self._reset_requests != self._applied_resets
-            )
+            return bool(self._pending_steps or self._exports or self._changes_waiting())
 
     def _take_pending_steps(self) -> int:
         with self._lock:
-            if self._requested != self._settings or self._reset_requests != self._applied_resets:
+            if self._changes_waiting():
                 # A change arrived after this tick applied the requests: apply it first (the loop
                 # comes straight back), so Step runs what the user asked for before pressing it.
                 return 0
             pending, self._pending_steps = self._pending_steps, 0
         return pending
-
-    def _return_pending_steps(self, count: int) -> None:
-        with self._lock:
-            self._pending_steps += count
 
     def _force_pause(self) -> None:
         with self._lock:
