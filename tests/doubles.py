@@ -3,15 +3,21 @@
 * :class:`FakeClock`: the wall clock the engines, their pacing and the sessions' timeouts read,
   moved by hand, so no test depends on how fast the machine is;
 * :class:`FaultyKinematics`: a robot's kinematics whose f(q), J(q) fail on demand;
-* :func:`eventually`: poll a condition that another thread (the engine, the display) makes true.
+* :func:`eventually`: poll a condition that another thread (the engine, the display) makes true;
+* :func:`deliver`: a client's value for a control, through the lab's input checks, as it arrives.
 """
 
 from __future__ import annotations
 
+import asyncio
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+from viser import _messages
+
+from fltve_lab.lab.inputs import ClientInputs, uuid_of
 
 FAULT = "injected kinematics failure"
 """The message of the RuntimeError a :class:`FaultyKinematics` raises."""
@@ -88,3 +94,10 @@ def eventually(predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
             return True
         time.sleep(0.05)
     return predicate()
+
+
+def deliver(server, inputs: ClientInputs, handle: Any, client_id: int, value: Any) -> None:
+    """What viser's event loop runs when client ``client_id`` sets ``handle`` to ``value``:
+    the server-wide GUI's handler, as :meth:`ClientInputs.install` put it in front of viser's."""
+    message = _messages.GuiUpdateMessage(uuid_of(handle), {"value": value})
+    asyncio.run_coroutine_threadsafe(inputs.handle_gui_update(client_id, message), server.get_event_loop()).result(timeout=5)

@@ -11,17 +11,20 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import time
 
 import pytest
 from hostile_client import WireClient, attack, check_lab_works
 
 from fltve_lab.lab import export as export_module
 from fltve_lab.lab.app import serve
+from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import PATH_LABELS
 from fltve_lab.lab.inputs import LOG_EXCERPT, MAX_NOTIFICATIONS
-from fltve_lab.lab.plots import ALL_JOINTS
+from fltve_lab.lab.plots import ALL_JOINTS, joint_index
 from fltve_lab.lab.security import LOG_LINE_CHARS
+from fltve_lab.lab.server import LabServer
+from fltve_lab.lab.settings import LabSettings
+from fltve_lab.model.robots import load_robot
 
 
 @pytest.fixture
@@ -83,12 +86,23 @@ def test_a_client_cannot_unhook_or_remove_a_control(lab):
 # --- values are checked against the control's own options and range -----------------------
 
 
-def test_the_robot_dropdown_takes_no_server_path_and_is_no_existence_oracle(lab):
+@pytest.fixture
+def recording_lab(planar6):
+    """The lecture lab, its engine built with a loader that records every robot it loads."""
+    loaded: list[str] = []
+
+    def engine(robot, settings, path_scale):
+        return LabEngine(robot, settings, path_scale=path_scale, loader=lambda name: loaded.append(name) or load_robot(name))
+
+    server = LabServer(planar6, "127.0.0.1", 0, LabSettings(), 1.0, shared=True, draw="server", engine_factory=engine)
+    yield server, loaded
+    server.stop()
+
+
+def test_the_robot_dropdown_takes_no_server_path_and_is_no_existence_oracle(recording_lab):
     # /proc/kmsg hung the engine, /proc/self/mem looped at 50-62 % CPU, and the error told
     # whether a file exists and whether it is XML.
-    loaded = []
-    original = lab.engine._loader
-    lab.engine._loader = lambda name: loaded.append(name) or original(name)
+    lab, loaded = recording_lab
     paths = ["/proc/kmsg", "/proc/self/mem", "/etc/passwd", "/no/such/file.urdf", "fltve_lab/assets/planar6.urdf"]
 
     async def scenario():
@@ -227,14 +241,9 @@ def test_an_unknown_joints_shown_value_cannot_freeze_the_page(lab):
     assert notes[0].startswith("'Joints shown': 'joint 99' is not one of its options (all joints (normalised)")
     assert (t0, t1) == (0.0, 0.25)  # the other tab's status line still follows the engine
     # Defence in depth: even a stale choice that reaches the charts shows all joints.
-    lab.plots._wanted = ("q9 (gone)", True)
-    lab.engine.step(5)
-    lab.engine.wait_for(lambda s: s.step == 30)
-    deadline = time.monotonic() + 5
-    while "t = 0.300 s" not in lab.gui.status.content and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert "t = 0.300 s" in lab.gui.status.content and lab.display_errors == 0
-    assert lab.plots._choice == "q9 (gone)" and lab.plots._joint_index() is None
+    options = lab.plots.joint_selector.options
+    assert joint_index("q9 (gone)", options) is None and joint_index(ALL_JOINTS, options) is None
+    assert joint_index("q2 (joint2)", options) == 1
 
 
 def test_a_client_that_never_reported_its_camera_changes_nothing(lab):

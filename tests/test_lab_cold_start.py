@@ -8,43 +8,43 @@ numba takes to compile.
 
 from __future__ import annotations
 
+import asyncio
 import threading
 import urllib.request
 
-import pytest
 from doubles import eventually
-from viser import _messages
+from wire import Tab
 
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.server import PREPARING_NOTICE, LabServer
 from fltve_lab.lab.settings import LabSettings
 
 
-def _page_messages(lab: LabServer) -> list:
-    """The messages a browser opening the page now is sent (viser's persistent broadcast buffer)."""
-    return list(lab.server._websock_server.get_message_buffer().message_from_id.values())
+def page(lab: LabServer) -> Tab:
+    """What a tab opening the page now is shown: viser's replay of the page, read over the wire."""
+    async def read() -> Tab:
+        tab = Tab(f"http://127.0.0.1:{lab.port}", "/", {})
+        await tab.connect()
+        assert await tab.until(lambda: tab.replayed, timeout=10)
+        await tab.close()
+        return tab
+
+    return asyncio.run(read())
 
 
 def markdown_texts(lab: LabServer) -> list[str]:
-    """Text of every markdown element on the page now (creations, then their content updates)."""
-    texts: dict[str, str] = {}
-    for message in _page_messages(lab):
-        if isinstance(message, _messages.GuiMarkdownMessage):
-            texts[message.uuid] = message.props._markdown
-        elif isinstance(message, _messages.GuiUpdateMessage) and "_markdown" in message.updates:
-            if message.uuid in texts:
-                texts[message.uuid] = message.updates["_markdown"]
-    return list(texts.values())
+    """Text of every markdown element on the page now."""
+    return [control.content for control in page(lab).controls.values() if control.kind == "GuiMarkdownMessage"]
 
 
 def button_labels(lab: LabServer) -> set[str]:
     """Labels of the page's buttons, those of button groups (Play, Pause, Step, Reset) included."""
     labels: set[str] = set()
-    for message in _page_messages(lab):
-        if isinstance(message, _messages.GuiButtonMessage):
-            labels.add(message.props.label)
-        elif isinstance(message, _messages.GuiButtonGroupMessage):
-            labels.update(message.props.options)
+    for control in page(lab).controls.values():
+        if control.kind == "GuiButtonMessage":
+            labels.add(control.label)
+        elif control.kind == "GuiButtonGroupMessage":
+            labels.update(control.props["options"])
     return labels
 
 

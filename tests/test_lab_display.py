@@ -19,6 +19,7 @@ from viser import _messages
 
 from fltve_lab.model.kinematics import PlanarArm
 from fltve_lab.lab.engine import LabEngine
+from fltve_lab.lab.inputs import uuid_of
 from fltve_lab.lab.pacing import HISTORY_PERIOD_S, MANY, TICK_S, tick_period
 from fltve_lab.lab.recorder import Recorder, end_effectors
 from fltve_lab.lab.settings import LabSettings
@@ -66,7 +67,7 @@ class Page:
 
     def updates_of(self, handle, messages: list) -> int:
         """How many of ``messages`` update the GUI element ``handle``."""
-        uuid = handle._impl.uuid
+        uuid = uuid_of(handle)
         return sum(1 for m in messages if isinstance(m, _messages.GuiUpdateMessage) and m.uuid == uuid)
 
     def close(self) -> None:
@@ -128,10 +129,11 @@ def test_a_slow_frame_shows_the_newest_sample_and_windows_cover_the_data(page):
     built_at = {}  # id(history) → the step of the snapshot that brought it first
     checked = 0
     for _ in range(400):  # 16 s
+        slow = lab.view.slow_frames
         lab.frame()
         snapshot = lab.snapshots[-1]
         built_at.setdefault(id(snapshot.history), snapshot.step)
-        if lab.view._charted_history is snapshot.history and snapshot.history.time.size:
+        if lab.view.slow_frames > slow and snapshot.history.time.size:  # the charts now show this history
             checked += 1
             t = snapshot.history.time
             # The newest recorded sample is the state before the last step taken when the

@@ -314,7 +314,7 @@ def test_page_shows_lambda_beyond_the_stable_range_and_keeps_serving(faulty_lab,
 
 def test_page_shows_a_refused_width_of_zero(faulty_lab):
     lab, _, client = faulty_lab
-    assert lab.gui._submit(width_deg=0.0) is False  # what the width callback runs
+    assert lab.gui.submit(width_deg=0.0) is False  # what the width callback runs
     assert eventually(lambda: "limit width (degrees) must be in (0, 180], got 0.0" in page_alert(lab)), lab.gui.alert.content
     assert lab.engine.settings.width_deg == 15.0 and lab.engine.latest.epoch == 1
     assert_still_serving(lab, client)
@@ -412,25 +412,25 @@ def engine_module_max_batch() -> int:
 
 def test_an_exception_in_the_engines_error_path_does_not_kill_it(make_engine, planar6):
     engine = make_engine(planar6, dt=0.01)
-    publish = engine._publish
-    failures = {"apply": 1, "publish": 1}  # a tick fails, then so does its error path
+    run = engine.runtime  # what the engine steps and publishes: the faults go in there
+    advance, snapshot = run.advance, run.snapshot
+    failures = {"tick": 1, "publish": 1}  # a tick fails, then so does its error path
 
-    def failing_apply():
-        if failures["apply"]:
-            failures["apply"] -= 1
+    def failing_advance(*args):
+        if failures["tick"]:
+            failures["tick"] -= 1
             raise RuntimeError("injected fault in a tick")
-        return LabEngine._apply_requests(engine)
+        return advance(*args)
 
-    def failing_publish(*args):
-        if failures["publish"] and not failures["apply"]:  # the first publish after the fault: the error path's
+    def failing_snapshot(*args, **fields):
+        if failures["publish"] and not failures["tick"]:  # the first publish after the fault: the error path's
             failures["publish"] -= 1
             raise RuntimeError("injected fault in the error path")
-        publish(*args)
+        return snapshot(*args, **fields)
 
-    engine._apply_requests = failing_apply
-    engine._publish = failing_publish
+    run.advance, run.snapshot = failing_advance, failing_snapshot
     engine.play()
-    assert eventually(lambda: failures == {"apply": 0, "publish": 0})
+    assert eventually(lambda: failures == {"tick": 0, "publish": 0})
     assert engine.running
     snapshot = engine.wait_for(lambda s: s.message is not None)
     assert snapshot.message == ("engine error, paused: RuntimeError: injected fault in a tick; "

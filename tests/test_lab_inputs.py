@@ -3,12 +3,12 @@ offers, and the in-flight bookkeeping that keeps the display from overwriting a 
 
 from __future__ import annotations
 
-import asyncio
 import math
 
 import pytest
 import viser
 from viser import _messages
+from doubles import deliver
 
 from fltve_lab.lab.inputs import IN_FLIGHT_S, MAX_TEXT_CHARS, ClientInputs, InputRefused, check_value
 from fltve_lab.lab.security import HardeningError
@@ -69,17 +69,16 @@ def test_in_flight_until_settled_or_expired(server):
     inputs.watch(slider)
     server.get_clients = lambda: {7: object()}  # a connected client, as viser counts them
 
-    def deliver(value) -> None:
-        message = _messages.GuiUpdateMessage(slider._impl.uuid, {"value": value})
-        asyncio.run_coroutine_threadsafe(inputs.handle_gui_update(7, message), server._event_loop).result(timeout=5)
+    def arrive(value) -> None:
+        deliver(server, inputs, slider, 7, value)
 
-    deliver(6.0)
+    arrive(6.0)
     assert inputs.in_flight(slider) and slider.value == 6.0
     inputs.settled(slider)
     assert not inputs.in_flight(slider)
-    deliver(6.0)  # unchanged: viser runs no callback, so nothing is in flight
+    arrive(6.0)  # unchanged: viser runs no callback, so nothing is in flight
     assert not inputs.in_flight(slider)
-    deliver(7.0)  # a callback that never runs (its client left) cannot freeze the control
+    arrive(7.0)  # a callback that never runs (its client left) cannot freeze the control
     assert inputs.in_flight(slider)
     now[0] += IN_FLIGHT_S
     assert not inputs.in_flight(slider)
@@ -87,5 +86,5 @@ def test_in_flight_until_settled_or_expired(server):
 
 def test_install_fails_loudly_when_viser_moved_its_handler(server):
     server._websock_server.unregister_handler(_messages.GuiUpdateMessage)
-    with pytest.raises(HardeningError, match=r"no longer handles GuiUpdateMessage in GuiApi._handle_gui_updates"):
+    with pytest.raises(HardeningError, match=r"no longer handles GuiUpdateMessage in GuiApi\._handle_gui_updates"):
         ClientInputs(server).install()

@@ -4,7 +4,6 @@ clock), and the CSV settings line of a lab recording."""
 
 from __future__ import annotations
 
-import asyncio
 import io
 import json
 import math
@@ -14,7 +13,7 @@ import zipfile
 import numpy as np
 import pytest
 import viser
-from viser import _messages
+from doubles import deliver
 
 from fltve_lab.lab.advice import PRESETS, band_exit_advice, keep_h_lam
 from fltve_lab.lab.charts import StripChart, x_window
@@ -98,11 +97,6 @@ def test_a_new_iota_keeps_h_on_the_lam_grid():
     assert keep_h_lam(0.5, 0.001, LAM_RANGE) == (300.0, True)  # 500 is beyond the slider
 
 
-def _deliver(server, inputs, handle, client_id, value) -> None:
-    message = _messages.GuiUpdateMessage(handle._impl.uuid, {"value": value})
-    asyncio.run_coroutine_threadsafe(inputs.handle_gui_update(client_id, message), server._event_loop).result(timeout=5)
-
-
 class _Client:
     client_id = 7
 
@@ -113,7 +107,7 @@ def test_a_callback_submits_the_clients_value_even_if_the_display_reset_the_cont
     server.get_clients = lambda: {7: _Client()}
     inputs.watch(checkbox)
     mark = inputs.mark()  # the display reads the engine's settings (posture on) ...
-    _deliver(server, inputs, checkbox, 7, False)  # ... a client unticks ...
+    deliver(server, inputs, checkbox, 7, False)  # ... a client unticks ...
     show_in_force(inputs, checkbox, True, mark)  # ... and the display's frame, read before, comes in
     assert checkbox.value is False, "the display put the older value back"
     checkbox.value = True  # even if something did reset the handle,
@@ -131,7 +125,7 @@ def test_a_slider_applies_once_still_with_its_last_value(server):
     inputs.watch(slider)
     applied = []
     for value in (20.0, 40.0, 60.0, 100.0):  # a drag: each value's callback asks to settle
-        _deliver(server, inputs, slider, 7, value)
+        deliver(server, inputs, slider, 7, value)
         inputs.settle(slider, lambda: applied.append(inputs.accepted(slider)))
         inputs.settled(slider)
         now[0] += 0.05

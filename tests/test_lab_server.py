@@ -110,7 +110,7 @@ def test_controls_change_what_the_engine_runs(lab):
 
 def test_play_advances_the_engine_and_the_scene_follows(lab):
     fltve_arm = lab.scene.arms[0]
-    frames = fltve_arm.urdf._joint_frames
+    frames = fltve_arm.frames
     before = [np.array(frame.wxyz) for frame in frames]
     lab.gui.run_buttons.value = "Play"
     snapshot = lab.engine.wait_for(lambda s: s.time > 1.0, timeout=10)
@@ -137,7 +137,7 @@ def _drag_gizmo(lab, position) -> None:
         name=lab.scene.gizmo.name, wxyz=(1.0, 0.0, 0.0, 0.0), position=tuple(float(v) for v in position)
     )
     handler = lab.server.scene._handle_transform_controls_updates
-    asyncio.run_coroutine_threadsafe(handler(0, message), lab.server._event_loop).result(timeout=5)
+    asyncio.run_coroutine_threadsafe(handler(0, message), lab.server.get_event_loop()).result(timeout=5)
 
 
 def test_dragging_the_gizmo_changes_the_desired_path(lab):
@@ -253,8 +253,8 @@ def test_switching_robot_rebuilds_scene_plots_and_controls(lab):
     lab.engine.step(100)
     stepped = lab.engine.wait_for(lambda s: s.step == 100, timeout=30)
     assert stepped.arms[0].failure is None and stepped.arms[0].error < 1e-5  # still converging at t = 1 s
-    assert eventually(lambda: not np.allclose(lab.scene.arms[0].urdf._joint_frames[1].wxyz,
-                                               old_arm.urdf._joint_frames[1].wxyz))
+    assert eventually(lambda: not np.allclose(lab.scene.arms[0].frames[1].wxyz,
+                                               old_arm.frames[1].wxyz))
 
 
 def test_task_preset_from_the_page_applies_at_once(lab):

@@ -1,7 +1,7 @@
 """Concurrency stress (issue 5): GUI callbacks hammering the engine from many threads while it runs
 lose no update and tear none.
 
-The GUI path is :meth:`LabGui._submit` → :meth:`LabEngine.update` (every control's callback
+The GUI path is :meth:`LabGui.submit` → :meth:`LabEngine.update` (every control's callback
 goes through it). Each submission is tagged: submission ``j`` sets λ = 1 + j/1000 1/s, the
 width to 5 + j/100 degrees and the posture task to (j odd), so one (λ, width, posture) triple
 identifies one submission; a published state mixing two submissions is caught. λ is a live
@@ -158,7 +158,7 @@ def test_engine_updates_from_many_threads_are_neither_lost_nor_torn(planar6):
     try:
         engine.wait_for(lambda s: s.step > 0, timeout=10)  # stepping while the callbacks hammer
 
-        def submit(**changes) -> bool:  # LabGui._submit without a page: the same engine call
+        def submit(**changes) -> bool:  # LabGui.submit without a page: the same engine call
             try:
                 returned = engine.update(**changes)
             except ConfigurationError:
@@ -187,7 +187,7 @@ def test_gui_callbacks_from_many_threads_through_the_server(planar6):
     watcher.start()
     try:
         lab.engine.wait_for(lambda s: s.step > 0, timeout=10)
-        counts, last, elapsed = run_threads(lab.gui._submit)  # what every control's callback calls
+        counts, last, elapsed = run_threads(lab.gui.submit)  # what every control's callback calls
         final = check_final(lab.engine, last).settings
         watcher.done.set()
         watcher.join(5)
@@ -198,7 +198,7 @@ def test_gui_callbacks_from_many_threads_through_the_server(planar6):
         while lab.gui.h_line.content != expected and time.monotonic() < deadline:
             time.sleep(0.05)
         assert lab.gui.h_line.content == expected
-        assert lab.gui._error is None
+        assert lab.gui.refusal is None
     finally:
         watcher.done.set()
         lab.stop()

@@ -87,6 +87,7 @@ class UrdfArm:
     Attributes:
         name: The controller it shows ("fltve", "conventional", "qp").
         ghost_rgba: Its translucent colour (r, g, b, opacity in 0..1), or None for FLTVE (opaque, its blue).
+        frames: viser's joint frames of the URDF, one per joint (fixed ones included), as last placed.
     """
 
     def __init__(self, target, view: RobotView, name: str, ghost: bool):
@@ -105,7 +106,7 @@ class UrdfArm:
                 f"viser {viser.__version__}: ViserUrdf no longer keeps one joint frame per URDF joint "
                 "in _joint_frames (tested with viser 1.1.1)")
         moving = [i for i, joint in enumerate(joints) if joint.type != "fixed"]
-        self._all_frames = frames
+        self.frames = frames
         self._all_placements = JointPlacements(robot.urdf_text, [(j.name, j.parent, j.child) for j in joints],
                                                view.joint_names)
         self._frames = [frames[i] for i in moving]
@@ -142,7 +143,7 @@ class UrdfArm:
     def update(self, q: np.ndarray, joints: np.ndarray, at_limit: np.ndarray, beyond: np.ndarray, show: bool) -> None:
         if self._sent_q is None:  # first frame: place every joint frame, fixed ones included
             wxyz, xyz = self._all_placements.local(q)
-            for frame, rotation, position in zip(self._all_frames, wxyz, xyz):
+            for frame, rotation, position in zip(self.frames, wxyz, xyz):
                 frame.wxyz = rotation
                 frame.position = position
             self._sent_q = q.copy()

@@ -208,13 +208,13 @@ class LabGui:
         self._inputs = inputs
         self._downloads = _OneDownloadPerClient()
         self._display_rate = display_rate
-        self._error: str | None = None
+        self.refusal: str | None = None
+        """Why the last change was refused (shown in the alert line), or None once one is accepted."""
         self.alerts: tuple[str, ...] = ()
         self._sync = threading.local()  # set while update() writes controls: their callbacks stay quiet
         settings = engine.settings
         snapshot = engine.latest
         gui = server.gui
-        self._title = title
         self.header = gui.add_markdown(f"**FLTVE lab** · {title}")
         with gui.add_folder("Run"):
             self.run_buttons = gui.add_button_group("Simulation", RUN_BUTTONS, hint="Play / Pause the clock, Step one ι, Reset to q(t₀)")
@@ -248,7 +248,7 @@ class LabGui:
                 "Baseline", tuple(BASELINE_LABELS.values()), initial_value=BASELINE_LABELS[settings.baseline],
                 hint="Next to FLTVE: the paper's conventional (19), QP-based IK on pink (band and posture as hard "
                      "constraints), or both; each its own ghost colour, plot lines and readouts")
-        self.beyond = BeyondControls(server, settings, snapshot, self._submit, self._set_width, inputs)
+        self.beyond = BeyondControls(server, settings, snapshot, self.submit, self._set_width, inputs)
         with gui.add_folder("View & data"):
             self.baseline = gui.add_checkbox("Show baseline(s)", True, hint="The baseline controllers' ghosts, traces and plot lines")
             self.layout = gui.add_dropdown("Baseline arms", LAYOUTS, initial_value=SIDE_BY_SIDE,
@@ -263,7 +263,7 @@ class LabGui:
             # an option the dropdown does not offer is refused by ClientInputs before this runs
             on_client_update(self._inputs, self.layout, lambda e, v: on_layout(str(v)))
 
-    def _submit(self, client: viser.ClientHandle | None = None, /, **changes) -> bool:
+    def submit(self, client: viser.ClientHandle | None = None, /, **changes) -> bool:
         """Send changes to the engine; False (and the reason in the page) if refused.
 
         A refusal is shown in the alert line and, to the client that sent it, as a
@@ -273,10 +273,10 @@ class LabGui:
             return False  # update() is only bringing a control in line with the engine
         try:
             self._engine.update(**changes)
-            self._error = None
+            self.refusal = None
             return True
         except FltveError as error:  # out-of-range input: say so in the page, change nothing
-            self._error = str(error)
+            self.refusal = str(error)
             if client is not None:
                 client.add_notification("Not applied", str(error), color="red", auto_close_seconds=10.0)
             return False
@@ -286,17 +286,17 @@ class LabGui:
         try:
             action()
         except FltveError as error:
-            self._error = str(error)
+            self.refusal = str(error)
 
     def _set_dt(self, client: viser.ClientHandle | None, dt: float) -> None:
         """A new ι; with "keep h", λ = h/ι so the formulas see the same h (the paper's way)."""
         keep = self._inputs.accepted(self.keep_h, self.keep_h.value) if self._inputs else self.keep_h.value
         if not keep:
-            self._submit(client, dt=dt)
+            self.submit(client, dt=dt)
             return
         settings = self._engine.settings
         lam, clamped = keep_h_lam(settings.gain, dt, LAM_RANGE)
-        if self._submit(client, dt=dt, lam=lam) and clamped and client is not None:
+        if self.submit(client, dt=dt, lam=lam) and clamped and client is not None:
             client.add_notification("h not kept exactly", f"λ = h/ι = {settings.gain / dt:g} is off the λ slider "
                                     f"({LAM_RANGE[0]:g}–{LAM_RANGE[1]:g} in steps of {LAM_RANGE[2]:g}); λ = {lam:g} instead",
                                     color="yellow", auto_close_seconds=8.0)
@@ -304,7 +304,7 @@ class LabGui:
     def _apply_preset(self, client: viser.ClientHandle | None, label: str) -> None:
         preset = PRESETS.get(label)
         if preset is not None:
-            self._submit(client, **preset.changes())
+            self.submit(client, **preset.changes())
 
     def _set_width(self, width_deg: float) -> None:
         self.width.value = width_deg  # its callback submits the same width: no second restart
@@ -319,19 +319,19 @@ class LabGui:
         # Each callback gets the value the client sent (never the handle's, which the display
         # may have reset meanwhile); sliders apply once still (a drag applies on release).
         on_client_update(self._inputs, self.run_buttons, lambda e, v: self._act(actions[v]))
-        on_client_update(self._inputs, self.speed, lambda e, v: self._submit(e.client, speed=float(v)), settle=True)
-        on_client_update(self._inputs, self.lam, lambda e, v: self._submit(e.client, lam=float(v)), settle=True)
-        on_client_update(self._inputs, self.home_gain, lambda e, v: self._submit(e.client, home_gain=float(v)), settle=True)
-        on_client_update(self._inputs, self.posture, lambda e, v: self._submit(e.client, posture=bool(v), task=None))
+        on_client_update(self._inputs, self.speed, lambda e, v: self.submit(e.client, speed=float(v)), settle=True)
+        on_client_update(self._inputs, self.lam, lambda e, v: self.submit(e.client, lam=float(v)), settle=True)
+        on_client_update(self._inputs, self.home_gain, lambda e, v: self.submit(e.client, home_gain=float(v)), settle=True)
+        on_client_update(self._inputs, self.posture, lambda e, v: self.submit(e.client, posture=bool(v), task=None))
         on_client_update(self._inputs, self.dt, lambda e, v: self._set_dt(e.client, float(v)))
-        on_client_update(self._inputs, self.width, lambda e, v: self._submit(e.client, width_deg=float(v)), settle=True)
-        on_client_update(self._inputs, self.path, lambda e, v: self._submit(e.client, path=labels[v]))
+        on_client_update(self._inputs, self.width, lambda e, v: self.submit(e.client, width_deg=float(v)), settle=True)
+        on_client_update(self._inputs, self.path, lambda e, v: self.submit(e.client, path=labels[v]))
         on_client_update(self._inputs, self.preset, lambda e, v: self._apply_preset(e.client, v))
         on_client_update(self._inputs, self.keep_h, lambda e, v: None)
         # .get: a label that is no option (only possible without ClientInputs) reaches LabSettings
         # as itself and is refused there with the valid choices
         on_client_update(self._inputs, self.baseline_choice,
-                         lambda e, v: self._submit(e.client, baseline=baselines.get(v, v)))
+                         lambda e, v: self.submit(e.client, baseline=baselines.get(v, v)))
         on_client_update(self._inputs, self.baseline, lambda e, v: on_baseline(bool(v)))
 
         @self.download.on_click
@@ -388,8 +388,8 @@ class LabGui:
                           f"({stats.steps_per_s:.0f} steps/s); {stats.dropped_s:.2f} s of simulated time skipped.")
         if snapshot.message:
             alerts.append(snapshot.message)
-        if self._error:
-            alerts.append(self._error)
+        if self.refusal:
+            alerts.append(self.refusal)
         alerts += [note for note in notes if note]
         advice = band_exit_advice(snapshot, snapshot.settings)
         if advice:

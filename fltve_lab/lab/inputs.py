@@ -53,8 +53,13 @@ from viser import _messages
 
 from fltve_lab.lab.security import TESTED_VISER, HardeningError
 
-__all__ = ["ClientInputs", "InputRefused", "check_value", "on_client_update", "show_in_force",
+__all__ = ["ClientInputs", "InputRefused", "check_value", "on_client_update", "show_in_force", "uuid_of",
            "MAX_TEXT_CHARS", "LOG_EXCERPT"]
+
+def uuid_of(handle: Any) -> str:
+    """The id viser's messages name a GUI control by (viser 1.1 keeps it in ``handle._impl``)."""
+    return handle._impl.uuid
+
 
 MAX_TEXT_CHARS = 1000
 """Longest string a client may send as a value (options are far shorter)."""
@@ -241,12 +246,12 @@ class ClientInputs:
 
     def watch(self, handle: Any) -> None:
         """Track ``handle``'s accepted changes until :meth:`settled` (see :meth:`in_flight`)."""
-        self._watched.add(handle._impl.uuid)
+        self._watched.add(uuid_of(handle))
 
     def in_flight(self, handle: Any) -> bool:
         """Whether an accepted client change of ``handle`` has not reached its callback yet
         (the display must not overwrite it with the engine's older value)."""
-        uuid = handle._impl.uuid
+        uuid = uuid_of(handle)
         with self._lock:
             count, since = self._pending.get(uuid, (0, 0.0))
             settling = uuid in self._settling
@@ -257,7 +262,7 @@ class ClientInputs:
         or ``default`` if none did. Callbacks use it, never ``handle.value``, which the display
         may have set back to the engine's older value in the meantime."""
         with self._lock:
-            return self._accepted.get(handle._impl.uuid, (0, default))[1]
+            return self._accepted.get(uuid_of(handle), (0, default))[1]
 
     def mark(self) -> int:
         """A position in the stream of accepted changes; take it *before* reading the engine's
@@ -268,13 +273,13 @@ class ClientInputs:
     def changed_since(self, handle: Any, mark: int) -> bool:
         """Whether a client changed ``handle`` after :meth:`mark` returned ``mark``."""
         with self._lock:
-            return self._accepted.get(handle._impl.uuid, (0, None))[0] > mark
+            return self._accepted.get(uuid_of(handle), (0, None))[0] > mark
 
     def settle(self, handle: Any, apply: Callable[[], None]) -> None:
         """Run ``apply`` once ``handle`` has had no new value for :data:`SETTLE_S`; a newer
         value replaces an older one still waiting. The control counts as in flight meanwhile."""
         with self._lock:
-            self._settling[handle._impl.uuid] = (self.clock(), apply)
+            self._settling[uuid_of(handle)] = (self.clock(), apply)
             if self._settler is None:
                 self._settler = threading.Thread(target=self._settle_loop, name="fltve-lab-settle", daemon=True)
                 self._settler.start()
@@ -301,7 +306,7 @@ class ClientInputs:
     def settled(self, handle: Any) -> None:
         """Called by ``handle``'s callback once it has submitted the change."""
         with self._lock:
-            uuid = handle._impl.uuid
+            uuid = uuid_of(handle)
             count, since = self._pending.get(uuid, (0, 0.0))
             if count > 1:
                 self._pending[uuid] = (count - 1, since)
@@ -379,7 +384,7 @@ class ClientInputs:
         # The sender's control shows what it sent: set it back to the value in force, for
         # this client only (every other tab never saw the refused value).
         client._websock_connection.queue_message(
-            _messages.GuiUpdateMessage(handle._impl.uuid, {"value": handle._impl.value})
+            _messages.GuiUpdateMessage(uuid_of(handle), {"value": handle._impl.value})
         )
         with self._lock:
             shown, last = self._notices.get(client_id, (0, None))

@@ -21,7 +21,8 @@ from fltve_lab.lab.arm_meshes import COLORS
 from fltve_lab.lab.slack import SlackPlots
 from fltve_lab.lab.snapshot import LabSnapshot, TaskView
 
-__all__ = ["LabPlots", "ALL_JOINTS", "ERROR_FLOOR", "log_error", "normalised_joints", "task_title", "joint_choices"]
+__all__ = ["LabPlots", "ALL_JOINTS", "ERROR_FLOOR", "log_error", "normalised_joints", "task_title", "joint_choices",
+           "joint_index"]
 
 ALL_JOINTS = "all joints (normalised)"
 """Joint-plot choice showing every joint as s = (2q − q⁺ − q⁻)/(q⁺ − q⁻): the band is [−1, 1]."""
@@ -86,6 +87,17 @@ def task_title(task: TaskView, planar: bool) -> str:
 def joint_choices(joint_names: tuple[str, ...]) -> tuple[str, ...]:
     """Options of the "Joints shown" selector: all (normalised), then each joint."""
     return (ALL_JOINTS, *[f"q{i + 1} ({name})" for i, name in enumerate(joint_names)])
+
+
+def joint_index(choice: str, choices: tuple[str, ...]) -> int | None:
+    """The joint (0-based) a "Joints shown" ``choice`` among ``choices`` names; None for all joints.
+
+    A choice that is not (or no longer) an option shows all joints: the charts, status and
+    readouts are pushed in one frame, so one bad value must never stop the frame.
+    """
+    if choice == ALL_JOINTS or choice not in choices:
+        return None
+    return choices.index(choice) - 1
 
 
 def _x_axis() -> dict:
@@ -173,11 +185,7 @@ class LabPlots:
                 *({"label": LABELS[name], **_style(name, 2, show=self._show_baseline)} for name in self._names))
 
     def _joint_index(self) -> int | None:
-        # A choice that is not (or no longer) an option shows all joints: the charts, status
-        # and readouts are pushed in one frame, so one bad value must never stop the frame.
-        if self._choice == ALL_JOINTS or self._choice not in self._choices:
-            return None
-        return self._choices.index(self._choice) - 1
+        return joint_index(self._choice, self._choices)
 
     def _joint_series(self) -> tuple[dict, ...]:
         band = {"stroke": "rgba(200, 30, 30, 0.8)", "width": 1.5, "dash": [3, 3]}

@@ -119,7 +119,7 @@ class LabView:
         camera here), a drag outside the band, the joint selector)."""
         return (self.scene._wanted_baseline, self.scene.layout, self.scene.poll_camera(), self.scene.drag_warning,
                 self.plots._wanted,
-                self.gui._error)
+                self.gui.refusal)
 
     def due(self, snapshot: LabSnapshot) -> bool:
         """Whether ``snapshot`` (or a wish) has not been drawn yet."""
