@@ -195,23 +195,23 @@ class WebsocketClient:
         self.port = server.get_port()
         self.received = 0
         self.error: BaseException | None = None
-        self._open = threading.Event()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True)
-        self._thread.start()
-        assert self._open.wait(10), f"websocket client did not connect: {self.error!r}"
+        self.opened = threading.Event()
+        self.stopping = threading.Event()
+        self.thread = threading.Thread(target=lambda: asyncio.run(self.main()), daemon=True)
+        self.thread.start()
+        assert self.opened.wait(10), f"websocket client did not connect: {self.error!r}"
         assert self.error is None, self.error
         registered = eventually(lambda: len(server.get_clients()) == 1)
         assert registered, f"the server did not register the client: {server.get_clients()}"
         self.client_id = next(iter(server.get_clients()))
 
-    async def _main(self) -> None:
+    async def main(self) -> None:
         try:
             async with connect(f"ws://127.0.0.1:{self.port}/", subprotocols=[SUBPROTOCOL], open_timeout=5) as ws:
                 # viser counts a client as connected (get_clients) from its first camera message.
                 await ws.send(msgspec.msgpack.encode(CAMERA.as_serializable_dict()))
-                self._open.set()
-                while not self._stop.is_set():
+                self.opened.set()
+                while not self.stopping.is_set():
                     try:
                         await asyncio.wait_for(ws.recv(), timeout=0.2)
                     except TimeoutError:
@@ -219,11 +219,11 @@ class WebsocketClient:
                     self.received += 1
         except BaseException as error:  # reported by the test, never swallowed silently
             self.error = error
-            self._open.set()
+            self.opened.set()
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(5)
+        self.stopping.set()
+        self.thread.join(5)
 
 
 def assert_still_serving(lab: LabServer, client: WebsocketClient) -> None:

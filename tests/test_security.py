@@ -16,6 +16,7 @@ import msgspec
 import pytest
 import viser
 import viser._viser
+from doubles import eventually
 from viser import _messages
 from websockets.asyncio.client import connect
 from websockets.datastructures import Headers
@@ -116,26 +117,23 @@ def raw_handshake(server: viser.ViserServer, headers: dict, extra: str = "") -> 
         f"Sec-WebSocket-Protocol: {SUBPROTOCOL}",
         *(f"{k}: {v}" for k, v in headers.items()),
     ]
-    request = ("\r\n".join(lines) + "\r\n" + extra + "\r\n").encode()
+    head, body = raw_response(server, ("\r\n".join(lines) + "\r\n" + extra + "\r\n").encode())
+    return int(head.split()[1]), body
+
+
+def raw_response(server: viser.ViserServer, request: bytes) -> tuple[str, str]:
+    """Send ``request`` byte for byte; return the answer's head (status line and headers) and
+    what of its body arrived with it."""
     with socket.create_connection(("127.0.0.1", server.get_port()), timeout=5) as sock:
         sock.sendall(request)
         data = b""
         while b"\r\n\r\n" not in data:
-            chunk = sock.recv(4096)
+            chunk = sock.recv(65536)
             if not chunk:
                 break
             data += chunk
     head, _, body = data.partition(b"\r\n\r\n")
-    return int(head.split()[1]), body.decode(errors="replace")
-
-
-def wait_for(condition, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return condition()
+    return head.decode(errors="replace"), body.decode(errors="replace")
 
 
 # -- the gaps, shown on an unhardened server (so the tests below can fail) ---------------------
@@ -150,7 +148,7 @@ def test_unhardened_viser_accepts_a_foreign_origin_and_opens_a_share_tunnel(bare
             await asyncio.sleep(0.2)
 
     asyncio.run(ask_for_share())
-    assert wait_for(lambda: spy_tunnel.created)
+    assert eventually(lambda: spy_tunnel.created)
     assert spy_tunnel.created == [("share.viser.studio", bare_server.get_port())]
 
 
@@ -273,7 +271,7 @@ def test_share_request_from_a_client_opens_no_tunnel(bare_server, spy_tunnel):
             await asyncio.sleep(0.3)
 
     asyncio.run(ask_for_share())
-    assert wait_for(lambda: guard.refusals["share"] == 1)
+    assert eventually(lambda: guard.refusals["share"] == 1)
     time.sleep(0.2)  # viser's handler ran on a pool thread; give a late one the chance to show
     assert spy_tunnel.created == []
     assert bare_server._share_tunnel is None
@@ -381,28 +379,16 @@ def test_websockets_own_refusals_carry_the_security_headers(bare_server):
     # An upgrade without Sec-WebSocket-Key: websockets itself answers 400, after our hooks.
     request = (f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
                "Connection: Upgrade\r\n\r\n").encode()
-    head = _raw_response_head(bare_server, request)
+    head = raw_response(bare_server, request)[0]
     assert head.startswith("HTTP/1.1 400 Bad Request")
     assert "X-Frame-Options: DENY" in head and "Content-Security-Policy: connect-src 'self'" in head
     assert "Server: fltve-lab\r\n" in head and "websockets/" not in head
 
 
-def _raw_response_head(server: viser.ViserServer, request: bytes) -> str:
-    with socket.create_connection(("127.0.0.1", server.get_port()), timeout=5) as sock:
-        sock.sendall(request)
-        data = b""
-        while b"\r\n\r\n" not in data:
-            chunk = sock.recv(65536)
-            if not chunk:
-                break
-            data += chunk
-    return data.partition(b"\r\n\r\n")[0].decode()
-
-
 def test_a_non_ascii_byte_in_the_token_gives_a_clean_403_with_the_headers(bare_server):
     guard = harden(bare_server, token=TOKEN)
     port = bare_server.get_port()
-    head = _raw_response_head(bare_server, b"GET /?token=\xff\xfe HTTP/1.1\r\nHost: 127.0.0.1:%d\r\n\r\n" % port)
+    head = raw_response(bare_server, b"GET /?token=\xff\xfe HTTP/1.1\r\nHost: 127.0.0.1:%d\r\n\r\n" % port)[0]
     assert head.startswith("HTTP/1.1 403 Forbidden")  # was a 500 from UnicodeEncodeError
     assert "X-Frame-Options: DENY" in head
     assert guard.refusals["token"] == 1
@@ -680,7 +666,7 @@ def test_browser_page_with_token_connects_and_a_hostile_page_is_refused(bare_ser
     lab.goto(page_url("127.0.0.1", bare_server.get_port(), TOKEN))
     # The client drops the query string from its websocket URL: only the cookie can carry the
     # token, so a connected client proves the cookie path works in a real browser.
-    assert wait_for(lambda: len(bare_server.get_clients()) == 1, timeout=20)
+    assert eventually(lambda: len(bare_server.get_clients()) == 1, timeout=20)
     assert guard.refusals == {}
 
     site, pages = hostile_site

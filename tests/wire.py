@@ -132,7 +132,7 @@ class Tab:
                 now = time.monotonic()
                 for message in decode_window(raw):
                     self.received.append(message)
-                    self._apply(message, now)
+                    self.apply(message, now)
 
     async def until(self, predicate, timeout: float = 30.0) -> bool:
         """Read until ``predicate()`` holds (LookupError counts as not yet); False on timeout."""
@@ -149,7 +149,8 @@ class Tab:
         except LookupError:
             return False
 
-    def _apply(self, message: dict, now: float) -> None:
+    def apply(self, message: dict, now: float) -> None:
+        """Bring the tab's GUI state up to date with one server message (received at ``now``)."""
         kind = message.get("type", "")
         uuid = message.get("uuid")
         if kind == "ReplayDoneMessage":

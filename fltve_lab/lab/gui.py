@@ -25,7 +25,7 @@ from fltve_lab.lab.export import EXPORT_NAME, export_zip
 from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
 from fltve_lab.lab.layout import LAYOUTS, SIDE_BY_SIDE
 from fltve_lab.lab.scene import LEGEND
-from fltve_lab.lab.security import TESTED_VISER, HardeningError
+from fltve_lab.lab.security import HardeningError
 from fltve_lab.lab.settings import DT_CHOICES, HOME_GAIN_MAX, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot
 
@@ -402,14 +402,12 @@ class LabGui:
         _set(self.h_line, "content", h_status(requested)[0])
         self._sync.active = True
         try:  # controls follow what the engine runs (a refused change, a task set elsewhere)
-            show_in_force(self._inputs, self.posture, requested.task_name == "posture", mark)
-            show_in_force(self._inputs, self.width, requested.width_deg, mark)
-            show_in_force(self._inputs, self.lam, requested.lam, mark)
-            show_in_force(self._inputs, self.speed, requested.speed, mark)
-            show_in_force(self._inputs, self.dt, _dt_label(requested.dt), mark)
-            show_in_force(self._inputs, self.path, PATH_LABELS[requested.path], mark)
-            show_in_force(self._inputs, self.home_gain, requested.home_gain, mark)
-            show_in_force(self._inputs, self.baseline_choice, BASELINE_LABELS[requested.baseline], mark)
+            for control, value in ((self.posture, requested.task_name == "posture"), (self.width, requested.width_deg),
+                                   (self.lam, requested.lam), (self.speed, requested.speed),
+                                   (self.dt, _dt_label(requested.dt)), (self.path, PATH_LABELS[requested.path]),
+                                   (self.home_gain, requested.home_gain),
+                                   (self.baseline_choice, BASELINE_LABELS[requested.baseline])):
+                show_in_force(self._inputs, control, value, mark)
         finally:
             self._sync.active = False
         self.beyond.update(snapshot, requested, mark)
@@ -427,10 +425,8 @@ class _OneDownloadPerClient:
     def __init__(self):
         needed = {"generator_cursors", "message_counter"}
         if not needed <= {f.name for f in dataclasses.fields(AsyncMessageBuffer)}:
-            raise HardeningError(
-                f"viser {viser.__version__} changed its message buffer (no {sorted(needed)}); cannot bound "
-                f"downloads per client (tested with {', '.join(TESTED_VISER)})"
-            )
+            raise HardeningError.viser_changed(f"changed its message buffer (no {sorted(needed)})",
+                                               "bound downloads per client")
         self._lock = threading.Lock()
         self._last_message: dict[int, int] = {}  # client id -> id of its download's last message
         self._building: set[int] = set()

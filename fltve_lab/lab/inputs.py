@@ -51,7 +51,7 @@ from typing import Any, NamedTuple
 import viser
 from viser import _messages
 
-from fltve_lab.lab.security import TESTED_VISER, HardeningError
+from fltve_lab.lab.security import HardeningError
 
 __all__ = ["ClientInputs", "InputRefused", "check_value", "on_client_update", "show_in_force", "uuid_of",
            "MAX_TEXT_CHARS", "LOG_EXCERPT"]
@@ -229,10 +229,8 @@ class ClientInputs:
         expected = getattr(gui, "_handle_gui_updates", None)
         if (handlers is None or len(handlers) != 1 or handlers[0] != expected
                 or not isinstance(getattr(gui, "_gui_input_handle_from_uuid", None), dict)):
-            raise HardeningError(
-                f"viser {viser.__version__} no longer handles GuiUpdateMessage in GuiApi._handle_gui_updates; "
-                f"cannot check client input (tested with {', '.join(TESTED_VISER)})"
-            )
+            raise HardeningError.viser_changed("no longer handles GuiUpdateMessage in GuiApi._handle_gui_updates",
+                                               "check client input")
         self._original = expected
         websock.unregister_handler(_messages.GuiUpdateMessage, expected)
         websock.register_handler(_messages.GuiUpdateMessage, self.handle_gui_update)
@@ -326,10 +324,8 @@ class ClientInputs:
         expected = getattr(gui, "_handle_gui_updates", None)
         if (handlers is None or expected not in handlers
                 or not isinstance(getattr(gui, "_gui_input_handle_from_uuid", None), dict)):
-            raise HardeningError(
-                f"viser {viser.__version__} no longer handles a tab's GuiUpdateMessage in its GuiApi; "
-                f"cannot check client input (tested with {', '.join(TESTED_VISER)})"
-            )
+            raise HardeningError.viser_changed("no longer handles a tab's GuiUpdateMessage in its GuiApi",
+                                               "check client input")
 
         async def checked(client_id: int, message: _messages.GuiUpdateMessage) -> None:
             await self._check(gui, expected, client_id, message)

@@ -38,7 +38,7 @@ from websockets.http11 import Response
 
 from fltve_lab.errors import FltveError
 from fltve_lab.lab.policy import host_port, is_loopback
-from fltve_lab.lab.security import TESTED_VISER, HardeningError
+from fltve_lab.lab.security import HardeningError
 from fltve_lab.lab.sessions import SESSION_PREFIX, SessionManager
 
 __all__ = ["Lecture", "ReadOnly", "ReadOnlyEngine", "VIEWER_NOTE", "PRESENTER_PARAM", "presenter_cookie_name",
@@ -125,8 +125,7 @@ class Lecture:
         websock = getattr(self._server, "_websock_server", None)
         handlers = getattr(websock, "_incoming_handlers", None)
         if not isinstance(handlers, dict) or not isinstance(getattr(self._server.gui, "_gui_input_handle_from_uuid", None), dict):
-            raise HardeningError(f"viser {viser.__version__} moved its message handlers; cannot make viewers "
-                                 f"read-only (tested with {', '.join(TESTED_VISER)})")
+            raise HardeningError.viser_changed("moved its message handlers", "make viewers read-only")
         for kind in _GATED:
             for handler in list(handlers.get(kind, ())):
                 websock.unregister_handler(kind, handler)

@@ -51,6 +51,15 @@ def is_planar(robot: Robot) -> bool:
     return robot_view(robot).planar
 
 
+def _set_initial_camera(server: viser.ViserServer, fov: float, position, look_at, up) -> None:
+    """The camera every new tab starts with."""
+    camera = server.initial_camera
+    camera.fov = fov
+    camera.look_at = tuple(look_at)
+    camera.position = tuple(position)
+    camera.up = tuple(up)
+
+
 def _segments(points: np.ndarray) -> np.ndarray:
     """Consecutive pairs of a polyline (k × 3) as line segments ((k−1) × 2 × 3), float32."""
     if points.shape[0] < 2:
@@ -257,6 +266,11 @@ class LabScene:
         return tuple(self._traces)
 
     @property
+    def copies(self) -> tuple:
+        """Per baseline, the frame that stands its path and target beside FLTVE (side by side)."""
+        return tuple(self._copies)
+
+    @property
     def desired(self) -> viser.LineSegmentsHandle:
         """The desired path l_d(t) (line segments)."""
         return self._desired
@@ -281,11 +295,7 @@ class LabScene:
             self._framed = (position, self._aspect)
             self._placed.append(position)
         else:
-            camera = self._server.initial_camera
-            camera.fov = fov
-            camera.look_at = tuple(look_at)
-            camera.position = tuple(position)
-            camera.up = tuple(up)
+            _set_initial_camera(self._server, fov, position, look_at, up)
             clients = list(self._server.get_clients().values()) if move_clients else []
         for client in clients:
             with client.atomic():
@@ -324,6 +334,11 @@ class LabScene:
         """The aspect of the tab's canvas the scene frames for (None: not reported yet)."""
         return self._aspect
 
+    @property
+    def framed(self) -> tuple[np.ndarray, float | None] | None:
+        """(camera position, canvas aspect) this tab's camera was last framed for, or None."""
+        return self._framed
+
     def poll_camera(self) -> float | None:
         """Read the tab's last camera report (display thread) and return :attr:`view_shape`.
 
@@ -340,11 +355,7 @@ class LabScene:
         fov = math.radians(FOV_DEG)
         position, look_at, up = camera_pose(self._framed_points(), self._planar, fov, self._aspect)
         server = self._server._viser_server if isinstance(self._server, viser.ClientHandle) else self._server
-        camera = server.initial_camera
-        camera.fov = fov
-        camera.look_at = tuple(look_at)
-        camera.position = tuple(position)
-        camera.up = tuple(up)
+        _set_initial_camera(server, fov, position, look_at, up)
 
     # ------------------------------------------------------------------ page state
 
@@ -372,6 +383,11 @@ class LabScene:
         return self._wanted_layout
 
     # ------------------------------------------------------------------ the drag target's region
+
+    @property
+    def region(self) -> BandWorkspace | None:
+        """What FLTVE reaches inside its band for the drag target (the green dots), or None."""
+        return self._region
 
     def _update_region(self, snapshot: LabSnapshot, target_mode: bool) -> None:
         """Draw the region FLTVE can reach inside its band for the drag target (planar arms)."""

@@ -122,6 +122,12 @@ class HardeningError(FltveError):
     Never swallow this: a server that could not be hardened is open to every web page.
     """
 
+    @classmethod
+    def viser_changed(cls, change: str, cannot: str) -> "HardeningError":
+        """"viser <version> <change>; cannot <cannot> (tested with <versions>)": an upgrade moved
+        an internal the lab relies on."""
+        return cls(f"viser {viser.__version__} {change}; cannot {cannot} (tested with {', '.join(TESTED_VISER)})")
+
 
 class Guard(RequestPolicy):
     """The request policy of a hardened server, installed in its websockets hooks; :func:`harden`
@@ -301,17 +307,13 @@ def harden(
             f"viser {viser.__version__} changed (tested with {', '.join(TESTED_VISER)})"
         )
     if ws_server.process_response is not None or not hasattr(ws_server, "server_header"):
-        raise HardeningError(
-            f"viser {viser.__version__} now sets a process_response hook (or websockets moved it); "
-            f"cannot add the security headers (tested with {', '.join(TESTED_VISER)})"
-        )
+        raise HardeningError.viser_changed("now sets a process_response hook (or websockets moved it)",
+                                           "add the security headers")
     websock = getattr(server, "_websock_server", None)
     handlers = getattr(websock, "_incoming_handlers", None)
     if not allow_share and (not isinstance(handlers, dict) or _messages.ShareUrlRequest not in handlers):
-        raise HardeningError(
-            f"viser {viser.__version__} no longer registers a ShareUrlRequest handler where expected; "
-            f"cannot disable sharing (tested with {', '.join(TESTED_VISER)})"
-        )
+        raise HardeningError.viser_changed("no longer registers a ShareUrlRequest handler where expected",
+                                           "disable sharing")
 
     guard._original = original
     ws_server.process_request = guard.process_request
@@ -350,8 +352,8 @@ def live_connections(server: viser.ViserServer) -> dict:
     how a tab's URL path (its session id) reaches the lab."""
     connections = getattr(getattr(server, "_websock_server", None), "_live_connections", None)
     if not isinstance(connections, dict):
-        raise HardeningError(f"viser {viser.__version__} no longer keeps _websock_server._live_connections; "
-                             f"cannot tell which session a tab belongs to (tested with {', '.join(TESTED_VISER)})")
+        raise HardeningError.viser_changed("no longer keeps _websock_server._live_connections",
+                                           "tell which session a tab belongs to")
     return connections
 
 

@@ -41,12 +41,12 @@ class FakeAttacker:
         self.sock.settimeout(0.2)
         self.port = self.sock.getsockname()[1]
         self.connections = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._accept, daemon=True)
-        self._thread.start()
+        self.stopping = threading.Event()
+        self.thread = threading.Thread(target=self.accept, daemon=True)
+        self.thread.start()
 
-    def _accept(self) -> None:
-        while not self._stop.is_set():
+    def accept(self) -> None:
+        while not self.stopping.is_set():
             try:
                 connection, _ = self.sock.accept()
             except (TimeoutError, socket.timeout):
@@ -57,8 +57,8 @@ class FakeAttacker:
             connection.close()
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
+        self.stopping.set()
+        self.thread.join(2)
         self.sock.close()
 
 

@@ -65,7 +65,7 @@ def _open(browser, lab, width: int, height: int, tabs: list):
     page.goto(lab.url)
     page.get_by_role("button", name="Play", exact=True).wait_for(timeout=120_000)
     client = next(c for i, c in lab.server.get_clients().items() if i not in known)
-    session = lab._client_session[client.client_id]
+    session = next(session for session in lab.sessions.sessions() if client.client_id in session.views)
     return page, session.views[client.client_id], client, session.engine
 
 
@@ -77,15 +77,15 @@ def _framed(page, view, client, timeout: float = 60_000) -> dict:
     expected = rect["width"] / rect["height"]
     deadline = 0
     while True:  # poll the server's state (no wall-clock assertion: the loop only waits)
-        scene = view.scene
-        if scene.view_shape is not None and scene._framed is not None and scene._framed[1] is not None \
-                and abs(scene._framed[1] / expected - 1) < 0.03 \
-                and np.linalg.norm(np.asarray(client.camera.position) - scene._framed[0]) < 1e-3 * np.linalg.norm(scene._framed[0]):
+        scene, framed = view.scene, view.scene.framed
+        if scene.view_shape is not None and framed is not None and framed[1] is not None \
+                and abs(framed[1] / expected - 1) < 0.03 \
+                and np.linalg.norm(np.asarray(client.camera.position) - framed[0]) < 1e-3 * np.linalg.norm(framed[0]):
             return rect
         deadline += 1
         assert deadline < timeout / 100, (f"the lab never framed the arms for a {expected:.3f} canvas: it framed for "
-                                          f"{scene._framed and scene._framed[1]} (reported {scene.view_shape}), the camera is at "
-                                          f"{client.camera.position}, the lab put it at {scene._framed and scene._framed[0]}")
+                                          f"{framed and framed[1]} (reported {scene.view_shape}), the camera is at "
+                                          f"{client.camera.position}, the lab put it at {framed and framed[0]}")
         page.wait_for_timeout(100)
 
 
@@ -125,9 +125,10 @@ def test_side_by_side_shows_both_arms_apart_at_t0_and_overlay_puts_them_together
         assert 0 <= tip[0] <= rect["width"] and 0 <= tip[1] <= rect["height"], f"{arm}'s tip off the view: {tip}"
     # everything of the baseline moved with it: its limit marks, trace and its own path and target
     offset = view.scene.arm_offsets()[1]
-    assert offset[0] > 2.0 and view.scene._copies[0].visible
-    np.testing.assert_allclose(view.scene._copies[0].position, offset)
-    np.testing.assert_allclose(np.asarray(view.scene._traces[1].position) - view.scene._lift, offset)
+    assert offset[0] > 2.0 and view.scene.copies[0].visible
+    np.testing.assert_allclose(view.scene.copies[0].position, offset)
+    traces = view.scene.traces  # each lifted alike over the grid; FLTVE's stands at the origin
+    np.testing.assert_allclose(np.subtract(traces[1].position, traces[0].position), offset)
 
     choose(page, "Baseline arms", "overlay")
     page.wait_for_function("() => true")
@@ -138,7 +139,7 @@ def test_side_by_side_shows_both_arms_apart_at_t0_and_overlay_puts_them_together
     rect = _framed(page, view, client)
     tips = project(_tips(view, engine), client.camera, rect["width"], rect["height"])
     assert np.linalg.norm(tips[0] - tips[1]) < 1.0, "overlaid, the arms coincide at t = 0"
-    assert not view.scene._copies[0].visible
+    assert not view.scene.copies[0].visible
 
 
 def test_dragging_the_target_outside_the_band_warns_before_release(lab, browser, tabs):
@@ -147,11 +148,11 @@ def test_dragging_the_target_outside_the_band_warns_before_release(lab, browser,
     page, view, client, engine = _open(browser, lab, 1600, 1000, tabs)
     choose(page, "Path l_d(t)", "drag target (gizmo)")
     for _ in range(600):
-        if view.scene._region is not None and view.scene._gizmo.visible:
+        if view.scene.region is not None and view.scene.gizmo.visible:
             break
         page.wait_for_timeout(100)
     rect = _framed(page, view, client)
-    region = view.scene._region
+    region = view.scene.region
     target = np.asarray(engine.latest.target_scene, dtype=float)
     assert region.reachable(target[:2]), "the start target is inside the band's region"
     assert not region.reachable(target[:2] + [1.3, 0.0]), "1.3 m to the right is outside it (±15°, posture on)"
@@ -166,7 +167,7 @@ def test_dragging_the_target_outside_the_band_warns_before_release(lab, browser,
     for _ in range(300):
         shown = float(re.search(r"([\d.]+) m beyond the green dots",
                                 page.get_by_text("m beyond the green dots").inner_text()).group(1))
-        expected = region.distance(np.asarray(view.scene._gizmo.position, dtype=float)[:2])
+        expected = region.distance(np.asarray(view.scene.gizmo.position, dtype=float)[:2])
         if abs(shown - expected) <= 0.006:
             break
         page.wait_for_timeout(100)
@@ -174,7 +175,7 @@ def test_dragging_the_target_outside_the_band_warns_before_release(lab, browser,
     page.mouse.up()
     page.mouse.move(*grab)  # back inside: the warning goes
     page.mouse.down()
-    start = project(np.asarray(view.scene._gizmo.position, dtype=float)[None] + [0.4, 0, 0], client.camera,
+    start = project(np.asarray(view.scene.gizmo.position, dtype=float)[None] + [0.4, 0, 0], client.camera,
                     rect["width"], rect["height"])[0] + [rect["x"], rect["y"]]
     page.mouse.up()
     page.mouse.move(*start)
