@@ -9,7 +9,6 @@ the engine runs (e.g. after a refused change), from the display thread.
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable
 
 import numpy as np
@@ -144,7 +143,6 @@ class BeyondControls:
         gui = server.gui
         self._inputs = inputs
         self._submit, self._on_width = submit, on_width
-        self._sync = threading.local()  # set while update() writes controls: their callbacks stay quiet
         self._n = snapshot.robot.n
         self._robot_name = snapshot.robot.name
         joints = self._joint_options(self._n)
@@ -191,13 +189,8 @@ class BeyondControls:
             i, j = argument.split(",")
         return k, i, j
 
-    def _quiet(self) -> bool:
-        return getattr(self._sync, "active", False)
-
     def _send_task(self, client: viser.ClientHandle | None, changed, value: str) -> None:
         """The task the selectors describe, ``changed`` (one of them) now at the client's ``value``."""
-        if self._quiet():
-            return
         task, k, i, j = (value if control is changed else control.value
                          for control in (self.task, self.lock_joint, self.couple_first, self.couple_second))
         kind = next(key for key, label in TASK_LABELS.items() if label == task)
@@ -208,8 +201,6 @@ class BeyondControls:
         self._submit(client, **_task_spec(kind, k, i, j))
 
     def _send_robot(self, client: viser.ClientHandle | None, name: str) -> None:
-        if self._quiet():
-            return
         # name: one of the dropdown's options (ClientInputs refuses others)
         width = default_width_deg(name.startswith("planar"))
         if self._submit(client, robot=name, width_deg=width):
@@ -221,38 +212,35 @@ class BeyondControls:
         on_client_update(self._inputs, self.robot, lambda e, v: self._send_robot(e.client, v))
         for control in (self.task, self.lock_joint, self.couple_first, self.couple_second):
             on_client_update(self._inputs, control, lambda e, v, control=control: self._send_task(e.client, control, v))
-        on_client_update(self._inputs, self.limits, lambda e, v: None if self._quiet() else
-                        self._submit(e.client, limits=limits[v]))
-        on_client_update(self._inputs, self.formula, lambda e, v: None if self._quiet() else
-                        self._submit(e.client, formula=formulas[v]))
+        on_client_update(self._inputs, self.limits, lambda e, v: self._submit(e.client, limits=limits[v]))
+        on_client_update(self._inputs, self.formula, lambda e, v: self._submit(e.client, formula=formulas[v]))
         for name, control in self.noise.items():
             cast = int if name == "seed" else float
-            on_client_update(self._inputs, control, lambda e, v, name=name, cast=cast:
-                            None if self._quiet() else self._submit(e.client, **{name: cast(v)}))
+            on_client_update(self._inputs, control,
+                             lambda e, v, name=name, cast=cast: self._submit(e.client, **{name: cast(v)}))
 
     def update(self, snapshot: LabSnapshot, requested: LabSettings, mark: int | None = None) -> None:
         """Follow the engine: joint selectors for a new robot, the task line, refused changes
-        (display thread only; only what differs is sent to the page)."""
-        self._sync.active = True
-        try:
-            if snapshot.robot.n != self._n:
-                self._n = snapshot.robot.n
-                joints = self._joint_options(self._n)
-                for control in (self.lock_joint, self.couple_first, self.couple_second):
-                    control.options = joints
-            kind = requested.task_name.partition(":")[0]
-            k, i, j = self._task_joints(requested.task_name)
-            values = [(self.task, TASK_LABELS[kind]), (self.lock_joint, k), (self.couple_first, i),
-                      (self.couple_second, j), (self.robot, requested.robot or snapshot.robot.name),
-                      (self.limits, LIMIT_LABELS[requested.limits]), (self.formula, FORMULA_LABELS[requested.formula])]
-            values += [(control, type(control.value)(getattr(requested, name))) for name, control in self.noise.items()]
-            for control, value in values:
-                show_in_force(self._inputs, control, value, mark)
-            _set(self.lock_joint, "visible", kind == "lock")
-            _set(self.couple_first, "visible", kind == "couple")
-            _set(self.couple_second, "visible", kind == "couple")
-        finally:
-            self._sync.active = False
+        (display thread only; only what differs is sent to the page).
+
+        Writing a control runs its callbacks at once, in this thread: call this while ``submit``
+        refuses every change (:meth:`LabGui.update` does), so that they send nothing."""
+        if snapshot.robot.n != self._n:
+            self._n = snapshot.robot.n
+            joints = self._joint_options(self._n)
+            for control in (self.lock_joint, self.couple_first, self.couple_second):
+                control.options = joints
+        kind = requested.task_name.partition(":")[0]
+        k, i, j = self._task_joints(requested.task_name)
+        values = [(self.task, TASK_LABELS[kind]), (self.lock_joint, k), (self.couple_first, i),
+                  (self.couple_second, j), (self.robot, requested.robot or snapshot.robot.name),
+                  (self.limits, LIMIT_LABELS[requested.limits]), (self.formula, FORMULA_LABELS[requested.formula])]
+        values += [(control, type(control.value)(getattr(requested, name))) for name, control in self.noise.items()]
+        for control, value in values:
+            show_in_force(self._inputs, control, value, mark)
+        _set(self.lock_joint, "visible", kind == "lock")
+        _set(self.couple_first, "visible", kind == "couple")
+        _set(self.couple_second, "visible", kind == "couple")
         _set(self.task_line, "content", task_line(snapshot.task))
         _set(self.formula_line, "content", formula_line(requested))
 

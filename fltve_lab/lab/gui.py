@@ -408,9 +408,9 @@ class LabGui:
                                    (self.home_gain, requested.home_gain),
                                    (self.baseline_choice, BASELINE_LABELS[requested.baseline])):
                 show_in_force(self._inputs, control, value, mark)
+            self.beyond.update(snapshot, requested, mark)
         finally:
             self._sync.active = False
-        self.beyond.update(snapshot, requested, mark)
 
 
 class _OneDownloadPerClient:

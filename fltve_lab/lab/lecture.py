@@ -47,6 +47,8 @@ __all__ = ["Lecture", "ReadOnly", "ReadOnlyEngine", "VIEWER_NOTE", "PRESENTER_PA
 PRESENTER_PARAM = "presenter"
 """Query parameter of the presenter URL."""
 
+PRESENTER_NOTE = "**Presenting**: every other tab follows this lab."
+
 VIEWER_NOTE = ("**Following the presenter** (read-only): the controls are the lecturer's. "
                "*Take a copy* opens a lab of your own with these settings.")
 
@@ -219,7 +221,7 @@ class Lecture:
         """A tab opened the server-wide lecture lab: a viewer's controls are disabled for it
         alone (per-client updates of viser's shared controls)."""
         if self.is_presenter(client.client_id):
-            client.gui.add_markdown("**Presenting**: every other tab follows this lab.")
+            client.gui.add_markdown(PRESENTER_NOTE)
             return
         connection = client._websock_connection
         for uuid, handle in list(self._server.gui._gui_input_handle_from_uuid.items()):
@@ -235,7 +237,7 @@ class Lecture:
 
         def build(gui) -> None:
             if presenter:
-                gui.add_markdown("**Presenting**: every other tab follows this lab.")
+                gui.add_markdown(PRESENTER_NOTE)
             else:
                 self.viewer_lines(gui)
 
@@ -243,14 +245,13 @@ class Lecture:
 
     def viewer_lines(self, gui, copy: bool = True) -> None:
         """The viewer's line and its *Take a copy* button (in the current GUI container)."""
-        client = gui
         if not copy:
-            client.add_markdown("**Following the presenter** (read-only): the controls are the lecturer's.")
+            gui.add_markdown("**Following the presenter** (read-only): the controls are the lecturer's.")
             return
-        client.add_markdown(VIEWER_NOTE)
-        button = client.add_button("Take a copy", icon=viser.Icon.COPY,
-                                   hint="A lab of your own, starting from the lecturer's current settings")
-        link = client.add_markdown("", visible=False)
+        gui.add_markdown(VIEWER_NOTE)
+        button = gui.add_button("Take a copy", icon=viser.Icon.COPY,
+                                hint="A lab of your own, starting from the lecturer's current settings")
+        link = gui.add_markdown("", visible=False)
 
         @button.on_click
         def _(event: viser.GuiEvent) -> None:

@@ -132,7 +132,7 @@ class LabScene:
         self._robot = view.robot
         self._names = tuple(arm.name for arm in snapshot.arms)
         self._planar = view.planar
-        scale = self._size = arm_scale(view)
+        scale = arm_scale(view)
         self._grid = server.scene.add_grid("/grid", width=60 * scale, height=40 * scale, cell_size=0.5 * scale,
                                            section_size=scale, plane="xy", position=(0.0, 0.0, -0.06 * scale))
         self._arms = [UrdfArm(server, view, arm.name, ghost=i > 0) for i, arm in enumerate(snapshot.arms)]

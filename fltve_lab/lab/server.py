@@ -376,7 +376,7 @@ class LabServer:
             session = self.sessions.claim(session_id)
         except (LabFull, FltveError) as error:
             client.gui.add_markdown(f"**{error}**")
-            with client.gui.add_modal("fltve-lab") as modal:
+            with client.gui.add_modal("fltve-lab"):
                 client.gui.add_markdown(str(error))
             return
         with self._build_lock, session.lock:

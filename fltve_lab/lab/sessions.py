@@ -206,8 +206,6 @@ class SessionManager:
         self._sessions: dict[str, LabSession] = {}
         self._opening = 0
         self.ids = SessionIds()
-        self.opened = 0
-        self.closed = 0
 
     def __len__(self) -> int:
         with self._lock:
@@ -258,7 +256,6 @@ class SessionManager:
                 winner = existing
             else:
                 self._sessions[session.session_id] = session
-                self.opened += 1
                 winner = session
         if winner is not session:
             self._on_close(session)
@@ -313,7 +310,6 @@ class SessionManager:
         try:
             self._on_close(session)
         finally:
-            self.closed += 1
             with session.lock:
                 session.views.clear()
 

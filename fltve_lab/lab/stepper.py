@@ -71,8 +71,6 @@ class Stepper:
         self._thread: threading.Thread | None = None
         self._busy: deque[tuple[float, float]] = deque()
         self.ticks = 0
-        self.cpu_s = 0.0
-        """CPU seconds the thread has used (``time.thread_time``), for the benchmarks."""
 
     def start(self) -> "Stepper":
         """Start the thread (idempotent); returns self."""
@@ -173,7 +171,6 @@ class Stepper:
                     if engine in self._due and self._due[engine] <= now:  # not woken meanwhile
                         self._due[engine] = math.inf if delay is None else now + max(delay, self._period(len(order)))
             order = engine = None  # hold no closed session's engine while asleep
-            self.cpu_s = _time.thread_time()
             finished = self._clock()
             with self._lock:
                 self._busy.append((finished, finished - began))
