@@ -164,7 +164,6 @@ class LabServer:
             raise ConfigurationError(f"draw must be 'tab' or 'server', got {draw!r}")
         self.draw = draw
         check_port_free(host, port)
-        self._allow_share = allow_share
         self.robot = robot
         self.shared = bool(shared)
         self._settings = settings
