@@ -242,6 +242,11 @@ class LabPlots:
         with self._lock:
             self._wanted = (self._wanted[0], bool(visible))
 
+    @property
+    def wanted(self) -> tuple[str, bool]:
+        """(joint choice, baseline shown) as the page last asked, applied at the next update."""
+        return self._wanted
+
     def _switch_robot(self, snapshot: LabSnapshot) -> None:
         """A new robot: new joint count, selector options and titles (display thread)."""
         view = snapshot.robot

@@ -363,6 +363,11 @@ class LabScene:
         """Show or hide the baseline ghosts, their traces and their limit marks (next update)."""
         self._wanted_baseline = bool(visible)  # a plain attribute write: the display thread applies it
 
+    @property
+    def wanted_baseline(self) -> bool:
+        """Whether the baseline is to be shown from the next update (what the page asked for)."""
+        return self._wanted_baseline
+
     def set_layout(self, layout: str) -> None:
         """"side by side" or "overlay" (:data:`~fltve_lab.lab.layout.LAYOUTS`), applied at the next update.
 

@@ -117,9 +117,8 @@ class LabView:
         """Page-only state a frame must redraw for even without a new snapshot (a refused
         input, the baseline checkbox, the arms' layout, the shape of the tab's canvas (read from its
         camera here), a drag outside the band, the joint selector)."""
-        return (self.scene._wanted_baseline, self.scene.layout, self.scene.poll_camera(), self.scene.drag_warning,
-                self.plots._wanted,
-                self.gui.refusal)
+        return (self.scene.wanted_baseline, self.scene.layout, self.scene.poll_camera(), self.scene.drag_warning,
+                self.plots.wanted, self.gui.refusal)
 
     def due(self, snapshot: LabSnapshot) -> bool:
         """Whether ``snapshot`` (or a wish) has not been drawn yet."""
