@@ -13,6 +13,7 @@ import json
 import math
 import sys
 from collections.abc import Sequence
+from dataclasses import fields
 from pathlib import Path
 
 from fltve_lab import __version__
@@ -90,9 +91,9 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     beyond.add_argument("--limits", choices=LIMIT_CHOICES, default="constant",
                         help="band shape: constant q(t₀)±w; shrinking to ±w/2 (τ = 10 s); "
                              "oscillating centre ±w/3, 20 s period (default: %(default)s)")
-    beyond.add_argument("--joint-noise", type=float, default=0.0, metavar="RAD",
+    beyond.add_argument("--joint-noise", dest="joint_noise_std", type=float, default=0.0, metavar="RAD",
                         help="σ of Gaussian noise on the measured joints, radians")
-    beyond.add_argument("--nu-noise", type=float, default=0.0, metavar="SIGMA",
+    beyond.add_argument("--nu-noise", dest="nu_noise_std", type=float, default=0.0, metavar="SIGMA",
                         help="σ of Gaussian noise added to every row of ν")
     beyond.add_argument("--nu-constant", type=float, default=0.0, metavar="C",
                         help="constant disturbance added to every row of ν")
@@ -115,33 +116,10 @@ def _config_from(args: argparse.Namespace):
         gain = args.lam * args.dt
     else:
         gain = 0.1 if args.h is None else args.h
-    return RunConfig(
-        algorithm=args.algorithm,
-        dt=args.dt,
-        gain=gain,
-        width_deg=args.width_deg,
-        posture=args.posture,
-        path=args.path,
-        duration=args.duration,
-        q0=tuple(args.q0) if args.q0 is not None else None,
-        robot=args.robot,
-        ee_frame=args.ee_frame,
-        formula=args.formula,
-        solver=args.solver,
-        startup=args.startup,
-        path_scale=args.path_scale,
-        axes=args.axes,
-        task=args.task,
-        limits=args.limits,
-        joint_noise_std=args.joint_noise,
-        nu_noise_std=args.nu_noise,
-        nu_constant=args.nu_constant,
-        nu_periodic_amplitude=args.nu_periodic[0],
-        nu_periodic_period=args.nu_periodic[1],
-        seed=args.seed,
-        home_gain=args.home_gain,
-        qp_backend=args.qp_backend,
-    )
+    # every flag but --h/--lam and --nu-periodic is stored under its RunConfig field's name
+    settings = {f.name: getattr(args, f.name) for f in fields(RunConfig) if f.name in vars(args)}
+    amplitude, period = args.nu_periodic
+    return RunConfig(**settings, gain=gain, nu_periodic_amplitude=amplitude, nu_periodic_period=period)
 
 
 def _warn_if_unstable(config) -> None:

@@ -54,6 +54,9 @@ def test_flags_reach_the_run(capsys, tmp_path):
         (["--robot", "/nonexistent/robot.urdf"], "robot.urdf"),
         (["--path", "spiral"], "invalid choice: 'spiral'"),
         (["--h", "0.1", "--lam", "3"], "not allowed with argument"),
+        # numpy's seeding refused a negative seed with a traceback before DisturbanceSettings checked it
+        (["--seed", "-1"], "noise seed must be an integer in [0, 2³²), got -1"),
+        (["--joint-noise=-1e-3"], "joint_noise_std must be a finite number >= 0, got -0.001"),
     ],
 )
 def test_bad_input_gets_one_line_and_exit_2(args, fragment):

@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 
-from fltve_lab.model.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, check_choice
 from fltve_lab.formulas import FORMULAS
+from fltve_lab.model.disturbances import DISTURBANCE_FIELDS, DisturbanceSettings
 from fltve_lab.model.limits import LIMIT_CHOICES
 from fltve_lab.model.paths import PATH_CHOICES
 from fltve_lab.model.tasks import make_task
@@ -41,8 +41,8 @@ LAB_PATHS: tuple[str, ...] = tuple(dict.fromkeys((*PATH_CHOICES, TARGET_PATH)))
 DT_CHOICES: tuple[float, ...] = (0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
 """Sampling gaps ι (s) offered in the page; the paper uses 0.1, 0.01 and 0.001."""
 
-NOISE_FIELDS = ("joint_noise_std", "nu_noise_std", "nu_constant", "nu_periodic_amplitude", "nu_periodic_period", "seed")
-"""Disturbance settings (:class:`fltve_lab.model.disturbances.Disturbance`); they apply at once."""
+NOISE_FIELDS = DISTURBANCE_FIELDS
+"""Disturbance settings (:class:`fltve_lab.model.disturbances.DisturbanceSettings`); they apply at once."""
 
 BASELINES: dict[str, tuple[str, ...]] = {
     "conventional": ("conventional",),
@@ -79,7 +79,7 @@ def default_width_deg(planar: bool) -> float:
 
 
 @dataclass(frozen=True)
-class LabSettings:
+class LabSettings(DisturbanceSettings):
     """One consistent set of lab parameters.
 
     Args:
@@ -98,12 +98,9 @@ class LabSettings:
             "oscillating" (centre ± w/3, period 20 s); see :func:`fltve_lab.model.limits.make_limits`.
         formula: FLTVE's discretisation formula, a key of :data:`fltve_lab.formulas.FORMULAS`
             (the conventional controller keeps its own (19)).
-        joint_noise_std: σ_q of the noise on the measured joints, radians.
-        nu_noise_std: σ_ν of white noise on ν.
-        nu_constant: c, a constant added to ν.
-        nu_periodic_amplitude: a of a sinusoid a sin(2πt/P) added to ν.
-        nu_periodic_period: P, seconds.
-        seed: Seed of the noise (each controller draws its own sequence from it).
+        joint_noise_std, nu_noise_std, nu_constant, nu_periodic_amplitude, nu_periodic_period,
+            seed: σ_q, σ_ν, c, a, P and the seed of the noise, declared and checked by
+            :class:`~fltve_lab.model.disturbances.DisturbanceSettings` (:data:`NOISE_FIELDS`).
         home_gain: c in 1/s of FLTVE's repeatable variant, pulling the self-motion toward q(t₀),
             in [0, :data:`HOME_GAIN_MAX`]; 0 is the paper's minimum-norm step.
         baseline: Which baseline(s) run next to FLTVE, a key of :data:`BASELINES`.
@@ -123,16 +120,11 @@ class LabSettings:
     task: str | None = None
     limits: str = "constant"
     formula: str = "paper"
-    joint_noise_std: float = 0.0
-    nu_noise_std: float = 0.0
-    nu_constant: float = 0.0
-    nu_periodic_amplitude: float = 0.0
-    nu_periodic_period: float = 10.0
-    seed: int = 0
     home_gain: float = 0.0
     baseline: str = "conventional"
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         for name, value, low, high in (
             ("λ (1/s)", self.lam, 0.0, 1e4),
             ("sampling gap ι (s)", self.dt, 0.0, 1.0),
@@ -156,9 +148,6 @@ class LabSettings:
             if self.task in ("posture", "none"):
                 object.__setattr__(self, "posture", self.task == "posture")
                 object.__setattr__(self, "task", None)
-        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**32):
-            raise ConfigurationError(f"noise seed must be an integer in [0, 2³²), got {self.seed!r}")
-        self.disturbance()  # validates the noise fields with Disturbance's own messages
         object.__setattr__(self, "posture", bool(self.posture))
         object.__setattr__(self, "playing", bool(self.playing))
 
@@ -178,11 +167,6 @@ class LabSettings:
         if self.task is not None:
             return self.task
         return "posture" if self.posture else "none"
-
-    def disturbance(self) -> Disturbance | None:
-        """A fresh seeded :class:`Disturbance` for these settings, or None when all are 0."""
-        disturbance = Disturbance(**{name: getattr(self, name) for name in NOISE_FIELDS})
-        return disturbance if disturbance.active else None
 
     def with_(self, **changes) -> "LabSettings":
         """A validated copy with some fields changed.

@@ -10,26 +10,33 @@ Two entry points, both seeded so runs repeat exactly:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
 from fltve_lab.errors import ConfigurationError
 
-__all__ = ["Disturbance"]
+__all__ = ["DISTURBANCE_FIELDS", "Disturbance", "DisturbanceSettings"]
 
 
-@dataclass
-class Disturbance:
-    """Seeded measurement noise and additive disturbances on ν.
+@dataclass(frozen=True)
+class DisturbanceSettings:
+    """The six disturbance settings, declared and validated once.
+
+    :class:`~fltve_lab.run.config.RunConfig` and the lab's ``LabSettings`` are these settings
+    plus their own, so a run and the lab name, default and check the noise alike.
 
     Args:
         joint_noise_std: σ_q, standard deviation of the noise on measured joints, radians.
         nu_noise_std: σ_ν, standard deviation of white noise added to every row of ν.
         nu_constant: c, a constant added to every row of ν.
-        nu_periodic_amplitude: a, amplitude of a sinusoid added to every row of ν.
+        nu_periodic_amplitude: a, amplitude of a sinusoid a sin(2πt/P) added to every row of ν.
         nu_periodic_period: P, its period in seconds.
-        seed: Seed of the noise generator (reset() restarts the same sequence).
+        seed: Seed of the noise generator, an integer in [0, 2³²) (each controller draws its
+            own sequence from it).
+
+    Raises:
+        ConfigurationError: A value out of range; the message names it and the valid range.
     """
 
     joint_noise_std: float = 0.0
@@ -38,7 +45,6 @@ class Disturbance:
     nu_periodic_amplitude: float = 0.0
     nu_periodic_period: float = 10.0
     seed: int = 0
-    _rng: np.random.Generator = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("joint_noise_std", "nu_noise_std"):
@@ -50,16 +56,42 @@ class Disturbance:
                 raise ConfigurationError(f"{name} must be finite, got {getattr(self, name)}")
         if not (np.isfinite(self.nu_periodic_period) and self.nu_periodic_period > 0):
             raise ConfigurationError(f"nu_periodic_period must be positive seconds, got {self.nu_periodic_period}")
-        self.reset()
+        if not (isinstance(self.seed, (int, np.integer)) and 0 <= self.seed < 2**32):
+            raise ConfigurationError(f"noise seed must be an integer in [0, 2³²), got {self.seed!r}")
 
     @property
     def active(self) -> bool:
         """Whether anything is added at all."""
         return any((self.joint_noise_std, self.nu_noise_std, self.nu_constant, self.nu_periodic_amplitude))
 
+    def disturbance(self) -> Disturbance | None:
+        """A fresh seeded :class:`Disturbance` with these settings, or None when nothing is added."""
+        if not self.active:
+            return None
+        return Disturbance(**{name: getattr(self, name) for name in DISTURBANCE_FIELDS})
+
+
+DISTURBANCE_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(DisturbanceSettings))
+"""The names of the disturbance settings, in declaration order."""
+
+
+@dataclass(frozen=True)
+class Disturbance(DisturbanceSettings):
+    """Seeded measurement noise and additive disturbances on ν: the settings and their generator.
+
+    The settings are fixed (the lab swaps in a fresh instance to change them); the generator
+    advances with every draw and :meth:`reset` restarts it.
+    """
+
+    _rng: np.random.Generator = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.reset()
+
     def reset(self) -> None:
         """Restart the seeded noise sequence."""
-        self._rng = np.random.default_rng(self.seed)
+        object.__setattr__(self, "_rng", np.random.default_rng(self.seed))
 
     def measure(self, q: np.ndarray) -> np.ndarray:
         """q̂ = q + n, the joints as the controller measures them."""

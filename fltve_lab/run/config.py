@@ -22,7 +22,7 @@ from fltve_lab.control.controllers import (
 )
 from fltve_lab.errors import ConfigurationError, check_choice
 from fltve_lab.formulas import CONVENTIONAL, EULER, PAPER, get_formula
-from fltve_lab.model.disturbances import Disturbance
+from fltve_lab.model.disturbances import DisturbanceSettings
 from fltve_lab.model.limits import LIMIT_CHOICES, JointLimits, make_limits
 from fltve_lab.model.paths import PATH_CHOICES, Path, make_path, spatial_plane
 from fltve_lab.model.robots import Robot
@@ -46,7 +46,7 @@ ALGORITHMS = ("fltve", "conventional", "qp")
 
 
 @dataclass(frozen=True)
-class RunConfig:
+class RunConfig(DisturbanceSettings):
     """Settings of one run; the defaults are the paper's Section V experiment.
 
     Args:
@@ -69,12 +69,9 @@ class RunConfig:
         task: Layer-4 preset ("posture", "lock:K", "couple:I,J", "none"); None follows ``posture``.
         limits: Band shape, one of :data:`fltve_lab.model.limits.LIMIT_CHOICES`.
         axes: Tracked axes of a URDF robot ("xy", "xyz", ...); None: the robot's default.
-        joint_noise_std: σ_q of measurement noise on the joints, radians.
-        nu_noise_std: σ_ν of white noise on ν.
-        nu_constant: Constant disturbance added to ν.
-        nu_periodic_amplitude: Amplitude of a sinusoidal disturbance on ν.
-        nu_periodic_period: Its period, seconds.
-        seed: Seed of the noise.
+        joint_noise_std, nu_noise_std, nu_constant, nu_periodic_amplitude, nu_periodic_period,
+            seed: σ_q, σ_ν, c, a, P and the seed of the noise, declared and checked by
+            :class:`~fltve_lab.model.disturbances.DisturbanceSettings`.
         slack0: γ(t₀) = θ(t₀) of the FLTVE slacks (the paper: 1).
         home_gain: c in 1/s of FLTVE's repeatable variant, ż = ż_b + W⁺(ν − W ż_b) with
             ż_b = [−c (q − q(t₀)); 0; 0]; 0 is the paper's minimum-norm step. FLTVE only.
@@ -98,17 +95,12 @@ class RunConfig:
     task: str | None = None
     limits: str = "constant"
     axes: str | None = None
-    joint_noise_std: float = 0.0
-    nu_noise_std: float = 0.0
-    nu_constant: float = 0.0
-    nu_periodic_amplitude: float = 0.0
-    nu_periodic_period: float = 10.0
-    seed: int = 0
     slack0: float = 1.0
     home_gain: float = 0.0
     qp_backend: str = "daqp"
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         check_choice("algorithm", self.algorithm, ALGORITHMS)
         for name, value in (("sampling gap --dt (s)", self.dt), ("--duration (s)", self.duration), ("gain --h", self.gain)):
             if not (np.isfinite(value) and value > 0):
@@ -138,7 +130,6 @@ class RunConfig:
         if not (np.isfinite(self.path_scale) and self.path_scale > 0):
             raise ConfigurationError(f"--path-scale must be positive, got {self.path_scale}")
         make_task(self.task_name)
-        self.disturbance()
         if self.q0 is not None:
             q0 = np.asarray(self.q0, dtype=float)
             if q0.ndim != 1 or not np.all(np.isfinite(q0)):
@@ -163,18 +154,6 @@ class RunConfig:
         if self.task is not None:
             return self.task
         return "posture" if self.posture else "none"
-
-    def disturbance(self) -> Disturbance | None:
-        """A fresh :class:`Disturbance` for these settings, or None when there is none."""
-        disturbance = Disturbance(
-            joint_noise_std=self.joint_noise_std,
-            nu_noise_std=self.nu_noise_std,
-            nu_constant=self.nu_constant,
-            nu_periodic_amplitude=self.nu_periodic_amplitude,
-            nu_periodic_period=self.nu_periodic_period,
-            seed=self.seed,
-        )
-        return disturbance if disturbance.active else None
 
     def with_(self, **changes) -> "RunConfig":
         """A copy with some settings changed (validated again)."""
