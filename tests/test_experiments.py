@@ -294,12 +294,12 @@ def test_background_figures_write_their_files_or_fail_loudly(tmp_path, monkeypat
     """Forked or not, the jobs' files appear; a failing job raises in the caller, not silently in a child."""
     monkeypatch.setattr(experiments.figures, "PARALLEL_FIGURES", parallel)
     done = []
-    background = experiments.figures._BackgroundFigures({"fig1": _write("one"), "fig2": _write("two")}, tmp_path)
-    assert (background.process is not None) == experiments.figures._can_fork()
+    background = experiments.figures.BackgroundFigures({"fig1": _write("one"), "fig2": _write("two")}, tmp_path)
+    assert (background.process is not None) == experiments.figures.can_fork()
     figures = background.result(lambda: done.append(1))
     assert {k: p.read_text() for k, p in figures.items()} == {"fig1": "one", "fig2": "two"}
     assert len(done) == 2
-    failing = experiments.figures._BackgroundFigures({"fig1": _fail}, tmp_path)
+    failing = experiments.figures.BackgroundFigures({"fig1": _fail}, tmp_path)
     with pytest.raises(RuntimeError, match="cannot draw fig1_arm.png"):
         failing.result()
     failing.close()

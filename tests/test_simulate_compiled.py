@@ -174,16 +174,3 @@ def test_compiled_continuous_rate_equals_the_reference_system(posture):
     straight = np.concatenate([np.zeros(6), np.ones(12)])
     np.testing.assert_allclose(rate(0.5, straight), system.rate(0.5, straight), rtol=0, atol=1e-12)
 
-
-def test_reproduce_reference_states_equal_continuous_reference():
-    from fltve_lab import experiments
-    from fltve_lab.run.reference import continuous_reference
-    from fltve_lab.model.robots import load_robot
-
-    robot = load_robot("planar6")
-    config = RunConfig(dt=0.1, duration=20.0)
-    times = np.arange(201) * 0.1
-    tol = experiments.REFERENCE_TOLERANCE
-    fast = experiments._reference_states(config, times, 1.0, robot)
-    slow = continuous_reference(config, times, lam=1.0, robot=robot, rtol=tol, atol=tol)
-    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-9)  # both within the integrator's 1e-10

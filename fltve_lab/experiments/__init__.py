@@ -38,27 +38,22 @@ from __future__ import annotations
 import time as _time
 from pathlib import Path
 
-from fltve_lab.experiments.common import (  # the public settings and records, re-exported
-    FORMULA_DTS, FORMULA_DURATION, FORMULA_NAMES, JOINT_NOISE_LEVELS, NU_NOISE_LEVELS,
-    REFERENCE_TOLERANCE, Claim, fit_order,
-)
-from fltve_lab.experiments.runs import _reference_states, formula_key, noise_key
-
 from fltve_lab.experiments.claims import build_claims
-from fltve_lab.experiments.common import (
-    FIGURE_NAMES, PAPER_DTS, Progress, QUICK_DURATION, ReproduceResult, run_key,
+from fltve_lab.experiments.common import (  # the public settings and records, re-exported
+    FIGURE_NAMES, FORMULA_DTS, FORMULA_DURATION, FORMULA_NAMES, JOINT_NOISE_LEVELS, NU_NOISE_LEVELS, PAPER_DTS,
+    QUICK_DURATION, REFERENCE_TOLERANCE, Claim, Progress, ReproduceResult, fit_order, run_key,
 )
 from fltve_lab.experiments.figures import (
-    _BackgroundFigures, _can_fork, _paper_figure_jobs, _render, plot_formula_orders, plot_robustness,
+    BackgroundFigures, _paper_figure_jobs, _render, can_fork, plot_formula_orders, plot_robustness,
 )
+from fltve_lab.experiments.long_runs import long_run_study, plot_long_runs
+from fltve_lab.experiments.qp import BackgroundQpRuns, plot_qp_comparison, qp_summary
 from fltve_lab.experiments.report import write_report, write_results
 from fltve_lab.experiments.runs import (
-    _extra_runs, _formula_orders, _main_runs, _overshoot_diagnostics, _robustness,
+    _extra_runs, _formula_orders, _main_runs, _overshoot_diagnostics, _robustness, formula_key, noise_key,
 )
-from fltve_lab.experiments.qp import BackgroundQpRuns, plot_qp_comparison, qp_summary
-from fltve_lab.experiments.long_runs import long_run_study, plot_long_runs
-from fltve_lab.model.robots import load_robot
 from fltve_lab.experiments.startup import STARTS, lookup, startup_study
+from fltve_lab.model.robots import load_robot
 
 
 def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: bool = False) -> ReproduceResult:
@@ -85,7 +80,7 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = load_robot("planar6")
     duration = QUICK_DURATION if quick else 80.0
-    background_qp = BackgroundQpRuns(PAPER_DTS, duration, robot, parallel=_can_fork())
+    background_qp = BackgroundQpRuns(PAPER_DTS, duration, robot, parallel=can_fork())
     try:
         runs = _main_runs(duration, robot, progress)
     except BaseException:
@@ -101,7 +96,7 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
 
     if progress is not None:
         progress("figures", 0, total_figures)
-    background = _BackgroundFigures(_paper_figure_jobs(dict(runs), robot), out_dir)
+    background = BackgroundFigures(_paper_figure_jobs(dict(runs), robot), out_dir)
     try:
         runs.update(_extra_runs(quick, robot, progress))
         overshoot, consistent = _overshoot_diagnostics(runs[run_key("fltve", 0.1)], robot, progress)

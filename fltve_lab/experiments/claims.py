@@ -7,7 +7,7 @@ import numpy as np
 from fltve_lab.experiments.common import (
     Claim, FIGURE_DT, PAPER_DTS, PAPER_STEADY_ERRORS, SENSITIVITY_SCALE, fit_order, run_key,
 )
-from fltve_lab.experiments.runs import _settling, _worst_violation
+from fltve_lab.experiments.runs import settling, worst_violation
 from fltve_lab.run.results import RunResult
 
 
@@ -17,7 +17,7 @@ def _decades(measured: float, claimed: float) -> float:
 
 def _claim_tracking(runs: dict[str, RunResult]) -> Claim:
     result = runs[run_key("fltve", FIGURE_DT)]
-    s = _settling(result)
+    s = settling(result)
     rate = float(np.linalg.norm(result.desired[1] - result.desired[0]) / FIGURE_DT)
     holds = s["settle_time"] < 10.0 and result.metrics.steady_error_median < 1e-6
     return Claim(
@@ -103,7 +103,7 @@ def _claim_similar(runs: dict[str, RunResult]) -> Claim:
 
 
 def _claim_limits_fig2(runs: dict[str, RunResult]) -> Claim:
-    worst = _worst_violation(runs[run_key("fltve", FIGURE_DT)])
+    worst = worst_violation(runs[run_key("fltve", FIGURE_DT)])
     holds = worst["value"] <= 0
     return Claim(
         "fltve_limits",
@@ -175,29 +175,19 @@ def _claim_limits_other(runs: dict[str, RunResult], overshoot: dict) -> Claim:
     )
 
 
-def _claim_posture(runs: dict[str, RunResult]) -> Claim:
-    drifts = {f"{dt:g}": runs[run_key("fltve", dt)].metrics.max_posture_drift for dt in PAPER_DTS}
-    worst = max(drifts.values())
+def _claim_posture(runs: dict[str, RunResult], algorithm: str) -> Claim:
+    """FLTVE (18) keeps Σq (worst drift < 1e-8 rad); the conventional (19) does not (least drift > 1e-3 rad)."""
+    drifts = {f"{dt:g}": runs[run_key(algorithm, dt)].metrics.max_posture_drift for dt in PAPER_DTS}
+    fltve = algorithm == "fltve"
+    drift = max(drifts.values()) if fltve else min(drifts.values())
     return Claim(
-        "fltve_posture",
-        "FLTVE (18) keeps the joint sum (last link's angle) invariant.",
+        f"{algorithm}_posture",
+        "FLTVE (18) keeps the joint sum (last link's angle) invariant." if fltve
+        else "The conventional algorithm (19) fails to keep the joint sum invariant.",
         "Sec. V, Fig. 3",
-        f"max |Σq(t_k) − Σq(t₀)| = {worst:.1e} rad (worst over ι = 0.1, 0.01, 0.001 s).",
-        "holds" if worst < 1e-8 else "does not hold",
-        "",
-        {"drift_at_" + k: v for k, v in drifts.items()},
-    )
-
-
-def _claim_conventional_posture(runs: dict[str, RunResult]) -> Claim:
-    drifts = {f"{dt:g}": runs[run_key("conventional", dt)].metrics.max_posture_drift for dt in PAPER_DTS}
-    least = min(drifts.values())
-    return Claim(
-        "conventional_posture",
-        "The conventional algorithm (19) fails to keep the joint sum invariant.",
-        "Sec. V, Fig. 3",
-        f"max |Σq(t_k) − Σq(t₀)| = {least:.2f} rad or more (ι = 0.1, 0.01, 0.001 s).",
-        "holds" if least > 1e-3 else "does not hold",
+        f"max |Σq(t_k) − Σq(t₀)| = {drift:.1e} rad (worst over ι = 0.1, 0.01, 0.001 s)." if fltve
+        else f"max |Σq(t_k) − Σq(t₀)| = {drift:.2f} rad or more (ι = 0.1, 0.01, 0.001 s).",
+        "holds" if (drift < 1e-8 if fltve else drift > 1e-3) else "does not hold",
         "",
         {"drift_at_" + k: v for k, v in drifts.items()},
     )
@@ -258,7 +248,7 @@ def build_claims(runs: dict[str, RunResult], overshoot: dict) -> list[Claim]:
         _claim_similar(runs),
         _claim_limits_fig2(runs),
         _claim_limits_other(runs, overshoot),
-        _claim_posture(runs),
-        _claim_conventional_posture(runs),
+        _claim_posture(runs, "fltve"),
+        _claim_posture(runs, "conventional"),
         _claim_conventional_limits(runs),
     ]

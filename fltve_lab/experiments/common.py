@@ -8,28 +8,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fltve_lab.experiments.qp import QP_FIGURE
 from fltve_lab.run.results import RunResult
 
 
 __all__ = [
-    "PAPER_DTS",
-    "Claim",
-    "ReproduceResult",
-    "Progress",
-    "FORMULA_DTS",
-    "FORMULA_NAMES",
-    "JOINT_NOISE_LEVELS",
-    "NU_NOISE_LEVELS",
-    "fit_order",
-    "formula_configs",
-    "formula_key",
-    "noise_key",
-    "plot_formula_orders",
-    "plot_robustness",
-    "reproduce",
-    "robustness_configs",
-    "run_key",
+    "PAPER_DTS", "FORMULA_DTS", "FORMULA_NAMES", "FORMULA_DURATION", "JOINT_NOISE_LEVELS", "NU_NOISE_LEVELS",
+    "REFERENCE_TOLERANCE", "Claim", "ReproduceResult", "Progress", "fit_order", "forward", "run_key",
 ]
 
 Progress = Callable[[str, int, int], None]
@@ -43,8 +27,8 @@ QUICK_DURATION = 8.0
 SENSITIVITY_SCALE = 1.1
 SENSITIVITY_DURATION = 48.0
 MAX_PLOT_POINTS = 4000
-ALGORITHM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)"}
-COLORS = {"fltve": "tab:blue", "conventional": "tab:orange"}
+ALGORITHM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)", "qp": "QP IK (pink, daqp)"}
+COLORS = {"fltve": "tab:blue", "conventional": "tab:orange", "qp": "tab:green"}
 
 REFERENCE_TOLERANCE = 1e-10
 """rtol = atol of the continuous reference (10) here: its closest margin (~6e-6 rad) moves by 3e-12 rad
@@ -70,7 +54,7 @@ steady window is the last 8 s."""
 FIGURE_NAMES = {
     "fig1": "fig1_arm.png", "fig2": "fig2_joints.png", "fig3": "fig3_joint_sum.png", "fig4": "fig4_errors.png",
     "fig5": "fig5_robustness.png", "fig6": "fig6_formula_orders.png", "fig7": "fig7_long_runs.png",
-    "fig8": QP_FIGURE,
+    "fig8": "fig8_fltve_vs_qp.png",
 }
 FORMULA_COLORS = {"paper": "tab:blue", "conventional": "tab:orange", "euler": "tab:green"}
 
@@ -135,6 +119,11 @@ class ReproduceResult(NamedTuple):
     runs: dict[str, RunResult]
     diagnostics: dict
     wall_s: float
+
+
+def forward(progress: Progress | None, description: str) -> Callable[[int, int], None] | None:
+    """simulate()'s progress(done, total) reported as ``progress(description, done, total)``."""
+    return None if progress is None else (lambda done, total: progress(description, done, total))
 
 
 def run_key(algorithm: str, dt: float) -> str:

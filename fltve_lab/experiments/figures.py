@@ -20,6 +20,10 @@ from fltve_lab.experiments.forked import ForkedCall
 from fltve_lab.model.robots import Robot
 from fltve_lab.run.results import RunResult
 
+# Subplots are placed by fixed margins (figure.subplots_adjust) rather than a layout engine:
+# constrained layout measured every text extent on each pass, about 40 % of the render time, and
+# these figures have a fixed structure (titles, labels, a legend under the grid).
+
 PARALLEL_FIGURES = True
 """Render Figs. 1–4 in a forked process while the later runs go on (Linux, 2+ CPUs); False: serially."""
 
@@ -41,16 +45,6 @@ def _envelope(time: np.ndarray, values: np.ndarray, max_points: int = MAX_PLOT_P
     return times, head
 
 
-def _fixed_layout(figure: Figure, **margins: float) -> None:
-    """Place the subplots by fixed margins (figure fractions) instead of a layout engine.
-
-    Constrained layout measures every text extent on each of its passes, which was about 40 %
-    of the figures' render time; these figures have a fixed structure (titles, labels, a
-    legend under the grid), so margins found once keep them readable at a fraction of the cost.
-    """
-    figure.subplots_adjust(**margins)
-
-
 def _save(figure: Figure, destination: Path) -> Path:
     figure.savefig(destination, dpi=120)
     return destination
@@ -60,7 +54,7 @@ def plot_arm(result: RunResult, robot: Robot, destination: Path, snapshots: int 
     """Fig. 1: (a) the arm at ``snapshots`` instants; (b) end-effector trajectory against l_d."""
     figure = Figure(figsize=(11, 5))
     ax_arm, ax_ee = figure.subplots(1, 2)
-    _fixed_layout(figure, left=0.07, right=0.99, bottom=0.1, top=0.89, wspace=0.2)
+    figure.subplots_adjust(left=0.07, right=0.99, bottom=0.1, top=0.89, wspace=0.2)
     picks = np.linspace(0, len(result.time) - 1, snapshots).round().astype(int)
     segments = [robot.kinematics.link_points(result.q[k])[:, :2] for k in picks]
     arms = LineCollection(segments, cmap="viridis", linewidths=0.9, alpha=0.8)
@@ -90,7 +84,7 @@ def plot_joints(fltve: RunResult, conventional: RunResult, destination: Path) ->
     figure = Figure(figsize=(12, 3.2 * rows))
     axes = np.atleast_1d(figure.subplots(rows, columns, sharex=True)).ravel()
     inch = 1 / (3.2 * rows)  # one inch as a fraction of the height
-    _fixed_layout(figure, left=0.055, right=0.99, bottom=0.85 * inch, top=1 - 0.62 * inch, wspace=0.24, hspace=0.5 * inch * rows)
+    figure.subplots_adjust(left=0.055, right=0.99, bottom=0.85 * inch, top=1 - 0.62 * inch, wspace=0.24, hspace=0.5 * inch * rows)
     every = _stride(len(fltve.time))
     for i, ax in enumerate(axes[:n]):
         for result, algorithm in ((fltve, "fltve"), (conventional, "conventional")):
@@ -111,7 +105,7 @@ def plot_joint_sum(fltve: RunResult, conventional: RunResult, destination: Path)
     """Fig. 3: (a) Σ η_i(t) of both algorithms; (b) its drift |Σ η(t) − Σ η(t₀)|, log scale."""
     figure = Figure(figsize=(11, 4.2))
     ax_sum, ax_drift = figure.subplots(1, 2)
-    _fixed_layout(figure, left=0.07, right=0.99, bottom=0.12, top=0.87, wspace=0.22)
+    figure.subplots_adjust(left=0.07, right=0.99, bottom=0.12, top=0.87, wspace=0.22)
     for result, algorithm in ((fltve, "fltve"), (conventional, "conventional")):
         every = _stride(len(result.time))
         total = result.q.sum(axis=1)
@@ -130,7 +124,7 @@ def plot_errors(runs: dict[str, RunResult], destination: Path) -> Path:
     """Fig. 4: tracking error e(t_{k+1}) = ‖l_a − l_d‖ for ι = 0.1, 0.01, 0.001 s, both, log scale."""
     figure = Figure(figsize=(11, 8.5))
     axes = figure.subplots(len(PAPER_DTS), 1, sharex=True)
-    _fixed_layout(figure, left=0.07, right=0.99, bottom=0.06, top=0.915, hspace=0.19)
+    figure.subplots_adjust(left=0.07, right=0.99, bottom=0.06, top=0.915, hspace=0.19)
     for ax, dt, letter in zip(axes, PAPER_DTS, "abc"):
         for algorithm in ("fltve", "conventional"):
             result = runs[run_key(algorithm, dt)]
@@ -170,7 +164,7 @@ def plot_robustness(summary: dict, destination: Path) -> Path:
     """
     figure = Figure(figsize=(12, 8.4))
     axes = figure.subplots(2, 2)
-    _fixed_layout(figure, left=0.065, right=0.99, bottom=0.115, top=0.925, wspace=0.22, hspace=0.27)
+    figure.subplots_adjust(left=0.065, right=0.99, bottom=0.115, top=0.925, wspace=0.22, hspace=0.27)
     rows = (("joint", r"$\sigma_q$", "rad", "measurement noise on the joints"), ("nu", r"$\sigma_\nu$", "m/s, rad/s", "white noise on ν"))
     for (ax_error, ax_margin), (kind, symbol, unit, title), letter in zip(axes, rows, ("ab", "cd")):
         data = summary[kind]
@@ -219,7 +213,7 @@ def plot_formula_orders(summary: dict, destination: Path) -> Path:
     """Fig. 6: FLTVE's steady error against ι for each formula (h fixed), with ι^{p+1} guides."""
     figure = Figure(figsize=(8.5, 6))
     ax = figure.subplots()
-    _fixed_layout(figure, left=0.095, right=0.99, bottom=0.085, top=0.88)
+    figure.subplots_adjust(left=0.095, right=0.99, bottom=0.085, top=0.88)
     dts = np.array(summary["dts"], float)
     guides_drawn = set()
     for name in FORMULA_NAMES:
@@ -273,7 +267,7 @@ def _render(jobs: dict[str, FigureJob], out_dir: Path, on_done: Callable[[], Non
     return figures
 
 
-def _can_fork() -> bool:
+def can_fork() -> bool:
     """Whether figures may render in a forked process: Linux, fork available, more than one CPU."""
     return (
         PARALLEL_FIGURES
@@ -283,7 +277,7 @@ def _can_fork() -> bool:
     )
 
 
-class _BackgroundFigures:
+class BackgroundFigures:
     """Figures rendered in a forked child process (:class:`fltve_lab.experiments.forked.ForkedCall`) while
     this one goes on simulating; where fork is unavailable (or the child fails) they are
     rendered here, in :meth:`result`.
@@ -292,7 +286,7 @@ class _BackgroundFigures:
     def __init__(self, jobs: dict[str, FigureJob], out_dir: Path):
         self.jobs = jobs
         self.out_dir = out_dir
-        self._call = ForkedCall(lambda: _render(jobs, out_dir), parallel=_can_fork())
+        self._call = ForkedCall(lambda: _render(jobs, out_dir), parallel=can_fork())
 
     @property
     def process(self):

@@ -17,12 +17,12 @@ max(q − q⁺, q⁻ − q) (:func:`fltve_lab.run.cycles.per_cycle`), plus a fig
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
+from fltve_lab.experiments.common import Progress, forward
 from fltve_lab.run.cycles import per_cycle
 from fltve_lab.model.paths import PAPER_PATH_PERIOD
 from fltve_lab.model.robots import Robot
@@ -37,9 +37,6 @@ CYCLES = 20
 
 HOME_GAIN = 0.1
 """c in 1/s of the repeatable variant in the study (a tenth of λ = 10/s: slow beside the tracking)."""
-
-Progress = Callable[[str, int, int], None]
-
 
 def long_run_configs(cycles: int = CYCLES) -> dict[str, RunConfig]:
     """The two long runs: the paper's scheme and the repeatable variant, keyed for ReproduceResult.runs."""
@@ -60,12 +57,13 @@ def long_run_study(
 ) -> tuple[dict[str, RunResult], dict]:
     """Run both long runs; return them and the per-cycle summary (for results.json and the report)."""
     runs: dict[str, RunResult] = {}
-    summary: dict = {"period_s": PAPER_PATH_PERIOD, "cycles": cycles, "dt": 0.01, "gain": 0.1, "home_gain": HOME_GAIN,
-                     "schemes": {}}
-    for key, config in long_run_configs(cycles).items():
+    configs = long_run_configs(cycles)
+    paper = configs["long/paper"]
+    summary: dict = {"period_s": PAPER_PATH_PERIOD, "cycles": cycles, "dt": paper.dt, "gain": paper.gain,
+                     "home_gain": HOME_GAIN, "schemes": {}}
+    for key, config in configs.items():
         label = "long run, paper's step" if config.home_gain == 0 else f"long run, home gain {config.home_gain:g}/s"
-        forward = None if progress is None else (lambda done, total, label=label: progress(label, done, total))
-        result = simulate(config, robot=robot, progress=forward)
+        result = simulate(config, robot=robot, progress=forward(progress, label))
         runs[key] = result
         figures = per_cycle(result.q, result.lower, result.upper, config.dt, PAPER_PATH_PERIOD)
         summary["schemes"][key] = {

@@ -18,41 +18,31 @@ hard constraints. :func:`qp_section` states what was measured against that.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
+from fltve_lab.experiments.common import ALGORITHM_LABELS as LABELS, COLORS, FIGURE_NAMES, Progress, fit_order, forward, run_key
 from fltve_lab.experiments.forked import ForkedCall
 from fltve_lab.model.robots import Robot
 from fltve_lab.run.config import RunConfig
 from fltve_lab.run.results import RunResult
 from fltve_lab.run.simulate import simulate
 
-__all__ = ["QP_ALGORITHMS", "QP_FIGURE", "BackgroundQpRuns", "qp_key", "qp_runs", "qp_summary", "plot_qp_comparison", "qp_section"]
+__all__ = ["QP_ALGORITHMS", "QP_FIGURE", "BackgroundQpRuns", "qp_runs", "qp_summary", "plot_qp_comparison", "qp_section"]
 
 QP_ALGORITHMS: tuple[str, ...] = ("fltve", "conventional", "qp")
-LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)", "qp": "QP IK (pink, daqp)"}
-COLORS = {"fltve": "tab:blue", "conventional": "tab:orange", "qp": "tab:green"}
-QP_FIGURE = "fig8_fltve_vs_qp.png"
+QP_FIGURE = FIGURE_NAMES["fig8"]
 EXPECTED_SLOPES = {"fltve": 4, "conventional": 4, "qp": 2}
-
-Progress = Callable[[str, int, int], None]
-
-
-def qp_key(dt: float) -> str:
-    """Key of a QP IK run among reproduce's runs, e.g. ``"qp@0.01"`` (as :func:`run_key`)."""
-    return f"qp@{dt:g}"
 
 
 def qp_runs(dts: tuple[float, ...], duration: float, robot: Robot, progress: Progress | None) -> dict[str, RunResult]:
     """QP IK on the paper's experiment at each ι (the same RunConfig as the paper's runs but the algorithm)."""
     runs = {}
     for dt in dts:
-        description = f"{LABELS['qp']}, ι = {dt:g} s"
-        forward = None if progress is None else (lambda done, total, d=description: progress(d, done, total))
-        runs[qp_key(dt)] = simulate(RunConfig(algorithm="qp", dt=dt, duration=duration), robot=robot, progress=forward)
+        config = RunConfig(algorithm="qp", dt=dt, duration=duration)
+        runs[run_key("qp", dt)] = simulate(config, robot=robot, progress=forward(progress, f"{LABELS['qp']}, ι = {dt:g} s"))
     return runs
 
 
@@ -77,7 +67,7 @@ class BackgroundQpRuns:
         self._call = ForkedCall(lambda: qp_runs(dts, duration, robot, None), parallel=parallel)
 
     def result(self, progress: Progress | None = None) -> dict[str, RunResult]:
-        """The runs, by :func:`qp_key` (waits for the child)."""
+        """The runs, by :func:`~fltve_lab.experiments.common.run_key` (waits for the child)."""
         if progress is not None:
             progress(self.DESCRIPTION, 0, 1)
         runs = self._call.result()
@@ -90,10 +80,6 @@ class BackgroundQpRuns:
         self._call.close()
 
 
-def _slope(dts: list[float], errors: list[float]) -> float:
-    return float(np.polyfit(np.log10(dts), np.log10(errors), 1)[0])
-
-
 def qp_summary(runs: dict[str, RunResult], dts: tuple[float, ...]) -> dict:
     """The numbers of the section, per algorithm: lists over ``dts`` and the fitted slopes.
 
@@ -103,12 +89,12 @@ def qp_summary(runs: dict[str, RunResult], dts: tuple[float, ...]) -> dict:
     """
     summary: dict = {"dts": list(dts)}
     for algorithm in QP_ALGORITHMS:
-        results = [runs[f"{algorithm}@{dt:g}"] for dt in dts]
+        results = [runs[run_key(algorithm, dt)] for dt in dts]
         errors = [r.metrics.steady_error_median for r in results]
         summary[algorithm] = {
             "label": LABELS[algorithm],
             "steady_error_median": errors,
-            "slope": _slope(list(dts), errors),
+            "slope": fit_order(np.array(dts), np.array(errors)),
             "local_slopes": [
                 float(np.log10(errors[i] / errors[i + 1]) / np.log10(dts[i] / dts[i + 1])) for i in range(len(dts) - 1)
             ],
@@ -127,7 +113,7 @@ def plot_qp_comparison(runs: dict[str, RunResult], summary: dict, destination: P
     (ax_error, ax_order), (ax_margin, ax_drift) = figure.subplots(2, 2)
     figure.subplots_adjust(left=0.07, right=0.99, bottom=0.07, top=0.91, wspace=0.22, hspace=0.32)
     for algorithm in QP_ALGORITHMS:
-        result = runs[f"{algorithm}@{dt:g}"]
+        result = runs[run_key(algorithm, dt)]
         color, label = COLORS[algorithm], LABELS[algorithm]
         every = slice(None, None, max(1, result.time.size // 4000))
         ax_error.semilogy(result.time[1:][every], np.maximum(result.errors[every], 1e-17), color=color, lw=0.9, label=label)

@@ -11,7 +11,7 @@ from fltve_lab.experiments.common import (
     ALGORITHM_LABELS, Claim, ERRATA, FORMULA_NAMES, NOISE_DOMINATES, PAPER_STEADY_ERRORS,
     QUICK_DURATION,
 )
-from fltve_lab.experiments.runs import _settling, _worst_violation
+from fltve_lab.experiments.runs import settling, worst_violation
 from fltve_lab.experiments.qp import qp_section
 from fltve_lab.experiments.long_runs import long_run_section
 from fltve_lab.run.results import RunResult
@@ -295,7 +295,7 @@ def write_results(
         "quick": quick,
         "wall_s": wall_s,
         "paper_steady_errors": {f"{k:g}": v for k, v in PAPER_STEADY_ERRORS.items()},
-        "runs": {key: {**r.summary(), "worst_violation": _worst_violation(r), **_settling(r)} for key, r in runs.items()},
+        "runs": {key: {**r.summary(), "worst_violation": worst_violation(r), **settling(r)} for key, r in runs.items()},
         "diagnostics": diagnostics,
         "claims": [c._asdict() for c in claims],
         "startup": "rest: z(t₋₁..t₋₃) = z(t₀); l̇_d = 0 at k = 0, then 1st/2nd-order backward differences",

@@ -8,7 +8,7 @@ from fltve_lab.experiments.common import (
     ALGORITHM_LABELS, FIGURE_DT, FORMULA_DTS, FORMULA_DURATION, FORMULA_NAMES, JOINT_NOISE_LEVELS,
     NOISE_DOMINATES, NU_NOISE_LEVELS, PAPER_DTS, Progress, QUICK_DURATION,
     QUICK_ROBUSTNESS_DURATION, REFERENCE_TOLERANCE, ROBUSTNESS_DT, ROBUSTNESS_DURATION,
-    ROBUSTNESS_SEED, SENSITIVITY_DURATION, SENSITIVITY_SCALE, fit_order, run_key,
+    ROBUSTNESS_SEED, SENSITIVITY_DURATION, SENSITIVITY_SCALE, fit_order, forward, run_key,
 )
 from fltve_lab.formulas import get_formula
 from fltve_lab.run.reference import continuous_reference
@@ -20,8 +20,7 @@ from fltve_lab.run.simulate import simulate
 
 def _simulate(config: RunConfig, robot: Robot, description: str, progress: Progress | None) -> RunResult:
     """simulate() with its progress forwarded under ``description``."""
-    forward = None if progress is None else (lambda done, total: progress(description, done, total))
-    return simulate(config, robot=robot, progress=forward)
+    return simulate(config, robot=robot, progress=forward(progress, description))
 
 
 def _run_label(algorithm: str, dt: float) -> str:
@@ -49,23 +48,22 @@ def _extra_runs(quick: bool, robot: Robot, progress: Progress | None) -> dict[st
     return runs
 
 
-def _worst(time: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> dict:
-    """Where max(q − q⁺, q⁻ − q) peaks: value (rad), time (s), joint (1-based), which bound."""
-    over_upper = q - upper
-    under_lower = lower - q
+def worst_violation(result: RunResult, q: np.ndarray | None = None) -> dict:
+    """Where max(q − q⁺, q⁻ − q) peaks over a run: value (rad), time (s), joint (1-based), which bound.
+
+    ``q`` replaces the run's joints (same times and band), e.g. the continuous solution (10).
+    """
+    q = result.q if q is None else q
+    over_upper = q - result.upper
+    under_lower = result.lower - q
     violation = np.maximum(over_upper, under_lower)
     k, j = np.unravel_index(int(np.argmax(violation)), violation.shape)
     return {
         "value": float(violation[k, j]),
-        "time": float(time[k]),
+        "time": float(result.time[k]),
         "joint": int(j + 1),
         "bound": "upper" if over_upper[k, j] >= under_lower[k, j] else "lower",
     }
-
-
-def _worst_violation(result: RunResult) -> dict:
-    """:func:`_worst` of a run's traces."""
-    return _worst(result.time, result.q, result.lower, result.upper)
 
 
 def _consistent_slack_config(config: RunConfig) -> RunConfig:
@@ -76,11 +74,6 @@ def _consistent_slack_config(config: RunConfig) -> RunConfig:
     return config.with_(slack0=float(np.sqrt(np.deg2rad(config.width_deg))))
 
 
-def _reference_states(config: RunConfig, times: np.ndarray, lam: float, robot: Robot) -> np.ndarray:
-    """:func:`~fltve_lab.run.reference.continuous_reference` at REFERENCE_TOLERANCE."""
-    return continuous_reference(config, times, lam=lam, robot=robot, rtol=REFERENCE_TOLERANCE, atol=REFERENCE_TOLERANCE)
-
-
 def _overshoot_diagnostics(coarse: RunResult, robot: Robot, progress: Progress | None) -> tuple[dict, RunResult]:
     """Why FLTVE may leave the band at ι = 0.1 s: compare with (10) at the same λ, and with consistent slacks.
 
@@ -89,12 +82,13 @@ def _overshoot_diagnostics(coarse: RunResult, robot: Robot, progress: Progress |
     """
     config = coarse.config
     lam = config.gain / config.dt
-    worst = _worst_violation(coarse)
+    worst = worst_violation(coarse)
     description = f"continuous reference (10), λ = {lam:g}/s"
     if progress is not None:
         progress(description, 0, 1)
-    q_ref = _reference_states(config, coarse.time, lam, robot)[:, : coarse.q.shape[1]]
-    reference = _worst(coarse.time, q_ref, coarse.lower, coarse.upper)
+    tolerance = REFERENCE_TOLERANCE
+    q_ref = continuous_reference(config, coarse.time, lam=lam, robot=robot, rtol=tolerance, atol=tolerance)[:, : coarse.q.shape[1]]
+    reference = worst_violation(coarse, q_ref)
     k, j = int(round(worst["time"] / config.dt)), worst["joint"] - 1
     if progress is not None:
         progress(description, 1, 1)
@@ -113,11 +107,11 @@ def _overshoot_diagnostics(coarse: RunResult, robot: Robot, progress: Progress |
         "discrete_minus_reference_at_worst": float(abs(coarse.q[k, j] - q_ref[k, j])),
         "slack_transient_at_worst": float((1.0 - width) * np.exp(-lam * worst["time"])),
         "consistent_slack0": consistent_run.config.slack0,
-        "consistent_slack_worst": _worst_violation(consistent_run),
+        "consistent_slack_worst": worst_violation(consistent_run),
     }, consistent_run
 
 
-def _settling(result: RunResult) -> dict:
+def settling(result: RunResult) -> dict:
     """Start-up error and the time after which e_k stays below 10 × the steady median."""
     errors = result.errors
     above = np.nonzero(errors > 10 * result.metrics.steady_error_median)[0]
@@ -246,7 +240,7 @@ def _formula_orders(robot: Robot, progress: Progress | None) -> tuple[dict[str, 
             "steady_error_median": medians.tolist(),
             "slope": fit_order(dts, medians),
             "ratio_per_halving": (medians[:-1] / medians[1:]).tolist(),
-            "settle_time": [_settling(r)["settle_time"] for r in results],
+            "settle_time": [settling(r)["settle_time"] for r in results],
             "max_limit_violation": [r.metrics.max_limit_violation for r in results],
             "failures": [r.failure for r in results if r.failure],
         }

@@ -18,10 +18,9 @@ samples before t₀, z(t₀) still repeated) and with the whole history of (10):
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
+from fltve_lab.experiments.common import Progress
 from fltve_lab.run.reference import continuous_history, continuous_reference
 from fltve_lab.model.robots import Robot
 from fltve_lab.run.config import RunConfig
@@ -35,9 +34,6 @@ STARTS = ("rest", "euler", "history of (10)")
 CONVERGENCE_DTS = (0.01, 0.005, 0.0025)
 CONVERGENCE_LAM = 10.0
 CONVERGENCE_TIME = 2.0
-
-Progress = Callable[[str, int, int], None]
-
 
 def _run(config: RunConfig, start: str, robot: Robot) -> RunResult:
     if start == "euler":
