@@ -274,9 +274,8 @@ class QpIkController(MultistepController):
         model.upperPositionLimit[:] = np.inf
         self._model = model
         self._data = model.createData()
-        frame_id = self.model_kinematics._frame_id
         cost = _check_positive("tracking cost", tracking_cost)
-        self.tracking = FramePositionTask(frame_id, self.model_kinematics._rows, cost=cost, gain=gain)
+        self.tracking = FramePositionTask(self.model_kinematics.frame_id, self.model_kinematics.rows, cost=cost, gain=gain)
         self.band = BandLimit(limits)
         self.limits = limits
         self._task_cost = _check_positive("task cost", task_cost)

@@ -85,6 +85,13 @@ def checked_kinematics(kinematics: Kinematics, q: np.ndarray) -> tuple[np.ndarra
     return position, jacobian
 
 
+def end_effector_positions(kinematics: Kinematics, qs: np.ndarray) -> np.ndarray:
+    """f(q) for many joint vectors qs of shape (K, n) → (K, m), metres; batched where the model allows."""
+    if hasattr(kinematics, "positions"):
+        return kinematics.positions(qs)
+    return np.array([kinematics.position(q) for q in qs])
+
+
 class PlanarArm:
     """Planar N-link arm, all joints about z, links along x, base at the origin.
 
@@ -200,6 +207,8 @@ class UrdfKinematics:
         locked_joints: Names of URDF joints removed from the model because they do not move
             the end effector.
         model: The (reduced) pinocchio model.
+        frame_id: Pinocchio frame index of ``ee_frame``.
+        rows: The tracked world axes as indices into (x, y, z).
 
     Raises:
         RobotError: If the URDF cannot be read or built, has unsupported joints, or no joint
@@ -218,12 +227,12 @@ class UrdfKinematics:
             raise RobotError(f"no movable joint moves frame {ee_frame!r}; choose a frame further along the arm")
         self._check_joint_types()
         self.data = self.model.createData()
-        self._frame_id = self.model.getFrameId(ee_frame)
+        self.frame_id: int = self.model.getFrameId(ee_frame)
         self.ee_frame = ee_frame
         self.n_joints: int = int(self.model.nv)
         self.task_dim: int = len(self._axes)
         self.joint_names: tuple[str, ...] = tuple(self.model.names[1:])
-        self._rows = np.array(self._axes)
+        self.rows: np.ndarray = np.array(self._axes)
         self._unbounded = [j.idx_q for j in self.model.joints[1:] if j.nq == 2]
         self._config = pin.neutral(self.model)
         self.lower_limits, self.upper_limits = self._limits()
@@ -257,21 +266,15 @@ class UrdfKinematics:
         q = _as_joints(q, self.n_joints)
         if not self._unbounded:
             return q
-        config = self._config
         for joint in self.model.joints[1:]:
-            angle = q[joint.idx_v]
-            if joint.nq == 2:
-                config[joint.idx_q] = math.cos(angle)
-                config[joint.idx_q + 1] = math.sin(angle)
-            else:
-                config[joint.idx_q] = angle
-        return config
+            _write_angle(self._config, joint, q[joint.idx_v])
+        return self._config
 
     def position(self, q: np.ndarray) -> np.ndarray:
         """End-effector position on the tracked axes, shape (m,), metres, world frame."""
         pin.forwardKinematics(self.model, self.data, self.configuration(q))
-        placement = pin.updateFramePlacement(self.model, self.data, self._frame_id)
-        return placement.translation[self._rows]
+        placement = pin.updateFramePlacement(self.model, self.data, self.frame_id)
+        return placement.translation[self.rows]
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """Jacobian ∂f/∂q, shape (m, n), LOCAL_WORLD_ALIGNED translational rows."""
@@ -284,15 +287,15 @@ class UrdfKinematics:
         updates ``data.oMf`` for the frame, so the position comes for free.
         """
         jac6 = pin.computeFrameJacobian(
-            self.model, self.data, self.configuration(q), self._frame_id, pin.LOCAL_WORLD_ALIGNED
+            self.model, self.data, self.configuration(q), self.frame_id, pin.LOCAL_WORLD_ALIGNED
         )
         jac6 = np.reshape(jac6, (6, self.n_joints))  # eigenpy returns 1-D for n = 1
-        return self.data.oMf[self._frame_id].translation[self._rows], jac6[self._rows]
+        return self.data.oMf[self.frame_id].translation[self.rows], jac6[self.rows]
 
     def link_points(self, q: np.ndarray) -> np.ndarray:
         """Joint origins (model order) then the end-effector frame, shape (n + 1, 3), metres."""
         pin.forwardKinematics(self.model, self.data, self.configuration(q))
-        placement = pin.updateFramePlacement(self.model, self.data, self._frame_id)
+        placement = pin.updateFramePlacement(self.model, self.data, self.frame_id)
         points = [self.data.oMi[i].translation for i in range(1, self.model.njoints)]
         return np.array(points + [placement.translation]).reshape(self.n_joints + 1, 3)
 
@@ -336,8 +339,7 @@ class JointPlacements:
         for joint_id in range(1, self.model.njoints):
             joint = self.model.joints[joint_id]
             if joint_id not in driven_ids and joint.nq == 1:
-                low, high = self.model.lowerPositionLimit[joint.idx_q], self.model.upperPositionLimit[joint.idx_q]
-                self._config[joint.idx_q] = min(max(0.0, low), high)
+                self._config[joint.idx_q] = _rest_value(self.model, joint)
 
     def local(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each rendered joint's child link in its parent link's frame at joints q.
@@ -348,15 +350,9 @@ class JointPlacements:
         Returns:
             (wxyz, xyz): unit quaternions (k × 4, scalar first) and translations (k × 3, metres).
         """
-        model, config = self.model, self._config
         for index, joint_id in self._slots:
-            joint = model.joints[joint_id]
-            if joint.nq == 2:  # continuous: (cos, sin)
-                config[joint.idx_q] = math.cos(q[index])
-                config[joint.idx_q + 1] = math.sin(q[index])
-            else:
-                config[joint.idx_q] = q[index]
-        pin.framesForwardKinematics(model, self.data, config)
+            _write_angle(self._config, self.model.joints[joint_id], q[index])
+        pin.framesForwardKinematics(self.model, self.data, self._config)
         placements = self.data.oMf
         wxyz = np.empty((len(self._pairs), 4))
         xyz = np.empty((len(self._pairs), 3))
@@ -396,6 +392,20 @@ def _read_urdf(urdf: str | Path) -> str:
     return urdf
 
 
+def _rest_value(model: pin.Model, joint) -> float:
+    """0 clipped into a one-coordinate joint's limits: where a joint nobody drives is held."""
+    return min(max(0.0, model.lowerPositionLimit[joint.idx_q]), model.upperPositionLimit[joint.idx_q])
+
+
+def _write_angle(config: np.ndarray, joint, angle: float) -> None:
+    """A joint's value into a pinocchio configuration: (cos, sin) for a continuous joint."""
+    if joint.nq == 2:
+        config[joint.idx_q] = math.cos(angle)
+        config[joint.idx_q + 1] = math.sin(angle)
+    else:
+        config[joint.idx_q] = angle
+
+
 def _reduce_to_chain(model: pin.Model, ee_frame: str) -> tuple[pin.Model, tuple[str, ...]]:
     """Lock every joint that does not support ``ee_frame``; return the model and locked names."""
     parent = model.frames[model.getFrameId(ee_frame)].parentJoint
@@ -407,8 +417,7 @@ def _reduce_to_chain(model: pin.Model, ee_frame: str) -> tuple[pin.Model, tuple[
     for j in locked:
         joint = model.joints[j]
         if joint.nq == 1:
-            lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
-            reference[joint.idx_q] = min(max(0.0, lo), hi)
+            reference[joint.idx_q] = _rest_value(model, joint)
     reduced = pin.buildReducedModel(model, locked, reference)
     return reduced, tuple(model.names[j] for j in locked)
 

@@ -12,6 +12,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from fltve_lab.errors import ConfigurationError, UnknownChoice
+from fltve_lab.model.kinematics import end_effector_positions
 
 __all__ = ["JointLimits", "ConstantBand", "ShrinkingBand", "OscillatingBand", "LIMIT_CHOICES", "make_limits",
            "BandWorkspace", "band_workspace"]
@@ -270,10 +271,7 @@ def band_workspace(
         qs = np.clip(qs, lower, upper)
         if qs.shape[0] == 0:
             raise ConfigurationError("no joints inside the band satisfy the task: the band is too narrow for it")
-    if hasattr(kinematics, "positions"):
-        points = np.asarray(kinematics.positions(qs), dtype=float)
-    else:
-        points = np.array([kinematics.position(q) for q in qs], dtype=float)
+    points = np.asarray(end_effector_positions(kinematics, qs), dtype=float)
     return BandWorkspace(points, qs, _spacing(points))
 
 

@@ -8,6 +8,7 @@ from collections.abc import Callable
 import numpy as np
 
 from fltve_lab.control.controllers import FltveController
+from fltve_lab.model.kinematics import end_effector_positions
 from fltve_lab.model.limits import ConstantBand, JointLimits
 from fltve_lab.model.robots import Robot, load_robot
 from fltve_lab.run.compiled_runs import compiled_engine, planar_path, run_simulate_loop
@@ -17,7 +18,7 @@ from fltve_lab.run.cycles import cycle_metrics, path_period
 from fltve_lab.run.results import RunResult, compute_metrics
 from fltve_lab.run.warmup import warmup
 
-__all__ = ["check_memory", "end_effector_positions", "sample_bounds", "simulate"]
+__all__ = ["check_memory", "sample_bounds", "simulate"]
 
 
 def check_memory(config: RunConfig, robot: Robot, *, write_trace: bool = False) -> None:
@@ -29,13 +30,6 @@ def check_memory(config: RunConfig, robot: Robot, *, write_trace: bool = False) 
     n, m = robot.kinematics.n_joints, robot.kinematics.task_dim
     state_size = 3 * n if config.algorithm == "fltve" else n
     check_fits(footprint(config.steps, n, m, state_size, write_trace=write_trace), duration=config.duration, dt=config.dt)
-
-
-def end_effector_positions(kinematics, q: np.ndarray) -> np.ndarray:
-    """f(q(t_k)) for a whole trajectory q of shape (K, n); batched where the model allows."""
-    if hasattr(kinematics, "positions"):
-        return kinematics.positions(q)
-    return np.array([kinematics.position(qk) for qk in q])
 
 
 def sample_bounds(limits: JointLimits, times: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
