@@ -126,12 +126,10 @@ def test_pinv_fallback_of_the_compiled_step_adds_the_pull():
     arm = PlanarArm([1.0] * 3)
     q0 = np.zeros(3)
     band = ConstantBand(q0, 0.5)
-    controller = FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, home_gain=2.0, slack0=np.array([1.0, 0.8, 1.2]))
-    # White-box: the only singular state that does not diverge at once is q(t₀) itself, where
-    # the pull toward q(t₀) is zero; move the home instead (and have the engine reload it) so the
-    # pull is nonzero on the one step that takes the fallback.
-    controller._initial_state[:3] = [0.05, -0.02, 0.01]
-    controller.engine._home_set = False
+    # The only singular state that does not diverge at once is q(t₀) itself, where the pull toward
+    # q(t₀) is zero; a home elsewhere makes the pull nonzero on the one step that takes the fallback.
+    controller = FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, home_gain=2.0, slack0=np.array([1.0, 0.8, 1.2]),
+                                 home=np.array([0.05, -0.02, 0.01]))
     literal = LiteralStep(controller)
     target = arm.position(q0) + np.array([-0.01, 0.02])
     controller.step(target)

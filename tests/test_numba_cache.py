@@ -18,7 +18,7 @@ PACKAGE = Path(fltve_lab.__file__).resolve().parent
 _CACHE_PATHS = """
 import json, numba
 from fltve_lab.numerics import _jit, loop, min_norm, small_matrices, state, step
-paths = sorted({v._cache._cache_path for module in (small_matrices, state, min_norm, step, loop) for v in vars(module).values()
+paths = sorted({v.stats.cache_path for module in (small_matrices, state, min_norm, step, loop) for v in vars(module).values()
                 if isinstance(v, numba.core.registry.CPUDispatcher)})
 print(json.dumps({"chosen": _jit.cache_dir(), "paths": paths}))
 """

@@ -205,7 +205,8 @@ def test_a_primed_run_is_the_printed_step_from_that_history(robot):
     controller.prime(states, targets)
     literal = LiteralStep(controller)
     literal.history[1:] = list(states)
-    literal.derivative._samples = [row.copy() for row in targets]
+    for row in targets[::-1]:  # oldest first: the estimator keeps the newest three, newest first
+        literal.derivative.push(row)
     path = make_path("paper", robot.kinematics.position(robot.q0))
     compiled = np.array([controller.step(path.position(k * 0.1)) for k in range(200)])
     printed = np.array([literal.step(path.position(k * 0.1))[:6] for k in range(200)])

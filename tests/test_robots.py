@@ -175,7 +175,11 @@ def test_default_q0_nudge_is_deterministic_and_inside_limits():
     q0 = default_q0(kinematics)
     np.testing.assert_array_equal(q0, default_q0(kinematics))
     assert np.all(np.abs(q0) <= 0.45) and np.any(q0 != 0.0)
-    assert robots._conditioning(kinematics, q0) > robots._conditioning(kinematics, np.zeros(4))
+    def conditioning(q):  # σ_min / σ_max of J(q)
+        sigma = np.linalg.svd(kinematics.jacobian(q), compute_uv=False)
+        return sigma[-1] / sigma[0]
+
+    assert conditioning(q0) > conditioning(np.zeros(4))
 
 
 def test_bad_frame_lists_frames(tmp_path):

@@ -246,6 +246,7 @@ class FltveController(MultistepController):
         startup: "rest" or "euler", see the module docstring.
         disturbance: Measurement noise and disturbances on ν, or None.
         home_gain: c in 1/s of the pull toward q(t₀) (see the module docstring); 0 is the paper.
+        home: The posture the pull goes toward, radians, shape (n,); None: q(t₀).
     """
 
     def __init__(
@@ -263,9 +264,11 @@ class FltveController(MultistepController):
         startup: Literal["rest", "euler"] = "rest",
         disturbance: Disturbance | None = None,
         home_gain: float = 0.0,
+        home: np.ndarray | None = None,
     ):
         n = kinematics.n_joints
         q0 = _joint_vector(q0, n)
+        self._home = q0.copy() if home is None else _joint_vector(home, n).copy()
         self.home_gain = home_gain
         self.solver = check_choice("solver", solver, SOLVERS)
         self.limits = limits
@@ -299,8 +302,8 @@ class FltveController(MultistepController):
 
     @property
     def home(self) -> np.ndarray:
-        """q(t₀), the posture the home gain pulls toward, radians (a copy)."""
-        return self._initial_state[: self.kinematics.n_joints].copy()
+        """The posture the home gain pulls toward (q(t₀) unless given), radians (a copy)."""
+        return self._home.copy()
 
     @property
     def slack_upper(self) -> np.ndarray:
