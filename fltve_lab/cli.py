@@ -47,8 +47,28 @@ def _fail(prog: str, message: str, status: int = EXIT_BAD_INPUT) -> int:
     return status
 
 
+def _add_base_arguments(parser: argparse.ArgumentParser) -> None:
+    """The settings `run` and `sweep` share (a sweep's grid varies the others)."""
+    parser.add_argument("--path", choices=PATH_CHOICES, default="paper",
+                        help="desired path; 'paper' is Section V's exactly as printed; curve3d needs a spatial arm; "
+                             "target holds the start point (the lab's draggable target) (default: %(default)s)")
+    parser.add_argument("--duration", type=float, default=80.0, metavar="SECONDS",
+                        help="run length in seconds (default: %(default)s)")
+    parser.add_argument("--q0", type=float, nargs="+", default=None, metavar="Q",
+                        help="initial joints q(t₀) in radians, space separated; limits and path offset follow it")
+    parser.add_argument("--robot", default="planar6", metavar="ROBOT",
+                        help=f"robot: {' | '.join(ROBOT_CHOICES)} (default: %(default)s)")
+    parser.add_argument("--ee-frame", default=None, metavar="NAME", help="end-effector frame of a URDF robot")
+    parser.add_argument("--formula", choices=tuple(FORMULAS), default=None,
+                        help="discretisation formula (default: the algorithm's own)")
+    parser.add_argument("--startup", choices=("rest", "euler"), default="rest",
+                        help="multistep start-up: arm at rest before t₀, or Euler steps (default: %(default)s)")
+    parser.add_argument("--qp-backend", choices=QP_BACKENDS, default="daqp",
+                        help="QP solver of --algorithm qp (qpsolvers backend) (default: %(default)s)")
+
+
 def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
-    """Flags shared by `run` (and mirrored by the lab's controls)."""
+    """Flags of `run` (and mirrored by the lab's controls)."""
     parser.add_argument("--algorithm", choices=ALGORITHMS, default="fltve",
                         help="fltve = algorithm (18), conventional = algorithm (19), qp = QP-based differential IK "
                              "on pink (band and layer 4 as hard constraints) (default: %(default)s)")
@@ -63,26 +83,11 @@ def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
                         help="joint band q(t₀) ± width in degrees (default: %(default)s = π/12)")
     parser.add_argument("--posture", action=argparse.BooleanOptionalAction, default=True,
                         help="layer 4: keep the joint sum (last link's angle) constant (default: on; FLTVE and qp)")
-    parser.add_argument("--path", choices=PATH_CHOICES, default="paper",
-                        help="desired path; 'paper' is Section V's exactly as printed; curve3d needs a spatial arm; "
-                             "target holds the start point (the lab's draggable target) (default: %(default)s)")
-    parser.add_argument("--duration", type=float, default=80.0, metavar="SECONDS",
-                        help="run length in seconds (default: %(default)s)")
-    parser.add_argument("--q0", type=float, nargs="+", default=None, metavar="Q",
-                        help="initial joints q(t₀) in radians, space separated; limits and path offset follow it")
-    parser.add_argument("--robot", default="planar6", metavar="ROBOT",
-                        help=f"robot: {' | '.join(ROBOT_CHOICES)} (default: %(default)s)")
-    parser.add_argument("--ee-frame", default=None, metavar="NAME", help="end-effector frame of a URDF robot")
-    parser.add_argument("--formula", choices=tuple(FORMULAS), default=None,
-                        help="discretisation formula (default: the algorithm's own)")
+    _add_base_arguments(parser)
     parser.add_argument("--solver", choices=("structured", "pinv"), default="structured",
                         help="FLTVE's W⁺ν: structured (fast) or literal pinv (default: %(default)s)")
-    parser.add_argument("--startup", choices=("rest", "euler"), default="rest",
-                        help="multistep start-up: arm at rest before t₀, or Euler steps (default: %(default)s)")
     parser.add_argument("--path-scale", type=float, default=1.0, metavar="S",
                         help="path size relative to the paper's (spatial arms are also scaled to reach) (default: %(default)s)")
-    parser.add_argument("--qp-backend", choices=QP_BACKENDS, default="daqp",
-                        help="QP solver of --algorithm qp (qpsolvers backend) (default: %(default)s)")
     parser.add_argument("--axes", default=None, metavar="AXES",
                         help="tracked axes of a URDF robot, e.g. xy or xyz (default: the robot's)")
     beyond = parser.add_argument_group("beyond the paper")
@@ -319,16 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--algorithm", nargs="+", choices=ALGORITHMS, default=["fltve"],
                        help="controllers to sweep, one grid each, e.g. --algorithm fltve conventional qp "
                             "(default: fltve; the grid's compiled fast path is FLTVE's)")
-    sweep.add_argument("--qp-backend", choices=QP_BACKENDS, default="daqp",
-                       help="QP solver of the qp cells (default: %(default)s)")
-    sweep.add_argument("--robot", default="planar6", help="robot (as in `run`)")
-    sweep.add_argument("--ee-frame", default=None, metavar="NAME", help="end-effector frame of a URDF robot")
-    sweep.add_argument("--path", default="paper", help="desired path (as in `run`)")
-    sweep.add_argument("--duration", type=float, default=80.0, metavar="SECONDS", help="run length (default: %(default)s)")
-    sweep.add_argument("--q0", type=float, nargs="+", default=None, metavar="Q", help="initial joints, radians")
-    sweep.add_argument("--startup", choices=("rest", "euler"), default="rest", help="multistep start-up")
-    sweep.add_argument("--formula", default=None, help="discretisation formula (default: the paper's)")
-    sweep.add_argument("--limits", default="constant", help="band shape (as in `run`)")
+    _add_base_arguments(sweep)
+    sweep.add_argument("--limits", choices=LIMIT_CHOICES, default="constant", help="band shape (as in `run`)")
     sweep.add_argument("--no-figures", action="store_true", help="write the CSV only")
     sweep.add_argument("--json", action="store_true", help="print one JSON object: cells, throughput, files")
     sweep.set_defaults(handler=_cmd_sweep)

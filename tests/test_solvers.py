@@ -12,13 +12,8 @@ import pytest
 from scipy.linalg import null_space
 
 from fltve_lab.model.kinematics import PlanarArm
-from fltve_lab.model.solvers import (
-    SCHUR_CONDITION_LIMIT,
-    W_EIGEN_FLOOR,
-    assemble_w,
-    min_norm_pinv,
-    min_norm_structured,
-)
+from fltve_lab.model.solvers import assemble_w, min_norm_pinv, min_norm_structured
+from fltve_lab.numerics.status import SCHUR_CONDITION_LIMIT, W_EIGEN_FLOOR
 
 SEEDS = range(20)
 

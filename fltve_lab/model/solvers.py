@@ -26,9 +26,12 @@ It falls back to the literal pseudo-inverse wherever the two could differ, so bo
 the structured one is used:
 
 * a joint with both slacks zero (det M_i ≤ 1e-300);
-* S not finite, or cond(S) > :data:`SCHUR_CONDITION_LIMIT` (a singular Jacobian, rank-deficient C);
+* S not finite, or cond(S) > :data:`~fltve_lab.numerics.status.SCHUR_CONDITION_LIMIT` = 1e6 (a
+  singular Jacobian, rank-deficient C; cond(S) = cond(C√w)², so 1e6 keeps the normal-equation
+  solve accurate to about 1e-10);
 * W numerically rank deficient at its own scale, min(λ_min(S), min_i λ_min(M_i)) <
-  :data:`W_EIGEN_FLOOR` ‖W‖_F² (cond(W) ≳ 1e6; e.g. slacks near zero: S may be tiny yet perfectly
+  :data:`~fltve_lab.numerics.status.W_EIGEN_FLOOR` ‖W‖_F² = 1e-12 ‖W‖_F² (cond(W)² ≳ 1e12, where
+  the exact solve and pinv's cutoff 1e-15 σ_max part; e.g. slacks near zero: S may be tiny yet perfectly
   conditioned, while pinv's cutoff already discards that direction). λ_min(WWᵀ) is at most both
   λ_min(S) and λ_min(M_i) (interlacing; S⁻¹ is a block of (WWᵀ)⁻¹), so this never keeps a W
   that pinv would truncate.
@@ -48,21 +51,7 @@ __all__ = [
     "min_norm_pinv",
     "min_norm_structured",
     "nearest_solution",
-    "SCHUR_CONDITION_LIMIT",
-    "W_EIGEN_FLOOR",
 ]
-
-SCHUR_CONDITION_LIMIT = S.SCHUR_CONDITION_LIMIT
-"""Above this condition number of S the structured solver hands over to the pseudo-inverse.
-
-cond(S) = cond(C√w)², so 1e6 keeps the normal-equation solve accurate to about 1e-10.
-"""
-
-W_EIGEN_FLOOR = S.W_EIGEN_FLOOR
-"""Below this fraction of ‖W‖_F², λ_min(S) or λ_min(M_i) hands over to the pseudo-inverse.
-
-It bounds cond(W)² ≳ 1e12 from below: there the exact solve and pinv (cutoff 1e-15 σ_max) part.
-"""
 
 
 def assemble_w(constraint_rows: np.ndarray, slack_upper: np.ndarray, slack_lower: np.ndarray) -> np.ndarray:

@@ -123,6 +123,19 @@ class ContinuousSystem:
         to rounding), else :meth:`rate` itself."""
         return continuous_rate_function(self) or self.rate
 
+    def integrate(self, times: np.ndarray, rtol: float, atol: float, what: str) -> np.ndarray:
+        """z at ``times`` (all after t₀ or all before it: the solution runs from z(t₀) to the last), shape (T, 3n).
+
+        Raises:
+            DivergenceError: DOP853 failed; the message says ``what`` was integrated and why.
+        """
+        end = float(times[-1])
+        solution = solve_ivp(self.compiled_rate(), (0.0, end), self.initial_state, method="DOP853", t_eval=times,
+                             rtol=rtol, atol=atol)
+        if not solution.success:
+            raise DivergenceError(0, float(solution.t[-1]), f"{what} failed: {solution.message}")
+        return solution.y.T
+
 
 def continuous_reference(
     config: RunConfig,
@@ -158,15 +171,9 @@ def continuous_reference(
     if times.ndim != 1 or times.size == 0 or times[0] < 0 or np.any(np.diff(times) < 0):
         raise ConfigurationError("times must be a non-empty increasing 1-D array of seconds >= 0")
     system = ContinuousSystem(config, lam=lam, robot=robot, slack0=slack0, path=path)
-    end = float(times[-1])
-    if end == 0.0:
+    if times[-1] == 0.0:
         return np.tile(system.initial_state, (times.size, 1))
-    solution = solve_ivp(
-        system.compiled_rate(), (0.0, end), system.initial_state, method="DOP853", t_eval=times, rtol=rtol, atol=atol
-    )
-    if not solution.success:
-        raise DivergenceError(0, float(solution.t[-1]), f"continuous reference (10) failed: {solution.message}")
-    return solution.y.T
+    return system.integrate(times, rtol, atol, "continuous reference (10)")
 
 
 def continuous_history(
@@ -184,10 +191,5 @@ def continuous_history(
     """
     system = ContinuousSystem(config, robot=robot, slack0=config.slack0)
     times = -config.dt * np.arange(1, 4)
-    solution = solve_ivp(
-        system.compiled_rate(), (0.0, float(times[-1])), system.initial_state, method="DOP853", t_eval=times, rtol=rtol, atol=atol
-    )
-    if not solution.success:
-        raise DivergenceError(0, 0.0, f"continuous history before t₀ failed: {solution.message}")
     targets = np.array([system.path.position(float(t)) for t in times])
-    return solution.y.T, targets
+    return system.integrate(times, rtol, atol, "continuous history before t₀"), targets
