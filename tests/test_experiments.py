@@ -396,11 +396,12 @@ def test_qp_section_reports_independent_qp_runs(quick, dt):
 
 
 def test_background_qp_runs_equal_serial_ones():
-    from fltve_lab.experiments.qp import BackgroundQpRuns
+    from fltve_lab.experiments.forked import ForkedCall
+    from fltve_lab.experiments.qp import qp_runs
 
     robot = load_robot("planar6")
-    forked = BackgroundQpRuns((0.1, 0.01), 4.0, robot, parallel=True).result()
-    serial = BackgroundQpRuns((0.1, 0.01), 4.0, robot, parallel=False).result()
+    forked = ForkedCall(lambda: qp_runs((0.1, 0.01), 4.0, robot, None), parallel=True).result()
+    serial = ForkedCall(lambda: qp_runs((0.1, 0.01), 4.0, robot, None), parallel=False).result()
     assert list(forked) == list(serial) == ["qp@0.1", "qp@0.01"]
     for key in forked:
         np.testing.assert_array_equal(forked[key].q, serial[key].q)

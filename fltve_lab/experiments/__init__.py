@@ -41,13 +41,14 @@ from pathlib import Path
 from fltve_lab.experiments.claims import build_claims
 from fltve_lab.experiments.common import (  # the public settings and records, re-exported
     FIGURE_NAMES, FORMULA_DTS, FORMULA_DURATION, FORMULA_NAMES, JOINT_NOISE_LEVELS, NU_NOISE_LEVELS, PAPER_DTS,
-    QUICK_DURATION, REFERENCE_TOLERANCE, Claim, Progress, ReproduceResult, fit_order, run_key,
+    QUICK_DURATION, REFERENCE_TOLERANCE, Claim, Progress, ReproduceResult, fit_order, one_task, run_key,
 )
 from fltve_lab.experiments.figures import (
     BackgroundFigures, _paper_figure_jobs, _render, can_fork, plot_formula_orders, plot_robustness,
 )
 from fltve_lab.experiments.long_runs import long_run_study, plot_long_runs
-from fltve_lab.experiments.qp import BackgroundQpRuns, plot_qp_comparison, qp_summary
+from fltve_lab.experiments.forked import ForkedCall
+from fltve_lab.experiments.qp import plot_qp_comparison, qp_runs, qp_summary
 from fltve_lab.experiments.report import write_report, write_results
 from fltve_lab.experiments.runs import (
     _extra_runs, _formula_orders, _main_runs, _overshoot_diagnostics, _robustness, formula_key, noise_key,
@@ -80,7 +81,9 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = load_robot("planar6")
     duration = QUICK_DURATION if quick else 80.0
-    background_qp = BackgroundQpRuns(PAPER_DTS, duration, robot, parallel=can_fork())
+    # QP IK's step is Python (pink), ~100× the FLTVE's, so its ι = 0.001 s run is reproduce's longest: on
+    # 2+ cores a forked child runs them beside the compiled runs (here where fork is unavailable or it fails).
+    background_qp = ForkedCall(lambda: qp_runs(PAPER_DTS, duration, robot, None), parallel=can_fork())
     try:
         runs = _main_runs(duration, robot, progress)
     except BaseException:
@@ -112,7 +115,8 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
         runs.update(noise_runs)
         runs.update(formula_runs)
         runs.update(long_runs)
-        runs.update(background_qp.result(progress))
+        waiting = f"QP IK (pink), ι = {', '.join(f'{dt:g}' for dt in PAPER_DTS)} s"
+        runs.update(one_task(progress, waiting, background_qp.result))
         versus_qp = qp_summary(runs, PAPER_DTS)
         claims = build_claims(runs, overshoot)
         studies = {

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import numpy as np
 
@@ -13,8 +13,10 @@ from fltve_lab.run.results import RunResult
 
 __all__ = [
     "PAPER_DTS", "FORMULA_DTS", "FORMULA_NAMES", "FORMULA_DURATION", "JOINT_NOISE_LEVELS", "NU_NOISE_LEVELS",
-    "REFERENCE_TOLERANCE", "Claim", "ReproduceResult", "Progress", "fit_order", "forward", "run_key",
+    "REFERENCE_TOLERANCE", "Claim", "ReproduceResult", "Progress", "fit_order", "forward", "one_task", "run_key",
 ]
+
+T = TypeVar("T")
 
 Progress = Callable[[str, int, int], None]
 """progress(description, done, total): one task per description, ``done`` out of ``total``."""
@@ -124,6 +126,16 @@ class ReproduceResult(NamedTuple):
 def forward(progress: Progress | None, description: str) -> Callable[[int, int], None] | None:
     """simulate()'s progress(done, total) reported as ``progress(description, done, total)``."""
     return None if progress is None else (lambda done, total: progress(description, done, total))
+
+
+def one_task(progress: Progress | None, description: str, work: Callable[[], T]) -> T:
+    """``work()`` reported as one task of one unit (0 of 1 before it, 1 of 1 after)."""
+    if progress is not None:
+        progress(description, 0, 1)
+    value = work()
+    if progress is not None:
+        progress(description, 1, 1)
+    return value
 
 
 def run_key(algorithm: str, dt: float) -> str:

@@ -24,13 +24,12 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from fltve_lab.experiments.common import ALGORITHM_LABELS as LABELS, COLORS, FIGURE_NAMES, Progress, fit_order, forward, run_key
-from fltve_lab.experiments.forked import ForkedCall
 from fltve_lab.model.robots import Robot
 from fltve_lab.run.config import RunConfig
 from fltve_lab.run.results import RunResult
 from fltve_lab.run.simulate import simulate
 
-__all__ = ["QP_ALGORITHMS", "QP_FIGURE", "BackgroundQpRuns", "qp_runs", "qp_summary", "plot_qp_comparison", "qp_section"]
+__all__ = ["QP_ALGORITHMS", "QP_FIGURE", "qp_runs", "qp_summary", "plot_qp_comparison", "qp_section"]
 
 QP_ALGORITHMS: tuple[str, ...] = ("fltve", "conventional", "qp")
 QP_FIGURE = FIGURE_NAMES["fig8"]
@@ -44,40 +43,6 @@ def qp_runs(dts: tuple[float, ...], duration: float, robot: Robot, progress: Pro
         config = RunConfig(algorithm="qp", dt=dt, duration=duration)
         runs[run_key("qp", dt)] = simulate(config, robot=robot, progress=forward(progress, f"{LABELS['qp']}, ι = {dt:g} s"))
     return runs
-
-
-class BackgroundQpRuns:
-    """The QP IK runs in a forked process (:class:`fltve_lab.experiments.forked.ForkedCall`) while
-    reproduce's other runs go on.
-
-    QP IK's step is Python (pink) and ~100× the FLTVE's, so its ι = 0.001 s run is the longest of
-    reproduce; on 2+ cores it overlaps with the compiled runs instead of adding to them. Where fork
-    is unavailable (``parallel=False``) or the child fails, :meth:`result` runs them here.
-
-    Args:
-        dts: Sampling gaps ι, seconds.
-        duration: Run length, seconds.
-        robot: The arm.
-        parallel: Fork a child (Linux, 2+ CPUs) or run in :meth:`result`.
-    """
-
-    DESCRIPTION = "QP IK (pink), ι = 0.1, 0.01, 0.001 s"
-
-    def __init__(self, dts: tuple[float, ...], duration: float, robot: Robot, *, parallel: bool):
-        self._call = ForkedCall(lambda: qp_runs(dts, duration, robot, None), parallel=parallel)
-
-    def result(self, progress: Progress | None = None) -> dict[str, RunResult]:
-        """The runs, by :func:`~fltve_lab.experiments.common.run_key` (waits for the child)."""
-        if progress is not None:
-            progress(self.DESCRIPTION, 0, 1)
-        runs = self._call.result()
-        if progress is not None:
-            progress(self.DESCRIPTION, 1, 1)
-        return runs
-
-    def close(self) -> None:
-        """Join the child (terminating it if reproduce is leaving early)."""
-        self._call.close()
 
 
 def qp_summary(runs: dict[str, RunResult], dts: tuple[float, ...]) -> dict:

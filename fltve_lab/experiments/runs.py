@@ -8,7 +8,7 @@ from fltve_lab.experiments.common import (
     ALGORITHM_LABELS, FIGURE_DT, FORMULA_DTS, FORMULA_DURATION, FORMULA_NAMES, JOINT_NOISE_LEVELS,
     NOISE_DOMINATES, NU_NOISE_LEVELS, PAPER_DTS, Progress, QUICK_DURATION,
     QUICK_ROBUSTNESS_DURATION, REFERENCE_TOLERANCE, ROBUSTNESS_DT, ROBUSTNESS_DURATION,
-    ROBUSTNESS_SEED, SENSITIVITY_DURATION, SENSITIVITY_SCALE, fit_order, forward, run_key,
+    ROBUSTNESS_SEED, SENSITIVITY_DURATION, SENSITIVITY_SCALE, fit_order, forward, one_task, run_key,
 )
 from fltve_lab.formulas import get_formula
 from fltve_lab.run.reference import continuous_reference
@@ -83,15 +83,11 @@ def _overshoot_diagnostics(coarse: RunResult, robot: Robot, progress: Progress |
     config = coarse.config
     lam = config.gain / config.dt
     worst = worst_violation(coarse)
-    description = f"continuous reference (10), λ = {lam:g}/s"
-    if progress is not None:
-        progress(description, 0, 1)
     tolerance = REFERENCE_TOLERANCE
-    q_ref = continuous_reference(config, coarse.time, lam=lam, robot=robot, rtol=tolerance, atol=tolerance)[:, : coarse.q.shape[1]]
+    q_ref = one_task(progress, f"continuous reference (10), λ = {lam:g}/s", lambda: continuous_reference(
+        config, coarse.time, lam=lam, robot=robot, rtol=tolerance, atol=tolerance))[:, : coarse.q.shape[1]]
     reference = worst_violation(coarse, q_ref)
     k, j = int(round(worst["time"] / config.dt)), worst["joint"] - 1
-    if progress is not None:
-        progress(description, 1, 1)
     consistent_run = _simulate(
         _consistent_slack_config(config), robot, f"consistent slacks, FLTVE, ι = {config.dt:g} s", progress
     )
