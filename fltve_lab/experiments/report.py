@@ -14,7 +14,7 @@ from fltve_lab.experiments.common import (
 from fltve_lab.experiments.runs import settling, worst_violation
 from fltve_lab.experiments.qp import qp_section
 from fltve_lab.experiments.long_runs import long_run_section
-from fltve_lab.run.results import RunResult
+from fltve_lab.run.results import RunResult, jsonable
 from fltve_lab.experiments.startup import startup_section
 
 
@@ -275,18 +275,6 @@ def write_report(
     return destination
 
 
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, (np.floating, float)):
-        return float(value) if np.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
-
-
 def write_results(
     destination: Path, claims: list[Claim], runs: dict[str, RunResult], diagnostics: dict, *, quick: bool, wall_s: float
 ) -> Path:
@@ -301,5 +289,5 @@ def write_results(
         "startup": "rest: z(t₋₁..t₋₃) = z(t₀); l̇_d = 0 at k = 0, then 1st/2nd-order backward differences",
         "errata": list(ERRATA),
     }
-    destination.write_text(json.dumps(_jsonable(data), indent=2, ensure_ascii=False), encoding="utf-8")
+    destination.write_text(json.dumps(jsonable(data), indent=2, ensure_ascii=False), encoding="utf-8")
     return destination

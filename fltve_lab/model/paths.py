@@ -42,17 +42,6 @@ class Path(Protocol):
         ...
 
 
-def _plane_basis(dim: int, basis: np.ndarray | None) -> np.ndarray:
-    if basis is None:
-        if dim < 2:
-            raise ConfigurationError(f"a planar curve needs a task space of dimension >= 2, got {dim}")
-        basis = np.eye(2, dim)
-    basis = np.asarray(basis, dtype=float)
-    if basis.shape != (2, dim):
-        raise ConfigurationError(f"path basis must have shape (2, {dim}), got {basis.shape}")
-    return basis
-
-
 @dataclass
 class _CurveInPlane:
     """A curve through ``offset`` drawn in the plane spanned by the rows u, v of ``basis``."""
@@ -64,7 +53,11 @@ class _CurveInPlane:
     def __post_init__(self) -> None:
         self.offset = np.asarray(self.offset, dtype=float)
         self.dim = self.offset.shape[0]
-        self.basis = _plane_basis(self.dim, self.basis)
+        if self.basis is None and self.dim < 2:
+            raise ConfigurationError(f"a planar curve needs a task space of dimension >= 2, got {self.dim}")
+        self.basis = np.eye(2, self.dim) if self.basis is None else np.asarray(self.basis, dtype=float)
+        if self.basis.shape != (2, self.dim):
+            raise ConfigurationError(f"path basis must have shape (2, {self.dim}), got {self.basis.shape}")
 
 
 @dataclass

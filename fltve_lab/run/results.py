@@ -24,7 +24,7 @@ from fltve_lab.errors import ConfigurationError
 from fltve_lab.run.config import RunConfig
 from fltve_lab.run.cycles import CycleMetrics
 
-__all__ = ["RunMetrics", "RunResult", "compute_metrics", "save_trace"]
+__all__ = ["RunMetrics", "RunResult", "compute_metrics", "jsonable", "save_trace"]
 
 
 class RunMetrics(NamedTuple):
@@ -80,22 +80,25 @@ class RunResult:
 
     def summary(self) -> dict:
         """Settings and metrics as one JSON-friendly dict (the `run --json` object)."""
-        out = {"settings": self.config.to_dict(), "robot": self.robot_name}
-        out.update({k: _json_number(v) for k, v in self.metrics._asdict().items()})
         # Strict JSON: a run that failed at its first step has NaN timings/metrics, sent as null.
-        out["wall_s"] = _json_number(self.wall_s)
-        out["step_us"] = _json_number(self.step_us)
-        out["failure"] = self.failure
-        out["cycles"] = self.cycles.cycles
-        out["cycle_change"] = None if self.cycles.cycle_change is None else _json_number(self.cycles.cycle_change)
-        return out
+        return jsonable({
+            "settings": self.config.to_dict(), "robot": self.robot_name, **self.metrics._asdict(),
+            "wall_s": self.wall_s, "step_us": self.step_us, "failure": self.failure,
+            "cycles": self.cycles.cycles, "cycle_change": self.cycles.cycle_change,
+        })
 
 
-def _json_number(value):
-    if isinstance(value, (int, np.integer)):
+def jsonable(value):
+    """``value`` for strict JSON: numpy numbers as Python ones, NaN and ±inf as None, tuples as lists."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if np.isfinite(value) else None
+    if isinstance(value, np.integer):
         return int(value)
-    value = float(value)
-    return value if np.isfinite(value) else None
+    return value
 
 
 def compute_metrics(
