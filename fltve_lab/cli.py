@@ -23,13 +23,15 @@ from fltve_lab.model.limits import LIMIT_CHOICES
 from fltve_lab.model.paths import PATH_CHOICES
 from fltve_lab.model.robots import ROBOT_CHOICES, load_robot
 from fltve_lab.model.tasks import TASK_CHOICES
-from fltve_lab.control.controllers import QP_BACKENDS
+from fltve_lab.control.controllers import QP_BACKENDS, SOLVERS, STARTUPS
 from fltve_lab.run.config import ALGORITHMS, RunConfig, build_controller, initial_joints
 from fltve_lab.run.outputs import check_output_file, check_output_folder
 from fltve_lab.run.progress import progress_reporter, stage_reporter
 from fltve_lab.run.results import save_trace
 from fltve_lab.run.simulate import check_memory, simulate
-from fltve_lab.run.sweep import run_sweep
+from fltve_lab.run.sweep import DEFAULT_GAINS, DEFAULT_WIDTHS_DEG, run_sweep
+
+_DEFAULT = RunConfig()  # the paper's Section V: the defaults of every flag of `run`
 
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1
@@ -49,63 +51,64 @@ def _fail(prog: str, message: str, status: int = EXIT_BAD_INPUT) -> int:
 
 def _add_base_arguments(parser: argparse.ArgumentParser) -> None:
     """The settings `run` and `sweep` share (a sweep's grid varies the others)."""
-    parser.add_argument("--path", choices=PATH_CHOICES, default="paper",
+    parser.add_argument("--path", choices=PATH_CHOICES, default=_DEFAULT.path,
                         help="desired path; 'paper' is Section V's exactly as printed; curve3d needs a spatial arm; "
                              "target holds the start point (the lab's draggable target) (default: %(default)s)")
-    parser.add_argument("--duration", type=float, default=80.0, metavar="SECONDS",
+    parser.add_argument("--duration", type=float, default=_DEFAULT.duration, metavar="SECONDS",
                         help="run length in seconds (default: %(default)s)")
     parser.add_argument("--q0", type=float, nargs="+", default=None, metavar="Q",
                         help="initial joints q(t₀) in radians, space separated; limits and path offset follow it")
-    parser.add_argument("--robot", default="planar6", metavar="ROBOT",
+    parser.add_argument("--robot", default=_DEFAULT.robot, metavar="ROBOT",
                         help=f"robot: {' | '.join(ROBOT_CHOICES)} (default: %(default)s)")
     parser.add_argument("--ee-frame", default=None, metavar="NAME", help="end-effector frame of a URDF robot")
     parser.add_argument("--formula", choices=tuple(FORMULAS), default=None,
                         help="discretisation formula (default: the algorithm's own)")
-    parser.add_argument("--startup", choices=("rest", "euler"), default="rest",
+    parser.add_argument("--startup", choices=STARTUPS, default=_DEFAULT.startup,
                         help="multistep start-up: arm at rest before t₀, or Euler steps (default: %(default)s)")
-    parser.add_argument("--qp-backend", choices=QP_BACKENDS, default="daqp",
+    parser.add_argument("--qp-backend", choices=QP_BACKENDS, default=_DEFAULT.qp_backend,
                         help="QP solver of --algorithm qp (qpsolvers backend) (default: %(default)s)")
 
 
 def _add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of `run` (and mirrored by the lab's controls)."""
-    parser.add_argument("--algorithm", choices=ALGORITHMS, default="fltve",
+    parser.add_argument("--algorithm", choices=ALGORITHMS, default=_DEFAULT.algorithm,
                         help="fltve = algorithm (18), conventional = algorithm (19), qp = QP-based differential IK "
                              "on pink (band and layer 4 as hard constraints) (default: %(default)s)")
-    parser.add_argument("--dt", type=float, default=0.01, metavar="SECONDS",
+    parser.add_argument("--dt", type=float, default=_DEFAULT.dt, metavar="SECONDS",
                         help="sampling gap ι in seconds (default: %(default)s)")
     gains = parser.add_mutually_exclusive_group()
     gains.add_argument("--h", type=float, default=None, metavar="H",
-                       help="gain h = λι, dimensionless (default: 0.1, the paper's)")
+                       help=f"gain h = λι, dimensionless (default: {_DEFAULT.gain:g}, the paper's)")
     gains.add_argument("--lam", type=float, default=None, metavar="LAMBDA",
                        help="λ in 1/s; sets h = λι instead of --h")
-    parser.add_argument("--width-deg", type=float, default=15.0, metavar="DEG",
+    parser.add_argument("--width-deg", type=float, default=_DEFAULT.width_deg, metavar="DEG",
                         help="joint band q(t₀) ± width in degrees (default: %(default)s = π/12)")
-    parser.add_argument("--posture", action=argparse.BooleanOptionalAction, default=True,
+    parser.add_argument("--posture", action=argparse.BooleanOptionalAction, default=_DEFAULT.posture,
                         help="layer 4: keep the joint sum (last link's angle) constant (default: on; FLTVE and qp)")
     _add_base_arguments(parser)
-    parser.add_argument("--solver", choices=("structured", "pinv"), default="structured",
+    parser.add_argument("--solver", choices=SOLVERS, default=_DEFAULT.solver,
                         help="FLTVE's W⁺ν: structured (fast) or literal pinv (default: %(default)s)")
-    parser.add_argument("--path-scale", type=float, default=1.0, metavar="S",
+    parser.add_argument("--path-scale", type=float, default=_DEFAULT.path_scale, metavar="S",
                         help="path size relative to the paper's (spatial arms are also scaled to reach) (default: %(default)s)")
     parser.add_argument("--axes", default=None, metavar="AXES",
                         help="tracked axes of a URDF robot, e.g. xy or xyz (default: the robot's)")
     beyond = parser.add_argument_group("beyond the paper")
     beyond.add_argument("--task", default=None, metavar="TASK",
                         help=f"layer-4 preset: {' | '.join(TASK_CHOICES)} (1-based joints); overrides --posture")
-    beyond.add_argument("--limits", choices=LIMIT_CHOICES, default="constant",
+    beyond.add_argument("--limits", choices=LIMIT_CHOICES, default=_DEFAULT.limits,
                         help="band shape: constant q(t₀)±w; shrinking to ±w/2 (τ = 10 s); "
                              "oscillating centre ±w/3, 20 s period (default: %(default)s)")
-    beyond.add_argument("--joint-noise", dest="joint_noise_std", type=float, default=0.0, metavar="RAD",
+    beyond.add_argument("--joint-noise", dest="joint_noise_std", type=float, default=_DEFAULT.joint_noise_std, metavar="RAD",
                         help="σ of Gaussian noise on the measured joints, radians")
-    beyond.add_argument("--nu-noise", dest="nu_noise_std", type=float, default=0.0, metavar="SIGMA",
+    beyond.add_argument("--nu-noise", dest="nu_noise_std", type=float, default=_DEFAULT.nu_noise_std, metavar="SIGMA",
                         help="σ of Gaussian noise added to every row of ν")
-    beyond.add_argument("--nu-constant", type=float, default=0.0, metavar="C",
+    beyond.add_argument("--nu-constant", type=float, default=_DEFAULT.nu_constant, metavar="C",
                         help="constant disturbance added to every row of ν")
-    beyond.add_argument("--nu-periodic", type=float, nargs=2, default=(0.0, 10.0), metavar=("AMPLITUDE", "PERIOD"),
+    beyond.add_argument("--nu-periodic", type=float, nargs=2,
+                        default=(_DEFAULT.nu_periodic_amplitude, _DEFAULT.nu_periodic_period), metavar=("AMPLITUDE", "PERIOD"),
                         help="sinusoidal disturbance on ν: amplitude and period in seconds")
-    beyond.add_argument("--seed", type=int, default=0, help="seed of the noise (default: %(default)s)")
-    beyond.add_argument("--home-gain", type=float, default=0.0, metavar="C",
+    beyond.add_argument("--seed", type=int, default=_DEFAULT.seed, help="seed of the noise (default: %(default)s)")
+    beyond.add_argument("--home-gain", type=float, default=_DEFAULT.home_gain, metavar="C",
                         help="FLTVE's repeatable variant: pull the self-motion toward q(t₀) with gain c in 1/s, "
                              "ż = ż_b + W⁺(ν − W ż_b), ż_b = [−c (q − q(t₀)); 0; 0]; 0 = the paper's "
                              "minimum-norm step (default: %(default)s)")
@@ -120,7 +123,7 @@ def _config_from(args: argparse.Namespace):
             )
         gain = args.lam * args.dt
     else:
-        gain = 0.1 if args.h is None else args.h
+        gain = _DEFAULT.gain if args.h is None else args.h
     # every flag but --h/--lam and --nu-periodic is stored under its RunConfig field's name
     settings = {f.name: getattr(args, f.name) for f in fields(RunConfig) if f.name in vars(args)}
     amplitude, period = args.nu_periodic
@@ -311,15 +314,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     sweep = commands.add_parser("sweep", help="grid over algorithm × h × width × posture (× ι × home gain): CSV of metrics and heatmaps")
     sweep.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
-    sweep.add_argument("--h", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.15, 0.2, 0.23], metavar="H",
+    sweep.add_argument("--h", type=float, nargs="+", default=list(DEFAULT_GAINS), metavar="H",
                        help="gains h = λι (default: %(default)s)")
-    sweep.add_argument("--width-deg", type=float, nargs="+", default=[2, 5, 10, 15, 20, 30], metavar="DEG",
+    sweep.add_argument("--width-deg", type=float, nargs="+", default=list(DEFAULT_WIDTHS_DEG), metavar="DEG",
                        help="band half widths in degrees (default: %(default)s)")
     sweep.add_argument("--posture", nargs="+", choices=("on", "off"), default=["on", "off"],
                        help="layer 4 settings to sweep (default: on off)")
-    sweep.add_argument("--dt", type=float, nargs="+", default=[0.01], metavar="SECONDS",
+    sweep.add_argument("--dt", type=float, nargs="+", default=[_DEFAULT.dt], metavar="SECONDS",
                        help="sampling gaps ι (default: %(default)s)")
-    sweep.add_argument("--home-gain", type=float, nargs="+", default=[0.0], metavar="C",
+    sweep.add_argument("--home-gain", type=float, nargs="+", default=[_DEFAULT.home_gain], metavar="C",
                        help="home gains c in 1/s of FLTVE's repeatable variant, 0 = the paper's step (default: %(default)s)")
     sweep.add_argument("--algorithm", nargs="+", choices=ALGORITHMS, default=["fltve"],
                        help="controllers to sweep, one grid each, e.g. --algorithm fltve conventional qp "

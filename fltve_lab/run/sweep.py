@@ -43,7 +43,13 @@ from fltve_lab.run.compiled_runs import planar_path
 from fltve_lab.run.config import ALGORITHMS, RunConfig, build_path, initial_joints
 from fltve_lab.run.simulate import simulate
 
-__all__ = ["SweepCell", "SweepResult", "run_sweep", "CSV_COLUMNS"]
+__all__ = ["SweepCell", "SweepResult", "run_sweep", "CSV_COLUMNS", "DEFAULT_GAINS", "DEFAULT_WIDTHS_DEG"]
+
+DEFAULT_GAINS: tuple[float, ...] = (0.02, 0.05, 0.1, 0.15, 0.2, 0.23)
+"""h = λι of the default grid: up to just below (18)'s stable limit 0.2397."""
+
+DEFAULT_WIDTHS_DEG: tuple[float, ...] = (2.0, 5.0, 10.0, 15.0, 20.0, 30.0)
+"""Band half widths (degrees) of the default grid, around the paper's 15°."""
 
 CSV_COLUMNS = (
     "algorithm", "robot", "path", "dt", "gain", "lam", "width_deg", "posture", "home_gain", "duration", "steps",
@@ -157,8 +163,8 @@ def _simulate_cell(config: RunConfig, robot: Robot) -> SweepCell:
 def run_sweep(
     base: RunConfig | None = None,
     *,
-    gains: Sequence[float] = (0.02, 0.05, 0.1, 0.15, 0.2, 0.23),
-    widths_deg: Sequence[float] = (2.0, 5.0, 10.0, 15.0, 20.0, 30.0),
+    gains: Sequence[float] = DEFAULT_GAINS,
+    widths_deg: Sequence[float] = DEFAULT_WIDTHS_DEG,
     postures: Sequence[bool] = (True, False),
     dts: Sequence[float] | None = None,
     home_gains: Sequence[float] | None = None,
