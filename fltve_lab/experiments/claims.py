@@ -15,6 +15,15 @@ def _decades(measured: float, claimed: float) -> float:
     return float(np.log10(measured / claimed))
 
 
+def _per_dt(runs: dict[str, RunResult], algorithm: str, metric: str) -> dict[str, float]:
+    """A metric of the algorithm's run at each ι of Fig. 4, keyed "0.1", "0.01", "0.001"."""
+    return {f"{dt:g}": getattr(runs[run_key(algorithm, dt)].metrics, metric) for dt in PAPER_DTS}
+
+
+def _violations_text(values: dict[str, float]) -> str:
+    return "max limit violation: " + ", ".join(f"{v:+.2e} rad (ι = {k} s)" for k, v in values.items()) + "."
+
+
 def _claim_tracking(runs: dict[str, RunResult]) -> Claim:
     result = runs[run_key("fltve", FIGURE_DT)]
     s = settling(result)
@@ -66,10 +75,8 @@ def _claim_steady(runs: dict[str, RunResult], dt: float) -> Claim:
 
 
 def _claim_order(runs: dict[str, RunResult]) -> Claim:
-    slopes = {}
-    for algorithm in ("fltve", "conventional"):
-        errors = [runs[run_key(algorithm, dt)].metrics.steady_error_median for dt in PAPER_DTS]
-        slopes[algorithm] = fit_order(np.array(PAPER_DTS), np.array(errors))
+    slopes = {algorithm: fit_order(np.array(PAPER_DTS), np.array(list(_per_dt(runs, algorithm, "steady_error_median").values())))
+              for algorithm in ("fltve", "conventional")}
     verdict = "holds" if all(abs(s - 4) <= 0.5 for s in slopes.values()) else "does not hold"
     return Claim(
         "order",
@@ -85,11 +92,8 @@ def _claim_order(runs: dict[str, RunResult]) -> Claim:
 
 
 def _claim_similar(runs: dict[str, RunResult]) -> Claim:
-    ratios = {
-        f"{dt:g}": runs[run_key("conventional", dt)].metrics.steady_error_median
-        / runs[run_key("fltve", dt)].metrics.steady_error_median
-        for dt in PAPER_DTS
-    }
+    fltve, conventional = (_per_dt(runs, algorithm, "steady_error_median") for algorithm in ("fltve", "conventional"))
+    ratios = {k: conventional[k] / fltve[k] for k in fltve}
     holds = all(0.1 <= r <= 10 for r in ratios.values())
     return Claim(
         "similar_tracking",
@@ -160,7 +164,7 @@ def _overshoot_explanation(d: dict) -> str:
 
 
 def _claim_limits_other(runs: dict[str, RunResult], overshoot: dict) -> Claim:
-    values = {f"{dt:g}": runs[run_key("fltve", dt)].metrics.max_limit_violation for dt in PAPER_DTS}
+    values = _per_dt(runs, "fltve", "max_limit_violation")
     inside = [k for k, v in values.items() if v <= 0]
     verdict = "holds" if len(inside) == len(values) else ("partly" if inside else "does not hold")
     explanation = _overshoot_explanation(overshoot) if values["0.1"] > 0 else ""
@@ -168,7 +172,7 @@ def _claim_limits_other(runs: dict[str, RunResult], overshoot: dict) -> Claim:
         "fltve_limits_all_dt",
         "(Implied: 'the other settings are the same' for Fig. 4.) FLTVE keeps the limits at ι = 0.1 and 0.001 s too.",
         "Sec. V, Fig. 4 runs (joints not plotted in the paper)",
-        "max limit violation: " + ", ".join(f"{v:+.2e} rad (ι = {k} s)" for k, v in values.items()) + ".",
+        _violations_text(values),
         verdict,
         explanation,
         {**{"violation_at_" + k: v for k, v in values.items()}, "overshoot": overshoot},
@@ -177,7 +181,7 @@ def _claim_limits_other(runs: dict[str, RunResult], overshoot: dict) -> Claim:
 
 def _claim_posture(runs: dict[str, RunResult], algorithm: str) -> Claim:
     """FLTVE (18) keeps Σq (worst drift < 1e-8 rad); the conventional (19) does not (least drift > 1e-3 rad)."""
-    drifts = {f"{dt:g}": runs[run_key(algorithm, dt)].metrics.max_posture_drift for dt in PAPER_DTS}
+    drifts = _per_dt(runs, algorithm, "max_posture_drift")
     fltve = algorithm == "fltve"
     drift = max(drifts.values()) if fltve else min(drifts.values())
     return Claim(
@@ -209,7 +213,7 @@ def _sensitivity_text(fltve: RunResult, conventional: RunResult) -> str:
 
 
 def _claim_conventional_limits(runs: dict[str, RunResult]) -> Claim:
-    values = {f"{dt:g}": runs[run_key("conventional", dt)].metrics.max_limit_violation for dt in PAPER_DTS}
+    values = _per_dt(runs, "conventional", "max_limit_violation")
     fltve_big = runs["sensitivity/fltve"]
     conv_big = runs["sensitivity/conventional"]
     left = [k for k, v in values.items() if v > 0]
@@ -224,7 +228,7 @@ def _claim_conventional_limits(runs: dict[str, RunResult]) -> Claim:
         "conventional_limits",
         "The conventional algorithm (19) sometimes leaves the joint limits.",
         "Sec. V, Fig. 2",
-        "max limit violation: " + ", ".join(f"{v:+.2e} rad (ι = {k} s)" for k, v in values.items()) + ".",
+        _violations_text(values),
         verdict,
         explanation if verdict != "holds" else "",
         {
