@@ -231,24 +231,18 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 1, got {text!r}")
-    return value
+def _positive(cast: type, expected: str):
+    """An argparse type: ``cast(text)`` if it is finite and > 0 (a whole number ≥ 1 for int), else the usage error."""
+    def parse(text: str):
+        try:
+            value = cast(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return value
 
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
+    return parse
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
@@ -289,10 +283,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="extra websocket Origin to accept, e.g. a reverse proxy's https://lab.example.org (repeatable)")
     serve.add_argument("--allow-share", action="store_true",
                        help="let clients open viser's public share tunnel (refused server-side by default)")
-    serve.add_argument("--max-sessions", type=_positive_int, default=None, metavar="N",
+    serve.add_argument("--max-sessions", type=_positive(int, "a whole number ≥ 1"), default=None, metavar="N",
                        help="at most N labs at once, one per tab; the next tab is told the lab is full "
                             "(default: 15 per CPU)")
-    serve.add_argument("--idle-minutes", type=_positive_float, default=30.0, metavar="MINUTES",
+    serve.add_argument("--idle-minutes", type=_positive(float, "a positive number"), default=30.0, metavar="MINUTES",
                        help="close a session after this long without input, freeing its memory (default: %(default)s)")
     serve.add_argument("--shared", action="store_true",
                        help="lecture mode: one lab for every tab; tabs of this machine (or holders of "

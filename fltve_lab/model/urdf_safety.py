@@ -394,15 +394,13 @@ def read_urdf_file(path: str | Path, folder: Path | None = None) -> str:
         raise RobotError(f"URDF refused: {path} is not a regular file; give a .urdf file")
     if info.st_size == 0:
         raise RobotError(f"URDF refused: {path} is empty (size 0, or a /proc-style pseudo-file); give a .urdf file")
-    if info.st_size > MAX_URDF_BYTES:
-        raise RobotError(f"URDF refused: {path} is larger than {MAX_URDF_BYTES} bytes")
     try:
         # O_NONBLOCK: if the file was swapped for a FIFO since stat, open and read do not hang.
         descriptor = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
         with os.fdopen(descriptor, "rb") as handle:
             if not stat.S_ISREG(os.fstat(handle.fileno()).st_mode):
                 raise RobotError(f"URDF refused: {path} is not a regular file; give a .urdf file")
-            data = handle.read(MAX_URDF_BYTES + 1)
+            data = handle.read(MAX_URDF_BYTES + 1)  # one byte more than allowed: what st_size says is not trusted
     except OSError as error:
         raise RobotError(f"URDF {path} cannot be read: {error.strerror}") from None
     if len(data) > MAX_URDF_BYTES:
