@@ -18,22 +18,14 @@ from fltve_lab.run.results import RunResult
 from fltve_lab.run.simulate import simulate
 
 
-def _simulate(config: RunConfig, robot: Robot, description: str, progress: Progress | None) -> RunResult:
-    """simulate() with its progress forwarded under ``description``."""
-    return simulate(config, robot=robot, progress=forward(progress, description))
-
-
-def _run_label(algorithm: str, dt: float) -> str:
-    return f"{ALGORITHM_LABELS[algorithm]}, ι = {dt:g} s"
-
-
 def _main_runs(duration: float, robot: Robot, progress: Progress | None) -> dict[str, RunResult]:
     """The six Fig. 4 runs (Figs. 1–3 reuse the ι = 0.01 s pair)."""
     runs = {}
     for dt in PAPER_DTS:
         for algorithm in ("fltve", "conventional"):
             config = RunConfig(algorithm=algorithm, dt=dt, duration=duration)
-            runs[run_key(algorithm, dt)] = _simulate(config, robot, _run_label(algorithm, dt), progress)
+            label = f"{ALGORITHM_LABELS[algorithm]}, ι = {dt:g} s"
+            runs[run_key(algorithm, dt)] = simulate(config, robot=robot, progress=forward(progress, label))
     return runs
 
 
@@ -44,7 +36,7 @@ def _extra_runs(quick: bool, robot: Robot, progress: Progress | None) -> dict[st
     for algorithm in ("fltve", "conventional"):
         config = RunConfig(algorithm=algorithm, dt=FIGURE_DT, duration=duration, path_scale=SENSITIVITY_SCALE)
         label = f"path ×{SENSITIVITY_SCALE:g}, {ALGORITHM_LABELS[algorithm]}"
-        runs[f"sensitivity/{algorithm}"] = _simulate(config, robot, label, progress)
+        runs[f"sensitivity/{algorithm}"] = simulate(config, robot=robot, progress=forward(progress, label))
     return runs
 
 
@@ -88,9 +80,8 @@ def _overshoot_diagnostics(coarse: RunResult, robot: Robot, progress: Progress |
         config, coarse.time, lam=lam, robot=robot, rtol=tolerance, atol=tolerance))[:, : coarse.q.shape[1]]
     reference = worst_violation(coarse, q_ref)
     k, j = int(round(worst["time"] / config.dt)), worst["joint"] - 1
-    consistent_run = _simulate(
-        _consistent_slack_config(config), robot, f"consistent slacks, FLTVE, ι = {config.dt:g} s", progress
-    )
+    label = f"consistent slacks, FLTVE, ι = {config.dt:g} s"
+    consistent_run = simulate(_consistent_slack_config(config), robot=robot, progress=forward(progress, label))
     width = np.deg2rad(config.width_deg)
     return {
         "lam": lam,
@@ -129,8 +120,8 @@ def _sweep(configs: dict[str, RunConfig], robot: Robot, description: str, progre
     if progress is not None:
         progress(description, 0, total)
     for key, config in configs.items():
-        forward = None if progress is None else (lambda done, _total, base=finished: progress(description, base + done, total))
-        runs[key] = simulate(config, robot=robot, progress=forward)
+        report = None if progress is None else (lambda done, _total, base=finished: progress(description, base + done, total))
+        runs[key] = simulate(config, robot=robot, progress=report)
         finished += config.steps
     if progress is not None:
         progress(description, total, total)
