@@ -280,11 +280,9 @@ def default_q0(kinematics: Kinematics, tries: int = 64) -> np.ndarray:
     return best
 
 
-def _conditioning(kinematics: Kinematics, q: np.ndarray, rows: np.ndarray | None = None) -> float:
-    """σ_min / σ_max of the chosen rows of J(q) (all rows by default); 0 if they are all zero."""
-    jac = kinematics.jacobian(q)
-    if rows is not None:
-        jac = jac[rows]
+def _conditioning(kinematics: Kinematics, q: np.ndarray, rows: np.ndarray) -> float:
+    """σ_min / σ_max of the chosen rows of J(q); 0 if they are all zero."""
+    jac = kinematics.jacobian(q)[rows]
     if jac.size == 0:
         return 0.0
     sigma = np.linalg.svd(jac, compute_uv=False)
