@@ -13,7 +13,7 @@ from fltve_lab.run.results import RunResult
 
 __all__ = [
     "PAPER_DTS", "FORMULA_DTS", "FORMULA_NAMES", "FORMULA_DURATION", "JOINT_NOISE_LEVELS", "NU_NOISE_LEVELS",
-    "REFERENCE_TOLERANCE", "Claim", "ReproduceResult", "Progress", "fit_order", "forward", "one_task", "run_key",
+    "REFERENCE_TOLERANCE", "Claim", "ReproduceResult", "Progress", "consistent_slack0", "fit_order", "forward", "one_task", "run_key",
 ]
 
 T = TypeVar("T")
@@ -126,6 +126,11 @@ class ReproduceResult(NamedTuple):
 def forward(progress: Progress | None, description: str) -> Callable[[int, int], None] | None:
     """simulate()'s progress(done, total) reported as ``progress(description, done, total)``."""
     return None if progress is None else (lambda done, total: progress(description, done, total))
+
+
+def consistent_slack0(width_deg: float) -> float:
+    """γ(t₀) = θ(t₀) consistent with the band q(t₀) ± w: γ² = q⁺ − q(t₀) = w, θ² = q(t₀) − q⁻ = w, so √w (w in rad)."""
+    return float(np.sqrt(np.deg2rad(width_deg)))
 
 
 def one_task(progress: Progress | None, description: str, work: Callable[[], T]) -> T:

@@ -8,7 +8,7 @@ from fltve_lab.experiments.common import (
     ALGORITHM_LABELS, FIGURE_DT, FORMULA_DTS, FORMULA_DURATION, FORMULA_NAMES, JOINT_NOISE_LEVELS,
     NOISE_DOMINATES, NU_NOISE_LEVELS, PAPER_DTS, Progress, QUICK_DURATION,
     QUICK_ROBUSTNESS_DURATION, REFERENCE_TOLERANCE, ROBUSTNESS_DT, ROBUSTNESS_DURATION,
-    ROBUSTNESS_SEED, SENSITIVITY_DURATION, SENSITIVITY_SCALE, fit_order, forward, one_task, run_key,
+    ROBUSTNESS_SEED, SENSITIVITY_DURATION, SENSITIVITY_SCALE, consistent_slack0, fit_order, forward, one_task, run_key,
 )
 from fltve_lab.formulas import get_formula
 from fltve_lab.run.reference import continuous_reference
@@ -58,14 +58,6 @@ def worst_violation(result: RunResult, q: np.ndarray | None = None) -> dict:
     }
 
 
-def _consistent_slack_config(config: RunConfig) -> RunConfig:
-    """``config`` started with slacks consistent with the band: γ(t₀)² = q⁺ − q(t₀), θ(t₀)² = q(t₀) − q⁻.
-
-    The band is q(t₀) ± width, so both are sqrt(width) for every joint (``RunConfig.slack0``).
-    """
-    return config.with_(slack0=float(np.sqrt(np.deg2rad(config.width_deg))))
-
-
 def _overshoot_diagnostics(coarse: RunResult, robot: Robot, progress: Progress | None) -> tuple[dict, RunResult]:
     """Why FLTVE may leave the band at ι = 0.1 s: compare with (10) at the same λ, and with consistent slacks.
 
@@ -81,7 +73,8 @@ def _overshoot_diagnostics(coarse: RunResult, robot: Robot, progress: Progress |
     reference = worst_violation(coarse, q_ref)
     k, j = int(round(worst["time"] / config.dt)), worst["joint"] - 1
     label = f"consistent slacks, FLTVE, ι = {config.dt:g} s"
-    consistent_run = simulate(_consistent_slack_config(config), robot=robot, progress=forward(progress, label))
+    consistent = config.with_(slack0=consistent_slack0(config.width_deg))
+    consistent_run = simulate(consistent, robot=robot, progress=forward(progress, label))
     width = np.deg2rad(config.width_deg)
     return {
         "lam": lam,

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fltve_lab.experiments.common import Progress
+from fltve_lab.experiments.common import Progress, consistent_slack0
 from fltve_lab.run.reference import continuous_history, continuous_reference
 from fltve_lab.model.robots import Robot
 from fltve_lab.run.config import RunConfig
@@ -46,7 +46,7 @@ def _run(config: RunConfig, start: str, robot: Robot) -> RunResult:
 def startup_study(robot: Robot, duration: float, progress: Progress | None = None) -> dict:
     """Worst margin and steady error per start, ι and slack start; convergence ratios per halving."""
     description = "start-up study"
-    consistent = float(np.sqrt(np.deg2rad(15.0)))
+    consistent = consistent_slack0(RunConfig().width_deg)  # the paper's band, ±15°
     cases = [(dt, slack0, start) for dt in STARTUP_DTS for slack0 in (1.0, consistent) for start in STARTS]
     total = len(cases) + 3
     if progress is not None:

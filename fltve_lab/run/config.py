@@ -22,7 +22,7 @@ from fltve_lab.control.controllers import (
 )
 from fltve_lab.errors import ConfigurationError, check_choice
 from fltve_lab.formulas import CONVENTIONAL, EULER, PAPER, get_formula
-from fltve_lab.model.disturbances import DisturbanceSettings
+from fltve_lab.model.disturbances import DISTURBANCE_FIELDS, DisturbanceSettings
 from fltve_lab.model.limits import LIMIT_CHOICES, JointLimits, make_limits
 from fltve_lab.model.paths import PATH_CHOICES, Path, make_path, spatial_plane
 from fltve_lab.model.robots import Robot
@@ -160,8 +160,12 @@ class RunConfig(DisturbanceSettings):
         return replace(self, **changes)
 
     def to_dict(self) -> dict:
-        """JSON-friendly settings, with λ = h/ι added."""
-        settings = asdict(self)
+        """JSON-friendly settings, with λ = h/ι added; the noise fields after ``axes``, where the JSON has them."""
+        own = asdict(self)
+        noise = {name: own.pop(name) for name in DISTURBANCE_FIELDS}
+        keys = list(own)
+        after_axes = keys.index("axes") + 1
+        settings = {**{k: own[k] for k in keys[:after_axes]}, **noise, **{k: own[k] for k in keys[after_axes:]}}
         settings["lam"] = self.gain / self.dt
         settings["formula"] = self.formula_name
         settings["task"] = self.task_name
