@@ -23,6 +23,7 @@ import pinocchio as pin
 
 from fltve_lab.errors import ConfigurationError, FrameNotFound, RobotError
 from fltve_lab.model.urdf_safety import check_urdf_text
+from fltve_lab.numerics.planar import planar_kinematics, planar_positions
 
 _AXES = "xyz"
 
@@ -119,43 +120,33 @@ class PlanarArm:
         self.n_joints: int = int(lengths.size)
         self.joint_names: tuple[str, ...] = tuple(f"joint{i + 1}" for i in range(self.n_joints))
 
-    def _links(self, q: np.ndarray) -> np.ndarray:
-        """Link vectors as complex numbers l_i e^{iφ_i} (x + iy, metres)."""
-        phi = np.cumsum(_as_joints(q, self.n_joints))
-        return self.link_lengths * np.exp(1j * phi)
-
     def position(self, q: np.ndarray) -> np.ndarray:
         """End-effector position f(q) = [x, y] in metres for joint angles q (radians)."""
-        tip = self._links(q).sum()
-        return np.array([tip.real, tip.imag])
+        return self.position_and_jacobian(q)[0]
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """Jacobian ∂f/∂q, shape (2, n), metres per radian."""
         return self.position_and_jacobian(q)[1]
 
     def position_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """f(q) (metres) and J(q) (metres per radian) from one evaluation of the link angles.
-
-        Column j of J is the tip as seen from joint j, turned by +π/2:
-        tail_j = Σ_{i≥j} l_i e^{iφ_i}, J[:, j] = [−Im tail_j, Re tail_j].
-        """
-        tail = np.cumsum(self._links(q)[::-1])[::-1]
-        jacobian = np.empty((2, self.n_joints))
-        jacobian[0] = -tail.imag
-        jacobian[1] = tail.real
-        return np.array([tail[0].real, tail[0].imag]), jacobian
+        """f(q) (metres) and J(q) (metres per radian) by the compiled kernel every run uses."""
+        position, rows = np.empty(2), np.empty(2 * self.n_joints)
+        planar_kinematics(self.link_lengths, _as_joints(q, self.n_joints), position, rows)
+        return position, rows.reshape(2, self.n_joints)
 
     def positions(self, qs: np.ndarray) -> np.ndarray:
         """f(q) for many configurations at once: qs of shape (K, n) → (K, 2), metres."""
         qs = np.asarray(qs, dtype=float)
         if qs.ndim != 2 or qs.shape[1] != self.n_joints:
             raise ConfigurationError(f"joint trajectory must have shape (K, {self.n_joints}), got {qs.shape}")
-        tips = (self.link_lengths * np.exp(1j * np.cumsum(qs, axis=1))).sum(axis=1)
-        return np.column_stack([tips.real, tips.imag])
+        tips = np.empty((qs.shape[0], 2))
+        planar_positions(self.link_lengths, np.ascontiguousarray(qs), tips)
+        return tips
 
     def link_points(self, q: np.ndarray) -> np.ndarray:
         """Base, joint 2..N origins and end effector, shape (n + 1, 3), metres (z = 0)."""
-        heads = np.cumsum(self._links(q))
+        # Joint origins: running sums of the link vectors l_i e^{iφ_i} from the base.
+        heads = np.cumsum(self.link_lengths * np.exp(1j * np.cumsum(_as_joints(q, self.n_joints))))
         points = np.zeros((self.n_joints + 1, 3))
         points[1:, 0] = heads.real
         points[1:, 1] = heads.imag

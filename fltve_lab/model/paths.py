@@ -18,6 +18,7 @@ from typing import Protocol
 import numpy as np
 
 from fltve_lab.errors import ConfigurationError, UnknownChoice
+from fltve_lab.numerics.planar import circle_curve, paper_curve
 
 __all__ = [
     "Path",
@@ -85,11 +86,8 @@ class PaperPath(_CurveInPlane):
         return PAPER_PATH_PERIOD
 
     def position(self, t: float) -> np.ndarray:
-        # math on a float, not numpy on 0-d arrays: this runs once per step of every run.
-        s8 = math.sin(math.pi * t / 8)
-        x = (3 * s8 + 3 * s8) * math.cos(math.pi * t / 12) / 10
-        y = 3 * (s8 / 3 + s8) * math.sin(math.pi * t / 12) / 10
-        return self.offset + self.scale * (x * self.basis[0] + y * self.basis[1])
+        u, v = paper_curve(float(t))
+        return self.offset + self.scale * (u * self.basis[0] + v * self.basis[1])
 
 
 @dataclass
@@ -114,10 +112,8 @@ class CirclePath(_CurveInPlane):
             )
 
     def position(self, t: float) -> np.ndarray:
-        phase = 2 * math.pi * t / self.period
-        return self.offset + self.radius * (
-            (math.cos(phase) - 1) * self.basis[0] + math.sin(phase) * self.basis[1]
-        )
+        u, v = circle_curve(float(t), float(self.period))
+        return self.offset + self.radius * (u * self.basis[0] + v * self.basis[1])
 
 
 @dataclass

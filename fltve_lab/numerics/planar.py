@@ -1,8 +1,9 @@
 """The planar arm's f(q) and J(q), and the desired paths the compiled loops sample (numba kernels).
 
-Same expressions in the same order as :class:`fltve_lab.model.kinematics.PlanarArm` and the
-``position`` methods of :class:`~fltve_lab.model.paths.PaperPath` and :class:`~fltve_lab.model.paths.CirclePath`,
-so a compiled run samples the Python values bit for bit.
+The only implementation of each: :class:`fltve_lab.model.kinematics.PlanarArm` and the
+``position`` methods of :class:`~fltve_lab.model.paths.PaperPath` and
+:class:`~fltve_lab.model.paths.CirclePath` call these, so a compiled run and a Python one sample
+the same values.
 """
 
 from __future__ import annotations
@@ -14,7 +15,10 @@ import numpy as np
 
 from fltve_lab.numerics._jit import jit
 
-__all__ = ["PATH_PAPER", "PATH_CIRCLE", "PlanarPath", "planar_kinematics", "path_point", "path_rate_point"]
+__all__ = [
+    "PATH_PAPER", "PATH_CIRCLE", "PlanarPath", "planar_kinematics", "planar_positions", "paper_curve", "circle_curve",
+    "path_point", "path_rate_point",
+]
 
 PATH_PAPER = 0
 PATH_CIRCLE = 1
@@ -64,17 +68,37 @@ def planar_kinematics(lengths, q, pos, c):
 
 
 @jit
+def planar_positions(lengths, qs, out):
+    """f(q) of every row of ``qs`` (shape (K, n), radians) into ``out`` (shape (K, 2), metres)."""
+    c = np.empty(2 * qs.shape[1])
+    for k in range(qs.shape[0]):
+        planar_kinematics(lengths, qs[k], out[k], c)
+
+
+@jit
+def paper_curve(t):
+    """The paper's Section V curve (u, v) at t seconds, as printed (sin(πt/8) twice, DESIGN.md)."""
+    s8 = math.sin(math.pi * t / 8)
+    u = (3 * s8 + 3 * s8) * math.cos(math.pi * t / 12) / 10
+    v = 3 * (s8 / 3 + s8) * math.sin(math.pi * t / 12) / 10
+    return u, v
+
+
+@jit
+def circle_curve(t, period):
+    """A circle through its start, (cos φ − 1, sin φ) with φ = 2πt/P (t, P in seconds)."""
+    phase = 2 * math.pi * t / period
+    return math.cos(phase) - 1, math.sin(phase)
+
+
+@jit
 def path_point(path, t, out):
     """l_d(t) of a :class:`PlanarPath` into ``out`` (shape (m,)), t in seconds."""
     m = out.shape[0]
     if path.kind == PATH_PAPER:
-        s8 = math.sin(math.pi * t / 8)
-        u = (3 * s8 + 3 * s8) * math.cos(math.pi * t / 12) / 10
-        v = 3 * (s8 / 3 + s8) * math.sin(math.pi * t / 12) / 10
+        u, v = paper_curve(t)
     else:
-        phase = 2 * math.pi * t / path.period
-        u = math.cos(phase) - 1
-        v = math.sin(phase)
+        u, v = circle_curve(t, path.period)
     offset = path.offset
     basis = path.basis
     for d in range(m):
