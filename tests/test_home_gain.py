@@ -191,7 +191,9 @@ def test_paper_scheme_drifts_out_of_its_band_in_cycle_eight(long_runs):
     np.testing.assert_allclose(cycles.worst_margin[6], 7e-8, rtol=0.1)  # cycle 7: +7e-8
     np.testing.assert_allclose(cycles.worst_margin[7], 5.4e-3, rtol=0.02)  # cycle 8: +5.4e-3
     np.testing.assert_allclose(cycles.worst_margin[8], 1.3e-2, rtol=0.05)  # cycle 9: +1.3e-2
-    assert np.all(cycles.worst_margin[7:] > 1e-3)
+    # Outside in every cycle from the eighth on. How far, past cycle 9, rests on last bits: a
+    # 1-ulp change of the path's offset c = f(q(t₀)) moved cycle 12 from above 1e-3 to 6.2e-4.
+    assert np.all(cycles.worst_margin[7:] > 0)
     assert np.min(cycles.joint_change) > 1e-3  # every cycle ends elsewhere
 
 
