@@ -68,6 +68,18 @@ def _jacobi_extremes(s, r, work):
 
 
 @jit(inline="always")
+def _symmetric2(s):
+    """(S₀₀, S₀₁, S₁₁) of a 2 × 2 flat matrix, the off-diagonal averaged (S is symmetric up to rounding)."""
+    return s[0], 0.5 * (s[1] + s[2]), s[3]
+
+
+@jit(inline="always")
+def _symmetric3(s):
+    """(S₀₀, S₁₁, S₂₂, S₀₁, S₁₂, S₀₂) of a 3 × 3 flat matrix, the off-diagonals averaged."""
+    return s[0], s[4], s[8], 0.5 * (s[1] + s[3]), 0.5 * (s[5] + s[7]), 0.5 * (s[2] + s[6])
+
+
+@jit(inline="always")
 def condition_ratio(largest, smallest):
     """largest / smallest as ``np.linalg.cond`` reports it: nan for a zero matrix, inf when singular."""
     if not largest > 0.0:
@@ -89,9 +101,7 @@ def symmetric_extremes(s, r, work):
     if r == 1:
         return abs(s[0]), abs(s[0])
     if r == 2:
-        a = s[0]
-        b = 0.5 * (s[1] + s[2])
-        d = s[3]
+        a, b, d = _symmetric2(s)
         half_trace = 0.5 * (a + d)
         radius = math.sqrt(0.25 * (a - d) * (a - d) + b * b)
         big = half_trace + radius if half_trace >= 0.0 else half_trace - radius
@@ -100,12 +110,7 @@ def symmetric_extremes(s, r, work):
         # the small root from the determinant, not from a cancelling difference
         return abs(big), abs((a * d - b * b) / big)
     if r == 3:
-        a = s[0]
-        b = s[4]
-        c = s[8]
-        d = 0.5 * (s[1] + s[3])
-        e = 0.5 * (s[5] + s[7])
-        f = 0.5 * (s[2] + s[6])
+        a, b, c, d, e, f = _symmetric3(s)
         off = d * d + e * e + f * f
         if off == 0.0:
             l1 = a
@@ -148,21 +153,14 @@ def certainly_well_conditioned(s, r, floor):
     "fall back". S = C diag(w) Cᵀ with w ≥ 0 is PSD by construction.
     """
     if r == 2:
-        a = s[0]
-        b = 0.5 * (s[1] + s[2])
-        d = s[3]
+        a, b, d = _symmetric2(s)
         trace = a + d
         det = a * d - b * b
         if not (det > 0.0 and trace > 0.0):
             return False
         return trace * trace <= 0.5 * SCHUR_CONDITION_LIMIT * det and det >= 2.0 * floor * trace
     if r == 3:
-        a = s[0]
-        b = s[4]
-        c = s[8]
-        d = 0.5 * (s[1] + s[3])
-        e = 0.5 * (s[5] + s[7])
-        f = 0.5 * (s[2] + s[6])
+        a, b, c, d, e, f = _symmetric3(s)
         trace = a + b + c
         det = a * (b * c - e * e) - d * (d * c - e * f) + f * (d * e - b * f)
         if not (det > 0.0 and trace > 0.0):
