@@ -53,8 +53,8 @@ ends; the errors are NaN when the run stopped early: the caller re-runs it for t
 
 
 @jit(inline="always")
-def _tracking_error(state, target):
-    return math.sqrt((state.position[0] - target[0]) ** 2 + (state.position[1] - target[1]) ** 2)
+def _tracking_error(position, target):
+    return math.sqrt((position[0] - target[0]) ** 2 + (position[1] - target[1]) ** 2)
 
 
 @jit
@@ -97,6 +97,8 @@ def run_steps(state, conventional, gain, dt, path, first, stop, states, desired,
     hist = state.history
     q = hist[:n]  # z_k's joint block: the history is shifted in place, so the view stays z_k's
     target = state.target
+    band = state.band  # fields read once per run: a structref field read costs a few ns
+    position = state.position
     if summary is not None:
         tail_start = stop // 2
         tail = np.empty(max(stop - tail_start, 1))
@@ -108,7 +110,7 @@ def run_steps(state, conventional, gain, dt, path, first, stop, states, desired,
         cycles = 0
         cycle_change = math.nan
         next_end = round(1 * cycle_period / dt)
-        worst_violation, worst_drift = _band_excursion(q, state.band, q_sum0)
+        worst_violation, worst_drift = _band_excursion(q, band, q_sum0)
         fallbacks = 0
         summary[5] = OK
         summary[6] = -1
@@ -125,7 +127,7 @@ def run_steps(state, conventional, gain, dt, path, first, stop, states, desired,
             status = fltve_step(state, target, None, None, gain, dt)
         if summary is not None:
             if k > 0 and k - 1 >= tail_start:  # e_k = |f(q_k) − l_d(t_k)|, f evaluated by the step
-                error = _tracking_error(state, target)
+                error = _tracking_error(position, target)
                 tail[k - 1 - tail_start] = error
                 steady_max = max(steady_max, error)
             if status == FALLBACK and not conventional:
@@ -154,15 +156,15 @@ def run_steps(state, conventional, gain, dt, path, first, stop, states, desired,
                     cycle_start[i] = q[i]
                 cycles += 1
                 next_end = round((cycles + 1) * cycle_period / dt)
-            violation, drift = _band_excursion(q, state.band, q_sum0)
+            violation, drift = _band_excursion(q, band, q_sum0)
             worst_violation = max(worst_violation, violation)
             worst_drift = max(worst_drift, drift)
     if summary is not None:
         if done == stop:
             if done > 0:  # the error after the last step: f(q(t_done)) − l_d(t_done)
                 path_point(path, done * dt, target)
-                planar_kinematics(state.link_lengths, q, state.position, state.constraint_rows)
-                error = _tracking_error(state, target)
+                planar_kinematics(state.link_lengths, q, position, state.constraint_rows)
+                error = _tracking_error(position, target)
                 if done - 1 >= tail_start:
                     tail[done - 1 - tail_start] = error
                     steady_max = max(steady_max, error)

@@ -22,7 +22,27 @@ from fltve_lab.numerics.small_matrices import (
 )
 from fltve_lab.numerics.status import FALLBACK, OK, SCHUR_CONDITION_LIMIT, SINGULAR, W_EIGEN_FLOOR
 
-__all__ = ["structured_min_norm", "min_norm_rows", "pinv_increment"]
+__all__ = ["structured_min_norm", "min_norm_rows", "pinv_increment", "subtract_rows_product", "transposed_product"]
+
+
+@jit(inline="always")
+def subtract_rows_product(c, rows, n, x, minuend, out):
+    """out_a = minuend_a − Σ_i C[a, i] x_i for a < ``rows`` (C flat ``rows`` × n; ``out`` may be ``minuend``)."""
+    for a in range(rows):
+        acc = 0.0
+        for i in range(n):
+            acc += c[a * n + i] * x[i]
+        out[a] = minuend[a] - acc
+
+
+@jit(inline="always")
+def transposed_product(c, rows, n, y, out):
+    """out = Cᵀ y (C flat ``rows`` × n): the joint rates of the constraint rows' multipliers y."""
+    for i in range(n):
+        acc = 0.0
+        for a in range(rows):
+            acc += c[a * n + i] * y[a]
+        out[i] = acc
 
 
 @jit
@@ -83,18 +103,10 @@ def structured_min_norm(state, gamma, theta, out):
             return FALLBACK
         if not smallest >= floor:
             return FALLBACK
-    for a in range(r):
-        acc = 0.0
-        for i in range(n):
-            acc += c[a * n + i] * v[i]
-        rhs[a] = nu[a] - acc
+    subtract_rows_product(c, r, n, v, nu, rhs)  # ν_C − C v
     if not lu_solve_inplace(schur, r, rhs):
         return SINGULAR
-    for i in range(n):
-        acc = 0.0
-        for a in range(r):
-            acc += c[a * n + i] * rhs[a]
-        cvec[i] = acc
+    transposed_product(c, r, n, rhs, cvec)
     for i in range(n):
         g2 = gamma[i] * gamma[i]
         t2 = theta[i] * theta[i]
@@ -140,11 +152,7 @@ def min_norm_rows(state):
         rhs[a] = state.nu[a]
     if not lu_solve_inplace(schur, m, rhs):
         return SINGULAR
-    for i in range(n):
-        acc = 0.0
-        for a in range(m):
-            acc += jac[a * n + i] * rhs[a]
-        out[i] = acc
+    transposed_product(jac, m, n, rhs, out)
     return OK
 
 

@@ -41,7 +41,7 @@ def backward_difference(target, samples, count, dt, rate):
             ) / dt
 
 
-@jit
+@jit(inline="always")
 def multistep_update(hist, width, increment, coef, n_past, new):
     """z_{k+1} = b ι ż_k + Σ_i a_i z_{k−i} into ``new`` (numpy's order: b·inc, then += a_i z_{k−i}).
 
@@ -85,7 +85,7 @@ def shift_history(hist, width, p, new, samples, m, target):
         samples[d] = target[d]
 
 
-@jit
+@jit(inline="always")
 def commit(state, target):
     """The multistep update with ι ż_k in ``state.increment``, the checks, then the commit.
 

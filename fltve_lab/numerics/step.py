@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 
 from fltve_lab.numerics._jit import jit
-from fltve_lab.numerics.min_norm import min_norm_rows, structured_min_norm
+from fltve_lab.numerics.min_norm import min_norm_rows, structured_min_norm, subtract_rows_product
 from fltve_lab.numerics.multistep import backward_difference, commit
 from fltve_lab.numerics.planar import planar_kinematics
 from fltve_lab.numerics.status import BAD_TARGET, FALLBACK, OK
@@ -81,17 +81,12 @@ def home_pull_rhs(state, q, rate):
     """
     n = state.n
     r = state.m + state.j
-    c = state.constraint_rows
     nu = state.nu
     pull = state.pull
     home = state.home
     for i in range(n):
         pull[i] = -rate * (q[i] - home[i])
-    for a in range(r):
-        acc = 0.0
-        for i in range(n):
-            acc += c[a * n + i] * pull[i]
-        nu[a] = nu[a] - acc
+    subtract_rows_product(state.constraint_rows, r, n, pull, nu, nu)  # ν_C − C p
     for i in range(n):
         nu[r + i] = nu[r + i] - pull[i]
         nu[r + n + i] = nu[r + n + i] + pull[i]
@@ -126,38 +121,12 @@ def _kinematics_joints(state):
     return state.history[: state.n]
 
 
-@jit
-def _fltve_after_kinematics(state, target, gain, dt):
-    n = state.n
-    hist = state.history
-    home_gain = state.home_gain
-    q = _kinematics_joints(state)
-    gamma = hist[n : 2 * n]
-    theta = hist[2 * n : 3 * n]
-    backward_difference(target, state.samples, state.sample_count, dt, state.target_rate)
-    fltve_nu(state, q, gamma, theta, target, state.target_rate, gain, dt, state.band_mode)
-    if state.disturbed:
-        _add_disturbance(state.nu, state.nu_disturbance, dt)
-    if home_gain != 0.0:
-        home_pull_rhs(state, q, home_gain * dt)
-    else:
-        state.pull[:] = 0.0  # the fallback adds this block: it must not hold a stale pull
-    if state.literal:
-        return FALLBACK  # nu holds ν̃ − W ι ż_b and pull holds p for the literal pinv step
-    status = structured_min_norm(state, gamma, theta, state.increment)
-    if status != OK:
-        return status  # on FALLBACK, nu holds ν̃ − W ι ż_b and pull holds p for the pinv step
-    if home_gain != 0.0:
-        add_pull(state.increment, state.pull, n)
-    return commit(state, target)
-
-
-@jit
-def _kinematics(state, position, jacobian):
-    """f(q_k) into ``state.position`` and J(q_k) into the first m rows of C: the planar arm's
+@jit(inline="always")
+def _kinematics(state, q, position, jacobian):
+    """f(q) into ``state.position`` and J(q) into the first m rows of C: the planar arm's
     (``state.link_lengths``) when ``position`` is None, else the given f (m,) and J (m × n)."""
     if position is None:
-        planar_kinematics(state.link_lengths, _kinematics_joints(state), state.position, state.constraint_rows)
+        planar_kinematics(state.link_lengths, q, state.position, state.constraint_rows)
     else:
         n = state.n
         for a in range(state.m):
@@ -169,11 +138,40 @@ def _kinematics(state, position, jacobian):
 @jit
 def fltve_step(state, target, position, jacobian, gain, dt):
     """One step of (18); returns a status. ``position``, ``jacobian``: f(q_k), J(q_k) computed
-    outside (e.g. by pinocchio), or None for the planar arm evaluated here."""
+    outside (e.g. by pinocchio), or None for the planar arm evaluated here.
+
+    Each field is read once here and handed on (a structref field read costs a few ns, and a
+    step reads dozens).
+    """
     if not _finite(target):
         return BAD_TARGET
-    _kinematics(state, position, jacobian)
-    return _fltve_after_kinematics(state, target, gain, dt)
+    n = state.n
+    hist = state.history
+    q = _kinematics_joints(state)
+    _kinematics(state, q, position, jacobian)
+    gamma = hist[n : 2 * n]
+    theta = hist[2 * n : 3 * n]
+    rate = state.target_rate
+    pull = state.pull
+    increment = state.increment
+    home_gain = state.home_gain
+    backward_difference(target, state.samples, state.sample_count, dt, rate)
+    fltve_nu(state, q, gamma, theta, target, rate, gain, dt, state.band_mode)
+    if state.disturbed:
+        _add_disturbance(state.nu, state.nu_disturbance, dt)
+    if home_gain != 0.0:
+        home_pull_rhs(state, q, home_gain * dt)
+    else:
+        for i in range(n):
+            pull[i] = 0.0  # the fallback adds this block: it must not hold a stale pull
+    if state.literal:
+        return FALLBACK  # nu holds ν̃ − W ι ż_b and pull holds p for the literal pinv step
+    status = structured_min_norm(state, gamma, theta, increment)
+    if status != OK:
+        return status  # on FALLBACK, nu holds ν̃ − W ι ż_b and pull holds p for the pinv step
+    if home_gain != 0.0:
+        add_pull(increment, pull, n)
+    return commit(state, target)
 
 
 @jit
@@ -181,7 +179,7 @@ def conventional_step(state, target, position, jacobian, gain, dt):
     """One step of (19) (kinematics as :func:`fltve_step`); on FALLBACK C and ν̃ hold J and ρ for lstsq."""
     if not _finite(target):
         return BAD_TARGET
-    _kinematics(state, position, jacobian)
+    _kinematics(state, _kinematics_joints(state), position, jacobian)
     m = state.m
     rate = state.target_rate
     nu = state.nu
