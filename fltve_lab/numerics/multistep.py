@@ -94,13 +94,14 @@ def commit(state, target):
     (the rejected z_{k+1}) changed.
     """
     k = state.step_count
-    if k < state.euler_steps:
-        status = multistep_update(state.history, state.width, state.increment, state.euler_coefficients, 1, state.candidate)
-    else:
-        status = multistep_update(state.history, state.width, state.increment, state.coefficients, state.p, state.candidate)
+    euler = k < state.euler_steps
+    hist = state.history
+    candidate = state.candidate
+    coefficients = state.euler_coefficients if euler else state.coefficients
+    status = multistep_update(hist, state.width, state.increment, coefficients, 1 if euler else state.p, candidate)
     if status != OK:
         return status
-    shift_history(state.history, state.width, state.p, state.candidate, state.samples, state.m, target)
+    shift_history(hist, state.width, state.p, candidate, state.samples, state.m, target)
     state.sample_count = min(state.sample_count + 1, 3)
     state.step_count = k + 1
     return OK

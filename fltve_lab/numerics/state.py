@@ -113,14 +113,8 @@ def new_step_state(n, m, j, p, width, euler_steps):
     """
     r = m + j
     state = structref.new(STEP_STATE_TYPE)
-    state.n = n
-    state.m = m
-    state.j = j
-    state.p = p
-    state.width = width
-    state.euler_steps = euler_steps
-    state.step_count = 0
-    state.sample_count = 0
+    state.n, state.m, state.j, state.p, state.width, state.euler_steps = n, m, j, p, width, euler_steps
+    set_step_counters(state, 0, 0)
     set_step_settings(state, 0.0, 0, False, False, False)
     state.history = np.zeros(p * width)
     state.samples = np.zeros(3 * m)

@@ -29,7 +29,14 @@ from fltve_lab.numerics.multistep import backward_difference, commit
 from fltve_lab.numerics.planar import planar_kinematics
 from fltve_lab.numerics.status import BAD_TARGET, FALLBACK, OK
 
-__all__ = ["fltve_nu", "home_pull_rhs", "add_pull", "fltve_step", "conventional_step"]
+__all__ = ["tracking_rows", "fltve_nu", "home_pull_rhs", "add_pull", "fltve_step", "conventional_step"]
+
+
+@jit(inline="always")
+def tracking_rows(out, rate, position, target, gain, dt):
+    """ι l̇_d − h (f − l_d) into the first m entries of ``out``: ν̃'s tracking rows in (18), ρ in (19)."""
+    for a in range(target.shape[0]):
+        out[a] = dt * rate[a] - gain * (position[a] - target[a])
 
 
 @jit
@@ -48,8 +55,7 @@ def fltve_nu(state, q, gamma, theta, target, rate, gain, dt, band_mode):
     pos = state.position
     band = state.band
     task = state.task
-    for a in range(m):
-        nu[a] = dt * rate[a] - gain * (pos[a] - target[a])
+    tracking_rows(nu, rate, pos, target, gain, dt)
     stride = 2 * n + 1
     for row in range(j):
         acc = 0.0
@@ -114,17 +120,11 @@ def _add_disturbance(nu, w, dt):
 
 
 @jit(inline="always")
-def _kinematics_joints(state):
-    """q̂ when measurement noise is on, else q_k: where f, J and the ν̃ rows are evaluated."""
-    if state.noisy:
-        return state.measured
-    return state.history[: state.n]
-
-
-@jit(inline="always")
-def _kinematics(state, q, position, jacobian):
-    """f(q) into ``state.position`` and J(q) into the first m rows of C: the planar arm's
+def _kinematics(state, position, jacobian):
+    """The joints q where f, J and the ν̃ rows are evaluated (q̂ when measurement noise is on, else
+    q_k); f(q) into ``state.position`` and J(q) into the first m rows of C: the planar arm's
     (``state.link_lengths``) when ``position`` is None, else the given f (m,) and J (m × n)."""
+    q = state.measured if state.noisy else state.history[: state.n]
     if position is None:
         planar_kinematics(state.link_lengths, q, state.position, state.constraint_rows)
     else:
@@ -133,6 +133,7 @@ def _kinematics(state, q, position, jacobian):
             state.position[a] = position[a]
             for i in range(n):
                 state.constraint_rows[a * n + i] = jacobian[a, i]
+    return q
 
 
 @jit
@@ -147,8 +148,7 @@ def fltve_step(state, target, position, jacobian, gain, dt):
         return BAD_TARGET
     n = state.n
     hist = state.history
-    q = _kinematics_joints(state)
-    _kinematics(state, q, position, jacobian)
+    q = _kinematics(state, position, jacobian)
     gamma = hist[n : 2 * n]
     theta = hist[2 * n : 3 * n]
     rate = state.target_rate
@@ -179,13 +179,11 @@ def conventional_step(state, target, position, jacobian, gain, dt):
     """One step of (19) (kinematics as :func:`fltve_step`); on FALLBACK C and ν̃ hold J and ρ for lstsq."""
     if not _finite(target):
         return BAD_TARGET
-    _kinematics(state, _kinematics_joints(state), position, jacobian)
-    m = state.m
+    _kinematics(state, position, jacobian)
     rate = state.target_rate
     nu = state.nu
     backward_difference(target, state.samples, state.sample_count, dt, rate)
-    for a in range(m):
-        nu[a] = dt * rate[a] - gain * (state.position[a] - target[a])
+    tracking_rows(nu, rate, state.position, target, gain, dt)
     if state.disturbed:
         _add_disturbance(nu, state.nu_disturbance, dt)
     status = min_norm_rows(state)
