@@ -1,6 +1,6 @@
 """Capacity of one lab process for a classroom: N sessions playing at once.
 
-    python benchmarks/classroom.py --sessions 30 --seconds 60 [--json] [--engine stepper] [--processes 2]
+    python benchmarks/classroom.py --sessions 30 --seconds 60 [--json] [--processes 2]
 
 Starts ``fltve-lab serve`` in its own process, then N tabs that speak viser's websocket
 protocol as its browser client does (``tests/wire.py``: GET ``/``, follow the redirect to the
@@ -103,11 +103,11 @@ def start_proxy(backends: list[str]) -> tuple[subprocess.Popen, str]:
     return process, f"http://127.0.0.1:{port}"
 
 
-def start_server(max_sessions: int, engine: str) -> tuple[subprocess.Popen, str]:
+def start_server(max_sessions: int) -> tuple[subprocess.Popen, str]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     command = [sys.executable, "-c",
                "import sys; from fltve_lab.lab.app import serve; "
-               f"serve(port=0, max_sessions={max_sessions}, engine_threads={engine == 'threads'!r})"]
+               f"serve(port=0, max_sessions={max_sessions})"]
     process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                start_new_session=True)
     assert process.stdout is not None
@@ -198,13 +198,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sessions", type=int, default=30)
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--engine", choices=("threads", "stepper"), default="threads",
-                        help="one thread per engine (the lab's default) or one thread ticking every engine")
     parser.add_argument("--no-browser", action="store_true", help="leave out the Chromium tab")
     parser.add_argument("--processes", type=int, choices=(1, 2), default=1,
                         help="lab processes; 2 puts them behind deploy/haproxy.cfg (one core each)")
     args = parser.parse_args(argv)
-    servers = [start_server(args.sessions + 2, args.engine) for _ in range(args.processes)]
+    servers = [start_server(args.sessions + 2) for _ in range(args.processes)]
     processes = [process for process, _ in servers]
     proxy = None
     url = servers[0][1]
@@ -224,7 +222,6 @@ def main(argv: list[str] | None = None) -> int:
         if thread is not None:
             thread.join(60)
         result["browser"] = browser
-        result["engine"] = args.engine
     finally:
         stop.set()
         for process in processes + ([proxy] if proxy is not None else []):
@@ -236,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"{result['sessions']} sessions + 1 Chromium tab, {result['seconds']:.0f} s, engine {args.engine}, "
+        print(f"{result['sessions']} sessions + 1 Chromium tab, {result['seconds']:.0f} s, "
               f"{args.processes} lab process(es), "
               f"load average {result['load_average_1min'][0]:.1f} → {result['load_average_1min'][1]:.1f} on {result['cpus']} CPUs")
         print(f"sim/wall ratio: min {result['ratio_min']:.4f}, median {result['ratio_median']:.4f} (goal ≥ {GOAL_RATIO})")

@@ -318,30 +318,3 @@ def test_the_hostile_trial_protections_hold_in_every_session(planar6):
     finally:
         lab.stop()
 
-
-def test_one_stepper_thread_can_tick_every_session(planar6):
-    """The other engine design (LabServer(engine_threads=False)): one Stepper ticks every
-    session's engine; each keeps its own clock and λ, and a paused one costs no ticks."""
-    from fltve_lab.lab.engine import LabEngine
-    from fltve_lab.lab.stepper import Stepper
-
-    stepper = Stepper().start()
-    engines = [LabEngine(planar6, LabSettings(lam=lam)) for lam in (4.0, 8.0, 12.0)]
-    try:
-        for engine in engines:
-            stepper.add(engine)
-        engines[0].play()
-        engines[1].play()
-        for engine in engines[:2]:
-            engine.wait_for(lambda s: s.time > 0.5, timeout=15)
-        ticks = stepper.ticks
-        assert engines[2].latest.step == 0, "a paused engine is not stepped"
-        engines[2].step(7)
-        assert engines[2].wait_for(lambda s: s.step == 7).step == 7
-        for engine, lam in zip(engines, (4.0, 8.0, 12.0)):
-            np.testing.assert_allclose([arm.controller.gain for arm in engine.runtime.arms], [lam * 0.01] * 2, atol=1e-15)
-        assert stepper.ticks > ticks and stepper.engines == 3
-        stepper.remove(engines[0])
-        assert stepper.engines == 2
-    finally:
-        stepper.stop()

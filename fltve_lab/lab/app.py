@@ -52,7 +52,6 @@ def serve(
     grace_s: float = GRACE_S,
     idle_s: float = IDLE_S,
     draw: str = "tab",
-    engine_threads: bool = True,
 ) -> LabServer:
     """Serve the lab and print its URL.
 
@@ -86,9 +85,6 @@ def serve(
         draw: Lecture mode's page: "tab" (each tab its own view of the lecture lab; viewers
             can take a copy) or "server" (one page drawn for every tab, the cheapest for a
             large audience; no copies).
-        engine_threads: One thread per engine (the default, measured faster here) or, False,
-            one :class:`~fltve_lab.lab.stepper.Stepper` thread ticking them all
-            (``benchmarks/classroom.py --engine stepper``).
 
     Returns:
         The running (``block=False``) or stopped (``block=True``) :class:`LabServer`.
@@ -113,8 +109,7 @@ def serve(
         raise ConfigurationError("--presenter-token needs --shared (lecture mode)")
     lab = LabServer(loaded, host, port, settings, path_scale, allow_share=allow_share, background=background,
                     policy=policy, shared=shared, presenter_token=presenter_token,
-                    max_sessions=max_sessions, grace_s=grace_s, idle_s=idle_s, draw=draw,
-                    engine_threads=engine_threads)
+                    max_sessions=max_sessions, grace_s=grace_s, idle_s=idle_s, draw=draw)
     print(f"fltve-lab: the lab is at {lab.url}  (robot {loaded.name}; Ctrl+C stops)", flush=True)
     if shared:
         print("fltve-lab: lecture mode: every tab shows one lab; tabs of this machine present"

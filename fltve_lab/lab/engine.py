@@ -99,8 +99,6 @@ class LabEngine:
         self._thread: threading.Thread | None = None
         self.on_request: Callable[[], None] = lambda: None
         """Called on every request from the page (a session's idle clock listens)."""
-        self._driver = None  # a Stepper that ticks this engine instead of its own thread
-        self._ticking = threading.Lock()  # held by a Stepper during this engine's tick
         self._snapshot: LabSnapshot | None = None
 
         # Engine-thread state (built here before the thread exists, then only there).
@@ -126,8 +124,6 @@ class LabEngine:
     def start(self) -> "LabEngine":
         """Start the engine thread (idempotent); returns self."""
         with self._lock:
-            if self._driver is not None:
-                raise RuntimeError("this engine is ticked by a Stepper")
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run_thread, name="fltve-lab-engine", daemon=True)
                 self._thread.start()
@@ -143,9 +139,7 @@ class LabEngine:
 
     @property
     def running(self) -> bool:
-        """Whether the engine thread (its own, or its Stepper's) is alive."""
-        if self._driver is not None:
-            return self._driver.running
+        """Whether the engine thread is alive."""
         return self._thread is not None and self._thread.is_alive()
 
     @property
@@ -314,9 +308,9 @@ class LabEngine:
     def tick(self) -> float | None:
         """Do one tick's work: apply requests, run the steps owed, publish, serve exports.
 
-        Called by the engine's own thread, or by a :class:`~fltve_lab.lab.stepper.Stepper` that
-        ticks many sessions' engines in turn from one thread (only one thread ever ticks an
-        engine). Never raises: a failure pauses and is shown in the page.
+        Called by the engine's own thread (:meth:`start`), or by a headless caller that owns an
+        engine without one (tests, benchmarks); only one thread ever ticks an engine. Never
+        raises: a failure pauses and is shown in the page.
 
         Returns:
             Seconds until this engine wants its next tick: 0 when a request is waiting, about

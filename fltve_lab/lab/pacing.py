@@ -67,7 +67,7 @@ def tick_period(engines: int) -> float:
 class Pacer:
     """The step debt, the simulated/wall-time ratio and the tick durations of one engine.
 
-    Touched by the thread that ticks the engine only (its own, or a Stepper's).
+    Touched by the thread that ticks the engine only.
 
     Args:
         clock: Wall clock in seconds (injectable for tests).

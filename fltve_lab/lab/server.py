@@ -38,7 +38,6 @@ from fltve_lab.lab.sessions import (
     release_memory,
 )
 from fltve_lab.lab.settings import LabSettings
-from fltve_lab.lab.stepper import Stepper
 from fltve_lab.lab.views import LabView
 from fltve_lab.model.robots import Robot
 
@@ -106,8 +105,8 @@ class LabServer:
     other tab follows read-only (:mod:`fltve_lab.lab.lecture`); a viewer can take a copy of the
     lecturer's settings into a session of its own.
 
-    Threads: each engine runs its own thread (or, with ``engine_threads=False``, one
-    :class:`~fltve_lab.lab.stepper.Stepper` ticks every engine); one display thread
+    Threads: each engine runs its own thread (one thread ticking every engine was measured
+    and lost, README "How sessions run"); one display thread
     pushes every page's frames round-robin, at most :data:`DISPLAY_HZ` each, and gives way
     when an engine falls behind (the simulation has priority over the page); viser's own
     threads run the web server and the GUI callbacks, which only submit settings.
@@ -115,8 +114,6 @@ class LabServer:
     Attributes:
         server: The viser server.
         sessions: The per-tab sessions.
-        stepper: The thread that ticks every engine (``engine_threads=False``); by default each
-            engine runs its own thread (measured faster on this shared 2-core machine, README).
         engine, scene, gui, plots: The lecture lab's (``shared`` only, once ``ready``).
         lecture: The presenter/viewer rules (``shared`` only).
         guard: The request policy of :func:`fltve_lab.lab.security.harden`.
@@ -154,7 +151,6 @@ class LabServer:
         grace_s: float = GRACE_S,
         idle_s: float = IDLE_S,
         clock: Callable[[], float] = _time.monotonic,
-        engine_threads: bool = True,
         draw: str = "tab",
     ):
         # The same policy wherever the lab is started from (CLI, serve(), this class).
@@ -169,8 +165,6 @@ class LabServer:
         self._settings = settings
         self._path_scale = path_scale
         self._engine_factory = engine_factory
-        self._engine_threads = bool(engine_threads)
-        self.stepper = Stepper()
         self.sessions = SessionManager(
             self._new_engine, max_sessions=max_sessions or default_max_sessions(), grace_s=grace_s, idle_s=idle_s,
             clock=clock, on_open=self._session_opened, on_close=self._session_closed,
@@ -233,7 +227,7 @@ class LabServer:
     def _session_opened(self, session: LabSession) -> None:
         engine = session.engine
         engine.on_request = lambda: self.sessions.touch(session)
-        self._drive(engine)
+        engine.start()
         self._pace_engines(opening=engine)
 
     def _pace_engines(self, opening: LabEngine | None = None) -> None:
@@ -245,13 +239,6 @@ class LabServer:
         period = tick_period(len(engines))
         for engine in engines:
             engine.tick_s = period
-
-    def _drive(self, engine: LabEngine) -> None:
-        """Run ``engine``: its own thread, or the shared stepper's."""
-        if self._engine_threads:
-            engine.start()
-        else:
-            self.stepper.add(engine)
 
     def _behind(self) -> bool:
         """Whether any engine owes more than a tick of steps (the display then gives way)."""
@@ -273,10 +260,7 @@ class LabServer:
                 client.gui.add_markdown(f"**This lab session is closed.** {session.closed or ''}")
             except Exception:  # the tab may be gone already
                 pass
-        if self._engine_threads:
-            session.engine.stop()
-        else:
-            self.stepper.remove(session.engine)
+        session.engine.stop()
         self._pace_engines()
 
     # ------------------------------------------------------------------ start-up
@@ -288,7 +272,6 @@ class LabServer:
         with self._prepared:
             if self._stop.is_set():
                 return  # stopped while compiling: build nothing
-            self.stepper.start()
             if self.shared:
                 self.engine = engine
                 notice = getattr(self, "_notice", None)
@@ -300,7 +283,7 @@ class LabServer:
                     view = LabView(self.server, engine, self.robot, DISPLAY_HZ, inputs=self.inputs)
                     self.lecture_session.views[-1] = view
                     self.scene, self.gui, self.plots = view.scene, view.gui, view.plots
-                self._drive(engine)
+                engine.start()
             else:
                 engine.stop()  # only compiled the kernels: each session builds its own
             self._display = threading.Thread(target=self._display_loop, name="fltve-lab-display", daemon=True)
@@ -481,7 +464,6 @@ class LabServer:
         if self._display is not None:
             self._display.join(timeout=5.0)
         self.sessions.close_all()
-        self.stepper.stop()
         if self.shared and hasattr(self, "engine"):
             self.engine.stop()
         self.server.stop()

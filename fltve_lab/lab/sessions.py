@@ -174,7 +174,7 @@ class SessionManager:
         grace_s: How long a session without tabs is kept (s).
         idle_s: How long a session without input is kept (s).
         clock: Monotonic clock in seconds (injected in tests: no wall-clock sleeps).
-        on_open: Called with a new session (e.g. to hand its engine to a stepper).
+        on_open: Called with a new session (e.g. to start its engine).
         on_close: Called with a session being closed, before its references are dropped
             (e.g. to tell its tabs why and stop its engine).
     """
