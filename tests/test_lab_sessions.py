@@ -272,6 +272,25 @@ def test_lecture_viewer_is_refused_server_side_and_follows_the_presenter(planar6
         lab.stop()
 
 
+def test_a_malformed_cookie_from_another_app_does_not_hide_the_presenter():
+    """The presenter cookie is read as tolerantly as the access token (policy.cookie_values):
+    SimpleCookie gave up on the whole header at the first cookie it could not parse."""
+    from types import SimpleNamespace
+
+    from websockets.datastructures import Headers
+
+    from fltve_lab.lab.lecture import Lecture, presenter_cookie_name
+
+    server = SimpleNamespace(get_port=lambda: 8123)
+    cookie = f"{presenter_cookie_name(8123)}=lecturer-token-1"
+    connections = {}
+    for client_id, header in enumerate((f'broken="a\\b; {cookie}', f"x=[1,2]; {cookie}", 'broken="a\\b; other=1')):
+        request = SimpleNamespace(headers=Headers(Host="lab.example.org", Cookie=header))
+        connections[client_id] = SimpleNamespace(request=request, remote_address=("203.0.113.9", 5000))
+    lecture = Lecture(server, None, "lecturer-token-1", connections, local_presenter=False, gate=False)
+    assert [lecture.is_presenter(client_id) for client_id in connections] == [True, True, False]
+
+
 def test_a_broken_session_never_affects_another(planar6):
     lab = make_lab(planar6)
     try:

@@ -22,22 +22,19 @@ handler lists (``_websock_server._incoming_handlers``) and the GUI's input handl
 from __future__ import annotations
 
 import hmac
-import http
 import inspect
 import logging
 import threading
 from collections import Counter
 from collections.abc import Callable
-from http.cookies import CookieError, SimpleCookie
 from urllib.parse import parse_qs
 
 import viser
 from viser import _messages
-from websockets.datastructures import Headers
 from websockets.http11 import Response
 
 from fltve_lab.errors import FltveError
-from fltve_lab.lab.policy import host_port, is_loopback
+from fltve_lab.lab.policy import as_bytes, cookie_values, host_port, is_loopback, redirect, strict_cookie
 from fltve_lab.lab.security import HardeningError
 from fltve_lab.lab.sessions import SESSION_PREFIX, SessionManager
 
@@ -177,17 +174,10 @@ class Lecture:
             return True
         if self._token is None:
             return False
-        expected = self._token.encode()
-        name = presenter_cookie_name(self._server.get_port())
-        for header in headers.get_all("Cookie"):
-            cookie = SimpleCookie()
-            try:
-                cookie.load(header)
-            except CookieError:
-                continue
-            if name in cookie and hmac.compare_digest(cookie[name].value.encode(), expected):
-                return True
-        return False
+        # The access token's tolerant cookie reader: one malformed cookie of another local app
+        # must not hide the presenter's.
+        values = cookie_values(headers.get_all("Cookie"), presenter_cookie_name(self._server.get_port()))
+        return any(hmac.compare_digest(as_bytes(value), self._token.encode()) for value in values)
 
     def presenter_response(self, query: str) -> Response | None:
         """For ``GET /?presenter=TOKEN``: a redirect to ``/`` that sets the presenter cookie
@@ -195,15 +185,9 @@ class Lecture:
         values = parse_qs(query).get(PRESENTER_PARAM)
         if not values:
             return None
-        headers = Headers()
-        headers["Location"] = "/"
-        headers["Cache-Control"] = "no-store"
-        headers["Content-Length"] = "0"
-        if self._token is not None and hmac.compare_digest(values[0].encode(), self._token.encode()):
-            headers["Set-Cookie"] = (f"{presenter_cookie_name(self._server.get_port())}={self._token}; "
-                                     "Path=/; HttpOnly; SameSite=Strict")
-        status = http.HTTPStatus.SEE_OTHER
-        return Response(status.value, status.phrase, headers, b"")
+        if self._token is None or not hmac.compare_digest(values[0].encode(), self._token.encode()):
+            return redirect("/")
+        return redirect("/", Set_Cookie=strict_cookie(presenter_cookie_name(self._server.get_port()), self._token))
 
     def _refuse(self, client_id: int, kind: str) -> None:
         self.refused[kind] += 1

@@ -25,7 +25,7 @@ from typing import NamedTuple
 from urllib.parse import parse_qs, urlsplit
 
 from websockets.datastructures import Headers
-from websockets.http11 import Request
+from websockets.http11 import Request, Response
 
 from fltve_lab.errors import ConfigurationError
 
@@ -44,6 +44,9 @@ __all__ = [
     "page_url",
     "token_cookie_name",
     "cookie_values",
+    "strict_cookie",
+    "response",
+    "redirect",
     "own_websocket_param",
     "is_upgrade",
     "query_tokens",
@@ -412,6 +415,29 @@ def cookie_values(headers: Sequence[str], name: str) -> list[str]:
                     value = value[1:-1]
                 found.append(value)
     return found
+
+
+def strict_cookie(name: str, value: str) -> str:
+    """A ``Set-Cookie`` value the browser keeps from scripts (HttpOnly) and never sends from
+    another site (SameSite=Strict), for the whole lab (Path=/)."""
+    return f"{name}={value}; Path=/; HttpOnly; SameSite=Strict"
+
+
+def response(status: http.HTTPStatus, body: bytes, content_type: str, **headers: str) -> Response:
+    """An answer the lab gives itself, never cached; ``Retry_After="60"`` names the header
+    ``Retry-After``."""
+    fields = Headers()
+    fields["Content-Type"] = content_type
+    fields["Content-Length"] = str(len(body))
+    fields["Cache-Control"] = "no-store"
+    for name, value in headers.items():
+        fields[name.replace("_", "-")] = value
+    return Response(status.value, status.phrase, fields, body)
+
+
+def redirect(location: str, **headers: str) -> Response:
+    """A 303 to ``location`` (the browser follows it with a GET), with extra ``headers``."""
+    return response(http.HTTPStatus.SEE_OTHER, b"", "text/plain", Location=location, **headers)
 
 
 def _origin_host_port(origin: str) -> tuple[str, int, int]:

@@ -18,10 +18,9 @@ import http
 import html
 from urllib.parse import parse_qsl, urlencode
 
-from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
-from fltve_lab.lab.policy import own_websocket_param
+from fltve_lab.lab.policy import is_upgrade, own_websocket_param, redirect, response
 from fltve_lab.lab.sessions import SESSION_PREFIX, SessionManager, full_message
 
 __all__ = ["route", "full_page"]
@@ -33,24 +32,6 @@ def full_page(limit: int) -> bytes:
     return (f"<!doctype html><html lang=en><meta charset=utf-8><title>fltve-lab: the lab is full</title>"
             f"<body style='font-family:sans-serif;max-width:40em;margin:4em auto'>"
             f"<h1>The lab is full</h1><p>{text}</p></body></html>").encode()
-
-
-def _response(status: http.HTTPStatus, body: bytes, content_type: str, **headers: str) -> Response:
-    fields = Headers()
-    fields["Content-Type"] = content_type
-    fields["Content-Length"] = str(len(body))
-    fields["Cache-Control"] = "no-store"
-    for name, value in headers.items():
-        fields[name.replace("_", "-")] = value
-    return Response(status.value, status.phrase, fields, body)
-
-
-def _redirect(location: str) -> Response:
-    return _response(http.HTTPStatus.SEE_OTHER, b"", "text/plain", Location=location)
-
-
-def _is_upgrade(request: Request) -> bool:
-    return any(value.strip().lower() == "websocket" for value in request.headers.get_all("Upgrade"))
 
 
 def route(request: Request, sessions: SessionManager, *, shared: bool, lecture=None) -> Response | Request | None:
@@ -65,28 +46,28 @@ def route(request: Request, sessions: SessionManager, *, shared: bool, lecture=N
     path, _, query = request.path.partition("?")
     ids = sessions.ids
     session_id = ids.from_path(path)
-    if _is_upgrade(request):
+    if is_upgrade(request.headers):
         if session_id is not None and not ids.valid(session_id):
-            return _response(http.HTTPStatus.FORBIDDEN, b"Forbidden: not a session of this lab.\n", "text/plain")
+            return response(http.HTTPStatus.FORBIDDEN, b"Forbidden: not a session of this lab.\n", "text/plain")
         return None  # "/" (a script, or the lecture lab) or a valid session: viser's handshake
     if path in ("/", "/index.html"):
         if shared:
             return lecture.presenter_response(query) if lecture is not None else None
         if sessions.full:
-            return _response(http.HTTPStatus.SERVICE_UNAVAILABLE, full_page(sessions.max_sessions),
-                             "text/html; charset=utf-8", Retry_After="60")
+            return response(http.HTTPStatus.SERVICE_UNAVAILABLE, full_page(sessions.max_sessions),
+                            "text/html; charset=utf-8", Retry_After="60")
         # The query goes along (e.g. ?token=, for a client that keeps no cookie).
-        return _redirect(f"{SESSION_PREFIX}{ids.mint()}/" + (f"?{query}" if query else ""))
+        return redirect(f"{SESSION_PREFIX}{ids.mint()}/" + (f"?{query}" if query else ""))
     if session_id is not None:
         if not ids.valid(session_id):
-            return _redirect("/")
+            return redirect("/")
         if own_websocket_param(query, path, request.headers.get("Host", "")):
             rest = [(k, v) for k, v in parse_qsl(query, keep_blank_values=True) if k != "websocket"]
-            return _redirect(path + (f"?{urlencode(rest)}" if rest else ""))
+            return redirect(path + (f"?{urlencode(rest)}" if rest else ""))
         if sessions.get(session_id) is None and sessions.full:
-            return _response(http.HTTPStatus.SERVICE_UNAVAILABLE, full_page(sessions.max_sessions),
-                             "text/html; charset=utf-8", Retry_After="60")
+            return response(http.HTTPStatus.SERVICE_UNAVAILABLE, full_page(sessions.max_sessions),
+                            "text/html; charset=utf-8", Retry_After="60")
         return dataclasses.replace(request, path="/")  # viser's page; its client keeps our path
     if path.startswith(SESSION_PREFIX):
-        return _redirect("/")
+        return redirect("/")
     return None

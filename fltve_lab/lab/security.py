@@ -58,6 +58,7 @@ from fltve_lab.lab.policy import (
     is_loopback,
     is_upgrade,
     query_tokens,
+    strict_cookie,
     token_cookie_name,
 )
 
@@ -188,9 +189,7 @@ class Guard(RequestPolicy):
                 if any(hmac.compare_digest(as_bytes(t), self.token.encode()) for t in query_tokens(request.path)):
                     # The client opens its websocket without the page's query string; the
                     # cookie carries the token there. Strict: never sent from another site.
-                    response.headers["Set-Cookie"] = (
-                        f"{token_cookie_name(self.port)}={self.token}; Path=/; HttpOnly; SameSite=Strict"
-                    )
+                    response.headers["Set-Cookie"] = strict_cookie(token_cookie_name(self.port), self.token)
         return response
 
     def process_response(self, connection: ServerConnection, request: Request, response: Response) -> None:
