@@ -1,4 +1,7 @@
-"""One arm drawn from the robot's URDF: its meshes in its controller's colour, joint frames and limit spheres."""
+"""One arm drawn from the robot's URDF: its meshes in its controller's colour, joint frames and limit spheres.
+
+The controllers' colours (and their charts' dashes) live here, one palette for the scene, the
+plots and the slack tab."""
 
 from __future__ import annotations
 
@@ -15,7 +18,8 @@ from fltve_lab.model.kinematics import JointPlacements
 from fltve_lab.model.robots import Robot
 from fltve_lab.model.urdf_safety import filename_handler
 
-__all__ = ["COLORS", "GHOST_OPACITY", "UrdfArm", "arm_scale", "shared_urdf_model", "urdf_model"]
+__all__ = ["COLORS", "DASHES", "series_style", "GHOST_OPACITY", "UrdfArm", "arm_scale", "shared_urdf_model",
+           "urdf_model"]
 
 COLORS = {
     "fltve": (31, 119, 180),
@@ -27,6 +31,21 @@ COLORS = {
 }
 """RGB colours shared by the scene and the plots (FLTVE blue, conventional purple, QP IK cyan,
 l_d green)."""
+
+DASHES = {"fltve": None, "conventional": [6, 4], "qp": [2, 3]}
+"""Line dash of each controller in the charts: a distinct colour and a distinct dash, so the
+lines can be told apart where they overlap (exact tracking) and without colour vision."""
+
+
+def series_style(name: str, width: float, alpha: float = 1.0, show: bool = True) -> dict:
+    """uPlot series options of controller ``name``: its colour and dash; ``show`` hides a
+    baseline's line (FLTVE's is always shown)."""
+    r, g, b = COLORS[name]
+    style = {"stroke": f"rgba({r}, {g}, {b}, {alpha})", "width": width}
+    if DASHES[name] is not None:
+        style["dash"] = DASHES[name]
+        style["show"] = show
+    return style
 
 GHOST_OPACITY = 0.4
 """Opacity of a baseline's translucent ghost."""

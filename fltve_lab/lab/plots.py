@@ -17,7 +17,7 @@ import viser
 
 from fltve_lab.lab.arms import ARM_LABELS
 from fltve_lab.lab.charts import StripChart, axis
-from fltve_lab.lab.arm_meshes import COLORS
+from fltve_lab.lab.arm_meshes import series_style
 from fltve_lab.lab.slack import SlackPlots
 from fltve_lab.lab.snapshot import LabSnapshot, TaskView
 
@@ -37,23 +37,6 @@ LABELS = ARM_LABELS
 """Series labels of the controllers (their names in the page)."""
 
 SHORT = {"fltve": "FLTVE", "conventional": "conventional", "qp": "QP IK"}
-
-DASHES = {"fltve": None, "conventional": [6, 4], "qp": [2, 3]}
-"""Line dash of each controller: a distinct colour and a distinct dash, so the lines can be
-told apart where they overlap (exact tracking) and without colour vision."""
-
-
-def _style(name: str, width: float, alpha: float = 1.0, show: bool = True) -> dict:
-    style = {"stroke": _rgb(name, alpha), "width": width}
-    if DASHES[name] is not None:
-        style["dash"] = DASHES[name]
-        style["show"] = show
-    return style
-
-
-def _rgb(name: str, alpha: float = 1.0) -> str:
-    r, g, b = COLORS[name]
-    return f"rgba({r}, {g}, {b}, {alpha})"
 
 
 def log_error(error: np.ndarray) -> np.ndarray:
@@ -100,14 +83,6 @@ def joint_index(choice: str, choices: tuple[str, ...]) -> int | None:
     return choices.index(choice) - 1
 
 
-def _x_axis() -> dict:
-    return axis("t (s)", 40)
-
-
-def _y_axis(label: str, size: int = 64) -> dict:
-    return axis(label, size)
-
-
 class LabPlots:
     """The three charts and the joint selector; call :meth:`update` with each snapshot.
 
@@ -140,7 +115,7 @@ class LabPlots:
             empty,
             self._pair_series(),
             title="Tracking error, log₁₀ e (e in m)",
-            axes=(_x_axis(), _y_axis("log₁₀ ‖f(q) − l_d‖")),
+            axes=(axis("t (s)", 40), axis("log₁₀ ‖f(q) − l_d‖", 64)),
             height=175,
         )
         self.joint_selector = server.gui.add_dropdown("Joints shown", choices, initial_value=ALL_JOINTS,
@@ -150,7 +125,7 @@ class LabPlots:
             self._joint_data(snapshot),
             self._joint_series(),
             title="Joints against their limits",
-            axes=(_x_axis(), _y_axis("s = (2q − q⁺ − q⁻)/(q⁺ − q⁻)")),
+            axes=(axis("t (s)", 40), axis("s = (2q − q⁺ − q⁻)/(q⁺ − q⁻)", 64)),
             legend={"show": False},
             height=190,
         )
@@ -159,7 +134,7 @@ class LabPlots:
             empty,
             self._pair_series(),
             title=task_title(snapshot.task, planar),
-            axes=(_x_axis(), _y_axis(f"{snapshot.task.quantity} (rad)")),
+            axes=(axis("t (s)", 40), axis(f"{snapshot.task.quantity} (rad)", 64)),
             height=165,
         )
         self.joint_caption = server.gui.add_markdown(self._caption())
@@ -182,7 +157,7 @@ class LabPlots:
     def _pair_series(self) -> tuple[dict, ...]:
         """t, then one series per running controller (FLTVE first)."""
         return ({"label": "t (s)"},
-                *({"label": LABELS[name], **_style(name, 2, show=self._show_baseline)} for name in self._names))
+                *({"label": LABELS[name], **series_style(name, 2, show=self._show_baseline)} for name in self._names))
 
     def _joint_index(self) -> int | None:
         return joint_index(self._choice, self._choices)
@@ -191,13 +166,13 @@ class LabPlots:
         band = {"stroke": "rgba(200, 30, 30, 0.8)", "width": 1.5, "dash": [3, 3]}
         show = self._show_baseline
         if self._joint_index() is None:
-            lines = [{"label": f"q{i + 1} {SHORT[name]}", **_style(name, 1.5 if name == "fltve" else 1.2,
+            lines = [{"label": f"q{i + 1} {SHORT[name]}", **series_style(name, 1.5 if name == "fltve" else 1.2,
                                                                     0.9 if name == "fltve" else 0.8, show)}
                      for name in self._names for i in range(self._n)]
             limits = [{**band, "label": "−1 (q⁻)"}, {**band, "label": "+1 (q⁺)"}]
         else:
             i = self._joint_index() + 1
-            lines = [{"label": f"q{i} {SHORT[name]} (rad)", **_style(name, 2, show=show)} for name in self._names]
+            lines = [{"label": f"q{i} {SHORT[name]} (rad)", **series_style(name, 2, show=show)} for name in self._names]
             limits = [{**band, "label": f"q{i}⁻"}, {**band, "label": f"q{i}⁺"}]
         return ({"label": "t (s)"}, *limits, *lines)
 
@@ -231,7 +206,8 @@ class LabPlots:
     def _restyle(self) -> None:
         all_joints = self._joint_index() is None
         self.joints.restyle(series=self._joint_series(), legend={"show": not all_joints},
-                            axes=(_x_axis(), _y_axis("s = (2q − q⁺ − q⁻)/(q⁺ − q⁻)" if all_joints else "q (rad)")))
+                            axes=(axis("t (s)", 40),
+                                  axis("s = (2q − q⁺ − q⁻)/(q⁺ − q⁻)" if all_joints else "q (rad)", 64)))
         self.joints.push(self._joint_data(self._last))
         self.joint_caption.content = self._caption()
         self.error.restyle(series=self._pair_series())
@@ -280,7 +256,7 @@ class LabPlots:
         if title_key != self._title_key:
             self._title_key = title_key
             self.joint_sum.restyle(title=task_title(snapshot.task, snapshot.robot.planar),
-                                   axes=(_x_axis(), _y_axis(f"{snapshot.task.quantity} (rad)")))
+                                   axes=(axis("t (s)", 40), axis(f"{snapshot.task.quantity} (rad)", 64)))
         if self.slack is not None:
             self.slack.update(snapshot)
         history = snapshot.history

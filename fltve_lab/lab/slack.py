@@ -17,15 +17,14 @@ from typing import NamedTuple
 import numpy as np
 import viser
 
+from fltve_lab.lab.arm_meshes import series_style
+from fltve_lab.lab.arms import ARM_LABELS
 from fltve_lab.lab.charts import StripChart, axis
 from fltve_lab.lab.snapshot import ArmView, LabSnapshot
 
 __all__ = ["JointActivity", "limit_activity", "activity_table", "nearest_margin_deg", "SlackPlots"]
 
-_COLORS = {"fltve": "31, 119, 180", "conventional": "148, 103, 189", "qp": "0, 170, 200",
-           "at_limit": "#e67e00", "beyond": "#c81e1e"}
-_LABELS = {"conventional": "Conventional (19)", "qp": "QP IK (pink)"}
-_DASHES = {"conventional": [6, 4], "qp": [2, 3]}
+_MARKS = {"at_limit": "#e67e00", "beyond": "#c81e1e"}  # darker than the scene's marks: text on white
 
 
 class JointActivity(NamedTuple):
@@ -81,9 +80,9 @@ def _mark(text: str, row: JointActivity, which: str) -> str:
     if row.nearer != which:
         return text
     if row.beyond:
-        return f'<span style="color:{_COLORS["beyond"]}"><b>{text}</b></span>'
+        return f'<span style="color:{_MARKS["beyond"]}"><b>{text}</b></span>'
     if row.active:
-        return f'<span style="color:{_COLORS["at_limit"]}"><b>{text}</b></span>'
+        return f'<span style="color:{_MARKS["at_limit"]}"><b>{text}</b></span>'
     return f"**{text}**"
 
 
@@ -102,7 +101,7 @@ def activity_table(snapshot: LabSnapshot) -> str:
         worst = int(np.argmax(-np.minimum(arm.margin_lower, arm.margin_upper)))
         nearest = min(arm.margin_lower[worst], arm.margin_upper[worst])
         state = "outside its band" if nearest < 0 else "inside"
-        baselines.append(f" {_LABELS[arm.name]}: nearest q{worst + 1}, {_deg(nearest)}° ({state}).")
+        baselines.append(f" {ARM_LABELS[arm.name]}: nearest q{worst + 1}, {_deg(nearest)}° ({state}).")
     lines.append("")
     lines.append(f"<small>FLTVE (18); bold: the nearer limit, orange: active (within the scene's tolerance), "
                  f"red: beyond.{''.join(baselines)}</small>")
@@ -144,10 +143,9 @@ class SlackPlots:
         self.table = server.gui.add_markdown(activity_table(snapshot))
 
     def _series(self) -> tuple[dict, ...]:
-        fltve = [{"label": f"q{i + 1} FLTVE", "stroke": f"rgba({_COLORS['fltve']}, 0.9)", "width": 1.5}
-                 for i in range(self._n)]
-        baselines = [{"label": f"worst {_LABELS[name]}", "stroke": f"rgba({_COLORS[name]}, 0.9)", "width": 2,
-                      "dash": _DASHES[name], "show": self._show_baseline} for name in self._names[1:]]
+        fltve = [{"label": f"q{i + 1} FLTVE", **series_style("fltve", 1.5, 0.9)} for i in range(self._n)]
+        baselines = [{"label": f"worst {ARM_LABELS[name]}", **series_style(name, 2, 0.9, self._show_baseline)}
+                     for name in self._names[1:]]
         zero = {"label": "0 (limit)", "stroke": "rgba(200, 30, 30, 0.8)", "width": 1.5, "dash": [3, 3]}
         return ({"label": "t (s)"}, zero, *fltve, *baselines)
 
