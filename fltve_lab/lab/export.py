@@ -19,18 +19,15 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import tempfile
 import zipfile
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
+from fltve_lab.lab.snapshot import RecordedRun
+from fltve_lab.run.results import save_trace
 
-from fltve_lab.lab.snapshot import ArmRecord, RecordedRun
-from fltve_lab.run.results import RunMetrics, RunResult, compute_metrics, save_trace
-
-__all__ = ["run_result", "export_zip", "EXPORT_NAME"]
+__all__ = ["export_zip", "EXPORT_NAME"]
 
 EXPORT_NAME = "fltve-lab-run.zip"
 
@@ -44,47 +41,14 @@ _NOTES = (
 )
 
 
-def run_result(run: RecordedRun, arm: ArmRecord) -> RunResult:
-    """One controller's recorded window as a :class:`RunResult` (for ``save_trace``)."""
-    rows = run.time.shape[0]
-    lower, upper = run.lower, run.upper
-    errors = arm.error[1:]
-    sampled = compute_metrics(arm.q, lower, upper, errors, reference_sum=float(np.sum(run.q0))) if rows else None
-    metrics = RunMetrics(
-        steps=arm.steps,
-        steady_error_median=sampled.steady_error_median if sampled else math.nan,
-        steady_error_max=sampled.steady_error_max if sampled else math.nan,
-        max_limit_violation=arm.max_violation,
-        max_posture_drift=arm.max_drift,
-    )
-    config = replace(arm.config, duration=run.steps * run.settings.dt)  # what the lab ran, not a default
-    return RunResult(
-        config=config,
-        robot_name=run.robot_name,
-        time=run.time,
-        q=arm.q,
-        slack_upper=arm.slack_upper,
-        slack_lower=arm.slack_lower,
-        lower=lower,
-        upper=upper,
-        desired=run.desired,
-        actual=arm.actual,
-        errors=errors,
-        metrics=metrics,
-        wall_s=math.nan,  # the lab's wall time is both controllers' and its bookkeeping's
-        step_us=math.nan,
-        failure=arm.failure,
-    )
-
-
 def export_zip(run: RecordedRun) -> bytes:
     """The zip the page offers: ``fltve.csv``, ``conventional.csv`` and ``lab.json``."""
     buffer = io.BytesIO()
     with tempfile.TemporaryDirectory(prefix="fltve-lab-") as folder, zipfile.ZipFile(
         buffer, "w", compression=zipfile.ZIP_DEFLATED
     ) as archive:
-        for arm in run.arms:
-            path = save_trace(run_result(run, arm), Path(folder) / f"{arm.name}.csv")
+        for result in run.arms:
+            path = save_trace(result, Path(folder) / f"{result.config.algorithm}.csv")
             archive.write(path, arcname=path.name)
         lab = {
             "lab_settings": asdict(run.settings),

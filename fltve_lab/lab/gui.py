@@ -345,7 +345,7 @@ class LabGui:
                 return
             try:
                 run = engine.request_export().result(timeout=10.0)
-                if run.time.size == 0:  # nothing recorded yet (no step since the last restart)
+                if run.empty:  # nothing recorded yet (no step since the last restart)
                     client.add_notification("Download", "nothing recorded yet: press Play or Step first",
                                             color="yellow", auto_close_seconds=5.0)
                     return

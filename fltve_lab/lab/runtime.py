@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from typing import cast
 
 import numpy as np
@@ -24,7 +25,7 @@ from fltve_lab.lab.pacing import TICK_S
 from fltve_lab.lab.recorder import Recorder
 from fltve_lab.lab.settings import NOISE_FIELDS, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import (
-    REACH_FRACTION, ArmRecord, LabSnapshot, RecordedRun, RobotView, TaskView, robot_view, task_view,
+    REACH_FRACTION, LabSnapshot, RecordedRun, RobotView, TaskView, robot_view, task_view,
 )
 from fltve_lab.model.kinematics import parse_axes
 from fltve_lab.model.limits import JointLimits
@@ -32,6 +33,7 @@ from fltve_lab.model.paths import Path, TargetPath
 from fltve_lab.model.robots import Robot
 from fltve_lab.run.config import RunConfig, build_controller, build_path, build_task
 from fltve_lab.run.cycles import path_period
+from fltve_lab.run.results import RunMetrics, RunResult, compute_metrics
 
 __all__ = ["Runtime", "run_config", "clamp_to_reach"]
 
@@ -110,7 +112,6 @@ class Runtime:
         path_curve: The fixed path in the scene, or None for the target.
         dt: ι (s).
         step: Steps taken since q(t₀).
-        stepping_s: Wall seconds spent stepping.
     """
 
     def __init__(self, robot: Robot, q0: np.ndarray, view: RobotView, configs: dict[str, RunConfig],
@@ -129,7 +130,6 @@ class Runtime:
         self.target_frame = (path, self.axes, view.base.copy(), view.reach, self.scene_base)
         self.dt = settings.dt
         self.step = 0
-        self.stepping_s = 0.0
         self._clock = clock
         self._target_path = settings.path == TARGET_PATH
         self.recorder = Recorder(robot.kinematics, view.n, self.axes, self.scene_base, len(arms), settings.dt)
@@ -146,7 +146,7 @@ class Runtime:
             robot: The robot they name.
             path_scale: Size of the paths relative to the paper's.
             view: The robot's view if it is the running robot's (not rebuilt, no warm-up), or None.
-            clock: Wall clock (s) for the time spent stepping.
+            clock: Wall clock (s) of the steps' ``deadline`` (:meth:`advance`).
 
         Raises:
             FltveError: The core refuses the settings (nothing is changed: the caller keeps
@@ -221,7 +221,6 @@ class Runtime:
         path, dt, clock = self.path, self.dt, self._clock
         arms = [arm for arm in self.arms if arm.alive]
         done = 0
-        started = clock()
         while done < count and arms:
             k = self.step
             target = path.position(k * dt)
@@ -246,7 +245,6 @@ class Runtime:
             done += 1
             if done % 8 == 0 and clock() > deadline:
                 break
-        self.stepping_s += clock() - started
         # The batches are folded when full and before a snapshot or a download reads the run's
         # worst margin (publishing, recorded_run): once per tick would cost more than the steps.
         return done
@@ -292,32 +290,31 @@ class Runtime:
                            robot=self.robot_view, task=self.task_view, **published)
 
     def recorded_run(self, settings: LabSettings, path_scale: float) -> RecordedRun:
-        """The recorded window at full resolution, for a download."""
+        """The recorded window at full resolution, for a download: each controller's
+        :class:`~fltve_lab.run.results.RunResult`, as a headless run of its config has one
+        (how they differ is :mod:`fltve_lab.lab.export`'s docstring)."""
         self.fold_all()
         time, desired, lower, upper = self.recorder.shared_columns()
-        records = []
+        ran = self.step * settings.dt  # the settings line's duration: what the lab ran (none yet: the config's)
+        results = []
         for index, arm in enumerate(self.arms):
-            records.append(
-                ArmRecord(
-                    name=arm.name,
-                    **self.recorder.arm_columns(index, arm.name == "fltve"),
-                    steps=arm.controller.step_index,
-                    max_violation=arm.max_violation,
-                    max_drift=arm.max_drift,
-                    failure=arm.failure,
-                    config=self.configs[arm.name],
-                )
+            columns = self.recorder.arm_columns(index, arm.name == "fltve")
+            errors = columns.pop("error")[1:]
+            sampled = (compute_metrics(columns["q"], lower, upper, errors, reference_sum=float(np.sum(self.q0)))
+                       if time.size else None)
+            metrics = RunMetrics(
+                steps=arm.controller.step_index,
+                steady_error_median=sampled.steady_error_median if sampled else math.nan,
+                steady_error_max=sampled.steady_error_max if sampled else math.nan,
+                max_limit_violation=arm.max_violation,  # every step since t₀, not only the samples
+                max_posture_drift=arm.max_drift,
             )
-        return RecordedRun(
-            settings=settings,
-            steps=self.step,
-            stepping_s=self.stepping_s,
-            robot_name=self.robot.name,
-            path_scale=path_scale,
-            q0=self.q0.copy(),
-            time=time,
-            desired=desired,
-            lower=lower,
-            upper=upper,
-            arms=tuple(records),
-        )
+            results.append(RunResult(
+                config=replace(self.configs[arm.name], duration=ran) if ran else self.configs[arm.name],
+                robot_name=self.robot.name, time=time, lower=lower, upper=upper, desired=desired,
+                **columns, errors=errors, metrics=metrics,
+                wall_s=math.nan, step_us=math.nan,  # the lab's stepping is every controller's and its bookkeeping's
+                failure=arm.failure,
+            ))
+        return RecordedRun(settings=settings, steps=self.step, robot_name=self.robot.name, path_scale=path_scale,
+                           q0=self.q0.copy(), arms=tuple(results))

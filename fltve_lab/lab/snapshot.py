@@ -14,7 +14,8 @@ import numpy as np
 from fltve_lab.run.cycles import CycleMetrics
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.model.robots import Robot
-from fltve_lab.run.config import RunConfig, reach
+from fltve_lab.run.config import reach
+from fltve_lab.run.results import RunResult
 from fltve_lab.model.tasks import LinearTask
 
 __all__ = [
@@ -25,7 +26,6 @@ __all__ = [
     "RobotView",
     "TaskView",
     "LabSnapshot",
-    "ArmRecord",
     "RecordedRun",
     "robot_view",
     "task_view",
@@ -285,61 +285,29 @@ class LabSnapshot:
         return self.settings.playing
 
 
-class ArmRecord(NamedTuple):
-    """Full-resolution recorded samples of one controller, for the download.
-
-    Attributes:
-        name: "fltve" or "conventional".
-        q: q(t), shape (k, n).
-        slack_upper: γ(t), shape (k, n), or None for the conventional controller.
-        slack_lower: θ(t), shape (k, n), or None.
-        actual: f(q(t)) on the tracked axes, shape (k, m).
-        error: ‖f(q(t)) − l_d(t)‖, shape (k,).
-        steps: Steps taken since t₀.
-        max_violation: Run max of the limit violation over every step (radians).
-        max_drift: Run max of |Σq − Σq(t₀)| over every step (radians).
-        failure: Why the controller is paused, or None.
-        config: The equivalent headless settings (h = λι, width, posture, ...).
-    """
-
-    name: str
-    q: np.ndarray
-    slack_upper: np.ndarray | None
-    slack_lower: np.ndarray | None
-    actual: np.ndarray
-    error: np.ndarray
-    steps: int
-    max_violation: float
-    max_drift: float
-    failure: str | None
-    config: RunConfig
-
-
 class RecordedRun(NamedTuple):
-    """What "Download run" writes: the recorded window of both controllers and the settings.
+    """What "Download run" writes: the recorded window of every controller and the settings.
 
     Attributes:
         settings: The settings in force.
         steps: Steps of the simulation clock since t₀.
-        stepping_s: Wall time spent stepping both controllers since t₀, seconds.
         robot_name: The robot's name.
         path_scale: Size of the path relative to the paper's.
         q0: q(t₀), radians.
-        time: Sample times, shape (k,), seconds (every ``max(ι, 0.01 s)``).
-        desired: l_d(t) on the tracked axes, shape (k, m).
-        lower: q⁻(t), shape (k, n).
-        upper: q⁺(t), shape (k, n).
-        arms: (FLTVE, conventional) records.
+        arms: Each controller's recorded window (FLTVE first) as the headless
+            :class:`~fltve_lab.run.results.RunResult` that ``save_trace`` writes: rows every
+            ``max(ι, 0.01 s)`` over the last 60 s, the band at each row, max violation and
+            drift over every step since t₀, the steady errors over the recorded samples.
     """
 
     settings: LabSettings
     steps: int
-    stepping_s: float
     robot_name: str
     path_scale: float
     q0: np.ndarray
-    time: np.ndarray
-    desired: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
-    arms: tuple[ArmRecord, ...]
+    arms: tuple[RunResult, ...]
+
+    @property
+    def empty(self) -> bool:
+        """Whether nothing is recorded yet (no step since the last restart)."""
+        return self.arms[0].time.size == 0
