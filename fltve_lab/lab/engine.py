@@ -40,20 +40,19 @@ from fltve_lab.lab.pacing import HISTORY_PERIOD_S, STEP_BUDGET, TICK_S, Pacer
 from fltve_lab.lab.runtime import Runtime, clamp_to_reach
 from fltve_lab.lab.settings import RESTART_FIELDS, TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import LabSnapshot
+from fltve_lab.lab.text import shorten
 from fltve_lab.model.paths import TargetPath
 from fltve_lab.model.robots import Robot, load_robot
 from fltve_lab.model.tasks import make_task
 
-__all__ = ["LabEngine", "ERROR_BACKOFF_S"]
+__all__ = ["LabEngine", "ERROR_BACKOFF_S", "MESSAGE_CHARS"]
 
 ERROR_BACKOFF_S = 0.5
 """After an unexpected engine error the thread waits this long before its next tick: a fault
 that repeats must not turn into a loop that burns a core."""
 
-
-def _excerpt(text: str, limit: int = 300) -> str:
-    """At most ``limit`` characters of an error message for the page (a value can be huge)."""
-    return text if len(text) <= limit else f"{text[:limit]}…"
+MESSAGE_CHARS = 300
+"""Characters of an error message the page quotes (a refused value can be huge)."""
 
 
 class LabEngine:
@@ -287,7 +286,7 @@ class LabEngine:
         the next one fails too (publishing a snapshot, say); then the last published snapshot
         is re-issued with the message, which needs nothing but the lock.
         """
-        self._message = f"engine error, paused: {type(error).__name__}: {_excerpt(str(error))}"
+        self._message = f"engine error, paused: {type(error).__name__}: {shorten(str(error), MESSAGE_CHARS)}"
         try:
             with self._lock:  # what runs is what is requested: the failing change is not retried
                 self._requested = self._settings.with_(playing=False)
@@ -424,7 +423,7 @@ class LabEngine:
                         **{name: getattr(self._settings, name) for name in (*RESTART_FIELDS, "task", "posture")}
                     )
                 reason = str(error) if isinstance(error, FltveError) else f"{type(error).__name__}: {error}"
-                self._message = f"not applied: {_excerpt(reason)}"
+                self._message = f"not applied: {shorten(reason, MESSAGE_CHARS)}"
             return True
         if requested != self._settings:
             self._run.apply_live(self._settings, requested, self.path_scale)

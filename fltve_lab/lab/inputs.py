@@ -52,6 +52,7 @@ import viser
 from viser import _messages
 
 from fltve_lab.lab.security import HardeningError
+from fltve_lab.lab.text import LOG_EXCERPT, excerpt
 
 __all__ = ["ClientInputs", "InputRefused", "check_value", "on_client_update", "show_in_force", "uuid_of",
            "MAX_TEXT_CHARS", "LOG_EXCERPT"]
@@ -63,9 +64,6 @@ def uuid_of(handle: Any) -> str:
 
 MAX_TEXT_CHARS = 1000
 """Longest string a client may send as a value (options are far shorter)."""
-
-LOG_EXCERPT = 80
-"""Characters of a refused value quoted in the log and the notification."""
 
 MAX_NOTIFICATIONS = 20
 """Refusal notifications per client; after that the last one is updated in place, so a client
@@ -92,14 +90,6 @@ class Verdict(NamedTuple):
     """An accepted value, normalised to the control's type and grid."""
 
     value: Any
-
-
-def excerpt(value: object, limit: int = LOG_EXCERPT) -> str:
-    """``repr(value)`` cut to ``limit`` characters (a client can send megabytes)."""
-    if isinstance(value, (str, bytes)) and len(value) > 4 * limit:
-        value = value[: 4 * limit]  # repr of a huge string is never built
-    text = repr(value)
-    return text if len(text) <= limit else f"{text[:limit]}…"
 
 
 def _number(value: object, label: str) -> float:

@@ -32,10 +32,6 @@ ERROR_FLOOR = 1e-16
 
 _CLIP = 3.0  # normalised joints are clipped to ±3 so a diverged arm does not flatten the rest
 
-
-LABELS = ARM_LABELS
-"""Series labels of the controllers (their names in the page)."""
-
 SHORT = {"fltve": "FLTVE", "conventional": "conventional", "qp": "QP IK"}
 
 
@@ -157,7 +153,7 @@ class LabPlots:
     def _pair_series(self) -> tuple[dict, ...]:
         """t, then one series per running controller (FLTVE first)."""
         return ({"label": "t (s)"},
-                *({"label": LABELS[name], **series_style(name, 2, show=self._show_baseline)} for name in self._names))
+                *({"label": ARM_LABELS[name], **series_style(name, 2, show=self._show_baseline)} for name in self._names))
 
     def _joint_index(self) -> int | None:
         return joint_index(self._choice, self._choices)

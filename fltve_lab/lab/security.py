@@ -61,6 +61,7 @@ from fltve_lab.lab.policy import (
     strict_cookie,
     token_cookie_name,
 )
+from fltve_lab.lab.text import shorten
 
 __all__ = [
     "HardeningError",
@@ -107,10 +108,10 @@ class _BoundedRecords(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         message = record.getMessage()
         if len(message) > LOG_LINE_CHARS:
-            record.msg, record.args = _excerpt(message, LOG_LINE_CHARS), ()
+            record.msg, record.args = shorten(message, LOG_LINE_CHARS), ()
         if record.exc_info and record.exc_info[1] is not None and not record.exc_text:
             text = "".join(traceback.format_exception(*record.exc_info))
-            record.exc_text = "\n".join(_excerpt(line, LOG_LINE_CHARS) for line in text.rstrip("\n").splitlines())
+            record.exc_text = "\n".join(shorten(line, LOG_LINE_CHARS) for line in text.rstrip("\n").splitlines())
         return True
 
 
@@ -170,7 +171,8 @@ class Guard(RequestPolicy):
         except Exception as error:  # never a 500: whatever the request holds, a clean 400
             refusal = Refusal("malformed", f"Bad request: {type(error).__name__}.", http.HTTPStatus.BAD_REQUEST)
         if refusal is not None:
-            self._count(refusal.reason, f"{_excerpt(refusal.message)} [{_peer(connection)}]")
+            # The message quotes the request's Host header, which a client makes as long as it likes.
+            self._count(refusal.reason, f"{shorten(refusal.message, 200)} [{_peer(connection)}]")
             return connection.respond(refusal.status, refusal.message + "\n")
         if is_upgrade(request.headers):
             # Bound what one client can make the server buffer and decode (viser: 50 MB).
@@ -211,11 +213,6 @@ class Guard(RequestPolicy):
     def refuse_share(self, client_id: int, message: object) -> None:
         """Handler for ``ShareUrlRequest`` when sharing is not allowed: count, log, do nothing."""
         self._count("share", f"client {client_id} asked for a public share URL; sharing is disabled (--allow-share)")
-
-
-def _excerpt(text: str, limit: int = 200) -> str:
-    """At most ``limit`` characters of ``text`` for a log line (a request can be huge)."""
-    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
 def _add_security_headers(response: Response, policy: str) -> None:
