@@ -15,7 +15,7 @@ import numpy as np
 import viser
 
 from fltve_lab.formulas import FORMULAS
-from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
+from fltve_lab.lab.inputs import ClientInputs, assign, on_client_update, show_in_force
 from fltve_lab.lab.settings import LabSettings, default_width_deg
 from fltve_lab.lab.snapshot import LabSnapshot, TaskView
 from fltve_lab.model.robots import example_robot_data_root
@@ -238,14 +238,8 @@ class BeyondControls:
         values += [(control, type(control.value)(getattr(requested, name))) for name, control in self.noise.items()]
         for control, value in values:
             show_in_force(self._inputs, control, value, mark)
-        _set(self.lock_joint, "visible", kind == "lock")
-        _set(self.couple_first, "visible", kind == "couple")
-        _set(self.couple_second, "visible", kind == "couple")
-        _set(self.task_line, "content", task_line(snapshot.task))
-        _set(self.formula_line, "content", formula_line(requested))
-
-
-def _set(handle, name: str, value) -> None:
-    """Assign a GUI property only when it changes (each assignment is a websocket message)."""
-    if getattr(handle, name) != value:
-        setattr(handle, name, value)
+        assign(self.lock_joint, "visible", kind == "lock")
+        assign(self.couple_first, "visible", kind == "couple")
+        assign(self.couple_second, "visible", kind == "couple")
+        assign(self.task_line, "content", task_line(snapshot.task))
+        assign(self.formula_line, "content", formula_line(requested))

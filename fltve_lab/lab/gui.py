@@ -18,11 +18,11 @@ from viser.infra._async_message_buffer import AsyncMessageBuffer
 from fltve_lab.errors import FltveError
 from fltve_lab.formulas import CONVENTIONAL, EDGE_MARGIN, EULER, FORMULAS
 from fltve_lab.lab.advice import PRESETS, band_exit_advice, keep_h_lam
-from fltve_lab.lab.beyond import FORMULA_LABELS, BeyondControls, _set
+from fltve_lab.lab.beyond import FORMULA_LABELS, BeyondControls
 from fltve_lab.lab.arms import ARM_LABELS
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.export import EXPORT_NAME, export_zip
-from fltve_lab.lab.inputs import ClientInputs, on_client_update, show_in_force
+from fltve_lab.lab.inputs import ClientInputs, assign, on_client_update, show_in_force
 from fltve_lab.lab.layout import LAYOUTS, SIDE_BY_SIDE
 from fltve_lab.lab.scene import LEGEND
 from fltve_lab.lab.security import HardeningError
@@ -395,11 +395,11 @@ class LabGui:
         if advice:
             alerts.append(advice)
         self.alerts = tuple(alerts)  # what the alert box says (tests, embedding)
-        _set(self.alert, "content", alert_box(alerts))
-        _set(self.readouts, "content", _arm_rows(snapshot))
+        assign(self.alert, "content", alert_box(alerts))
+        assign(self.readouts, "content", _arm_rows(snapshot))
         mark = self._inputs.mark() if self._inputs is not None else None  # before reading the settings
         requested = self._engine.settings
-        _set(self.h_line, "content", h_status(requested)[0])
+        assign(self.h_line, "content", h_status(requested)[0])
         self._sync.active = True
         try:  # controls follow what the engine runs (a refused change, a task set elsewhere)
             for control, value in ((self.posture, requested.task_name == "posture"), (self.width, requested.width_deg),

@@ -54,7 +54,7 @@ from viser import _messages
 from fltve_lab.lab.security import HardeningError
 from fltve_lab.lab.text import LOG_EXCERPT, excerpt
 
-__all__ = ["ClientInputs", "InputRefused", "check_value", "on_client_update", "show_in_force", "uuid_of",
+__all__ = ["ClientInputs", "InputRefused", "assign", "check_value", "on_client_update", "show_in_force", "uuid_of",
            "MAX_TEXT_CHARS", "LOG_EXCERPT"]
 
 def uuid_of(handle: Any) -> str:
@@ -420,5 +420,11 @@ def show_in_force(inputs: ClientInputs | None, handle: Any, value: object, mark:
     taken before the engine's settings were read): either would be overwritten by an older value."""
     if inputs is not None and (inputs.in_flight(handle) or (mark is not None and inputs.changed_since(handle, mark))):
         return
-    if handle.value != value:  # even an unchanged assignment costs viser a cast
-        handle.value = value
+    assign(handle, "value", value)
+
+
+def assign(handle: Any, name: str, value: object) -> None:
+    """Set a GUI property only when it changes: each assignment is a websocket message to every
+    tab that shows it (and a value costs viser a cast)."""
+    if getattr(handle, name) != value:
+        setattr(handle, name, value)

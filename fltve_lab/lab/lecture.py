@@ -208,11 +208,9 @@ class Lecture:
             client.gui.add_markdown(PRESENTER_NOTE)
             return
         connection = client._websock_connection
-        for uuid, handle in list(self._server.gui._gui_input_handle_from_uuid.items()):
-            if isinstance(handle, viser.GuiButtonGroupHandle):
-                connection.queue_message(_messages.GuiUpdateMessage(uuid, {"visible": False}))
-            else:
-                connection.queue_message(_messages.GuiUpdateMessage(uuid, {"disabled": True}))
+        # Every control: on the server-wide page even a view toggle would change every tab's.
+        for uuid, handle, update in _viewer_locks(self._server.gui):
+            connection.queue_message(_messages.GuiUpdateMessage(uuid, update))
         self.viewer_lines(client.gui, copy=False)  # a copy's tab would show this shared page too
 
     def panel_lines(self, client: viser.ClientHandle):
@@ -264,13 +262,16 @@ VIEW_ONLY_LABELS = ("Download run (CSV)", "Joints shown", "Baseline arms", "Show
 def disable_inputs(gui) -> int:
     """Disable every input of a viewer's own page but the view-only ones (the Run buttons,
     which viser cannot disable, are hidden); returns how many."""
-    count = 0
-    for handle in list(gui._gui_input_handle_from_uuid.values()):
-        if getattr(handle, "label", None) in VIEW_ONLY_LABELS:
-            continue
-        if isinstance(handle, viser.GuiButtonGroupHandle):
-            handle.visible = False
-        else:
-            handle.disabled = True
-        count += 1
-    return count
+    locks = list(_viewer_locks(gui, keep=VIEW_ONLY_LABELS))
+    for _, handle, update in locks:
+        for name, value in update.items():
+            setattr(handle, name, value)
+    return len(locks)
+
+
+def _viewer_locks(gui, keep: tuple[str, ...] = ()):
+    """(uuid, handle, update) that makes each of ``gui``'s inputs read-only, but those labelled
+    as in ``keep``: disabled, or hidden for a button group (viser cannot disable one)."""
+    for uuid, handle in list(gui._gui_input_handle_from_uuid.items()):
+        if getattr(handle, "label", None) not in keep:
+            yield uuid, handle, {"visible": False} if isinstance(handle, viser.GuiButtonGroupHandle) else {"disabled": True}

@@ -248,10 +248,8 @@ def find_websocket_server(server: viser.ViserServer) -> WebsocketServer:
             if any(sock.getsockname()[1] == port for sock in sockets):
                 matches.append(obj)
     if len(matches) != 1:
-        raise HardeningError(
-            f"found {len(matches)} websockets servers listening on port {port}, expected exactly one; "
-            f"viser {viser.__version__} may have changed how it serves (tested with {', '.join(TESTED_VISER)})"
-        )
+        raise HardeningError.viser_changed(f"serves port {port} from {len(matches)} websockets servers, not one",
+                                           "find the one to harden")
     return matches[0]
 
 
