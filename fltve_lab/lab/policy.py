@@ -284,10 +284,10 @@ class RequestPolicy:
                 f"printed (it ends in ?{TOKEN_PARAM}=...).",
             )
         if not is_upgrade(headers):
-            params = _query_keys(path)
+            parts = urlsplit(path)
+            params = parse_qs(parts.query, keep_blank_values=True)
             bad = [name for name in FORBIDDEN_PAGE_PARAMS if name in params
-                   and not (name == "websocket" and own_websocket_param(urlsplit(path).query, urlsplit(path).path,
-                                                                        host_header))]
+                   and not (name == "websocket" and own_websocket_param(parts.query, parts.path, host_header))]
             if bad:
                 return Refusal(
                     "query",
@@ -385,10 +385,6 @@ def is_upgrade(headers: Headers) -> bool:
 
 def query_tokens(path: str) -> list[str]:
     return parse_qs(urlsplit(path).query, keep_blank_values=True).get(TOKEN_PARAM, [])
-
-
-def _query_keys(path: str) -> set[str]:
-    return set(parse_qs(urlsplit(path).query, keep_blank_values=True))
 
 
 def as_bytes(text: str) -> bytes:
