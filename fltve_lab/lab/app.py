@@ -32,7 +32,6 @@ def _announce_ready(lab: LabServer) -> None:
         print(f"fltve-lab: controllers ready in {lab.prepare_s:.1f} s", flush=True)
 
 
-
 def serve(
     robot: str | Robot = "planar6",
     host: str = "127.0.0.1",

@@ -57,6 +57,7 @@ from fltve_lab.lab.text import LOG_EXCERPT, excerpt
 __all__ = ["ClientInputs", "InputRefused", "assign", "check_value", "on_client_update", "show_in_force", "uuid_of",
            "MAX_TEXT_CHARS", "LOG_EXCERPT"]
 
+
 def uuid_of(handle: Any) -> str:
     """The id viser's messages name a GUI control by (viser 1.1 keeps it in ``handle._impl``)."""
     return handle._impl.uuid

@@ -207,7 +207,6 @@ def _check_token(token: str | None) -> str | None:
     return token
 
 
-
 class RequestPolicy:
     """The request policy of a lab: the decision on every request, as a pure function of it.
 
@@ -376,7 +375,6 @@ def own_websocket_param(query: str, path: str, host: str) -> bool:
     values = parse_qs(query, keep_blank_values=True).get("websocket", [])
     own = path.rstrip("/")
     return bool(values) and all(v in (f"ws://{host}{own}", f"wss://{host}{own}") for v in values)
-
 
 
 def is_upgrade(headers: Headers) -> bool:
