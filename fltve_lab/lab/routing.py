@@ -26,12 +26,13 @@ from fltve_lab.lab.sessions import SESSION_PREFIX, SessionManager, full_message
 __all__ = ["route", "full_page"]
 
 
-def full_page(limit: int) -> bytes:
-    """The HTML page a tab beyond the cap gets (HTTP 503)."""
+def full_page(limit: int) -> Response:
+    """The HTML page a tab beyond the cap gets: a 503, to try again in a minute."""
     text = html.escape(full_message(limit))
-    return (f"<!doctype html><html lang=en><meta charset=utf-8><title>fltve-lab: the lab is full</title>"
+    page = (f"<!doctype html><html lang=en><meta charset=utf-8><title>fltve-lab: the lab is full</title>"
             f"<body style='font-family:sans-serif;max-width:40em;margin:4em auto'>"
             f"<h1>The lab is full</h1><p>{text}</p></body></html>").encode()
+    return response(http.HTTPStatus.SERVICE_UNAVAILABLE, page, "text/html; charset=utf-8", Retry_After="60")
 
 
 def route(request: Request, sessions: SessionManager, *, shared: bool, lecture=None) -> Response | Request | None:
@@ -54,8 +55,7 @@ def route(request: Request, sessions: SessionManager, *, shared: bool, lecture=N
         if shared:
             return lecture.presenter_response(query) if lecture is not None else None
         if sessions.full:
-            return response(http.HTTPStatus.SERVICE_UNAVAILABLE, full_page(sessions.max_sessions),
-                            "text/html; charset=utf-8", Retry_After="60")
+            return full_page(sessions.max_sessions)
         # The query goes along (e.g. ?token=, for a client that keeps no cookie).
         return redirect(f"{SESSION_PREFIX}{ids.mint()}/" + (f"?{query}" if query else ""))
     if session_id is not None:
@@ -65,8 +65,7 @@ def route(request: Request, sessions: SessionManager, *, shared: bool, lecture=N
             rest = [(k, v) for k, v in parse_qsl(query, keep_blank_values=True) if k != "websocket"]
             return redirect(path + (f"?{urlencode(rest)}" if rest else ""))
         if sessions.get(session_id) is None and sessions.full:
-            return response(http.HTTPStatus.SERVICE_UNAVAILABLE, full_page(sessions.max_sessions),
-                            "text/html; charset=utf-8", Retry_After="60")
+            return full_page(sessions.max_sessions)
         return dataclasses.replace(request, path="/")  # viser's page; its client keeps our path
     if path.startswith(SESSION_PREFIX):
         return redirect("/")

@@ -200,7 +200,9 @@ class Guard(RequestPolicy):
         It sees all of them: the page and its files, this guard's refusals, and websockets'
         own (400 for a bad handshake, 426, 500, 503), which ``process_request`` never sees.
         """
-        _add_security_headers(response, self.content_security_policy(request))
+        for name, value in {**_SECURITY_HEADERS, "Content-Security-Policy": self.content_security_policy(request)}.items():
+            if name not in response.headers:  # a header viser or websockets set stays theirs
+                response.headers[name] = value
         return None
 
     def _count(self, reason: str, message: str) -> None:
@@ -213,14 +215,6 @@ class Guard(RequestPolicy):
     def refuse_share(self, client_id: int, message: object) -> None:
         """Handler for ``ShareUrlRequest`` when sharing is not allowed: count, log, do nothing."""
         self._count("share", f"client {client_id} asked for a public share URL; sharing is disabled (--allow-share)")
-
-
-def _add_security_headers(response: Response, policy: str) -> None:
-    for name, value in _SECURITY_HEADERS.items():
-        if name not in response.headers:
-            response.headers[name] = value
-    if "Content-Security-Policy" not in response.headers:
-        response.headers["Content-Security-Policy"] = policy
 
 
 def _peer(connection: ServerConnection) -> str:
