@@ -15,7 +15,7 @@ from fltve_lab.formulas import FORMULAS
 from fltve_lab.model.disturbances import DISTURBANCE_FIELDS, DisturbanceSettings
 from fltve_lab.model.limits import LIMIT_CHOICES
 from fltve_lab.model.paths import PATH_CHOICES
-from fltve_lab.model.tasks import make_task
+from fltve_lab.model.tasks import make_task, task_preset
 
 __all__ = [
     "LabSettings",
@@ -164,9 +164,7 @@ class LabSettings(DisturbanceSettings):
     @property
     def task_name(self) -> str:
         """The layer-4 preset in force: "posture", "none", "lock:K" or "couple:I,J"."""
-        if self.task is not None:
-            return self.task
-        return "posture" if self.posture else "none"
+        return task_preset(self.task, self.posture)
 
     def with_(self, **changes) -> "LabSettings":
         """A validated copy with some fields changed.

@@ -22,6 +22,7 @@ __all__ = [
     "CustomTask",
     "TASK_CHOICES",
     "make_task",
+    "task_preset",
 ]
 
 
@@ -125,6 +126,13 @@ class CustomTask:
 
 
 TASK_CHOICES: tuple[str, ...] = ("posture", "lock:K", "couple:I,J", "none")
+
+
+def task_preset(task: str | None, posture: bool) -> str:
+    """The layer-4 preset a setting means: ``task`` if given, else "posture" or "none" by ``posture``."""
+    if task is not None:
+        return task
+    return "posture" if posture else "none"
 
 
 def make_task(spec: str) -> LinearTask | None:

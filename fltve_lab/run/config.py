@@ -26,7 +26,7 @@ from fltve_lab.model.disturbances import DISTURBANCE_FIELDS, DisturbanceSettings
 from fltve_lab.model.limits import LIMIT_CHOICES, JointLimits, make_limits
 from fltve_lab.model.paths import PATH_CHOICES, Path, make_path, spatial_plane
 from fltve_lab.model.robots import Robot
-from fltve_lab.model.tasks import LinearTask, make_task
+from fltve_lab.model.tasks import LinearTask, make_task, task_preset
 
 __all__ = [
     "ALGORITHMS",
@@ -151,9 +151,7 @@ class RunConfig(DisturbanceSettings):
     @property
     def task_name(self) -> str:
         """The layer-4 preset actually used."""
-        if self.task is not None:
-            return self.task
-        return "posture" if self.posture else "none"
+        return task_preset(self.task, self.posture)
 
     def with_(self, **changes) -> "RunConfig":
         """A copy with some settings changed (validated again)."""
