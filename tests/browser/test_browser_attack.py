@@ -112,18 +112,23 @@ def test_a_page_url_pointing_the_client_elsewhere_connects_nowhere_and_the_lab_s
                     route.fulfill(response=response, headers=headers)
                 return handle
 
-            for keep_csp in (False, True):
-                page.route(f"http://127.0.0.1:{lab.port}/**", lab_page(keep_csp))
-                before = attacker.connections
-                page.goto(f"{lab.url}?websocket={hostile}")
-                page.wait_for_timeout(3000)  # the client retries its websocket about every second
-                page.unroute(f"http://127.0.0.1:{lab.port}/**")
-                if keep_csp:
-                    assert attacker.connections == before, "the CSP let the page connect to the attacker"
-                else:
-                    assert attacker.connections > before, "control: without the CSP the client connects"
-            page.goto("about:blank")
-            attacker.connections = 0
+            #    The control page connects to a listener of its own: its client retries about
+            #    every second, and on a loaded machine a retry can arrive after the control
+            #    phase ended, so one shared count could blame the CSP page for it.
+            control = FakeAttacker()
+            try:
+                for keep_csp, listener in ((False, control), (True, attacker)):
+                    page.route(f"http://127.0.0.1:{lab.port}/**", lab_page(keep_csp))
+                    page.goto(f"{lab.url}?websocket=ws://127.0.0.1:{listener.port}/")
+                    page.wait_for_timeout(3000)  # the client retries its websocket about every second
+                    page.unroute(f"http://127.0.0.1:{lab.port}/**")
+                    if keep_csp:
+                        assert attacker.connections == 0, "the CSP let the page connect to the attacker"
+                    else:
+                        assert control.connections > 0, "control: without the CSP the client connects"
+                page.goto("about:blank")
+            finally:
+                control.close()
 
             # 3. The real lab page: renders with no CSP violation at all, and works.
             violations.clear()
