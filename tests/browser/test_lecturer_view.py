@@ -156,11 +156,24 @@ def test_dragging_the_target_outside_the_band_warns_before_release(lab, browser,
     target = np.asarray(engine.latest.target_scene, dtype=float)
     assert region.reachable(target[:2]), "the start target is inside the band's region"
     assert not region.reachable(target[:2] + [1.3, 0.0]), "1.3 m to the right is outside it (±15°, posture on)"
-    grab, goal = project(np.array([target + [0.4, 0, 0], target + [1.7, 0, 0]]), client.camera, rect["width"], rect["height"])
-    grab, goal = grab + [rect["x"], rect["y"]], goal + [rect["x"], rect["y"]]
-    page.mouse.move(*grab)
-    page.mouse.down()
-    page.mouse.move(*goal, steps=12)
+    start = np.asarray(view.scene.gizmo.position, dtype=float)
+    for attempt in range(3):  # a press that misses the gizmo's arrow orbits the camera instead: press again
+        grab, goal = project(np.array([target + [0.4, 0, 0], target + [1.7, 0, 0]]), client.camera, rect["width"], rect["height"])
+        grab, goal = grab + [rect["x"], rect["y"]], goal + [rect["x"], rect["y"]]
+        page.mouse.move(*grab)
+        page.mouse.down()
+        page.mouse.move(*goal, steps=12)
+        for _ in range(50):  # the server hears of the drag when the client sends the gizmo's pose
+            if np.linalg.norm(np.asarray(view.scene.gizmo.position, dtype=float) - start) > 0.5:
+                break
+            page.wait_for_timeout(100)
+        else:  # project again from the camera the tab now reports (the missed press may have moved it)
+            page.mouse.up()
+            page.wait_for_timeout(500)
+            continue
+        break
+    assert np.linalg.norm(np.asarray(view.scene.gizmo.position, dtype=float) - start) > 0.5, \
+        f"three presses at the gizmo's x arrow did not drag it (it stays at {view.scene.gizmo.position})"
     warning = page.get_by_text("Target outside FLTVE's reach inside its band")
     expect(warning).to_be_visible(timeout=60_000)  # the button is still down
     # The text follows the gizmo at the panel's refresh rate: wait for the one of its last position.
