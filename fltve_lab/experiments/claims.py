@@ -179,19 +179,29 @@ def _claim_limits_other(runs: dict[str, RunResult], overshoot: dict) -> Claim:
     )
 
 
-def _claim_posture(runs: dict[str, RunResult], algorithm: str) -> Claim:
-    """FLTVE (18) keeps Σq (worst drift < 1e-8 rad); the conventional (19) does not (least drift > 1e-3 rad)."""
-    drifts = _per_dt(runs, algorithm, "max_posture_drift")
-    fltve = algorithm == "fltve"
-    drift = max(drifts.values()) if fltve else min(drifts.values())
+def _claim_posture(runs: dict[str, RunResult]) -> Claim:
+    drifts = _per_dt(runs, "fltve", "max_posture_drift")
+    worst = max(drifts.values())
     return Claim(
-        f"{algorithm}_posture",
-        "FLTVE (18) keeps the joint sum (last link's angle) invariant." if fltve
-        else "The conventional algorithm (19) fails to keep the joint sum invariant.",
+        "fltve_posture",
+        "FLTVE (18) keeps the joint sum (last link's angle) invariant.",
         "Sec. V, Fig. 3",
-        f"max |Σq(t_k) − Σq(t₀)| = {drift:.1e} rad (worst over ι = 0.1, 0.01, 0.001 s)." if fltve
-        else f"max |Σq(t_k) − Σq(t₀)| = {drift:.2f} rad or more (ι = 0.1, 0.01, 0.001 s).",
-        "holds" if (drift < 1e-8 if fltve else drift > 1e-3) else "does not hold",
+        f"max |Σq(t_k) − Σq(t₀)| = {worst:.1e} rad (worst over ι = 0.1, 0.01, 0.001 s).",
+        "holds" if worst < 1e-8 else "does not hold",
+        "",
+        {"drift_at_" + k: v for k, v in drifts.items()},
+    )
+
+
+def _claim_conventional_posture(runs: dict[str, RunResult]) -> Claim:
+    drifts = _per_dt(runs, "conventional", "max_posture_drift")
+    least = min(drifts.values())
+    return Claim(
+        "conventional_posture",
+        "The conventional algorithm (19) fails to keep the joint sum invariant.",
+        "Sec. V, Fig. 3",
+        f"max |Σq(t_k) − Σq(t₀)| = {least:.2f} rad or more (ι = 0.1, 0.01, 0.001 s).",
+        "holds" if least > 1e-3 else "does not hold",
         "",
         {"drift_at_" + k: v for k, v in drifts.items()},
     )
@@ -252,7 +262,7 @@ def build_claims(runs: dict[str, RunResult], overshoot: dict) -> list[Claim]:
         _claim_similar(runs),
         _claim_limits_fig2(runs),
         _claim_limits_other(runs, overshoot),
-        _claim_posture(runs, "fltve"),
-        _claim_posture(runs, "conventional"),
+        _claim_posture(runs),
+        _claim_conventional_posture(runs),
         _claim_conventional_limits(runs),
     ]
