@@ -100,7 +100,7 @@ class StepEngine:
         self.inc = arrays.increment
         self.measured = arrays.measured
         self.nu_disturbance = arrays.nu_disturbance
-        self.home = arrays.home  # q(t₀): set by FltveEngine._sync_home
+        self.home = arrays.home  # the home posture (q(t₀) unless given): set by FltveEngine._sync_home
         self.pull = arrays.pull
         self._home_set = False
         self._band_mode = 0
@@ -199,7 +199,7 @@ class FltveEngine(StepEngine):
         super().__init__(kinematics, formula, startup, task_rows=0)
 
     def _sync_home(self, controller: "FltveController") -> None:
-        """q(t₀) of the repeatable variant into the state (fixed: only a rebuilt state needs it again)."""
+        """The repeatable variant's home posture into the state (fixed: only a rebuilt state needs it again)."""
         if not self._home_set:
             self.home[:] = controller.home
             self._home_set = True
@@ -262,7 +262,7 @@ class FltveEngine(StepEngine):
         self._task_source = task if (task is None or type(task) is PostureTask) else _UNSET
 
     def sync(self, controller: "FltveController") -> None:
-        """The controller's settings at t_k into the state: task, band, q(t₀), disturbance, flags."""
+        """The controller's settings at t_k into the state: task, band, home posture, disturbance, flags."""
         t = controller.time
         # Task first: a change in its row count rebuilds the state (and forgets the band).
         self._sync_task(controller, controller.task, t)
