@@ -54,10 +54,10 @@ from pink.limits import Limit
 from pink.tasks import LinearHolonomicTask, Task
 
 from fltve_lab.control.controllers import QP_BACKENDS, MultistepController, _check_positive, _joint_vector
+from fltve_lab.control.step_engine import IncrementEngine
 from fltve_lab.model.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, QpFailure, check_choice
 from fltve_lab.formulas import EULER
-from fltve_lab.control.increment_step import IncrementEngine
 from fltve_lab.model.kinematics import Kinematics, PlanarArm, UrdfKinematics, planar_urdf
 from fltve_lab.model.limits import JointLimits
 from fltve_lab.model.tasks import LinearTask

@@ -1,4 +1,4 @@
-"""The step of FltveController (18) and ConventionalController (19): its explicit state and its one call.
+"""The step of every multistep controller: its explicit state and its one call.
 
 A :class:`StepEngine` is owned by its controller and holds the whole state of the step, one
 :class:`~fltve_lab.numerics.state.StepState` (the history z_k, z_{k−1}, …, the path samples of
@@ -23,10 +23,14 @@ What runs compiled, and what is evaluated in Python before the call:
   fallback rule; when it falls back (cond(S) > 1e6, a joint with both slacks at zero), and on
   every step with ``solver="pinv"``, the increment is the literal pseudo-inverse of W
   (:func:`~fltve_lab.model.solvers.min_norm_pinv`; ``lstsq`` for (19)) and the kernel commits it.
+
+A controller whose increment comes from a library (pink's QP, :mod:`fltve_lab.control.qp_ik`)
+owns an :class:`IncrementEngine`: the same state, checks and commit around a Python increment.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import cache
 from typing import TYPE_CHECKING
 
@@ -41,7 +45,7 @@ from fltve_lab.model.solvers import assemble_w, min_norm_pinv
 from fltve_lab.model.tasks import PostureTask
 from fltve_lab.numerics import status as S
 from fltve_lab.numerics._jit import specialisation
-from fltve_lab.numerics.multistep import commit
+from fltve_lab.numerics.multistep import backward_difference, commit
 from fltve_lab.numerics.state import STEP_STATE_TYPE, StepState, new_step_state, set_step_counters, set_step_settings, step_counters
 from fltve_lab.numerics.status import EXPLOSION_LIMIT, MAX_STEP_CHANGE
 from fltve_lab.numerics.step import conventional_step, fltve_step
@@ -49,7 +53,10 @@ from fltve_lab.numerics.step import conventional_step, fltve_step
 if TYPE_CHECKING:  # pragma: no cover - annotations only: the controllers import this module
     from fltve_lab.control.controllers import ConventionalController, FltveController, MultistepController
 
-__all__ = ["StepEngine", "FltveEngine", "ConventionalEngine", "divergence_reason", "EXPLOSION_LIMIT", "MAX_STEP_CHANGE"]
+__all__ = [
+    "StepEngine", "FltveEngine", "ConventionalEngine", "IncrementEngine", "divergence_reason", "EXPLOSION_LIMIT",
+    "MAX_STEP_CHANGE",
+]
 
 
 class StepEngine:
@@ -187,11 +194,26 @@ class StepEngine:
         self.inc[:] = increment
         return commit(self.state, target)
 
+    def step(self, controller: "MultistepController", target) -> np.ndarray:
+        """One step of (18) or (19); see :meth:`MultistepController.step` for the contract.
+
+        Where the kernel falls back, the increment is :meth:`_fallback`'s and the kernel commits
+        it; a LinAlgError there becomes the controller's DivergenceError.
+        """
+        target = self._target(controller, target)
+        self.sync(controller)
+        position, jacobian = (None, None) if self.planar else self._kinematics()
+        status = _compiled(self.kernel, self.planar)(self.state, target, position, jacobian, controller.gain, controller.dt)
+        if status == S.FALLBACK:
+            status = self._commit_increment(controller, target, self._fallback())
+        return self._finish(controller, status, target)
+
 
 class FltveEngine(StepEngine):
     """The compiled step of algorithm (18) for one :class:`FltveController`."""
 
     width_factor = 3
+    kernel = staticmethod(fltve_step)
 
     def __init__(self, kinematics: Kinematics, formula: Formula, startup: str):
         self._limits_source: tuple | None = None
@@ -219,13 +241,8 @@ class FltveEngine(StepEngine):
             self._limits_source = source
             return
         self._limits_source = None
-        lower, upper = limits.bounds(t)
-        lower_rate, upper_rate = limits.rates(t)
-        band = self.band
-        band[0] = lower
-        band[1] = upper
-        band[2] = lower_rate
-        band[3] = upper_rate
+        for row, values in enumerate((*limits.bounds(t), *limits.rates(t))):  # q⁻, q⁺, q̇⁻, q̇⁺
+            self.band[row] = values
         self._set_band_mode(1)
 
     def _set_band_mode(self, mode: int) -> None:
@@ -255,9 +272,7 @@ class FltveEngine(StepEngine):
             self._limits_source = None
         if matrices is not None:
             a, b, d = matrices
-            self.task_block[:, :n] = a
-            self.task_block[:, n : 2 * n] = b
-            self.task_block[:, 2 * n] = d
+            self.task_block[:] = np.hstack([a, b, d[:, None]])  # rows [A | B | d]
         # Only tasks known to be constant are cached; any other is asked again every step.
         self._task_source = task if (task is None or type(task) is PostureTask) else _UNSET
 
@@ -271,50 +286,73 @@ class FltveEngine(StepEngine):
         self._disturb(controller, t)
         self._sync_settings(controller.home_gain, controller.solver == "pinv")
 
-    def step(self, controller: "FltveController", target) -> np.ndarray:
-        """One step of (18); see :meth:`MultistepController.step` for the contract."""
-        target = self._target(controller, target)
-        self.sync(controller)
-        t = controller.time
-        position, jacobian = (None, None) if self.planar else self._kinematics()
-        status = _compiled(fltve_step, self.planar)(self.state, target, position, jacobian, controller.gain, controller.dt)
-        if status == S.FALLBACK:
-            n = self.n
-            gamma, theta = self.hist[0, n : 2 * n], self.hist[0, 2 * n :]
-            try:
-                increment = min_norm_pinv(assemble_w(self.c_rows, gamma, theta), self.nu)
-                increment[:n] += self.pull  # nu holds ν̃ − W ι ż_b, pull p (zero when c = 0)
-            except np.linalg.LinAlgError as error:
-                raise DivergenceError(controller.step_index, t, f"linear algebra failed: {error}") from error
-            status = self._commit_increment(controller, target, increment)
-        return self._finish(controller, status, target)
+    def _fallback(self) -> np.ndarray:
+        """The increment by the literal pinv of W as printed in (9), the pull added back."""
+        n = self.n
+        increment = min_norm_pinv(assemble_w(self.c_rows, self.hist[0, n : 2 * n], self.hist[0, 2 * n :]), self.nu)
+        increment[:n] += self.pull  # nu holds ν̃ − W ι ż_b, pull p (zero when c = 0)
+        return increment
 
 
 class ConventionalEngine(StepEngine):
     """The compiled step of algorithm (19) for one :class:`ConventionalController`."""
 
     width_factor = 1
+    kernel = staticmethod(conventional_step)
 
     def sync(self, controller: "ConventionalController") -> None:
         """The controller's disturbance at t_k into the state."""
         self._disturb(controller, controller.time)
         self._sync_settings(0.0, False)
 
-    def step(self, controller: "ConventionalController", target) -> np.ndarray:
-        """One step of (19); see :meth:`MultistepController.step` for the contract."""
+    def _fallback(self) -> np.ndarray:
+        """J⁺ ν̃ of (19) by least squares."""
+        return np.linalg.lstsq(self.c_rows.copy(), self.nu[: self.m].copy(), rcond=None)[0]
+
+
+Increment = Callable[[np.ndarray, float, np.ndarray, np.ndarray], np.ndarray]
+"""increment(z_k as measured, t_k, l_d(t_k), l̇_d(t_k)) → ι ż_k."""
+
+
+class IncrementEngine(StepEngine):
+    """The step of a controller whose increment ι ż_k comes from a library, in Python (QP IK on pink).
+
+    The same step state, priming, online l̇_d, multistep update, divergence checks and messages
+    as the compiled steps (:func:`fltve_lab.numerics.multistep.commit`), with ``increment``
+    called every step.
+
+    Args:
+        kinematics: The arm (only its sizes are used here).
+        formula: The multistep formula.
+        startup: "rest" or "euler".
+        dt: Sampling gap ι in seconds (for the backward difference).
+        increment: The controller's ι ż_k (see :data:`Increment`).
+    """
+
+    def __init__(self, kinematics: Kinematics, formula: Formula, startup: str, dt: float, increment: Increment):
+        self.dt = float(dt)
+        self.increment = increment
+        super().__init__(kinematics, formula, startup)
+        self.planar = False  # the increment is Python: never a compiled whole-run loop
+
+    def target_rate(self, target: np.ndarray) -> np.ndarray:
+        """l̇_d(t_k) by the paper's backward difference, were ``target`` = l_d(t_k) the next sample."""
+        rate = np.empty(self.m)
+        backward_difference(target, self.samples.reshape(-1), step_counters(self.state)[1], self.dt, rate)
+        return rate
+
+    def step(self, controller: "MultistepController", target) -> np.ndarray:
+        """One step of the formula with the controller's increment; returns q(t_{k+1})."""
         target = self._target(controller, target)
-        self.sync(controller)
-        position, jacobian = (None, None) if self.planar else self._kinematics()
-        status = _compiled(conventional_step, self.planar)(
-            self.state, target, position, jacobian, controller.gain, controller.dt
-        )
-        if status == S.FALLBACK:
-            try:
-                increment = np.linalg.lstsq(self.c_rows.copy(), self.nu[: self.m].copy(), rcond=None)[0]
-            except np.linalg.LinAlgError as error:
-                raise DivergenceError(controller.step_index, controller.time, f"linear algebra failed: {error}") from error
-            status = self._commit_increment(controller, target, increment)
-        return self._finish(controller, status, target)
+        if not np.all(np.isfinite(target)):
+            raise DivergenceError(controller.step_index, controller.time, f"desired point is not {self.m} finite numbers")
+        measured = self.hist[0].copy()
+        disturbance = controller.disturbance
+        if disturbance is not None and disturbance.joint_noise_std != 0:
+            measured[: self.n] = disturbance.measure(measured[: self.n])
+        with np.errstate(all="ignore"):
+            increment = self.increment(measured, controller.time, target, self.target_rate(target))
+        return self._finish(controller, self._commit_increment(controller, target, increment), target)
 
 
 @cache
