@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from fltve_lab.errors import ConfigurationError, FrameNotFound, RobotError
-from fltve_lab.model.urdf_safety import check_urdf_text
+from fltve_lab.model.urdf_safety import check_urdf_text, read_urdf_file
 from fltve_lab.numerics.planar import planar_kinematics, planar_positions
 
 _AXES = "xyz"
@@ -187,8 +187,8 @@ class UrdfKinematics:
     evaluates kinematics beside the engine (e.g. for display) needs its own instance.
 
     Args:
-        urdf: URDF text, or a path to a ``.urdf`` file. The text is checked by
-            :func:`fltve_lab.model.urdf_safety.check_urdf_text` first; meshes are never read.
+        urdf: URDF text, or a path to a ``.urdf`` file. Checked by :mod:`fltve_lab.model.urdf_safety`
+            first (a file by ``read_urdf_file``, mesh paths included); no mesh is parsed.
         ee_frame: Name of the end-effector frame (a link or joint name of the URDF).
         axes: Tracked world axes, a non-empty subset of "xyz" in order.
 
@@ -210,7 +210,8 @@ class UrdfKinematics:
 
     def __init__(self, urdf: str | Path, ee_frame: str, axes: str = "xy"):
         self._axes = parse_axes(axes)
-        full = build_model(_read_urdf(urdf))
+        is_path = isinstance(urdf, Path) or "<" not in urdf
+        full = build_model(read_urdf_file(urdf) if is_path else urdf)
         if not full.existFrame(ee_frame):
             raise FrameNotFound(ee_frame, [frame.name for frame in full.frames])
         self.model, self.locked_joints = _reduce_to_chain(full, ee_frame)
@@ -370,17 +371,6 @@ def build_model(text: str) -> pin.Model:
     except (ValueError, RuntimeError) as err:
         lines = str(err).strip().splitlines() or [type(err).__name__]
         raise RobotError(f"URDF could not be built into a pinocchio model: {lines[0]}") from None
-
-
-def _read_urdf(urdf: str | Path) -> str:
-    """URDF text from text or a file path."""
-    if isinstance(urdf, Path) or (isinstance(urdf, str) and "<" not in urdf):
-        path = Path(urdf)
-        try:
-            return path.read_text(encoding="utf-8-sig")
-        except (OSError, UnicodeDecodeError) as err:
-            raise RobotError(f"cannot read URDF file {path}: {err}") from None
-    return urdf
 
 
 def _rest_value(model: pin.Model, joint) -> float:
