@@ -292,14 +292,16 @@ def _fail(path):
 @pytest.mark.parametrize("parallel", [True, False])
 def test_background_figures_write_their_files_or_fail_loudly(tmp_path, monkeypatch, parallel):
     """Forked or not, the jobs' files appear; a failing job raises in the caller, not silently in a child."""
+    from fltve_lab.experiments.forked import ForkedCall
+
     monkeypatch.setattr(experiments.figures, "PARALLEL_FIGURES", parallel)
-    done = []
-    background = experiments.figures.BackgroundFigures({"fig1": _write("one"), "fig2": _write("two")}, tmp_path)
-    assert (background.process is not None) == experiments.figures.can_fork()
-    figures = background.result(lambda: done.append(1))
+    jobs = {"fig1": _write("one"), "fig2": _write("two")}
+    fork = experiments.figures.can_fork()
+    background = ForkedCall(lambda: experiments.figures.render_figures(jobs, tmp_path), parallel=fork)
+    assert (background.process is not None) == fork
+    figures = background.result()
     assert {k: p.read_text() for k, p in figures.items()} == {"fig1": "one", "fig2": "two"}
-    assert len(done) == 2
-    failing = experiments.figures.BackgroundFigures({"fig1": _fail}, tmp_path)
+    failing = ForkedCall(lambda: experiments.figures.render_figures({"fig1": _fail}, tmp_path), parallel=fork)
     with pytest.raises(RuntimeError, match="cannot draw fig1_arm.png"):
         failing.result()
     failing.close()

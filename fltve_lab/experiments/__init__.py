@@ -43,9 +43,7 @@ from fltve_lab.experiments.common import (  # the public settings and records, r
     FIGURE_NAMES, FORMULA_DTS, FORMULA_DURATION, FORMULA_NAMES, JOINT_NOISE_LEVELS, NU_NOISE_LEVELS, PAPER_DTS,
     QUICK_DURATION, REFERENCE_TOLERANCE, Claim, Progress, ReproduceResult, fit_order, one_task, run_key,
 )
-from fltve_lab.experiments.figures import (
-    BackgroundFigures, _paper_figure_jobs, _render, can_fork, plot_formula_orders, plot_robustness,
-)
+from fltve_lab.experiments.figures import _paper_figure_jobs, can_fork, plot_formula_orders, plot_robustness, render_figures
 from fltve_lab.experiments.long_runs import long_run_study, plot_long_runs
 from fltve_lab.experiments.forked import ForkedCall
 from fltve_lab.experiments.qp import plot_qp_comparison, qp_runs, qp_summary
@@ -99,7 +97,8 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
 
     if progress is not None:
         progress("figures", 0, total_figures)
-    background = BackgroundFigures(_paper_figure_jobs(dict(runs), robot), out_dir)
+    paper_jobs = _paper_figure_jobs(dict(runs), robot)  # Figs. 1–4 in a child while the runs go on
+    background = ForkedCall(lambda: render_figures(paper_jobs, out_dir), parallel=can_fork())
     try:
         runs.update(_extra_runs(quick, robot, progress))
         overshoot, consistent = _overshoot_diagnostics(runs[run_key("fltve", 0.1)], robot, progress)
@@ -125,8 +124,10 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
             "fig7": lambda path: plot_long_runs(long_summary, path),
             "fig8": lambda path: plot_qp_comparison(runs, versus_qp, path),
         }
-        figures = _render(studies, out_dir, figure_done)
-        figures = {**background.result(figure_done), **figures}
+        figures = render_figures(studies, out_dir, figure_done)
+        figures = {**background.result(lambda: render_figures(paper_jobs, out_dir, figure_done)), **figures}
+        if progress is not None:
+            progress("figures", total_figures, total_figures)  # a child's figures are reported here
     finally:
         background.close()
         background_qp.close()

@@ -1,4 +1,4 @@
-"""The figures of ``fltve-lab reproduce`` (Figs. 1–6) and their background rendering."""
+"""The figures of ``fltve-lab reproduce`` (Figs. 1–6); Figs. 1–4 render in a forked child where :func:`can_fork`."""
 
 from __future__ import annotations
 
@@ -16,7 +16,6 @@ from fltve_lab.experiments.common import (
     ALGORITHM_LABELS, COLORS, FIGURE_DT, FIGURE_NAMES, FORMULA_COLORS, FORMULA_NAMES,
     MAX_PLOT_POINTS, PAPER_DTS, PAPER_STEADY_ERRORS, run_key,
 )
-from fltve_lab.experiments.forked import ForkedCall
 from fltve_lab.model.robots import Robot
 from fltve_lab.run.results import RunResult
 
@@ -258,7 +257,8 @@ def _paper_figure_jobs(runs: dict[str, RunResult], robot: Robot) -> dict[str, Fi
     }
 
 
-def _render(jobs: dict[str, FigureJob], out_dir: Path, on_done: Callable[[], None] | None = None) -> dict[str, Path]:
+def render_figures(jobs: dict[str, FigureJob], out_dir: Path, on_done: Callable[[], None] | None = None) -> dict[str, Path]:
+    """Each job's figure into ``out_dir`` under its :data:`FIGURE_NAMES` file, ``on_done()`` after each."""
     figures = {}
     for key, job in jobs.items():
         figures[key] = job(out_dir / FIGURE_NAMES[key])
@@ -275,34 +275,3 @@ def can_fork() -> bool:
         and "fork" in multiprocessing.get_all_start_methods()
         and (os.cpu_count() or 1) > 1
     )
-
-
-class BackgroundFigures:
-    """Figures rendered in a forked child process (:class:`fltve_lab.experiments.forked.ForkedCall`) while
-    this one goes on simulating; where fork is unavailable (or the child fails) they are
-    rendered here, in :meth:`result`.
-    """
-
-    def __init__(self, jobs: dict[str, FigureJob], out_dir: Path):
-        self.jobs = jobs
-        self.out_dir = out_dir
-        self._call = ForkedCall(lambda: _render(jobs, out_dir), parallel=can_fork())
-
-    @property
-    def process(self):
-        """The child process, or None."""
-        return self._call.process
-
-    def result(self, on_done: Callable[[], None] | None = None) -> dict[str, Path]:
-        """Wait for the child and return its figures (rendering them here if it could not)."""
-        ok, figures = self._call.forked_result()
-        if not ok:
-            return _render(self.jobs, self.out_dir, on_done)
-        for _ in figures:
-            if on_done is not None:
-                on_done()
-        return figures
-
-    def close(self) -> None:
-        """Join the child (terminating it if this process is leaving early)."""
-        self._call.close()
