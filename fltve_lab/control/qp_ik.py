@@ -355,15 +355,11 @@ class QpIkController(MultistepController):
             (constraints if self.task_as == "constraint" else tasks).append(self._holonomic)
         return self.configuration(q), tasks, constraints
 
-    def qp_problem(self, state: np.ndarray, t: float, target: np.ndarray, target_rate: np.ndarray) -> qpsolvers.Problem:
-        """The QP of one step (pink's ``build_ik``), in Δq = ι q̇, for inspection and tests."""
-        configuration, tasks, constraints = self.prepare(state, t, target, target_rate)
-        return build_ik(configuration, tasks, self.dt, damping=self.damping, limits=[self.band], constraints=constraints or None)
-
     def next_problem(self, target: np.ndarray) -> qpsolvers.Problem:
-        """The QP the next :meth:`step` towards l_d(t_k) = ``target`` will solve (Δq = ι q̇)."""
+        """The QP (pink's ``build_ik``, in Δq = ι q̇) the next :meth:`step` towards l_d(t_k) = ``target`` will solve."""
         target = np.asarray(target, dtype=float)
-        return self.qp_problem(self.state, self.time, target, self.engine.target_rate(target))
+        configuration, tasks, constraints = self.prepare(self.state, self.time, target, self.engine.target_rate(target))
+        return build_ik(configuration, tasks, self.dt, damping=self.damping, limits=[self.band], constraints=constraints or None)
 
     def _check_unique(self, configuration: Configuration, tasks: list, constraints: list, t: float) -> None:
         """Refuse a singular QP: a step that is not unique (the cost is flat along some Δq).
