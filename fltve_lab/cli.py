@@ -124,10 +124,13 @@ def _config_from(args: argparse.Namespace):
         gain = args.lam * args.dt
     else:
         gain = _DEFAULT.gain if args.h is None else args.h
-    # every flag but --h/--lam and --nu-periodic is stored under its RunConfig field's name
-    settings = {f.name: getattr(args, f.name) for f in fields(RunConfig) if f.name in vars(args)}
     amplitude, period = args.nu_periodic
-    return RunConfig(**settings, gain=gain, nu_periodic_amplitude=amplitude, nu_periodic_period=period)
+    return RunConfig(**_settings(args), gain=gain, nu_periodic_amplitude=amplitude, nu_periodic_period=period)
+
+
+def _settings(args: argparse.Namespace, grid: tuple[str, ...] = ()) -> dict:
+    """The flags stored under their RunConfig field's name (every one but --h/--lam, --nu-periodic), less ``grid``."""
+    return {f.name: getattr(args, f.name) for f in fields(RunConfig) if f.name in vars(args) and f.name not in grid}
 
 
 def _warn_if_unstable(config) -> None:
@@ -200,11 +203,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     check_output_folder(args.out)
 
-    base = RunConfig(
-        robot=args.robot, ee_frame=args.ee_frame, path=args.path, duration=args.duration,
-        q0=tuple(args.q0) if args.q0 is not None else None, startup=args.startup, formula=args.formula,
-        limits=args.limits, dt=args.dt[0], qp_backend=args.qp_backend,
-    )
+    # the grid's own flags take lists; the cells get their values from run_sweep
+    base = RunConfig(**_settings(args, grid=("algorithm", "dt", "posture", "width_deg", "home_gain")), dt=args.dt[0])
     postures = tuple(value == "on" for value in args.posture)
     progress, update = progress_reporter(f"{args.prog}")
     with progress:
