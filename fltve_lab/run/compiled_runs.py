@@ -19,7 +19,6 @@ import numpy as np
 
 from fltve_lab.control.step_engine import ConventionalEngine, FltveEngine
 from fltve_lab.errors import DivergenceError
-from fltve_lab.model.kinematics import PlanarArm
 from fltve_lab.model.limits import ConstantBand
 from fltve_lab.model.paths import CirclePath, PaperPath
 from fltve_lab.model.tasks import PostureTask
@@ -182,24 +181,18 @@ def run_simulate_loop(
 def continuous_rate_function(system: "ContinuousSystem") -> "Callable[[float, np.ndarray], np.ndarray] | None":
     """A compiled ``rate(t, z)`` for a :class:`~fltve_lab.run.reference.ContinuousSystem`, or None.
 
-    Covered: a planar arm, a :class:`~fltve_lab.model.limits.ConstantBand`, no task or a
-    :class:`~fltve_lab.model.tasks.PostureTask`, the structured solver. It evaluates l_d and l̇_d
-    with the operations of ``system.nu`` (``path.position``, :func:`fltve_lab.run.reference.path_rate`) and
-    falls back to ``system.rate`` (the literal pinv) where the Schur complement does. The
-    path must be one :func:`planar_path` knows (paper, circle).
+    Covered: what :func:`compiled_engine` covers (a planar arm, a
+    :class:`~fltve_lab.model.limits.ConstantBand`, no task or a :class:`~fltve_lab.model.tasks.PostureTask`,
+    the structured solver) on a path :func:`planar_path` knows (paper, circle). It evaluates l_d
+    and l̇_d with the operations of ``system.nu`` (``path.position``, :func:`fltve_lab.run.reference.path_rate`)
+    and falls back to ``system.rate`` (the literal pinv) where the Schur complement does.
     The result equals ``system.rate`` to rounding (the kernels agree with numpy to ~1e-15).
     """
     controller = system.controller
-    kinematics = controller.kinematics
-    if type(kinematics) is not PlanarArm or kinematics.task_dim != 2:
-        return None
-    if type(controller.limits) is not ConstantBand or controller.solver != "structured":
-        return None
-    if not (controller.task is None or type(controller.task) is PostureTask):
-        return None
     planar = planar_path(system.path, 2)
-    if planar is None:
+    if compiled_engine(controller) is None or planar is None:
         return None
+    kinematics = controller.kinematics
     n = kinematics.n_joints
     j = 0 if controller.task is None else 1
     state = new_step_state(n, 2, j, 1, 3 * n, 0)
