@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import fields
@@ -25,7 +26,6 @@ from fltve_lab.model.robots import ROBOT_CHOICES, load_robot
 from fltve_lab.model.tasks import TASK_CHOICES
 from fltve_lab.control.controllers import QP_BACKENDS, SOLVERS, STARTUPS
 from fltve_lab.run.config import ALGORITHMS, RunConfig, build_controller, initial_joints
-from fltve_lab.run.outputs import check_output_file, check_output_folder
 from fltve_lab.run.progress import progress_reporter, stage_reporter
 from fltve_lab.run.results import save_trace
 from fltve_lab.run.simulate import check_memory, simulate
@@ -47,6 +47,29 @@ class _Parser(argparse.ArgumentParser):
 def _fail(prog: str, message: str, status: int = EXIT_BAD_INPUT) -> int:
     print(f"{prog}: error: {message}", file=sys.stderr)
     return status
+
+
+def _check_output_file(path: Path) -> None:
+    """`run --out`: a .csv or .npz file in an existing writable folder, not a folder itself."""
+    if path.suffix not in (".csv", ".npz"):
+        raise ConfigurationError(f"--out must end in .csv or .npz, got {path.name!r}")
+    if path.is_dir():
+        raise ConfigurationError(f"--out {path} is a folder; give a file name ending in .csv or .npz")
+    if not path.parent.is_dir():
+        raise ConfigurationError(f"--out {path}: folder {path.parent} does not exist; create it or choose an existing folder")
+    if not os.access(path.parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ConfigurationError(f"--out {path} is not writable; choose a file in a folder you can write to")
+
+
+def _check_output_folder(path: Path) -> None:
+    """`reproduce`/`sweep --out`: a writable folder, or one that can be created (its nearest existing parent is writable)."""
+    if path.exists() and not path.is_dir():
+        raise ConfigurationError(f"--out {path} exists and is not a folder; give a new or existing folder")
+    existing = next((candidate for candidate in (path, *path.parents) if candidate.exists()), Path("."))
+    if not existing.is_dir():
+        raise ConfigurationError(f"--out {path}: {existing} is a file, so the folder cannot be created; give another folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigurationError(f"--out {path}: {existing} is not writable; give a folder you can write to")
 
 
 def _add_base_arguments(parser: argparse.ArgumentParser) -> None:
@@ -144,7 +167,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     stdout carries exactly one JSON object whatever happens, and a divergence exits 1."""
     config = _config_from(args)
     if args.out is not None:
-        check_output_file(args.out)
+        _check_output_file(args.out)
     robot = load_robot(config.robot, config.ee_frame, config.axes)
     check_memory(config, robot, write_trace=args.out is not None)
     build_controller(config, robot, initial_joints(config, robot))  # robot-specific settings (task rows, q0)
@@ -192,7 +215,7 @@ def _cycle_line(result) -> str:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from fltve_lab.experiments import reproduce  # deferred: matplotlib and the figures cost ~2 s to import
 
-    check_output_folder(args.out)
+    _check_output_folder(args.out)
     progress, update = stage_reporter(args.prog)
     with progress:
         reproduce(Path(args.out), progress=update, quick=args.quick)
@@ -201,7 +224,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    check_output_folder(args.out)
+    _check_output_folder(args.out)
 
     # the grid's own flags take lists; the cells get their values from run_sweep
     base = RunConfig(**_settings(args, grid=("algorithm", "dt", "posture", "width_deg", "home_gain")), dt=args.dt[0])
