@@ -232,10 +232,8 @@ class FltveController(MultistepController):
     """The paper's FLTVE controller, algorithm (18), with z = [q; γ; θ].
 
     Args:
-        kinematics: The arm (f, J); m = ``kinematics.task_dim`` tracked axes.
+        kinematics, dt, gain, disturbance: As for :class:`MultistepController`.
         q0: q(t₀) in radians, shape (n,).
-        dt: Sampling gap ι in seconds.
-        gain: h = λι.
         limits: Joint bands q⁻(t), q⁺(t) (layers 2, 3).
         task: Layer-4 linear task A q̇ + B q = d, or None to switch it off.
         slack0: γ(t₀) = θ(t₀), scalar or shape (n,) (the paper uses 1).
@@ -244,7 +242,6 @@ class FltveController(MultistepController):
             or "pinv" (every step's increment by the literal SVD pseudo-inverse of (9), the
             reference; ν̃ and the multistep update are the same compiled code).
         startup: "rest" or "euler", see the module docstring.
-        disturbance: Measurement noise and disturbances on ν, or None.
         home_gain: c in 1/s of the pull toward q(t₀) (see the module docstring); 0 is the paper.
         home: The posture the pull goes toward, radians, shape (n,); None: q(t₀).
     """
@@ -359,13 +356,9 @@ class ConventionalController(MultistepController):
     """The conventional ZND controller, algorithm (19): tracking only, state q.
 
     Args:
-        kinematics: The arm (f, J).
+        kinematics, dt, gain, startup, disturbance: As for :class:`MultistepController`.
         q0: q(t₀) in radians, shape (n,).
-        dt: Sampling gap ι in seconds.
-        gain: h = λι.
         formula: Discretisation formula; (19)'s own by default.
-        startup: "rest" or "euler".
-        disturbance: Measurement noise and disturbances on ν, or None.
     """
 
     def __init__(

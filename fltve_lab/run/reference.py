@@ -153,10 +153,7 @@ def continuous_reference(
     Args:
         config: Run settings (FLTVE); ι and h only matter through λ = h/ι when ``lam`` is None.
         times: Increasing sample times t ≥ 0 in seconds, shape (T,).
-        lam: λ in 1/s; by default ``config.gain / config.dt``.
-        robot: A loaded robot (saves reloading).
-        slack0: γ(t₀) = θ(t₀).
-        path: A desired path to use instead of the configured one.
+        lam, robot, slack0, path: As for :class:`ContinuousSystem`.
         rtol: Relative tolerance of DOP853.
         atol: Absolute tolerance of DOP853.
 

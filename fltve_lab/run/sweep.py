@@ -59,20 +59,16 @@ CSV_COLUMNS = (
 
 @dataclass(frozen=True)
 class SweepCell:
-    """One grid cell: its settings and metrics (the definitions of :mod:`fltve_lab.run.simulate`).
+    """One grid cell: its settings and metrics (the definitions of :mod:`fltve_lab.run.results`).
 
     Attributes:
         config: The run's settings.
-        steps: Steps actually taken (K unless it diverged).
-        steady_error_median: Median of e_k over the last half of the steps, metres.
-        steady_error_max: Max of e_k over the last half, metres.
-        max_limit_violation: max_k,i max(q − q⁺, q⁻ − q), radians (> 0: left the band).
-        max_posture_drift: max_k |Σq(t_k) − Σq(t₀)|, radians.
+        steps, steady_error_median, steady_error_max, max_limit_violation, max_posture_drift: The
+            run's :class:`~fltve_lab.run.results.RunMetrics` (steps: K unless it diverged).
         fallback_steps: Steps whose W⁺ν took the pinv fallback (compiled engine only; −1 unknown).
         engine: "compiled" or "simulate".
         failure: None, or why the run stopped early.
-        cycles: Completed periods of the path (None: no period; :mod:`fltve_lab.run.cycles`).
-        cycle_change: ‖q(t_c) − q(t_c − P)‖_∞ over the last completed period, radians, or None.
+        cycles, cycle_change: The run's :class:`~fltve_lab.run.cycles.CycleMetrics`.
     """
 
     config: RunConfig
