@@ -346,11 +346,6 @@ class FltveController(MultistepController):
     def _new_engine(self) -> FltveEngine:
         return FltveEngine(self.kinematics, self.formula, self.startup)
 
-    @property
-    def literal_solver(self) -> bool:
-        """Whether each increment is the literal pinv of W (solver="pinv"), the reference."""
-        return self.solver == "pinv"
-
 
 class ConventionalController(MultistepController):
     """The conventional ZND controller, algorithm (19): tracking only, state q.

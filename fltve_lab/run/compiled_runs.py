@@ -82,7 +82,7 @@ def compiled_engine(controller: "MultistepController") -> "StepEngine | None":
     synchronisation before the loop holds for the whole run).
     """
     engine = controller.engine
-    if not engine.planar or getattr(controller, "literal_solver", False):
+    if not engine.planar or getattr(controller, "solver", None) == "pinv":  # pinv: every step literal
         return None
     disturbance = controller.disturbance
     if disturbance is not None and disturbance.active:
