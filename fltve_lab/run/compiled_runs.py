@@ -97,25 +97,6 @@ def compiled_engine(controller: "MultistepController") -> "StepEngine | None":
     return engine
 
 
-def step_and_record(
-    controller: "MultistepController", path: "Path", states: np.ndarray, desired: np.ndarray, k: int, dt: float
-) -> float:
-    """Step k of a run through the controller: z(t_{k+1}) into ``states``, l_d(t_{k+1}) into ``desired``.
-
-    Returns:
-        The wall time of the controller step alone, seconds.
-
-    Raises:
-        DivergenceError: The step failed; nothing was recorded.
-    """
-    started = time.perf_counter()
-    controller.step(desired[k])
-    elapsed = time.perf_counter() - started
-    states[k + 1] = controller.state
-    desired[k + 1] = path.position((k + 1) * dt)
-    return elapsed
-
-
 def run_simulate_loop(
     controller: "MultistepController",
     engine: "StepEngine | None",
@@ -166,11 +147,15 @@ def run_simulate_loop(
         if status != S.OK:
             # Per step, a fallback (pinv/lstsq) or a divergence: this one step through the controller,
             # which does the fallback or raises the DivergenceError with its message (nothing committed).
+            started = clock()
             try:
-                step_times[k] = step_and_record(controller, path, states, desired, k, dt)
+                controller.step(desired[k])
             except DivergenceError as error:
                 failure = str(error)
                 break
+            step_times[k] = clock() - started  # the controller step alone
+            states[k + 1] = controller.state
+            desired[k + 1] = path.position((k + 1) * dt)
             k += 1
         if progress is not None and k % report_every == 0:
             progress(k, steps)
