@@ -281,12 +281,8 @@ def resolve_resource(filename: str, folder: Path) -> Path:
 
 
 def filename_handler(folder: Path) -> Callable[[str], str]:
-    """A yourdfpy ``filename_handler`` that only ever returns paths inside ``folder``.
-
-    Use it when rendering a checked URDF, e.g.
-    ``yourdfpy.URDF.load(io.BytesIO(text.encode()), mesh_dir=str(folder),
-    filename_handler=filename_handler(folder))``; yourdfpy's default handler searches
-    parent folders for ``package://`` paths.
+    """A yourdfpy ``filename_handler`` that only ever returns paths inside ``folder`` (by
+    :func:`resolve_resource`; yourdfpy's default handler searches parent folders for ``package://`` paths).
 
     Args:
         folder: The robot's folder.
