@@ -54,13 +54,11 @@ def simulate(
 ) -> RunResult:
     """Run one experiment headless.
 
-    Two loops give the same result. The compiled loop (:func:`fltve_lab.run.compiled_runs.run_simulate_loop`)
-    runs the whole run in one numba call per progress chunk, through the very step kernels of the
-    controller's engine; it covers a planar arm (the literal solver aside) with the paper's path or
-    a circle, no disturbance, and for FLTVE a constant band with the posture task or none (both
-    algorithms, any formula and start-up). A step that needs the pinv/lstsq fallback or
-    diverges is run through ``controller.step`` (same fallback, same failure message at the same
-    step). Everything else runs the per-step Python loop around ``controller.step``.
+    Two loops give the same result (:func:`fltve_lab.run.compiled_runs.run_simulate_loop`): one numba
+    call per progress chunk through the very step kernels of the controller's engine, where
+    :func:`~fltve_lab.run.compiled_runs.compiled_engine` covers the settings (planar arms, the paper's
+    path or a circle, no disturbance, ...), with any fallback or failing step through
+    ``controller.step``; else the per-step Python loop around ``controller.step``.
 
     Timing: ``wall_s`` is the stepping alone (kernels are loaded before it). ``step_us`` is the
     median of the per-step costs: each step's own wall time in the per-step loop; in the compiled

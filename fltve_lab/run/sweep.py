@@ -7,12 +7,11 @@ FLTVE's repeatable variant is FLTVE's alone: the other algorithms run once, at c
 Each grid cell is one :class:`~fltve_lab.run.config.RunConfig` and gets the metrics of
 :func:`~fltve_lab.run.results.compute_metrics` (steady tracking error median/max over the last half,
 worst limit margin, posture drift), exactly as :func:`~fltve_lab.run.simulate.simulate` would report
-them. For a planar arm with the paper's path or a circle, a constant band, posture on/off and no
-disturbance, all cells run compiled and in parallel over the CPU cores
-(:func:`fltve_lab.numerics.loop.sweep_planar_fltve`, the one run loop in parallel); anything else (URDF robots, time-variant bands,
-other tasks, disturbances, solver="pinv") runs cell by cell through :func:`simulate`. A cell that
-diverges is re-run through :func:`simulate` so its metrics cover the steps it did take, and its
-``failure`` says when and why.
+them. The FLTVE cells simulate() would run compiled (:func:`fltve_lab.run.compiled_runs.compiled_engine`)
+on the paper's path or a circle run compiled and in parallel over the CPU cores
+(:func:`fltve_lab.numerics.loop.sweep_planar_fltve`, the one run loop in parallel); the others run
+cell by cell through :func:`simulate`. A cell that diverges is re-run through :func:`simulate` so
+its metrics cover the steps it did take, and its ``failure`` says when and why.
 
 Outputs: ``sweep.csv`` (one row per cell) and, per posture setting and ι, a heatmap PNG of the
 steady error (log10 m) and of the worst limit margin (rad; > 0 means a joint left its band) over
