@@ -33,25 +33,18 @@ def warmup() -> float:
     arm = PlanarArm([1.0, 1.0, 1.0])
     q0 = np.array([0.3, -0.4, 0.5])
     band = ConstantBand(q0, 0.2)
-    target = arm.position(q0)
-    for task in (PostureTask(), None):
-        FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=task).step(target)
-    ConventionalController(arm, q0, dt=0.01, gain=0.1).step(target)
-    _warm_compiled_loop(arm, q0, band, PostureTask())
-    _WARM = True
-    return time.perf_counter() - started
-
-
-def _warm_compiled_loop(arm, q0, band, task) -> None:
-    """One step of simulate()'s compiled loop for each algorithm (loads run_steps)."""
     path = PaperPath(arm.position(q0))
     planar = runs.planar_path(path, 2)
     for controller in (
-        FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=task),
+        FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=PostureTask()),
+        FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=None),
         ConventionalController(arm, q0, dt=0.01, gain=0.1),
     ):
-        engine = runs.compiled_engine(controller)
-        states = np.empty((2, controller.state.size))
-        desired = np.empty((2, 2))
-        states[0], desired[0] = controller.state, path.position(0.0)
-        runs.run_simulate_loop(controller, engine, path, planar, states, desired, 1)
+        # one step of simulate()'s loop per step (controller.step), one compiled (run_steps)
+        for engine in (None, runs.compiled_engine(controller)):
+            states = np.empty((2, controller.state.size))
+            desired = np.empty((2, 2))
+            states[0], desired[0] = controller.state, path.position(0.0)
+            runs.run_simulate_loop(controller, engine, path, planar, states, desired, 1)
+    _WARM = True
+    return time.perf_counter() - started
