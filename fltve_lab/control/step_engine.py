@@ -62,6 +62,9 @@ __all__ = [
 class StepEngine:
     """One controller's :class:`~fltve_lab.numerics.state.StepState` and the Python half of its step.
 
+    A compiled engine names its ``kernel`` (:mod:`fltve_lab.numerics.step`), ``sync`` (the
+    controller's settings into the state) and ``_fallback`` (the increment where the kernel falls back).
+
     Attributes:
         state: The StepState every kernel call receives (rebuilt when the task's row count changes).
         hist: Its history as a (p, width) numpy view, row 0 = z_k.
