@@ -16,7 +16,7 @@ from fltve_lab.numerics.status import EXPLODED, EXPLOSION_LIMIT, JUMPED, MAX_STE
 __all__ = ["backward_difference", "multistep_update", "shift_history", "commit"]
 
 
-@jit
+@jit(inline="always")
 def backward_difference(target, samples, count, dt, rate):
     """l̇_d(t_k) from l_d(t_k) = ``target`` and ``count`` past samples, as BackwardDifference.
 
@@ -70,7 +70,7 @@ def multistep_update(hist, width, increment, coef, n_past, new):
     return OK
 
 
-@jit
+@jit(inline="always")
 def shift_history(hist, width, p, new, samples, m, target):
     """z_{k+1} becomes row 0 of the history, l_d(t_k) the newest path sample."""
     for s in range(p - 1, 0, -1):

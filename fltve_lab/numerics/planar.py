@@ -42,7 +42,7 @@ class PlanarPath(NamedTuple):
     period: float
 
 
-@jit
+@jit(inline="always")
 def planar_kinematics(lengths, q, pos, c):
     """f(q) into ``pos`` and J(q) into the first 2n entries of ``c`` (2 × n flat) for a planar arm.
 
@@ -75,7 +75,7 @@ def planar_positions(lengths, qs, out):
         planar_kinematics(lengths, qs[k], out[k], c)
 
 
-@jit
+@jit(inline="always")
 def paper_curve(t):
     """The paper's Section V curve (u, v) at t seconds, as printed (sin(πt/8) twice, DESIGN.md)."""
     s8 = math.sin(math.pi * t / 8)
@@ -84,7 +84,7 @@ def paper_curve(t):
     return u, v
 
 
-@jit
+@jit(inline="always")
 def circle_curve(t, period):
     """A circle through its start, (cos φ − 1, sin φ) with φ = 2πt/P (t, P in seconds)."""
     phase = 2 * math.pi * t / period

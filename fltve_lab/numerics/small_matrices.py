@@ -141,7 +141,7 @@ def symmetric_extremes(s, r, work):
     return _jacobi_extremes(s, r, work)
 
 
-@jit
+@jit(inline="always")
 def certainly_well_conditioned(s, r, floor):
     """True only if the PSD matrix S (r ≤ 3, flat) surely has cond(S) ≤ limit/2 and λ_min ≥ 2 floor.
 
@@ -180,7 +180,7 @@ def symmetric_condition(s, r, work):
     return condition_ratio(largest, smallest)
 
 
-@jit
+@jit(inline="always")
 def lu_solve_inplace(s, r, rhs):
     """Solve S x = rhs (S r × r flat) by LU with partial pivoting, as LAPACK gesv; x overwrites rhs.
 
