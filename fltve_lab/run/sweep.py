@@ -35,10 +35,11 @@ from fltve_lab.control.controllers import check_home_gain
 from fltve_lab.run.cycles import path_period
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.formulas import get_formula
+from fltve_lab.model.kinematics import PlanarArm
 from fltve_lab.model.robots import Robot, load_robot
 from fltve_lab.numerics.loop import SUMMARY_FIELDS, sweep_planar_fltve
-from fltve_lab.run.compiled_runs import compiled_engine, planar_path
-from fltve_lab.run.config import ALGORITHMS, RunConfig, build_controller, build_path, initial_joints
+from fltve_lab.run.compiled_runs import planar_path
+from fltve_lab.run.config import ALGORITHMS, RunConfig, build_path, initial_joints
 from fltve_lab.run.simulate import simulate
 
 __all__ = ["SweepCell", "SweepResult", "run_sweep", "CSV_COLUMNS", "DEFAULT_GAINS", "DEFAULT_WIDTHS_DEG"]
@@ -132,9 +133,16 @@ def _positive_values(name: str, values: Sequence[float]) -> tuple[float, ...]:
     return values
 
 
-def _compilable(config: RunConfig, robot: Robot, q0: np.ndarray) -> bool:
-    """Whether an FLTVE cell runs in the compiled sweep: exactly when simulate() would run it compiled."""
-    return config.algorithm == "fltve" and compiled_engine(build_controller(config, robot, q0)) is not None
+def _compilable(config: RunConfig, robot: Robot) -> bool:
+    return (
+        isinstance(robot.kinematics, PlanarArm)
+        and config.algorithm == "fltve"
+        and config.limits == "constant"
+        and config.task_name in ("posture", "none")
+        and config.disturbance() is None
+        and config.solver == "structured"
+        and config.formula_name in ("paper", "conventional", "euler")
+    )
 
 
 def _simulate_cell(config: RunConfig, robot: Robot) -> SweepCell:
@@ -219,7 +227,7 @@ def run_sweep(
     q0 = initial_joints(base, robot)
 
     cells: list[SweepCell | None] = [None] * len(configs)
-    compiled = [i for i, c in enumerate(configs) if _compilable(c, robot, q0)]
+    compiled = [i for i, c in enumerate(configs) if _compilable(c, robot)]
     planar = planar_path(build_path(base, robot, q0), 2) if compiled else None
     period = path_period(build_path(base, robot, q0)) if compiled else None
     if planar is None:
