@@ -134,6 +134,8 @@ def _positive_values(name: str, values: Sequence[float]) -> tuple[float, ...]:
 
 
 def _compilable(config: RunConfig, robot: Robot) -> bool:
+    """The settings :func:`~fltve_lab.run.compiled_runs.compiled_engine` accepts, read off the config:
+    asking it of each cell's controller costs ~0.7 ms a cell, ~10 % of the sweep."""
     return (
         isinstance(robot.kinematics, PlanarArm)
         and config.algorithm == "fltve"
