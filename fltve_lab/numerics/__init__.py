@@ -18,6 +18,7 @@ Kernels are compiled on first use and cached on disk by numba (``cache=True``) i
 cache folder or ``NUMBA_CACHE_DIR``, never inside the installed package (see
 :mod:`fltve_lab.numerics._jit`). :func:`fltve_lab.run.warmup.warmup` compiles or loads them all.
 The small helpers a step calls once each (f and J, l̇_d, the history shift, the LU solve, the
-cheap condition bound, the path's curve) are ``inline="always"``: each call numba keeps costs a
-reference count per array it binds, and inlining them took 7 % off a sweep's CPU per step.
+cheap condition bound, l_d(t) and the loop's band check) are ``inline="always"``: each call numba
+keeps costs a reference count per array it binds, and inlining them took 10 % off a sweep's CPU
+per step (for ~15 % more compile time on first use).
 """

@@ -57,7 +57,7 @@ def _tracking_error(position, target):
     return math.sqrt((position[0] - target[0]) ** 2 + (position[1] - target[1]) ** 2)
 
 
-@jit
+@jit(inline="always")
 def _band_excursion(q, band, q_sum0):
     """max_i max(q − q⁺, q⁻ − q) of a constant band (centre, half width), and |Σq − Σq(t₀)|."""
     n = q.shape[0]

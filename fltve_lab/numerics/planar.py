@@ -91,7 +91,7 @@ def circle_curve(t, period):
     return math.cos(phase) - 1, math.sin(phase)
 
 
-@jit
+@jit(inline="always")
 def path_point(path, t, out):
     """l_d(t) of a :class:`PlanarPath` into ``out`` (shape (m,)), t in seconds."""
     m = out.shape[0]
