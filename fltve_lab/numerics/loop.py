@@ -92,7 +92,6 @@ def run_steps(state, conventional, gain, dt, path, first, stop, states, desired,
         cycle_period: The path's period P (s) for the cycle metrics of ``summary``: cycle c ends at
             step round(c P / ι), as :func:`fltve_lab.run.cycles.cycle_end_step`.
     """
-    numba.literally(conventional)  # one specialisation per algorithm: the other step is not compiled
     n = state.n
     width = state.width
     hist = state.history
