@@ -124,7 +124,9 @@ def test_json_of_a_good_run_has_the_same_keys_and_no_failure():
     summary = json.loads(done.stdout)
     assert set(summary) == SUMMARY_KEYS
     assert summary["failure"] is None and summary["steps"] == 100
-    assert done.stderr == ""  # a short run: no progress line
+    # nothing but progress lines: none on a warm cache, one ("1/100 steps") when the kernels
+    # compile first, as a line comes once 5 s have passed (LineProgress, tested on its clock)
+    assert message_lines(done.stderr) == [], done.stderr
 
 
 # Runs argv under an address-space limit and reports its peak RSS. Linux carries a process's peak
