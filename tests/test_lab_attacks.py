@@ -19,11 +19,12 @@ from fltve_lab.lab import export as export_module
 from fltve_lab.lab.app import serve
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import PATH_LABELS
-from fltve_lab.lab.inputs import LOG_EXCERPT, MAX_NOTIFICATIONS
+from fltve_lab.lab.inputs import MAX_NOTIFICATIONS
 from fltve_lab.lab.plots import ALL_JOINTS, joint_index
 from fltve_lab.lab.security import LOG_LINE_CHARS
 from fltve_lab.lab.server import LabServer
 from fltve_lab.lab.settings import LabSettings
+from fltve_lab.lab.text import LOG_EXCERPT
 from fltve_lab.model.robots import load_robot
 
 

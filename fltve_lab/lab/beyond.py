@@ -60,7 +60,7 @@ NOISE_INPUTS = {
     "nu_periodic_period": ("P, its period (s)", 0.1, 100.0, 0.1),
     "seed": ("Noise seed", 0, 2**31 - 1, 1),
 }
-"""Disturbance inputs: (label, min, max, step) per :data:`~fltve_lab.lab.settings.NOISE_FIELDS`."""
+"""Disturbance inputs: (label, min, max, step) per :data:`~fltve_lab.model.disturbances.DISTURBANCE_FIELDS`."""
 
 NOTE = (
     "<small>The paper's future work, on the core's building blocks. **Restart from q(t₀)**: robot, "

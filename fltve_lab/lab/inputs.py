@@ -15,7 +15,7 @@ before anything is applied (the narrowest place; viser offers no public validati
   bounded length, a button press;
 * a refused value changes nothing on the server: the sender alone is told (a notification)
   and its control is set back to the value in force, so no tab keeps showing it;
-* a log line quotes at most :data:`LOG_EXCERPT` characters of what was sent.
+* a log line quotes at most :data:`~fltve_lab.lab.text.LOG_EXCERPT` characters of what was sent.
 
 The checks are per control and per client (the refusal goes to the sender), so per-tab
 sessions can reuse them. :meth:`ClientInputs.in_flight` tells the display thread not to
@@ -46,16 +46,16 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any
 
 import viser
 from viser import _messages
 
 from fltve_lab.lab.security import HardeningError
-from fltve_lab.lab.text import LOG_EXCERPT, excerpt
+from fltve_lab.lab.text import excerpt
 
 __all__ = ["ClientInputs", "InputRefused", "assign", "check_value", "on_client_update", "show_in_force", "uuid_of",
-           "MAX_TEXT_CHARS", "LOG_EXCERPT"]
+           "MAX_TEXT_CHARS"]
 
 
 def uuid_of(handle: Any) -> str:
@@ -87,12 +87,6 @@ class InputRefused(ValueError):
     """A client's value for a control was refused; the message says why, in one line."""
 
 
-class Verdict(NamedTuple):
-    """An accepted value, normalised to the control's type and grid."""
-
-    value: Any
-
-
 def _number(value: object, label: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputRefused(f"{label}: expected a number, got {excerpt(value)}")
@@ -119,7 +113,7 @@ def _range(low: float | None, high: float | None) -> str:
     return f"[{'-∞' if low is None else f'{low:g}'}, {'∞' if high is None else f'{high:g}'}]"
 
 
-def check_value(handle: Any, value: object) -> Verdict:
+def check_value(handle: Any, value: object) -> Any:
     """Check one client value against the control ``handle`` (a viser GUI input handle).
 
     Args:
@@ -142,24 +136,24 @@ def check_value(handle: Any, value: object) -> Verdict:
         if not isinstance(value, str) or value not in options:
             shown = ", ".join(options[:12]) + (", …" if len(options) > 12 else "")
             raise InputRefused(f"{label}: {excerpt(value)} is not one of its options ({shown})")
-        return Verdict(value)
+        return value
     if isinstance(handle, viser.GuiButtonHandle):
         if value is not True:
             raise InputRefused(f"{label}: a button press is true, got {excerpt(value)}")
-        return Verdict(True)
+        return True
     if isinstance(handle, viser.GuiCheckboxHandle):
         if not isinstance(value, bool):
             raise InputRefused(f"{label}: expected true or false, got {excerpt(value)}")
-        return Verdict(value)
+        return value
     if isinstance(handle, viser.GuiTextHandle):
         if not isinstance(value, str):
             raise InputRefused(f"{label}: expected a text, got {excerpt(value)}")
-        return Verdict(value)
+        return value
     if isinstance(handle, (viser.GuiSliderHandle, viser.GuiNumberHandle)):
         number = _on_grid(_number(value, label), handle.min, handle.max, handle.step, label)
         if isinstance(current, int) and not isinstance(current, bool):
-            return Verdict(int(round(number)))
-        return Verdict(float(number))
+            return int(round(number))
+        return float(number)
     if isinstance(handle, (viser.GuiVector2Handle, viser.GuiVector3Handle, viser.GuiMultiSliderHandle)):
         if not isinstance(value, (list, tuple)) or len(value) != len(current):
             raise InputRefused(f"{label}: expected {len(current)} numbers, got {excerpt(value)}")
@@ -168,12 +162,12 @@ def check_value(handle: Any, value: object) -> Verdict:
         for index, item in enumerate(value):
             low, high, step = (b[index] if isinstance(b, tuple) else b for b in bounds)
             items.append(type(current[index])(_on_grid(_number(item, label), low, high, step, label)))
-        return Verdict(tuple(items))
+        return tuple(items)
     if isinstance(handle, (viser.GuiRgbHandle, viser.GuiRgbaHandle)):
         if (not isinstance(value, (list, tuple)) or len(value) != len(current)
                 or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in value)):
             raise InputRefused(f"{label}: expected {len(current)} integers in 0–255, got {excerpt(value)}")
-        return Verdict(tuple(value))
+        return tuple(value)
     raise InputRefused(f"{label}: this lab accepts no client value for a {type(handle).__name__}")
 
 
@@ -348,18 +342,18 @@ class ClientInputs:
                          f"only send its value, not {excerpt(fields)}")
             return
         try:
-            verdict = check_value(handle, updates["value"])
+            value = check_value(handle, updates["value"])
         except InputRefused as refusal:
             self._refuse(client_id, handle, "value", str(refusal))
             return
         impl = handle._impl
-        if impl.uuid in self._watched and (impl.is_button or verdict.value != impl.value) and impl.update_cb:
+        if impl.uuid in self._watched and (impl.is_button or value != impl.value) and impl.update_cb:
             with self._lock:
                 self._pending[impl.uuid] = (self._pending.get(impl.uuid, (0, 0.0))[0] + 1, self.clock())
         with self._lock:
             self._sequence += 1
-            self._accepted[impl.uuid] = (self._sequence, verdict.value)
-        await original(client_id, _messages.GuiUpdateMessage(message.uuid, {"value": verdict.value}))
+            self._accepted[impl.uuid] = (self._sequence, value)
+        await original(client_id, _messages.GuiUpdateMessage(message.uuid, {"value": value}))
 
     def _refuse(self, client_id: int, handle: Any, kind: str, reason: str) -> None:
         self.refusals[kind] += 1

@@ -23,10 +23,11 @@ from fltve_lab.errors import DivergenceError
 from fltve_lab.lab.arms import ARM_LABELS, MAX_BATCH, ArmRun, limit_tolerance
 from fltve_lab.lab.pacing import TICK_S
 from fltve_lab.lab.recorder import Recorder
-from fltve_lab.lab.settings import NOISE_FIELDS, TARGET_PATH, LabSettings
+from fltve_lab.lab.settings import TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import (
     REACH_FRACTION, LabSnapshot, RecordedRun, RobotView, TaskView, robot_view, task_view,
 )
+from fltve_lab.model.disturbances import DISTURBANCE_FIELDS
 from fltve_lab.model.kinematics import parse_axes
 from fltve_lab.model.limits import JointLimits
 from fltve_lab.model.paths import Path, TargetPath
@@ -76,7 +77,7 @@ def run_config(algorithm: str, settings: LabSettings, robot: Robot, path_scale: 
         ee_frame=robot.ee_frame,
         axes=robot.axes,
         path_scale=path_scale,
-        **{name: getattr(settings, name) for name in NOISE_FIELDS},
+        **{name: getattr(settings, name) for name in DISTURBANCE_FIELDS},
     )
 
 

@@ -1,8 +1,8 @@
 """What the user can set in the lab, validated once, as an immutable snapshot.
 
 GUI callbacks never touch a controller: they submit a new :class:`LabSettings` to the engine,
-which applies it between two steps. Which fields apply at once and which restart the run from
-q(t₀) is stated here once (:data:`LIVE_FIELDS`, :data:`RESTART_FIELDS`) and shown in the page.
+which applies it between two steps. Which fields restart the run from q(t₀) is stated here once
+(:data:`RESTART_FIELDS`); every other field applies at the next step.
 """
 
 from __future__ import annotations
@@ -22,13 +22,9 @@ __all__ = [
     "LAB_PATHS",
     "TARGET_PATH",
     "DT_CHOICES",
-    "LIVE_FIELDS",
     "RESTART_FIELDS",
-    "NOISE_FIELDS",
     "HOME_GAIN_MAX",
     "BASELINES",
-    "PLANAR_WIDTH_DEG",
-    "SPATIAL_WIDTH_DEG",
     "default_width_deg",
 ]
 
@@ -41,9 +37,6 @@ LAB_PATHS: tuple[str, ...] = tuple(dict.fromkeys((*PATH_CHOICES, TARGET_PATH)))
 DT_CHOICES: tuple[float, ...] = (0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
 """Sampling gaps ι (s) offered in the page; the paper uses 0.1, 0.01 and 0.001."""
 
-NOISE_FIELDS = DISTURBANCE_FIELDS
-"""Disturbance settings (:class:`fltve_lab.model.disturbances.DisturbanceSettings`); they apply at once."""
-
 BASELINES: dict[str, tuple[str, ...]] = {
     "conventional": ("conventional",),
     "qp": ("qp",),
@@ -52,30 +45,22 @@ BASELINES: dict[str, tuple[str, ...]] = {
 """The baseline(s) shown next to FLTVE: the paper's conventional (19), QP-based IK on pink
 (:mod:`fltve_lab.control.qp_ik`), or both; the value lists the controllers (``RunConfig.algorithm``)."""
 
-LIVE_FIELDS = ("lam", "posture", "task", "speed", "playing", "home_gain", *NOISE_FIELDS)
-"""Applied at the next step: λ (controller.gain = λι), the layer-4 task (controller.task),
-FLTVE's home gain (controller.home_gain), the disturbances (controller.disturbance, a fresh
-seeded one), playback."""
-
 HOME_GAIN_MAX = 2.0
 """Largest home gain c (1/s) the lab accepts: a fifth of the paper's λ = 10/s (the pull is meant
 to be slow beside the tracking; 0.1/s keeps the paper's band over 20 periods)."""
 
 RESTART_FIELDS = ("dt", "width_deg", "path", "robot", "limits", "formula", "baseline")
 """A change restarts every controller from q(t₀): ι, the limit width and shape, the path, the
-robot, FLTVE's formula, the baseline(s) (so all arms start together)."""
-
-PLANAR_WIDTH_DEG = 15.0
-"""Default band half width of a planar arm: the paper's π/12."""
-
-SPATIAL_WIDTH_DEG = 30.0
-"""Default band half width of a spatial arm: wide enough for the paper's path on arm7, panda,
-the UR arms, xarm7 and z1 with and without the posture task (measured, see the lab tests)."""
+robot, FLTVE's formula, the baseline(s) (so all arms start together). The other fields apply at
+the next step: λ (controller.gain = λι), the layer-4 task (controller.task), FLTVE's home gain
+(controller.home_gain), the disturbances (controller.disturbance, a fresh seeded one), playback."""
 
 
 def default_width_deg(planar: bool) -> float:
-    """The limit width (degrees) the lab starts a robot with: 15° planar, 30° spatial."""
-    return PLANAR_WIDTH_DEG if planar else SPATIAL_WIDTH_DEG
+    """The limit width (degrees) the lab starts a robot with: 15° planar (the paper's π/12), 30°
+    spatial (wide enough for the paper's path on arm7, panda, the UR arms, xarm7 and z1 with and
+    without the posture task; measured, see the lab tests)."""
+    return 15.0 if planar else 30.0
 
 
 @dataclass(frozen=True)
@@ -100,7 +85,7 @@ class LabSettings(DisturbanceSettings):
             (the conventional controller keeps its own (19)).
         joint_noise_std, nu_noise_std, nu_constant, nu_periodic_amplitude, nu_periodic_period,
             seed: σ_q, σ_ν, c, a, P and the seed of the noise, declared and checked by
-            :class:`~fltve_lab.model.disturbances.DisturbanceSettings` (:data:`NOISE_FIELDS`).
+            :class:`~fltve_lab.model.disturbances.DisturbanceSettings`.
         home_gain: c in 1/s of FLTVE's repeatable variant, pulling the self-motion toward q(t₀),
             in [0, :data:`HOME_GAIN_MAX`]; 0 is the paper's minimum-norm step.
         baseline: Which baseline(s) run next to FLTVE, a key of :data:`BASELINES`.
@@ -183,5 +168,5 @@ class LabSettings(DisturbanceSettings):
         return any(getattr(self, name) != getattr(other, name) for name in RESTART_FIELDS)
 
     def noise_changed(self, other: "LabSettings") -> bool:
-        """Whether going from ``self`` to ``other`` changes a :data:`NOISE_FIELDS` field."""
-        return any(getattr(self, name) != getattr(other, name) for name in NOISE_FIELDS)
+        """Whether going from ``self`` to ``other`` changes a disturbance field (``DISTURBANCE_FIELDS``)."""
+        return any(getattr(self, name) != getattr(other, name) for name in DISTURBANCE_FIELDS)
