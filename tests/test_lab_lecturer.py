@@ -156,7 +156,7 @@ def test_the_csv_settings_line_describes_the_lab_run(planar6):
 def test_the_camera_fits_every_point_inside_the_view_with_its_margin(aspect, planar):
     """camera_pose backs off just enough: every point projects within 1/1.1 of the half-view
     (a pinhole with the vertical fov and the canvas' aspect), and one point is on that margin."""
-    from fltve_lab.lab.camera import camera_pose
+    from fltve_lab.lab.layout import camera_pose
 
     rng = np.random.default_rng(7)
     points = rng.uniform(-3, 3, size=(40, 3)) + [5.0, 2.0, 0.0]

@@ -6,6 +6,13 @@ away. The paper's own path at ±15° with the posture task is such a feasible ca
 ±15° is not. Whenever FLTVE's run margin becomes positive the page says why and what would
 help (:func:`band_exit_advice`), and offers a preset of :data:`PRESETS`.
 
+A band lost after whole periods of a feasible path is another matter: FLTVE's minimum-norm steps
+are not repeatable, so the joints end elsewhere after every period (:mod:`fltve_lab.run.cycles`),
+and on the paper's path the band that held for 80 s is lost after about seven periods (6 minutes
+at speed 1). That is not the limit layers failing but the self-motion wandering; the remedy is
+the home gain c (``FltveController.home_gain``). Each arm records when FLTVE first leaves its
+band (:class:`BandLoss`); :func:`band_loss_notice` says why.
+
 Presets were measured with the core (``fltve-lab run --duration 120``, planar6, ι = 0.01 s,
 h = 0.1; worst margin max(q − q⁺, q⁻ − q) over the run, negative = inside):
 
@@ -27,7 +34,8 @@ from typing import NamedTuple
 from fltve_lab.lab.settings import TARGET_PATH, LabSettings
 from fltve_lab.lab.snapshot import LabSnapshot
 
-__all__ = ["Preset", "PRESETS", "band_exit_advice", "keep_h_lam"]
+__all__ = ["Preset", "PRESETS", "band_exit_advice", "keep_h_lam", "BandLoss", "band_loss_notice",
+           "SUGGESTED_HOME_GAIN"]
 
 
 class Preset(NamedTuple):
@@ -101,3 +109,42 @@ def keep_h_lam(h: float, dt: float, lam_range: tuple[float, float, float]) -> tu
     lam = low + step * round((h / dt - low) / step)
     clamped = min(max(lam, low), high)
     return float(clamped), clamped != lam or not math.isclose(lam, h / dt, rel_tol=1e-9)
+
+
+SUGGESTED_HOME_GAIN = 0.1
+"""c in 1/s the notice suggests: on the paper's settings it keeps the band over 20 periods."""
+
+
+class BandLoss(NamedTuple):
+    """When FLTVE first left its band.
+
+    Attributes:
+        time: Simulated time of the batch in which it happened, seconds.
+        cycles: Completed periods of the path by then (None: the path has no period).
+        cycle_change: ‖q(t_c) − q(t_c − P)‖_∞ of the last completed period, radians, or None.
+        home_gain: c in 1/s in force at that time.
+    """
+
+    time: float
+    cycles: int | None
+    cycle_change: float | None
+    home_gain: float
+
+
+def band_loss_notice(loss: BandLoss | None) -> str | None:
+    """The status line for a band lost after at least one full period, else None.
+
+    A band lost within the first period (a start-up transient, a bad gain, a narrow band) is
+    left to the margin readout; after whole periods with a joint change per period it is the
+    self-motion's drift, and the notice points at the remedy.
+    """
+    if loss is None or not loss.cycles or loss.cycle_change is None:
+        return None
+    head = (f"FLTVE left its band at t = {loss.time:.0f} s, after {loss.cycles} periods of the path: this is drift of "
+            f"the self-motion, not the limit layers failing. Its joints end {loss.cycle_change:.1e} rad elsewhere "
+            "after each period")
+    if loss.home_gain == 0:
+        return (head + " (minimum-norm steps are not repeatable: a closed path in task space need not close in joint "
+                f"space). Remedy: set **home gain c** > 0 (e.g. {SUGGESTED_HOME_GAIN:g}/s) to pull the self-motion toward "
+                "q(t₀), then Reset.")
+    return head + f" even with home gain c = {loss.home_gain:g}/s: try a larger c, then Reset."

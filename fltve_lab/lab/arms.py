@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from fltve_lab.control.controllers import MultistepController
-from fltve_lab.lab.drift import BandLoss, band_loss_notice
+from fltve_lab.lab.advice import BandLoss, band_loss_notice
 from fltve_lab.lab.snapshot import ArmView, TaskView
 from fltve_lab.model.limits import JointLimits
 from fltve_lab.run.cycles import CycleTracker

@@ -18,7 +18,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from fltve_lab.lab.ring import RingBuffer
 from fltve_lab.lab.snapshot import RealTimeStats
 
 __all__ = ["Pacer", "TICK_S", "STEP_BUDGET", "MAX_LAG_S", "PUBLISH_MIN_S", "PUBLISH_MAX_S", "HISTORY_PERIOD_S",
@@ -90,14 +89,14 @@ class Pacer:
         self._last_wall = clock()
         self._debt = 0.0
         self._rate_window: deque[tuple[float, float, int]] = deque()
-        self._tick_ms = RingBuffer(500, 1)
+        self._tick_ms: deque[float] = deque(maxlen=500)
         self._tick_stats: tuple[float, float] = (math.nan, math.nan)
         self._tick_stats_at = -math.inf
 
     @property
     def tick_ms(self) -> np.ndarray:
         """Wall time (ms) of the last ≤ 500 playing ticks, oldest first."""
-        return self._tick_ms.view()[:, 0]
+        return np.array(self._tick_ms)
 
     def restart(self) -> None:
         """A restart from q(t₀): nothing dropped yet, no rate measured yet."""
@@ -139,7 +138,7 @@ class Pacer:
     def worked(self, seconds: float) -> None:
         """A tick took ``seconds`` of wall time (the page's tick percentiles, while playing)."""
         if self.playing:
-            self._tick_ms.append(np.array([seconds * 1e3]))
+            self._tick_ms.append(seconds * 1e3)
 
     def publish_due(self, now: float) -> bool:
         """Whether a playing engine should publish a snapshot at ``now``: one per display period

@@ -13,6 +13,7 @@ is; viser's own threads run the web server and the GUI callbacks, which only sub
 from __future__ import annotations
 
 import errno
+import functools
 import socket
 import threading
 import time as _time
@@ -26,7 +27,6 @@ from fltve_lab.lab.inputs import ClientInputs
 from fltve_lab.lab.lecture import Lecture, ReadOnlyEngine, disable_inputs
 from fltve_lab.lab.pacing import tick_period
 from fltve_lab.lab.policy import ServePolicy, page_url, serve_policy
-from fltve_lab.lab.routing import route
 from fltve_lab.lab.security import Guard, harden, live_connections, request_path
 from fltve_lab.lab.sessions import (
     GRACE_S,
@@ -36,6 +36,7 @@ from fltve_lab.lab.sessions import (
     SessionManager,
     default_max_sessions,
     release_memory,
+    route,
 )
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.lab.views import LabView
@@ -185,7 +186,8 @@ class LabServer:
         except Exception:
             self.server.stop()
             raise
-        self.guard.router = self._route
+        # Per-tab sessions in the URL path: "/" -> a new "/s/<id>/" (sessions.route).
+        self.guard.router = functools.partial(route, sessions=self.sessions, shared=self.shared, lecture=self.lecture)
         self.port = self.server.get_port()
         self.url = _url(host, self.port, token)
         self.presenter_url = (None if self.lecture is None or presenter_token is None
@@ -314,10 +316,6 @@ class LabServer:
         return self.ready.wait(timeout)
 
     # ------------------------------------------------------------------ requests and tabs
-
-    def _route(self, request):
-        """Per-tab sessions in the URL path: ``/`` → a new ``/s/<id>/``; see :mod:`.sessions`."""
-        return route(request, self.sessions, shared=self.shared, lecture=self.lecture)
 
     def _client_connected(self, client: viser.ClientHandle) -> None:
         if not self.ready.is_set():

@@ -150,7 +150,7 @@ class ArmView(NamedTuple):
         cycles: Completed periods of the path and ‖q(t_c) − q(t_c − P)‖_∞ over the last one
             (:class:`~fltve_lab.run.cycles.CycleMetrics`; None, None for the dragged target).
         notice: FLTVE only: why the band was lost after a long run, and the remedy
-            (:func:`~fltve_lab.lab.drift.band_loss_notice`), or None.
+            (:func:`~fltve_lab.lab.advice.band_loss_notice`), or None.
     """
 
     name: str
