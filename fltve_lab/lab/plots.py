@@ -1,28 +1,36 @@
 """Live uPlot charts, every running controller on the same axes (FLTVE solid blue, the
 conventional (19) dashed purple, QP IK dotted cyan): log₁₀ error, joints vs band q±(t), the
-layer-4 quantity (Σq, or the locked joint, or the coupled difference); and, in a second tab,
-the limit activity (:mod:`fltve_lab.lab.slack`).
+layer-4 quantity (Σq, or the locked joint, or the coupled difference); and, in a second tab
+"Limits & slack", the limit activity (:class:`SlackPlots`).
 
 All are drawn from the snapshot's decimated history (at most a few hundred points per
 series), so one refresh costs the same whatever ι is. A snapshot with another robot (the
 robot dropdown) changes the series and the joint selector; moving bands are drawn as they move.
+
+The limit activity: FLTVE's layers 2 and 3 turn the limits into equations with slacks γ, θ:
+q − q⁺ + γ∘γ = 0 and θ∘θ − q + q⁻ = 0, so once they have converged γ² = q⁺ − q and
+θ² = q − q⁻: the squared slack *is* the margin to that limit, and a slack near 0 marks the
+active limit. The second tab shows the margin to the nearer limit of every FLTVE joint over
+time, and each baseline's worst joint (the conventional (19), QP IK), on one chart, and a
+per-joint table of both margins next to θ², γ². Everything is read from published snapshots;
+nothing here computes a controller.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 
 import numpy as np
 import viser
 
+from fltve_lab.lab.arm_meshes import series_style
 from fltve_lab.lab.arms import ARM_LABELS
 from fltve_lab.lab.charts import StripChart, axis
-from fltve_lab.lab.arm_meshes import series_style
-from fltve_lab.lab.slack import SlackPlots
-from fltve_lab.lab.snapshot import LabSnapshot, TaskView
+from fltve_lab.lab.snapshot import ArmHistory, History, LabSnapshot, TaskView
 
-__all__ = ["LabPlots", "ALL_JOINTS", "ERROR_FLOOR", "log_error", "normalised_joints", "task_title", "joint_choices",
-           "joint_index"]
+__all__ = ["LabPlots", "SlackPlots", "ALL_JOINTS", "ERROR_FLOOR", "log_error", "normalised_joints", "task_title",
+           "joint_choices", "joint_index", "shown_history", "activity_table"]
 
 ALL_JOINTS = "all joints (normalised)"
 """Joint-plot choice showing every joint as s = (2q − q⁺ − q⁻)/(q⁺ − q⁻): the band is [−1, 1]."""
@@ -31,6 +39,8 @@ ERROR_FLOOR = 1e-16
 """Errors are drawn no lower than this (a log axis cannot show 0; doubles stop near 1e-16 m)."""
 
 _CLIP = 3.0  # normalised joints are clipped to ±3 so a diverged arm does not flatten the rest
+
+_LIMIT_LINE = {"stroke": "rgba(200, 30, 30, 0.8)", "width": 1.5, "dash": [3, 3]}  # a limit's red dashes
 
 SHORT = {"fltve": "FLTVE", "conventional": "conventional", "qp": "QP IK"}
 
@@ -63,6 +73,18 @@ def task_title(task: TaskView, planar: bool) -> str:
     return f"{task.quantity} (layer-4 task {task.name}: held constant)"
 
 
+def shown_history(snapshot: LabSnapshot) -> History:
+    """The snapshot's history, or, just after a restart (nothing recorded yet), the state at t as
+    its one sample: the charts then show where each arm is, not the last run's curves."""
+    if snapshot.history.time.size:
+        return snapshot.history
+    arms = tuple(ArmHistory(q=view.q[None], ee=view.link_points[-1:], error=np.array([view.error]),
+                            joint_sum=np.array([view.q.sum()]), task_value=np.array([float(snapshot.task.weights @ view.q)]))
+                 for view in snapshot.arms)
+    return History(time=np.array([snapshot.time]), desired=snapshot.target_scene[None], lower=snapshot.lower[None],
+                   upper=snapshot.upper[None], arms=arms)
+
+
 def joint_choices(joint_names: tuple[str, ...]) -> tuple[str, ...]:
     """Options of the "Joints shown" selector: all (normalised), then each joint."""
     return (ALL_JOINTS, *[f"q{i + 1} ({name})" for i, name in enumerate(joint_names)])
@@ -84,26 +106,22 @@ class LabPlots:
 
     Args:
         server: The viser server (charts are added to the current GUI container).
-        joint_names: Joint labels for the selector, in the order of q (of the first snapshot).
-        snapshot: The first snapshot.
-        planar: Whether Σq is the last link's angle (a planar arm) or just the joint sum; later
-            snapshots say it themselves (``snapshot.robot.planar``).
+        snapshot: The first snapshot (its robot's joints name the selector's choices).
         panel: The panel holding the current tab; if given, a second tab "Limits & slack"
-            with :class:`~fltve_lab.lab.slack.SlackPlots` is added to it.
+            with :class:`SlackPlots` is added to it.
     """
 
-    def __init__(self, server: viser.ViserServer, joint_names: tuple[str, ...], snapshot: LabSnapshot,
-                 planar: bool = True, panel=None):
-        self._n = len(joint_names)
+    def __init__(self, server: viser.ViserServer, snapshot: LabSnapshot, panel=None):
+        self._n = snapshot.robot.n
         self._robot = snapshot.robot.robot
-        self._planar = planar
+        planar = snapshot.robot.planar
         self._title_key = (snapshot.task.name, planar)
         self._show_baseline = True
         self._names = tuple(view.name for view in snapshot.arms)
         self._choice = ALL_JOINTS
         self._lock = threading.Lock()
         self._wanted = (self._choice, self._show_baseline)
-        choices = joint_choices(joint_names)
+        choices = joint_choices(tuple(snapshot.robot.joint_names))
         self._choices = choices
         empty = (np.array([snapshot.time]), *(np.ones(1) for _ in snapshot.arms))  # one series per arm
         self.error = StripChart(
@@ -159,37 +177,31 @@ class LabPlots:
         return joint_index(self._choice, self._choices)
 
     def _joint_series(self) -> tuple[dict, ...]:
-        band = {"stroke": "rgba(200, 30, 30, 0.8)", "width": 1.5, "dash": [3, 3]}
         show = self._show_baseline
         if self._joint_index() is None:
             lines = [{"label": f"q{i + 1} {SHORT[name]}", **series_style(name, 1.5 if name == "fltve" else 1.2,
                                                                     0.9 if name == "fltve" else 0.8, show)}
                      for name in self._names for i in range(self._n)]
-            limits = [{**band, "label": "−1 (q⁻)"}, {**band, "label": "+1 (q⁺)"}]
+            limits = [{**_LIMIT_LINE, "label": "−1 (q⁻)"}, {**_LIMIT_LINE, "label": "+1 (q⁺)"}]
         else:
             i = self._joint_index() + 1
             lines = [{"label": f"q{i} {SHORT[name]} (rad)", **series_style(name, 2, show=show)} for name in self._names]
-            limits = [{**band, "label": f"q{i}⁻"}, {**band, "label": f"q{i}⁺"}]
+            limits = [{**_LIMIT_LINE, "label": f"q{i}⁻"}, {**_LIMIT_LINE, "label": f"q{i}⁺"}]
         return ({"label": "t (s)"}, *limits, *lines)
 
     def _joint_data(self, snapshot: LabSnapshot) -> tuple[np.ndarray, ...]:
-        history = snapshot.history
-        if history.time.size:
-            t, band_lower, band_upper = history.time, history.lower, history.upper
-            qs = [arm.q for arm in history.arms]
-        else:
-            t, band_lower, band_upper = np.array([snapshot.time]), snapshot.lower[None], snapshot.upper[None]
-            qs = [view.q[None] for view in snapshot.arms]
-        ones = np.ones_like(t)
+        history = shown_history(snapshot)
+        qs = [arm.q for arm in history.arms]
         joint = self._joint_index()
         if joint is None:
+            ones = np.ones_like(history.time)
             lower, upper = -ones, ones
-            columns = [np.clip(normalised_joints(q, band_lower, band_upper), -_CLIP, _CLIP) for q in qs]
+            columns = [np.clip(normalised_joints(q, history.lower, history.upper), -_CLIP, _CLIP) for q in qs]
             series = [c[:, i] for c in columns for i in range(self._n)]
         else:  # radians, between q⁻(t) and q⁺(t) as they move
-            lower, upper = band_lower[:, joint], band_upper[:, joint]
+            lower, upper = history.lower[:, joint], history.upper[:, joint]
             series = [q[:, joint] for q in qs]
-        return (t, lower, upper, *series)
+        return (history.time, lower, upper, *series)
 
     def _caption(self) -> str:
         if self._joint_index() is None:
@@ -222,7 +234,7 @@ class LabPlots:
     def _switch_robot(self, snapshot: LabSnapshot) -> None:
         """A new robot: new joint count, selector options and titles (display thread)."""
         view = snapshot.robot
-        self._robot, self._n, self._planar = view.robot, view.n, view.planar
+        self._robot, self._n = view.robot, view.n
         self._choices = joint_choices(view.joint_names)
         with self._lock:
             self._wanted = (ALL_JOINTS, self._wanted[1])
@@ -255,16 +267,104 @@ class LabPlots:
                                    axes=(axis("t (s)", 40), axis(f"{snapshot.task.quantity} (rad)", 64)))
         if self.slack is not None:
             self.slack.update(snapshot)
-        history = snapshot.history
-        if history.time.size == 0:  # just restarted: the state at t, not the last run's curves
-            t = np.array([snapshot.time])
-            errors = [np.array([view.error]) for view in snapshot.arms]
-            values = [np.array([float(snapshot.task.weights @ view.q)]) for view in snapshot.arms]
-            self.error.push((t, *(log_error(error) for error in errors)))
-            self.joints.push(self._joint_data(snapshot))
-            self.joint_sum.push((t, *values))
-            return
-        t = history.time
-        self.error.push((t, *(log_error(arm.error) for arm in history.arms)))
+        history = shown_history(snapshot)
+        self.error.push((history.time, *(log_error(arm.error) for arm in history.arms)))
         self.joints.push(self._joint_data(snapshot))
-        self.joint_sum.push((t, *(arm.task_value for arm in history.arms)))
+        self.joint_sum.push((history.time, *(arm.task_value for arm in history.arms)))
+
+
+_MARKS = {"at_limit": "#e67e00", "beyond": "#c81e1e"}  # darker than the scene's marks: text on white
+
+
+def _deg(value: float) -> str:
+    return f"{math.degrees(value):.2f}" if math.isfinite(value) else "–"
+
+
+def activity_table(snapshot: LabSnapshot) -> str:
+    """Markdown: FLTVE's per-joint margins q − q⁻, q⁺ − q (degrees) beside θ², γ² (→ those margins;
+    "–" for a controller without slacks), the nearer limit bold: orange when it is active (within
+    the scene's marker tolerance), red when the joint is beyond it; then each baseline's worst joint."""
+    fltve = snapshot.arms[0]
+    n = fltve.q.size
+    gamma = fltve.slack_upper if fltve.slack_upper is not None else np.full(n, np.nan)
+    theta = fltve.slack_lower if fltve.slack_lower is not None else np.full(n, np.nan)
+    lines = ["| joint | q − q⁻ (°) | θ² (°) | q⁺ − q (°) | γ² (°) |", "|:--|--:|--:|--:|--:|"]
+    for i in range(n):
+        margins = [_deg(float(fltve.margin_lower[i])), _deg(float(fltve.margin_upper[i]))]
+        nearer = 0 if fltve.margin_lower[i] < fltve.margin_upper[i] else 1
+        colour = _MARKS["beyond"] if fltve.beyond[i] else _MARKS["at_limit"] if fltve.at_limit[i] else None
+        text = margins[nearer]
+        margins[nearer] = f'<span style="color:{colour}"><b>{text}</b></span>' if colour else f"**{text}**"
+        lines.append(f"| q{i + 1} | {margins[0]} | {_deg(float(theta[i] ** 2))} | {margins[1]} "
+                     f"| {_deg(float(gamma[i] ** 2))} |")
+    baselines = []
+    for arm in snapshot.arms[1:]:
+        worst = int(np.argmax(-np.minimum(arm.margin_lower, arm.margin_upper)))
+        nearest = min(arm.margin_lower[worst], arm.margin_upper[worst])
+        state = "outside its band" if nearest < 0 else "inside"
+        baselines.append(f" {ARM_LABELS[arm.name]}: nearest q{worst + 1}, {_deg(nearest)}° ({state}).")
+    lines.append("")
+    lines.append(f"<small>FLTVE (18); bold: the nearer limit, orange: active (within the scene's tolerance), "
+                 f"red: beyond.{''.join(baselines)}</small>")
+    return "\n".join(lines)
+
+
+def nearest_margin_deg(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """min(q⁺ − q, q − q⁻) in degrees, element-wise (k × n): < 0 means outside the band."""
+    return np.degrees(np.minimum(upper - q, q - lower))
+
+
+class SlackPlots:
+    """The margin chart and the per-joint table; :meth:`update` with each snapshot.
+
+    Args:
+        server: The viser server (added to the current GUI container).
+        snapshot: The first snapshot.
+    """
+
+    def __init__(self, server: viser.ViserServer, snapshot: LabSnapshot):
+        self._n = snapshot.robot.n
+        self._names = tuple(arm.name for arm in snapshot.arms)
+        self._show_baseline = True
+        self.chart = StripChart(
+            server.gui,
+            self._data(snapshot),
+            self._series(),
+            title="Margin to the nearer limit, min(q⁺ − q, q − q⁻) (°)",
+            axes=(axis("t (s)", 40), axis("margin (°)", 64)),
+            legend={"show": False},
+            height=230,
+        )
+        self.caption = server.gui.add_markdown(
+            "<small>Solid blue: each FLTVE joint; dashed purple / dotted cyan: the worst joint of the "
+            "conventional (19) / QP IK baseline; "
+            "red dashes: 0 = at a limit (below: outside the band). Once layers 2–3 have converged "
+            "γ² = q⁺ − q and θ² = q − q⁻: a vanishing slack is an active limit.</small>"
+        )
+        self.table = server.gui.add_markdown(activity_table(snapshot))
+
+    def _series(self) -> tuple[dict, ...]:
+        fltve = [{"label": f"q{i + 1} FLTVE", **series_style("fltve", 1.5, 0.9)} for i in range(self._n)]
+        baselines = [{"label": f"worst {ARM_LABELS[name]}", **series_style(name, 2, 0.9, self._show_baseline)}
+                     for name in self._names[1:]]
+        return ({"label": "t (s)"}, {"label": "0 (limit)", **_LIMIT_LINE}, *fltve, *baselines)
+
+    def _data(self, snapshot: LabSnapshot) -> tuple[np.ndarray, ...]:
+        history = shown_history(snapshot)
+        t = history.time
+        margins = [nearest_margin_deg(arm.q, history.lower, history.upper) for arm in history.arms]
+        return (t, np.zeros_like(t), *[margins[0][:, i] for i in range(self._n)], *[m.min(axis=1) for m in margins[1:]])
+
+    def set_baseline_visible(self, visible: bool) -> None:
+        """Show or hide the baseline series (display thread only)."""
+        self._show_baseline = bool(visible)
+        self.chart.restyle(series=self._series())
+
+    def update(self, snapshot: LabSnapshot) -> None:
+        """Push the snapshot (call inside ``server.atomic()``); a new robot changes the series."""
+        names = tuple(arm.name for arm in snapshot.arms)
+        if snapshot.robot.n != self._n or names != self._names:
+            self._n, self._names = snapshot.robot.n, names
+            self.chart.restyle(series=self._series())
+        self.chart.push(self._data(snapshot))
+        self.table.content = activity_table(snapshot)

@@ -97,8 +97,7 @@ class LabView:
             extra(gui)
         self._plot_panel = gui.add_panel()
         with self._plot_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
-            self.plots = LabPlots(target, tuple(snapshot.robot.joint_names), snapshot,
-                                  planar=snapshot.robot.planar, panel=self._plot_panel)
+            self.plots = LabPlots(target, snapshot, panel=self._plot_panel)
         self._plot_panel.dock_right()
         self._plot_panel.set_width(PLOT_WIDTH)
 
