@@ -88,7 +88,7 @@ def measure(frames: int, robot_name: str, baseline: str) -> dict:
     # A recording filter that keeps nothing: it sees every queued message, costs nothing.
     server._websock_server.get_message_serializer(lambda message: captured.append(message) and False)
     try:
-        view = LabView(server, engine, robot, 25.0, clock=clock)  # 40 ms a frame for its slow layer too
+        view = LabView(server, engine, 25.0, clock=clock)  # 40 ms a frame for its slow layer too
         costs: dict[str, list[float]] = {part: [] for part in PARTS}
         view.scene.update = _timed(costs, "scene", view.scene.update)
         view.plots.update = _timed(costs, "charts", view.plots.update)

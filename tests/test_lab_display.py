@@ -51,7 +51,7 @@ class Page:
         self.messages: list = []
         # A recording filter that keeps nothing: it is shown every message the page queues.
         self.server._websock_server.get_message_serializer(lambda message: self.messages.append(message) and False)
-        self.view = LabView(self.server, self.engine, robot, 25.0, clock=self.clock)
+        self.view = LabView(self.server, self.engine, 25.0, clock=self.clock)
         self.snapshots = []
 
     def frame(self) -> list:

@@ -129,6 +129,10 @@ def pace_line(playing: bool, speed: float, ratio: float) -> str:
     return f"playing at ×{speed:g} real time (achieved ×{ratio * speed:.2f})"
 
 
+def _header(snapshot: LabSnapshot) -> str:
+    return f"**FLTVE lab** · {snapshot.robot.name}: {snapshot.robot.robot.description}"
+
+
 def _red(text: str) -> str:
     return f'<span style="color:#c81e1e"><b>{text}</b></span>'
 
@@ -187,7 +191,6 @@ class LabGui:
     Args:
         server: The viser server.
         engine: The lab engine (callbacks submit settings to it).
-        title: One line about the robot, shown at the top.
         on_baseline: Called with the "show baseline" checkbox's value.
         display_rate: Returns the measured display refresh rate (Hz) for the status line.
         inputs: The server's client-input checks (:class:`~fltve_lab.lab.inputs.ClientInputs`):
@@ -198,7 +201,6 @@ class LabGui:
         self,
         server: viser.ViserServer,
         engine: LabEngine,
-        title: str,
         on_baseline: Callable[[bool], None],
         display_rate: Callable[[], float],
         inputs: ClientInputs | None = None,
@@ -215,7 +217,7 @@ class LabGui:
         settings = engine.settings
         snapshot = engine.latest
         gui = server.gui
-        self.header = gui.add_markdown(f"**FLTVE lab** · {title}")
+        self.header = gui.add_markdown(_header(snapshot))
         with gui.add_folder("Run"):
             self.run_buttons = gui.add_button_group("Simulation", RUN_BUTTONS, hint="Play / Pause the clock, Step one ι, Reset to q(t₀)")
             self.speed = gui.add_slider("Speed (sim s / wall s)", *SPEED_RANGE[:2], SPEED_RANGE[2], settings.speed,
@@ -366,9 +368,7 @@ class LabGui:
         """
         stats = snapshot.stats
         state = pace_line(snapshot.playing, snapshot.settings.speed, stats.ratio)
-        header = f"**FLTVE lab** · {snapshot.robot.name}: {snapshot.robot.robot.description}"
-        if header != self.header.content:  # the header follows a robot switch
-            self.header.content = header
+        assign(self.header, "content", _header(snapshot))  # the header follows a robot switch
         clamp = f" · target held at {REACH_FRACTION:g} × reach" if snapshot.target_clamped else ""
         # One short line per item, always four lines: a status that rewraps as its numbers
         # change would shift every control below it 25 times a second.

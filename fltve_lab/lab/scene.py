@@ -84,20 +84,13 @@ class LabScene:
     Args:
         server: Where to draw: a tab's :class:`viser.ClientHandle` (its own scene and camera,
             the lab's sessions) or the :class:`viser.ViserServer` (every tab).
-        robot: The initial robot (the snapshot's; kept for the signature, the scene draws
-            ``snapshot.robot`` and never touches a robot's kinematics).
-        snapshot: The first snapshot (sets the camera and the path).
+        snapshot: The first snapshot (its robot, camera and path; the scene never touches a
+            robot's kinematics).
         on_target: Called with the gizmo's position (3 numbers, metres) when a user drags it;
             returns the target actually set in scene coordinates (clamped to the reach), or None.
     """
 
-    def __init__(
-        self,
-        server,
-        robot: Robot,
-        snapshot: LabSnapshot,
-        on_target: Callable[[np.ndarray], np.ndarray | None],
-    ):
+    def __init__(self, server, snapshot: LabSnapshot, on_target: Callable[[np.ndarray], np.ndarray | None]):
         self._server = server
         self._on_target = on_target
         self._show_baseline = self._wanted_baseline = True

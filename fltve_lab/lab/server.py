@@ -282,7 +282,7 @@ class LabServer:
                 self.lecture.bind(engine, self._copy_session)
                 self.lecture_session = LabSession(None, engine, _time.monotonic())
                 if self.draw == "server":  # one page for every tab: the cheapest for a big audience
-                    view = LabView(self.server, engine, self.robot, DISPLAY_HZ, inputs=self.inputs)
+                    view = LabView(self.server, engine, DISPLAY_HZ, inputs=self.inputs)
                     self.lecture_session.views[-1] = view
                     self.scene, self.gui, self.plots = view.scene, view.gui, view.plots
                 engine.start()
@@ -344,7 +344,7 @@ class LabServer:
             engine = self.engine if presenter else ReadOnlyEngine(self.engine, self.lecture.refused)
             with self._build_lock:
                 self.inputs.install_client(client)
-                view = LabView(client, engine, self.robot, DISPLAY_HZ, extra=self.lecture.panel_lines(client),
+                view = LabView(client, engine, DISPLAY_HZ, extra=self.lecture.panel_lines(client),
                                inputs=self.inputs)
                 if not presenter:
                     disable_inputs(client.gui)
@@ -364,7 +364,7 @@ class LabServer:
                 client.gui.add_markdown(f"**This lab session is closed.** {session.closed}")
                 return
             self.inputs.install_client(client)  # the hostile-trial checks, for this tab's own page
-            view = LabView(client, session.engine, self.robot, DISPLAY_HZ, inputs=self.inputs)
+            view = LabView(client, session.engine, DISPLAY_HZ, inputs=self.inputs)
             if not self._camera_framed:  # every new tab starts framed on the default robot
                 self._camera_framed = True
                 view.scene.frame_initial_camera()

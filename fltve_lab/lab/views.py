@@ -22,7 +22,6 @@ from fltve_lab.lab.page_script import install_page_script
 from fltve_lab.lab.plots import LabPlots
 from fltve_lab.lab.scene import LabScene
 from fltve_lab.lab.snapshot import LabSnapshot
-from fltve_lab.model.robots import Robot
 
 __all__ = ["LabView", "PANEL_WIDTH", "PLOT_WIDTH", "SLOW_PERIOD_S", "SLOW_EVERY"]
 
@@ -52,7 +51,6 @@ class LabView:
     Args:
         target: A tab (:class:`viser.ClientHandle`) or the server (every tab).
         engine: The lab's engine (callbacks submit settings to it).
-        robot: The robot the engine starts with (its title line).
         display_hz: The display rate the status line compares with.
         extra: Called inside the panel after the controls are built (e.g. the lecture-mode
             lines), with the target's GUI API.
@@ -68,7 +66,7 @@ class LabView:
         errors: Frames that raised while being pushed (the display carries on).
     """
 
-    def __init__(self, target, engine: LabEngine, robot: Robot, display_hz: float, extra=None, inputs=None,
+    def __init__(self, target, engine: LabEngine, display_hz: float, extra=None, inputs=None,
                  clock: Callable[[], float] = _time.monotonic):
         self.target = target
         self.engine = engine
@@ -87,12 +85,11 @@ class LabView:
         snapshot = engine.latest
         gui = target.gui
         install_page_script(target)  # accessible slider names, tooltips that close on a press
-        self.scene = LabScene(target, robot, snapshot, on_target=engine.set_target)
+        self.scene = LabScene(target, snapshot, on_target=engine.set_target)
         gui.main_panel.dock_left()
         gui.main_panel.set_width(PANEL_WIDTH)
-        self.gui = LabGui(target, engine, f"{robot.name}: {robot.description}",
-                          on_baseline=self._set_baseline, display_rate=self.display_rate, inputs=inputs,
-                          on_layout=self.scene.set_layout)
+        self.gui = LabGui(target, engine, on_baseline=self._set_baseline, display_rate=self.display_rate,
+                          inputs=inputs, on_layout=self.scene.set_layout)
         if extra is not None:
             extra(gui)
         self._plot_panel = gui.add_panel()
