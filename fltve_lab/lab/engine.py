@@ -10,18 +10,14 @@ public methods, which only store a new :class:`~fltve_lab.lab.settings.LabSettin
 command under a lock and wake the engine; the engine applies them between two steps and
 publishes an immutable :class:`~fltve_lab.lab.snapshot.LabSnapshot`.
 
-Pacing (:mod:`fltve_lab.lab.pacing`): every tick (about 50 Hz) the engine runs the steps it owes
-since its last tick in one batch, within a budget of the tick, and drops debt it cannot catch
-up rather than bursting. When paused it sleeps on an event: no busy loop.
+Every tick the engine runs the steps it owes in one batch, paced by :mod:`fltve_lab.lab.pacing`;
+when paused it sleeps on an event: no busy loop. What runs between two restarts (controllers,
+path, band, recording) is a :class:`~fltve_lab.lab.runtime.Runtime`.
 
 A step that raises (``DivergenceError`` from ``controller.step``, or anything unexpected)
 pauses that controller only, keeping its last good state; the other carries on. Reset (or any
 restart) recovers. A restart the core refuses (e.g. a robot that does not load, a task joint
 the new robot lacks) changes nothing and says why in the page.
-
-What runs between two restarts (controllers, path, band, recording) is a
-:class:`~fltve_lab.lab.runtime.Runtime`, built by the core from a headless
-:class:`~fltve_lab.run.config.RunConfig`, so a lab run equals a headless run of the same config.
 """
 
 from __future__ import annotations

@@ -1,18 +1,11 @@
-""""Download run": the recorded window of both controllers as CSV, in the headless format.
+""""Download run": the recorded window of every controller as CSV, in the headless format.
 
-The download is a zip of ``fltve.csv`` and ``conventional.csv``, each written by
-:func:`fltve_lab.run.results.save_trace` (its ``# settings: {json}`` line, then one row per sample),
-so a lab run and a ``fltve-lab run`` trace read the same way, plus ``lab.json`` with the lab's
-own settings. Differences from a headless trace, stated in ``lab.json``:
-
-* rows are the recorded samples, every max(ι, 0.01 s), of the last 60 s of simulated time,
-  with the band q±(t) at each row (it moves for the shrinking and oscillating bands);
-* the ``error`` column is ‖f(q(t)) − l_d(t)‖ at each row (empty on the first kept row);
-* ``max_limit_violation`` and ``max_posture_drift`` cover every step since t₀, the steady
-  errors only the recorded samples (last half of them), ``steps`` counts every step;
-* the settings line's ``duration`` is the simulated time the lab ran (not the headless
-  default of 80 s), and ``step_us`` and ``wall_s`` are null: the lab's stepping time is shared by
-  both controllers and its bookkeeping, not one controller's step (``fltve-lab run`` measures that).
+The download is a zip of ``fltve.csv`` and one CSV per baseline (``conventional.csv``,
+``qp.csv``), each written by :func:`fltve_lab.run.results.save_trace` (its ``# settings: {json}``
+line, then one row per sample), so a lab run and a ``fltve-lab run`` trace read the same way,
+plus ``lab.json`` with the lab's own settings and, in its ``notes`` (:data:`_NOTES`), how the
+rows and metrics differ from a headless trace's: the recorded window of 60 s (the band at each
+row), metrics over every step since t₀, the duration the lab ran, no step timing.
 """
 
 from __future__ import annotations
@@ -31,6 +24,7 @@ __all__ = ["export_zip", "EXPORT_NAME"]
 
 EXPORT_NAME = "fltve-lab-run.zip"
 
+# The one statement of how a lab trace differs (the band at each row moves for a moving band).
 _NOTES = (
     "Rows are recorded samples every max(dt, 0.01 s) over the last 60 s of simulated time. "
     "'error' is |f(q(t)) - l_d(t)| at each row (empty on the first row). "
@@ -42,7 +36,7 @@ _NOTES = (
 
 
 def export_zip(run: RecordedRun) -> bytes:
-    """The zip the page offers: ``fltve.csv``, ``conventional.csv`` and ``lab.json``."""
+    """The zip the page offers: one CSV per controller and ``lab.json``."""
     buffer = io.BytesIO()
     with tempfile.TemporaryDirectory(prefix="fltve-lab-") as folder, zipfile.ZipFile(
         buffer, "w", compression=zipfile.ZIP_DEFLATED

@@ -295,9 +295,8 @@ class RecordedRun(NamedTuple):
         path_scale: Size of the path relative to the paper's.
         q0: q(t₀), radians.
         arms: Each controller's recorded window (FLTVE first) as the headless
-            :class:`~fltve_lab.run.results.RunResult` that ``save_trace`` writes: rows every
-            ``max(ι, 0.01 s)`` over the last 60 s, the band at each row, max violation and
-            drift over every step since t₀, the steady errors over the recorded samples.
+            :class:`~fltve_lab.run.results.RunResult` that ``save_trace`` writes (how it differs
+            from a headless run's: :mod:`fltve_lab.lab.export`).
     """
 
     settings: LabSettings
