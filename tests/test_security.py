@@ -507,7 +507,7 @@ def test_serve_policy_checks_port_token_and_origins_and_tokens_a_network_bind():
 def test_harden_refuses_changed_internals(bare_server, monkeypatch):
     ws_server = security.find_websocket_server(bare_server)
     monkeypatch.setattr(ws_server, "process_request", lambda connection, request: None)
-    with pytest.raises(HardeningError, match=r"^viser's HTTP hook is .*expected its viser_http_server"):
+    with pytest.raises(HardeningError, match=r"^viser \S+ has the HTTP hook .*, not its viser_http_server; cannot wrap"):
         harden(bare_server)
 
 

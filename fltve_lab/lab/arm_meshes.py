@@ -9,10 +9,10 @@ import io
 import threading
 
 import numpy as np
-import viser
 import yourdfpy
 from viser.extras import ViserUrdf
 
+from fltve_lab.lab.security import HardeningError
 from fltve_lab.lab.snapshot import RobotView
 from fltve_lab.model.kinematics import JointPlacements
 from fltve_lab.model.robots import Robot
@@ -120,10 +120,9 @@ class UrdfArm:
         self.urdf = ViserUrdf(target, model, root_node_name=f"/{name}", mesh_color_override=override)
         joints = list(model.joint_map.values())
         frames = getattr(self.urdf, "_joint_frames", None)
-        if not isinstance(frames, list) or len(frames) != len(joints):
-            raise RuntimeError(  # viser moved ViserUrdf's frames (an upgrade): fail loudly
-                f"viser {viser.__version__}: ViserUrdf no longer keeps one joint frame per URDF joint "
-                "in _joint_frames (tested with viser 1.1.1)")
+        if not isinstance(frames, list) or len(frames) != len(joints):  # an upgrade moved them: fail loudly
+            raise HardeningError.viser_changed("no longer keeps one ViserUrdf._joint_frames per URDF joint",
+                                               "place the arm's joint frames")
         moving = [i for i, joint in enumerate(joints) if joint.type != "fixed"]
         self.frames = frames
         self._all_placements = JointPlacements(robot.urdf_text, [(j.name, j.parent, j.child) for j in joints],

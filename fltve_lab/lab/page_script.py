@@ -15,8 +15,8 @@ Content-Security-Policy, which confines connections, is untouched): it names eve
 thumb and number box from the visible label, and hides tooltips from a press until the
 pointer moves to another control; it also darkens the control labels (viser's "dimmed" grey is
 below normal contrast guidelines). It depends on viser 1.1.1's DOM (label → slider root →
-thumb and number box in one row): :func:`install_page_script` refuses another viser version
-loudly, and ``tests/browser/test_lecturer_view.py`` reads the names through Playwright's
+thumb and number box in one row): :func:`install_page_script` refuses a viser version other than
+:data:`~fltve_lab.lab.security.TESTED_VISER` loudly, and ``tests/browser/test_lecturer_view.py`` reads the names through Playwright's
 accessibility tree, so a client that changes its DOM fails that test.
 """
 
@@ -27,12 +27,9 @@ import dataclasses
 import viser
 from viser import _messages
 
-from fltve_lab.lab.security import HardeningError
+from fltve_lab.lab.security import TESTED_VISER, HardeningError
 
-__all__ = ["PAGE_SCRIPT", "PAGE_SCRIPT_VISER", "install_page_script", "NUMBER_BOX_SUFFIX", "LABEL_COLOR"]
-
-PAGE_SCRIPT_VISER = ("1.1.1",)
-"""viser versions whose client DOM :data:`PAGE_SCRIPT` was written against."""
+__all__ = ["PAGE_SCRIPT", "install_page_script", "NUMBER_BOX_SUFFIX", "LABEL_COLOR"]
 
 NUMBER_BOX_SUFFIX = ", value"
 """A slider's number box is named "<label>, value" (the thumb: "<label>")."""
@@ -120,12 +117,9 @@ def install_page_script(target) -> None:
     """
     message = getattr(_messages, "RunJavascriptMessage", None)
     fields = [field.name for field in dataclasses.fields(message)] if message is not None else []
-    if viser.__version__ not in PAGE_SCRIPT_VISER or fields != ["source"]:
-        raise HardeningError(
-            f"viser {viser.__version__}: the page script that names sliders and closes tooltips was written for "
-            f"viser {', '.join(PAGE_SCRIPT_VISER)}'s client DOM and RunJavascriptMessage(source); check "
-            "fltve_lab/lab/page_script.py against the new client and extend PAGE_SCRIPT_VISER")
     interface = getattr(target.gui, "_websock_interface", None)
-    if interface is None or not hasattr(interface, "queue_message"):
-        raise HardeningError(f"viser {viser.__version__}: the GUI API no longer keeps its _websock_interface")
+    if viser.__version__ not in TESTED_VISER or fields != ["source"] or not hasattr(interface, "queue_message"):
+        raise HardeningError.viser_changed(
+            "has another client DOM, RunJavascriptMessage(source) or GUI _websock_interface than the page script "
+            "was written for", "name sliders and close tooltips (check fltve_lab/lab/page_script.py)")
     interface.queue_message(message(source=PAGE_SCRIPT))

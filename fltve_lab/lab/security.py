@@ -75,8 +75,8 @@ __all__ = [
     "request_path",
 ]
 
-#: viser versions whose internals this module was written against (checked by the tests).
 TESTED_VISER = ("1.1.1",)
+"""viser versions whose internals (and client DOM) the lab was written against."""
 
 MAX_MESSAGE_BYTES = 256 * 1024
 """Largest websocket message a client may send (viser allows 50 MB). The lab's page sends GUI
@@ -290,10 +290,8 @@ def harden(
     if isinstance(getattr(original, "__self__", None), Guard):
         raise HardeningError("this viser server is already hardened")
     if getattr(original, "__name__", None) != "viser_http_server":
-        raise HardeningError(
-            f"viser's HTTP hook is {original!r}, expected its viser_http_server; "
-            f"viser {viser.__version__} changed (tested with {', '.join(TESTED_VISER)})"
-        )
+        raise HardeningError.viser_changed(f"has the HTTP hook {original!r}, not its viser_http_server",
+                                           "wrap it")
     if ws_server.process_response is not None or not hasattr(ws_server, "server_header"):
         raise HardeningError.viser_changed("now sets a process_response hook (or websockets moved it)",
                                            "add the security headers")
