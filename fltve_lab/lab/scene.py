@@ -88,6 +88,14 @@ class LabScene:
             robot's kinematics).
         on_target: Called with the gizmo's position (3 numbers, metres) when a user drags it;
             returns the target actually set in scene coordinates (clamped to the reach), or None.
+
+    Attributes:
+        arms, traces: The drawn arms (:class:`~fltve_lab.lab.arm_meshes.UrdfArm`) and their
+            end-effector traces (line segments), in the order of ``snapshot.arms`` (FLTVE first).
+        copies: Per baseline, the frame that stands its path and target beside FLTVE (side by side).
+        desired, target: The desired path l_d(t) (line segments) and the desired point now.
+        gizmo, reach: The draggable target and the reach circle (visible for the "target" path).
+        All are drawn anew with another robot or other baselines.
     """
 
     def __init__(self, server, snapshot: LabSnapshot, on_target: Callable[[np.ndarray], np.ndarray | None]):
@@ -118,8 +126,8 @@ class LabScene:
         server, view = self._server, snapshot.robot
         new_robot = view.robot is not self._robot
         if self._robot is not None:
-            for handle in (*self._arms, self._grid, self._desired, *self._traces, self._target, self._gizmo, self._reach,
-                           *self._copies, *self._labels, self._cloud):
+            for handle in (*self.arms, self._grid, self.desired, *self.traces, self.target, self.gizmo, self.reach,
+                           *self.copies, *self._labels, self._cloud):
                 handle.remove()
         self._robot = view.robot
         self._names = tuple(arm.name for arm in snapshot.arms)
@@ -127,26 +135,26 @@ class LabScene:
         scale = arm_scale(view)
         self._grid = server.scene.add_grid("/grid", width=60 * scale, height=40 * scale, cell_size=0.5 * scale,
                                            section_size=scale, plane="xy", position=(0.0, 0.0, -0.06 * scale))
-        self._arms = [UrdfArm(server, view, arm.name, ghost=i > 0) for i, arm in enumerate(snapshot.arms)]
+        self.arms = [UrdfArm(server, view, arm.name, ghost=i > 0) for i, arm in enumerate(snapshot.arms)]
         # l_d(t) is drawn wide and the traces thin on top: where tracking is exact (errors of
         # 1e-9 m) both traces lie inside the green band instead of hiding it.
-        self._desired = server.scene.add_line_segments("/path/desired", _segments(snapshot.target_scene[None]),
+        self.desired = server.scene.add_line_segments("/path/desired", _segments(snapshot.target_scene[None]),
                                                        COLORS["desired"], thickness=7.0, thickness_units="screen")
         # A planar arm is seen from +z: lift the traces a little towards the camera so they
         # are drawn over the coplanar desired path rather than fighting it for depth.
         self._lift = np.array([0.0, 0.0, 0.02 * scale]) if self._planar else np.zeros(3)
-        self._traces = [
+        self.traces = [
             server.scene.add_line_segments(f"/path/{arm.name}", _segments(snapshot.target_scene[None]), COLORS[arm.name],
                                            thickness=2.0, thickness_units="screen", position=tuple(self._lift))
             for arm in snapshot.arms
         ]
-        self._target = server.scene.add_icosphere("/path/target", radius=0.06 * scale, color=COLORS["desired"],
+        self.target = server.scene.add_icosphere("/path/target", radius=0.06 * scale, color=COLORS["desired"],
                                                   position=snapshot.target_scene)
         # each baseline's own desired path and target, drawn beside FLTVE's when side by side
         # (removing a copy's frame removes its path and target: viser removes descendants)
-        self._copies, self._copy_desired, self._copy_targets = [], [], []
+        self.copies, self._copy_desired, self._copy_targets = [], [], []
         for arm in snapshot.arms[1:]:
-            self._copies.append(server.scene.add_frame(f"/beside/{arm.name}", show_axes=False, visible=False))
+            self.copies.append(server.scene.add_frame(f"/beside/{arm.name}", show_axes=False, visible=False))
             self._copy_desired.append(server.scene.add_line_segments(
                 f"/beside/{arm.name}/desired", _segments(snapshot.target_scene[None]), COLORS["desired"],
                 thickness=7.0, thickness_units="screen"))
@@ -157,7 +165,7 @@ class LabScene:
                                    font_screen_scale=1.6, visible=False)
             for arm in snapshot.arms
         ]
-        self._reach = server.scene.add_line_segments("/path/reach", _segments(reach_circle(view, snapshot.target_scene)),
+        self.reach = server.scene.add_line_segments("/path/reach", _segments(reach_circle(view, snapshot.target_scene)),
                                                      (150, 200, 150), thickness=1.5, thickness_units="screen",
                                                      visible=False)
         self._cloud = server.scene.add_point_cloud("/path/band_region", np.zeros((1, 3), np.float32),
@@ -165,7 +173,7 @@ class LabScene:
         self._region = None
         self._region_key = None
         tracked = parse_axes(view.robot.axes)
-        self._gizmo = server.scene.add_transform_controls(
+        self.gizmo = server.scene.add_transform_controls(
             "/target_gizmo",
             scale=0.8 * scale,
             disable_rotations=True,
@@ -174,7 +182,7 @@ class LabScene:
             visible=False,
         )
 
-        @self._gizmo.on_update
+        @self.gizmo.on_update
         def _(event: viser.TransformControlsEvent) -> None:
             position = np.asarray(event.target.position, dtype=float)
             placed = self._on_target(position)
@@ -203,20 +211,20 @@ class LabScene:
         """Where each arm stands: FLTVE at the origin, baseline i at i × spacing along
         ``direction`` (default: the one :meth:`_side_direction` chose)."""
         if layout != SIDE_BY_SIDE:
-            return [np.zeros(3) for _ in self._arms]
+            return [np.zeros(3) for _ in self.arms]
         direction = self._direction if direction is None else direction
-        return [i * direction for i in range(len(self._arms))]
+        return [i * direction for i in range(len(self.arms))]
 
     def _side_direction(self) -> np.ndarray:
         """Beside or below FLTVE (:func:`~fltve_lab.lab.layout.side_direction`) for this arm and canvas."""
-        return side_direction(self._reach_points, self._spacing, self._arm_reach, self._planar, len(self._arms),
+        return side_direction(self._reach_points, self._spacing, self._arm_reach, self._planar, len(self.arms),
                               self._aspect)
 
     def _place(self, layout: str) -> None:
         """Put every arm, its trace, its path copy and its label where ``layout`` wants them."""
         side = layout == SIDE_BY_SIDE
         offsets = self._offsets(layout)
-        for i, (arm, trace, offset) in enumerate(zip(self._arms, self._traces, offsets)):
+        for i, (arm, trace, offset) in enumerate(zip(self.arms, self.traces, offsets)):
             arm.place(offset)
             trace.position = tuple(float(v) for v in self._lift + offset)
             shown = i == 0 or self._show_baseline
@@ -230,52 +238,17 @@ class LabScene:
             else:
                 top[2] += self._label_height
             label.position = tuple(float(v) for v in top)
-        for copy, offset in zip(self._copies, offsets[1:]):
+        for copy, offset in zip(self.copies, offsets[1:]):
             copy.position = tuple(float(v) for v in offset)
             copy.visible = side and self._show_baseline
         self._layout = layout
 
     # ------------------------------------------------------------------ camera
 
-    @property
-    def gizmo(self) -> viser.TransformControlsHandle:
-        """The draggable target (visible for the "target" path)."""
-        return self._gizmo
-
     def _framed_points(self) -> np.ndarray:
         """The work areas of every arm shown, where they stand (the camera frames them all)."""
         offsets = self._offsets(self._layout) if self._show_baseline else self._offsets(None)[:1]
         return np.vstack([self._reach_points + offset for offset in offsets])
-
-    @property
-    def arms(self) -> tuple:
-        """The drawn arms, in the order of ``snapshot.arms`` (FLTVE first)."""
-        return tuple(self._arms)
-
-    @property
-    def traces(self) -> tuple:
-        """Each arm's end-effector trace (line segments), in the order of :attr:`arms`."""
-        return tuple(self._traces)
-
-    @property
-    def copies(self) -> tuple:
-        """Per baseline, the frame that stands its path and target beside FLTVE (side by side)."""
-        return tuple(self._copies)
-
-    @property
-    def desired(self) -> viser.LineSegmentsHandle:
-        """The desired path l_d(t) (line segments)."""
-        return self._desired
-
-    @property
-    def target(self) -> viser.IcosphereHandle:
-        """The desired point l_d(t) now."""
-        return self._target
-
-    @property
-    def reach(self) -> viser.LineSegmentsHandle:
-        """The reach circle (visible for the "target" path)."""
-        return self._reach
 
     def set_camera(self, move_clients: bool = False) -> None:
         """Frame every arm and its path for new tabs and for "reset view" (and, after a robot
@@ -372,7 +345,7 @@ class LabScene:
 
     def arm_offsets(self) -> list[np.ndarray]:
         """Where each arm of the last snapshot stands as drawn (m; FLTVE first, at the origin)."""
-        return [arm.offset.copy() for arm in self._arms]
+        return [arm.offset.copy() for arm in self.arms]
 
     @property
     def layout(self) -> str:
@@ -440,25 +413,25 @@ class LabScene:
                 self._new_robot = False
         if snapshot.epoch != self._epoch:
             self._epoch = snapshot.epoch
-            self._gizmo.visible = target_mode
-            self._reach.visible = target_mode
+            self.gizmo.visible = target_mode
+            self.reach.visible = target_mode
             if target_mode:
-                self._gizmo.position = tuple(snapshot.target_scene)
+                self.gizmo.position = tuple(snapshot.target_scene)
             if snapshot.path_curve is not None:
-                self._desired.points = _segments(snapshot.path_curve)
-                self._copy_path_points(self._desired.points)
+                self.desired.points = _segments(snapshot.path_curve)
+                self._copy_path_points(self.desired.points)
         self._update_region(snapshot, target_mode)
         history = snapshot.history
         keep = history.time >= snapshot.time - TRACE_SECONDS if traces else None
         if traces and target_mode:
-            self._desired.points = _segments(history.desired[keep])
-            self._copy_path_points(self._desired.points)
-        for i, (arm, view) in enumerate(zip(self._arms, snapshot.arms)):
+            self.desired.points = _segments(history.desired[keep])
+            self._copy_path_points(self.desired.points)
+        for i, (arm, view) in enumerate(zip(self.arms, snapshot.arms)):
             show = i == 0 or self._show_baseline
             arm.update(view.q, view.link_points[:-1], view.at_limit, view.beyond, show)
             if traces:
-                self._traces[i].points = _segments(history.arms[i].ee[keep])
-        self._target.position = tuple(snapshot.target_scene)
+                self.traces[i].points = _segments(history.arms[i].ee[keep])
+        self.target.position = tuple(snapshot.target_scene)
         if self._layout == SIDE_BY_SIDE:
             for target in self._copy_targets:
                 target.position = tuple(snapshot.target_scene)
