@@ -123,14 +123,11 @@ class UrdfArm:
         if not isinstance(frames, list) or len(frames) != len(joints):  # an upgrade moved them: fail loudly
             raise HardeningError.viser_changed("no longer keeps one ViserUrdf._joint_frames per URDF joint",
                                                "place the arm's joint frames")
-        moving = [i for i, joint in enumerate(joints) if joint.type != "fixed"]
         self.frames = frames
-        self._all_placements = JointPlacements(robot.urdf_text, [(j.name, j.parent, j.child) for j in joints],
-                                               view.joint_names)
-        self._frames = [frames[i] for i in moving]
-        self._prismatic = np.array([joints[i].type == "prismatic" for i in moving])
-        self._placements = JointPlacements(robot.urdf_text, [(joints[i].name, joints[i].parent, joints[i].child)
-                                                              for i in moving], view.joint_names)
+        self._moving = [i for i, joint in enumerate(joints) if joint.type != "fixed"]
+        self._prismatic = {i for i in self._moving if joints[i].type == "prismatic"}
+        self._placements = JointPlacements(robot.urdf_text, [(j.name, j.parent, j.child) for j in joints],
+                                           view.joint_names)
         size = 0.09 * arm_scale(view)
         self.marks = [
             target.scene.add_icosphere(f"/marks/{name}/{i}", radius=size, color=COLORS["at_limit"], visible=False)
@@ -159,18 +156,13 @@ class UrdfArm:
             mark.remove()
 
     def update(self, q: np.ndarray, joints: np.ndarray, at_limit: np.ndarray, beyond: np.ndarray, show: bool) -> None:
-        if self._sent_q is None:  # first frame: place every joint frame, fixed ones included
-            wxyz, xyz = self._all_placements.local(q)
-            for frame, rotation, position in zip(self.frames, wxyz, xyz):
-                frame.wxyz = rotation
-                frame.position = position
-            self._sent_q = q.copy()
-        elif not np.array_equal(q, self._sent_q):
+        if self._sent_q is None or not np.array_equal(q, self._sent_q):
             wxyz, xyz = self._placements.local(q)
-            for frame, rotation, position, prismatic in zip(self._frames, wxyz, xyz, self._prismatic):
-                frame.wxyz = rotation
-                if prismatic:
-                    frame.position = position
+            first = self._sent_q is None  # first frame: place every joint frame, fixed ones included
+            for i in range(len(self.frames)) if first else self._moving:
+                self.frames[i].wxyz = wxyz[i]
+                if first or i in self._prismatic:
+                    self.frames[i].position = xyz[i]
             self._sent_q = q.copy()
         for i, mark in enumerate(self.marks):
             state = (bool(at_limit[i]) and show, bool(beyond[i]))
