@@ -116,10 +116,6 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def _default_port(scheme: str) -> int:
-    return 443 if scheme in ("https", "wss") else 80
-
-
 def host_port(netloc: str, scheme: str) -> tuple[str, int]:
     """Lower-cased host (IPv6 without brackets) and port of ``netloc``; ValueError if invalid."""
     parts = urlsplit(f"//{netloc}")
@@ -127,7 +123,7 @@ def host_port(netloc: str, scheme: str) -> tuple[str, int]:
     if not host or parts.username is not None or parts.password is not None:
         raise ValueError(f"not a host[:port]: {netloc!r}")
     port = parts.port  # raises ValueError on a bad port
-    return host.rstrip("."), port if port is not None else _default_port(scheme)
+    return host.rstrip("."), port if port is not None else 443 if scheme in ("https", "wss") else 80
 
 
 def _format_origin(scheme: str, host: str, port: int) -> str:
@@ -236,9 +232,10 @@ class RequestPolicy:
         self.loopback_bind = bool(loopback_bind)
         self.allowed_origins = frozenset(normalize_origin(o) for o in allowed_origins)
         self.token = _check_token(token)
-        # (host, port) of each allowed origin, for the Host check: a proxy forwards its public
-        # host, with or without the port (then the scheme's default).
-        self._allowed_host_ports = frozenset(_origin_host_port(o) for o in self.allowed_origins)
+        # (scheme, host, port) of each allowed origin, for the Host check: a proxy forwards its
+        # public host, with or without the port (then the scheme's default).
+        self._allowed_hosts = frozenset((parts.scheme, *host_port(parts.netloc, parts.scheme))
+                                        for parts in map(urlsplit, self.allowed_origins))
 
     # -- the decision -------------------------------------------------------------------
 
@@ -269,7 +266,7 @@ class RequestPolicy:
             host, port = host_port(host_header, "http")
         except ValueError:
             return Refusal("host", f"Forbidden: invalid Host header {host_header!r}.")
-        proxied = not is_loopback(host) and self._is_allowed_host(host_header, host)
+        proxied = not is_loopback(host) and self._is_allowed_host(host_header)
         if self.loopback_bind and not (is_loopback(host) or proxied):
             return Refusal(
                 "host",
@@ -294,37 +291,33 @@ class RequestPolicy:
                     "(it would connect the page to another server); open the URL that fltve-lab serve printed.",
                     http.HTTPStatus.BAD_REQUEST,
                 )
-        if is_upgrade(headers):
-            origins = headers.get_all("Origin")
-            if not origins:
-                return None
-            if len(origins) > 1:
-                return Refusal("origin", "Forbidden: more than one Origin header.")
-            origin = origins[0]
-            # Reached through an allowed proxy host, only the allowed origins (exact scheme,
-            # host and port) may connect; otherwise the page's own http origin too.
-            own = None if proxied else _format_origin("http", host, port)
-            try:
-                canonical = normalize_origin(origin)
-            except ConfigurationError:
-                canonical = None  # "null", file:// and other non-http origins
-            if canonical is None or (canonical != own and canonical not in self.allowed_origins):
-                own = own or ", ".join(sorted(self.allowed_origins))
-                return Refusal(
-                    "origin",
-                    f"Forbidden: websocket connections from {origin!r} are not allowed "
-                    f"(this page's origin is {own}; use --allow-origin for a reverse proxy).",
-                )
+            return None
+        origins = headers.get_all("Origin")
+        if not origins:
+            return None
+        if len(origins) > 1:
+            return Refusal("origin", "Forbidden: more than one Origin header.")
+        origin = origins[0]
+        # Reached through an allowed proxy host, only the allowed origins (exact scheme, host and
+        # port) may connect; otherwise the page's own http origin too.
+        own = None if proxied else _format_origin("http", host, port)
+        try:
+            canonical = normalize_origin(origin)
+        except ConfigurationError:
+            canonical = None  # "null", file:// and other non-http origins
+        if canonical is None or (canonical != own and canonical not in self.allowed_origins):
+            own = own or ", ".join(sorted(self.allowed_origins))
+            return Refusal(
+                "origin",
+                f"Forbidden: websocket connections from {origin!r} are not allowed "
+                f"(this page's origin is {own}; use --allow-origin for a reverse proxy).",
+            )
         return None
 
-    def _is_allowed_host(self, host_header: str, host: str) -> bool:
-        """Whether the Host header names an allowed origin's host and port: an explicit port
-        must be the origin's, no port means the default port of the origin's scheme."""
-        explicit = urlsplit(f"//{host_header}").port
-        return any(
-            allowed_host == host and (port == explicit if explicit is not None else port == default)
-            for allowed_host, port, default in self._allowed_host_ports
-        )
+    def _is_allowed_host(self, host_header: str) -> bool:
+        """Whether the (valid) Host header names an allowed origin's host and port: an explicit
+        port must be the origin's, no port means the default port of the origin's scheme."""
+        return any(host_port(host_header, scheme) == (host, port) for scheme, host, port in self._allowed_hosts)
 
     def _has_token(self, path: str, headers: Headers) -> bool:
         assert self.token is not None
@@ -432,13 +425,6 @@ def response(status: http.HTTPStatus, body: bytes, content_type: str, **headers:
 def redirect(location: str, **headers: str) -> Response:
     """A 303 to ``location`` (the browser follows it with a GET), with extra ``headers``."""
     return response(http.HTTPStatus.SEE_OTHER, b"", "text/plain", Location=location, **headers)
-
-
-def _origin_host_port(origin: str) -> tuple[str, int, int]:
-    """(host, port, default port of the scheme) of a canonical origin."""
-    parts = urlsplit(origin)
-    scheme = parts.scheme
-    return (parts.hostname or "").rstrip("."), parts.port or _default_port(scheme), _default_port(scheme)
 
 
 class ServePolicy(NamedTuple):
