@@ -46,8 +46,9 @@ PRESENTER_PARAM = "presenter"
 
 PRESENTER_NOTE = "**Presenting**: every other tab follows this lab."
 
-VIEWER_NOTE = ("**Following the presenter** (read-only): the controls are the lecturer's. "
-               "*Take a copy* opens a lab of your own with these settings.")
+_FOLLOWING = "**Following the presenter** (read-only): the controls are the lecturer's."
+
+VIEWER_NOTE = f"{_FOLLOWING} *Take a copy* opens a lab of your own with these settings."
 
 _GATED = (_messages.GuiUpdateMessage, _messages.TransformControlsUpdateMessage,
           _messages.TransformControlsDragStartMessage, _messages.TransformControlsDragEndMessage)
@@ -204,31 +205,23 @@ class Lecture:
     def joined(self, client: viser.ClientHandle) -> None:
         """A tab opened the server-wide lecture lab: a viewer's controls are disabled for it
         alone (per-client updates of viser's shared controls)."""
-        if self.is_presenter(client.client_id):
-            client.gui.add_markdown(PRESENTER_NOTE)
-            return
-        connection = client._websock_connection
-        # Every control: on the server-wide page even a view toggle would change every tab's.
-        for uuid, handle, update in _viewer_locks(self._server.gui):
-            connection.queue_message(_messages.GuiUpdateMessage(uuid, update))
-        self.viewer_lines(client.gui, copy=False)  # a copy's tab would show this shared page too
+        presenter = self.is_presenter(client.client_id)
+        if not presenter:
+            connection = client._websock_connection
+            # Every control: on the server-wide page even a view toggle would change every tab's.
+            for uuid, handle, update in _viewer_locks(self._server.gui):
+                connection.queue_message(_messages.GuiUpdateMessage(uuid, update))
+        self.role_lines(client.gui, presenter, copy=False)  # a copy's tab would show this shared page too
 
     def panel_lines(self, client: viser.ClientHandle):
         """For a tab's own view of the lecture lab: its role line (and a viewer's copy button)."""
         presenter = self.is_presenter(client.client_id)
+        return lambda gui: self.role_lines(gui, presenter)
 
-        def build(gui) -> None:
-            if presenter:
-                gui.add_markdown(PRESENTER_NOTE)
-            else:
-                self.viewer_lines(gui)
-
-        return build
-
-    def viewer_lines(self, gui, copy: bool = True) -> None:
-        """The viewer's line and its *Take a copy* button (in the current GUI container)."""
-        if not copy:
-            gui.add_markdown("**Following the presenter** (read-only): the controls are the lecturer's.")
+    def role_lines(self, gui, presenter: bool, copy: bool = True) -> None:
+        """The tab's role line, and a viewer's *Take a copy* button (in the current GUI container)."""
+        if presenter or not copy:
+            gui.add_markdown(PRESENTER_NOTE if presenter else _FOLLOWING)
             return
         gui.add_markdown(VIEWER_NOTE)
         button = gui.add_button("Take a copy", icon=viser.Icon.COPY,
