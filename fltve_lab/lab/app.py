@@ -16,7 +16,7 @@ import time as _time
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.policy import serve_policy
 from fltve_lab.lab.scene import is_planar
-from fltve_lab.lab.server import LabServer, check_port_free
+from fltve_lab.lab.server import LabServer
 from fltve_lab.lab.sessions import GRACE_S, IDLE_S
 from fltve_lab.lab.settings import LabSettings, default_width_deg
 from fltve_lab.model.robots import Robot, load_robot
@@ -99,8 +99,6 @@ def serve(
     if policy.token_generated:
         print("fltve-lab: the lab is exposed beyond this machine; an access token was generated", flush=True)
     loaded = load_robot(robot, ee_frame) if isinstance(robot, str) else robot
-    # Port first: a busy port is refused before the (possibly slow) controller compilation.
-    check_port_free(host, port)
     # A spatial arm starts with a band wide enough for the paper's path (30°, planar 15°).
     settings = settings or LabSettings(width_deg=default_width_deg(is_planar(loaded)))
     background = block if background is None else background

@@ -160,7 +160,7 @@ class LabServer:
         if draw not in ("tab", "server"):
             raise ConfigurationError(f"draw must be 'tab' or 'server', got {draw!r}")
         self.draw = draw
-        check_port_free(host, port)
+        check_port_free(host, port)  # before the (possibly slow) first build compiles the controllers
         self.robot = robot
         self.shared = bool(shared)
         self._settings = settings
