@@ -206,15 +206,14 @@ class LabEngine:
         point = np.asarray(point, dtype=float).reshape(-1)
         if point.shape != (3,) or not np.all(np.isfinite(point)):
             raise ConfigurationError(f"target must be 3 finite numbers (x, y, z in metres), got {point!r}")
-        path, axes, base, reach, scene_base = self._run.target_frame  # one consistent read
-        if not isinstance(path, TargetPath):
+        run = self._run  # one read: the engine thread may swap in a new run meanwhile
+        if not isinstance(run.path, TargetPath):
             return None
-        target, clamped = clamp_to_reach(point[axes], base[axes], reach)
-        path.set_target(target)
+        view = run.robot_view
+        target, clamped = clamp_to_reach(point[run.axes], view.base[run.axes], view.reach)
+        run.path.set_target(target)
         self._target_clamped = clamped
-        scene = scene_base.copy()
-        scene[axes] = target
-        return scene
+        return run.to_scene(target)
 
     def request_export(self) -> Future:
         """Ask for the recorded window at full resolution; the engine fulfils it next tick.

@@ -106,8 +106,8 @@ class Runtime:
         fltve: FLTVE's controller.
         band, lower, upper: The band and its bounds at the last published time (rad).
         tolerance: "At the limit" distance (rad).
-        path: l_d(t).
-        target_frame: (path, axes, base, reach, scene base), read in one go by other threads.
+        path: l_d(t) (a dragged target's is set from other threads: it has its own lock, and
+            path, axes, robot_view and :meth:`to_scene` never change for a run).
         task_view: FLTVE's layer-4 task as the page shows it.
         recorder: The ring buffers.
         path_curve: The fixed path in the scene, or None for the target.
@@ -128,7 +128,6 @@ class Runtime:
         self.lower, self.upper = self.band.bounds(0.0)
         self.tolerance = limit_tolerance(math.radians(settings.width_deg))
         self.path = path
-        self.target_frame = (path, self.axes, view.base.copy(), view.reach, self.scene_base)
         self.dt = settings.dt
         self.step = 0
         self._clock = clock
