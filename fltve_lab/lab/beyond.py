@@ -102,10 +102,8 @@ def task_line(task: TaskView) -> str:
 def formula_line(settings: LabSettings) -> str:
     """FLTVE's formula, its order and the h range where it is stable, and where h is now."""
     formula = FORMULAS[settings.formula]
-    low, high = formula.stable_h_range
     state = "inside" if formula.is_stable_gain(settings.gain) else "**outside**"
-    return (f"<small>{formula.label}: order {formula.order}, stable for {low:g} < h < {high:.4f}; "
-            f"h = {settings.gain:.4g} is {state}.</small>")
+    return f"<small>{formula.describe()}; h = {settings.gain:.4g} is {state}.</small>"
 
 
 def _task_spec(kind: str, k: str, i: str, j: str) -> dict:
