@@ -66,10 +66,6 @@ PRESETS: dict[str, Preset] = {
 """Page label → preset (planar arms; see the module docstring for the measurements)."""
 
 
-def _presets_for(path: str) -> list[str]:
-    return [label for label, preset in PRESETS.items() if preset.path == path]
-
-
 def band_exit_advice(snapshot: LabSnapshot, settings: LabSettings) -> str | None:
     """One paragraph when FLTVE has left its band during this run, else None.
 
@@ -92,7 +88,8 @@ def band_exit_advice(snapshot: LabSnapshot, settings: LabSettings) -> str | None
         helps.append("a constant band (the moving band narrows what is reachable)")
     if settings.path == TARGET_PATH:
         helps.append("a target closer to the arm's start")
-    presets = _presets_for(settings.path) if snapshot.robot.planar else []
+    presets = ([label for label, preset in PRESETS.items() if preset.path == settings.path]
+               if snapshot.robot.planar else [])
     line = f"{why} What would help: {', or '.join(helps)}."
     if presets:
         line += " Known to stay inside: Preset " + " or ".join(f"“{label}”" for label in presets) + "."

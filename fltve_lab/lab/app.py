@@ -15,10 +15,10 @@ import time as _time
 
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.policy import serve_policy
-from fltve_lab.lab.scene import is_planar
 from fltve_lab.lab.server import LabServer
 from fltve_lab.lab.sessions import GRACE_S, IDLE_S
 from fltve_lab.lab.settings import LabSettings, default_width_deg
+from fltve_lab.lab.snapshot import robot_view
 from fltve_lab.model.robots import Robot, load_robot
 
 __all__ = ["serve"]
@@ -100,7 +100,7 @@ def serve(
         print("fltve-lab: the lab is exposed beyond this machine; an access token was generated", flush=True)
     loaded = load_robot(robot, ee_frame) if isinstance(robot, str) else robot
     # A spatial arm starts with a band wide enough for the paper's path (30°, planar 15°).
-    settings = settings or LabSettings(width_deg=default_width_deg(is_planar(loaded)))
+    settings = settings or LabSettings(width_deg=default_width_deg(robot_view(loaded).planar))
     background = block if background is None else background
     if presenter_token is not None and not shared:
         raise ConfigurationError("--presenter-token needs --shared (lecture mode)")

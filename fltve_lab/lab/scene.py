@@ -23,12 +23,12 @@ from fltve_lab.lab.arms import ARM_LABELS
 from fltve_lab.lab.layout import FOV_DEG, LAYOUTS, SIDE_BY_SIDE, camera_pose, side_direction, side_spacing
 from fltve_lab.lab.region import band_region, drag_warning_text, reach_circle, region_usable
 from fltve_lab.lab.settings import TARGET_PATH
-from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot, robot_view
+from fltve_lab.lab.snapshot import REACH_FRACTION, LabSnapshot
 from fltve_lab.model.kinematics import parse_axes
 from fltve_lab.model.limits import BandWorkspace
 from fltve_lab.model.robots import Robot
 
-__all__ = ["LabScene", "LEGEND", "is_planar"]
+__all__ = ["LabScene", "LEGEND"]
 
 
 LEGEND = (
@@ -43,11 +43,6 @@ LEGEND = (
 
 TRACE_SECONDS = 30.0
 """Only the last this many simulated seconds of the end-effector traces are drawn."""
-
-
-def is_planar(robot: Robot) -> bool:
-    """Whether the arm tracks x, y and lies in the x–y plane (the paper's kind of arm)."""
-    return robot_view(robot).planar
 
 
 def _set_initial_camera(server: viser.ViserServer, fov: float, position, look_at, up) -> None:
