@@ -1,10 +1,9 @@
 """`fltve-lab serve`: the viser page that shows FLTVE (18) and the conventional (19) live.
 
 :func:`serve` checks the network settings, loads the robot, starts a
-:class:`~fltve_lab.lab.server.LabServer` and prints its URL. With ``background=True`` (what
-``fltve-lab serve`` uses) the page is served at once and says "preparing the controllers …"
-while the first engine compiles the kernels. By default every tab gets a lab session of its own;
-``shared`` is lecture mode (one lab, a presenter drives, the others follow).
+:class:`~fltve_lab.lab.server.LabServer` (its cold start: :mod:`fltve_lab.lab.server`) and prints
+its URL. By default every tab gets a lab session of its own; ``shared`` is lecture mode (one
+lab, a presenter drives, the others follow).
 """
 
 from __future__ import annotations

@@ -125,8 +125,7 @@ class BeyondControls:
         submit: Sends settings changes to the engine (first argument: the client that asked,
             which is told of a refusal, or None); returns False if they were refused.
         on_width: Sets the page's limit-width slider (degrees) when a new robot resets it.
-        inputs: The server's client-input checks; the display leaves a control alone while its
-            accepted change is in flight.
+        inputs: The client-input checks (as :class:`~fltve_lab.lab.views.LabView`'s).
     """
 
     def __init__(

@@ -193,8 +193,8 @@ class LabGui:
         engine: The lab engine (callbacks submit settings to it).
         on_baseline: Called with the "show baseline" checkbox's value.
         display_rate: Returns the measured display refresh rate (Hz) for the status line.
-        inputs: The server's client-input checks (:class:`~fltve_lab.lab.inputs.ClientInputs`):
-            the display leaves a control alone while its accepted change is in flight.
+        inputs: The client-input checks (as :class:`~fltve_lab.lab.views.LabView`'s).
+        on_layout: Called with the "Baseline arms" choice (:data:`~fltve_lab.lab.layout.LAYOUTS`).
     """
 
     def __init__(

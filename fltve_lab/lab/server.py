@@ -3,11 +3,7 @@
 Cold start: with ``background=True`` (what ``fltve-lab serve`` uses) the page is served at once
 and says "preparing the controllers …" while a preparing thread builds the engine, whose first
 build compiles the numba kernels (5–30 s with an empty cache, a warm start under a second); the
-controls, Play included, appear when it is done (``LabServer.ready``).
-
-Threads: each engine steps its controllers (:mod:`fltve_lab.lab.engine`); one display thread
-pushes scene, charts and readouts at :data:`DISPLAY_HZ` inside ``server.atomic()``, whatever ι
-is; viser's own threads run the web server and the GUI callbacks, which only submit settings.
+controls, Play included, appear when it is done (``LabServer.ready``). Its threads: :class:`LabServer`.
 """
 
 from __future__ import annotations
@@ -107,10 +103,11 @@ class LabServer:
     lecturer's settings into a session of its own.
 
     Threads: each engine runs its own thread (one thread ticking every engine was measured
-    and lost, README "How sessions run"); one display thread
-    pushes every page's frames round-robin, at most :data:`DISPLAY_HZ` each, and gives way
-    when an engine falls behind (the simulation has priority over the page); viser's own
-    threads run the web server and the GUI callbacks, which only submit settings.
+    and lost, README "How sessions run"); one display thread pushes every page's frames
+    (scene, charts, readouts, each inside ``atomic()``) round-robin, at most :data:`DISPLAY_HZ`
+    each whatever ι is, and gives way when an engine falls behind (the simulation has priority
+    over the page); viser's own threads run the web server and the GUI callbacks, which only
+    submit settings.
 
     Attributes:
         server: The viser server.
