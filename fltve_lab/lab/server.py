@@ -462,10 +462,3 @@ class LabServer:
         if self.shared and hasattr(self, "engine"):
             self.engine.stop()
         self.server.stop()
-
-    def __enter__(self) -> "LabServer":
-        return self
-
-    def __exit__(self, *args) -> None:
-        self.stop()
-
