@@ -17,9 +17,9 @@ import qpsolvers
 
 from fltve_lab.control.controllers import ConventionalController, FltveController
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.lab.arms import ARM_LABELS
 from fltve_lab.lab.gui import BASELINE_LABELS, _arm_rows, h_status
 from fltve_lab.lab.settings import BASELINES, LabSettings
+from fltve_lab.lab.snapshot import ARM_LABELS
 from fltve_lab.model.limits import ConstantBand
 from fltve_lab.model.paths import PaperPath
 from fltve_lab.control.qp_ik import QpIkController

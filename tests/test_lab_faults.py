@@ -405,7 +405,7 @@ def test_the_trials_tiny_sampling_gap_no_longer_asks_for_terabytes(make_engine, 
 
 
 def engine_module_max_batch() -> int:
-    from fltve_lab.lab.arms import MAX_BATCH
+    from fltve_lab.lab.runtime import MAX_BATCH
 
     return MAX_BATCH
 

@@ -25,9 +25,8 @@ import numpy as np
 import viser
 
 from fltve_lab.lab.arm_meshes import series_style
-from fltve_lab.lab.arms import ARM_LABELS
 from fltve_lab.lab.charts import StripChart, axis
-from fltve_lab.lab.snapshot import ArmHistory, History, LabSnapshot, TaskView
+from fltve_lab.lab.snapshot import ARM_LABELS, ArmHistory, History, LabSnapshot, TaskView
 
 __all__ = ["LabPlots", "SlackPlots", "ALL_JOINTS", "ERROR_FLOOR", "log_error", "normalised_joints", "task_title",
            "joint_choices", "joint_index", "shown_history", "activity_table"]

@@ -30,7 +30,11 @@ __all__ = [
     "robot_view",
     "task_view",
     "REACH_FRACTION",
+    "ARM_LABELS",
 ]
+
+ARM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)", "qp": "QP IK (pink)"}
+"""Page label of each controller (:attr:`ArmView.label`), with the paper's equation number."""
 
 REACH_FRACTION = 0.98
 """A dragged target is kept within this fraction of the arm's reach from its base."""
