@@ -1,10 +1,9 @@
 """`fltve-lab serve`: the viser page that shows FLTVE (18) and the conventional (19) live.
 
 :func:`serve` checks the network settings, loads the robot, starts a
-:class:`~fltve_lab.lab.server.LabServer` and prints its URL. With ``background=True`` (what
-``fltve-lab serve`` uses) the page is served at once and says "preparing the controllers …"
-while the first engine compiles the kernels. By default every tab gets a lab session of its own;
-``shared`` is lecture mode (one lab, a presenter drives, the others follow).
+:class:`~fltve_lab.lab.server.LabServer` (its cold start: :mod:`fltve_lab.lab.server`) and prints
+its URL. By default every tab gets a lab session of its own; ``shared`` is lecture mode (one
+lab, a presenter drives, the others follow).
 """
 
 from __future__ import annotations
@@ -15,10 +14,10 @@ import time as _time
 
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.policy import serve_policy
-from fltve_lab.lab.scene import is_planar
-from fltve_lab.lab.server import LabServer, check_port_free
+from fltve_lab.lab.server import LabServer
 from fltve_lab.lab.sessions import GRACE_S, IDLE_S
 from fltve_lab.lab.settings import LabSettings, default_width_deg
+from fltve_lab.lab.snapshot import robot_view
 from fltve_lab.model.robots import Robot, load_robot
 
 __all__ = ["serve"]
@@ -99,10 +98,8 @@ def serve(
     if policy.token_generated:
         print("fltve-lab: the lab is exposed beyond this machine; an access token was generated", flush=True)
     loaded = load_robot(robot, ee_frame) if isinstance(robot, str) else robot
-    # Port first: a busy port is refused before the (possibly slow) controller compilation.
-    check_port_free(host, port)
     # A spatial arm starts with a band wide enough for the paper's path (30°, planar 15°).
-    settings = settings or LabSettings(width_deg=default_width_deg(is_planar(loaded)))
+    settings = settings or LabSettings(width_deg=default_width_deg(robot_view(loaded).planar))
     background = block if background is None else background
     if presenter_token is not None and not shared:
         raise ConfigurationError("--presenter-token needs --shared (lecture mode)")

@@ -60,7 +60,7 @@ NOISE_INPUTS = {
     "nu_periodic_period": ("P, its period (s)", 0.1, 100.0, 0.1),
     "seed": ("Noise seed", 0, 2**31 - 1, 1),
 }
-"""Disturbance inputs: (label, min, max, step) per :data:`~fltve_lab.lab.settings.NOISE_FIELDS`."""
+"""Disturbance inputs: (label, min, max, step) per :data:`~fltve_lab.model.disturbances.DISTURBANCE_FIELDS`."""
 
 NOTE = (
     "<small>The paper's future work, on the core's building blocks. **Restart from q(t₀)**: robot, "
@@ -102,10 +102,8 @@ def task_line(task: TaskView) -> str:
 def formula_line(settings: LabSettings) -> str:
     """FLTVE's formula, its order and the h range where it is stable, and where h is now."""
     formula = FORMULAS[settings.formula]
-    low, high = formula.stable_h_range
     state = "inside" if formula.is_stable_gain(settings.gain) else "**outside**"
-    return (f"<small>{formula.label}: order {formula.order}, stable for {low:g} < h < {high:.4f}; "
-            f"h = {settings.gain:.4g} is {state}.</small>")
+    return f"<small>{formula.describe()}; h = {settings.gain:.4g} is {state}.</small>"
 
 
 def _task_spec(kind: str, k: str, i: str, j: str) -> dict:
@@ -127,8 +125,7 @@ class BeyondControls:
         submit: Sends settings changes to the engine (first argument: the client that asked,
             which is told of a refusal, or None); returns False if they were refused.
         on_width: Sets the page's limit-width slider (degrees) when a new robot resets it.
-        inputs: The server's client-input checks; the display leaves a control alone while its
-            accepted change is in flight.
+        inputs: The client-input checks (as :class:`~fltve_lab.lab.views.LabView`'s).
     """
 
     def __init__(

@@ -10,18 +10,14 @@ public methods, which only store a new :class:`~fltve_lab.lab.settings.LabSettin
 command under a lock and wake the engine; the engine applies them between two steps and
 publishes an immutable :class:`~fltve_lab.lab.snapshot.LabSnapshot`.
 
-Pacing (:mod:`fltve_lab.lab.pacing`): every tick (about 50 Hz) the engine runs the steps it owes
-since its last tick in one batch, within a budget of the tick, and drops debt it cannot catch
-up rather than bursting. When paused it sleeps on an event: no busy loop.
+Every tick the engine runs the steps it owes in one batch, paced by :mod:`fltve_lab.lab.pacing`;
+when paused it sleeps on an event: no busy loop. What runs between two restarts (controllers,
+path, band, recording) is a :class:`~fltve_lab.lab.runtime.Runtime`.
 
 A step that raises (``DivergenceError`` from ``controller.step``, or anything unexpected)
 pauses that controller only, keeping its last good state; the other carries on. Reset (or any
 restart) recovers. A restart the core refuses (e.g. a robot that does not load, a task joint
 the new robot lacks) changes nothing and says why in the page.
-
-What runs between two restarts (controllers, path, band, recording) is a
-:class:`~fltve_lab.lab.runtime.Runtime`, built by the core from a headless
-:class:`~fltve_lab.run.config.RunConfig`, so a lab run equals a headless run of the same config.
 """
 
 from __future__ import annotations
@@ -210,15 +206,14 @@ class LabEngine:
         point = np.asarray(point, dtype=float).reshape(-1)
         if point.shape != (3,) or not np.all(np.isfinite(point)):
             raise ConfigurationError(f"target must be 3 finite numbers (x, y, z in metres), got {point!r}")
-        path, axes, base, reach, scene_base = self._run.target_frame  # one consistent read
-        if not isinstance(path, TargetPath):
+        run = self._run  # one read: the engine thread may swap in a new run meanwhile
+        if not isinstance(run.path, TargetPath):
             return None
-        target, clamped = clamp_to_reach(point[axes], base[axes], reach)
-        path.set_target(target)
+        view = run.robot_view
+        target, clamped = clamp_to_reach(point[run.axes], view.base[run.axes], view.reach)
+        run.path.set_target(target)
         self._target_clamped = clamped
-        scene = scene_base.copy()
-        scene[axes] = target
-        return scene
+        return run.to_scene(target)
 
     def request_export(self) -> Future:
         """Ask for the recorded window at full resolution; the engine fulfils it next tick.

@@ -3,16 +3,13 @@
 Cold start: with ``background=True`` (what ``fltve-lab serve`` uses) the page is served at once
 and says "preparing the controllers …" while a preparing thread builds the engine, whose first
 build compiles the numba kernels (5–30 s with an empty cache, a warm start under a second); the
-controls, Play included, appear when it is done (``LabServer.ready``).
-
-Threads: each engine steps its controllers (:mod:`fltve_lab.lab.engine`); one display thread
-pushes scene, charts and readouts at :data:`DISPLAY_HZ` inside ``server.atomic()``, whatever ι
-is; viser's own threads run the web server and the GUI callbacks, which only submit settings.
+controls, Play included, appear when it is done (``LabServer.ready``). Its threads: :class:`LabServer`.
 """
 
 from __future__ import annotations
 
 import errno
+import functools
 import socket
 import threading
 import time as _time
@@ -26,7 +23,6 @@ from fltve_lab.lab.inputs import ClientInputs
 from fltve_lab.lab.lecture import Lecture, ReadOnlyEngine, disable_inputs
 from fltve_lab.lab.pacing import tick_period
 from fltve_lab.lab.policy import ServePolicy, page_url, serve_policy
-from fltve_lab.lab.routing import route
 from fltve_lab.lab.security import Guard, harden, live_connections, request_path
 from fltve_lab.lab.sessions import (
     GRACE_S,
@@ -36,6 +32,7 @@ from fltve_lab.lab.sessions import (
     SessionManager,
     default_max_sessions,
     release_memory,
+    route,
 )
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.lab.views import LabView
@@ -106,10 +103,11 @@ class LabServer:
     lecturer's settings into a session of its own.
 
     Threads: each engine runs its own thread (one thread ticking every engine was measured
-    and lost, README "How sessions run"); one display thread
-    pushes every page's frames round-robin, at most :data:`DISPLAY_HZ` each, and gives way
-    when an engine falls behind (the simulation has priority over the page); viser's own
-    threads run the web server and the GUI callbacks, which only submit settings.
+    and lost, README "How sessions run"); one display thread pushes every page's frames
+    (scene, charts, readouts, each inside ``atomic()``) round-robin, at most :data:`DISPLAY_HZ`
+    each whatever ι is, and gives way when an engine falls behind (the simulation has priority
+    over the page); viser's own threads run the web server and the GUI callbacks, which only
+    submit settings.
 
     Attributes:
         server: The viser server.
@@ -159,7 +157,7 @@ class LabServer:
         if draw not in ("tab", "server"):
             raise ConfigurationError(f"draw must be 'tab' or 'server', got {draw!r}")
         self.draw = draw
-        check_port_free(host, port)
+        check_port_free(host, port)  # before the (possibly slow) first build compiles the controllers
         self.robot = robot
         self.shared = bool(shared)
         self._settings = settings
@@ -185,7 +183,8 @@ class LabServer:
         except Exception:
             self.server.stop()
             raise
-        self.guard.router = self._route
+        # Per-tab sessions in the URL path: "/" -> a new "/s/<id>/" (sessions.route).
+        self.guard.router = functools.partial(route, sessions=self.sessions, shared=self.shared, lecture=self.lecture)
         self.port = self.server.get_port()
         self.url = _url(host, self.port, token)
         self.presenter_url = (None if self.lecture is None or presenter_token is None
@@ -280,7 +279,7 @@ class LabServer:
                 self.lecture.bind(engine, self._copy_session)
                 self.lecture_session = LabSession(None, engine, _time.monotonic())
                 if self.draw == "server":  # one page for every tab: the cheapest for a big audience
-                    view = LabView(self.server, engine, self.robot, DISPLAY_HZ, inputs=self.inputs)
+                    view = LabView(self.server, engine, DISPLAY_HZ, inputs=self.inputs)
                     self.lecture_session.views[-1] = view
                     self.scene, self.gui, self.plots = view.scene, view.gui, view.plots
                 engine.start()
@@ -315,10 +314,6 @@ class LabServer:
 
     # ------------------------------------------------------------------ requests and tabs
 
-    def _route(self, request):
-        """Per-tab sessions in the URL path: ``/`` → a new ``/s/<id>/``; see :mod:`.sessions`."""
-        return route(request, self.sessions, shared=self.shared, lecture=self.lecture)
-
     def _client_connected(self, client: viser.ClientHandle) -> None:
         if not self.ready.is_set():
             self._waiting[client.client_id] = client
@@ -346,7 +341,7 @@ class LabServer:
             engine = self.engine if presenter else ReadOnlyEngine(self.engine, self.lecture.refused)
             with self._build_lock:
                 self.inputs.install_client(client)
-                view = LabView(client, engine, self.robot, DISPLAY_HZ, extra=self.lecture.panel_lines(client),
+                view = LabView(client, engine, DISPLAY_HZ, extra=self.lecture.panel_lines(client),
                                inputs=self.inputs)
                 if not presenter:
                     disable_inputs(client.gui)
@@ -366,7 +361,7 @@ class LabServer:
                 client.gui.add_markdown(f"**This lab session is closed.** {session.closed}")
                 return
             self.inputs.install_client(client)  # the hostile-trial checks, for this tab's own page
-            view = LabView(client, session.engine, self.robot, DISPLAY_HZ, inputs=self.inputs)
+            view = LabView(client, session.engine, DISPLAY_HZ, inputs=self.inputs)
             if not self._camera_framed:  # every new tab starts framed on the default robot
                 self._camera_framed = True
                 view.scene.frame_initial_camera()
@@ -467,10 +462,3 @@ class LabServer:
         if self.shared and hasattr(self, "engine"):
             self.engine.stop()
         self.server.stop()
-
-    def __enter__(self) -> "LabServer":
-        return self
-
-    def __exit__(self, *args) -> None:
-        self.stop()
-

@@ -30,7 +30,11 @@ __all__ = [
     "robot_view",
     "task_view",
     "REACH_FRACTION",
+    "ARM_LABELS",
 ]
+
+ARM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)", "qp": "QP IK (pink)"}
+"""Page label of each controller (:attr:`ArmView.label`), with the paper's equation number."""
 
 REACH_FRACTION = 0.98
 """A dragged target is kept within this fraction of the arm's reach from its base."""
@@ -150,7 +154,7 @@ class ArmView(NamedTuple):
         cycles: Completed periods of the path and ‖q(t_c) − q(t_c − P)‖_∞ over the last one
             (:class:`~fltve_lab.run.cycles.CycleMetrics`; None, None for the dragged target).
         notice: FLTVE only: why the band was lost after a long run, and the remedy
-            (:func:`~fltve_lab.lab.drift.band_loss_notice`), or None.
+            (:func:`~fltve_lab.lab.advice.band_loss_notice`), or None.
     """
 
     name: str
@@ -295,9 +299,8 @@ class RecordedRun(NamedTuple):
         path_scale: Size of the path relative to the paper's.
         q0: q(t₀), radians.
         arms: Each controller's recorded window (FLTVE first) as the headless
-            :class:`~fltve_lab.run.results.RunResult` that ``save_trace`` writes: rows every
-            ``max(ι, 0.01 s)`` over the last 60 s, the band at each row, max violation and
-            drift over every step since t₀, the steady errors over the recorded samples.
+            :class:`~fltve_lab.run.results.RunResult` that ``save_trace`` writes (how it differs
+            from a headless run's: :mod:`fltve_lab.lab.export`).
     """
 
     settings: LabSettings
