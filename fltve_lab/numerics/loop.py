@@ -87,8 +87,8 @@ def run_steps(state, conventional, gain, dt, path, first, stop, states, desired,
             entry; a committed step writes ``states[k + 1]`` and ``desired[k + 1]``, and the loop
             returns at the first status other than OK (nothing of that step committed).
         desired: (K + 1, m) trace, or None (with ``states``).
-        summary: A :data:`SUMMARY_FIELDS` row to fill instead of traces (``first`` must be 0), or
-            None. The loop then takes the pinv fallback itself and stops only on a divergence.
+        summary: A :data:`SUMMARY_FIELDS` row to fill instead of traces (``first`` must be 0; FLTVE
+            only, ``conventional`` is not read), or None. The loop then takes the pinv fallback itself and stops only on a divergence.
         cycle_period: The path's period P (s) for the cycle metrics of ``summary``: cycle c ends at
             step round(c P / ι), as :func:`fltve_lab.run.cycles.cycle_end_step`.
     """
@@ -119,18 +119,19 @@ def run_steps(state, conventional, gain, dt, path, first, stop, states, desired,
     for k in range(first, stop):
         if desired is not None:
             target = desired[k]
-        else:
+            if conventional:
+                status = conventional_step(state, target, None, None, gain, dt)
+            else:
+                status = fltve_step(state, target, None, None, gain, dt)
+        else:  # a summary row, FLTVE's: numba prunes on the None, so a sweep never compiles (19)
             path_point(path, k * dt, target)
-        if conventional:
-            status = conventional_step(state, target, None, None, gain, dt)
-        else:
             status = fltve_step(state, target, None, None, gain, dt)
         if summary is not None:
             if k > 0 and k - 1 >= tail_start:  # e_k = |f(q_k) − l_d(t_k)|, f evaluated by the step
                 error = _tracking_error(position, target)
                 tail[k - 1 - tail_start] = error
                 steady_max = max(steady_max, error)
-            if status == FALLBACK and not conventional:
+            if status == FALLBACK:
                 fallbacks += 1
                 pinv_increment(state)
                 if state.home_gain != 0.0:
