@@ -88,7 +88,8 @@ def run_steps(state, conventional, gain, dt, path, first, stop, states, desired,
             returns at the first status other than OK (nothing of that step committed).
         desired: (K + 1, m) trace, or None (with ``states``).
         summary: A :data:`SUMMARY_FIELDS` row to fill instead of traces (``first`` must be 0; FLTVE
-            only, ``conventional`` is not read), or None. The loop then takes the pinv fallback itself and stops only on a divergence.
+            only, ``conventional`` is not read), or None. The loop then takes the pinv fallback
+            itself and stops only on a divergence.
         cycle_period: The path's period P (s) for the cycle metrics of ``summary``: cycle c ends at
             step round(c P / ι), as :func:`fltve_lab.run.cycles.cycle_end_step`.
     """

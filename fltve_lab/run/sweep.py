@@ -34,12 +34,11 @@ import numpy as np
 from fltve_lab.control.controllers import check_home_gain
 from fltve_lab.run.cycles import path_period
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.formulas import get_formula
-from fltve_lab.model.kinematics import PlanarArm
+from fltve_lab.formulas import FORMULAS, get_formula
 from fltve_lab.model.robots import Robot, load_robot
 from fltve_lab.numerics.loop import SUMMARY_FIELDS, sweep_planar_fltve
-from fltve_lab.run.compiled_runs import planar_path
-from fltve_lab.run.config import ALGORITHMS, RunConfig, build_path, initial_joints
+from fltve_lab.run.compiled_runs import compiled_engine, planar_path
+from fltve_lab.run.config import ALGORITHMS, RunConfig, build_controller, build_path, initial_joints
 from fltve_lab.run.simulate import simulate
 
 __all__ = ["SweepCell", "SweepResult", "run_sweep", "CSV_COLUMNS", "DEFAULT_GAINS", "DEFAULT_WIDTHS_DEG"]
@@ -133,18 +132,28 @@ def _positive_values(name: str, values: Sequence[float]) -> tuple[float, ...]:
     return values
 
 
-def _compilable(config: RunConfig, robot: Robot) -> bool:
-    """The settings :func:`~fltve_lab.run.compiled_runs.compiled_engine` accepts, read off the config:
-    asking it of each cell's controller costs ~0.7 ms a cell, ~10 % of the sweep."""
-    return (
-        isinstance(robot.kinematics, PlanarArm)
-        and config.algorithm == "fltve"
-        and config.limits == "constant"
-        and config.task_name in ("posture", "none")
-        and config.disturbance() is None
-        and config.solver == "structured"
-        and config.formula_name in ("paper", "conventional", "euler")
-    )
+def _compiled_cells(configs: Sequence[RunConfig], robot: Robot, q0: np.ndarray) -> list[int]:
+    """The indices of the FLTVE cells that simulate() would run compiled, by its one rule
+    (:func:`~fltve_lab.run.compiled_runs.compiled_engine`) and a formula the kernel can look up.
+
+    The rule reads the arm, the algorithm, the task, the band's kind, the solver and the
+    disturbance, never ι, h, the band's width or c; of what a grid varies, only the algorithm and
+    the posture (the task) reach it. So it is asked of one controller per (algorithm, task), not of
+    each cell's: building a controller costs ~0.7 ms, ~10 % of a cell's compiled run.
+    """
+    verdicts: dict[tuple[str, str, str], bool] = {}
+    compiled = []
+    for index, config in enumerate(configs):
+        key = (config.algorithm, config.task_name, config.formula_name)
+        if key not in verdicts:
+            verdicts[key] = (
+                config.algorithm == "fltve"
+                and config.formula_name in FORMULAS
+                and compiled_engine(build_controller(config, robot, q0)) is not None
+            )
+        if verdicts[key]:
+            compiled.append(index)
+    return compiled
 
 
 def _simulate_cell(config: RunConfig, robot: Robot) -> SweepCell:
@@ -229,7 +238,7 @@ def run_sweep(
     q0 = initial_joints(base, robot)
 
     cells: list[SweepCell | None] = [None] * len(configs)
-    compiled = [i for i, c in enumerate(configs) if _compilable(c, robot)]
+    compiled = _compiled_cells(configs, robot, q0)
     planar = planar_path(build_path(base, robot, q0), 2) if compiled else None
     period = path_period(build_path(base, robot, q0)) if compiled else None
     if planar is None:
