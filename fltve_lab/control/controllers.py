@@ -27,10 +27,6 @@ Start-up (unstated in the paper): by default the arm is taken to be at rest befo
 missing samples z(t₋₁), z(t₋₂), z(t₋₃) repeat z(t₀) ("rest"). The alternative "euler" builds the
 history with Euler steps z_{k+1} = z_k + ι ż_k until the formula has all its samples. Tests show
 the steady-state results do not depend on the choice: the parasitic roots (|ς| ≈ 0.91) forget it.
-
-The step runs in the compiled kernels (:mod:`fltve_lab.numerics`), the only implementation; each
-controller owns the explicit state of its step (:class:`fltve_lab.control.step_engine.StepEngine`).
-:mod:`fltve_lab.model.literal` restates the step as printed, the reference of the tests.
 """
 
 from __future__ import annotations
@@ -84,13 +80,13 @@ def _check_positive(name: str, value: float) -> float:
 class MultistepController:
     """Shared machinery: the clock, the validated settings and the compiled step they own.
 
-    The step itself is :mod:`fltve_lab.numerics` (one implementation for the lab, ``run``, ``sweep``
-    and ``reproduce``): the controller owns a :class:`~fltve_lab.control.step_engine.StepEngine`, the
-    explicit state of its step (history z_k, z_{k−1}, … and the path samples of the backward
-    difference), and hands it its settings every step; nothing else holds that state.
+    The step is :mod:`fltve_lab.numerics`, the one implementation for the lab, ``run``, ``sweep``
+    and ``reproduce`` (:mod:`fltve_lab.model.literal` restates it as printed, the tests' reference).
+    The controller owns a :class:`~fltve_lab.control.step_engine.StepEngine`, the explicit state of
+    its step, and hands it its settings every step; nothing else holds that state.
 
     Args:
-        kinematics: Forward kinematics f(q) and Jacobian J(q) of the arm.
+        kinematics: f(q) and J(q) of the arm.
         initial_state: z(t₀).
         dt: Sampling gap ι in seconds.
         gain: h = λι (dimensionless).
@@ -149,10 +145,9 @@ class MultistepController:
     def prime(self, past_states: np.ndarray | None = None, past_targets: np.ndarray | None = None) -> None:
         """Start from a given history instead of the start-up rule (at t₀ only, before any step).
 
-        The multistep formula then reads z(t₋₁), z(t₋₂), … from ``past_states`` instead of
-        repeating z(t₀), and the backward difference uses the paper's four-point formula from the
-        first step, with l_d(t₋₁), l_d(t₋₂), l_d(t₋₃) from ``past_targets`` (the start-up study:
-        e.g. the continuous solution (10) before t₀, :func:`fltve_lab.run.reference.continuous_history`).
+        The start-up study's use: e.g. the continuous solution (10) before t₀
+        (:func:`fltve_lab.run.reference.continuous_history`); with all three past targets the
+        backward difference is the paper's four-point formula from the first step.
 
         Args:
             past_states: z(t₋₁), z(t₋₂), …, shape (p − 1, width), newest first; None keeps the
@@ -201,11 +196,10 @@ class MultistepController:
         """Advance one sampling gap towards l_d(t_k) = ``target``; returns q(t_{k+1}).
 
         Raises:
-            DivergenceError: A numerical failure, with its evidence in the message: a non-finite
-                f(q) or J(q), a singular factorisation, a desired point that is not finite, or a
-                new state that is non-finite, exploding or jumping. The controller keeps its last
-                good state, so nothing is lost and :meth:`reset` recovers. Anything else (a bug)
-                propagates as it is.
+            DivergenceError: A non-finite f(q) or J(q), a singular factorisation, a non-finite
+                desired point, or a new state that is non-finite, exploding or jumping (the
+                evidence in the message). The last good state is kept; :meth:`reset` recovers.
+                Anything else (a bug) propagates as it is.
         """
         try:
             q_next = self.engine.step(self, target)
@@ -232,16 +226,15 @@ class FltveController(MultistepController):
     """The paper's FLTVE controller, algorithm (18), with z = [q; γ; θ].
 
     Args:
-        kinematics, dt, gain, disturbance: As for :class:`MultistepController`.
+        kinematics, dt, gain, startup, disturbance: As for :class:`MultistepController`.
         q0: q(t₀) in radians, shape (n,).
         limits: Joint bands q⁻(t), q⁺(t) (layers 2, 3).
         task: Layer-4 linear task A q̇ + B q = d, or None to switch it off.
         slack0: γ(t₀) = θ(t₀), scalar or shape (n,) (the paper uses 1).
         formula: Discretisation formula; the paper's by default.
         solver: "structured" (the compiled Schur-complement solve, exact where W has full rank)
-            or "pinv" (every step's increment by the literal SVD pseudo-inverse of (9), the
-            reference; ν̃ and the multistep update are the same compiled code).
-        startup: "rest" or "euler", see the module docstring.
+            or "pinv" (each increment by the literal SVD pseudo-inverse of (9), the reference;
+            ν̃ and the multistep update are the same compiled code).
         home_gain: c in 1/s of the pull toward q(t₀) (see the module docstring); 0 is the paper.
         home: The posture the pull goes toward, radians, shape (n,); None: q(t₀).
     """
@@ -319,9 +312,8 @@ class FltveController(MultistepController):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The pieces of W(z) and ν̃ = ιν at z = ``state``, t = t_k, as printed in (9).
 
-        The compiled step computes the same ν̃ in its kernel; this numpy form is what the
-        references read (:mod:`fltve_lab.model.literal`, the continuous solution (10) of
-        :mod:`fltve_lab.run.reference`) and what a user inspects.
+        The compiled step computes the same ν̃ in its kernel; this numpy form is for the
+        references (:mod:`fltve_lab.model.literal`, (10) in :mod:`fltve_lab.run.reference`) and users.
 
         Returns:
             (C, γ, θ, ν̃) with C = [J(q); A(t)] and ν̃ in the row order of

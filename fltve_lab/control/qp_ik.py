@@ -1,43 +1,32 @@
 """QP-based differential inverse kinematics on pink: the method engineers use instead of FLTVE.
 
-Each step solves one small quadratic program with pink (``pin-pink``, on pinocchio and
-``qpsolvers``) over the joint displacement Δq = ι q̇ and moves q_{k+1} = q_k + Δq:
+Each step solves one small QP with pink (on pinocchio and ``qpsolvers``) over the joint
+displacement Δq = ι q̇ and moves q_{k+1} = q_k + Δq:
 
     minimise   ½ ‖J Δq − r‖²_W + ½ μ ‖Δq‖²                          (tracking as a cost)
     subject to q⁻(t_k) + ι q̇⁻(t_k) ≤ q_k + Δq ≤ q⁺(t_k) + ι q̇⁺(t_k)      (the band, hard)
                A (q_k + Δq − q(t₀)) = 0                                  (layer 4, hard)
 
-with the same first-order law as the tracking row of the FLTVE's ν̃,
+with r = ι l̇_d,k − h (f(q_k) − l_d,k), h = λι, the tracking row of the FLTVE's ν̃ (l̇_d,k the
+paper's online backward difference), W = cost·I on the tracked axes and μ pink's Tikhonov damping.
 
-    r = ι l̇_d,k − h (f(q_k) − l_d,k),   h = λι,
+In pink's terms (tasks are costs ½‖J Δq + α e‖²_W, constraints are J Δq = −α e):
 
-l̇_d,k the paper's online backward difference (the controller never reads the future of the
-path), W = cost·I on the tracked axes and μ pink's Tikhonov damping.
-
-How pink expresses it (tasks are costs ½‖J Δq + α e‖²_W, constraints are J Δq = −α e):
-
-* :class:`FramePositionTask` — the end effector's position on the tracked world axes,
-  e(q) = f(q) − p*, J = ∂f/∂q, with task gain α = h and target p* = l_d,k + (ι/h) l̇_d,k, so that
-  −α e = r exactly. Pink's own ``FrameTask`` regulates the SE(3) log in the *frame's* axes, which
-  couples position with orientation through Jlog6 and cannot leave out a world axis; the paper's
-  f(q) is a world position on chosen axes, and the planar arm's inert z axis (its Jacobian row is
-  identically zero) is simply not tracked.
-* :class:`BandLimit` — the joint band as a configuration limit on q + ι q̇ (pink's ``Limit``
-  interface, G Δq ≤ h). Time-varying bands are predicted one gap ahead from q±(t_k) and q̇±(t_k),
+* :class:`FramePositionTask`: e(q) = f(q) − p*, α = h, p* = l_d,k + (ι/h) l̇_d,k, so −α e = r.
+  Pink's own ``FrameTask`` regulates the SE(3) log in the *frame's* axes, which couples position
+  with orientation through Jlog6 and cannot leave out a world axis (the planar arm's inert z).
+* :class:`BandLimit`: the band on q + ι q̇, predicted one gap ahead from q±(t_k) and q̇±(t_k),
   the information the FLTVE's layers 2-3 use, so the controller reads no future either.
-* Layer 4 (posture Σq, lock, couple, i.e. A q̇ = 0 tasks) is pink's ``LinearHolonomicTask``
-  A (q ⊖ q(t₀)) = 0, passed to ``solve_ik`` as a hard equality (``task_as="constraint"``, the
-  default) or as a cost (``task_as="cost"``). With B ≠ 0 or d ≠ 0 (a custom task) the velocity
-  form A Δq = ι (d − B q) is used (the holonomic task re-anchored at q_k every step).
+* Layer 4 (A q̇ = 0 tasks) is pink's ``LinearHolonomicTask`` A (q ⊖ q(t₀)) = 0, a hard equality
+  (``task_as="constraint"``) or a cost (``task_as="cost"``). With B ≠ 0 or d ≠ 0 (a custom task)
+  the velocity form A Δq = ι (d − B q) is used (the task re-anchored at q_k every step).
 
-The controller is a one-step method (Euler forward, z_{k+1} = z_k + ι ż_k), so it reuses the
-package's multistep machinery (clock, online derivative, divergence checks) with the "euler"
-formula. Its truncation error per step is O(ι²), so at fixed h the steady tracking error is
-expected to scale as O(ι²), against O(ι⁴) for the FLTVE's third-order formula (18).
+The controller is Euler forward (z_{k+1} = z_k + ι ż_k) on the package's multistep machinery
+(clock, online derivative, divergence checks): its truncation error per step is O(ι²), so at
+fixed h the steady tracking error should scale as O(ι²), against O(ι⁴) for (18).
 
-Failures raise :class:`fltve_lab.errors.QpFailure` (a :class:`~fltve_lab.errors.DivergenceError`)
-carrying the QP (``qpsolvers.Problem``) and the backend's solution, so the CLI reports it and the
-lab pauses that controller.
+Failures raise :class:`fltve_lab.errors.QpFailure` carrying the ``qpsolvers.Problem`` and the
+backend's solution, so the CLI reports it and the lab pauses that controller.
 """
 
 from __future__ import annotations
@@ -86,13 +75,11 @@ both."""
 DEFAULT_DAMPING = 1e-4
 """μ, pink's Tikhonov damping on Δq ([cost]²/rad²).
 
-A redundant arm (n > m) makes JᵀWJ singular, so μ > 0 picks the damped least-squares
-self-motion (μ → 0 gives J⁺ r, the conventional controller's choice) and bounds cond(H) by
-~σ²_max/μ. A first-order backend stops on residuals, so its Δq is only accurate to ~tol/μ:
-1e-4 lets proxqp agree with daqp to 1e-10 per step, while the bias on the tracking row
-(μ/σ²(J) relative, corrected by the feedback) moves the paper's steady error by < 2 %, far below
-the O(ι²) discretisation error at every ι of the paper.
-"""
+A redundant arm (n > m) makes JᵀWJ singular: μ > 0 picks the damped least-squares self-motion
+(μ → 0 gives J⁺ r, the conventional choice) and bounds cond(H) by ~σ²_max/μ. A first-order
+backend's Δq is only accurate to ~tol/μ: 1e-4 lets proxqp agree with daqp to 1e-10 per step,
+while the tracking bias (μ/σ²(J) relative) moves the paper's steady error by < 2 %, far below the
+O(ι²) discretisation error at every ι of the paper."""
 
 BACKEND_TOLERANCES: dict[str, dict[str, float]] = {
     "daqp": {"primal_tol": 1e-12, "dual_tol": 1e-12},
@@ -108,10 +95,8 @@ SINGULAR_RATIO = 1e-12
 
 
 def pinocchio_kinematics(kinematics: Kinematics) -> UrdfKinematics:
-    """The pinocchio model pink needs, for any arm the package knows.
-
-    A :class:`UrdfKinematics` is returned as is; a :class:`PlanarArm` with equal links gets the
-    model of :func:`fltve_lab.model.kinematics.planar_urdf` (same f and J, frame "ee", axes "xy").
+    """The pinocchio model pink needs: a :class:`UrdfKinematics` as is, or for a :class:`PlanarArm`
+    with equal links the model of :func:`~fltve_lab.model.kinematics.planar_urdf` (same f, J).
 
     Raises:
         ConfigurationError: A planar arm with unequal links (no URDF is generated for it) or
@@ -132,10 +117,8 @@ def pinocchio_kinematics(kinematics: Kinematics) -> UrdfKinematics:
 class FramePositionTask(Task):
     """Position of a frame on chosen world axes: e(q) = f(q) − p*, J(q) = ∂f/∂q.
 
-    f(q) is the frame's translation in the world on the tracked axes; J(q) the matching rows of
-    pinocchio's LOCAL_WORLD_ALIGNED frame Jacobian (read from the configuration's data, which
-    pink's :class:`~pink.Configuration` keeps up to date). Pink's base class turns it into the
-    cost ½‖J Δq + α e‖²_W with W = cost·I.
+    J(q) is the matching rows of pinocchio's LOCAL_WORLD_ALIGNED frame Jacobian, read from the
+    data pink's :class:`~pink.Configuration` keeps up to date; pink makes it ½‖J Δq + α e‖²_W.
 
     Args:
         frame_id: Pinocchio frame index of the end effector.
@@ -170,14 +153,10 @@ class FramePositionTask(Task):
 
 
 class BandLimit(Limit):
-    """The joint band as pink limits on the next configuration: q⁻_next ≤ q_k + Δq ≤ q⁺_next.
+    """The band as pink limits on the next configuration: q⁻_next ≤ q_k + Δq ≤ q⁺_next.
 
-    q±_next = q±(t_k) + ι q̇±(t_k), the band one gap ahead from what is known at t_k. As
-    G Δq ≤ h: G = [I; −I], h = [q⁺_next − q_k; q_k − q⁻_next]. A joint already outside the band
-    gets a negative bound, i.e. the QP must bring it back in one step.
-
-    Args:
-        limits: The band q⁻(t), q⁺(t) and its rates.
+    q±_next = q±(t_k) + ι q̇±(t_k); as G Δq ≤ h: G = [I; −I], h = [q⁺_next − q_k; q_k − q⁻_next].
+    A joint already outside the band gets a negative bound: the QP must bring it back in one step.
     """
 
     def __init__(self, limits: JointLimits):
@@ -220,8 +199,7 @@ class QpIkController(MultistepController):
     """QP-based differential IK on pink (see the module docstring), state q.
 
     Args:
-        kinematics: The arm; a :class:`PlanarArm` or :class:`UrdfKinematics` (the QP runs on the
-            pinocchio model of :func:`pinocchio_kinematics`).
+        kinematics: A :class:`PlanarArm` or :class:`UrdfKinematics` (see :func:`pinocchio_kinematics`).
         q0: q(t₀) in radians, shape (n,).
         dt: Sampling gap ι in seconds.
         gain: h = λι, the tracking task's gain α.
@@ -286,11 +264,8 @@ class QpIkController(MultistepController):
 
     @property
     def task(self) -> LinearTask | None:
-        """Layer 4; may be changed between steps (the lab's live task change).
-
-        A new task holds A (q − q_k) = 0 from the q_k at which it is set (at t₀: q(t₀)), as the
-        FLTVE's A q̇ = 0 does from that step on.
-        """
+        """Layer 4; may be changed between steps: it holds A (q − q_k) = 0 from the q_k at which it
+        is set (at t₀: q(t₀)), as the FLTVE's A q̇ = 0 does from that step on."""
         return self._task
 
     @task.setter
@@ -336,10 +311,9 @@ class QpIkController(MultistepController):
             self._holonomic.b = self.dt * (np.asarray(d, dtype=float) - np.asarray(b, dtype=float) @ q)
 
     def prepare(self, state: np.ndarray, t: float, target: np.ndarray, target_rate: np.ndarray) -> tuple[Configuration, list, list]:
-        """Set pink's tasks and limits for step k; returns (configuration, cost tasks, equality tasks).
+        """Pink's tasks and limits for step k: (configuration, cost tasks, equality tasks).
 
-        The tracking target is p* = l_d + (ι/h)(l̇_d + w) with α = h, so −α e = r (+ ι w, a
-        disturbance on ν, if any).
+        p* = l_d + (ι/h)(l̇_d + w) with α = h, so −α e = r (+ ι w, a disturbance on ν, if any).
         """
         q = state
         self.tracking.gain = self.gain
@@ -362,11 +336,10 @@ class QpIkController(MultistepController):
         return build_ik(configuration, tasks, self.dt, damping=self.damping, limits=[self.band], constraints=constraints or None)
 
     def _check_unique(self, configuration: Configuration, tasks: list, constraints: list, t: float) -> None:
-        """Refuse a singular QP: a step that is not unique (the cost is flat along some Δq).
+        """Refuse a singular QP, flat along some Δq: σ²_min + μ ≤ :data:`SINGULAR_RATIO` (σ²_max + μ).
 
-        The cost Hessian P = Σ JᵢᵀWᵢ²Jᵢ + μI is positive definite on the equality constraints'
-        null space iff the stacked rows [WᵢJᵢ; A] have full column rank or μ > 0. We test
-        σ²_min + μ ≤ :data:`SINGULAR_RATIO` (σ²_max + μ).
+        P = Σ JᵢᵀWᵢ²Jᵢ + μI is positive definite on the equality constraints' null space iff the
+        stacked rows [WᵢJᵢ; A] have full column rank or μ > 0.
         """
         rows = [_weighted_jacobian(task, configuration) for task in tasks]
         rows += [task.compute_jacobian(configuration) for task in constraints]

@@ -1,40 +1,36 @@
 """Minimum-norm solutions of W(z) ż = ν, the paper's (8)–(10).
 
-W has the block structure of (9)
+W has the block structure of (9), with the equality rows kept together (the paper orders the A
+rows last; permuting rows of W and ν alike leaves W⁺ν unchanged):
 
     W = [ C    0    0  ]     C = [J; A] ((m + j) × n),
         [ I   2Λ    0  ]     Λ = diag(γ), Γ = diag(θ),
         [−I    0   2Γ  ]
 
-(the paper orders the A rows last; we keep the equality rows together, which permutes rows of
-W and ν alike and so leaves W⁺ν unchanged).
-
-:func:`min_norm_pinv` is the literal W⁺ν by SVD, the reference. :func:`min_norm_structured`
-(the compiled kernel of every step, :mod:`fltve_lab.numerics.min_norm`) exploits the diagonal slack rows: with y = (W Wᵀ)⁻¹ ν and the per-joint 2 × 2 blocks
-M_i = [[1 + 4γ_i², −1], [−1, 1 + 4θ_i²]] eliminated, only the (m + j) × (m + j) Schur complement
+:func:`min_norm_pinv` is the literal W⁺ν by SVD, the reference. :func:`min_norm_structured` (the
+compiled kernel of every step, :mod:`fltve_lab.numerics.min_norm`) exploits the diagonal slack rows:
+with y = (W Wᵀ)⁻¹ ν and the per-joint 2 × 2 blocks M_i = [[1 + 4γ_i², −1], [−1, 1 + 4θ_i²]]
+eliminated, only the (m + j) × (m + j) Schur complement
 
     S = C diag(w) Cᵀ,   w_i = 4γ_i²θ_i² / (γ_i² + θ_i² + 4γ_i²θ_i²)
 
-remains to be solved, and q̇ = w ∘ (Cᵀ y_C) + v with v_i = 4(θ_i² ν⁺_i − γ_i² ν⁻_i)/det M_i.
-No slack is ever divided by, so slacks at zero are fine; w_i → 0 says joint i is pinned at a limit.
+remains, and q̇ = w ∘ (Cᵀ y_C) + v with v_i = 4(θ_i² ν⁺_i − γ_i² ν⁻_i)/det M_i. No slack is ever
+divided by, so slacks at zero are fine; w_i → 0 says joint i is pinned at a limit.
 
-:func:`nearest_solution` is the repeatable variant (the home gain): among the solutions of W ż = ν
-the one nearest to a preferred ż_b = [p; 0; 0], ż = ż_b + W⁺(ν − W ż_b). Both solvers need only
-the shifted right-hand side ν − W ż_b = [ν_C − C p; ν⁺ − p; ν⁻ + p] and p added back to q̇.
+:func:`nearest_solution` is the repeatable variant (the home gain): ż = ż_b + W⁺(ν − W ż_b), the
+solution nearest a preferred ż_b = [p; 0; 0]; it needs only ν − W ż_b = [ν_C − C p; ν⁺ − p; ν⁻ + p]
+and p added back to q̇.
 
-It falls back to the literal pseudo-inverse wherever the two could differ, so both agree wherever
-the structured one is used:
+The structured solve falls back to the literal pseudo-inverse wherever the two could differ:
 
 * a joint with both slacks zero (det M_i ≤ 1e-300);
 * S not finite, or cond(S) > :data:`~fltve_lab.numerics.status.SCHUR_CONDITION_LIMIT` = 1e6 (a
-  singular Jacobian, rank-deficient C; cond(S) = cond(C√w)², so 1e6 keeps the normal-equation
-  solve accurate to about 1e-10);
+  rank-deficient C; cond(S) = cond(C√w)², so 1e6 keeps the normal-equation solve accurate to ~1e-10);
 * W numerically rank deficient at its own scale, min(λ_min(S), min_i λ_min(M_i)) <
-  :data:`~fltve_lab.numerics.status.W_EIGEN_FLOOR` ‖W‖_F² = 1e-12 ‖W‖_F² (cond(W)² ≳ 1e12, where
-  the exact solve and pinv's cutoff 1e-15 σ_max part; e.g. slacks near zero: S may be tiny yet perfectly
-  conditioned, while pinv's cutoff already discards that direction). λ_min(WWᵀ) is at most both
-  λ_min(S) and λ_min(M_i) (interlacing; S⁻¹ is a block of (WWᵀ)⁻¹), so this never keeps a W
-  that pinv would truncate.
+  :data:`~fltve_lab.numerics.status.W_EIGEN_FLOOR` ‖W‖_F² = 1e-12 ‖W‖_F² (cond(W)² ≳ 1e12, where the
+  exact solve and pinv's cutoff 1e-15 σ_max part: with slacks near zero S may be tiny yet well
+  conditioned while pinv already discards that direction). λ_min(WWᵀ) is at most both λ_min(S) and
+  λ_min(M_i) (interlacing; S⁻¹ is a block of (WWᵀ)⁻¹), so this never keeps a W pinv would truncate.
 """
 
 from __future__ import annotations
@@ -87,10 +83,7 @@ def min_norm_structured(
     slack_lower: np.ndarray,
     nu: np.ndarray,
 ) -> np.ndarray:
-    """W⁺ν using the slack structure: the compiled kernel of every step, on one system.
-
-    This calls :func:`fltve_lab.numerics.min_norm.structured_min_norm` (the Schur complement of the
-    module docstring, the only implementation) and :func:`min_norm_pinv` where it falls back.
+    """W⁺ν by the compiled Schur-complement kernel of every step, :func:`min_norm_pinv` where it falls back.
 
     Args:
         constraint_rows: C = [J; A], shape (r, n).
@@ -149,12 +142,10 @@ def nearest_solution(
 
     ``pull`` None (or the home gain c = 0) is exactly the minimum-norm W⁺ν of (10). Since
     W W⁺ = I on the range of W (full row rank), W ż = ν holds for any pull: the pull acts only
-    within the solution set, i.e. on the self-motion.
+    on the self-motion.
 
     Args:
-        constraint_rows: C = [J; A], shape (r, n).
-        slack_upper: γ, shape (n,).
-        slack_lower: θ, shape (n,).
+        constraint_rows, slack_upper, slack_lower: C, γ, θ as for :func:`min_norm_structured`.
         nu: ν (or ν̃ = ιν), in the row order of :func:`assemble_w`.
         pull: p of ż_b (or ι ż_b with ν̃), shape (n,), e.g. :func:`home_pull`; None: no pull.
         solver: "structured" (:func:`min_norm_structured`) or "pinv" (literal SVD pseudo-inverse).

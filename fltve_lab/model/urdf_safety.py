@@ -3,34 +3,21 @@
 A URDF from a user-supplied path is untrusted input. This module checks, with the standard
 library and defusedxml, without expanding anything:
 
-* the text is UTF-8 and declares no other encoding (in UTF-7, ``+ADw-!DOCTYPE`` hides a
-  declaration from any scan while lxml decodes and expands it), is of bounded size, and
-  contains no ``<!DOCTYPE`` or ``<!ENTITY``
-  declaration (entity bombs such as "billion laughs" and external entities need one, so no
-  entity is ever expanded);
-* it has at most :data:`MAX_URDF_ELEMENTS` tags (counted before parsing, so a flood of tiny
-  elements cannot make the standard parser allocate gigabytes) and at most
+* the text is UTF-8 (no other declared encoding, :func:`declared_encoding_problem`), of bounded
+  size, with no ``<!DOCTYPE`` or ``<!ENTITY`` declaration (entity bombs such as "billion laughs"
+  and external entities need one), at most :data:`MAX_URDF_ELEMENTS` tags (counted before
+  parsing, so a flood of tiny elements cannot make the parser allocate gigabytes) and
   :data:`MAX_URDF_JOINTS` joints;
-* it is well-formed XML whose root is ``<robot>``, with the structure the URDF parsers need
-  (named links, joints of a known type with existing parent and child links, limits on
+* it is well-formed XML (parsed by defusedxml with DTDs, entities and external references
+  forbidden, a second line of defence) with the structure the URDF parsers need (a ``<robot>``
+  root, named links, joints of a known type with existing parent and child links, limits on
   revolute and prismatic joints), so errors get a one-line reason instead of a C++ trace;
-* the numbers of links and joints (origins, axes, limits, geometry, inertia) are plain finite
-  decimals of sane magnitude, a movable joint's axis is not zero and its lower limit is not above
-  its upper one: ``1e308`` in an origin would otherwise load and turn the kinematics into inf,
-  and a zero axis into a silently frozen joint;
-* every ``filename=`` of a ``<mesh>`` or ``<texture>`` resolves inside the robot's folder:
-  absolute paths elsewhere, ``..`` escapes, symlinks leading out, ``file://`` URLs outside the
-  folder and remote URLs are refused. ``package://NAME/REST`` is resolved against the folder
-  (as ``folder/REST`` and ``folder/NAME/REST``; both must stay inside);
-* a COLLADA mesh (``.dae``, XML that trimesh hands to pycollada and lxml, which expand
-  entities) that exists is scanned as bytes for ``<!DOCTYPE``/``<!ENTITY`` and refused if it has
-  one or is not UTF-8 / ASCII (by its first bytes and its declared encoding); it is never
-  parsed here;
-* the URDF is parsed for these checks by defusedxml with DTDs, entities and external
-  references forbidden, a second line of defence behind the text scan.
-
-No file other than the URDF itself and its ``.dae`` meshes (read as bytes, not parsed) is
-opened here.
+* its numbers are plain finite decimals of sane magnitude, a movable joint's axis is not zero and
+  its lower limit is not above its upper one: ``1e308`` in an origin would otherwise turn the
+  kinematics into inf, and a zero axis make a silently frozen joint;
+* every ``<mesh>``/``<texture>`` ``filename=`` resolves inside the robot's folder
+  (:func:`resolve_resource`), and an existing COLLADA mesh is scanned as bytes, never parsed
+  (:func:`check_collada_file`). No other file is opened.
 """
 
 from __future__ import annotations
@@ -99,15 +86,12 @@ _ACCEPTED_ENCODINGS = ("utf-8", "utf8", "us-ascii", "ascii")
 
 
 def declared_encoding_problem(head: bytes) -> str | None:
-    """Why an XML document's declared encoding is refused, or None (UTF-8, ASCII or none).
+    """Why the encoding declared in ``head`` (a document's first bytes) is refused, or None.
 
     A parser decodes the document as its declaration says, so in UTF-7 ``+ADw-!DOCTYPE``
     *is* ``<!DOCTYPE``: a byte or text scan for declarations sees nothing while lxml (the
     scene's and pycollada's parser) then expands the entities. Only UTF-8 and its ASCII
-    subset are accepted, so what the checks read is what every parser reads.
-
-    Args:
-        head: The document's first bytes (at least its declaration).
+    subset are accepted (or no declaration), so what the checks read is what every parser reads.
     """
     declaration = _XML_DECLARATION.match(head)
     if declaration is None:
@@ -125,13 +109,7 @@ def declared_encoding_problem(head: bytes) -> str | None:
 
 
 def check_urdf_text(text: str) -> ET.Element:
-    """Check URDF text for declarations, well-formedness and basic URDF structure.
-
-    Args:
-        text: The URDF document.
-
-    Returns:
-        The parsed root ``<robot>`` element.
+    """The parsed ``<robot>`` root of URDF text that passes the checks of the module docstring.
 
     Raises:
         RobotError: With a one-line reason if the text is too large, declares a DOCTYPE or
@@ -245,12 +223,11 @@ def _check_numbers(owner: ET.Element) -> None:
 
 
 def resolve_resource(filename: str, folder: Path) -> Path:
-    """Resolve a URDF ``filename=`` attribute to a path inside ``folder``.
+    """Resolve a URDF ``filename=`` (path, ``file://`` or ``package://`` URL) to a path inside ``folder``.
 
-    Args:
-        filename: The attribute value: a relative or absolute path, ``file://`` or
-            ``package://`` URL.
-        folder: The robot's folder (normally the folder holding the URDF file).
+    ``package://NAME/REST`` is tried as ``folder/REST`` and ``folder/NAME/REST`` (both must stay
+    inside); absolute paths elsewhere, ``..`` escapes, symlinks leading out and remote URLs are
+    refused.
 
     Returns:
         The resolved path (symlinks followed): the first candidate that exists, else the
@@ -281,16 +258,8 @@ def resolve_resource(filename: str, folder: Path) -> Path:
 
 
 def filename_handler(folder: Path) -> Callable[[str], str]:
-    """A yourdfpy ``filename_handler`` that only ever returns paths inside ``folder`` (by
-    :func:`resolve_resource`; yourdfpy's default handler searches parent folders for ``package://`` paths).
-
-    Args:
-        folder: The robot's folder.
-
-    Returns:
-        A function mapping a URDF filename to a path string; it raises RobotError for a
-        filename that would leave the folder.
-    """
+    """A yourdfpy ``filename_handler`` that only returns paths inside ``folder`` (:func:`resolve_resource`,
+    RobotError otherwise): yourdfpy's default searches parent folders for ``package://`` paths."""
 
     def handle(fname: str) -> str:  # yourdfpy passes the name as the keyword ``fname``
         return str(resolve_resource(fname, folder))
@@ -301,13 +270,9 @@ def filename_handler(folder: Path) -> Callable[[str], str]:
 def check_resources(root: ET.Element, folder: Path | None) -> None:
     """Check that every ``<mesh>``/``<texture>`` ``filename=`` stays inside ``folder``.
 
-    Other ``filename=`` attributes (e.g. Gazebo ``<plugin>`` libraries) are never read by
-    the parsers used here and are left alone.
-
-    Args:
-        root: Parsed URDF root element (from :func:`check_urdf_text`).
-        folder: The robot's folder, or None for URDF text without one (then any file
-            reference is refused, since nothing could anchor it).
+    Other ``filename=`` attributes (e.g. Gazebo ``<plugin>`` libraries) are never read by the
+    parsers used here. With ``folder`` None (URDF text) any file reference is refused, since
+    nothing could anchor it.
 
     Raises:
         RobotError: On the first file reference that is refused.
@@ -332,14 +297,10 @@ def check_collada_file(path: Path, filename: str) -> None:
     entities, so an entity bomb in a mesh is as dangerous as one in the URDF. The file is
     streamed in 1 MiB chunks (overlapping, so a declaration across a boundary is seen).
 
-    Args:
-        path: The resolved mesh file (inside the robot folder).
-        filename: The URDF's ``filename=`` value, for the message.
-
     Raises:
-        RobotError: The file has a declaration, starts like UTF-16/UTF-32 text, or declares
-            any encoding but UTF-8/ASCII (in all of which a byte scan for ``<!DOCTYPE`` would
-            see nothing, while the XML parser would).
+        RobotError: The file (``path``, ``filename`` in the URDF) has a declaration, starts like
+            UTF-16/UTF-32 text, or declares any encoding but UTF-8/ASCII (in all of which a byte
+            scan for ``<!DOCTYPE`` would see nothing, while the XML parser would).
     """
     with path.open("rb") as stream:
         head = stream.read(4)
@@ -367,14 +328,11 @@ def check_collada_file(path: Path, filename: str) -> None:
 
 
 def read_urdf_file(path: str | Path, folder: Path | None = None) -> str:
-    """Read and fully check a URDF file, including its mesh paths.
+    """The text of a ``.urdf`` file, safe for pinocchio or yourdfpy: every check, mesh paths included.
 
     Args:
         path: Path of the ``.urdf`` file.
         folder: The robot's folder that mesh paths must stay in; default the file's folder.
-
-    Returns:
-        The URDF text, safe to hand to pinocchio or yourdfpy.
 
     Raises:
         RobotError: If the file is missing, too large, not UTF-8, or fails any check above.
