@@ -21,13 +21,7 @@ class ConfigurationError(FltveError, ValueError):
 
 
 class UnknownChoice(ConfigurationError):
-    """A setting names none of its valid choices.
-
-    Attributes:
-        setting: What was set, e.g. "path".
-        value: The value given.
-        choices: The valid values.
-    """
+    """A ``setting`` (e.g. "path") whose ``value`` is none of its valid ``choices``."""
 
     def __init__(self, setting: str, value: object, choices: Iterable[str]):
         self.setting = setting
@@ -48,12 +42,7 @@ class RobotError(FltveError):
 
 
 class FrameNotFound(RobotError):
-    """The requested end-effector frame is not in the robot model.
-
-    Attributes:
-        frame: The name that was asked for.
-        frames: The frame names the model does have.
-    """
+    """The end-effector ``frame`` asked for is none of the model's ``frames``."""
 
     def __init__(self, frame: str, frames: list[str]):
         self.frame = frame
@@ -65,8 +54,7 @@ class DivergenceError(FltveError):
     """A controller step produced a non-finite or exploding state.
 
     Attributes:
-        step: Index k of the step that failed.
-        time: Simulated time t_k in seconds at which the step started.
+        step: Index k of the step that failed, which started at ``time`` t_k in seconds.
         reason: Human-readable cause (e.g. "non-finite joint angles").
     """
 

@@ -27,16 +27,11 @@ class DisturbanceSettings:
     plus their own, so a run and the lab name, default and check the noise alike.
 
     Args:
-        joint_noise_std: σ_q, standard deviation of the noise on measured joints, radians.
-        nu_noise_std: σ_ν, standard deviation of white noise added to every row of ν.
-        nu_constant: c, a constant added to every row of ν.
-        nu_periodic_amplitude: a, amplitude of a sinusoid a sin(2πt/P) added to every row of ν.
-        nu_periodic_period: P, its period in seconds.
+        joint_noise_std: σ_q ≥ 0 of the noise on measured joints, radians.
+        nu_noise_std, nu_constant, nu_periodic_amplitude, nu_periodic_period: σ_ν ≥ 0, c, a and
+            P > 0 (seconds) of w in the module docstring, added to every row of ν.
         seed: Seed of the noise generator, an integer in [0, 2³²) (each controller draws its
             own sequence from it).
-
-    Raises:
-        ConfigurationError: A value out of range; the message names it and the valid range.
     """
 
     joint_noise_std: float = 0.0

@@ -1,15 +1,9 @@
 """Forward kinematics f(q) and Jacobians J(q) = ∂f/∂q for the tracking layer of the FLTVE.
 
-The controllers only need the :class:`Kinematics` protocol: the tracked end-effector position
-f(q) (paper's f(η), first layer of (1)) and its Jacobian J(q) (first block row of W in (8)).
-Two implementations:
-
-* :class:`PlanarArm`: closed-form planar N-link arm (the paper's Section V robot), fast.
-* :class:`UrdfKinematics`: a pinocchio model built from any URDF, with a named end-effector
-  frame and a chosen subset of world axes to track.
-
-:func:`planar_urdf` writes the URDF of the planar arm, for rendering and as a cross-check of
-the two implementations.
+The controllers need only the :class:`Kinematics` protocol: the tracked end-effector position f(q)
+(the paper's f(η), first layer of (1)) and J(q) (first block row of W in (8)), by the closed-form
+:class:`PlanarArm` (the paper's Section V robot) or :class:`UrdfKinematics` (pinocchio, any URDF).
+:func:`planar_urdf` writes the planar arm's URDF, for rendering and to cross-check the two.
 """
 
 from __future__ import annotations
@@ -101,10 +95,7 @@ class PlanarArm:
     J[:, j] = [−Σ_{i≥j} l_i sin φ_i, Σ_{i≥j} l_i cos φ_i].
 
     Args:
-        link_lengths: Lengths l_1..l_N of the links in metres (N ≥ 2, all positive).
-
-    Raises:
-        ConfigurationError: If fewer than two links or a length is not positive and finite.
+        link_lengths: l_1..l_N in metres (N ≥ 2, all positive and finite, else ConfigurationError).
     """
 
     task_dim = 2
@@ -154,13 +145,7 @@ class PlanarArm:
 
 
 def parse_axes(axes: str) -> list[int]:
-    """Indices of tracked world axes.
-
-    Args:
-        axes: A non-empty subset of "xyz" in order, e.g. "xy", "xz", "xyz".
-
-    Returns:
-        The axis indices, e.g. [0, 1] for "xy".
+    """Indices of the tracked world axes ``axes``, a non-empty subset of "xyz" in order: [0, 1] for "xy".
 
     Raises:
         ConfigurationError: If ``axes`` is empty, repeats or reorders axes, or has other letters.
@@ -180,8 +165,8 @@ class UrdfKinematics:
     exactly ∂f/∂q.
 
     Only joints that move ``ee_frame`` (its supporting chain) are kept; any other joint (e.g.
-    gripper fingers) is locked at 0 clipped into its limits, see ``locked_joints``. Continuous
-    joints take an angle in radians like revolute ones.
+    gripper fingers) is locked at 0 clipped into its limits and named in ``locked_joints``.
+    Continuous joints take an angle in radians like revolute ones.
 
     Not thread-safe: each call reuses one preallocated pinocchio ``Data``. A thread that
     evaluates kinematics beside the engine (e.g. for display) needs its own instance.
@@ -193,12 +178,9 @@ class UrdfKinematics:
         axes: Tracked world axes, a non-empty subset of "xyz" in order.
 
     Attributes:
-        lower_limits: Joint lower limits from the URDF, radians or metres (−inf if none).
-        upper_limits: Joint upper limits from the URDF (+inf if none, e.g. continuous joints).
-        locked_joints: Names of URDF joints removed from the model because they do not move
-            the end effector.
-        model: The (reduced) pinocchio model.
-        frame_id: Pinocchio frame index of ``ee_frame``.
+        lower_limits, upper_limits: The URDF's joint limits, radians or metres (±inf if none,
+            e.g. continuous joints).
+        model, frame_id: The reduced pinocchio model and the index of ``ee_frame`` in it.
         rows: The tracked world axes as indices into (x, y, z).
 
     Raises:
@@ -293,14 +275,11 @@ class UrdfKinematics:
 
 
 class JointPlacements:
-    """Placements of URDF joints' child links relative to their parents, for rendering.
+    """Placements ``T_parent_child`` of URDF joints' child links in their parents, for rendering.
 
-    A rendered URDF is a tree of frames, one per joint, each placed relative to its parent
-    link (``T_parent_child``, what a URDF viewer sets). This evaluates them with pinocchio's
-    frame kinematics on the full model of the URDF text (``framesForwardKinematics``, then
-    ``oMf[parent]⁻¹ · oMf[child]`` per joint): the same kinematics the controllers use, not a
-    second implementation. Joints the controllers do not drive stay at 0 clipped into their
-    limits, as :class:`UrdfKinematics` locks them.
+    Pinocchio's frame kinematics on the full model (``oMf[parent]⁻¹ · oMf[child]`` per joint): the
+    kinematics the controllers use, not a second implementation. Joints the controllers do not
+    drive stay at 0 clipped into their limits, as :class:`UrdfKinematics` locks them.
 
     Not thread-safe (one preallocated ``Data``): one instance per thread that renders.
 
@@ -334,10 +313,7 @@ class JointPlacements:
                 self._config[joint.idx_q] = _rest_value(self.model, joint)
 
     def local(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Each rendered joint's child link in its parent link's frame at joints q.
-
-        Args:
-            q: The controllers' joint values, radians (or metres), in ``driven`` order.
+        """Each rendered joint's child link in its parent's frame at the controllers' q (``driven`` order).
 
         Returns:
             (wxyz, xyz): unit quaternions (k × 4, scalar first) and translations (k × 3, metres).
@@ -357,10 +333,8 @@ class JointPlacements:
 
 
 def build_model(text: str) -> pin.Model:
-    """Pinocchio model (no geometry, so no mesh is read) of checked URDF text.
-
-    Args:
-        text: URDF document; checked by :func:`fltve_lab.model.urdf_safety.check_urdf_text` first.
+    """Pinocchio model (no geometry, so no mesh is read) of URDF text, checked by
+    :func:`~fltve_lab.model.urdf_safety.check_urdf_text` first.
 
     Raises:
         RobotError: With a one-line reason if the text is refused or pinocchio rejects it.
@@ -417,19 +391,11 @@ def _num(value: float) -> str:
 
 
 def planar_urdf(n: int, link_length: float = 1.0) -> str:
-    """URDF text of a planar n-link arm matching :class:`PlanarArm` ([link_length] * n).
+    """URDF text (deterministic) of the n-link (n ≥ 2) arm :class:`PlanarArm` ([link_length] * n), metres.
 
-    Revolute joints "joint1".."jointN" about z, links of ``link_length`` metres along x
-    (a box per link, a dark cylinder at each joint, alternating link colours), a fixed joint
-    "ee_joint" to the end-effector link "ee" at the tip. URDF joint limits are ±2π radians;
-    the controller's limits are its own.
-
-    Args:
-        n: Number of links/joints, n ≥ 2.
-        link_length: Length of every link in metres (> 0).
-
-    Returns:
-        The URDF document as a string (deterministic, ends with a newline).
+    Revolute joints "joint1".."jointN" about z, links along x (a box per link, a dark cylinder at
+    each joint, alternating link colours), a fixed joint "ee_joint" to the end-effector link "ee"
+    at the tip. URDF joint limits are ±2π radians; the controller's limits are its own.
 
     Raises:
         ConfigurationError: If n < 2 or link_length is not positive and finite.

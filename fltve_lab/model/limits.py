@@ -34,13 +34,10 @@ class JointLimits(Protocol):
 class ConstantBand:
     """A constant band centre ± half_width, the paper's q(t₀) ± π/12.
 
-    Constant means immutable: ``center`` and ``half_width`` are read-only copies (an in-place
-    edit raises ValueError; the compiled step copies a band once, so an edit it could not see
-    must not be possible). Assign new values to change the band: they are validated and frozen.
-
-    Args:
-        center: Band centre per joint, shape (n,), radians.
-        half_width: Half width (scalar or per joint), radians, >= 0.
+    Constant means immutable: ``center`` (n,) and ``half_width`` (scalar or per joint, ≥ 0), in
+    radians, are read-only copies (an in-place edit raises ValueError: the compiled step copies a
+    band once, so an edit it could not see must not be possible). Assigning new values validates
+    and freezes them.
     """
 
     center: np.ndarray
@@ -87,7 +84,7 @@ class ShrinkingBand:
 
     Args:
         center: Band centre per joint, shape (n,), radians.
-        initial_half_width: w₀, radians (> 0).
+        initial_half_width: w₀, radians.
         final_half_width: w₁, radians (0 < w₁ <= w₀).
         time_constant: τ in seconds (> 0).
     """
@@ -128,7 +125,7 @@ class OscillatingBand:
 
     Args:
         center: c per joint, shape (n,), radians.
-        half_width: Half width w, radians (> a so that q(t₀) = c starts inside).
+        half_width: w, radians (> a ≥ 0, so that q(t₀) = c starts inside).
         amplitude: a, radians.
         period: P in seconds.
     """
@@ -183,13 +180,10 @@ def make_limits(name: str, center: np.ndarray, half_width: float) -> JointLimits
 
 
 class BandWorkspace(NamedTuple):
-    """End-effector points reachable with every joint inside a band (and a holonomic task).
+    """The ``points`` f(q) (K, m), metres, of the sampled ``joints`` q (K, n), q⁻ ≤ q ≤ q⁺ and A q = A q_a.
 
-    Attributes:
-        points: f(q) of the sampled joints, shape (K, m), metres (m tracked axes).
-        joints: The sampled q, shape (K, n), radians; each satisfies q⁻ ≤ q ≤ q⁺ and A q = A q_a.
-        spacing: How finely the sample covers the region (m): the 95th percentile of the
-            distances from each distinct point to its nearest other one; :meth:`reachable`'s unit.
+    ``spacing`` (m, :meth:`reachable`'s unit) is how finely the sample covers the region: the 95th
+    percentile of the distances from each distinct point to its nearest other one.
     """
 
     points: np.ndarray
@@ -229,15 +223,11 @@ def band_workspace(
 
     Args:
         kinematics: Has ``position(q)`` (or a vectorised ``positions(qs)``), f in metres.
-        lower: q⁻, shape (n,), radians.
-        upper: q⁺, shape (n,), radians, ≥ q⁻.
+        lower, upper: q⁻ ≤ q⁺, shape (n,), radians.
         task_rows: A, shape (j, n), or None (no layer 4).
         anchor: q_a, shape (n,), inside the band (needed with ``task_rows``).
         samples: Draws (before the task's rejections), ≥ 1.
         seed: Seed of the draws (the region is the same for the same arguments).
-
-    Returns:
-        The :class:`BandWorkspace`.
 
     Raises:
         ConfigurationError: Shapes that do not match, q⁻ > q⁺, no anchor for a task, or no
@@ -276,8 +266,8 @@ def band_workspace(
 
 
 def _spacing(points: np.ndarray) -> float:
-    """95th percentile of the nearest-neighbour distances of the distinct ``points`` (k × m),
-    metres (0 for a single point): the sparse inside of the region, not its dense edges."""
+    """:attr:`BandWorkspace.spacing` (0 for one point): the 95th percentile measures the region's sparse
+    inside, not its dense edges."""
     distinct = np.unique(np.round(points, 12), axis=0)
     if distinct.shape[0] < 2:
         return 0.0

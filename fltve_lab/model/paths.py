@@ -1,8 +1,8 @@
 """Desired end-effector paths l_d(t) and their online derivative.
 
-A path only answers "where should the end effector be at time t"; the controller never reads
-the future. The derivative l̇_d(t_k) that enters ν is estimated online from past samples by the
-paper's four-point backward difference (:class:`BackwardDifference`), not from a formula.
+A path only answers "where should the end effector be at time t"; the controller never reads the
+future: l̇_d(t_k) in ν is estimated from past samples by the paper's four-point backward
+difference (:class:`BackwardDifference`), not from a formula.
 
 Planar curves are embedded in the task space with a 2 × m ``basis`` (rows u, v), so the same
 curve serves a planar arm (m = 2, basis = I) and a spatial arm (m = 3, any plane).
@@ -70,10 +70,9 @@ class PaperPath(_CurveInPlane):
 
     The printed text repeats sin(πt/8) where two different terms were probably meant; we keep
     it as printed. The curve is 0 at t = 0, so c = f(q(t₀)) starts the path at the end effector.
-    Its period is 48 s (lcm of 16 s and 24 s).
 
     Args:
-        offset: c, shape (m,), metres; usually f(q(t₀)).
+        offset: c, shape (m,), metres.
         scale: Multiplies the curve (1 = the paper's size); for arms of other reach.
         basis: 2 × m rows u, v spanning the curve's plane (default: the first two axes).
     """
@@ -82,7 +81,7 @@ class PaperPath(_CurveInPlane):
 
     @property
     def period(self) -> float:
-        """P = 48 s: sin(πt/8) repeats every 16 s, sin and cos(πt/12) every 24 s."""
+        """P = 48 s: sin(πt/8) repeats every 16 s, sin and cos(πt/12) every 24 s (lcm)."""
         return PAPER_PATH_PERIOD
 
     def position(self, t: float) -> np.ndarray:
@@ -95,10 +94,9 @@ class CirclePath(_CurveInPlane):
     """A circle through the start point: l_d(t) = c + r (cos(ωt) − 1) u + r sin(ωt) v.
 
     Args:
-        offset: c, the point the circle starts at (usually f(q(t₀))), shape (m,), metres.
+        offset, basis: c (metres) and the plane's rows u, v, as for :class:`PaperPath`.
         radius: r in metres.
         period: 2π/ω in seconds.
-        basis: 2 × m rows u, v spanning the circle's plane.
     """
 
     radius: float = 0.5
@@ -126,7 +124,7 @@ class SpatialCurvePath(_CurveInPlane):
         offset: c, shape (3,), metres.
         scale: a / 0.5 m.
         period: 2π/ω in seconds.
-        basis: 2 × 3 rows u, v (orthonormal); w completes a right-handed frame.
+        basis: Orthonormal rows u, v (2 × 3); w completes a right-handed frame.
     """
 
     scale: float = 1.0
@@ -165,18 +163,14 @@ def spatial_plane(position: np.ndarray) -> np.ndarray:
 
 
 class TargetPath:
-    """A target the user moves (the lab's draggable gizmo): l_d(t) is its latest position.
+    """A target the user moves (the lab's gizmo) from ``start`` (m,), metres: l_d(t) is its latest position.
 
     Thread-safe: a GUI thread calls :meth:`set_target`, the engine thread calls :meth:`position`.
     Its derivative is estimated online like any other path's, so a jump shows up as a short
     velocity spike the controller rides out.
-
-    Args:
-        start: Initial target, shape (m,), metres.
     """
 
-    period = None
-    """A dragged target has no period (no cycle metrics)."""
+    period = None  # no period: no cycle metrics
 
     def __init__(self, start: np.ndarray):
         self._target = np.array(start, dtype=float)
@@ -250,15 +244,11 @@ PATH_CHOICES: tuple[str, ...] = ("paper", "circle", "curve3d", "target")
 
 
 def make_path(name: str, offset: np.ndarray, *, scale: float = 1.0, basis: np.ndarray | None = None) -> Path:
-    """Build a named path starting at ``offset`` (usually f(q(t₀))).
+    """The path ``name`` of :data:`PATH_CHOICES` starting at ``offset`` c (m,), metres (usually f(q(t₀))).
 
     "target" is a :class:`TargetPath`: the lab's gizmo moves it; headless it holds the start.
-
-    Args:
-        name: One of :data:`PATH_CHOICES`.
-        offset: Start point c, shape (m,), metres.
-        scale: Size factor relative to the paper's path (circle radius and curve3d amplitude 0.5 m × scale).
-        basis: 2 × m plane basis for spatial arms (see :func:`spatial_plane`).
+    ``scale`` sizes it relative to the paper's path (circle radius and curve3d amplitude 0.5 m ×
+    scale); ``basis`` is the 2 × m plane of a spatial arm (:func:`spatial_plane`).
 
     Raises:
         ConfigurationError: Unknown name (the message lists the choices).

@@ -91,14 +91,11 @@ class Robot:
 
 
 def planar_q0(n: int) -> np.ndarray:
-    """Initial joints of an n-link planar arm, radians.
+    """Initial joints of an n-link (n ≥ 2) planar arm, radians.
 
     The paper's Section V angles for n = 6; otherwise a gentle curl: the first link points
     up (π/2) and the arm bends right by π/2 in total, spread evenly over joints 2..n. The link
     directions all differ, so the 2×n Jacobian has full rank (the arm is not stretched).
-
-    Args:
-        n: Number of joints, n ≥ 2.
     """
     if n == 6:
         return PAPER_Q0.copy()
@@ -117,9 +114,6 @@ def load_robot(name: str, ee_frame: str | None = None, axes: str | None = None) 
             frame for example-robot-data arms, the last frame of the model for a URDF path.
         axes: Tracked world axes (subset of "xyz" in order); default "xy" for planar arms,
             "xyz" otherwise. A planar arm with other axes or frame uses the URDF model.
-
-    Returns:
-        The robot.
 
     Raises:
         RobotError: Unknown name (the message lists the choices), missing optional package,
@@ -184,9 +178,8 @@ def _from_file(
 ) -> Robot:
     """Robot from a URDF file, after every check of urdf_safety (meshes must stay in folder).
 
-    ``q0`` lists values for the first movable joints of the URDF in file order; joints locked
-    by the choice of ``ee_frame`` are dropped from it. Without a value for every joint of the
-    chain, :func:`default_q0` is used.
+    ``q0`` lists values for the first movable joints in file order (joints locked by the choice
+    of ``ee_frame`` dropped); without a value for every joint of the chain, :func:`default_q0`.
     """
     folder = (folder or path.parent).resolve()
     text = read_urdf_file(path, folder)
@@ -246,15 +239,9 @@ def default_q0(kinematics: Kinematics, tries: int = 64) -> np.ndarray:
 
     If the Jacobian there is badly conditioned (σ_min < 0.05 σ_max, leaving out rows that
     vanish at 8 sampled configurations, such as z of a planar arm tracked in "xyz"),
-    deterministic random nudges of up to ±0.5 rad (seeded RNG, kept inside the limits) are
-    tried and the best conditioned one is returned.
-
-    Args:
-        kinematics: The robot's kinematics (uses ``lower_limits``/``upper_limits`` if present).
-        tries: Number of nudges to try.
-
-    Returns:
-        Initial joints, radians (or metres for prismatic joints).
+    up to ``tries`` deterministic random nudges of up to ±0.5 rad (seeded RNG, kept inside the
+    limits) are tried and the best conditioned one is returned. Limits are
+    ``kinematics.lower_limits``/``upper_limits`` if present; radians (metres for prismatic joints).
     """
     n = kinematics.n_joints
     lower = np.asarray(getattr(kinematics, "lower_limits", np.full(n, -np.inf)), dtype=float)

@@ -49,11 +49,7 @@ def _check_joint(index: int, n: int) -> None:
 
 @dataclass(frozen=True)
 class LockJointTask:
-    """Hold joint k still: A = e_kᵀ, B = 0, d = 0, so q_k keeps its initial value.
-
-    Args:
-        joint: k, zero-based index of the joint.
-    """
+    """Hold joint k = ``joint`` (zero-based) still: A = e_kᵀ, B = 0, d = 0, so q_k keeps its initial value."""
 
     joint: int
 
@@ -66,12 +62,9 @@ class LockJointTask:
 
 @dataclass(frozen=True)
 class CoupleJointsTask:
-    """Move two joints together: q̇_i − r q̇_j = 0 (A = e_iᵀ − r e_jᵀ, B = 0, d = 0).
+    """Move joints i = ``first`` and j = ``second`` ≠ i (zero-based) together: q̇_i − r q̇_j = 0, r = ``ratio``.
 
-    Args:
-        first: i, zero-based.
-        second: j, zero-based, different from i.
-        ratio: r.
+    A = e_iᵀ − r e_jᵀ, B = 0, d = 0.
     """
 
     first: int
@@ -136,10 +129,10 @@ def task_preset(task: str | None, posture: bool) -> str:
 
 
 def make_task(spec: str) -> LinearTask | None:
-    """Parse a task preset: "posture", "lock:K", "couple:I,J" (1-based joints), or "none".
+    """Parse a task preset of :data:`TASK_CHOICES`: "posture", "lock:K", "couple:I,J" (1-based joints), "none".
 
     Raises:
-        ConfigurationError: The spec is not one of :data:`TASK_CHOICES`.
+        ConfigurationError: The spec is none of them.
     """
     name, _, argument = spec.partition(":")
     try:
