@@ -6,17 +6,9 @@ A one-step-ahead multistep formula discretises ż = g(z, t) as
 
 with ι the sampling gap (s). The paper's formula (11) solved for z_{k+1} gives algorithm (18)
 (a = [−7/100, 33/50, 67/100, −13/50], b = 111/50); the conventional algorithm (19) uses
-a = [−1/8, 3/4, 5/8, −1/4], b = 9/4; Euler (a = [1], b = 1) is there for teaching.
-
-From (a, b) this module computes
-
-* the order of accuracy: the largest p with Taylor conditions C_0 … C_p all zero, where
-  C_j = 1 − Σ_i a_i (−i)^j − b·[j = 1]; the local truncation error is then O(ι^{p+1});
-* zero-stability: the roots of the first characteristic polynomial
-  ρ(ς) = ς^p − a_0 ς^{p−1} − … − a_{p−1} lie in the closed unit disc, those on the circle simple;
-* the stable range of h = λι for the linear error model ė = −λ e, whose discrete form
-  e_{k+1} = Σ a_i e_{k−i} − b h e_k is stable iff every root of ρ(ς) + b h ς^{p−1} lies strictly
-  inside the unit circle.
+a = [−1/8, 3/4, 5/8, −1/4], b = 9/4; Euler (a = [1], b = 1) is there for teaching. From (a, b)
+follow the order of accuracy, zero-stability and the stable range of h = λι for the linear error
+model ė = −λ e (:class:`Formula`).
 """
 
 from __future__ import annotations
@@ -74,7 +66,7 @@ class Formula:
         return float(self.rate_coefficient)
 
     def taylor_residuals(self, up_to: int = 6) -> tuple[Fraction, ...]:
-        """Exact Taylor conditions C_0 … C_up_to (all zero up to the order of accuracy).
+        """Exact Taylor conditions C_j = 1 − Σ_i a_i (−i)^j − b·[j = 1], j = 0 … up_to.
 
         C_j is the coefficient of ι^j x^{(j)}(t_k)/j! in x(t_{k+1}) − Σ a_i x(t_{k−i}) − b ι ẋ(t_k).
         """
@@ -90,7 +82,7 @@ class Formula:
 
     @cached_property
     def order(self) -> int:
-        """Order of accuracy p: C_0 = … = C_p = 0, so the local error is O(ι^{p+1})."""
+        """Order of accuracy p, the largest with C_0 = … = C_p = 0: the local error is O(ι^{p+1})."""
         residuals = self.taylor_residuals(up_to=self.steps + 2)
         order = -1
         for c in residuals:
@@ -126,19 +118,15 @@ class Formula:
                 return False
         return True
 
-    def error_roots(self, h: float) -> np.ndarray:
-        """Roots of e_{k+1} = Σ a_i e_{k−i} − b h e_k, the linear error model at gain h = λι."""
-        coefficients = self.characteristic_coefficients().copy()
-        coefficients[1] += self.b * h
-        return np.roots(coefficients)
-
     def spectral_radius(self, h: float) -> float:
-        """Largest root modulus of the linear error model at h (< 1 means the error decays)."""
-        return float(np.max(np.abs(self.error_roots(h))))
+        """Largest |root| of ρ(ς) + b h ς^{p−1}, i.e. of e_{k+1} = Σ a_i e_{k−i} − b h e_k (< 1: e decays)."""
+        coefficients = self.characteristic_coefficients()
+        coefficients[1] += self.b * h
+        return float(np.max(np.abs(np.roots(coefficients))))
 
     @cached_property
     def stable_h_range(self) -> tuple[float, float]:
-        """Open interval (0, h_max) of gains h = λι for which the linear error model is stable.
+        """Open interval (0, h_max) of gains h = λι with :meth:`spectral_radius` < 1.
 
         Found by scanning h upward from 0 until the spectral radius reaches 1, then bisecting to
         1e-12. At h = 0 the principal root is exactly 1 (no feedback), so the interval is open at 0.
@@ -208,11 +196,7 @@ FORMULAS: dict[str, Formula] = {f.name: f for f in (PAPER, CONVENTIONAL, EULER)}
 
 
 def get_formula(name: str | Formula) -> Formula:
-    """Look a formula up by name.
-
-    Raises:
-        ConfigurationError: The name is unknown; the message lists the valid names.
-    """
+    """The formula named ``name`` (a :class:`Formula` is returned as is); UnknownChoice lists the names."""
     if isinstance(name, Formula):
         return name
     try:

@@ -1,13 +1,10 @@
 """The step of every multistep controller: its explicit state and its one call.
 
-A :class:`StepEngine` is owned by its controller and holds the whole state of the step, one
-:class:`~fltve_lab.numerics.state.StepState` (the history z_k, z_{k−1}, …, the path samples of
-the backward difference, the band and task rows, and the kernels' scratch, as named fields);
-every step is one numba call (:mod:`fltve_lab.numerics.step`) on that state plus the step's
-settings as scalars. The controller hands the engine its settings (h, c, band, task,
-disturbance) at each step; the engine never writes the controller.
-
-What runs compiled, and what is evaluated in Python before the call:
+A :class:`StepEngine`, owned by its controller, holds the whole state of the step in one
+:class:`~fltve_lab.numerics.state.StepState` (history z_k, z_{k−1}, …, the backward difference's
+path samples, band and task rows, the kernels' scratch); every step is one numba call
+(:mod:`fltve_lab.numerics.step`) on it, the controller's settings (h, c, band, task, disturbance)
+handed over each step. The engine never writes the controller. What runs compiled, and what in Python:
 
 * kinematics: :class:`~fltve_lab.model.kinematics.PlanarArm` is evaluated inside the kernel; any other
   :class:`~fltve_lab.model.kinematics.Kinematics` (e.g. pinocchio's ``UrdfKinematics``) is called once
@@ -19,10 +16,8 @@ What runs compiled, and what is evaluated in Python before the call:
   :class:`~fltve_lab.model.tasks.LinearTask` is evaluated every step;
 * disturbances (:class:`~fltve_lab.model.disturbances.Disturbance`): the noise is drawn in Python
   (q̂, then w), the kernel evaluates f, J and the ν̃ rows at q̂ and adds ι w to ν̃;
-* the solve: the Schur complement of :func:`~fltve_lab.model.solvers.min_norm_structured` with its
-  fallback rule; when it falls back (cond(S) > 1e6, a joint with both slacks at zero), and on
-  every step with ``solver="pinv"``, the increment is the literal pseudo-inverse of W
-  (:func:`~fltve_lab.model.solvers.min_norm_pinv`; ``lstsq`` for (19)) and the kernel commits it.
+* the solve, where the Schur complement falls back (:mod:`fltve_lab.model.solvers`) and on every
+  step with ``solver="pinv"``: the literal pinv of W (``lstsq`` for (19)); the kernel commits it.
 
 A controller whose increment comes from a library (pink's QP, :mod:`fltve_lab.control.qp_ik`)
 owns an :class:`IncrementEngine`: the same state, checks and commit around a Python increment.
@@ -66,7 +61,7 @@ class StepEngine:
     controller's settings into the state) and ``_fallback`` (the increment where the kernel falls back).
 
     Attributes:
-        state: The StepState every kernel call receives (rebuilt when the task's row count changes).
+        state: The StepState every kernel call receives (rebuilt when the task's row count j changes).
         hist: Its history as a (p, width) numpy view, row 0 = z_k.
         samples: The path samples l_d(t_{k−1}), … as a (3, m) view.
         band, task_block, c_rows, nu, inc, measured, nu_disturbance, pull: Views of the state's
@@ -74,10 +69,8 @@ class StepEngine:
             ``increment``, ``measured``, ``nu_disturbance`` and ``pull``.
 
     Args:
-        kinematics: The arm (f, J).
-        formula: The multistep formula (its coefficients are written into the state).
-        startup: "rest" or "euler" (the first p − 1 steps then use Euler).
-        task_rows: Rows j of the layer-4 task the state is sized for (rebuilt when it changes).
+        kinematics, formula, startup: The controller's (the first p − 1 steps use Euler with "euler").
+        task_rows: Rows j of the layer-4 task the state is sized for.
     """
 
     width_factor = 1
@@ -300,7 +293,6 @@ class FltveEngine(StepEngine):
 class ConventionalEngine(StepEngine):
     """The compiled step of algorithm (19) for one :class:`ConventionalController`."""
 
-    width_factor = 1
     kernel = staticmethod(conventional_step)
 
     def sync(self, controller: "ConventionalController") -> None:
@@ -318,18 +310,10 @@ Increment = Callable[[np.ndarray, float, np.ndarray, np.ndarray], np.ndarray]
 
 
 class IncrementEngine(StepEngine):
-    """The step of a controller whose increment ι ż_k comes from a library, in Python (QP IK on pink).
+    """The step of a controller whose increment ι ż_k (:data:`Increment`) is Python's (QP IK on pink).
 
-    The same step state, priming, online l̇_d, multistep update, divergence checks and messages
-    as the compiled steps (:func:`fltve_lab.numerics.multistep.commit`), with ``increment``
-    called every step.
-
-    Args:
-        kinematics: The arm (only its sizes are used here).
-        formula: The multistep formula.
-        startup: "rest" or "euler".
-        dt: Sampling gap ι in seconds (for the backward difference).
-        increment: The controller's ι ż_k (see :data:`Increment`).
+    The same step state, priming, online l̇_d (ι = ``dt`` in seconds), multistep update,
+    divergence checks and messages as the compiled steps (:func:`fltve_lab.numerics.multistep.commit`).
     """
 
     def __init__(self, kinematics: Kinematics, formula: Formula, startup: str, dt: float, increment: Increment):
@@ -372,13 +356,8 @@ def _compiled(kernel, planar: bool):
 
 
 def divergence_reason(controller: "MultistepController", kind: str, target: np.ndarray) -> str:
-    """Why a new state was rejected, with what a user needs to act on it.
-
-    Args:
-        controller: The controller, still at its last good state z(t_k).
-        kind: "nonfinite", "exploded" or "jumped".
-        target: l_d(t_k).
-    """
+    """Why a new state was rejected (``kind`` "nonfinite", "exploded" or "jumped"), with what a user
+    needs to act on it: the controller is still at z(t_k), ``target`` is l_d(t_k)."""
     reason = {
         "nonfinite": "non-finite state (NaN or inf)",
         "exploded": f"state exploded beyond {EXPLOSION_LIMIT:g}",
@@ -396,9 +375,4 @@ def divergence_reason(controller: "MultistepController", kind: str, target: np.n
     return reason + f"; the target is {distance:.3g} m from the end effector and σ_min(J) = {sigma_min:.2g} m/rad"
 
 
-class _Unset:
-    def __repr__(self) -> str:
-        return "<unset>"
-
-
-_UNSET = _Unset()
+_UNSET = object()  # no task cached yet (None is a task: layer 4 off)

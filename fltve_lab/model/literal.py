@@ -7,10 +7,10 @@ exploited and no speed sought, so that the tests can hold the kernels against it
     FLTVE (18):        z_{k+1} = Σ_i a_i z_{k−i} + b W⁺(z_k) ν̃_k      (W, ν̃ of (9), ι ν = ν̃)
     conventional (19): q_{k+1} = Σ_i a_i q_{k−i} + b J⁺(q_k) (ι l̇_d,k − h (f(q_k) − l_d,k))
 
-with W⁺ the SVD pseudo-inverse (:func:`fltve_lab.model.solvers.min_norm_pinv`), l̇_d,k the paper's
-backward difference (:class:`fltve_lab.model.paths.BackwardDifference`), the same start-up rules and,
-with a home gain c, ι ż = ι ż_b + W⁺(ν̃ − W ι ż_b). A :class:`LiteralStep` reads the settings of
-the controller it mirrors (gain, band, task, home gain, disturbance) but none of its state.
+with W⁺ the SVD pseudo-inverse (:func:`~fltve_lab.model.solvers.nearest_solution` with ``solver="pinv"``,
+which with a home gain c is ι ż = ι ż_b + W⁺(ν̃ − W ι ż_b)), l̇_d,k the paper's backward difference
+(:class:`fltve_lab.model.paths.BackwardDifference`) and the same start-up rules. A :class:`LiteralStep`
+reads the settings of the controller it mirrors (gain, band, task, home gain, disturbance), none of its state.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 from fltve_lab.formulas import EULER
 from fltve_lab.model.kinematics import checked_kinematics
 from fltve_lab.model.paths import BackwardDifference
-from fltve_lab.model.solvers import assemble_w, home_pull, min_norm_pinv
+from fltve_lab.model.solvers import home_pull, nearest_solution
 
 if TYPE_CHECKING:  # the controllers (a layer above) are read, never imported
     from fltve_lab.control.controllers import MultistepController
@@ -63,14 +63,8 @@ class LiteralStep:
             rows, gamma, theta, nu = like.linear_system(state, t, target, target_rate)
             if disturbance is not None:
                 nu = nu + like.dt * disturbance.on_nu(t, nu.size)
-            pull = np.zeros(n)
-            if like.home_gain != 0:
-                pull = home_pull(state[:n], like.home, like.home_gain * like.dt)
-            w = assemble_w(rows, gamma, theta)
-            zero = np.zeros(2 * n)
-            solution = min_norm_pinv(w, nu - w @ np.concatenate([pull, zero]))
-            solution[:n] += pull
-            return solution
+            pull = home_pull(state[:n], like.home, like.home_gain * like.dt) if like.home_gain != 0 else None
+            return nearest_solution(rows, gamma, theta, nu, pull, solver="pinv")
         position, jacobian = checked_kinematics(like.kinematics, state)
         rho = like.dt * target_rate - like.gain * (position - target)
         if disturbance is not None:
