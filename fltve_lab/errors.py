@@ -69,8 +69,7 @@ class QpFailure(DivergenceError):
     """The QP of a QP-based IK step has no solution (infeasible constraints, singular problem).
 
     Attributes:
-        problem: The quadratic program of the step (a ``qpsolvers.Problem``: P, q, G, h, A, b),
-            for investigation.
+        problem: The step's ``qpsolvers.Problem`` (P, q, G, h, A, b), for investigation.
         solution: The backend's answer (a ``qpsolvers.Solution``: found, x, extras).
     """
 

@@ -37,7 +37,7 @@ import numpy as np
 
 from fltve_lab.model.disturbances import Disturbance
 from fltve_lab.errors import ConfigurationError, DivergenceError, check_choice
-from fltve_lab.control.step_engine import EXPLOSION_LIMIT, MAX_STEP_CHANGE, ConventionalEngine, FltveEngine, StepEngine
+from fltve_lab.control.step_engine import ConventionalEngine, FltveEngine, StepEngine
 from fltve_lab.formulas import CONVENTIONAL, PAPER, Formula, get_formula
 from fltve_lab.model.kinematics import Kinematics, NonFiniteKinematics, checked_kinematics
 from fltve_lab.model.limits import JointLimits
@@ -51,8 +51,6 @@ __all__ = [
     "STARTUPS",
     "SOLVERS",
     "QP_BACKENDS",
-    "EXPLOSION_LIMIT",
-    "MAX_STEP_CHANGE",
 ]
 
 STARTUPS = ("rest", "euler")

@@ -121,8 +121,7 @@ class FramePositionTask(Task):
     data pink's :class:`~pink.Configuration` keeps up to date; pink makes it ½‖J Δq + α e‖²_W.
 
     Args:
-        frame_id: Pinocchio frame index of the end effector.
-        rows: Tracked world axes as indices into (x, y, z).
+        frame_id, rows: The end effector's pinocchio frame index and the tracked axes' indices into (x, y, z).
         cost: W's diagonal, [cost]/m.
         gain: α, pink's task gain (here h).
     """

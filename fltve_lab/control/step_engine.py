@@ -42,16 +42,12 @@ from fltve_lab.numerics import status as S
 from fltve_lab.numerics._jit import specialisation
 from fltve_lab.numerics.multistep import backward_difference, commit
 from fltve_lab.numerics.state import STEP_STATE_TYPE, StepState, new_step_state, set_step_counters, set_step_settings, step_counters
-from fltve_lab.numerics.status import EXPLOSION_LIMIT, MAX_STEP_CHANGE
 from fltve_lab.numerics.step import conventional_step, fltve_step
 
 if TYPE_CHECKING:  # pragma: no cover - annotations only: the controllers import this module
     from fltve_lab.control.controllers import ConventionalController, FltveController, MultistepController
 
-__all__ = [
-    "StepEngine", "FltveEngine", "ConventionalEngine", "IncrementEngine", "divergence_reason", "EXPLOSION_LIMIT",
-    "MAX_STEP_CHANGE",
-]
+__all__ = ["StepEngine", "FltveEngine", "ConventionalEngine", "IncrementEngine", "divergence_reason"]
 
 
 class StepEngine:
@@ -360,8 +356,8 @@ def divergence_reason(controller: "MultistepController", kind: str, target: np.n
     needs to act on it: the controller is still at z(t_k), ``target`` is l_d(t_k)."""
     reason = {
         "nonfinite": "non-finite state (NaN or inf)",
-        "exploded": f"state exploded beyond {EXPLOSION_LIMIT:g}",
-        "jumped": f"the state jumped by more than {MAX_STEP_CHANGE:.4g} in one step (exploding oscillation)",
+        "exploded": f"state exploded beyond {S.EXPLOSION_LIMIT:g}",
+        "jumped": f"the state jumped by more than {S.MAX_STEP_CHANGE:.4g} in one step (exploding oscillation)",
     }[kind]
     low, high = controller.formula.stable_h_range
     if not low < controller.gain < high:

@@ -66,8 +66,7 @@ class DisturbanceSettings:
         return Disturbance(**{name: getattr(self, name) for name in DISTURBANCE_FIELDS})
 
 
-DISTURBANCE_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(DisturbanceSettings))
-"""The names of the disturbance settings, in declaration order."""
+DISTURBANCE_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(DisturbanceSettings))  # in declaration order
 
 
 @dataclass(frozen=True)

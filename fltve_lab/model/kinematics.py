@@ -66,14 +66,8 @@ class NonFiniteKinematics(ArithmeticError):
 
 
 def checked_kinematics(kinematics: Kinematics, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """f(q) and J(q), refusing non-finite values before any LAPACK routine sees them.
-
-    An inf in J sends OpenBLAS's SVD into an endless loop, so this check is what keeps a step
-    from hanging.
-
-    Raises:
-        NonFiniteKinematics: f(q) or J(q) has a NaN or an inf.
-    """
+    """f(q) and J(q), or NonFiniteKinematics if either has a NaN or an inf, before any LAPACK routine
+    sees them: an inf in J sends OpenBLAS's SVD into an endless loop, so this keeps a step from hanging."""
     position, jacobian = kinematics.position_and_jacobian(q)
     if not (np.all(np.isfinite(position)) and np.all(np.isfinite(jacobian))):
         raise NonFiniteKinematics("kinematics returned a non-finite f(q) or J(q) (NaN or inf)")

@@ -84,8 +84,7 @@ class ShrinkingBand:
 
     Args:
         center: Band centre per joint, shape (n,), radians.
-        initial_half_width: w₀, radians.
-        final_half_width: w₁, radians (0 < w₁ <= w₀).
+        initial_half_width, final_half_width: w₀ ≥ w₁ > 0, radians.
         time_constant: τ in seconds (> 0).
     """
 

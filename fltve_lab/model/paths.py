@@ -205,10 +205,7 @@ class BackwardDifference:
     l̇_d(t_k) = (11/6 l_d(t_k) − 3 l_d(t_{k−1}) + 3/2 l_d(t_{k−2}) − 1/3 l_d(t_{k−3})) / ι.
 
     Start-up: with one sample the estimate is 0 (the path is taken to start at rest), with two
-    or three samples the first- and second-order backward differences are used.
-
-    Args:
-        dt: Sampling gap ι in seconds.
+    or three samples the first- and second-order backward differences are used. ``dt`` is ι in s.
     """
 
     def __init__(self, dt: float):

@@ -51,16 +51,7 @@ __all__ = [
 
 
 def assemble_w(constraint_rows: np.ndarray, slack_upper: np.ndarray, slack_lower: np.ndarray) -> np.ndarray:
-    """W(z) of (9) with the equality rows C = [J; A] first.
-
-    Args:
-        constraint_rows: C, shape (r, n) with r = m + j.
-        slack_upper: γ, shape (n,).
-        slack_lower: θ, shape (n,).
-
-    Returns:
-        W, shape (r + 2n, 3n).
-    """
+    """W(z) of (9), shape (r + 2n, 3n), from C = [J; A] (r × n, r = m + j, the rows first), γ and θ (n,)."""
     r, n = constraint_rows.shape
     w = np.zeros((r + 2 * n, 3 * n))
     w[:r, :n] = constraint_rows
@@ -116,15 +107,10 @@ def min_norm_structured(
 
 
 def home_pull(q: np.ndarray, home: np.ndarray, rate: float) -> np.ndarray:
-    """The joint block p of the preferred step ż_b = [p; 0; 0]: p = −rate (q − q_home).
+    """The joint block p of the preferred step ż_b = [p; 0; 0]: p = −rate (q − q_home), q_home = ``home``.
 
-    Args:
-        q: q(t_k), radians, shape (n,).
-        home: The posture pulled toward, q(t₀), radians, shape (n,).
-        rate: c ι for the discrete step ι ż (c in 1/s, ι in s) or c for ż of (10).
-
-    Returns:
-        p, shape (n,): rad per step (discrete) or rad/s (continuous).
+    ``rate`` is c ι for the discrete step ι ż (c in 1/s, ι in s), p then in rad per step, or c for
+    ż of (10), p in rad/s; q and q_home (usually q(t₀)) in radians.
     """
     return -rate * (q - home)
 
