@@ -84,12 +84,7 @@ class Formula:
     def order(self) -> int:
         """Order of accuracy p, the largest with C_0 = … = C_p = 0: the local error is O(ι^{p+1})."""
         residuals = self.taylor_residuals(up_to=self.steps + 2)
-        order = -1
-        for c in residuals:
-            if c != 0:
-                break
-            order += 1
-        return order
+        return next((j for j, c in enumerate(residuals) if c != 0), len(residuals)) - 1
 
     def error_constant(self) -> float:
         """Leading local truncation error constant C_{p+1}/(p+1)! (coefficient of ι^{p+1} x^{(p+1)})."""

@@ -172,7 +172,7 @@ def _from_file(
     path: Path,
     ee_frame: str | None,
     axes: str | None,
-    q0: np.ndarray | None,
+    q0: np.ndarray | tuple[float, ...] | None,
     description: str,
     folder: Path | None = None,
 ) -> Robot:
@@ -230,8 +230,7 @@ def _erd_robot(name: str, ee_frame: str | None, axes: str | None) -> Robot:
         text = path.read_text(encoding="utf-8")
         ee_frame = next((f for f in frames if f'name="{f}"' in text), None)
     description = f"{name} from example-robot-data ({subpath})"
-    q0_array = None if q0 is None else np.array(q0)
-    return _from_file(name, path, ee_frame, axes, q0_array, description, folder=root)
+    return _from_file(name, path, ee_frame, axes, q0, description, folder=root)
 
 
 def default_q0(kinematics: Kinematics, tries: int = 64) -> np.ndarray:
