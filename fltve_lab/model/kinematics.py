@@ -294,17 +294,13 @@ class JointPlacements:
         if missing:
             raise RobotError(f"links {missing} of the rendered URDF are not frames of its pinocchio model")
         self._pairs = [(frames[parent], frames[child]) for _, parent, child in joints]
-        self._config = pin.neutral(self.model)
         self._slots: list[tuple[int, int]] = []  # (index in q, pinocchio joint id)
         for index, name in enumerate(driven):
             if not self.model.existJointName(name):
                 raise RobotError(f"driven joint {name!r} is not in the URDF")
             self._slots.append((index, self.model.getJointId(name)))
         driven_ids = {joint_id for _, joint_id in self._slots}
-        for joint_id in range(1, self.model.njoints):
-            joint = self.model.joints[joint_id]
-            if joint_id not in driven_ids and joint.nq == 1:
-                self._config[joint.idx_q] = _rest_value(self.model, joint)
+        self._config = _rest_configuration(self.model, [j for j in range(1, self.model.njoints) if j not in driven_ids])
 
     def local(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each rendered joint's child link in its parent's frame at the controllers' q (``driven`` order).
@@ -341,9 +337,15 @@ def build_model(text: str) -> pin.Model:
         raise RobotError(f"URDF could not be built into a pinocchio model: {lines[0]}") from None
 
 
-def _rest_value(model: pin.Model, joint) -> float:
-    """0 clipped into a one-coordinate joint's limits: where a joint nobody drives is held."""
-    return min(max(0.0, model.lowerPositionLimit[joint.idx_q]), model.upperPositionLimit[joint.idx_q])
+def _rest_configuration(model: pin.Model, joint_ids: Sequence[int]) -> np.ndarray:
+    """Pinocchio's neutral configuration with each one-coordinate joint of ``joint_ids`` at 0 clipped
+    into its limits: where a joint nobody drives is held."""
+    config = pin.neutral(model)
+    for joint in (model.joints[j] for j in joint_ids):
+        if joint.nq == 1:
+            lower, upper = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
+            config[joint.idx_q] = min(max(0.0, lower), upper)
+    return config
 
 
 def _write_angle(config: np.ndarray, joint, angle: float) -> None:
@@ -362,12 +364,7 @@ def _reduce_to_chain(model: pin.Model, ee_frame: str) -> tuple[pin.Model, tuple[
     locked = [j for j in range(1, model.njoints) if j not in support]
     if not locked:
         return model, ()
-    reference = pin.neutral(model)
-    for j in locked:
-        joint = model.joints[j]
-        if joint.nq == 1:
-            reference[joint.idx_q] = _rest_value(model, joint)
-    reduced = pin.buildReducedModel(model, locked, reference)
+    reduced = pin.buildReducedModel(model, locked, _rest_configuration(model, locked))
     return reduced, tuple(model.names[j] for j in locked)
 
 

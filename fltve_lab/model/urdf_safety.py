@@ -261,10 +261,7 @@ def filename_handler(folder: Path) -> Callable[[str], str]:
     """A yourdfpy ``filename_handler`` that only returns paths inside ``folder`` (:func:`resolve_resource`,
     RobotError otherwise): yourdfpy's default searches parent folders for ``package://`` paths."""
 
-    def handle(fname: str) -> str:  # yourdfpy passes the name as the keyword ``fname``
-        return str(resolve_resource(fname, folder))
-
-    return handle
+    return lambda fname: str(resolve_resource(fname, folder))  # yourdfpy passes the keyword ``fname``
 
 
 def check_resources(root: ET.Element, folder: Path | None) -> None:
