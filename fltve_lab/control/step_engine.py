@@ -129,9 +129,10 @@ class StepEngine:
         step_count, _ = step_counters(self.state)
         set_step_counters(self.state, step_count, past_targets.shape[0])
 
-    def _target(self, controller: "MultistepController", target) -> np.ndarray:
+    def _target(self, controller: "MultistepController", target, finite: bool = False) -> np.ndarray:
+        """l_d(t_k) as C-contiguous float64, DivergenceError if not m numbers (or not finite, with ``finite``)."""
         target = np.asarray(target, dtype=np.float64)
-        if target.shape != (self.m,):
+        if target.shape != (self.m,) or (finite and not np.all(np.isfinite(target))):
             raise DivergenceError(
                 controller.step_index, controller.time, f"desired point is not {self.m} finite numbers"
             )
@@ -326,9 +327,7 @@ class IncrementEngine(StepEngine):
 
     def step(self, controller: "MultistepController", target) -> np.ndarray:
         """One step of the formula with the controller's increment; returns q(t_{k+1})."""
-        target = self._target(controller, target)
-        if not np.all(np.isfinite(target)):
-            raise DivergenceError(controller.step_index, controller.time, f"desired point is not {self.m} finite numbers")
+        target = self._target(controller, target, finite=True)  # the kernel's check, before Python's increment
         measured = self.hist[0].copy()
         disturbance = controller.disturbance
         if disturbance is not None and disturbance.joint_noise_std != 0:

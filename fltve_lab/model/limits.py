@@ -160,11 +160,10 @@ LIMIT_CHOICES: tuple[str, ...] = ("constant", "shrinking", "oscillating")
 
 
 def make_limits(name: str, center: np.ndarray, half_width: float) -> JointLimits:
-    """A named band around ``center`` (q(t₀)) with initial half width ``half_width`` (radians).
+    """The band ``name`` around ``center`` (q(t₀)) with initial half width w = ``half_width`` (radians).
 
-    * "constant": the paper's q(t₀) ± w.
-    * "shrinking": from ±w to ±w/2 with τ = 10 s.
-    * "oscillating": ±w around a centre swinging by w/3 with a 20 s period.
+    "constant" is the paper's q(t₀) ± w; "shrinking" goes to ±w/2 (τ = 10 s), "oscillating" swings
+    by w/3 (P = 20 s).
 
     Raises:
         ConfigurationError: Unknown name (lists the choices) or a width the band cannot take.
