@@ -78,10 +78,9 @@ def _check_positive(name: str, value: float) -> float:
 class MultistepController:
     """Shared machinery: the clock, the validated settings and the compiled step they own.
 
-    The step is :mod:`fltve_lab.numerics`, the one implementation for the lab, ``run``, ``sweep``
-    and ``reproduce`` (:mod:`fltve_lab.model.literal` restates it as printed, the tests' reference).
-    The controller owns a :class:`~fltve_lab.control.step_engine.StepEngine`, the explicit state of
-    its step, and hands it its settings every step; nothing else holds that state.
+    The step is :mod:`fltve_lab.numerics` for the lab, ``run``, ``sweep`` and ``reproduce`` alike
+    (:mod:`fltve_lab.model.literal` restates it as printed, the tests' reference); its state is the
+    controller's :class:`~fltve_lab.control.step_engine.StepEngine`, handed the settings every step.
 
     Args:
         kinematics: f(q) and J(q) of the arm.

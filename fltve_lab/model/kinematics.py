@@ -271,9 +271,8 @@ class UrdfKinematics:
 class JointPlacements:
     """Placements ``T_parent_child`` of URDF joints' child links in their parents, for rendering.
 
-    Pinocchio's frame kinematics on the full model (``oMf[parent]⁻¹ · oMf[child]`` per joint): the
-    kinematics the controllers use, not a second implementation. Joints the controllers do not
-    drive stay at 0 clipped into their limits, as :class:`UrdfKinematics` locks them.
+    Pinocchio's frame kinematics on the full model (``oMf[parent]⁻¹ · oMf[child]`` per joint), the
+    controllers' kinematics, not a second one; undriven joints are held as :class:`UrdfKinematics` locks them.
 
     Not thread-safe (one preallocated ``Data``): one instance per thread that renders.
 
