@@ -20,7 +20,7 @@ from math import factorial
 
 import numpy as np
 
-from fltve_lab.errors import ConfigurationError, UnknownChoice
+from fltve_lab.errors import UnknownChoice
 
 __all__ = ["Formula", "PAPER", "CONVENTIONAL", "EULER", "FORMULAS", "EDGE_MARGIN", "gain_warning", "get_formula"]
 

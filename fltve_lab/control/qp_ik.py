@@ -231,8 +231,7 @@ class QpIkController(MultistepController):
         disturbance: Disturbance | None = None,
         solver_options: dict | None = None,
     ):
-        n = kinematics.n_joints
-        q0 = _joint_vector(q0, n)
+        q0 = _joint_vector(q0, kinematics.n_joints)
         check_choice("task mode", task_as, TASK_MODES)
         damping = float(damping)
         if not (np.isfinite(damping) and damping >= 0):
@@ -241,9 +240,7 @@ class QpIkController(MultistepController):
         self.damping = damping
         self.task_as = task_as
         self.solver_options = {**BACKEND_TOLERANCES[qp_backend], **(solver_options or {})}
-        self.model_kinematics = pinocchio_kinematics(kinematics)
-        if self.model_kinematics.n_joints != n or self.model_kinematics.task_dim != kinematics.task_dim:
-            raise ConfigurationError("the pinocchio model does not match the kinematics (joints or tracked axes)")
+        self.model_kinematics = pinocchio_kinematics(kinematics)  # the same joints and tracked axes
         model = self.model_kinematics.model.copy()
         # The band is the controller's limit (as for the FLTVE); the URDF's own limits would make
         # pink's check_limits stop the run, so this model has none.

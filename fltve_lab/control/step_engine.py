@@ -260,8 +260,7 @@ class FltveEngine(StepEngine):
                 )
             matrices = (a, b, d)
         if rows != self.j:
-            step_count, sample_count = step_counters(self.state)
-            self._build(rows, keep=(self.hist.copy(), self.samples.copy(), (step_count, sample_count)))
+            self._build(rows, keep=(self.hist.copy(), self.samples.copy(), step_counters(self.state)))
             self._limits_source = None
         if matrices is not None:
             a, b, d = matrices
