@@ -188,11 +188,8 @@ class StepEngine:
         return commit(self.state, target)
 
     def step(self, controller: "MultistepController", target) -> np.ndarray:
-        """One step of (18) or (19); see :meth:`MultistepController.step` for the contract.
-
-        Where the kernel falls back, the increment is :meth:`_fallback`'s and the kernel commits
-        it; a LinAlgError there becomes the controller's DivergenceError.
-        """
+        """One step of (18) or (19) (the contract: :meth:`MultistepController.step`), :meth:`_fallback`'s
+        increment committed where the kernel falls back."""
         target = self._target(controller, target)
         self.sync(controller)
         position, jacobian = (None, None) if self.planar else self._kinematics()
@@ -340,9 +337,8 @@ class IncrementEngine(StepEngine):
 def _compiled(kernel, planar: bool):
     """The step kernel's specialisation for (state, target, f, J, h, ι): f, J None for a planar arm.
 
-    Bound once per process, so that a step pays no per-call type dispatch (see
-    :func:`~fltve_lab.numerics._jit.specialisation`); :meth:`StepEngine._target` and
-    :meth:`StepEngine._kinematics` make the arrays C-contiguous float64 as the signature says.
+    Bound once per process, so a step pays no per-call type dispatch (:func:`fltve_lab.numerics._jit.specialisation`);
+    ``_target`` and ``_kinematics`` make the arrays C-contiguous float64 as the signature says.
     """
     vector = types.float64[::1]
     kinematics = (types.none, types.none) if planar else (vector, types.float64[:, ::1])
