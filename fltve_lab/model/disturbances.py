@@ -32,6 +32,9 @@ class DisturbanceSettings:
             P > 0 (seconds) of w in the module docstring, added to every row of ν.
         seed: Seed of the noise generator, an integer in [0, 2³²) (each controller draws its
             own sequence from it).
+
+    Raises:
+        ConfigurationError: A value out of range (or c, a not finite), naming it and the valid range.
     """
 
     joint_noise_std: float = 0.0

@@ -24,8 +24,8 @@ and p added back to q̇.
 The structured solve falls back to the literal pseudo-inverse wherever the two could differ:
 
 * a joint with both slacks zero (det M_i ≤ 1e-300);
-* S not finite, or cond(S) > :data:`~fltve_lab.numerics.status.SCHUR_CONDITION_LIMIT` = 1e6 (a
-  rank-deficient C; cond(S) = cond(C√w)², so 1e6 keeps the normal-equation solve accurate to ~1e-10);
+* S not finite, or cond(S) > :data:`~fltve_lab.numerics.status.SCHUR_CONDITION_LIMIT` = 1e6 (a singular
+  Jacobian, rank-deficient C; cond(S) = cond(C√w)², so 1e6 keeps the normal-equation solve to ~1e-10);
 * W numerically rank deficient at its own scale, min(λ_min(S), min_i λ_min(M_i)) <
   :data:`~fltve_lab.numerics.status.W_EIGEN_FLOOR` ‖W‖_F² = 1e-12 ‖W‖_F² (cond(W)² ≳ 1e12, where the
   exact solve and pinv's cutoff 1e-15 σ_max part: with slacks near zero S may be tiny yet well

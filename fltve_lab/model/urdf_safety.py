@@ -226,8 +226,8 @@ def resolve_resource(filename: str, folder: Path) -> Path:
     """Resolve a URDF ``filename=`` (path, ``file://`` or ``package://`` URL) to a path inside ``folder``.
 
     ``package://NAME/REST`` is tried as ``folder/REST`` and ``folder/NAME/REST`` (both must stay
-    inside); absolute paths elsewhere, ``..`` escapes, symlinks leading out and remote URLs are
-    refused.
+    inside); absolute paths or ``file://`` URLs elsewhere, ``..`` escapes, symlinks leading out and
+    remote URLs are refused.
 
     Returns:
         The resolved path (symlinks followed): the first candidate that exists, else the
