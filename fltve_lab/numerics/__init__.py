@@ -17,8 +17,4 @@ runs and the lab import it). Modules, bottom up:
 Kernels are compiled on first use and cached on disk by numba (``cache=True``) in the user
 cache folder or ``NUMBA_CACHE_DIR``, never inside the installed package (see
 :mod:`fltve_lab.numerics._jit`). :func:`fltve_lab.run.warmup.warmup` compiles or loads them all.
-The small helpers a step calls once each (f and J, l̇_d, the history shift, the LU solve, the
-cheap condition bound, l_d(t) and the loop's band check) are ``inline="always"``: each call numba
-keeps costs a reference count per array it binds, and inlining them took 8–10 % off a sweep's
-CPU per step (for ~5 CPU s more on a first compile, which the sweep's not compiling (19) gave back).
 """

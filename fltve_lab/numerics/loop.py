@@ -1,21 +1,10 @@
 """The one compiled run loop (shared by ``run``/``simulate``, ``sweep`` and the lab's whole runs), and ż of (10).
 
 :func:`run_steps` steps a planar arm's :class:`~fltve_lab.numerics.state.StepState` along a
-:class:`~fltve_lab.numerics.planar.PlanarPath` through the step kernels of
-:mod:`fltve_lab.numerics.step` (the ones ``controller.step`` calls). It serves two callers:
-
-* :func:`fltve_lab.run.simulate.simulate` passes trace arrays: each committed step writes z(t_{k+1})
-  and l_d(t_{k+1}); the loop stops before the first step that is not a plain committed step (a
-  pinv/lstsq fallback or a divergence) and returns, so that the caller runs that step through
-  ``controller.step`` (same fallback, same exception and message);
-* :func:`sweep_planar_fltve` passes a :data:`SUMMARY_FIELDS` row instead of traces, once per
-  configuration inside a ``prange``: the loop then takes the pinv fallback itself
-  (:func:`~fltve_lab.numerics.min_norm.pinv_increment`), keeps the errors of the last half for
-  the median and running maxima of everything else, the metrics of
-  :func:`fltve_lab.run.results.compute_metrics` and :func:`fltve_lab.run.cycles.cycle_metrics`.
-
-numba compiles one specialisation per caller (the unused branch of ``is None`` is pruned), so
-neither pays for the other.
+:class:`~fltve_lab.numerics.planar.PlanarPath` through the kernels ``controller.step`` calls
+(:mod:`fltve_lab.numerics.step`), writing traces for :func:`fltve_lab.run.simulate.simulate` or a
+summary row per configuration for :func:`sweep_planar_fltve` (numba compiles one specialisation
+per caller: the unused branch of ``is None`` is pruned, so neither pays for the other).
 """
 
 from __future__ import annotations
@@ -85,11 +74,13 @@ def run_steps(state, conventional, gain, dt, path, first, stop, states, desired,
         first, stop: The steps to run.
         states: (K + 1, width) trace, or None. With traces, ``desired[k]`` must hold l_d(t_k) on
             entry; a committed step writes ``states[k + 1]`` and ``desired[k + 1]``, and the loop
-            returns at the first status other than OK (nothing of that step committed).
+            returns at the first status other than OK (nothing of that step committed: the caller
+            runs it through ``controller.step``, same fallback, same exception and message).
         desired: (K + 1, m) trace, or None (with ``states``).
         summary: A :data:`SUMMARY_FIELDS` row to fill instead of traces (``first`` must be 0; FLTVE
             only, ``conventional`` is not read), or None. The loop then takes the pinv fallback
-            itself and stops only on a divergence.
+            itself, stops only on a divergence, and keeps the last half's errors for the median and
+            running maxima of the rest (:func:`fltve_lab.run.results.compute_metrics`).
         cycle_period: The path's period P (s) for the cycle metrics of ``summary``: cycle c ends at
             step round(c P / ι), as :func:`fltve_lab.run.cycles.cycle_end_step`.
     """

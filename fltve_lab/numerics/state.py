@@ -101,16 +101,8 @@ StepArrays.__doc__ = "numpy views of a :class:`StepState`'s arrays, fields as :d
 
 @jit
 def new_step_state(n, m, j, p, width, euler_steps):
-    """A zeroed :class:`StepState` for these sizes (``euler_coefficients`` already (1, 1)).
-
-    Args:
-        n: Joints.
-        m: Tracked axes.
-        j: Task rows (0: layer 4 off).
-        p: History rows (the formula's steps).
-        width: 3n (FLTVE) or n (conventional).
-        euler_steps: Steps that use Euler at the start (p − 1 for start-up "euler", else 0).
-    """
+    """A zeroed :class:`StepState` of these sizes (the module docstring's n, m, j, p, width; and
+    ``euler_steps``, see :class:`StepState`), ``euler_coefficients`` already (1, 1)."""
     r = m + j
     state = structref.new(STEP_STATE_TYPE)
     state.n, state.m, state.j, state.p, state.width, state.euler_steps = n, m, j, p, width, euler_steps
