@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 from fltve_lab.control.controllers import ConventionalController, FltveController
-from fltve_lab.run.warmup import warmup
+from fltve_lab.run.compiled_runs import warmup
 from fltve_lab.model.limits import ConstantBand
 from fltve_lab.model.literal import LiteralStep
 from fltve_lab.model.paths import PaperPath

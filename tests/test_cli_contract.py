@@ -21,7 +21,7 @@ import pytest
 
 from fltve_lab.run.budget import check_fits, footprint
 from fltve_lab.errors import ConfigurationError
-from fltve_lab.run.progress import LineProgress, stage_reporter
+from fltve_lab.cli import LineProgress, stage_reporter
 
 CLI = [sys.executable, "-m", "fltve_lab.cli"]
 

@@ -1,14 +1,5 @@
-"""simulate()'s run loop and the compiled ż of (10): the Python halves of :mod:`fltve_lab.numerics.loop`.
-
-:func:`run_simulate_loop` is the one run loop of :func:`fltve_lab.run.simulate.simulate`: chunks of
-steps through the compiled :func:`~fltve_lab.numerics.loop.run_steps` on the controller's own
-:class:`~fltve_lab.numerics.state.StepState` (the same step kernels ``controller.step`` calls),
-and any step that is not a plain committed step (a pinv/lstsq fallback, a divergence) through
-``controller.step``, which does the fallback or raises the DivergenceError with its message. The
-traces are thus those of the per-step path, bit for bit. :func:`fltve_lab.run.sweep.run_sweep` runs
-the same compiled loop in parallel over configurations
-(:func:`~fltve_lab.numerics.loop.sweep_planar_fltve`).
-"""
+"""simulate()'s run loop, the compiled ż of (10) and the kernels' warm-up: the Python halves of
+:mod:`fltve_lab.numerics.loop`."""
 
 from __future__ import annotations
 
@@ -17,8 +8,10 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from fltve_lab.control.step_engine import ConventionalEngine, FltveEngine
+from fltve_lab.control.controllers import ConventionalController, FltveController, MultistepController
+from fltve_lab.control.step_engine import ConventionalEngine, FltveEngine, StepEngine
 from fltve_lab.errors import DivergenceError
+from fltve_lab.model.kinematics import PlanarArm
 from fltve_lab.model.limits import ConstantBand
 from fltve_lab.model.paths import CirclePath, PaperPath
 from fltve_lab.model.tasks import PostureTask
@@ -34,12 +27,12 @@ round-off ε|l_d|/δ balance near a few ms on the paper's path (both ≲ 1e-12 m
 if TYPE_CHECKING:  # pragma: no cover
     from collections.abc import Callable
 
-    from fltve_lab.control.controllers import MultistepController
     from fltve_lab.model.paths import Path
     from fltve_lab.run.reference import ContinuousSystem
-    from fltve_lab.control.step_engine import StepEngine
 
-__all__ = ["CompiledLoop", "compiled_engine", "planar_path", "run_simulate_loop", "continuous_rate_function", "RATE_STEP"]
+__all__ = [
+    "CompiledLoop", "compiled_engine", "planar_path", "run_simulate_loop", "continuous_rate_function", "RATE_STEP", "warmup",
+]
 
 
 class CompiledLoop(NamedTuple):
@@ -109,6 +102,10 @@ def run_simulate_loop(
     report_every: int = 1,
 ) -> CompiledLoop:
     """The one run loop of simulate(): through :func:`~fltve_lab.numerics.loop.run_steps` chunk by chunk, or per step.
+
+    The chunks run on the controller's own :class:`~fltve_lab.numerics.state.StepState`, through the
+    step kernels ``controller.step`` calls; a step that is not a plain committed one (a pinv/lstsq
+    fallback, a divergence) goes through ``controller.step``, so the traces are the per-step loop's, bit for bit.
 
     Args:
         controller: The controller at t₀ (its ``step_index`` is kept in step).
@@ -201,3 +198,38 @@ def continuous_rate_function(system: "ContinuousSystem") -> "Callable[[float, np
         return out
 
     return rate
+
+
+_WARM = False
+
+
+def warmup() -> float:
+    """Compile (first time) or load from numba's cache every step kernel; returns seconds taken.
+
+    Once per process (later calls return 0.0 at once). Loading from the cache takes ~0.9 s on an
+    idle machine (as the README says), compiling from scratch ~10 s;
+    :func:`fltve_lab.run.simulate.simulate` calls this before its timed loop so that ``wall_s`` and
+    ``step_us`` measure steps, not compilation.
+    """
+    global _WARM
+    if _WARM:
+        return 0.0
+    started = time.perf_counter()
+    arm = PlanarArm([1.0, 1.0, 1.0])
+    q0 = np.array([0.3, -0.4, 0.5])
+    band = ConstantBand(q0, 0.2)
+    path = PaperPath(arm.position(q0))
+    planar = planar_path(path, 2)
+    for controller in (
+        FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=PostureTask()),
+        FltveController(arm, q0, dt=0.01, gain=0.1, limits=band, task=None),
+        ConventionalController(arm, q0, dt=0.01, gain=0.1),
+    ):
+        # one step of simulate()'s loop per step (controller.step), one compiled (run_steps)
+        for engine in (None, compiled_engine(controller)):
+            states = np.empty((2, controller.state.size))
+            desired = np.empty((2, 2))
+            states[0], desired[0] = controller.state, path.position(0.0)
+            run_simulate_loop(controller, engine, path, planar, states, desired, 1)
+    _WARM = True
+    return time.perf_counter() - started

@@ -11,12 +11,11 @@ from fltve_lab.control.controllers import FltveController
 from fltve_lab.model.kinematics import end_effector_positions
 from fltve_lab.model.limits import ConstantBand, JointLimits
 from fltve_lab.model.robots import Robot, load_robot
-from fltve_lab.run.compiled_runs import compiled_engine, planar_path, run_simulate_loop
+from fltve_lab.run.compiled_runs import compiled_engine, planar_path, run_simulate_loop, warmup
 from fltve_lab.run.budget import check_fits, footprint
 from fltve_lab.run.config import RunConfig, build_controller, build_limits, build_path, initial_joints
 from fltve_lab.run.cycles import cycle_metrics, path_period
 from fltve_lab.run.results import RunResult, compute_metrics
-from fltve_lab.run.warmup import warmup
 
 __all__ = ["check_memory", "sample_bounds", "simulate"]
 
