@@ -292,7 +292,7 @@ def _fail(path):
 @pytest.mark.parametrize("parallel", [True, False])
 def test_background_figures_write_their_files_or_fail_loudly(tmp_path, monkeypatch, parallel):
     """Forked or not, the jobs' files appear; a failing job raises in the caller, not silently in a child."""
-    from fltve_lab.experiments.forked import ForkedCall
+    from fltve_lab.experiments import ForkedCall
 
     monkeypatch.setattr(experiments.figures, "PARALLEL_FIGURES", parallel)
     jobs = {"fig1": _write("one"), "fig2": _write("two")}
@@ -398,7 +398,7 @@ def test_qp_section_reports_independent_qp_runs(quick, dt):
 
 
 def test_background_qp_runs_equal_serial_ones():
-    from fltve_lab.experiments.forked import ForkedCall
+    from fltve_lab.experiments import ForkedCall
     from fltve_lab.experiments.qp import qp_runs
 
     robot = load_robot("planar6")

@@ -1,42 +1,35 @@
-"""The paper's Section V experiment, rerun headless: Figs. 1–6, a claims table, results.json.
+"""The paper's Section V experiment, rerun headless: Figs. 1–8, a claims table, results.json.
 
-:func:`reproduce` runs FLTVE (18) and the conventional algorithm (19) on the six-link planar arm
-with the paper's settings (q(t₀) as printed, γ(t₀) = θ(t₀) = 1, band q(t₀) ± π/12, h = 0.1, the
-path as printed, 80 s) at ι = 0.1, 0.01 and 0.001 s, all through
-:func:`fltve_lab.run.simulate.simulate`. It adds three cheap diagnostics that the claims depend on:
+:func:`reproduce` runs FLTVE (18) and the conventional algorithm (19) through
+:func:`fltve_lab.run.simulate.simulate` on the six-link planar arm with the paper's settings (q(t₀) as
+printed, γ(t₀) = θ(t₀) = 1, band q(t₀) ± π/12, h = 0.1, the path as printed, 80 s) at ι = 0.1, 0.01
+and 0.001 s; then the diagnostics the claims depend on, and studies beyond the paper:
 
 * sensitivity: both algorithms on the paper's path scaled by 1.1 (one period, 48 s at ι = 0.01 s),
   because on the path as printed the conventional algorithm never leaves the band;
 * the ι = 0.1 s overshoot: the continuous solution (10) at the same λ = h/ι = 1/s
   (:mod:`fltve_lab.run.reference`), and FLTVE (18) started with slacks consistent with the band;
-* start-up (:mod:`fltve_lab.experiments.startup`): FLTVE at ι = 0.1 and 0.01 s from the "rest", "euler"
-  and a history of (10), and which part of "rest" makes the joints converge at first order;
-* long runs (:mod:`fltve_lab.experiments.long_runs`, Fig. 7): 20 periods of the path with the paper's step
-  and with the repeatable variant (home gain c), per-cycle joint change and worst margin.
-
-and two studies beyond the paper:
-
-* robustness (Fig. 5), the paper's stated future work: steady error and worst limit margin of both
-  algorithms against measurement noise on the joints (σ_q) and white noise on ν (σ_ν), seeded;
+* start-up (:mod:`~fltve_lab.experiments.startup`): "rest", "euler" and a history of (10);
+* long runs (Fig. 7, :mod:`~fltve_lab.experiments.long_runs`): 20 periods with the paper's step and
+  with the repeatable variant (home gain c);
+* robustness (Fig. 5), the paper's stated future work: both algorithms against seeded measurement
+  noise on the joints (σ_q) and white noise on ν (σ_ν);
 * formula orders (Fig. 6): FLTVE's steady error against ι at fixed h for the paper's, the
   conventional and Euler's formula, with the fitted slopes (O(ι^{p+1}) for a p-th order formula);
-* FLTVE vs QP-based IK (Fig. 8, :mod:`fltve_lab.experiments.qp`): the method engineers use, on the
-  same experiment at the paper's three ι.
+* FLTVE vs QP-based IK (Fig. 8, :mod:`~fltve_lab.experiments.qp`), the method engineers use.
 
 Everything measured goes to ``results.json``; ``report.md`` puts each claim of the paper next to
 the measurement with a verdict (holds / partly / does not hold) and why.
-
-Modules: :mod:`~fltve_lab.experiments.common` (settings, records), :mod:`~fltve_lab.experiments.runs`,
-:mod:`~fltve_lab.experiments.claims`, :mod:`~fltve_lab.experiments.figures`,
-:mod:`~fltve_lab.experiments.report`; the sections :mod:`~fltve_lab.experiments.startup`,
-:mod:`~fltve_lab.experiments.long_runs` and :mod:`~fltve_lab.experiments.qp`; figures and QP runs in a
-forked process (:mod:`~fltve_lab.experiments.forked`). :func:`reproduce` ties them together.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import sys
 import time as _time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Generic, TypeVar
 
 from fltve_lab.experiments.claims import build_claims
 from fltve_lab.experiments.common import (  # the public settings and records, re-exported
@@ -45,7 +38,6 @@ from fltve_lab.experiments.common import (  # the public settings and records, r
 )
 from fltve_lab.experiments.figures import _paper_figure_jobs, can_fork, plot_formula_orders, plot_robustness, render_figures
 from fltve_lab.experiments.long_runs import long_run_study, plot_long_runs
-from fltve_lab.experiments.forked import ForkedCall
 from fltve_lab.experiments.qp import plot_qp_comparison, qp_runs, qp_summary
 from fltve_lab.experiments.report import write_report, write_results
 from fltve_lab.experiments.runs import (
@@ -54,14 +46,80 @@ from fltve_lab.experiments.runs import (
 from fltve_lab.experiments.startup import STARTS, lookup, startup_study
 from fltve_lab.model.robots import load_robot
 
+T = TypeVar("T")
+
+
+def _child(call: Callable[[], object], send) -> None:
+    """Body of the child: send ("ok", value) or ("error", text)."""
+    try:
+        send.send(("ok", call()))
+    except BaseException as error:  # noqa: BLE001 - reported to the parent, which runs the call again
+        send.send(("error", f"{type(error).__name__}: {error}"))
+    finally:
+        send.close()
+
+
+class ForkedCall(Generic[T]):
+    """``call()`` in a forked child, started at once (reproduce's figures and QP runs).
+
+    matplotlib and pink hold the GIL, so a thread would not overlap with the compiled simulations;
+    a forked child shares everything already built without copying or pickling it and sends back
+    only its (picklable) result. Where fork is not wanted or the child fails, :meth:`result` runs
+    the call in the caller, so a failure raises there, never silently in a child.
+
+    Args:
+        call: What to run; its result must be picklable.
+        parallel: Fork a child (the caller decides: Linux, fork available, 2+ CPUs) or run
+            ``call`` in :meth:`result`.
+
+    Attributes:
+        process: The child, or None when not forked (or once joined).
+    """
+
+    def __init__(self, call: Callable[[], T], *, parallel: bool):
+        self.call = call
+        self.process = None
+        if parallel:
+            context = multiprocessing.get_context("fork")
+            self.receive, send = context.Pipe(duplex=False)
+            for stream in (sys.stdout, sys.stderr):  # nothing buffered may be written twice
+                stream.flush()
+            self.process = context.Process(target=_child, args=(call, send), daemon=True)
+            self.process.start()
+            send.close()
+
+    def forked_result(self) -> tuple[bool, T | None]:
+        """(True, the child's value), or (False, None) if there was no child or it failed."""
+        if self.process is None:
+            return False, None
+        try:
+            status, payload = self.receive.recv()
+        except EOFError:
+            status, payload = "crashed", None
+        finally:
+            self.close()
+        return (True, payload) if status == "ok" else (False, None)
+
+    def result(self, here: Callable[[], T] | None = None) -> T:
+        """The child's value; else (no child, or it failed) ``here()`` or ``call()`` run here."""
+        ok, value = self.forked_result()
+        if ok:
+            return value  # type: ignore[return-value]
+        return (here or self.call)()
+
+    def close(self) -> None:
+        """Join the child (terminating it if the caller is leaving early)."""
+        if self.process is None:
+            return
+        process, self.process = self.process, None
+        if process.is_alive() and not self.receive.poll():
+            process.terminate()
+        process.join()
+        self.receive.close()
+
 
 def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: bool = False) -> ReproduceResult:
-    """Rerun the paper's Section V and write Figs. 1–8, ``report.md`` and ``results.json``.
-
-    Beyond the paper's Figs. 1–4 it measures robustness to noise (Fig. 5, the paper's stated future
-    work), the order of each discretisation formula inside FLTVE (Fig. 6), the start-up's effect
-    at ι = 0.1 and 0.01 s, 20-period long runs with and without the home gain (Fig. 7), and
-    FLTVE against QP-based IK (Fig. 8).
+    """Rerun the paper's Section V and the studies above; write Figs. 1–8, ``report.md`` and ``results.json``.
 
     Args:
         out_dir: Output folder (created if missing).
