@@ -31,13 +31,7 @@ _FLOAT = 8  # bytes of one float64
 
 
 class RunFootprint(NamedTuple):
-    """Planned memory of one run.
-
-    Attributes:
-        samples: K + 1 samples kept.
-        bytes_per_sample: Peak bytes per sample (see the module docstring).
-        total: samples × bytes_per_sample, bytes.
-    """
+    """Planned memory of one run: K + 1 ``samples`` of ``bytes_per_sample`` (the peak, see above), ``total`` bytes."""
 
     samples: int
     bytes_per_sample: int
@@ -119,8 +113,7 @@ def check_fits(plan: RunFootprint, *, duration: float, dt: float, available: flo
 
     Args:
         plan: :func:`footprint` of the run.
-        duration: T in seconds (for the message).
-        dt: ι in seconds (for the message).
+        duration, dt: T and ι in seconds (for the message).
         available: Bytes available; default :func:`available_bytes`.
 
     Raises:

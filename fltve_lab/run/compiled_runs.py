@@ -30,9 +30,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from fltve_lab.model.paths import Path
     from fltve_lab.run.reference import ContinuousSystem
 
-__all__ = [
-    "CompiledLoop", "compiled_engine", "planar_path", "run_simulate_loop", "continuous_rate_function", "RATE_STEP", "warmup",
-]
+__all__ = ["CompiledLoop", "RATE_STEP", "compiled_engine", "continuous_rate_function", "planar_path",
+           "run_simulate_loop", "warmup"]
 
 
 class CompiledLoop(NamedTuple):
@@ -163,12 +162,10 @@ def run_simulate_loop(
 def continuous_rate_function(system: "ContinuousSystem") -> "Callable[[float, np.ndarray], np.ndarray] | None":
     """A compiled ``rate(t, z)`` for a :class:`~fltve_lab.run.reference.ContinuousSystem`, or None.
 
-    Covered: what :func:`compiled_engine` covers (a planar arm, a
-    :class:`~fltve_lab.model.limits.ConstantBand`, no task or a :class:`~fltve_lab.model.tasks.PostureTask`,
-    the structured solver) on a path :func:`planar_path` knows (paper, circle). It evaluates l_d
-    and l̇_d with the operations of ``system.nu`` (``path.position``, :func:`fltve_lab.run.reference.path_rate`)
-    and falls back to ``system.rate`` (the literal pinv) where the Schur complement does.
-    The result equals ``system.rate`` to rounding (the kernels agree with numpy to ~1e-15).
+    Covered: what :func:`compiled_engine` covers, on a path :func:`planar_path` knows (paper, circle).
+    It evaluates l_d and l̇_d with the operations of ``system.nu`` (``path.position``,
+    :func:`fltve_lab.run.reference.path_rate`) and falls back to ``system.rate`` (the literal pinv) where
+    the Schur complement does, so it equals ``system.rate`` to rounding (~1e-15).
     """
     controller = system.controller
     planar = planar_path(system.path, 2)

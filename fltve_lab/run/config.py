@@ -1,8 +1,6 @@
-"""The settings of one run (:class:`RunConfig`, the paper's Section V by default) and the pieces
-built from them: q(t₀), the path l_d(t), the band q^±, the layer-4 task and the controller.
-
-:func:`fltve_lab.run.simulate.simulate`, the continuous reference (10), the sweeps and the lab
-all build their runs here, so a setting means the same in each.
+"""The settings of one run (:class:`RunConfig`, the paper's Section V by default) and the pieces built
+from them: q(t₀), l_d(t), the band q^±, the layer-4 task and the controller. simulate(), the continuous
+reference (10), the sweeps and the lab all build their runs here, so a setting means the same in each.
 """
 
 from __future__ import annotations

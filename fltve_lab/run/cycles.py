@@ -38,12 +38,7 @@ class CycleMetrics(NamedTuple):
 
 
 class PerCycle(NamedTuple):
-    """Per-cycle figures of a run (index 0 is cycle 1).
-
-    Attributes:
-        joint_change: ‖q(kP) − q((k−1)P)‖_∞ per completed cycle, radians.
-        worst_margin: max over the cycle of max(q − q⁺, q⁻ − q), radians (> 0: outside).
-    """
+    """Per completed cycle (index 0 is cycle 1): its joint change and worst margin, radians (module docstring)."""
 
     joint_change: np.ndarray
     worst_margin: np.ndarray
@@ -70,13 +65,8 @@ def _cycle_rows(rows: int, dt: float, period: float) -> np.ndarray:
 
 
 def cycle_metrics(q: np.ndarray, dt: float, period: float | None) -> CycleMetrics:
-    """Completed cycles and the joint change over the last one.
-
-    Args:
-        q: q(t_k) for k = 0 … K, shape (K+1, n), radians, t₀ = 0.
-        dt: Sampling gap ι, seconds.
-        period: P in seconds, or None for a path without one.
-    """
+    """Completed cycles and the joint change over the last one of q(t_k), shape (K+1, n), at gap ι = ``dt``
+    and period P (s; None for a path without one)."""
     if period is None:
         return CycleMetrics(None, None)
     ends = _cycle_rows(q.shape[0], dt, period)
@@ -88,15 +78,8 @@ def cycle_metrics(q: np.ndarray, dt: float, period: float | None) -> CycleMetric
 
 
 def per_cycle(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, dt: float, period: float) -> PerCycle:
-    """Joint change and worst margin of every completed cycle.
-
-    Args:
-        q: q(t_k), shape (K+1, n), radians.
-        lower: q⁻(t_k), shape (K+1, n).
-        upper: q⁺(t_k), shape (K+1, n).
-        dt: Sampling gap ι, seconds.
-        period: P, seconds.
-    """
+    """Joint change and worst margin of every completed cycle of q(t_k) in the band q⁻(t_k), q⁺(t_k)
+    (each (K+1, n), radians), at gap ι = ``dt`` and period P (s)."""
     ends = _cycle_rows(q.shape[0], dt, period)
     margin = np.max(np.maximum(q - upper, lower - q), axis=1)
     change = np.array([np.max(np.abs(q[b] - q[a])) for a, b in zip(ends[:-1], ends[1:])])

@@ -1,14 +1,12 @@
-"""The continuous-time solution (10), ż = W⁺(z) ν(z, t), integrated by an ODE solver.
+"""The continuous-time solution (10), ż = W⁺(z) ν(z, t): the reference the discrete algorithm (18) approximates.
 
-This is the reference the discrete algorithm (18) approximates. It is built from the same
-pieces as :class:`fltve_lab.control.controllers.FltveController` (same kinematics, joint band, layer-4
-task and W⁺ν solver, via :meth:`~fltve_lab.control.controllers.FltveController.linear_system` and
-:mod:`fltve_lab.model.solvers`), with two differences that make it the *continuous* solution:
+It is built from the pieces of :class:`fltve_lab.control.controllers.FltveController` (kinematics,
+band, layer-4 task and W⁺ν solver, via :meth:`~fltve_lab.control.controllers.FltveController.linear_system`
+and :mod:`fltve_lab.model.solvers`), with two differences that make it the *continuous* solution:
 
 * ν itself rather than ν̃ = ιν: ``linear_system`` returns ν̃ = ι ν with h = λι in place of λ,
   so a controller built with ι = 1 s and h = λ returns ν exactly;
-* the exact path derivative l̇_d(t) (a fourth-order central difference of l_d with a small step,
-  accurate to ~1e-12 m/s on the paper's path) instead of the online backward difference.
+* the exact l̇_d(t) (:func:`path_rate`, ~1e-12 m/s on the paper's path) instead of the online backward difference.
 
 It starts from z(t₀) = [q(t₀); γ(t₀); θ(t₀)] (no start-up question arises) and is integrated by
 scipy's ``solve_ivp`` (DOP853, rtol = atol = 1e-12 by default).
@@ -32,20 +30,10 @@ from fltve_lab.model.solvers import home_pull, nearest_solution
 __all__ = ["ContinuousSystem", "continuous_history", "continuous_reference", "path_rate"]
 
 
-
 def path_rate(path: Path, t: float, step: float = RATE_STEP) -> np.ndarray:
-    """l̇_d(t) by the fourth-order central difference of the path's position.
+    """l̇_d(t) in m/s ≈ [8 (l_d(t+δ) − l_d(t−δ)) − (l_d(t+2δ) − l_d(t−2δ))] / (12 δ), error O(δ⁴); δ = ``step`` (s).
 
-    l̇_d(t) ≈ [8 (l_d(t+δ) − l_d(t−δ)) − (l_d(t+2δ) − l_d(t−2δ))] / (12 δ), error O(δ⁴).
     This reads the path's future: it is for the reference only, never for a controller.
-
-    Args:
-        path: The desired path l_d(t), metres.
-        t: Time in seconds.
-        step: δ in seconds.
-
-    Returns:
-        l̇_d(t), shape (m,), m/s.
     """
     near = path.position(t + step) - path.position(t - step)
     far = path.position(t + 2 * step) - path.position(t - 2 * step)
@@ -154,8 +142,7 @@ def continuous_reference(
         config: Run settings (FLTVE); ι and h only matter through λ = h/ι when ``lam`` is None.
         times: Increasing sample times t ≥ 0 in seconds, shape (T,).
         lam, robot, slack0, path: As for :class:`ContinuousSystem`.
-        rtol: Relative tolerance of DOP853.
-        atol: Absolute tolerance of DOP853.
+        rtol, atol: Relative and absolute tolerance of DOP853.
 
     Returns:
         z(t) = [q; γ; θ] at ``times``, shape (T, 3n); q in radians.

@@ -112,9 +112,7 @@ def compute_metrics(
     """Metrics of a run from its traces (definitions in the module docstring).
 
     Args:
-        q: q(t_k), shape (K+1, n).
-        lower: q⁻(t_k), shape (K+1, n).
-        upper: q⁺(t_k), shape (K+1, n).
+        q, lower, upper: q(t_k), q⁻(t_k), q⁺(t_k), each of shape (K+1, n).
         errors: e_k, shape (K,).
         reference_sum: Σq(t₀) for the posture drift; None takes the first row of ``q`` (a
             caller with a window of a longer run passes the run's own).

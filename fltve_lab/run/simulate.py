@@ -51,13 +51,9 @@ def simulate(
     compiled: bool = True,
     history: tuple[np.ndarray | None, np.ndarray | None] | None = None,
 ) -> RunResult:
-    """Run one experiment headless.
-
-    Two loops give the same result (:func:`fltve_lab.run.compiled_runs.run_simulate_loop`): one numba
-    call per progress chunk through the very step kernels of the controller's engine, where
-    :func:`~fltve_lab.run.compiled_runs.compiled_engine` covers the settings (planar arms, the paper's
-    path or a circle, no disturbance, ...), with any fallback or failing step through
-    ``controller.step``; else the per-step Python loop around ``controller.step``.
+    """Run one experiment headless, compiled where :func:`~fltve_lab.run.compiled_runs.compiled_engine`
+    covers the settings, else per step: the two loops of :func:`~fltve_lab.run.compiled_runs.run_simulate_loop`
+    give the same result.
 
     Timing: ``wall_s`` is the stepping alone (kernels are loaded before it). ``step_us`` is the
     median of the per-step costs: each step's own wall time in the per-step loop; in the compiled

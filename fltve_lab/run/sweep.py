@@ -1,21 +1,14 @@
 """Parameter sweeps: a grid over algorithm × home gain c × ι × posture × width × h, run as a batch.
 
-The algorithm is a dimension, so one sweep compares the FLTVE (18), the conventional controller
-(19) and QP-based IK (:mod:`fltve_lab.control.qp_ik`) cell for cell on the same grid. The home gain c of
-FLTVE's repeatable variant is FLTVE's alone: the other algorithms run once, at c = 0.
+One sweep compares FLTVE (18), the conventional controller (19) and QP-based IK cell for cell; the
+home gain c of FLTVE's repeatable variant is FLTVE's alone (the others run once, at c = 0). Each cell
+gets the metrics :func:`~fltve_lab.run.simulate.simulate` would report. The FLTVE cells simulate()
+would run compiled, on the paper's path or a circle, run in parallel over the CPU cores
+(:func:`fltve_lab.numerics.loop.sweep_planar_fltve`, the one run loop in parallel); the others, and a
+cell that diverges (so that its metrics cover the steps it did take), run through :func:`simulate`.
 
-Each grid cell is one :class:`~fltve_lab.run.config.RunConfig` and gets the metrics of
-:func:`~fltve_lab.run.results.compute_metrics` (steady tracking error median/max over the last half,
-worst limit margin, posture drift), exactly as :func:`~fltve_lab.run.simulate.simulate` would report
-them. The FLTVE cells simulate() would run compiled (:func:`fltve_lab.run.compiled_runs.compiled_engine`)
-on the paper's path or a circle run compiled and in parallel over the CPU cores
-(:func:`fltve_lab.numerics.loop.sweep_planar_fltve`, the one run loop in parallel); the others run
-cell by cell through :func:`simulate`. A cell that diverges is re-run through :func:`simulate` so
-its metrics cover the steps it did take, and its ``failure`` says when and why.
-
-Outputs: ``sweep.csv`` (one row per cell) and, per posture setting and ι, a heatmap PNG of the
-steady error (log10 m) and of the worst limit margin (rad; > 0 means a joint left its band) over
-h × width. Throughput is reported in configuration-steps per second.
+Outputs: ``sweep.csv`` (one row per cell) and, per (algorithm, c, ι, posture), a heatmap PNG of the
+steady error (log10 m) and of the worst limit margin (rad; > 0: a joint left its band) over h × width.
 """
 
 from __future__ import annotations
@@ -106,7 +99,7 @@ class SweepResult:
         cells: One :class:`SweepCell` per configuration, in grid order (algorithm, home gain, ι, posture,
             width, h).
         robot_name: The robot.
-        wall_s: Wall time of the runs (compilation excluded when ``warm`` was done), seconds.
+        wall_s: Wall time of the runs, seconds.
         configuration_steps: Σ over cells of the steps taken.
         csv_path: The CSV written, or None.
         figures: The heatmap PNGs written.
