@@ -10,10 +10,10 @@ import numpy as np
 
 from fltve_lab.run.results import RunResult
 
-
 __all__ = [
     "PAPER_DTS", "FORMULA_DTS", "FORMULA_NAMES", "FORMULA_DURATION", "JOINT_NOISE_LEVELS", "NU_NOISE_LEVELS",
-    "REFERENCE_TOLERANCE", "Claim", "ReproduceResult", "Progress", "consistent_slack0", "fit_order", "forward", "one_task", "run_key",
+    "REFERENCE_TOLERANCE", "Claim", "ReproduceResult", "Progress", "consistent_slack0", "fit_order", "forward", "one_task",
+    "run_key",
 ]
 
 T = TypeVar("T")
@@ -74,17 +74,9 @@ ERRATA = (
 
 
 class Claim(NamedTuple):
-    """One claim of the paper next to what was measured.
-
-    Attributes:
-        key: Short identifier (stable, for scripts).
-        claim: What the paper says.
-        source: Where it says it.
-        measured: The measurement in words and numbers.
-        verdict: "holds", "partly" or "does not hold".
-        explanation: Why, where it does not plainly hold (empty otherwise).
-        values: The numbers behind ``measured``.
-    """
+    """One ``claim`` of the paper (where: ``source``) next to what was ``measured`` (in words; the numbers in
+    ``values``), with a ``verdict`` ("holds", "partly" or "does not hold") and an ``explanation`` where it does
+    not plainly hold (empty otherwise); ``key`` is a stable identifier for scripts."""
 
     key: str
     claim: str

@@ -1,18 +1,14 @@
 """Long runs on the paper's path: is FLTVE's self-motion repeatable, and the remedy.
 
-The paper runs 80 s; its path repeats every P = 48 s. This study runs FLTVE (18) on the paper's
-settings (ι = 0.01 s, h = 0.1, band ±15°, posture on) for :data:`CYCLES` periods twice: with the
-paper's minimum-norm step (home gain c = 0) and with the repeatable variant
-ż = ż_b + W⁺(ν − W ż_b), ż_b = [−c (q − q(t₀)); 0; 0], c = :data:`HOME_GAIN`. That objective,
-minimise ½‖q̇ + c (q − q(t₀))‖² subject to the equality rows, is the repetitive-motion-planning
-criterion of the redundant-manipulator literature (Y. Zhang, D. Guo, B. Cai, K. Chen, "Remedy scheme and
-theoretical analysis of joint-angle drift phenomenon for redundant robot manipulators", Robotics
-and Computer-Integrated Manufacturing, 2011; the drift of pseudoinverse control itself: Klein and
-Huang, IEEE SMC, 1983). The pull acts only within the solution set of W ż = ν, so tracking, limits
-and posture are solved exactly as before; no separate "literature" remedy is needed beside it.
-
-Per cycle k it reports the joint change ‖q(kP) − q((k−1)P)‖_∞ and the worst margin
-max(q − q⁺, q⁻ − q) (:func:`fltve_lab.run.cycles.per_cycle`), plus a figure and a report section.
+The paper runs 80 s; its path repeats every P = 48 s. FLTVE (18) runs :data:`CYCLES` periods on the
+paper's settings (ι = 0.01 s, h = 0.1, band ±15°, posture on) with the paper's minimum-norm step
+(home gain c = 0) and with the repeatable variant ż = ż_b + W⁺(ν − W ż_b), ż_b = [−c (q − q(t₀)); 0; 0],
+c = :data:`HOME_GAIN`: the repetitive-motion-planning criterion, minimise ½‖q̇ + c (q − q(t₀))‖² subject
+to the equality rows (Y. Zhang, D. Guo, B. Cai, K. Chen, "Remedy scheme and theoretical analysis of
+joint-angle drift phenomenon for redundant robot manipulators", Robotics and Computer-Integrated
+Manufacturing, 2011; the drift of pseudoinverse control itself: Klein and Huang, IEEE SMC, 1983).
+The pull acts only within the solution set of W ż = ν, so tracking, limits and posture are solved
+exactly as before. Per cycle: :func:`fltve_lab.run.cycles.per_cycle`.
 """
 
 from __future__ import annotations

@@ -1,15 +1,9 @@
 """`reproduce`'s section "FLTVE vs QP-based IK": the method engineers use, on the paper's experiment.
 
 QP-based differential IK (:mod:`fltve_lab.control.qp_ik`, pink + daqp) runs the paper's Section V
-experiment (same arm, q(t₀), band q(t₀) ± π/12, posture task, path, online l̇_d, h = 0.1) at
-ι = 0.1, 0.01, 0.001 s, next to the FLTVE (18) and conventional (19) runs that ``reproduce``
-already has. For each algorithm and ι it reports, as measured on this machine in one run:
-
-* the steady tracking error (median of the last half), and its slope in ι (least squares over
-  the three ι, and between neighbours);
-* the worst limit margin max_k,i max(q − q⁺, q⁻ − q) (> 0: a joint left its band);
-* the posture drift max_k |Σq(t_k) − Σq(t₀)|;
-* the cost per step (``RunResult.step_us``: median µs; FLTVE and (19) in their compiled loop).
+experiment at ι = 0.1, 0.01, 0.001 s beside reproduce's FLTVE (18) and conventional (19) runs; per
+algorithm and ι the section reports the steady error and its slope in ι, the worst limit margin, the
+posture drift and the cost per step (``RunResult.step_us``), as measured on this machine in one run.
 
 Expectation (stated before measuring): QP IK's step is first order (Euler), so at fixed h its
 steady error shrinks like O(ι²), against O(ι⁴) for FLTVE; QP IK holds the band and the posture as

@@ -52,14 +52,8 @@ def _levels_text(levels: list[float]) -> str:
 
 
 def _noise_reading(data: dict, symbol: str, unit: str, kind: str) -> list[str]:
-    """Plain-words reading of one noise sweep (from :func:`_noise_summary`).
-
-    Args:
-        data: The sweep's summary.
-        symbol: σ_q or σ_ν.
-        unit: Unit of the noise level, as written after a number ("rad", "m/s or rad/s").
-        kind: "joint" or "nu".
-    """
+    """Plain-words reading of one noise sweep's summary (:func:`_noise_summary`) of ``kind`` "joint" or "nu",
+    whose level ``symbol`` (σ_q or σ_ν) is written with ``unit`` after a number ("rad", "m/s or rad/s")."""
     lines = []
     gain_unit = "m/rad" if kind == "joint" else "s"
     levels = data["levels"]
@@ -223,17 +217,8 @@ def write_report(
     quick: bool,
     wall_s: float,
 ) -> Path:
-    """Write ``report.md``: claims, figures, robustness, formula orders, all runs, start-up, errata.
-
-    Args:
-        destination: Path of the report.
-        claims: The claims table.
-        runs: Every run, by key.
-        figures: Figure key to PNG path (linked from the report).
-        diagnostics: :attr:`ReproduceResult.diagnostics` (its "robustness" and "formula_orders").
-        quick: Whether the runs were shortened.
-        wall_s: Wall time, seconds.
-    """
+    """Write ``report.md``: claims, figures (linked by file name), the studies of ``diagnostics``
+    (:attr:`ReproduceResult.diagnostics`), all runs, start-up, errata; ``wall_s`` in seconds."""
     lines = ["# Reproduction of Section V: claims against measurements", ""]
     if quick:
         lines += [

@@ -1,19 +1,11 @@
 """What the start-up does to the paper's run: "rest" against starts consistent with (10).
 
 The multistep formulas need z(t₋₁…t₋₃) and the backward difference l_d(t₋₁…t₋₃); the paper does
-not say where they come from. Three starts are compared on the paper's run at ι = 0.1 s and
-0.01 s, each with the paper's slacks γ(t₀) = θ(t₀) = 1 and with slacks consistent with the band
-(γ(t₀)² = q⁺ − q(t₀), θ(t₀)² = q(t₀) − q⁻):
-
-* "rest" (the default): z(t₋ᵢ) = z(t₀) although the state is already moving, and l̇_d = 0 at
-  k = 0, then first- and second-order backward differences;
-* "euler": Euler steps until the history is full;
-* "history of (10)": z and l_d at t₋₁…t₋₃ from the continuous solution (10) integrated backward
-  (:func:`fltve_lab.run.reference.continuous_history`), the paper's four-point difference from k = 0.
-
-And the convergence of q_ι(2 s) to (10) at λ = 10/s as ι halves, with the exact l̇_d alone (path
-samples before t₀, z(t₀) still repeated) and with the whole history of (10): which part of the
-"rest" start makes the joints converge at first order only.
+not say where they come from. :data:`STARTS` ("rest", the default; "euler"; z and l_d at t₋₁…t₋₃
+from (10) integrated backward, :func:`fltve_lab.run.reference.continuous_history`) are compared at
+ι = 0.1 and 0.01 s, with the paper's slacks and with slacks consistent with the band; the convergence
+of q_ι(2 s) to (10) at λ = 10/s as ι halves shows which part of "rest" makes the joints converge at
+first order only. :func:`startup_section` says each in full.
 """
 
 from __future__ import annotations
