@@ -399,7 +399,7 @@ def test_qp_section_reports_independent_qp_runs(quick, dt):
 
 def test_background_qp_runs_equal_serial_ones():
     from fltve_lab.experiments import ForkedCall
-    from fltve_lab.experiments.qp import qp_runs
+    from fltve_lab.experiments.runs import qp_runs
 
     robot = load_robot("planar6")
     forked = ForkedCall(lambda: qp_runs((0.1, 0.01), 4.0, robot, None), parallel=True).result()

@@ -9,14 +9,14 @@ and 0.001 s; then the diagnostics the claims depend on, and studies beyond the p
   because on the path as printed the conventional algorithm never leaves the band;
 * the ι = 0.1 s overshoot: the continuous solution (10) at the same λ = h/ι = 1/s
   (:mod:`fltve_lab.run.reference`), and FLTVE (18) started with slacks consistent with the band;
-* start-up (:mod:`~fltve_lab.experiments.startup`): "rest", "euler" and a history of (10);
-* long runs (Fig. 7, :mod:`~fltve_lab.experiments.long_runs`): 20 periods with the paper's step and
+* start-up: "rest", "euler" and a history of (10);
+* long runs (Fig. 7): 20 periods with the paper's step and
   with the repeatable variant (home gain c);
 * robustness (Fig. 5), the paper's stated future work: both algorithms against seeded measurement
   noise on the joints (σ_q) and white noise on ν (σ_ν);
 * formula orders (Fig. 6): FLTVE's steady error against ι at fixed h for the paper's, the
   conventional and Euler's formula, with the fitted slopes (O(ι^{p+1}) for a p-th order formula);
-* FLTVE vs QP-based IK (Fig. 8, :mod:`~fltve_lab.experiments.qp`), the method engineers use.
+* FLTVE vs QP-based IK (Fig. 8), the method engineers use.
 
 Everything measured goes to ``results.json``; ``report.md`` puts each claim of the paper next to
 the measurement with a verdict (holds / partly / does not hold) and why.
@@ -36,14 +36,15 @@ from fltve_lab.experiments.common import (  # the public settings and records, r
     FIGURE_NAMES, FORMULA_DTS, FORMULA_DURATION, FORMULA_NAMES, JOINT_NOISE_LEVELS, NU_NOISE_LEVELS, PAPER_DTS,
     QUICK_DURATION, REFERENCE_TOLERANCE, Claim, Progress, ReproduceResult, fit_order, one_task, run_key,
 )
-from fltve_lab.experiments.figures import _paper_figure_jobs, can_fork, plot_formula_orders, plot_robustness, render_figures
-from fltve_lab.experiments.long_runs import long_run_study, plot_long_runs
-from fltve_lab.experiments.qp import plot_qp_comparison, qp_runs, qp_summary
+from fltve_lab.experiments.figures import (
+    _paper_figure_jobs, can_fork, plot_formula_orders, plot_long_runs, plot_qp_comparison, plot_robustness,
+    render_figures,
+)
 from fltve_lab.experiments.report import write_report, write_results
 from fltve_lab.experiments.runs import (
-    _extra_runs, _formula_orders, _main_runs, _overshoot_diagnostics, _robustness, formula_key, noise_key,
+    STARTS, _extra_runs, _formula_orders, _main_runs, _overshoot_diagnostics, _robustness, formula_key, long_run_study,
+    noise_key, qp_runs, qp_summary, startup_row, startup_study,
 )
-from fltve_lab.experiments.startup import STARTS, lookup, startup_study
 from fltve_lab.model.robots import load_robot
 
 T = TypeVar("T")
@@ -163,8 +164,8 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
         runs["consistent_slack/fltve@0.1"] = consistent
         startup = startup_study(robot, QUICK_DURATION if quick else 80.0, progress)
         overshoot["starts"] = {
-            "paper_slacks": {start: lookup(startup, 0.1, start)["max_limit_violation"] for start in STARTS},
-            "consistent_slacks": {start: lookup(startup, 0.1, start, True)["max_limit_violation"] for start in STARTS},
+            slacks: {start: startup_row(startup, 0.1, start, consistent)["max_limit_violation"] for start in STARTS}
+            for slacks, consistent in (("paper_slacks", False), ("consistent_slacks", True))
         }
         noise_runs, robustness = _robustness(quick, robot, progress)
         formula_runs, orders = _formula_orders(robot, progress)

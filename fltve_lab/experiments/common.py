@@ -29,6 +29,8 @@ QUICK_DURATION = 8.0
 SENSITIVITY_SCALE = 1.1
 SENSITIVITY_DURATION = 48.0
 MAX_PLOT_POINTS = 4000
+QP_ALGORITHMS: tuple[str, ...] = ("fltve", "conventional", "qp")
+"""The algorithms of the section "FLTVE vs QP-based IK"."""
 ALGORITHM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)", "qp": "QP IK (pink, daqp)"}
 COLORS = {"fltve": "tab:blue", "conventional": "tab:orange", "qp": "tab:green"}
 

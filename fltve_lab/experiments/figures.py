@@ -1,4 +1,4 @@
-"""The figures of ``fltve-lab reproduce`` (Figs. 1–6); Figs. 1–4 render in a forked child where :func:`can_fork`."""
+"""The figures of ``fltve-lab reproduce`` (Figs. 1–8); Figs. 1–4 render in a forked child where :func:`can_fork`."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 
 from fltve_lab.experiments.common import (
     ALGORITHM_LABELS, COLORS, FIGURE_DT, FIGURE_NAMES, FORMULA_COLORS, FORMULA_NAMES,
-    MAX_PLOT_POINTS, PAPER_DTS, PAPER_STEADY_ERRORS, run_key,
+    MAX_PLOT_POINTS, PAPER_DTS, PAPER_STEADY_ERRORS, QP_ALGORITHMS, run_key,
 )
 from fltve_lab.model.robots import Robot
 from fltve_lab.run.results import RunResult
@@ -240,6 +240,76 @@ def plot_formula_orders(summary: dict, destination: Path) -> Path:
     ax.grid(True, which="major", alpha=0.3)
     figure.suptitle("Fig. 6: FLTVE (18) with each discretisation formula: steady error against ι")
     return _save(figure, destination)
+
+
+def plot_long_runs(summary: dict, destination: Path) -> Path:
+    """Fig. 7: joint change and worst margin per cycle, paper's step against the home gain."""
+    figure = Figure(figsize=(11, 4.6))
+    left, right = figure.subplots(1, 2)
+    figure.subplots_adjust(left=0.07, right=0.99, bottom=0.13, top=0.84, wspace=0.25)
+    styles = {0.0: dict(color="tab:blue", marker="o", label="paper's minimum-norm step (c = 0)")}
+    for key, item in summary["schemes"].items():
+        style = styles.get(item["home_gain"], dict(color="tab:green", marker="s",
+                                                   label=f"repeatable variant, c = {item['home_gain']:g}/s"))
+        cycles = np.arange(1, len(item["joint_change"]) + 1)
+        left.semilogy(cycles, item["joint_change"], lw=1.5, ms=5, **style)
+        margin = np.array(item["worst_margin"])
+        right.plot(cycles, margin, lw=1.5, ms=5, **style)
+    left.set(xlabel="cycle k (48 s each)", ylabel=r"$\|q(kP) - q((k-1)P)\|_\infty$ (rad)",
+             title="joint change over each period")
+    right.axhline(0.0, color="k", lw=0.8)
+    right.set_yscale("symlog", linthresh=1e-8)
+    right.set(xlabel="cycle k (48 s each)", ylabel=r"max over the cycle of max$(q - q^+, q^- - q)$ (rad)",
+              title="worst margin per cycle (> 0: a joint left its band)")
+    for axis in (left, right):
+        axis.grid(True, alpha=0.3)
+        axis.set_xticks(range(1, summary["cycles"] + 1, 2))
+    right.legend(loc="center right", fontsize=8)
+    figure.suptitle(
+        f"Fig. 7: {summary['cycles']} periods of the paper's path (ι = {summary['dt']:g} s, h = {summary['gain']:g}, "
+        "±15°, posture on)"
+    )
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(destination, dpi=110)
+    return destination
+
+
+def plot_qp_comparison(runs: dict[str, RunResult], summary: dict, destination: Path, dt: float = 0.01) -> Path:
+    """Fig. 8: (a) e_k at ι = ``dt``; (b) steady error against ι; (c) worst margin over time; (d) posture drift."""
+    figure = Figure(figsize=(12, 8.5))
+    (ax_error, ax_order), (ax_margin, ax_drift) = figure.subplots(2, 2)
+    figure.subplots_adjust(left=0.07, right=0.99, bottom=0.07, top=0.91, wspace=0.22, hspace=0.32)
+    for algorithm in QP_ALGORITHMS:
+        result = runs[run_key(algorithm, dt)]
+        color, label = COLORS[algorithm], ALGORITHM_LABELS[algorithm]
+        every = slice(None, None, max(1, result.time.size // 4000))
+        ax_error.semilogy(result.time[1:][every], np.maximum(result.errors[every], 1e-17), color=color, lw=0.9, label=label)
+        margin = np.max(np.maximum(result.q - result.upper, result.lower - result.q), axis=1)
+        ax_margin.plot(result.time[every], margin[every], color=color, lw=0.9, label=label)
+        drift = np.abs(result.q.sum(axis=1) - result.q[0].sum())
+        ax_drift.semilogy(result.time[every], np.maximum(drift[every], 1e-17), color=color, lw=0.9, label=label)
+        item = summary[algorithm]
+        ax_order.loglog(summary["dts"], item["steady_error_median"], "o-", color=color,
+                        label=f"{label}: fitted slope {item['slope']:.2f}")
+    dts = np.array(summary["dts"])
+    for order, anchor in ((2, "qp"), (4, "fltve")):
+        base = summary[anchor]["steady_error_median"][1]
+        ax_order.loglog(dts, base * (dts / dts[1]) ** order * 0.3, color="0.4", ls=(0, (2, 2)), lw=1,
+                        label=rf"guide $\propto \iota^{order}$")
+    ax_margin.axhline(0.0, color="k", lw=0.8)
+    ax_error.set(title=f"(a) tracking error, ι = {dt:g} s", xlabel="t (s)", ylabel=r"$e(t_{k+1})$ (m)")
+    ax_order.set(title="(b) steady error against ι (h = 0.1 fixed)", xlabel=r"$\iota$ (s)", ylabel="steady median (m)")
+    ax_order.set_xticks(dts, [f"{d:g}" for d in dts])
+    ax_order.minorticks_off()
+    ax_margin.set(title=f"(c) worst limit margin max(q − q⁺, q⁻ − q), ι = {dt:g} s (> 0: outside)",
+                  xlabel="t (s)", ylabel="rad")
+    ax_drift.set(title=f"(d) posture drift |Σq(t) − Σq(t₀)| (zeros at 1e-17), ι = {dt:g} s", xlabel="t (s)", ylabel="rad")
+    for ax in (ax_error, ax_order, ax_margin, ax_drift):
+        ax.legend(loc="best", fontsize=7)
+        ax.grid(True, alpha=0.3)
+    figure.suptitle("Fig. 8: FLTVE (18), conventional (19) and QP-based IK on the paper's experiment")
+    figure.savefig(destination, dpi=120)
+    return destination
 
 
 FigureJob = Callable[[Path], Path]

@@ -9,13 +9,10 @@ import numpy as np
 
 from fltve_lab.experiments.common import (
     ALGORITHM_LABELS, Claim, ERRATA, FORMULA_NAMES, NOISE_DOMINATES, PAPER_STEADY_ERRORS,
-    QUICK_DURATION,
+    QP_ALGORITHMS, QUICK_DURATION,
 )
-from fltve_lab.experiments.runs import settling, worst_violation
-from fltve_lab.experiments.qp import qp_section
-from fltve_lab.experiments.long_runs import long_run_section
+from fltve_lab.experiments.runs import STARTS, settling, startup_row, worst_violation
 from fltve_lab.run.results import RunResult, jsonable
-from fltve_lab.experiments.startup import startup_section
 
 
 def _cell(text: str) -> str:
@@ -207,6 +204,182 @@ def _formula_section(summary: dict) -> list[str]:
     return lines
 
 
+def _cycle_table(summary: dict) -> list[str]:
+    schemes = list(summary["schemes"].values())
+    names = ["paper" if s["home_gain"] == 0 else f"c = {s['home_gain']:g}/s" for s in schemes]
+    header = "| cycle | " + " | ".join(f"{name}: joint change (rad) | worst margin (rad)" for name in names) + " |"
+    lines = [header, "|---|" + "---|---|" * len(schemes)]
+    for k in range(len(schemes[0]["joint_change"])):
+        cells = []
+        for s in schemes:
+            margin = s["worst_margin"][k]
+            cells.append(f"{s['joint_change'][k]:.2e} | {'**' if margin > 0 else ''}{margin:+.2e}{'**' if margin > 0 else ''}")
+        lines.append(f"| {k + 1} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def long_run_section(summary: dict, figure_name: str) -> list[str]:
+    """The report's "Long runs" section: the table per cycle, the figure and what it shows."""
+    paper, home = list(summary["schemes"].values())[:2]
+    first = paper["first_cycle_outside"]
+    lost = (f"its band holds for {first - 1} cycles and is lost in cycle {first} (worst margin "
+            f"{paper['worst_margin'][first - 1]:+.1e} rad), by up to {max(paper['worst_margin']):+.1e} rad later"
+            if first else "its band holds in every cycle")
+    home_first = home["first_cycle_outside"]
+    home_text = ("the band holds in all cycles" if home_first is None else f"the band is lost in cycle {home_first}")
+    return [
+        "## Long runs: repeatability of the self-motion (beyond the paper)",
+        "",
+        f"The paper runs 80 s; its path repeats every {summary['period_s']:g} s. FLTVE on the paper's settings for "
+        f"{summary['cycles']} periods ({summary['cycles'] * summary['period_s']:g} s), with the paper's minimum-norm step and "
+        f"with the repeatable variant ż = ż_b + W⁺(ν − W ż_b), ż_b = [−c (q − q(t₀)); 0; 0], c = {summary['home_gain']:g}/s "
+        "(`--home-gain`; among the solutions of W ż = ν the one nearest a pull toward the start posture: the "
+        "repetitive-motion-planning criterion ½‖q̇ + c (q − q(t₀))‖² of Zhang, Guo, Cai and Chen, 2011, the "
+        "literature's remedy for this joint-angle drift). Per cycle k: ‖q(kP) − q((k−1)P)‖_∞ and the worst "
+        "margin max(q − q⁺, q⁻ − q) over the cycle (bold: outside).",
+        "",
+        *_cycle_table(summary),
+        "",
+        f"![fig7]({figure_name})",
+        "",
+        f"With the paper's step the joints end {min(paper['joint_change']):.1e} … {max(paper['joint_change']):.1e} rad "
+        f"elsewhere after every period: minimum-norm redundancy resolution is not repeatable (a closed path in task "
+        f"space does not give a closed path in joint space), and {lost}. The tracking error stays "
+        f"{paper['steady_error_median']:.1e} m and the joint sum {paper['max_posture_drift']:.0e} rad: tracking and "
+        "posture are solved, the self-motion wanders until the band is lost. This is not a bug of the "
+        "implementation but a property of the scheme the paper's 80 s do not reach.",
+        "",
+        f"With c = {home['home_gain']:g}/s {home_text} (worst margin per cycle settles at {home['worst_margin'][-1]:+.2e} rad; "
+        f"closest of the run {home['max_limit_violation']:+.2e} rad, in cycle 1), the change per cycle falls "
+        f"geometrically to {home['joint_change'][-1]:.1e} rad (the end-of-cycle posture settles to a fixed point), the "
+        f"steady tracking error is {home['steady_error_median']:.1e} m and the joint sum drifts "
+        f"{home['max_posture_drift']:.0e} rad: the pull acts only within the solution set of W ż = ν.",
+        "",
+    ]
+
+
+def _qp_verdicts(summary: dict) -> list[str]:
+    """Sentences stating what was measured against the expectation."""
+    qp, fltve = summary["qp"], summary["fltve"]
+    dts = summary["dts"]
+    lines = [
+        f"- **Order in ι.** Expected O(ι²) for QP IK and O(ι⁴) for FLTVE at fixed h. Measured slopes: QP IK "
+        f"{qp['slope']:.2f} (between neighbours {', '.join(f'{s:.2f}' for s in qp['local_slopes'])}), FLTVE "
+        f"{fltve['slope']:.2f} ({', '.join(f'{s:.2f}' for s in fltve['local_slopes'])}). "
+        + ("QP IK's error does scale as ι². " if abs(qp["slope"] - 2) < 0.3 else "QP IK's error does not scale as ι². ")
+        + f"At ι = {dts[-1]:g} s QP IK's steady error is {qp['steady_error_median'][-1] / fltve['steady_error_median'][-1]:.2g}× "
+        "FLTVE's.",
+    ]
+    qp_outside = [f"{d:g}" for d, v in zip(dts, qp["max_limit_violation"]) if v > 1e-12]
+    fltve_outside = [f"{d:g}" for d, v in zip(dts, fltve["max_limit_violation"]) if v > 0]
+    lines.append(
+        "- **Band.** "
+        + (f"QP IK holds the band as a hard constraint at every ι (worst margin {max(qp['max_limit_violation']):+.2e} rad: "
+           "a joint rides on its bound, the constraint is active)"
+           if not qp_outside else f"QP IK leaves the band at ι = {', '.join(qp_outside)} s "
+           f"(worst {max(qp['max_limit_violation']):+.2e} rad)")
+        + "; FLTVE "
+        + (f"leaves it at ι = {', '.join(fltve_outside)} s (worst {max(fltve['max_limit_violation']):+.2e} rad)."
+           if fltve_outside else f"stays inside at every ι (worst margin {max(fltve['max_limit_violation']):+.2e} rad).")
+    )
+    lines.append(
+        f"- **Posture.** Worst joint-sum drift: QP IK {max(qp['max_posture_drift']):.1e} rad (hard equality "
+        f"A(q − q(t₀)) = 0), FLTVE {max(fltve['max_posture_drift']):.1e} rad, conventional "
+        f"{max(summary['conventional']['max_posture_drift']):.1e} rad (no layer 4)."
+    )
+    ratio = np.array(qp["step_us"]) / np.array(fltve["step_us"])
+    lines.append(
+        f"- **Cost.** QP IK takes {min(qp['step_us']):.0f}–{max(qp['step_us']):.0f} µs per step against FLTVE's "
+        f"{min(fltve['step_us']):.1f}–{max(fltve['step_us']):.1f} µs ({ratio.min():.0f}–{ratio.max():.0f}×): pink builds "
+        "the QP in Python each step, FLTVE's step is one compiled call."
+    )
+    return lines
+
+
+def qp_section(summary: dict, figure_name: str) -> list[str]:
+    """Lines of report.md's section "FLTVE vs QP-based IK"."""
+    dts = summary["dts"]
+    lines = [
+        "## FLTVE vs QP-based IK",
+        "",
+        "QP-based differential IK is what robotics software does today (pink on pinocchio, mink, Drake): each step "
+        "solves min ½‖J Δq − r‖² + ½μ‖Δq‖² subject to the band on q + Δq and the posture A(q + Δq − q(t₀)) = 0, "
+        "with the same tracking law r = ι l̇_d − h(f − l_d) as the FLTVE's first row, the same online l̇_d, h = 0.1, "
+        "band and path (`--algorithm qp`, pink + daqp, μ = 1e-4). It is a one-step (Euler) method. One run per cell, "
+        "this machine; µs/step is `step_us` (median).",
+        "",
+        "| algorithm | ι (s) | steady error (m) | slope (fit over ι) | worst limit margin (rad) | posture drift (rad) | µs/step |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for algorithm in QP_ALGORITHMS:
+        item = summary[algorithm]
+        for i, dt in enumerate(dts):
+            slope = f"**{item['slope']:.2f}** (expected {item['expected_slope']})" if i == 0 else ""
+            failure = f" (stopped: {item['failure'][i]})" if item["failure"][i] else ""
+            lines.append(
+                f"| {item['label']} | {dt:g} | {item['steady_error_median'][i]:.2e}{failure} | {slope} | "
+                f"{item['max_limit_violation'][i]:+.2e} | {item['max_posture_drift'][i]:.1e} | {item['step_us'][i]:.1f} |"
+            )
+    lines += ["", *_qp_verdicts(summary), "", f"![fig8]({figure_name})", ""]
+    return lines
+
+
+def startup_section(study: dict) -> list[str]:
+    """The report's start-up section: the table at both ι, the verdict at each, the convergence."""
+    lines = [
+        "## Start-up (unstated in the paper)",
+        "",
+        "The multistep formulas need z(t₋₁), z(t₋₂), z(t₋₃) and the backward difference needs three past samples of "
+        "l_d. Every other run here uses the **rest** start-up: the missing z samples repeat z(t₀), and l̇_d(t_k) is 0 "
+        "at k = 0, then the first- and second-order backward differences until four samples exist. Compared with "
+        "**euler** (Euler steps until the history is full) and **history of (10)** (z and l_d at t₋₁…t₋₃ from the "
+        "continuous solution (10) integrated backward, the four-point difference from the first step), on the "
+        f"paper's {study['duration']:g} s run, with γ(t₀) = θ(t₀) = 1 (paper) and with slacks consistent with the band "
+        f"(γ(t₀) = θ(t₀) = {study['consistent_slack0']:.3f}):",
+        "",
+        "| ι (s) | slacks | start | max limit violation (rad) | steady median (m) | posture drift (rad) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in study["table"]:
+        slacks = "paper (1)" if row["slack0"] == 1.0 else "consistent"
+        lines.append(
+            f"| {row['dt']:g} | {slacks} | {row['start']} | {row['max_limit_violation']:+.2e} | "
+            f"{row['steady_error_median']:.2e} | {row['max_posture_drift']:.1e} |"
+        )
+    fine = [startup_row(study, 0.01, s)["max_limit_violation"] for s in STARTS]
+    coarse_rest = startup_row(study, 0.1, "rest")["max_limit_violation"]
+    coarse_others = [startup_row(study, 0.1, s)["max_limit_violation"] for s in STARTS[1:]]
+    consistent_rest = startup_row(study, 0.1, "rest", True)["max_limit_violation"]
+    conv = study["convergence"]
+    ratios = {k: ", ".join(f"{r:.2f}" for r in v["ratio_per_halving"]) for k, v in conv.items()}
+    spread = max(fine) - min(fine)
+    fine_same = all(v <= 0 for v in fine) or all(v > 0 for v in fine)
+    flips = coarse_rest > 0 and all(v <= 0 for v in coarse_others)
+    lines += [
+        "",
+        f"- **ι = 0.01 s**: margins {', '.join(f'{v:+.2e}' for v in fine)} rad (spread {spread:.0e} rad between starts); "
+        + ("the start-up does not matter and the claim that results do not depend on it **holds** here."
+           if fine_same else "the start-up decides whether the band holds: the claim **does not hold** here."),
+        f"- **ι = 0.1 s**: rest {'leaves' if coarse_rest > 0 else 'keeps'} the band ({coarse_rest:+.1e} rad; "
+        f"{consistent_rest:+.1e} with consistent slacks), euler and the history of (10) give "
+        f"{', '.join(f'{v:+.1e}' for v in coarse_others)} rad. "
+        + ("The verdict flips: the steady error is the same, but whether the band holds depends on the start, so the "
+           "claim **does not hold** for the limits at ι = 0.1 s; the overshoot is the start-up's, not the "
+           "discretisation's." if flips else "The start-up does not decide the band here."),
+        "",
+        f"The start-up also leaves a trace in the joints. At λ = {study['convergence_lam']:g}/s the distance "
+        f"‖q_ι(2 s) − q(2 s)‖ to (10) shrinks per halving of ι (ι = {', '.join(f'{d:g}' for d in study['convergence_dts'])} s) "
+        f"by {ratios['rest']} with the rest start (first order), by {ratios['rest with exact l̇_d']} when l̇_d is exact "
+        f"from the first step but z(t₀) is still repeated (still first order), and by {ratios['history of (10)']} from the "
+        "history of (10) (third order, as formula (11) promises). So the repeated history alone causes the "
+        "first-order offset, not the unknown l̇_d(t₀): repeating z(t₀) while ż(t₀) ≠ 0 puts an O(ι) error into the "
+        "first steps, and its part along the arm's self-motion (which no layer corrects) stays. The tracking error "
+        "is unaffected.",
+        "",
+    ]
+    return lines
+
+
 def write_report(
     destination: Path,
     claims: list[Claim],
@@ -243,7 +416,7 @@ def write_report(
         *_robustness_section(diagnostics["robustness"], quick=quick),
         *_formula_section(diagnostics["formula_orders"]),
         *long_run_section(diagnostics["long_runs"], figures["fig7"].name),
-        *qp_section(diagnostics["fltve_vs_qp"]),
+        *qp_section(diagnostics["fltve_vs_qp"], figures["fig8"].name),
         "## All runs",
         "",
         *_runs_table(runs),

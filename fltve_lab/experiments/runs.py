@@ -1,4 +1,5 @@
-"""The runs of ``fltve-lab reproduce``: the paper's, the diagnostics, robustness and formula orders."""
+"""The runs of ``fltve-lab reproduce``: the paper's, the diagnostics, robustness, formula orders, start-up,
+long runs and QP IK, each with the summary its report section and figure read."""
 
 from __future__ import annotations
 
@@ -6,14 +7,16 @@ import numpy as np
 
 from fltve_lab.experiments.common import (
     ALGORITHM_LABELS, FIGURE_DT, FORMULA_DTS, FORMULA_DURATION, FORMULA_NAMES, JOINT_NOISE_LEVELS,
-    NOISE_DOMINATES, NU_NOISE_LEVELS, PAPER_DTS, Progress, QUICK_DURATION,
+    NOISE_DOMINATES, NU_NOISE_LEVELS, PAPER_DTS, QP_ALGORITHMS, Progress, QUICK_DURATION,
     QUICK_ROBUSTNESS_DURATION, REFERENCE_TOLERANCE, ROBUSTNESS_DT, ROBUSTNESS_DURATION,
     ROBUSTNESS_SEED, SENSITIVITY_DURATION, SENSITIVITY_SCALE, consistent_slack0, fit_order, forward, one_task, run_key,
 )
 from fltve_lab.formulas import get_formula
-from fltve_lab.run.reference import continuous_reference
+from fltve_lab.model.paths import PAPER_PATH_PERIOD
 from fltve_lab.model.robots import Robot
 from fltve_lab.run.config import RunConfig
+from fltve_lab.run.cycles import per_cycle
+from fltve_lab.run.reference import continuous_history, continuous_reference
 from fltve_lab.run.results import RunResult
 from fltve_lab.run.simulate import simulate
 
@@ -30,7 +33,7 @@ def _main_runs(duration: float, robot: Robot, progress: Progress | None) -> dict
 
 
 def _extra_runs(quick: bool, robot: Robot, progress: Progress | None) -> dict[str, RunResult]:
-    """Sensitivity to the path's size (the start-up check is :func:`fltve_lab.experiments.startup.startup_study`)."""
+    """Sensitivity to the path's size (the start-up check is :func:`startup_study`)."""
     duration = QUICK_DURATION if quick else SENSITIVITY_DURATION
     runs = {}
     for algorithm in ("fltve", "conventional"):
@@ -225,3 +228,183 @@ def _formula_orders(robot: Robot, progress: Progress | None) -> tuple[dict[str, 
             "failures": [r.failure for r in results if r.failure],
         }
     return runs, summary
+
+
+# ------------------------------------------------------------------ start-up
+
+STARTUP_DTS = (0.1, 0.01)
+STARTS = ("rest", "euler", "history of (10)")
+CONVERGENCE_DTS = (0.01, 0.005, 0.0025)
+CONVERGENCE_LAM = 10.0
+CONVERGENCE_TIME = 2.0
+
+
+def _startup_run(config: RunConfig, start: str, robot: Robot) -> RunResult:
+    if start == "euler":
+        return simulate(config.with_(startup="euler"), robot=robot)
+    if start == "history of (10)":
+        return simulate(config, robot=robot, history=continuous_history(config, robot=robot))
+    return simulate(config, robot=robot)
+
+
+def startup_study(robot: Robot, duration: float, progress: Progress | None = None) -> dict:
+    """What the start-up does to the paper's run: "rest" against starts consistent with (10).
+
+    The multistep formulas need z(t₋₁…t₋₃) and the backward difference l_d(t₋₁…t₋₃); the paper does
+    not say where they come from. :data:`STARTS` ("rest", the default; "euler"; z and l_d at t₋₁…t₋₃
+    from (10) integrated backward, :func:`fltve_lab.run.reference.continuous_history`) are compared at
+    :data:`STARTUP_DTS`, with the paper's slacks and with slacks consistent with the band: worst margin
+    and steady error of each. The convergence of q_ι(2 s) to (10) at λ = 10/s as ι halves shows which
+    part of "rest" makes the joints converge at first order only
+    (:func:`~fltve_lab.experiments.report.startup_section`).
+    """
+    description = "start-up study"
+    consistent = consistent_slack0(RunConfig().width_deg)  # the paper's band, ±15°
+    cases = [(dt, slack0, start) for dt in STARTUP_DTS for slack0 in (1.0, consistent) for start in STARTS]
+    total = len(cases) + 3
+    if progress is not None:
+        progress(description, 0, total)
+    table = []
+    for done, (dt, slack0, start) in enumerate(cases, 1):
+        result = _startup_run(RunConfig(dt=dt, duration=duration, slack0=slack0), start, robot)
+        table.append({
+            "dt": dt, "slack0": slack0, "start": start,
+            "max_limit_violation": result.metrics.max_limit_violation,
+            "steady_error_median": result.metrics.steady_error_median,
+            "max_posture_drift": result.metrics.max_posture_drift,
+        })
+        if progress is not None:
+            progress(description, done, total)
+    config = RunConfig(duration=CONVERGENCE_TIME)
+    q_ref = continuous_reference(config, np.array([CONVERGENCE_TIME]), lam=CONVERGENCE_LAM, robot=robot)[-1, :6]
+    convergence = {}
+    for index, mode in enumerate(("rest", "rest with exact l̇_d", "history of (10)"), 1):
+        sizes = []
+        for dt in CONVERGENCE_DTS:
+            run_config = config.with_(dt=dt, gain=CONVERGENCE_LAM * dt)
+            history = None
+            if mode != "rest":
+                states, targets = continuous_history(run_config, robot=robot)
+                history = (None, targets) if mode == "rest with exact l̇_d" else (states, targets)
+            q = simulate(run_config, robot=robot, history=history).q[-1]
+            sizes.append(float(np.linalg.norm(q - q_ref)))
+        convergence[mode] = {"offsets": sizes, "ratio_per_halving": [a / b for a, b in zip(sizes[:-1], sizes[1:])]}
+        if progress is not None:
+            progress(description, len(cases) + index, total)
+    return {"duration": duration, "consistent_slack0": consistent, "table": table, "convergence": convergence,
+            "convergence_dts": list(CONVERGENCE_DTS), "convergence_lam": CONVERGENCE_LAM}
+
+
+def startup_row(study: dict, dt: float, start: str, consistent: bool = False) -> dict:
+    """The row of ``study["table"]`` for ι, start and slack start."""
+    slack0 = study["consistent_slack0"] if consistent else 1.0
+    return next(r for r in study["table"] if r["dt"] == dt and r["start"] == start and r["slack0"] == slack0)
+
+
+# ------------------------------------------------------------------ long runs
+
+CYCLES = 20
+"""Periods of the paper's path per long run: 20 × 48 s = 960 s, 96 000 steps at ι = 0.01 s."""
+
+HOME_GAIN = 0.1
+"""c in 1/s of the repeatable variant in the study (a tenth of λ = 10/s: slow beside the tracking)."""
+
+
+def long_run_configs(cycles: int = CYCLES) -> dict[str, RunConfig]:
+    """The two long runs: the paper's scheme and the repeatable variant, keyed for ReproduceResult.runs."""
+    duration = cycles * PAPER_PATH_PERIOD
+    return {
+        "long/paper": RunConfig(duration=duration),
+        f"long/home_gain={HOME_GAIN:g}": RunConfig(duration=duration, home_gain=HOME_GAIN),
+    }
+
+
+def _first_outside(margins: np.ndarray) -> int | None:
+    outside = np.nonzero(margins > 0)[0]
+    return int(outside[0] + 1) if outside.size else None
+
+
+def long_run_study(
+    robot: Robot, progress: Progress | None = None, cycles: int = CYCLES
+) -> tuple[dict[str, RunResult], dict]:
+    """Is FLTVE's self-motion repeatable, and the remedy: both long runs and their per-cycle summary.
+
+    The paper runs 80 s; its path repeats every P = 48 s. FLTVE (18) runs ``cycles`` periods on the
+    paper's settings (ι = 0.01 s, h = 0.1, band ±15°, posture on) with the paper's minimum-norm step
+    (home gain c = 0) and with the repeatable variant ż = ż_b + W⁺(ν − W ż_b), ż_b = [−c (q − q(t₀)); 0; 0],
+    c = :data:`HOME_GAIN`: the repetitive-motion-planning criterion, minimise ½‖q̇ + c (q − q(t₀))‖² subject
+    to the equality rows (Y. Zhang, D. Guo, B. Cai, K. Chen, "Remedy scheme and theoretical analysis of
+    joint-angle drift phenomenon for redundant robot manipulators", Robotics and Computer-Integrated
+    Manufacturing, 2011; the drift of pseudoinverse control itself: Klein and Huang, IEEE SMC, 1983).
+    The pull acts only within the solution set of W ż = ν, so tracking, limits and posture are solved
+    exactly as before. Per cycle: :func:`fltve_lab.run.cycles.per_cycle`.
+    """
+    runs: dict[str, RunResult] = {}
+    configs = long_run_configs(cycles)
+    paper = configs["long/paper"]
+    summary: dict = {"period_s": PAPER_PATH_PERIOD, "cycles": cycles, "dt": paper.dt, "gain": paper.gain,
+                     "home_gain": HOME_GAIN, "schemes": {}}
+    for key, config in configs.items():
+        label = "long run, paper's step" if config.home_gain == 0 else f"long run, home gain {config.home_gain:g}/s"
+        result = simulate(config, robot=robot, progress=forward(progress, label))
+        runs[key] = result
+        figures = per_cycle(result.q, result.lower, result.upper, config.dt, PAPER_PATH_PERIOD)
+        summary["schemes"][key] = {
+            "home_gain": config.home_gain,
+            "joint_change": figures.joint_change.tolist(),
+            "worst_margin": figures.worst_margin.tolist(),
+            "first_cycle_outside": _first_outside(figures.worst_margin),
+            "cycle_change": result.cycles.cycle_change,
+            "steady_error_median": result.metrics.steady_error_median,
+            "max_limit_violation": result.metrics.max_limit_violation,
+            "max_posture_drift": result.metrics.max_posture_drift,
+            "failure": result.failure,
+        }
+    return runs, summary
+
+
+# ------------------------------------------------------------------ FLTVE vs QP IK
+
+EXPECTED_SLOPES = {"fltve": 4, "conventional": 4, "qp": 2}
+
+
+def qp_runs(dts: tuple[float, ...], duration: float, robot: Robot, progress: Progress | None) -> dict[str, RunResult]:
+    """QP IK on the paper's experiment at each ι (the same RunConfig as the paper's runs but the algorithm)."""
+    runs = {}
+    for dt in dts:
+        config = RunConfig(algorithm="qp", dt=dt, duration=duration)
+        label = f"{ALGORITHM_LABELS['qp']}, ι = {dt:g} s"
+        runs[run_key("qp", dt)] = simulate(config, robot=robot, progress=forward(progress, label))
+    return runs
+
+
+def qp_summary(runs: dict[str, RunResult], dts: tuple[float, ...]) -> dict:
+    """FLTVE (18), conventional (19) and QP-based IK on the paper's experiment, per algorithm: lists over
+    ``dts`` (steady error, worst limit margin, posture drift, ``step_us``) and the slopes of the error in ι.
+
+    Expectation (stated before measuring): QP IK's step is first order (Euler), so at fixed h its
+    steady error shrinks like O(ι²), against O(ι⁴) for FLTVE; QP IK holds the band and the posture as
+    hard constraints. :func:`~fltve_lab.experiments.report.qp_section` states what was measured against that.
+
+    Args:
+        runs: reproduce's runs, with "fltve@ι", "conventional@ι" and "qp@ι" for every ι.
+        dts: The sampling gaps, largest first.
+    """
+    summary: dict = {"dts": list(dts)}
+    for algorithm in QP_ALGORITHMS:
+        results = [runs[run_key(algorithm, dt)] for dt in dts]
+        errors = [r.metrics.steady_error_median for r in results]
+        summary[algorithm] = {
+            "label": ALGORITHM_LABELS[algorithm],
+            "steady_error_median": errors,
+            "slope": fit_order(np.array(dts), np.array(errors)),
+            "local_slopes": [
+                float(np.log10(errors[i] / errors[i + 1]) / np.log10(dts[i] / dts[i + 1])) for i in range(len(dts) - 1)
+            ],
+            "expected_slope": EXPECTED_SLOPES[algorithm],
+            "max_limit_violation": [r.metrics.max_limit_violation for r in results],
+            "max_posture_drift": [r.metrics.max_posture_drift for r in results],
+            "step_us": [r.step_us for r in results],
+            "failure": [r.failure for r in results],
+        }
+    return summary
