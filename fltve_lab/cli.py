@@ -63,8 +63,6 @@ class LineProgress:
 
     Args:
         label: What is progressing, e.g. "fltve-lab run: fltve ι=0.01 s".
-        stream: Where to write (stderr).
-        period: Seconds between lines.
         clock: Monotonic clock in seconds (injected by tests).
     """
 
@@ -243,12 +241,6 @@ def _settings(args: argparse.Namespace, grid: tuple[str, ...] = ()) -> dict:
     return {f.name: getattr(args, f.name) for f in fields(RunConfig) if f.name in vars(args) and f.name not in grid}
 
 
-def _warn_if_unstable(config) -> None:
-    warning = gain_warning(get_formula(config.formula_name), config.gain)
-    if warning is not None:
-        print(f"warning: {warning}", file=sys.stderr)
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
     """`run`: every argument is checked first (exit 2, one line); afterwards, with --json,
     stdout carries exactly one JSON object whatever happens, and a divergence exits 1."""
@@ -258,7 +250,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     robot = load_robot(config.robot, config.ee_frame, config.axes)
     check_memory(config, robot, write_trace=args.out is not None)
     build_controller(config, robot, initial_joints(config, robot))  # robot-specific settings (task rows, q0)
-    _warn_if_unstable(config)
+    warning = gain_warning(get_formula(config.formula_name), config.gain)
+    if warning is not None:
+        print(f"warning: {warning}", file=sys.stderr)
     progress, update = progress_reporter(f"{args.prog}: {config.algorithm} ι={config.dt:g} s")
     with progress:
         result = simulate(config, robot=robot, progress=update)

@@ -89,23 +89,17 @@ class ForkedCall(Generic[T]):
             self.process.start()
             send.close()
 
-    def forked_result(self) -> tuple[bool, T | None]:
-        """(True, the child's value), or (False, None) if there was no child or it failed."""
-        if self.process is None:
-            return False, None
-        try:
-            status, payload = self.receive.recv()
-        except EOFError:
-            status, payload = "crashed", None
-        finally:
-            self.close()
-        return (True, payload) if status == "ok" else (False, None)
-
     def result(self, here: Callable[[], T] | None = None) -> T:
         """The child's value; else (no child, or it failed) ``here()`` or ``call()`` run here."""
-        ok, value = self.forked_result()
-        if ok:
-            return value  # type: ignore[return-value]
+        if self.process is not None:
+            try:
+                status, payload = self.receive.recv()
+            except EOFError:
+                status, payload = "crashed", None
+            finally:
+                self.close()
+            if status == "ok":
+                return payload
         return (here or self.call)()
 
     def close(self) -> None:

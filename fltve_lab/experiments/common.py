@@ -90,14 +90,10 @@ class Claim(NamedTuple):
 
 
 class ReproduceResult(NamedTuple):
-    """What :func:`reproduce` wrote and measured.
+    """What :func:`reproduce` wrote (``out_dir``; ``figures``, "fig1" … "fig8" to PNG path; the paths of
+    ``report.md`` and ``results.json``) and measured (``claims``, the claims table; the rest below).
 
     Attributes:
-        out_dir: The output folder.
-        figures: Figure name ("fig1" … "fig8") to PNG path.
-        report: Path of ``report.md``.
-        results: Path of ``results.json``.
-        claims: The claims table.
         runs: Every simulated run, by :func:`run_key` (plus "sensitivity/…",
             "consistent_slack/…", :func:`noise_key`, :func:`formula_key` and "long/…" runs).
         diagnostics: The extra measurements (also in ``results.json``): "overshoot_at_0.1",

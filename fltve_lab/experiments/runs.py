@@ -125,13 +125,8 @@ def _sweep(configs: dict[str, RunConfig], robot: Robot, description: str, progre
 
 
 def noise_key(algorithm: str, kind: str, level: float) -> str:
-    """Key of a robustness run in :attr:`ReproduceResult.runs`, e.g. ``"noise/fltve/joint=1e-06"``.
-
-    Args:
-        algorithm: "fltve" or "conventional".
-        kind: "joint" (σ_q) or "nu" (σ_ν).
-        level: The standard deviation; 0 gives the shared noise-free run ``"noise/<algorithm>/none"``.
-    """
+    """Key of a robustness run in :attr:`ReproduceResult.runs`, e.g. ``"noise/fltve/joint=1e-06"`` (``kind``
+    "joint": σ_q, "nu": σ_ν); level 0 gives the shared noise-free run ``"noise/<algorithm>/none"``."""
     return f"noise/{algorithm}/none" if level == 0 else f"noise/{algorithm}/{kind}={level:g}"
 
 

@@ -14,8 +14,6 @@ scipy's ``solve_ivp`` (DOP853, rtol = atol = 1e-12 by default).
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 from scipy.integrate import solve_ivp
 
@@ -105,20 +103,17 @@ class ContinuousSystem:
             pull = home_pull(z[: self.n], controller.home, controller.home_gain)
         return nearest_solution(constraint_rows, gamma, theta, nu, pull, solver=controller.solver)
 
-    def compiled_rate(self) -> Callable[[float, np.ndarray], np.ndarray]:
-        """The right-hand side the integrations use: :meth:`rate` compiled where the kernels cover
-        the settings (:func:`fltve_lab.run.compiled_runs.continuous_rate_function`, equal to :meth:`rate`
-        to rounding), else :meth:`rate` itself."""
-        return continuous_rate_function(self) or self.rate
-
     def integrate(self, times: np.ndarray, rtol: float, atol: float, what: str) -> np.ndarray:
         """z at ``times`` (all after t₀ or all before it: the solution runs from z(t₀) to the last), shape (T, 3n).
+
+        The right-hand side is :meth:`rate` compiled where the kernels cover the settings
+        (:func:`fltve_lab.run.compiled_runs.continuous_rate_function`, equal to it to rounding), else :meth:`rate`.
 
         Raises:
             DivergenceError: DOP853 failed; the message says ``what`` was integrated and why.
         """
-        end = float(times[-1])
-        solution = solve_ivp(self.compiled_rate(), (0.0, end), self.initial_state, method="DOP853", t_eval=times,
+        rate = continuous_rate_function(self) or self.rate
+        solution = solve_ivp(rate, (0.0, float(times[-1])), self.initial_state, method="DOP853", t_eval=times,
                              rtol=rtol, atol=atol)
         if not solution.success:
             raise DivergenceError(0, float(solution.t[-1]), f"{what} failed: {solution.message}")

@@ -55,10 +55,9 @@ def simulate(
     covers the settings, else per step: the two loops of :func:`~fltve_lab.run.compiled_runs.run_simulate_loop`
     give the same result.
 
-    Timing: ``wall_s`` is the stepping alone (kernels are loaded before it). ``step_us`` is the
-    median of the per-step costs: each step's own wall time in the per-step loop; in the compiled
-    loop, each step counts at its chunk's wall time divided by the chunk's steps (one chunk per
-    progress report, so without ``progress`` it is wall_s / K), a fallback step at its own time.
+    Timing: ``wall_s`` is the stepping alone (kernels are loaded before it); ``step_us`` is the median
+    of :attr:`~fltve_lab.run.compiled_runs.CompiledLoop.step_times` (one compiled chunk per progress
+    report, so without ``progress`` it is wall_s / K where the whole run is compiled).
 
     Args:
         config: The settings.

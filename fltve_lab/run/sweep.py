@@ -93,17 +93,9 @@ class SweepCell:
 
 @dataclass
 class SweepResult:
-    """The cells of a sweep, where they were written, and how fast it ran.
-
-    Attributes:
-        cells: One :class:`SweepCell` per configuration, in grid order (algorithm, home gain, ι, posture,
-            width, h).
-        robot_name: The robot.
-        wall_s: Wall time of the runs, seconds.
-        configuration_steps: Σ over cells of the steps taken.
-        csv_path: The CSV written, or None.
-        figures: The heatmap PNGs written.
-    """
+    """The ``cells`` of a sweep, one :class:`SweepCell` per configuration in grid order (algorithm, home gain,
+    ι, posture, width, h); the CSV and heatmaps written; the wall time ``wall_s`` (s) of the runs and the
+    ``configuration_steps`` they took (Σ over cells)."""
 
     cells: list[SweepCell]
     robot_name: str
