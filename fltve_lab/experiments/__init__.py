@@ -156,7 +156,7 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
         runs.update(_extra_runs(quick, robot, progress))
         overshoot, consistent = _overshoot_diagnostics(runs[run_key("fltve", 0.1)], robot, progress)
         runs["consistent_slack/fltve@0.1"] = consistent
-        startup = startup_study(robot, QUICK_DURATION if quick else 80.0, progress)
+        startup = startup_study(robot, duration, progress)
         overshoot["starts"] = {
             slacks: {start: startup_row(startup, 0.1, start, consistent)["max_limit_violation"] for start in STARTS}
             for slacks, consistent in (("paper_slacks", False), ("consistent_slacks", True))
@@ -164,9 +164,7 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
         noise_runs, robustness = _robustness(quick, robot, progress)
         formula_runs, orders = _formula_orders(robot, progress)
         long_runs, long_summary = long_run_study(robot, progress)
-        runs.update(noise_runs)
-        runs.update(formula_runs)
-        runs.update(long_runs)
+        runs.update({**noise_runs, **formula_runs, **long_runs})
         waiting = f"QP IK (pink), ι = {', '.join(f'{dt:g}' for dt in PAPER_DTS)} s"
         runs.update(one_task(progress, waiting, background_qp.result))
         versus_qp = qp_summary(runs, PAPER_DTS)

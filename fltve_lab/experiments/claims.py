@@ -11,10 +11,6 @@ from fltve_lab.experiments.runs import settling, worst_violation
 from fltve_lab.run.results import RunResult
 
 
-def _decades(measured: float, claimed: float) -> float:
-    return float(np.log10(measured / claimed))
-
-
 def _per_dt(runs: dict[str, RunResult], algorithm: str, metric: str) -> dict[str, float]:
     """A metric of the algorithm's run at each ι of Fig. 4, keyed "0.1", "0.01", "0.001"."""
     return {f"{dt:g}": getattr(runs[run_key(algorithm, dt)].metrics, metric) for dt in PAPER_DTS}
@@ -59,7 +55,7 @@ def _steady_explanation(result: RunResult) -> str:
 def _claim_steady(runs: dict[str, RunResult], dt: float) -> Claim:
     measured = {alg: runs[run_key(alg, dt)].metrics.steady_error_median for alg in ("fltve", "conventional")}
     claimed = PAPER_STEADY_ERRORS[dt]
-    off = _decades(measured["fltve"], claimed)
+    off = float(np.log10(measured["fltve"] / claimed))  # decades from the claim
     verdict = "holds" if abs(off) <= 1 else "does not hold"
     return Claim(
         f"steady_error_{dt:g}",

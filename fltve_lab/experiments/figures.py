@@ -308,8 +308,7 @@ def plot_qp_comparison(runs: dict[str, RunResult], summary: dict, destination: P
         ax.legend(loc="best", fontsize=7)
         ax.grid(True, alpha=0.3)
     figure.suptitle("Fig. 8: FLTVE (18), conventional (19) and QP-based IK on the paper's experiment")
-    figure.savefig(destination, dpi=120)
-    return destination
+    return _save(figure, destination)
 
 
 FigureJob = Callable[[Path], Path]

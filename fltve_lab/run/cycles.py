@@ -9,9 +9,8 @@ t₀ = 0 and P the path's period, cycle k (k = 1, 2, …) spans [(k−1)P, kP] a
   means a joint left its band).
 
 A repeatable scheme's change per cycle falls to zero (the end-of-cycle posture settles to a fixed
-point); the paper's minimum-norm step keeps changing, and on the paper's path the band is lost in
-cycle 8 (``reproduce``'s "long runs" section). Samples are taken at the nearest step,
-k_P = round(kP/ι).
+point); the paper's minimum-norm step's does not (``reproduce``'s "long runs"). Samples are taken at
+the nearest step, k_P = round(kP/ι).
 """
 
 from __future__ import annotations

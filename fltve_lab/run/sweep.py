@@ -231,17 +231,12 @@ def run_sweep(
     started = time.perf_counter()
     done_cells = 0
     if compiled:
-        formula = configs[compiled[0]].formula_name
-        f = get_formula(formula)
+        f = get_formula(configs[compiled[0]].formula_name)
         coef = np.concatenate([[f.b], f.a])
         euler_steps = f.steps - 1 if base.startup == "euler" else 0
         lengths = np.array(robot.kinematics.link_lengths, dtype=float)
-        table = np.array(
-            [
-                [c.dt, c.gain, np.deg2rad(c.width_deg), float(c.posture), c.home_gain]
-                for c in (configs[i] for i in compiled)
-            ]
-        )
+        table = np.array([[c.dt, c.gain, np.deg2rad(c.width_deg), float(c.posture), c.home_gain]
+                          for c in (configs[i] for i in compiled)])
         steps = np.array([configs[i].steps for i in compiled], dtype=np.int64)
         out = np.zeros((len(compiled), len(SUMMARY_FIELDS)))
         # batches of similar cost, so progress moves and the cores stay balanced
