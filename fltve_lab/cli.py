@@ -2,8 +2,9 @@
 
 Bad input gets one line naming the problem and the valid choices, and exit status 2, before any
 work starts (output paths, memory of the traces, robot files included); a run that diverges says
-when and why on stderr and exits 1, and with ``--json`` still prints its one JSON object. Heavy modules (viser, matplotlib) are
-imported only by the subcommand that needs them (the experiments for `reproduce`, the lab for `serve`).
+when and why on stderr and exits 1, and with ``--json`` still prints its one JSON object. Heavy
+modules (viser, matplotlib) are imported only by the subcommand that needs them (the experiments
+for `reproduce`, the lab for `serve`).
 """
 
 from __future__ import annotations
@@ -242,8 +243,6 @@ def _settings(args: argparse.Namespace, grid: tuple[str, ...] = ()) -> dict:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    """`run`: every argument is checked first (exit 2, one line); afterwards, with --json,
-    stdout carries exactly one JSON object whatever happens, and a divergence exits 1."""
     config = _config_from(args)
     if args.out is not None:
         _check_output_file(args.out)

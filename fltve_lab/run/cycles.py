@@ -24,13 +24,9 @@ __all__ = ["CycleMetrics", "CycleTracker", "PerCycle", "cycle_end_step", "cycle_
 
 
 class CycleMetrics(NamedTuple):
-    """The `run --json` keys of a periodic path.
-
-    Attributes:
-        cycles: Completed periods, or None for a path without a period.
-        cycle_change: ‖q(t_c) − q(t_c − P)‖_∞ over the last completed period ending at t_c, radians;
-            None without a period or before the first period ends.
-    """
+    """The `run --json` keys of a periodic path: the completed ``cycles`` and the ``cycle_change``
+    ‖q(t_c) − q(t_c − P)‖_∞ (rad) over the last one, ending at t_c; None without a period (the change
+    also before the first period ends)."""
 
     cycles: int | None
     cycle_change: float | None
@@ -87,13 +83,8 @@ def per_cycle(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, dt: float, pe
 
 
 class CycleTracker:
-    """:func:`cycle_metrics` of a run observed one step at a time (the lab's live readout).
-
-    Args:
-        dt: Sampling gap ι, seconds.
-        period: P in seconds, or None for a path without one (then nothing is tracked).
-        q0: q(t₀), radians.
-    """
+    """:func:`cycle_metrics` of a run observed one step at a time (the lab's live readout), from q(t₀) = ``q0``
+    (rad) at gap ι = ``dt`` and period P (s; None for a path without one: then nothing is tracked)."""
 
     def __init__(self, dt: float, period: float | None, q0: np.ndarray):
         self._dt = dt

@@ -51,17 +51,10 @@ CSV_COLUMNS = (
 
 @dataclass(frozen=True)
 class SweepCell:
-    """One grid cell: its settings and metrics (the definitions of :mod:`fltve_lab.run.results`).
-
-    Attributes:
-        config: The run's settings.
-        steps, steady_error_median, steady_error_max, max_limit_violation, max_posture_drift: The
-            run's :class:`~fltve_lab.run.results.RunMetrics` (steps: K unless it diverged).
-        fallback_steps: Steps whose W⁺ν took the pinv fallback (compiled engine only; −1 unknown).
-        engine: "compiled" or "simulate".
-        failure: None, or why the run stopped early.
-        cycles, cycle_change: The run's :class:`~fltve_lab.run.cycles.CycleMetrics`.
-    """
+    """One grid cell: its ``config``, the run's :class:`~fltve_lab.run.results.RunMetrics` (steps: K unless it
+    diverged) and :class:`~fltve_lab.run.cycles.CycleMetrics`, the ``fallback_steps`` whose W⁺ν took the pinv
+    fallback (compiled engine only; −1 unknown), the ``engine`` ("compiled" or "simulate") and the ``failure``
+    (None, or why the run stopped early)."""
 
     config: RunConfig
     steps: int
@@ -178,17 +171,13 @@ def run_sweep(
         postures: Layer 4 on (True) and/or off (False).
         dts: Sampling gaps ι in seconds; default ``(base.dt,)``.
         home_gains: Home gains c (1/s) of FLTVE's repeatable variant (0 = the paper's step);
-            default ``(base.home_gain,)``. Heatmaps are drawn per value. FLTVE only: the other
-            algorithms run at c = 0.
+            default ``(base.home_gain,)``. Heatmaps are drawn per value.
         algorithms: Any of :data:`fltve_lab.run.config.ALGORITHMS`; default ``(base.algorithm,)``.
         out_dir: Where to write ``sweep.csv`` and ``heatmap_*.png`` (created); None writes nothing.
         figures: Whether to draw the heatmaps (needs ``out_dir``).
         progress: Called as progress(done_cells, total_cells) after each batch.
         robot: A loaded robot (default ``load_robot(base.robot, base.ee_frame, base.axes)``).
         batch_steps: Configuration-steps per compiled batch (between progress reports).
-
-    Returns:
-        The :class:`SweepResult`; ``throughput`` is configuration-steps per second.
 
     Raises:
         ConfigurationError: An empty or non-positive grid axis, an unknown algorithm, or any
@@ -333,15 +322,10 @@ def _heatmaps(result, out_dir, gains, widths, postures, dts, home_gains, algorit
         for home_gain, dt, posture in itertools.product(_home_gains_of(algorithm, home_gains), dts, postures)
     ]
     for algorithm, home_gain, dt, posture in figures:  # one figure per (algorithm, c, ι, posture)
-        error = np.full((len(widths), len(gains)), np.nan)
-        margin = np.full((len(widths), len(gains)), np.nan)
-        failed = np.zeros((len(widths), len(gains)), dtype=bool)
-        for a, width in enumerate(widths):
-            for b, gain in enumerate(gains):
-                cell = lookup[(algorithm, home_gain, dt, posture, width, gain)]
-                error[a, b] = np.log10(max(cell.steady_error_median, 1e-300))
-                margin[a, b] = cell.max_limit_violation
-                failed[a, b] = cell.failure is not None
+        grid = [[lookup[(algorithm, home_gain, dt, posture, width, gain)] for gain in gains] for width in widths]
+        error = np.array([[np.log10(max(cell.steady_error_median, 1e-300)) for cell in row] for row in grid])
+        margin = np.array([[cell.max_limit_violation for cell in row] for row in grid])
+        failed = np.array([[cell.failure is not None for cell in row] for row in grid])
         figure, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
         panels = (
             (axes[0], error, "viridis", "log₁₀ steady error median (m)"),
