@@ -123,9 +123,6 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
             whose ``done`` grows to ``total``.
         quick: Shorten the paper's runs to 8 s and the robustness runs to 4 s (for tests and smoke
             checks; not the paper's experiment). The formula-order runs are the same in both modes.
-
-    Returns:
-        Paths written, the claims table, every run and the diagnostics.
     """
     started = _time.perf_counter()
     out_dir = Path(out_dir)

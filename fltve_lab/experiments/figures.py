@@ -253,8 +253,7 @@ def plot_long_runs(summary: dict, destination: Path) -> Path:
                                                    label=f"repeatable variant, c = {item['home_gain']:g}/s"))
         cycles = np.arange(1, len(item["joint_change"]) + 1)
         left.semilogy(cycles, item["joint_change"], lw=1.5, ms=5, **style)
-        margin = np.array(item["worst_margin"])
-        right.plot(cycles, margin, lw=1.5, ms=5, **style)
+        right.plot(cycles, np.array(item["worst_margin"]), lw=1.5, ms=5, **style)
     left.set(xlabel="cycle k (48 s each)", ylabel=r"$\|q(kP) - q((k-1)P)\|_\infty$ (rad)",
              title="joint change over each period")
     right.axhline(0.0, color="k", lw=0.8)

@@ -135,26 +135,6 @@ def formula_key(formula: str, dt: float) -> str:
     return f"formula/{formula}@{dt:g}"
 
 
-def robustness_configs(quick: bool) -> dict[str, RunConfig]:
-    """The robustness runs: both algorithms, ι = 0.01 s, seed 0, each noise kind alone."""
-    base = RunConfig(dt=ROBUSTNESS_DT, duration=QUICK_ROBUSTNESS_DURATION if quick else ROBUSTNESS_DURATION, seed=ROBUSTNESS_SEED)
-    configs = {}
-    for algorithm in ("fltve", "conventional"):
-        for kind, levels, field in (("joint", JOINT_NOISE_LEVELS, "joint_noise_std"), ("nu", NU_NOISE_LEVELS, "nu_noise_std")):
-            for level in levels:
-                configs[noise_key(algorithm, kind, level)] = base.with_(algorithm=algorithm, **{field: level})
-    return configs
-
-
-def formula_configs() -> dict[str, RunConfig]:
-    """The formula-order runs: FLTVE with each formula, ι in :data:`FORMULA_DTS`, h = 0.1."""
-    return {
-        formula_key(name, dt): RunConfig(formula=name, dt=dt, duration=FORMULA_DURATION)
-        for name in FORMULA_NAMES
-        for dt in FORMULA_DTS
-    }
-
-
 def _noise_summary(runs: dict[str, RunResult], kind: str, levels: tuple[float, ...]) -> dict:
     """Metrics against the noise level for both algorithms, with the growth per decade and the band verdict."""
     summary: dict = {"levels": list(levels)}
@@ -183,15 +163,22 @@ def _noise_summary(runs: dict[str, RunResult], kind: str, levels: tuple[float, .
 
 
 def _robustness(quick: bool, robot: Robot, progress: Progress | None) -> tuple[dict[str, RunResult], dict]:
-    """The robustness runs and their summary (the paper's stated future work, Sec. VI)."""
-    configs = robustness_configs(quick)
+    """The robustness runs (both algorithms, ι = 0.01 s, seed 0, each noise kind alone) and their summary
+    (the paper's stated future work, Sec. VI)."""
+    duration = QUICK_ROBUSTNESS_DURATION if quick else ROBUSTNESS_DURATION
+    base = RunConfig(dt=ROBUSTNESS_DT, duration=duration, seed=ROBUSTNESS_SEED)
+    configs = {}
+    for algorithm in ("fltve", "conventional"):
+        for kind, levels, field in (("joint", JOINT_NOISE_LEVELS, "joint_noise_std"), ("nu", NU_NOISE_LEVELS, "nu_noise_std")):
+            for level in levels:
+                configs[noise_key(algorithm, kind, level)] = base.with_(algorithm=algorithm, **{field: level})
     joint = {k: c for k, c in configs.items() if c.nu_noise_std == 0}
     nu = {k: c for k, c in configs.items() if k not in joint}
     runs = _sweep(joint, robot, "robustness: joint noise σ_q", progress)
     runs.update(_sweep(nu, robot, "robustness: ν noise σ_ν", progress))
     summary = {
         "dt": ROBUSTNESS_DT,
-        "duration": QUICK_ROBUSTNESS_DURATION if quick else ROBUSTNESS_DURATION,
+        "duration": duration,
         "seed": ROBUSTNESS_SEED,
         "noise_dominates_factor": NOISE_DOMINATES,
         "joint": _noise_summary(runs, "joint", JOINT_NOISE_LEVELS),
@@ -201,8 +188,11 @@ def _robustness(quick: bool, robot: Robot, progress: Progress | None) -> tuple[d
 
 
 def _formula_orders(robot: Robot, progress: Progress | None) -> tuple[dict[str, RunResult], dict]:
-    """Steady error against ι for each formula inside FLTVE, the fitted slopes and the expected ones."""
-    runs = _sweep(formula_configs(), robot, "formula orders: steady error vs ι", progress)
+    """Steady error against ι (:data:`FORMULA_DTS`, h = 0.1) for each formula inside FLTVE, the fitted slopes and
+    the expected ones."""
+    configs = {formula_key(name, dt): RunConfig(formula=name, dt=dt, duration=FORMULA_DURATION)
+               for name in FORMULA_NAMES for dt in FORMULA_DTS}
+    runs = _sweep(configs, robot, "formula orders: steady error vs ι", progress)
     dts = np.array(FORMULA_DTS)
     summary: dict = {"dts": list(FORMULA_DTS), "gain": runs[formula_key(FORMULA_NAMES[0], FORMULA_DTS[0])].config.gain,
                      "duration": FORMULA_DURATION}

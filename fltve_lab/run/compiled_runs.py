@@ -108,16 +108,14 @@ def run_simulate_loop(
 
     Args:
         controller: The controller at t₀ (its ``step_index`` is kept in step).
-        engine: ``compiled_engine(controller)``; None: every step through ``controller.step``.
+        engine, planar: ``compiled_engine(controller)``, ``planar_path(path, m)``; either None: every step
+            through ``controller.step``.
         path: The desired path (used for the steps run through ``controller.step``).
-        planar: ``planar_path(path, m)``; None: every step through ``controller.step``.
         states: (K+1, width) array, row 0 = z(t₀); rows 1 … done are filled.
         desired: (K+1, m) array, row 0 = l_d(t₀); rows 1 … done are filled.
         steps: K.
-        progress: Called as progress(k, K) whenever k reaches a multiple of ``report_every``,
-            exactly like the per-step loop; the chunks end there. Without it the whole run is one
-            compiled call.
-        report_every: See ``progress``.
+        progress, report_every: progress(k, K) is called whenever k reaches a multiple of ``report_every``,
+            exactly like the per-step loop; the chunks end there. Without it the whole run is one compiled call.
     """
     compiled = engine is not None and planar is not None
     h, dt = float(controller.gain), float(controller.dt)

@@ -46,10 +46,8 @@ class RunResult:
         robot_name: The robot's name.
         time: t_k, shape (K+1,), seconds.
         q: Joint angles, shape (K+1, n), radians.
-        slack_upper: γ(t_k), shape (K+1, n), or None for the conventional controller.
-        slack_lower: θ(t_k), shape (K+1, n), or None.
-        lower: q⁻(t_k), shape (K+1, n).
-        upper: q⁺(t_k), shape (K+1, n).
+        slack_upper, slack_lower: γ(t_k), θ(t_k), shape (K+1, n), or None for the conventional controller.
+        lower, upper: q⁻(t_k), q⁺(t_k), shape (K+1, n).
         desired: l_d(t_k), shape (K+1, m).
         actual: f(q(t_k)), shape (K+1, m).
         errors: e_k = ‖f(q(t_{k+1})) − l_d(t_{k+1})‖, shape (K,).
