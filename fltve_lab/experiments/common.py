@@ -10,12 +10,6 @@ import numpy as np
 
 from fltve_lab.run.results import RunResult
 
-__all__ = [
-    "PAPER_DTS", "FORMULA_DTS", "FORMULA_NAMES", "FORMULA_DURATION", "JOINT_NOISE_LEVELS", "NU_NOISE_LEVELS",
-    "REFERENCE_TOLERANCE", "Claim", "ReproduceResult", "Progress", "consistent_slack0", "fit_order", "forward", "one_task",
-    "run_key",
-]
-
 T = TypeVar("T")
 
 Progress = Callable[[str, int, int], None]

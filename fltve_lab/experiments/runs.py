@@ -295,20 +295,6 @@ HOME_GAIN = 0.1
 """c in 1/s of the repeatable variant in the study (a tenth of λ = 10/s: slow beside the tracking)."""
 
 
-def long_run_configs(cycles: int = CYCLES) -> dict[str, RunConfig]:
-    """The two long runs: the paper's scheme and the repeatable variant, keyed for ReproduceResult.runs."""
-    duration = cycles * PAPER_PATH_PERIOD
-    return {
-        "long/paper": RunConfig(duration=duration),
-        f"long/home_gain={HOME_GAIN:g}": RunConfig(duration=duration, home_gain=HOME_GAIN),
-    }
-
-
-def _first_outside(margins: np.ndarray) -> int | None:
-    outside = np.nonzero(margins > 0)[0]
-    return int(outside[0] + 1) if outside.size else None
-
-
 def long_run_study(
     robot: Robot, progress: Progress | None = None, cycles: int = CYCLES
 ) -> tuple[dict[str, RunResult], dict]:
@@ -325,8 +311,9 @@ def long_run_study(
     exactly as before. Per cycle: :func:`fltve_lab.run.cycles.per_cycle`.
     """
     runs: dict[str, RunResult] = {}
-    configs = long_run_configs(cycles)
-    paper = configs["long/paper"]
+    duration = cycles * PAPER_PATH_PERIOD
+    paper = RunConfig(duration=duration)
+    configs = {"long/paper": paper, f"long/home_gain={HOME_GAIN:g}": paper.with_(home_gain=HOME_GAIN)}
     summary: dict = {"period_s": PAPER_PATH_PERIOD, "cycles": cycles, "dt": paper.dt, "gain": paper.gain,
                      "home_gain": HOME_GAIN, "schemes": {}}
     for key, config in configs.items():
@@ -334,11 +321,12 @@ def long_run_study(
         result = simulate(config, robot=robot, progress=forward(progress, label))
         runs[key] = result
         figures = per_cycle(result.q, result.lower, result.upper, config.dt, PAPER_PATH_PERIOD)
+        outside = np.nonzero(figures.worst_margin > 0)[0]
         summary["schemes"][key] = {
             "home_gain": config.home_gain,
             "joint_change": figures.joint_change.tolist(),
             "worst_margin": figures.worst_margin.tolist(),
-            "first_cycle_outside": _first_outside(figures.worst_margin),
+            "first_cycle_outside": int(outside[0] + 1) if outside.size else None,
             "cycle_change": result.cycles.cycle_change,
             "steady_error_median": result.metrics.steady_error_median,
             "max_limit_violation": result.metrics.max_limit_violation,
@@ -351,6 +339,8 @@ def long_run_study(
 # ------------------------------------------------------------------ FLTVE vs QP IK
 
 EXPECTED_SLOPES = {"fltve": 4, "conventional": 4, "qp": 2}
+"""Slopes of the steady error in ι at fixed h, stated before measuring: QP IK's step is first order (Euler),
+so O(ι²) against O(ι⁴); it holds the band and the posture as hard constraints (:func:`qp_summary`)."""
 
 
 def qp_runs(dts: tuple[float, ...], duration: float, robot: Robot, progress: Progress | None) -> dict[str, RunResult]:
@@ -365,11 +355,8 @@ def qp_runs(dts: tuple[float, ...], duration: float, robot: Robot, progress: Pro
 
 def qp_summary(runs: dict[str, RunResult], dts: tuple[float, ...]) -> dict:
     """FLTVE (18), conventional (19) and QP-based IK on the paper's experiment, per algorithm: lists over
-    ``dts`` (steady error, worst limit margin, posture drift, ``step_us``) and the slopes of the error in ι.
-
-    Expectation (stated before measuring): QP IK's step is first order (Euler), so at fixed h its
-    steady error shrinks like O(ι²), against O(ι⁴) for FLTVE; QP IK holds the band and the posture as
-    hard constraints. :func:`~fltve_lab.experiments.report.qp_section` states what was measured against that.
+    ``dts`` (steady error, worst limit margin, posture drift, ``step_us``) and the slopes of the error in ι,
+    against :data:`EXPECTED_SLOPES` (:func:`~fltve_lab.experiments.report.qp_section` states the verdicts).
 
     Args:
         runs: reproduce's runs, with "fltve@ι", "conventional@ι" and "qp@ι" for every ι.

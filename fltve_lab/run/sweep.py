@@ -291,9 +291,7 @@ def _algorithms(values: Sequence[str]) -> tuple[str, ...]:
     values = tuple(dict.fromkeys(values))  # keep order, drop repeats
     unknown = [v for v in values if v not in ALGORITHMS]
     if not values or unknown:
-        raise ConfigurationError(
-            f"algorithms must be one or more of: {', '.join(ALGORITHMS)}; got {list(values)}"
-        )
+        raise ConfigurationError(f"algorithms must be one or more of: {', '.join(ALGORITHMS)}; got {list(values)}")
     return values
 
 
