@@ -16,5 +16,5 @@ runs and the lab import it). Modules, bottom up:
 
 Kernels are compiled on first use and cached on disk by numba (``cache=True``) in the user
 cache folder or ``NUMBA_CACHE_DIR``, never inside the installed package (see
-:mod:`fltve_lab.numerics._jit`). :func:`fltve_lab.run.warmup.warmup` compiles or loads them all.
+:mod:`fltve_lab.numerics._jit`). :func:`fltve_lab.run.compiled_runs.warmup` compiles or loads them all.
 """
