@@ -81,20 +81,24 @@ def cache_dir() -> str | None:
 
 
 def jit(function: Callable | None = None, **options) -> Callable:
-    """``numba.njit(cache=True, fastmath=False, **options)`` caching in :func:`cache_dir`.
+    """``numba.njit(cache=True, fastmath=False, error_model="numpy", **options)`` caching in :func:`cache_dir`.
 
     fastmath stays off on purpose: the kernels must keep the rounding of the literal reference
     (trajectories agree to 1e-10) and the same in every loop, so no reassociation or flush-to-zero.
+    ``error_model="numpy"`` drops the ZeroDivisionError test numba's default puts on every
+    division (each one an exit that also keeps numba's reference counts from being paired off):
+    every divisor in the kernels is guarded or a validated positive setting (ι, δ, the circle's
+    period); a division by zero would give inf/NaN, as in numpy, instead of raising.
     """
 
     def decorate(func: Callable) -> Callable:
         global CACHING
         if CACHING:
             try:
-                return numba.njit(cache=True, **options)(func)
+                return numba.njit(cache=True, error_model="numpy", **options)(func)
             except RuntimeError:  # "cannot cache function ...: no locator available"
                 CACHING = False
-        return numba.njit(cache=False, **options)(func)
+        return numba.njit(cache=False, error_model="numpy", **options)(func)
 
     if function is not None:
         return decorate(function)
