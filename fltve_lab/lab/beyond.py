@@ -20,16 +20,8 @@ from fltve_lab.lab.settings import LabSettings, default_width_deg
 from fltve_lab.lab.snapshot import LabSnapshot, TaskView
 from fltve_lab.model.robots import example_robot_data_root
 
-__all__ = [
-    "BeyondControls",
-    "TASK_LABELS",
-    "LIMIT_LABELS",
-    "FORMULA_LABELS",
-    "NOISE_INPUTS",
-    "lab_robot_choices",
-    "task_line",
-    "formula_line",
-]
+__all__ = ["BeyondControls", "TASK_LABELS", "LIMIT_LABELS", "FORMULA_LABELS", "NOISE_INPUTS", "lab_robot_choices",
+           "task_line", "formula_line"]
 
 BUILTIN_ROBOTS = ("planar6", "planar3", "planar12", "arm7")
 """Robots shipped with the package."""

@@ -29,29 +29,10 @@ from websockets.http11 import Request, Response
 
 from fltve_lab.errors import ConfigurationError
 
-__all__ = [
-    "RequestPolicy",
-    "Refusal",
-    "ServePolicy",
-    "serve_policy",
-    "FORBIDDEN_PAGE_PARAMS",
-    "TOKEN_PARAM",
-    "TOKEN_PATTERN",
-    "make_token",
-    "is_loopback",
-    "host_port",
-    "normalize_origin",
-    "page_url",
-    "token_cookie_name",
-    "cookie_values",
-    "strict_cookie",
-    "response",
-    "redirect",
-    "own_websocket_param",
-    "is_upgrade",
-    "query_tokens",
-    "as_bytes",
-]
+__all__ = ["RequestPolicy", "Refusal", "ServePolicy", "serve_policy", "FORBIDDEN_PAGE_PARAMS", "TOKEN_PARAM",
+           "TOKEN_PATTERN", "make_token", "is_loopback", "host_port", "normalize_origin", "page_url",
+           "token_cookie_name", "cookie_values", "strict_cookie", "response", "redirect", "own_websocket_param",
+           "is_upgrade", "query_tokens", "as_bytes"]
 
 TOKEN_PARAM = "token"
 """Query parameter that carries the access token (page and websocket URLs)."""

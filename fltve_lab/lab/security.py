@@ -52,28 +52,12 @@ from websockets.http11 import Request, Response
 
 from fltve_lab.errors import FltveError
 from fltve_lab.lab.policy import (
-    Refusal,
-    RequestPolicy,
-    as_bytes,
-    is_loopback,
-    is_upgrade,
-    query_tokens,
-    strict_cookie,
-    token_cookie_name,
+    Refusal, RequestPolicy, as_bytes, is_loopback, is_upgrade, query_tokens, strict_cookie, token_cookie_name,
 )
 from fltve_lab.lab.text import shorten
 
-__all__ = [
-    "HardeningError",
-    "MAX_MESSAGE_BYTES",
-    "LOG_LINE_CHARS",
-    "Guard",
-    "harden",
-    "find_websocket_server",
-    "TESTED_VISER",
-    "live_connections",
-    "request_path",
-]
+__all__ = ["HardeningError", "MAX_MESSAGE_BYTES", "LOG_LINE_CHARS", "Guard", "harden", "find_websocket_server",
+           "TESTED_VISER", "live_connections", "request_path"]
 
 TESTED_VISER = ("1.1.1",)
 """viser versions whose internals (and client DOM) the lab was written against."""

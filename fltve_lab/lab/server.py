@@ -25,14 +25,7 @@ from fltve_lab.lab.pacing import tick_period
 from fltve_lab.lab.policy import ServePolicy, page_url, serve_policy
 from fltve_lab.lab.security import Guard, harden, live_connections, request_path
 from fltve_lab.lab.sessions import (
-    GRACE_S,
-    IDLE_S,
-    LabFull,
-    LabSession,
-    SessionManager,
-    default_max_sessions,
-    release_memory,
-    route,
+    GRACE_S, IDLE_S, LabFull, LabSession, SessionManager, default_max_sessions, release_memory, route,
 )
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.lab.views import LabView

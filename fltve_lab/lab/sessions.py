@@ -55,21 +55,8 @@ from fltve_lab.errors import ConfigurationError, FltveError
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.policy import is_upgrade, own_websocket_param, redirect, response
 
-__all__ = [
-    "SessionIds",
-    "LabSession",
-    "SessionManager",
-    "LabFull",
-    "GRACE_S",
-    "IDLE_S",
-    "default_max_sessions",
-    "SESSION_PREFIX",
-    "full_message",
-    "full_page",
-    "idle_message",
-    "release_memory",
-    "route",
-]
+__all__ = ["SessionIds", "LabSession", "SessionManager", "LabFull", "GRACE_S", "IDLE_S", "default_max_sessions",
+           "SESSION_PREFIX", "full_message", "full_page", "idle_message", "release_memory", "route"]
 
 GRACE_S = 600.0
 """A session whose tabs are all gone is kept this long (s): a reload within it resumes."""

@@ -17,16 +17,8 @@ from fltve_lab.model.limits import LIMIT_CHOICES
 from fltve_lab.model.paths import PATH_CHOICES
 from fltve_lab.model.tasks import make_task, task_preset
 
-__all__ = [
-    "LabSettings",
-    "LAB_PATHS",
-    "TARGET_PATH",
-    "DT_CHOICES",
-    "RESTART_FIELDS",
-    "HOME_GAIN_MAX",
-    "BASELINES",
-    "default_width_deg",
-]
+__all__ = ["LabSettings", "LAB_PATHS", "TARGET_PATH", "DT_CHOICES", "RESTART_FIELDS", "HOME_GAIN_MAX", "BASELINES",
+           "default_width_deg"]
 
 TARGET_PATH = "target"
 """Path name of the draggable target (the gizmo's position is l_d(t))."""

@@ -18,20 +18,8 @@ from fltve_lab.run.config import reach
 from fltve_lab.run.results import RunResult
 from fltve_lab.model.tasks import LinearTask
 
-__all__ = [
-    "ArmView",
-    "ArmHistory",
-    "History",
-    "RealTimeStats",
-    "RobotView",
-    "TaskView",
-    "LabSnapshot",
-    "RecordedRun",
-    "robot_view",
-    "task_view",
-    "REACH_FRACTION",
-    "ARM_LABELS",
-]
+__all__ = ["ArmView", "ArmHistory", "History", "RealTimeStats", "RobotView", "TaskView", "LabSnapshot", "RecordedRun",
+           "robot_view", "task_view", "REACH_FRACTION", "ARM_LABELS"]
 
 ARM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)", "qp": "QP IK (pink)"}
 """Page label of each controller (:attr:`ArmView.label`), with the paper's equation number."""
