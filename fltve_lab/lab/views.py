@@ -5,25 +5,43 @@ A :class:`LabView` draws an engine's snapshots either for every tab (``target`` 
 that tab's session, built with viser's per-client GUI and scene APIs, so nothing it shows is
 seen by another tab). The display thread calls :meth:`LabView.push`; a view never steps
 anything.
+
+Each page also gets :data:`PAGE_SCRIPT`, for two gaps of viser 1.1.1's client (``Slider.tsx``,
+``common.tsx``), which offers no label or aria hook: ``<label for=uuid>`` names dropdowns,
+checkboxes and number inputs but not a slider (the ``id`` sits on Mantine's slider root, a
+``<div>``; its thumb gets ``aria-label=""`` and the number box beside it no id), so a screen
+reader announces "slider" with no name; and its Mantine tooltips close only when the pointer
+leaves, so after a click the tooltip stays over the control (and over the dropdown the click
+opened). The script goes through viser's own ``RunJavascriptMessage`` (how viser installs
+plotly.js; same origin, so the page's Content-Security-Policy, which confines connections, is
+untouched): it names every slider's thumb and number box from the visible label, hides tooltips
+from a press until the pointer moves to another control, and darkens the control labels. It
+depends on viser 1.1.1's DOM (label → slider root → thumb and number box in one row):
+:func:`install_page_script` refuses another viser version loudly, and
+``tests/browser/test_lecturer_view.py`` reads the names through Playwright's accessibility tree,
+so a client that changes its DOM fails that test.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time as _time
 from collections import deque
 from collections.abc import Callable
 
 import viser
+from viser import _messages
 
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import LabGui
-from fltve_lab.lab.page_script import install_page_script
 from fltve_lab.lab.plots import LabPlots
 from fltve_lab.lab.scene import LabScene
+from fltve_lab.lab.security import TESTED_VISER, HardeningError
 from fltve_lab.lab.snapshot import LabSnapshot
 
-__all__ = ["LabView", "PANEL_WIDTH", "PLOT_WIDTH", "SLOW_PERIOD_S", "SLOW_EVERY"]
+__all__ = ["LabView", "PANEL_WIDTH", "PLOT_WIDTH", "SLOW_PERIOD_S", "SLOW_EVERY", "PAGE_SCRIPT", "install_page_script",
+           "NUMBER_BOX_SUFFIX", "LABEL_COLOR"]
 
 SLOW_PERIOD_S = 0.2
 """The slow layer of a page (charts, end-effector traces, readouts, alerts, the controls that
@@ -43,6 +61,99 @@ _SLOW_SLACK_S = 0.01  # a quarter of a 25-Hz frame: frames 40 ms apart make ever
 
 PANEL_WIDTH = 320  # with the charts at 360: a 344-px 3-D view at 1024 × 768
 PLOT_WIDTH = 360
+
+NUMBER_BOX_SUFFIX = ", value"
+"""A slider's number box is named "<label>, value" (the thumb: "<label>")."""
+
+LABEL_COLOR = "#3b4147"
+"""Control labels' colour (10.4:1 on white; viser's "dimmed" grey is 3.3:1)."""
+
+PAGE_SCRIPT = r"""
+(() => {
+  if (window.__fltveLabPage) return;
+  window.__fltveLabPage = { named: 0, unnamed: [] };
+  const state = window.__fltveLabPage;
+  // Name each slider (its thumb) and the number box beside it after the visible label.
+  const nameControls = () => {
+    let named = 0;
+    const unnamed = [];
+    for (const label of document.querySelectorAll("label[for]")) {
+      const root = document.getElementById(label.htmlFor);
+      if (!root) continue;
+      const text = label.textContent.trim();
+      const thumb = root.querySelector('[role="slider"]');
+      if (!thumb) continue;  // a dropdown, checkbox or number input: <label for> names it
+      if (thumb.getAttribute("aria-label") !== text) thumb.setAttribute("aria-label", text);
+      const box = root.parentElement && root.parentElement.querySelector("input:not([type=hidden])");
+      if (box) {
+        const boxName = text + "__SUFFIX__";
+        if (box.getAttribute("aria-label") !== boxName) box.setAttribute("aria-label", boxName);
+      } else {
+        unnamed.push(text);
+      }
+      named += 1;
+    }
+    state.named = named;
+    if (unnamed.length && String(unnamed) !== String(state.unnamed)) {
+      console.error("fltve-lab: the viser client's slider layout changed; no number box beside", unnamed);
+    }
+    state.unnamed = unnamed;
+  };
+  let queued = false;
+  new MutationObserver(() => {
+    if (queued) return;
+    queued = true;
+    requestAnimationFrame(() => { queued = false; nameControls(); });
+  }).observe(document.body, { childList: true, subtree: true });
+  nameControls();
+
+  // Tooltips: hidden from a press until the pointer enters another control.
+  const style = document.createElement("style");
+  // Control labels: viser draws them in Mantine's "dimmed" grey (#868e96, 3.3:1 on white, below
+  // the 4.5:1 of WCAG AA for text this size); LABEL_COLOR reads from the back of a room.
+  style.textContent = "html.fltve-pressed .mantine-Tooltip-tooltip { display: none !important; }\n"
+    + "label[for] { color: __LABEL_COLOR__; }";
+  document.head.appendChild(style);
+  let pressed = null;
+  const controlOf = (element) => {
+    let node = element;
+    for (let i = 0; node && i < 8; i += 1, node = node.parentElement) {
+      if (node.querySelector && node.querySelector("label")) return node;
+    }
+    return element && element.parentElement ? element.parentElement.parentElement || element : element;
+  };
+  document.addEventListener("pointerdown", (event) => {
+    pressed = controlOf(event.target);
+    document.documentElement.classList.add("fltve-pressed");
+  }, true);
+  document.addEventListener("pointerover", (event) => {
+    if (pressed && !pressed.contains(event.target) && !event.target.closest(".mantine-Tooltip-tooltip")) {
+      pressed = null;
+      document.documentElement.classList.remove("fltve-pressed");
+    }
+  }, true);
+})();
+""".replace("__SUFFIX__", NUMBER_BOX_SUFFIX).replace("__LABEL_COLOR__", LABEL_COLOR)
+"""Runs once per page (a second copy returns at once); ``window.__fltveLabPage.named`` counts
+the sliders it named (read by the browser test)."""
+
+
+def install_page_script(target) -> None:
+    """Send :data:`PAGE_SCRIPT` to one tab (a :class:`viser.ClientHandle`) or every tab (the
+    :class:`viser.ViserServer`, whose message buffer hands it to tabs that connect later).
+
+    Raises:
+        HardeningError: A viser version the script was not written against, or one without
+            ``RunJavascriptMessage(source)``: the names would silently be missing.
+    """
+    message = getattr(_messages, "RunJavascriptMessage", None)
+    fields = [field.name for field in dataclasses.fields(message)] if message is not None else []
+    interface = getattr(target.gui, "_websock_interface", None)
+    if viser.__version__ not in TESTED_VISER or fields != ["source"] or not hasattr(interface, "queue_message"):
+        raise HardeningError.viser_changed(
+            "has another client DOM, RunJavascriptMessage(source) or GUI _websock_interface than the page script "
+            "was written for", "name sliders and close tooltips (check fltve_lab/lab/views.py)")
+    interface.queue_message(message(source=PAGE_SCRIPT))
 
 
 class LabView:
