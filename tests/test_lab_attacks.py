@@ -15,7 +15,7 @@ import math
 import pytest
 from hostile_client import WireClient, attack, check_lab_works
 
-from fltve_lab.lab import export as export_module
+from fltve_lab.lab import snapshot as snapshot_module
 from fltve_lab.lab.app import serve
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.gui import PATH_LABELS
@@ -295,7 +295,7 @@ def test_refusal_notifications_per_client_are_bounded(lab):
 def test_one_download_in_flight_per_client(lab, monkeypatch):
     # 200 clicks from a client that stops reading grew RSS from 331 to 490 MB.
     built = []
-    real = export_module.export_zip
+    real = snapshot_module.export_zip
     monkeypatch.setattr("fltve_lab.lab.gui.export_zip", lambda run: built.append(1) or real(run))
     lab.engine.step(200)
     lab.engine.wait_for(lambda s: s.step == 200)

@@ -18,9 +18,9 @@ from fltve_lab.control.controllers import ConventionalController, FltveControlle
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.pacing import MAX_LAG_S, PUBLISH_MAX_S, TICK_S
-from fltve_lab.lab.export import export_zip
 from fltve_lab.lab.recorder import RingBuffer
 from fltve_lab.lab.settings import LabSettings
+from fltve_lab.lab.snapshot import export_zip
 from fltve_lab.model.limits import ConstantBand
 from fltve_lab.model.paths import CirclePath, PaperPath
 from fltve_lab.model.robots import load_robot

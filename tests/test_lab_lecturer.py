@@ -17,11 +17,11 @@ from doubles import deliver
 
 from fltve_lab.lab.advice import PRESETS, band_exit_advice, keep_h_lam
 from fltve_lab.lab.engine import LabEngine
-from fltve_lab.lab.export import export_zip
 from fltve_lab.lab.gui import LAM_RANGE
 from fltve_lab.lab.inputs import SETTLE_S, ClientInputs, on_client_update, show_in_force
 from fltve_lab.lab.plots import StripChart, x_window
 from fltve_lab.lab.settings import LabSettings
+from fltve_lab.lab.snapshot import export_zip
 from fltve_lab.run.config import RunConfig
 from fltve_lab.run.simulate import simulate
 

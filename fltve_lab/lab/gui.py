@@ -20,13 +20,12 @@ from fltve_lab.formulas import CONVENTIONAL, EDGE_MARGIN, EULER, FORMULAS
 from fltve_lab.lab.advice import PRESETS, band_exit_advice, keep_h_lam
 from fltve_lab.lab.beyond import FORMULA_LABELS, BeyondControls
 from fltve_lab.lab.engine import LabEngine
-from fltve_lab.lab.export import EXPORT_NAME, export_zip
 from fltve_lab.lab.inputs import ClientInputs, assign, on_client_update, show_in_force
 from fltve_lab.lab.layout import LAYOUTS, SIDE_BY_SIDE
 from fltve_lab.lab.scene import LEGEND
 from fltve_lab.lab.security import HardeningError
 from fltve_lab.lab.settings import DT_CHOICES, HOME_GAIN_MAX, TARGET_PATH, LabSettings
-from fltve_lab.lab.snapshot import ARM_LABELS, REACH_FRACTION, LabSnapshot
+from fltve_lab.lab.snapshot import ARM_LABELS, EXPORT_NAME, REACH_FRACTION, LabSnapshot, export_zip
 
 __all__ = ["LabGui", "PATH_LABELS", "BASELINE_LABELS", "LAM_RANGE", "WIDTH_RANGE_DEG", "SPEED_RANGE", "HOME_GAIN_RANGE",
            "h_status", "arm_state"]

@@ -410,7 +410,7 @@ class Runtime:
     def recorded_run(self, settings: LabSettings, path_scale: float) -> RecordedRun:
         """The recorded window at full resolution, for a download: each controller's
         :class:`~fltve_lab.run.results.RunResult`, as a headless run of its config has one
-        (how they differ is :mod:`fltve_lab.lab.export`'s docstring)."""
+        (how they differ: :func:`~fltve_lab.lab.snapshot.export_zip`)."""
         self.fold_all()
         time, desired, lower, upper = self.recorder.shared_columns()
         ran = self.step * settings.dt  # the settings line's duration: what the lab ran (none yet: the config's)

@@ -1,4 +1,5 @@
-"""Read-only views the engine publishes for the display thread, the tests and the download.
+"""Read-only views the engine publishes for the display thread, the tests and the download
+(and the download's zip, :func:`export_zip`).
 
 Everything here is built by the engine thread from copies, so a reader can hold a snapshot as
 long as it likes while the engine keeps stepping.
@@ -6,20 +7,25 @@ long as it likes while the engine keeps stepping.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import io
+import json
+import tempfile
+import zipfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from fltve_lab.run.cycles import CycleMetrics
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.model.robots import Robot
-from fltve_lab.run.config import reach
-from fltve_lab.run.results import RunResult
 from fltve_lab.model.tasks import LinearTask
+from fltve_lab.run.config import reach
+from fltve_lab.run.cycles import CycleMetrics
+from fltve_lab.run.results import RunResult, save_trace
 
 __all__ = ["ArmView", "ArmHistory", "History", "RealTimeStats", "RobotView", "TaskView", "LabSnapshot", "RecordedRun",
-           "robot_view", "task_view", "REACH_FRACTION", "ARM_LABELS"]
+           "robot_view", "task_view", "REACH_FRACTION", "ARM_LABELS", "export_zip", "EXPORT_NAME"]
 
 ARM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)", "qp": "QP IK (pink)"}
 """Page label of each controller (:attr:`ArmView.label`), with the paper's equation number."""
@@ -288,7 +294,7 @@ class RecordedRun(NamedTuple):
         q0: q(t₀), radians.
         arms: Each controller's recorded window (FLTVE first) as the headless
             :class:`~fltve_lab.run.results.RunResult` that ``save_trace`` writes (how it differs
-            from a headless run's: :mod:`fltve_lab.lab.export`).
+            from a headless run's: :func:`export_zip`).
     """
 
     settings: LabSettings
@@ -302,3 +308,42 @@ class RecordedRun(NamedTuple):
     def empty(self) -> bool:
         """Whether nothing is recorded yet (no step since the last restart)."""
         return self.arms[0].time.size == 0
+
+
+EXPORT_NAME = "fltve-lab-run.zip"
+
+# The one statement of how a lab trace differs (the band at each row moves for a moving band).
+_NOTES = (
+    "Rows are recorded samples every max(dt, 0.01 s) over the last 60 s of simulated time. "
+    "'error' is |f(q(t)) - l_d(t)| at each row (empty on the first row). "
+    "max_limit_violation and max_posture_drift cover every step since t0; "
+    "the steady errors cover the last half of the recorded samples. "
+    "The settings line's duration is the simulated time the lab ran; step_us and wall_s are null "
+    "(a lab step's wall time is shared by both controllers and the lab's bookkeeping)."
+)
+
+
+def export_zip(run: RecordedRun) -> bytes:
+    """The zip "Download run" offers: ``fltve.csv`` and one CSV per baseline (``conventional.csv``,
+    ``qp.csv``), each written by :func:`fltve_lab.run.results.save_trace` (its ``# settings: {json}``
+    line, then one row per sample), so a lab run and a ``fltve-lab run`` trace read the same way;
+    and ``lab.json``: the lab's own settings and, in its ``notes``, how the rows and metrics differ
+    from a headless trace's (the recorded window, metrics over every step since t₀, no step timing)."""
+    buffer = io.BytesIO()
+    with tempfile.TemporaryDirectory(prefix="fltve-lab-") as folder, zipfile.ZipFile(
+        buffer, "w", compression=zipfile.ZIP_DEFLATED
+    ) as archive:
+        for result in run.arms:
+            path = save_trace(result, Path(folder) / f"{result.config.algorithm}.csv")
+            archive.write(path, arcname=path.name)
+        lab = {
+            "lab_settings": asdict(run.settings),
+            "h": run.settings.gain,
+            "robot": run.robot_name,
+            "path_scale": run.path_scale,
+            "q0": run.q0.tolist(),
+            "time": run.steps * run.settings.dt,
+            "notes": _NOTES,
+        }
+        archive.writestr("lab.json", json.dumps(lab, indent=2))
+    return buffer.getvalue()
