@@ -19,8 +19,10 @@ import viser
 
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.arm_meshes import COLORS, UrdfArm, arm_scale
-from fltve_lab.lab.layout import FOV_DEG, LAYOUTS, SIDE_BY_SIDE, camera_pose, side_direction, side_spacing
-from fltve_lab.lab.region import band_region, drag_warning_text, reach_circle, region_usable
+from fltve_lab.lab.layout import (
+    FOV_DEG, LAYOUTS, SIDE_BY_SIDE, band_region, camera_pose, drag_warning_text, reach_circle, region_usable,
+    side_direction, side_spacing,
+)
 from fltve_lab.lab.settings import TARGET_PATH
 from fltve_lab.lab.snapshot import ARM_LABELS, REACH_FRACTION, LabSnapshot
 from fltve_lab.model.kinematics import parse_axes
