@@ -47,13 +47,8 @@ carrying one is refused (400) so a hostile link cannot point the lab's page at i
 
 
 class Refusal(NamedTuple):
-    """Why a request was refused.
-
-    Attributes:
-        reason: Short machine-readable key ("host", "origin", "token", "query", "malformed").
-        message: The body of the HTTP response, one line.
-        status: The HTTP status (403 unless the request itself is bad: 400).
-    """
+    """Why a request was refused: a key ("host", "origin", "token", "query", "malformed"), the
+    one-line body of the HTTP response, and its status (403 unless the request itself is bad: 400)."""
 
     reason: str
     message: str
@@ -61,30 +56,19 @@ class Refusal(NamedTuple):
 
 
 def make_token(nbytes: int = 24) -> str:
-    """A fresh random access token, URL- and cookie-safe.
-
-    Args:
-        nbytes: Bytes of randomness (24 gives 32 characters, 192 bits).
-
-    Returns:
-        The token (characters A–Z a–z 0–9 ``-`` ``_``).
-    """
+    """A fresh random access token of ``nbytes`` random bytes (24: 32 characters, 192 bits), made
+    of A–Z a–z 0–9 ``-`` ``_``: URL- and cookie-safe."""
     return secrets.token_urlsafe(nbytes)
 
 
 def is_loopback(host: str) -> bool:
-    """Whether ``host`` names this machine's loopback interface only.
+    """Whether ``host`` (a bind address or a Host-header host: "127.0.0.1", "[::1]", "localhost",
+    "0.0.0.0") names this machine's loopback interface only: 127.0.0.0/8, ::1 and localhost names.
+    The empty string (bind to all interfaces) is not loopback.
 
     Names are judged by their spelling, never resolved: "localhost" and "*.localhost"
     (RFC 6761; browsers pin them to loopback) count, any other name does not, because a
     name that resolves to 127.0.0.1 today is exactly what DNS rebinding exploits.
-
-    Args:
-        host: A bind address or a Host-header host, e.g. "127.0.0.1", "::1", "[::1]",
-            "localhost", "0.0.0.0". The empty string (bind to all interfaces) is not loopback.
-
-    Returns:
-        True for 127.0.0.0/8, ::1 and localhost names; False otherwise.
     """
     host = host.strip().lower().rstrip(".")
     if host.startswith("[") and host.endswith("]"):
@@ -113,14 +97,9 @@ def _format_origin(scheme: str, host: str, port: int) -> str:
 
 
 def normalize_origin(origin: str) -> str:
-    """The canonical ``scheme://host:port`` form of a web origin, for exact comparison.
-
-    Args:
-        origin: E.g. "https://Lab.Example.org", "http://localhost:8080", "http://[::1]:8080".
-
-    Returns:
-        E.g. "https://lab.example.org:443" (scheme and host lower-cased, default port made
-        explicit).
+    """The canonical ``scheme://host:port`` form of a web origin, for exact comparison: scheme and
+    host lower-cased, the default port made explicit ("https://Lab.Example.org" →
+    "https://lab.example.org:443").
 
     Raises:
         ConfigurationError: If ``origin`` is not an http(s) origin (a path, query, wildcard or
@@ -150,22 +129,16 @@ def normalize_origin(origin: str) -> str:
 
 
 def token_cookie_name(port: int) -> str:
-    """Name of the cookie that carries the token for the lab on ``port``.
-
-    Cookies are shared by every port of a host, so the port is in the name: two labs on one
-    machine then keep separate cookies instead of overwriting each other's.
-    """
+    """The token cookie's name for the lab on ``port``. Cookies are shared by every port of a host,
+    so the port is in the name: two labs on one machine keep separate cookies."""
     return f"fltve_lab_token_{port}"
 
 
 def page_url(host: str, port: int, token: str | None = None) -> str:
     """The URL to print and open: ``http://host:port/`` plus ``?token=...`` when one is set.
 
-    Args:
-        host: The host the user should type (for a wildcard bind such as "0.0.0.0" pass the
-            machine's address or name; this function does not guess it).
-        port: The port actually bound (``server.get_port()``).
-        token: The access token, or None.
+    ``host`` is what the user should type (for a wildcard bind such as "0.0.0.0" pass the
+    machine's address or name: this function does not guess it); ``port`` the one bound.
     """
     shown = f"[{host}]" if ":" in host and not host.startswith("[") else host
     url = f"http://{shown}:{port}/"
@@ -185,9 +158,8 @@ def _check_token(token: str | None) -> str | None:
 
 
 class RequestPolicy:
-    """The request policy of a lab: the decision on every request, as a pure function of it.
-
-    :class:`fltve_lab.lab.security.Guard` applies it inside the websockets handshake.
+    """The request policy of a lab: the decision on every request, as a pure function of it
+    (:class:`fltve_lab.lab.security.Guard` applies it inside the websockets handshake).
 
     Attributes:
         port: The server's port (names the token cookie).
@@ -195,7 +167,7 @@ class RequestPolicy:
             must name a loopback host (or an allowed origin's host), which stops DNS rebinding.
         allowed_origins: Extra origins (canonical form) whose pages may open the websocket,
             e.g. a reverse proxy's public origin.
-        token: The access token, or None for none.
+        token: The access token, or None.
     """
 
     def __init__(
@@ -218,10 +190,9 @@ class RequestPolicy:
         self._allowed_hosts = frozenset((parts.scheme, *host_port(parts.netloc, parts.scheme))
                                         for parts in map(urlsplit, self.allowed_origins))
 
-    # -- the decision -------------------------------------------------------------------
-
     def check(self, path: str, headers: Headers) -> Refusal | None:
-        """Decide on one HTTP request or websocket handshake.
+        """Decide on one HTTP request or websocket handshake (``path``: its target, e.g.
+        "/?token=abc"): None lets it through, else the :class:`Refusal`.
 
         Order: Host (DNS rebinding), then token, then — for websocket upgrades — Origin.
 
@@ -231,13 +202,6 @@ class RequestPolicy:
         send one on websocket handshakes (RFC 6455 section 4.1), so a hostile web page cannot
         omit it, while a non-browser client (a script, the soak test) that reaches the port
         could forge any Origin anyway; the token, not the Origin, is what keeps those out.
-
-        Args:
-            path: The request target, e.g. "/?token=abc".
-            headers: The request headers.
-
-        Returns:
-            None to let the request through, or the :class:`Refusal`.
         """
         hosts = headers.get_all("Host")
         if len(hosts) != 1:
@@ -412,8 +376,6 @@ class ServePolicy(NamedTuple):
     """The validated network settings of a lab, the same for the CLI and :func:`serve`.
 
     Attributes:
-        host: Interface to bind.
-        port: TCP port (0: the OS chooses).
         token: Access token in force (given, or generated because ``host`` is not loopback).
         token_generated: Whether ``token`` was generated here (then the user must be told).
         allowed_origins: Extra websocket origins, canonical ``scheme://host:port``.
@@ -434,16 +396,8 @@ def serve_policy(
     One place for ``fltve-lab serve`` and the Python API (:func:`fltve_lab.lab.app.serve`,
     :class:`fltve_lab.lab.server.LabServer`): a port out of range or a short token is refused here,
     before a robot is compiled or viser binds and prints anything, and a lab bound beyond
-    loopback always gets a token (generated when none is given).
-
-    Args:
-        host: Interface to bind (e.g. "127.0.0.1", "0.0.0.0").
-        port: TCP port, 0–65535 (0: let the OS choose).
-        token: Access token, or None (then one is generated when ``host`` is not loopback).
-        allowed_origins: Extra websocket origins (``scheme://host[:port]``).
-
-    Returns:
-        The :class:`ServePolicy` to run with.
+    loopback always gets a token (generated when none is given). ``port``: 0–65535 (0: the OS
+    chooses); ``allowed_origins``: extra websocket origins, ``scheme://host[:port]``.
 
     Raises:
         ConfigurationError: A bad host, port, token or origin (one line, the valid range named).

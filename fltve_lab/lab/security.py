@@ -19,16 +19,13 @@ Viser, as shipped (checked against viser 1.1.1 / websockets 16):
 
 :func:`harden` fixes all of these on a freshly created :class:`viser.ViserServer` by wrapping
 the ``process_request`` hook of the websockets server that viser runs (every HTTP request,
-page and websocket handshake alike, passes through it before viser sees it) and by replacing
-the share-URL handlers; its ``process_response`` hook adds the security headers (a
-Content-Security-Policy whose ``connect-src`` names only the lab's own origin) to every
-response, websockets' own refusals included. It needs one piece of discovery that no public API offers: finding the
-``websockets.asyncio.server.Server`` instance viser created (it is a local of viser's event
-loop coroutine). :func:`harden` raises :class:`HardeningError` if that, or any other hook, is
-not where viser 1.1 puts it, so a viser upgrade that moves them fails loudly instead of
-silently leaving the lab open.
-
-The policy itself (what passes) is :mod:`fltve_lab.lab.policy`; this module installs it.
+page and websocket handshake alike, passes through it before viser sees it) with the policy of
+:mod:`fltve_lab.lab.policy`, and by replacing the share-URL handlers; its ``process_response``
+hook adds the security headers (a Content-Security-Policy whose ``connect-src`` names only the
+lab's own origin) to every response, websockets' own refusals included. Finding that server
+needs one piece of discovery no public API offers (:func:`find_websocket_server`). If it, or
+any other hook, is not where viser 1.1 puts it, :class:`HardeningError` is raised: a viser
+upgrade that moves them fails loudly instead of silently leaving the lab open.
 """
 
 from __future__ import annotations
@@ -116,18 +113,12 @@ class HardeningError(FltveError):
 
 
 class Guard(RequestPolicy):
-    """The request policy of a hardened server, installed in its websockets hooks; :func:`harden`
-    builds and installs it.
-
-    The decision (:meth:`~fltve_lab.lab.policy.RequestPolicy.check`) is a pure function of the
-    request, so it is tested without a network; :meth:`process_request` applies it inside the
-    websockets handshake.
+    """The :class:`~fltve_lab.lab.policy.RequestPolicy` of a hardened server, applied inside the
+    websockets handshake by :meth:`process_request`; :func:`harden` builds and installs it.
 
     Attributes:
-        port, loopback_bind, allowed_origins, token: The policy (:class:`~fltve_lab.lab.policy.RequestPolicy`).
         allow_share: Whether clients may ask viser for a public share tunnel.
-        refusals: How many requests were refused, by reason ("host", "origin", "token",
-            "share").
+        refusals: How many requests were refused, by reason ("host", "origin", "token", "share").
     """
 
     def __init__(self, *, allow_share: bool = False, **policy: Any):
@@ -141,8 +132,6 @@ class Guard(RequestPolicy):
         passed the checks: a Response answers it (a redirect, a refusal), a Request is passed
         on to viser instead of the original (a rewritten path), None passes it on unchanged.
         The lab's sessions use it (:mod:`fltve_lab.lab.sessions`)."""
-
-    # -- the hook -----------------------------------------------------------------------
 
     async def process_request(self, connection: ServerConnection, request: Request) -> Response | None:
         """websockets ``process_request`` hook: refuse with 403 or delegate to viser's.
@@ -210,11 +199,8 @@ def _peer(connection: ServerConnection) -> str:
 
 
 def find_websocket_server(server: viser.ViserServer) -> WebsocketServer:
-    """The websockets Server that viser runs for ``server`` (matched by its listening port).
-
-    Viser keeps it only as a local of its event-loop coroutine, so it is found among live
-    objects: the one websockets Server whose socket listens on ``server.get_port()``.
-    """
+    """The websockets Server that viser runs for ``server``: viser keeps it only as a local of
+    its event-loop coroutine, so it is the one live Server whose socket listens on its port."""
     port = server.get_port()
     matches = []
     for obj in gc.get_objects():
@@ -247,14 +233,14 @@ def harden(
     Args:
         server: A running viser server.
         allowed_origins: Extra origins (``scheme://host[:port]``) allowed to open the websocket,
-            e.g. the public origin of a reverse proxy. The page's own origin is always allowed.
+            e.g. a reverse proxy's. The page's own origin is always allowed.
         token: Access token required on every request (``?token=`` or the cookie set on the
-            first page load), or None for none. See :func:`make_token`.
-        allow_share: Let clients ask for viser's public share tunnel (off: the request is
-            refused server-side and no tunnel is ever created).
+            first page load), or None.
+        allow_share: Let clients ask for viser's public share tunnel (off: refused server-side,
+            no tunnel is ever created).
 
     Returns:
-        The installed :class:`Guard` (its ``refusals`` counter is useful in tests and logs).
+        The installed :class:`Guard`.
 
     Raises:
         ConfigurationError: A bad origin or token.

@@ -21,12 +21,6 @@ loads and websocket handshakes alike:
 Session ids are unguessable (128 random bits) and validated: the id carries an HMAC of the
 random part under a per-process secret, so a client cannot make up ids, and a link from an
 earlier process (or another lab behind the same proxy) is refused instead of trusted.
-
-:class:`SessionManager` keeps the sessions, with an injectable clock: a session whose tabs are
-gone is kept for :data:`GRACE_S` (a reload or a dropped Wi-Fi resumes it), one without any
-input for ``idle_s`` is closed with a message in its tabs; a closed session's engine is
-stopped and every reference dropped, so its memory is freed. At most ``max_sessions`` exist;
-the next tab is told the lab is full.
 """
 
 from __future__ import annotations
@@ -139,11 +133,7 @@ class SessionIds:
 
 
 class LabFull(FltveError):
-    """No session can be opened: the cap is reached (the message is for the page).
-
-    Attributes:
-        limit: The cap.
-    """
+    """No session can be opened: the cap ``limit`` is reached (the message is for the page)."""
 
     def __init__(self, limit: int):
         self.limit = limit
@@ -173,13 +163,14 @@ class LabSession:
 
 
 class SessionManager:
-    """The sessions of one lab process.
+    """The sessions of one lab process, at most ``max_sessions`` (≥ 1; the next tab is told the
+    lab is full). A session whose tabs are gone is kept for ``grace_s`` seconds (a reload or a
+    dropped Wi-Fi resumes it), one without any input for ``idle_s`` is closed with a message in
+    its tabs; a closed session's engine is stopped and every reference dropped, so its memory
+    is freed.
 
     Args:
         make_engine: Builds a new session's engine (not started).
-        max_sessions: The cap (≥ 1).
-        grace_s: How long a session without tabs is kept (s).
-        idle_s: How long a session without input is kept (s).
         clock: Monotonic clock in seconds (injected in tests: no wall-clock sleeps).
         on_open: Called with a new session (e.g. to start its engine).
         on_close: Called with a session being closed, before its references are dropped
