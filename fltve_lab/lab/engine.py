@@ -1,8 +1,5 @@
-"""The lab's engine: one thread that owns the controllers and the simulated clock.
-
-The controllers are FLTVE (18) and the baseline(s) of ``LabSettings.baseline``: the
-conventional (19), QP-based IK (:mod:`fltve_lab.control.qp_ik`) or both; ``snapshot.arms`` lists them in
-the order of ``LabSettings.algorithms`` (FLTVE first).
+"""The lab's engine: one thread that owns the controllers (FLTVE (18) and the baseline(s) of
+``LabSettings.baseline``, in the order of ``LabSettings.algorithms``) and the simulated clock.
 
 Concurrency model (DESIGN.md): nothing but the engine thread touches a controller, a path or
 the kinematics. Other threads (viser's callback pool, the display thread, tests) call the
@@ -52,15 +49,14 @@ MESSAGE_CHARS = 300
 
 
 class LabEngine:
-    """Both controllers, the clock and the history, driven by one background thread.
+    """The controllers, the clock and the history, driven by one background thread.
 
     Args:
-        robot: The arm (kinematics, q(t₀)); see :func:`fltve_lab.model.robots.load_robot`.
+        robot: The arm (kinematics, q(t₀)).
         settings: Initial settings; ``settings.robot`` None (the default) means ``robot``.
         path_scale: Size of the paper's path and the circle relative to the paper's.
         clock: Wall clock in seconds (injectable for tests).
-        loader: Loads a robot by name when the user switches (default
-            :func:`fltve_lab.model.robots.load_robot`); each robot is loaded once and kept.
+        loader: Loads a robot by name when the user switches; each robot is loaded once and kept.
     """
 
     def __init__(
@@ -192,15 +188,12 @@ class LabEngine:
         self._wake.set()
 
     def set_target(self, point: np.ndarray) -> np.ndarray | None:
-        """Move the draggable target to ``point`` (scene coordinates, 3 numbers, metres).
+        """Move the draggable target to ``point`` (scene coordinates, 3 numbers, metres); returns the
+        target actually set, in scene coordinates (for the gizmo), or None if ignored (the path is
+        not "target").
 
-        Only the tracked axes are used; a point farther than :data:`~fltve_lab.lab.snapshot.REACH_FRACTION` × reach
-        from the base is pulled back onto that sphere (:func:`~fltve_lab.lab.runtime.clamp_to_reach`). Ignored unless the
-        path is "target". Thread-safe: the target path holds its own lock, so the engine reads
-        it at its next step.
-
-        Returns:
-            The target actually set, in scene coordinates (for the gizmo), or None if ignored.
+        Only the tracked axes are used, pulled back within reach (:func:`~fltve_lab.lab.runtime.clamp_to_reach`).
+        Thread-safe: the target path holds its own lock, so the engine reads it at its next step.
         """
         self.on_request()
         point = np.asarray(point, dtype=float).reshape(-1)
@@ -216,11 +209,8 @@ class LabEngine:
         return run.to_scene(target)
 
     def request_export(self) -> Future:
-        """Ask for the recorded window at full resolution; the engine fulfils it next tick.
-
-        Returns:
-            A future resolving to a :class:`~fltve_lab.lab.snapshot.RecordedRun`.
-        """
+        """Ask for the recorded window at full resolution: a future of a
+        :class:`~fltve_lab.lab.snapshot.RecordedRun`, fulfilled by the engine at its next tick."""
         self.on_request()
         future: Future = Future()
         with self._lock:
@@ -248,11 +238,8 @@ class LabEngine:
             return self._snapshot
 
     def wait_for(self, predicate: Callable[[LabSnapshot], bool], timeout: float = 10.0) -> LabSnapshot:
-        """Block until a published snapshot satisfies ``predicate``.
-
-        Raises:
-            TimeoutError: Not within ``timeout`` seconds (the message shows the last step).
-        """
+        """Block until a published snapshot satisfies ``predicate``; TimeoutError (naming the last
+        step) if none does within ``timeout`` seconds."""
         deadline = _time.monotonic() + timeout
         with self._published:
             while not predicate(self._snapshot):

@@ -58,14 +58,8 @@ def limit_tolerance(half_width: float) -> float:
 
 
 class ArmRun:
-    """Runtime of one controller (touched by the thread that ticks the engine only).
-
-    Args:
-        name: "fltve", "conventional" or "qp".
-        controller: The controller, built by the core from the run's config.
-        q0: q(t₀) (rad).
-        batch: Rows of the fold buffer.
-        period: The path's period (s), for the joint change per cycle; None if it has none.
+    """Runtime of one controller ("fltve", "conventional" or "qp"), built by the core from the
+    run's config; ``batch`` rows of fold buffer; ``period``: the path's (s), None if it has none.
 
     Attributes:
         failure: Why the controller is paused (shown in the page), or None while it steps.
@@ -82,15 +76,15 @@ class ArmRun:
         self.name = name
         self.controller = controller
         self.failure: str | None = None
-        self.cycles = CycleTracker(controller.dt, period, q0)  # joint change per period of the path
-        self.band_loss: BandLoss | None = None  # when this arm first left its band
+        self.cycles = CycleTracker(controller.dt, period, q0)
+        self.band_loss: BandLoss | None = None
         self.q0_sum = float(np.sum(q0))
         self.batch = np.empty((batch, q0.size))
         self.batch_time = np.empty(batch)
         self.batch_count = 0
         self.max_violation = -math.inf
         self.max_drift = 0.0
-        self.task_reference = self.q0_sum  # w·q when the task was set (t₀ or a change)
+        self.task_reference = self.q0_sum
 
     @property
     def alive(self) -> bool:
@@ -210,26 +204,21 @@ def warm_up(configs: dict[str, RunConfig], robot: Robot, q0: np.ndarray, target:
 
 
 class Runtime:
-    """The controllers of one run from q(t₀) and everything they are measured against.
-
-    Build it with :meth:`build`.
+    """The controllers of one run from q(t₀) and everything they are measured against (build it
+    with :meth:`build`).
 
     Attributes:
-        robot, kinematics, q0, robot_view, n: The arm, its kinematics, q(t₀) (rad), its
-            description for the page, its joint count.
+        q0, robot_view, n, configs, fltve, task_view, recorder, dt: q(t₀) (rad), the robot's view
+            for the page, its joint count, each controller's headless config, FLTVE's controller,
+            its layer-4 task as the page shows it, the ring buffers, ι (s).
         axes, scene_base: The tracked scene axes and the end effector at q(t₀) in the scene
             (the untracked axes of l_d(t)).
-        configs: The headless config of each controller.
         arms: The controllers' runtimes, FLTVE first.
-        fltve: FLTVE's controller.
         band, lower, upper: The band and its bounds at the last published time (rad).
-        tolerance: "At the limit" distance (rad).
+        tolerance: "At the limit" distance (rad, :func:`limit_tolerance`).
         path: l_d(t) (a dragged target's is set from other threads: it has its own lock, and
             path, axes, robot_view and :meth:`to_scene` never change for a run).
-        task_view: FLTVE's layer-4 task as the page shows it.
-        recorder: The ring buffers.
         path_curve: The fixed path in the scene, or None for the target.
-        dt: ι (s).
         step: Steps taken since q(t₀).
     """
 
@@ -260,8 +249,6 @@ class Runtime:
         """Build a run from q(t₀): new controllers, path, band and empty history.
 
         Args:
-            settings: The settings to run.
-            robot: The robot they name.
             path_scale: Size of the paths relative to the paper's.
             view: The robot's view if it is the running robot's (not rebuilt, no warm-up), or None.
             clock: Wall clock (s) of the steps' ``deadline`` (:meth:`advance`).
