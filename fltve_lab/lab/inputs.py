@@ -7,7 +7,8 @@ tab), ``{"removed": true}`` (kill Play), or a value no control offers (a dropdow
 is a server path, a 40 MB string, λ = 1e308, NaN), and every other tab would show it.
 
 :class:`ClientInputs` sits in front of viser's handler, where the message arrives and
-before anything is applied (the narrowest place; viser offers no public validation hook):
+before anything is applied (the narrowest place; viser offers no public validation hook), per
+control and per client:
 
 * only ``value`` may come from a client (viser's own client sends nothing else for inputs);
 * the value must be what the control itself offers: a dropdown / button-group option, a
@@ -17,18 +18,11 @@ before anything is applied (the narrowest place; viser offers no public validati
   and its control is set back to the value in force, so no tab keeps showing it;
 * a log line quotes at most :data:`~fltve_lab.lab.text.LOG_EXCERPT` characters of what was sent.
 
-The checks are per control and per client (the refusal goes to the sender), so per-tab
-sessions can reuse them. :meth:`ClientInputs.in_flight` tells the display thread not to
-overwrite a control whose accepted change has not reached its callback yet.
-
-Changes are never lost: viser sets a control's value and only later runs its
-callback in a thread pool, where the display thread may already have written the engine's
-older value back, and where two callbacks of one control may run in either order. So a
-callback never reads ``handle.value``: it gets the last value *accepted here*, in arrival
-order (:meth:`ClientInputs.accepted`), and the display skips a control changed after it read
-the engine's settings (:meth:`ClientInputs.mark`, :func:`show_in_force`). A slider's value is
-applied once it has been still for :data:`SETTLE_S` (``settle=True``): a drag from λ = 10 to
-100 applies 100 on release, not every value on the way.
+Changes are never lost: viser sets a control's value and only later runs its callback in a
+thread pool, where the display thread may already have written the engine's older value back,
+and where two callbacks of one control may run in either order. So a callback never reads
+``handle.value`` but the last value *accepted here*, in arrival order (:func:`on_client_update`),
+and the display skips a control changed after it read the engine's settings (:func:`show_in_force`).
 
 Internals used (viser 1.1.x, checked by :meth:`ClientInputs.install`, which fails loudly):
 ``server._websock_server._incoming_handlers[GuiUpdateMessage]`` holding exactly
@@ -114,14 +108,8 @@ def _range(low: float | None, high: float | None) -> str:
 
 
 def check_value(handle: Any, value: object) -> Any:
-    """Check one client value against the control ``handle`` (a viser GUI input handle).
-
-    Args:
-        handle: The control the message names.
-        value: What the client sent as ``updates["value"]``.
-
-    Returns:
-        The accepted value, of the control's own type (float / int / str / bool / tuple).
+    """Check a client's ``updates["value"]`` against the control ``handle`` it names; returns the
+    accepted value, of the control's own type (float / int / str / bool / tuple).
 
     Raises:
         InputRefused: The value is not one the control offers (message names the control
@@ -172,18 +160,13 @@ def check_value(handle: Any, value: object) -> Any:
 
 
 class ClientInputs:
-    """Validates client GUI updates for one viser server; see the module docstring.
-
-    Args:
-        server: The viser server whose GUI messages are checked. Call :meth:`install` once,
-            right after creating the server, before any client can matter.
-        clock: Monotonic clock in seconds, for :data:`IN_FLIGHT_S` (injectable for tests).
+    """Validates client GUI updates for one viser server (see the module docstring); call
+    :meth:`install` once, right after creating the server, before any client can matter.
 
     Attributes:
         refusals: How many messages were refused, by kind ("field", "value", "unknown",
             "not connected").
-        clock: The clock of :data:`IN_FLIGHT_S` and :data:`SETTLE_S` (seconds; replaceable
-            in tests).
+        clock: Monotonic clock (s) of :data:`IN_FLIGHT_S` and :data:`SETTLE_S` (replaceable in tests).
     """
 
     def __init__(self, server: viser.ViserServer, clock: Callable[[], float] = time.monotonic):

@@ -45,7 +45,6 @@ class RobotView(NamedTuple):
 
     Attributes:
         robot: The robot (its URDF text is rendered; its kinematics belong to the engine thread).
-        name: The robot's name.
         n: Number of joints n.
         joint_names: Joint names in the order of q.
         planar: Whether it is a planar arm in the x–y plane tracking x, y (Σq is then the last
@@ -125,8 +124,7 @@ class ArmView(NamedTuple):
     """The state of one controller at the snapshot's step.
 
     Attributes:
-        name: "fltve" or "conventional".
-        label: Page label with the paper's equation number.
+        name, label: "fltve", "conventional" or "qp", and its page label (:data:`ARM_LABELS`).
         state: z(t_k) (FLTVE: [q; γ; θ]) or q(t_k) (conventional), a copy.
         q: Joint angles q(t_k), radians.
         link_points: Joint origins then end effector, shape (n + 1, 3), metres.
@@ -201,7 +199,7 @@ class History(NamedTuple):
         desired: l_d(t) in the scene, shape (k, 3), metres.
         lower: q⁻(t), shape (k, n), radians.
         upper: q⁺(t), shape (k, n), radians.
-        arms: (FLTVE, conventional) histories.
+        arms: The controllers' histories, FLTVE first.
     """
 
     time: np.ndarray
@@ -218,8 +216,8 @@ class RealTimeStats(NamedTuple):
         ratio: Simulated seconds per (speed × wall second) over the last ~2 s; 1 = real time.
         behind: True when playing and ``ratio`` is below 0.95 (the page says so).
         steps_per_s: Controller steps (of the pair) per wall second over the same window.
-        tick_median_ms: Median wall time of one engine tick's work (apply + steps + publish).
-        tick_p95_ms: 95th percentile of the same.
+        tick_median_ms, tick_p95_ms: Median and 95th percentile of the wall time of one engine
+            tick's work (apply + steps + publish).
         dropped_s: Simulated time skipped since t₀ because the engine could not keep up, s.
     """
 
@@ -238,21 +236,17 @@ class LabSnapshot:
     Attributes:
         version: Increases with every publish.
         epoch: Increases with every restart from q(t₀) (Reset or a restart field).
-        settings: The settings in force.
         step: k, steps of the simulation clock since t₀.
         time: t_k = k ι, seconds.
         target: l_d(t_k) on the tracked axes, metres.
         target_scene: l_d(t_k) in the scene (3-D), metres.
-        lower: q⁻(t_k), radians, shape (n,).
-        upper: q⁺(t_k), radians, shape (n,).
-        arms: (FLTVE, conventional) views.
+        lower, upper: q⁻(t_k), q⁺(t_k), radians, shape (n,).
+        arms: The controllers' views, FLTVE first.
         history: Recent samples, decimated to at most the engine's display point count;
             while playing rebuilt at most every ``HISTORY_PERIOD_S`` (0.2 s), the snapshots
             in between carrying the same object (arms and clock are always current).
         path_curve: The whole desired path in the scene for a fixed path, shape (k, 3); None
             for the draggable target (its history is in ``history.desired``).
-        stats: Real-time figures.
-        robot: The robot in force.
         task: FLTVE's layer-4 task in force.
         target_clamped: Whether the dragged target was pulled back to
             :data:`REACH_FRACTION` × reach from the base.
@@ -287,9 +281,7 @@ class RecordedRun(NamedTuple):
     """What "Download run" writes: the recorded window of every controller and the settings.
 
     Attributes:
-        settings: The settings in force.
         steps: Steps of the simulation clock since t₀.
-        robot_name: The robot's name.
         path_scale: Size of the path relative to the paper's.
         q0: q(t₀), radians.
         arms: Each controller's recorded window (FLTVE first) as the headless
