@@ -3,15 +3,13 @@
 FLTVE (18) keeps q⁻ ≤ q ≤ q⁺ only while tracking l_d(t) and the layer-4 task can both be met
 inside the band: W⁺ν is the minimum-norm solution, and with no exact one it trades the limits
 away. The paper's own path at ±15° with the posture task is such a feasible case; the circle at
-±15° is not. Whenever FLTVE's run margin becomes positive the page says why and what would
-help (:func:`band_exit_advice`), and offers a preset of :data:`PRESETS`.
+±15° is not (:func:`band_exit_advice`).
 
 A band lost after whole periods of a feasible path is another matter: FLTVE's minimum-norm steps
 are not repeatable, so the joints end elsewhere after every period (:mod:`fltve_lab.run.cycles`),
 and on the paper's path the band that held for 80 s is lost after about seven periods (6 minutes
 at speed 1). That is not the limit layers failing but the self-motion wandering; the remedy is
-the home gain c (``FltveController.home_gain``). Each arm records when FLTVE first leaves its
-band (:class:`BandLoss`); :func:`band_loss_notice` says why.
+the home gain c (``FltveController.home_gain``, :func:`band_loss_notice`).
 
 Presets were measured with the core (``fltve-lab run --duration 120``, planar6, ι = 0.01 s,
 h = 0.1; worst margin max(q − q⁺, q⁻ − q) over the run, negative = inside):
@@ -39,14 +37,9 @@ __all__ = ["Preset", "PRESETS", "band_exit_advice", "keep_h_lam", "BandLoss", "b
 
 
 class Preset(NamedTuple):
-    """Settings known to keep FLTVE inside its band on the planar arms.
-
-    Attributes:
-        path: Lab path key.
-        width_deg: Band half-width (°).
-        posture: Layer-4 posture task on.
-        margin_deg: Worst margin measured over 120 s (°, negative = inside).
-    """
+    """Settings known to keep FLTVE inside its band on the planar arms: a lab path, the band's
+    half-width (°), the posture task on or off, and the worst margin measured over 120 s (°,
+    negative = inside)."""
 
     path: str
     width_deg: float

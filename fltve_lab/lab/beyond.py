@@ -108,12 +108,10 @@ def _task_spec(kind: str, k: str, i: str, j: str) -> dict:
 
 
 class BeyondControls:
-    """The folder's controls; built inside the caller's GUI container.
+    """The folder's controls; built inside the caller's GUI container, from the engine's
+    ``settings`` and first ``snapshot`` (robot, task).
 
     Args:
-        server: The viser server.
-        settings: The engine's settings (initial values).
-        snapshot: The first snapshot (robot, task).
         submit: Sends settings changes to the engine (first argument: the client that asked,
             which is told of a refusal, or None); returns False if they were refused.
         on_width: Sets the page's limit-width slider (degrees) when a new robot resets it.

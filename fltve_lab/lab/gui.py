@@ -184,11 +184,10 @@ def _arm_rows(snapshot: LabSnapshot) -> str:
 
 
 class LabGui:
-    """Builds the control panel and keeps its readouts current.
+    """Builds the control panel (on ``server``: the viser server or one tab) and keeps its
+    readouts current.
 
     Args:
-        server: The viser server.
-        engine: The lab engine (callbacks submit settings to it).
         on_baseline: Called with the "show baseline" checkbox's value.
         display_rate: Returns the measured display refresh rate (Hz) for the status line.
         inputs: The client-input checks (as :class:`~fltve_lab.lab.views.LabView`'s).

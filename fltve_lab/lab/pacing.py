@@ -64,15 +64,10 @@ def tick_period(engines: int) -> float:
 
 
 class Pacer:
-    """The step debt, the simulated/wall-time ratio and the tick durations of one engine.
-
-    Touched by the thread that ticks the engine only.
-
-    Args:
-        clock: Wall clock in seconds (injectable for tests).
+    """The step debt, the simulated/wall-time ratio and the tick durations of one engine, on the
+    wall clock ``clock`` (s, injectable for tests); touched by the thread that ticks the engine only.
 
     Attributes:
-        clock: The wall clock.
         playing: Whether the last tick advanced simulated time.
         dropped_s: Simulated seconds skipped since the last restart because the engine could
             not keep up.
@@ -152,13 +147,8 @@ class Pacer:
         return self.playing and self._debt * dt > speed * TICK_S * 1.5
 
     def stats(self, playing: bool, speed: float, alive: bool) -> RealTimeStats:
-        """The page's real-time readout: ratio over the last ~2 s, steps/s, tick percentiles.
-
-        Args:
-            playing: Whether the settings say play.
-            speed: Requested speed (× real time).
-            alive: Whether any controller can still step.
-        """
+        """The page's real-time readout: ratio over the last ~2 s, steps/s, tick percentiles, for the
+        requested ``speed`` (× real time); ``alive``: whether any controller can still step."""
         window = self._rate_window
         ratio, steps_per_s = math.nan, 0.0
         if playing and len(window) >= 2 and window[-1][0] > window[0][0]:

@@ -31,14 +31,8 @@ DISPLAY_POINTS = 600
 
 
 class RingBuffer:
-    """A fixed-capacity FIFO of float rows in one preallocated ``(capacity, width)`` array.
-
-    Appending past the capacity overwrites the oldest row; nothing is ever reallocated.
-
-    Args:
-        capacity: Number of rows kept (the newest ones), > 0.
-        width: Number of floats per row, > 0.
-    """
+    """A FIFO of the newest ``capacity`` rows of ``width`` floats (both > 0) in one preallocated
+    array: appending past the capacity overwrites the oldest row; nothing is ever reallocated."""
 
     def __init__(self, capacity: int, width: int):
         if capacity <= 0 or width <= 0:
@@ -129,11 +123,9 @@ class Recorder:
     Args:
         kinematics: The robot's kinematics (``task_dim`` m, ``link_points``; a
             :class:`~fltve_lab.model.kinematics.PlanarArm`'s batched ``positions``).
-        n: Joints.
         axes: The tracked scene axes of f(q) (m of x, y, z).
         scene_base: The scene point whose untracked axes the desired point keeps (metres).
-        arms: How many controllers are recorded.
-        dt: Sampling gap ι (s).
+        n, arms, dt: Joints, controllers recorded, sampling gap ι (s).
 
     Attributes:
         every: A sample is recorded every this many steps.

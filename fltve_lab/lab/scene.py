@@ -91,7 +91,6 @@ class LabScene:
         copies: Per baseline, the frame that stands its path and target beside FLTVE (side by side).
         desired, target: The desired path l_d(t) (line segments) and the desired point now.
         gizmo, reach: The draggable target and the reach circle (visible for the "target" path).
-        All are drawn anew with another robot or other baselines.
     """
 
     def __init__(self, server, snapshot: LabSnapshot, on_target: Callable[[np.ndarray], np.ndarray | None]):

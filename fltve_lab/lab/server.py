@@ -47,12 +47,7 @@ _IDLE_WAIT_S = 0.2  # when nothing changes the display thread wakes this often, 
 
 
 class PortInUseError(ConfigurationError):
-    """The requested port is taken (viser would silently pick the next one; we refuse).
-
-    Attributes:
-        host: The interface asked for.
-        port: The port asked for.
-    """
+    """The requested ``port`` on ``host`` is taken (viser would silently pick the next one; we refuse)."""
 
     def __init__(self, host: str, port: int):
         self.host = host
@@ -103,18 +98,14 @@ class LabServer:
     submit settings.
 
     Attributes:
-        server: The viser server.
-        sessions: The per-tab sessions.
         engine, scene, gui, plots: The lecture lab's (``shared`` only, once ``ready``).
         lecture: The presenter/viewer rules (``shared`` only).
-        guard: The request policy of :func:`fltve_lab.lab.security.harden`.
-        inputs: The checks every client GUI value passes before viser applies it
-            (:class:`fltve_lab.lab.inputs.ClientInputs`), for the server-wide page and each tab's own.
-        policy: The validated host, port, token and origins (:func:`~fltve_lab.lab.policy.serve_policy`;
-            a bind beyond loopback always has a token, generated if none was given).
+        guard, inputs: The request policy (:func:`fltve_lab.lab.security.harden`) and the checks
+            of every client GUI value, for the server-wide page and each tab's own.
+        policy: The validated host, port, token and origins (:func:`~fltve_lab.lab.policy.serve_policy`).
         url: Where the page is served (with ``?token=`` when a token is required).
-        display_errors: Frames the display thread skipped after an exception (it carries on).
-        last_display_error: The last such exception, or None.
+        display_errors, last_display_error: Frames the display thread skipped after an
+            exception (it carries on), and the last such exception.
         ready: Set once the controllers are compiled and the lab can open sessions (or
             preparing failed).
         startup_error: Why preparing failed (shown in the page), or None.

@@ -161,7 +161,6 @@ class LabView:
 
     Args:
         target: A tab (:class:`viser.ClientHandle`) or the server (every tab).
-        engine: The lab's engine (callbacks submit settings to it).
         display_hz: The display rate the status line compares with.
         extra: Called inside the panel after the controls are built (e.g. the lecture-mode
             lines), with the target's GUI API.
@@ -171,7 +170,6 @@ class LabView:
         clock: Monotonic wall clock in seconds (the slow layer's period; injectable for tests).
 
     Attributes:
-        scene, gui, plots: The parts of the page.
         version: Version of the last snapshot pushed (-1: none yet).
         frames: Wall times of the last pushed frames (the status line's "display Hz").
         errors: Frames that raised while being pushed (the display carries on).
