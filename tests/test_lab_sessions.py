@@ -291,6 +291,21 @@ def test_a_malformed_cookie_from_another_app_does_not_hide_the_presenter():
     assert [lecture.is_presenter(client_id) for client_id in connections] == [True, True, False]
 
 
+
+def test_a_presenter_token_with_raw_non_ascii_bytes_is_refused_not_a_server_error():
+    """websockets keeps a request's raw non-ASCII bytes as surrogates: the presenter token is
+    compared as bytes like the access token (a plain encode() raised, an HTTP 500)."""
+    from types import SimpleNamespace
+
+    from fltve_lab.lab.lecture import Lecture
+
+    lecture = Lecture(SimpleNamespace(get_port=lambda: 8123), None, "lecturer-token-1", {}, local_presenter=False,
+                      gate=False)
+    refused = lecture.presenter_response("presenter=lecturer-\udcfftoken")
+    assert refused.status_code == 303 and refused.headers["Location"] == "/" and "Set-Cookie" not in refused.headers
+    accepted = lecture.presenter_response("presenter=lecturer-token-1")
+    assert accepted.headers["Set-Cookie"].startswith("fltve_lab_presenter_8123=lecturer-token-1;")
+
 def test_a_broken_session_never_affects_another(planar6):
     lab = make_lab(planar6)
     try:

@@ -84,17 +84,15 @@ def side_spacing(points: np.ndarray, reach: float, planar: bool) -> float:
 
 def side_direction(reach_points: np.ndarray, spacing: float, arm_reach: float, planar: bool, arm_count: int,
                    aspect: float | None) -> np.ndarray:
-    """Beside (+x) or, in a tall narrow view, below (−y, planar arms): whichever lets the
-    camera come closer, i.e. shows the arms larger. A 1024 × 768 window leaves a view of
-    336 × 768 px between the panels, where two arms next to each other would be tiny.
+    """Beside (+x) or, in a tall narrow view (where two arms next to each other would be tiny),
+    below (−y, planar arms): whichever lets the camera come closer, i.e. shows the arms larger.
 
     Args:
         reach_points: One arm's work area (k × 3, m): the arm at q(t₀) and its path.
         spacing: The sideways distance between two arms (m, :func:`side_spacing`).
         arm_reach: The arm's reach (m).
-        planar: Whether the arm lies in the x–y plane.
-        arm_count: How many arms are shown.
-        aspect: The tab's canvas width/height (None: not known yet).
+        planar, arm_count, aspect: Whether the arm lies in the x–y plane, how many arms are
+            shown, the tab's canvas width/height (None: not known yet).
     """
     across = np.array([spacing, 0.0, 0.0])
     if not planar or arm_count < 2:

@@ -21,7 +21,6 @@ handler lists (``_websock_server._incoming_handlers``) and the GUI's input handl
 
 from __future__ import annotations
 
-import hmac
 import inspect
 import logging
 import threading
@@ -34,7 +33,7 @@ from viser import _messages
 from websockets.http11 import Response
 
 from fltve_lab.errors import FltveError
-from fltve_lab.lab.policy import as_bytes, cookie_values, host_port, is_loopback, redirect, strict_cookie
+from fltve_lab.lab.policy import cookie_values, holds_token, host_port, is_loopback, redirect, strict_cookie
 from fltve_lab.lab.security import HardeningError
 from fltve_lab.lab.sessions import SESSION_PREFIX, SessionManager
 
@@ -178,7 +177,7 @@ class Lecture:
         # The access token's tolerant cookie reader: one malformed cookie of another local app
         # must not hide the presenter's.
         values = cookie_values(headers.get_all("Cookie"), presenter_cookie_name(self._server.get_port()))
-        return any(hmac.compare_digest(as_bytes(value), self._token.encode()) for value in values)
+        return holds_token(values, self._token)
 
     def presenter_response(self, query: str) -> Response | None:
         """For ``GET /?presenter=TOKEN``: a redirect to ``/`` that sets the presenter cookie
@@ -186,7 +185,7 @@ class Lecture:
         values = parse_qs(query).get(PRESENTER_PARAM)
         if not values:
             return None
-        if self._token is None or not hmac.compare_digest(values[0].encode(), self._token.encode()):
+        if self._token is None or not holds_token(values[:1], self._token):
             return redirect("/")
         return redirect("/", Set_Cookie=strict_cookie(presenter_cookie_name(self._server.get_port()), self._token))
 
@@ -248,7 +247,7 @@ class Lecture:
             self._told.discard(client.client_id)
 
 
-VIEW_ONLY_LABELS = ("Download run (CSV)", "Joints shown", "Baseline arms", "Show baseline (19)", "Show baseline(s)", "Take a copy")
+VIEW_ONLY_LABELS = ("Download run (CSV)", "Joints shown", "Baseline arms", "Show baseline(s)", "Take a copy")
 """A viewer's controls that change only its own page (or read), left enabled."""
 
 

@@ -32,7 +32,7 @@ from fltve_lab.errors import ConfigurationError
 __all__ = ["RequestPolicy", "Refusal", "ServePolicy", "serve_policy", "FORBIDDEN_PAGE_PARAMS", "TOKEN_PARAM",
            "TOKEN_PATTERN", "make_token", "is_loopback", "host_port", "normalize_origin", "page_url",
            "token_cookie_name", "cookie_values", "strict_cookie", "response", "redirect", "own_websocket_param",
-           "is_upgrade", "query_tokens", "as_bytes"]
+           "is_upgrade", "query_tokens", "holds_token"]
 
 TOKEN_PARAM = "token"
 """Query parameter that carries the access token (page and websocket URLs)."""
@@ -266,15 +266,8 @@ class RequestPolicy:
 
     def _has_token(self, path: str, headers: Headers) -> bool:
         assert self.token is not None
-        expected = self.token.encode()
-        for candidate in query_tokens(path) + self._cookie_tokens(headers):
-            # Constant-time: the comparison must not leak how many leading characters match.
-            if hmac.compare_digest(as_bytes(candidate), expected):
-                return True
-        return False
-
-    def _cookie_tokens(self, headers: Headers) -> list[str]:
-        return cookie_values(headers.get_all("Cookie"), token_cookie_name(self.port))
+        cookies = cookie_values(headers.get_all("Cookie"), token_cookie_name(self.port))
+        return holds_token(query_tokens(path) + cookies, self.token)
 
     def content_security_policy(self, request: Request) -> str:
         """The page may connect to its own origin only (and the allowed proxy origins).
@@ -323,10 +316,12 @@ def query_tokens(path: str) -> list[str]:
     return parse_qs(urlsplit(path).query, keep_blank_values=True).get(TOKEN_PARAM, [])
 
 
-def as_bytes(text: str) -> bytes:
-    """``text`` as bytes for a constant-time comparison; websockets keeps a request's
+def holds_token(candidates: Sequence[str], token: str) -> bool:
+    """Whether one of ``candidates`` (from a request) is ``token``, compared in constant time: the
+    comparison must not leak how many leading characters match. websockets keeps a request's
     non-ASCII bytes as surrogates, which plain ``encode()`` would refuse (an HTTP 500)."""
-    return text.encode("utf-8", "surrogateescape")
+    expected = token.encode()
+    return any(hmac.compare_digest(value.encode("utf-8", "surrogateescape"), expected) for value in candidates)
 
 
 def cookie_values(headers: Sequence[str], name: str) -> list[str]:

@@ -157,9 +157,8 @@ class Recorder:
         batched f(q) for a planar arm instead of one kinematics call per arm and sample).
 
         Args:
-            t: Simulated time (s).
-            target: l_d(t) on the tracked axes.
-            lower, upper: The band q⁻(t), q⁺(t) (rad).
+            t, target, lower, upper: Simulated time (s), l_d(t) on the tracked axes, the band
+                q⁻(t), q⁺(t) (rad).
             states: Each controller's state (q, or FLTVE's z = [q; γ; θ]), in ring order.
             weights: w of the task quantity w·q (in force now: kept per sample).
         """

@@ -1,11 +1,11 @@
 """The 3-D scene: the arms from the robot's URDF, the desired path, traces, target, limit marks.
 
 The FLTVE arm is drawn in FLTVE's blue (a URDF's own orange links and red tip clashed with the
-orange/red limit spheres); each baseline is the same URDF as a translucent ghost overlaid on it,
-purple for the conventional (19), cyan for QP IK: one colour per algorithm, as in the charts (all
-start at q(t₀) and track the same l_d(t), so the difference is what the eye should catch). Joints at a limit get an orange sphere, joints beyond
-it a red one. Everything is drawn from a published :class:`~fltve_lab.lab.snapshot.LabSnapshot`;
-the scene never asks the engine anything.
+orange/red limit spheres); each baseline is the same URDF as a translucent ghost, purple for the
+conventional (19), cyan for QP IK: one colour per algorithm, as in the charts (all start at q(t₀)
+and track the same l_d(t), so the difference is what the eye should catch). Joints at a limit get
+an orange sphere, joints beyond it a red one. Everything is drawn from a published
+:class:`~fltve_lab.lab.snapshot.LabSnapshot`; the scene never asks the engine anything.
 """
 
 from __future__ import annotations
@@ -67,9 +67,9 @@ class LabScene:
     robot dropdown) or other arms (the baseline control) removes the arms and draws the URDF
     once per arm, with a new camera for a new robot.
 
-    Side by side (:data:`~fltve_lab.lab.layout.LAYOUTS`), each baseline arm stands :func:`~fltve_lab.lab.layout.side_spacing` further along
-    +x with its own copy of the desired path and target, and its trace and limit marks move
-    with it; a label over each arm names its controller. The camera frames every arm for the
+    Side by side (:data:`~fltve_lab.lab.layout.LAYOUTS`), each baseline arm stands one
+    :func:`~fltve_lab.lab.layout.side_spacing` further (beside or below) with its own copy of the
+    desired path and target, and its trace and limit marks move with it; a label names each arm. The camera frames every arm for the
     tab's own canvas (its aspect as the tab reports it), and is framed again when the canvas
     changes shape while the user has not moved the camera.
 
@@ -382,13 +382,9 @@ class LabScene:
 
     def update(self, snapshot: LabSnapshot, traces: bool = True) -> None:
         """Redraw from ``snapshot`` (call inside ``server.atomic()``); a new robot is drawn anew.
-
-        Args:
-            snapshot: What to draw.
-            traces: Also redraw the end-effector traces and a dragged target's path (False:
-                only the arms, limit marks and target; the traces then follow at the slower
-                rate of the charts, :data:`~fltve_lab.lab.views.SLOW_PERIOD_S`).
-        """
+        ``traces``: also redraw the end-effector traces and a dragged target's path (False: only
+        the arms, limit marks and target; the traces follow at the charts' slower rate,
+        :data:`~fltve_lab.lab.views.SLOW_PERIOD_S`)."""
         if snapshot.robot.robot is not self._robot or tuple(arm.name for arm in snapshot.arms) != self._names:
             self._build_robot(snapshot)
         target_mode = snapshot.settings.path == TARGET_PATH

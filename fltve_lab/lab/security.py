@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import asyncio
 import gc
-import hmac
 import http
 import logging
 import threading
@@ -49,7 +48,7 @@ from websockets.http11 import Request, Response
 
 from fltve_lab.errors import FltveError
 from fltve_lab.lab.policy import (
-    Refusal, RequestPolicy, as_bytes, is_loopback, is_upgrade, query_tokens, strict_cookie, token_cookie_name,
+    Refusal, RequestPolicy, holds_token, is_loopback, is_upgrade, query_tokens, strict_cookie, token_cookie_name,
 )
 from fltve_lab.lab.text import shorten
 
@@ -161,7 +160,7 @@ class Guard(RequestPolicy):
             if self.token is not None:
                 # Gated content must not be kept by shared caches or the browser's disk cache.
                 response.headers["Cache-Control"] = "no-store"
-                if any(hmac.compare_digest(as_bytes(t), self.token.encode()) for t in query_tokens(request.path)):
+                if holds_token(query_tokens(request.path), self.token):
                     # The client opens its websocket without the page's query string; the
                     # cookie carries the token there. Strict: never sent from another site.
                     response.headers["Set-Cookie"] = strict_cookie(token_cookie_name(self.port), self.token)

@@ -43,8 +43,6 @@ PREPARING_NOTICE = (
 )
 """What the page shows while the engine is being built in the background."""
 
-_IDLE_WAIT_S = 0.2  # when nothing changes the display thread wakes this often, no more
-
 
 class PortInUseError(ConfigurationError):
     """The requested ``port`` on ``host`` is taken (viser would silently pick the next one; we refuse)."""
