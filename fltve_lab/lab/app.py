@@ -1,10 +1,5 @@
-"""`fltve-lab serve`: the viser page that shows FLTVE (18) and the conventional (19) live.
-
-:func:`serve` checks the network settings, loads the robot, starts a
-:class:`~fltve_lab.lab.server.LabServer` (its cold start: :mod:`fltve_lab.lab.server`) and prints
-its URL. By default every tab gets a lab session of its own; ``shared`` is lecture mode (one
-lab, a presenter drives, the others follow).
-"""
+"""`fltve-lab serve` (:func:`serve`): the viser page that shows FLTVE (18) and its baselines live,
+a :class:`~fltve_lab.lab.server.LabServer` (its docstring explains the cold start)."""
 
 from __future__ import annotations
 
@@ -51,7 +46,7 @@ def serve(
     idle_s: float = IDLE_S,
     draw: str = "tab",
 ) -> LabServer:
-    """Serve the lab and print its URL.
+    """Check the network settings, load the robot, serve the lab and print its URL.
 
     Args:
         robot: Robot name or URDF path (as ``fltve-lab run --robot``), or a loaded robot.

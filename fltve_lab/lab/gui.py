@@ -356,7 +356,6 @@ class LabGui:
         """Rewrite status, alerts and readouts from ``snapshot`` (display thread only).
 
         Args:
-            snapshot: What to show.
             full: False: the status line only (a display frame between two refreshes of the
                 panel, see :data:`~fltve_lab.lab.views.SLOW_PERIOD_S`); True: also alerts,
                 readouts, h line and the controls following the engine.

@@ -1,10 +1,5 @@
-"""The running lab: the viser server, the sessions (or the lecture lab), their engines, the display.
-
-Cold start: with ``background=True`` (what ``fltve-lab serve`` uses) the page is served at once
-and says "preparing the controllers …" while a preparing thread builds the engine, whose first
-build compiles the numba kernels (5–30 s with an empty cache, a warm start under a second); the
-controls, Play included, appear when it is done (``LabServer.ready``). Its threads: :class:`LabServer`.
-"""
+"""The running lab (:class:`LabServer`): the viser server, the sessions (or the lecture lab), their
+engines, the display."""
 
 from __future__ import annotations
 
@@ -78,9 +73,8 @@ def _url(host: str, port: int, token: str | None) -> str:
 
 
 class LabServer:
-    """A running lab: the viser server, the sessions (or the lecture lab), their engines, the display.
-
-    Build it with :func:`fltve_lab.lab.app.serve`. Attributes are for tests and embedding; ``stop`` ends all.
+    """A running lab; build it with :func:`fltve_lab.lab.app.serve`. Attributes are for tests and
+    embedding; ``stop`` ends all.
 
     By default every tab has a session of its own (:mod:`fltve_lab.lab.sessions`): its own
     engine, scene, panel and charts, drawn with viser's per-client APIs. With ``shared`` the
@@ -94,6 +88,11 @@ class LabServer:
     each whatever ι is, and gives way when an engine falls behind (the simulation has priority
     over the page); viser's own threads run the web server and the GUI callbacks, which only
     submit settings.
+
+    Cold start: with ``background=True`` (what ``fltve-lab serve`` uses) the page is served at once
+    and says "preparing the controllers …" while a preparing thread builds the engine, whose first
+    build compiles the numba kernels (5–30 s with an empty cache, a warm start under a second); the
+    controls, Play included, appear when it is done (:attr:`ready`).
 
     Attributes:
         engine, scene, gui, plots: The lecture lab's (``shared`` only, once ``ready``).

@@ -145,7 +145,6 @@ class LabSession:
 
     Attributes:
         session_id: The id in the tab's URL (None for the shared lecture lab).
-        engine: The session's engine.
         views: Client id → the view built for that tab.
         last_input: When a tab last sent input (manager clock), for the idle timeout.
         detached_at: When the last tab left (manager clock), or None while a tab shows it.
