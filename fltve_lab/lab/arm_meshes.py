@@ -48,7 +48,6 @@ def series_style(name: str, width: float, alpha: float = 1.0, show: bool = True)
     return style
 
 GHOST_OPACITY = 0.4
-"""Opacity of a baseline's translucent ghost."""
 
 _MODELS: dict[int, tuple[Robot, yourdfpy.URDF]] = {}
 _MODELS_LOCK = threading.Lock()

@@ -23,8 +23,7 @@ from fltve_lab.model.robots import example_robot_data_root
 __all__ = ["BeyondControls", "TASK_LABELS", "LIMIT_LABELS", "FORMULA_LABELS", "NOISE_INPUTS", "lab_robot_choices",
            "task_line", "formula_line"]
 
-BUILTIN_ROBOTS = ("planar6", "planar3", "planar12", "arm7")
-"""Robots shipped with the package."""
+BUILTIN_ROBOTS = ("planar6", "planar3", "planar12", "arm7")  # shipped with the package
 
 ERD_ROBOTS = ("panda", "ur3", "ur5", "ur10", "kinova", "xarm7", "z1")
 """example-robot-data arms offered when that package is installed: each tracks the paper's

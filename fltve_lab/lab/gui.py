@@ -32,7 +32,6 @@ __all__ = ["LabGui", "PATH_LABELS", "BASELINE_LABELS", "LAM_RANGE", "WIDTH_RANGE
 
 PATH_LABELS = {"paper": "paper's path (as printed)", "circle": "circle (r = 0.5 m)",
                "curve3d": "3-D curve (spatial arms)", TARGET_PATH: "drag target (gizmo)"}
-"""Page labels of the lab paths."""
 
 BASELINE_LABELS = {"conventional": "conventional (19)", "qp": "QP IK (pink)", "both": "both: (19) and QP IK"}
 """Page labels of :data:`fltve_lab.lab.settings.BASELINES` (same keys, tested)."""

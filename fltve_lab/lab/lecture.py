@@ -40,8 +40,7 @@ from fltve_lab.lab.sessions import SESSION_PREFIX, SessionManager
 __all__ = ["Lecture", "ReadOnly", "ReadOnlyEngine", "VIEWER_NOTE", "PRESENTER_PARAM", "presenter_cookie_name",
            "disable_inputs"]
 
-PRESENTER_PARAM = "presenter"
-"""Query parameter of the presenter URL."""
+PRESENTER_PARAM = "presenter"  # the presenter URL's query parameter
 
 PRESENTER_NOTE = "**Presenting**: every other tab follows this lab."
 

@@ -36,8 +36,7 @@ __all__ = ["LabPlots", "SlackPlots", "StripChart", "window_step", "x_window", "a
 TICK_FONT = "13px system-ui, sans-serif"
 """Tick labels (uPlot's default is 10–11 px, unreadable from the back of a room)."""
 
-LABEL_FONT = "600 14px system-ui, sans-serif"
-"""Axis titles."""
+LABEL_FONT = "600 14px system-ui, sans-serif"  # axis titles
 
 
 def axis(label: str, size: int, label_size: int = 20) -> dict:
@@ -350,11 +349,10 @@ class LabPlots:
     def update(self, snapshot: LabSnapshot) -> None:
         """Push the snapshot's history to the charts (call inside ``server.atomic()``)."""
         self._last = snapshot
+        names, self._names = self._names, tuple(view.name for view in snapshot.arms)
         if snapshot.robot.robot is not self._robot:
-            self._names = tuple(view.name for view in snapshot.arms)
             self._switch_robot(snapshot)
-        elif tuple(view.name for view in snapshot.arms) != self._names:  # another baseline
-            self._names = tuple(view.name for view in snapshot.arms)
+        elif self._names != names:  # another baseline
             self._restyle()
         with self._lock:
             wanted = self._wanted

@@ -40,16 +40,15 @@ LEGEND = (
     "orange sphere = joint within 1° of a limit, red = beyond it. A dragged target stays within "
     f"{REACH_FRACTION:g} × the arm's reach of its base (faint green circle).</small>"
 )
-"""What the scene's colours mean (shown in the page)."""
 
 TRACE_SECONDS = 30.0
 """Only the last this many simulated seconds of the end-effector traces are drawn."""
 
 
-def _set_initial_camera(server: viser.ViserServer, fov: float, position, look_at, up) -> None:
+def _set_initial_camera(server: viser.ViserServer, position, look_at, up) -> None:
     """The camera every new tab starts with."""
     camera = server.initial_camera
-    camera.fov = fov
+    camera.fov = math.radians(FOV_DEG)
     camera.look_at = tuple(look_at)
     camera.position = tuple(position)
     camera.up = tuple(up)
@@ -240,22 +239,22 @@ class LabScene:
 
     # ------------------------------------------------------------------ camera
 
-    def _framed_points(self) -> np.ndarray:
-        """The work areas of every arm shown, where they stand (the camera frames them all)."""
+    def _pose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, look_at, up) that frames the work areas of every arm shown, where they stand."""
         offsets = self._offsets(self._layout) if self._show_baseline else self._offsets(None)[:1]
-        return np.vstack([self._reach_points + offset for offset in offsets])
+        points = np.vstack([self._reach_points + offset for offset in offsets])
+        return camera_pose(points, self._planar, math.radians(FOV_DEG), self._aspect)
 
     def set_camera(self, move_clients: bool = False) -> None:
         """Frame every arm and its path for new tabs and for "reset view" (and, after a robot
         switch, for the tabs already open)."""
-        fov = math.radians(FOV_DEG)
-        position, look_at, up = camera_pose(self._framed_points(), self._planar, fov, self._aspect)
+        position, look_at, up = self._pose()
         if isinstance(self._server, viser.ClientHandle):  # one tab's own scene: its camera only
             clients = [self._server]
             self._framed = (position, self._aspect)
             self._placed.append(position)
         else:
-            _set_initial_camera(self._server, fov, position, look_at, up)
+            _set_initial_camera(self._server, position, look_at, up)
             clients = list(self._server.get_clients().values()) if move_clients else []
         for client in clients:
             with client.atomic():
@@ -312,10 +311,8 @@ class LabScene:
 
     def frame_initial_camera(self) -> None:
         """Frame this robot for every new tab (the server's initial camera)."""
-        fov = math.radians(FOV_DEG)
-        position, look_at, up = camera_pose(self._framed_points(), self._planar, fov, self._aspect)
         server = self._server._viser_server if isinstance(self._server, viser.ClientHandle) else self._server
-        _set_initial_camera(server, fov, position, look_at, up)
+        _set_initial_camera(server, *self._pose())
 
     # ------------------------------------------------------------------ page state
 

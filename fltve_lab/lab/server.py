@@ -36,7 +36,6 @@ PREPARING_NOTICE = (
     "The first start after installing compiles them (about 10 s); later starts load them from the "
     "cache. The controls and Play appear here when they are ready."
 )
-"""What the page shows while the engine is being built in the background."""
 
 
 class PortInUseError(ConfigurationError):
