@@ -85,9 +85,7 @@ class TaskView(NamedTuple):
 
     Attributes:
         name: Preset, "posture", "lock:K", "couple:I,J" or "none".
-        A: A(t), shape (j, n) (j = 0 for "none").
-        B: B(t), shape (j, n).
-        d: d(t), shape (j,).
+        A, B, d: A(t) and B(t), shape (j, n) (j = 0 for "none"), and d(t), shape (j,).
         weights: w with w·q the plotted quantity: A's first row, or 1 (Σq) when there is none.
         quantity: Its name, "Σq", "q3", "q2 − q4".
         since: Simulated time (s) from which its drift is counted: 0 after a restart, the
@@ -131,16 +129,16 @@ class ArmView(NamedTuple):
         position: f(q(t_k)) on the tracked axes, metres.
         error: ‖f(q(t_k)) − l_d(t_k)‖, metres.
         margin: max_i max(q_i − q⁺_i, q⁻_i − q_i) now, radians; > 0 means outside the band.
-        margin_upper: q⁺(t_k) − q(t_k) per joint, radians (< 0: above the upper limit).
-        margin_lower: q(t_k) − q⁻(t_k) per joint, radians (< 0: below the lower limit).
-        slack_upper: γ(t_k) (FLTVE; γ² → q⁺ − q), or None for the conventional controller.
-        slack_lower: θ(t_k) (FLTVE; θ² → q − q⁻), or None.
+        margin_upper, margin_lower: q⁺(t_k) − q(t_k) and q(t_k) − q⁻(t_k) per joint, radians
+            (< 0: beyond that limit).
+        slack_upper, slack_lower: FLTVE's γ(t_k) and θ(t_k) (γ² → q⁺ − q, θ² → q − q⁻), or None
+            for a controller without slacks.
         drift: |w·q(t_k) − w·q_ref| now, radians, for the task's quantity w·q (Σq, q_k,
             q_i − q_j; see :class:`TaskView`); q_ref is q at t₀ or at the last task change.
         max_violation: The run's max of ``margin`` over every step so far (``compute_metrics``).
         max_drift: The max of ``drift`` over every step since t₀ or the last task change.
-        at_limit: Per joint, within the marker tolerance of a limit or beyond, shape (n,).
-        beyond: Per joint, outside the band, shape (n,).
+        at_limit, beyond: Per joint, shape (n,): within the marker tolerance of a limit or beyond
+            it; outside the band.
         steps: Steps this controller has taken since t₀.
         failure: None, or why this controller is paused (it keeps its last good state).
         cycles: Completed periods of the path and ‖q(t_c) − q(t_c − P)‖_∞ over the last one
@@ -197,8 +195,7 @@ class History(NamedTuple):
     Attributes:
         time: Sample times t, shape (k,), seconds.
         desired: l_d(t) in the scene, shape (k, 3), metres.
-        lower: q⁻(t), shape (k, n), radians.
-        upper: q⁺(t), shape (k, n), radians.
+        lower, upper: q⁻(t), q⁺(t), shape (k, n), radians.
         arms: The controllers' histories, FLTVE first.
     """
 
