@@ -40,7 +40,6 @@ TOKEN_PARAM = "token"
 TOKEN_PATTERN = re.compile(r"[A-Za-z0-9._~-]{8,256}")
 """What an access token may look like (:func:`make_token` gives one)."""
 
-
 FORBIDDEN_PAGE_PARAMS = ("websocket", "playbackPath")
 """Query parameters the viser client obeys to connect elsewhere (``App.tsx``); a page request
 carrying one is refused (400) so a hostile link cannot point the lab's page at its server."""

@@ -43,7 +43,6 @@ from fltve_lab.run.simulate import sample_bounds
 
 __all__ = ["Runtime", "ArmRun", "run_config", "clamp_to_reach", "MAX_BATCH", "limit_tolerance"]
 
-
 MAX_BATCH = 4096
 """Rows of the per-arm fold buffer (steps between two margin / drift folds)."""
 

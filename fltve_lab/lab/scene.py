@@ -31,7 +31,6 @@ from fltve_lab.model.robots import Robot
 
 __all__ = ["LabScene", "LEGEND"]
 
-
 LEGEND = (
     "<small>**Scene**: solid blue arm = FLTVE; purple ghost = conventional (19); cyan ghost = QP IK "
     "(pink), as the **Baseline** control chooses, each standing beside FLTVE with its own copy of the path "
