@@ -58,7 +58,7 @@ def limit_tolerance(half_width: float) -> float:
 
 class ArmRun:
     """Runtime of one controller ("fltve", "conventional" or "qp"), built by the core from the
-    run's config; ``batch`` rows of fold buffer; ``period``: the path's (s), None if it has none.
+    run's config; ``batch``: rows of the fold buffer; ``period``: the path's (s), or None.
 
     Attributes:
         failure: Why the controller is paused (shown in the page), or None while it steps.
