@@ -20,19 +20,10 @@ from fltve_lab.lab.settings import LabSettings, default_width_deg
 from fltve_lab.lab.snapshot import LabSnapshot, TaskView
 from fltve_lab.model.robots import example_robot_data_root
 
-__all__ = [
-    "BeyondControls",
-    "TASK_LABELS",
-    "LIMIT_LABELS",
-    "FORMULA_LABELS",
-    "NOISE_INPUTS",
-    "lab_robot_choices",
-    "task_line",
-    "formula_line",
-]
+__all__ = ["BeyondControls", "TASK_LABELS", "LIMIT_LABELS", "FORMULA_LABELS", "NOISE_INPUTS", "lab_robot_choices",
+           "task_line", "formula_line"]
 
-BUILTIN_ROBOTS = ("planar6", "planar3", "planar12", "arm7")
-"""Robots shipped with the package."""
+BUILTIN_ROBOTS = ("planar6", "planar3", "planar12", "arm7")  # shipped with the package
 
 ERD_ROBOTS = ("panda", "ur3", "ur5", "ur10", "kinova", "xarm7", "z1")
 """example-robot-data arms offered when that package is installed: each tracks the paper's
@@ -116,12 +107,10 @@ def _task_spec(kind: str, k: str, i: str, j: str) -> dict:
 
 
 class BeyondControls:
-    """The folder's controls; built inside the caller's GUI container.
+    """The folder's controls; built inside the caller's GUI container, from the engine's
+    ``settings`` and first ``snapshot`` (robot, task).
 
     Args:
-        server: The viser server.
-        settings: The engine's settings (initial values).
-        snapshot: The first snapshot (robot, task).
         submit: Sends settings changes to the engine (first argument: the client that asked,
             which is told of a refusal, or None); returns False if they were refused.
         on_width: Sets the page's limit-width slider (degrees) when a new robot resets it.

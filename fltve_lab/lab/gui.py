@@ -20,20 +20,18 @@ from fltve_lab.formulas import CONVENTIONAL, EDGE_MARGIN, EULER, FORMULAS
 from fltve_lab.lab.advice import PRESETS, band_exit_advice, keep_h_lam
 from fltve_lab.lab.beyond import FORMULA_LABELS, BeyondControls
 from fltve_lab.lab.engine import LabEngine
-from fltve_lab.lab.export import EXPORT_NAME, export_zip
 from fltve_lab.lab.inputs import ClientInputs, assign, on_client_update, show_in_force
 from fltve_lab.lab.layout import LAYOUTS, SIDE_BY_SIDE
 from fltve_lab.lab.scene import LEGEND
 from fltve_lab.lab.security import HardeningError
 from fltve_lab.lab.settings import DT_CHOICES, HOME_GAIN_MAX, TARGET_PATH, LabSettings
-from fltve_lab.lab.snapshot import ARM_LABELS, REACH_FRACTION, LabSnapshot
+from fltve_lab.lab.snapshot import ARM_LABELS, EXPORT_NAME, REACH_FRACTION, LabSnapshot, export_zip
 
 __all__ = ["LabGui", "PATH_LABELS", "BASELINE_LABELS", "LAM_RANGE", "WIDTH_RANGE_DEG", "SPEED_RANGE", "HOME_GAIN_RANGE",
            "h_status", "arm_state"]
 
 PATH_LABELS = {"paper": "paper's path (as printed)", "circle": "circle (r = 0.5 m)",
                "curve3d": "3-D curve (spatial arms)", TARGET_PATH: "drag target (gizmo)"}
-"""Page labels of the lab paths."""
 
 BASELINE_LABELS = {"conventional": "conventional (19)", "qp": "QP IK (pink)", "both": "both: (19) and QP IK"}
 """Page labels of :data:`fltve_lab.lab.settings.BASELINES` (same keys, tested)."""
@@ -185,11 +183,10 @@ def _arm_rows(snapshot: LabSnapshot) -> str:
 
 
 class LabGui:
-    """Builds the control panel and keeps its readouts current.
+    """Builds the control panel (on ``server``: the viser server or one tab) and keeps its
+    readouts current.
 
     Args:
-        server: The viser server.
-        engine: The lab engine (callbacks submit settings to it).
         on_baseline: Called with the "show baseline" checkbox's value.
         display_rate: Returns the measured display refresh rate (Hz) for the status line.
         inputs: The client-input checks (as :class:`~fltve_lab.lab.views.LabView`'s).
@@ -358,7 +355,6 @@ class LabGui:
         """Rewrite status, alerts and readouts from ``snapshot`` (display thread only).
 
         Args:
-            snapshot: What to show.
             full: False: the status line only (a display frame between two refreshes of the
                 panel, see :data:`~fltve_lab.lab.views.SLOW_PERIOD_S`); True: also alerts,
                 readouts, h line and the controls following the engine.

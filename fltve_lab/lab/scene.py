@@ -1,11 +1,11 @@
 """The 3-D scene: the arms from the robot's URDF, the desired path, traces, target, limit marks.
 
 The FLTVE arm is drawn in FLTVE's blue (a URDF's own orange links and red tip clashed with the
-orange/red limit spheres); each baseline is the same URDF as a translucent ghost overlaid on it,
-purple for the conventional (19), cyan for QP IK: one colour per algorithm, as in the charts (all
-start at q(t₀) and track the same l_d(t), so the difference is what the eye should catch). Joints at a limit get an orange sphere, joints beyond
-it a red one. Everything is drawn from a published :class:`~fltve_lab.lab.snapshot.LabSnapshot`;
-the scene never asks the engine anything.
+orange/red limit spheres); each baseline is the same URDF as a translucent ghost, purple for the
+conventional (19), cyan for QP IK: one colour per algorithm, as in the charts (all start at q(t₀)
+and track the same l_d(t), so the difference is what the eye should catch). Joints at a limit get
+an orange sphere, joints beyond it a red one. Everything is drawn from a published
+:class:`~fltve_lab.lab.snapshot.LabSnapshot`; the scene never asks the engine anything.
 """
 
 from __future__ import annotations
@@ -19,8 +19,10 @@ import viser
 
 from fltve_lab.errors import ConfigurationError
 from fltve_lab.lab.arm_meshes import COLORS, UrdfArm, arm_scale
-from fltve_lab.lab.layout import FOV_DEG, LAYOUTS, SIDE_BY_SIDE, camera_pose, side_direction, side_spacing
-from fltve_lab.lab.region import band_region, drag_warning_text, reach_circle, region_usable
+from fltve_lab.lab.layout import (
+    FOV_DEG, LAYOUTS, SIDE_BY_SIDE, band_region, camera_pose, drag_warning_text, reach_circle, region_usable,
+    side_direction, side_spacing,
+)
 from fltve_lab.lab.settings import TARGET_PATH
 from fltve_lab.lab.snapshot import ARM_LABELS, REACH_FRACTION, LabSnapshot
 from fltve_lab.model.kinematics import parse_axes
@@ -28,7 +30,6 @@ from fltve_lab.model.limits import BandWorkspace
 from fltve_lab.model.robots import Robot
 
 __all__ = ["LabScene", "LEGEND"]
-
 
 LEGEND = (
     "<small>**Scene**: solid blue arm = FLTVE; purple ghost = conventional (19); cyan ghost = QP IK "
@@ -38,16 +39,15 @@ LEGEND = (
     "orange sphere = joint within 1° of a limit, red = beyond it. A dragged target stays within "
     f"{REACH_FRACTION:g} × the arm's reach of its base (faint green circle).</small>"
 )
-"""What the scene's colours mean (shown in the page)."""
 
 TRACE_SECONDS = 30.0
 """Only the last this many simulated seconds of the end-effector traces are drawn."""
 
 
-def _set_initial_camera(server: viser.ViserServer, fov: float, position, look_at, up) -> None:
+def _set_initial_camera(server: viser.ViserServer, position, look_at, up) -> None:
     """The camera every new tab starts with."""
     camera = server.initial_camera
-    camera.fov = fov
+    camera.fov = math.radians(FOV_DEG)
     camera.look_at = tuple(look_at)
     camera.position = tuple(position)
     camera.up = tuple(up)
@@ -65,9 +65,9 @@ class LabScene:
     robot dropdown) or other arms (the baseline control) removes the arms and draws the URDF
     once per arm, with a new camera for a new robot.
 
-    Side by side (:data:`~fltve_lab.lab.layout.LAYOUTS`), each baseline arm stands :func:`~fltve_lab.lab.layout.side_spacing` further along
-    +x with its own copy of the desired path and target, and its trace and limit marks move
-    with it; a label over each arm names its controller. The camera frames every arm for the
+    Side by side (:data:`~fltve_lab.lab.layout.LAYOUTS`), each baseline arm stands one
+    :func:`~fltve_lab.lab.layout.side_spacing` further (beside or below) with its own copy of the
+    desired path and target, and its trace and limit marks move with it; a label names each arm. The camera frames every arm for the
     tab's own canvas (its aspect as the tab reports it), and is framed again when the canvas
     changes shape while the user has not moved the camera.
 
@@ -89,7 +89,6 @@ class LabScene:
         copies: Per baseline, the frame that stands its path and target beside FLTVE (side by side).
         desired, target: The desired path l_d(t) (line segments) and the desired point now.
         gizmo, reach: The draggable target and the reach circle (visible for the "target" path).
-        All are drawn anew with another robot or other baselines.
     """
 
     def __init__(self, server, snapshot: LabSnapshot, on_target: Callable[[np.ndarray], np.ndarray | None]):
@@ -239,22 +238,22 @@ class LabScene:
 
     # ------------------------------------------------------------------ camera
 
-    def _framed_points(self) -> np.ndarray:
-        """The work areas of every arm shown, where they stand (the camera frames them all)."""
+    def _pose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, look_at, up) that frames the work areas of every arm shown, where they stand."""
         offsets = self._offsets(self._layout) if self._show_baseline else self._offsets(None)[:1]
-        return np.vstack([self._reach_points + offset for offset in offsets])
+        points = np.vstack([self._reach_points + offset for offset in offsets])
+        return camera_pose(points, self._planar, math.radians(FOV_DEG), self._aspect)
 
     def set_camera(self, move_clients: bool = False) -> None:
         """Frame every arm and its path for new tabs and for "reset view" (and, after a robot
         switch, for the tabs already open)."""
-        fov = math.radians(FOV_DEG)
-        position, look_at, up = camera_pose(self._framed_points(), self._planar, fov, self._aspect)
+        position, look_at, up = self._pose()
         if isinstance(self._server, viser.ClientHandle):  # one tab's own scene: its camera only
             clients = [self._server]
             self._framed = (position, self._aspect)
             self._placed.append(position)
         else:
-            _set_initial_camera(self._server, fov, position, look_at, up)
+            _set_initial_camera(self._server, position, look_at, up)
             clients = list(self._server.get_clients().values()) if move_clients else []
         for client in clients:
             with client.atomic():
@@ -311,10 +310,8 @@ class LabScene:
 
     def frame_initial_camera(self) -> None:
         """Frame this robot for every new tab (the server's initial camera)."""
-        fov = math.radians(FOV_DEG)
-        position, look_at, up = camera_pose(self._framed_points(), self._planar, fov, self._aspect)
         server = self._server._viser_server if isinstance(self._server, viser.ClientHandle) else self._server
-        _set_initial_camera(server, fov, position, look_at, up)
+        _set_initial_camera(server, *self._pose())
 
     # ------------------------------------------------------------------ page state
 
@@ -381,13 +378,9 @@ class LabScene:
 
     def update(self, snapshot: LabSnapshot, traces: bool = True) -> None:
         """Redraw from ``snapshot`` (call inside ``server.atomic()``); a new robot is drawn anew.
-
-        Args:
-            snapshot: What to draw.
-            traces: Also redraw the end-effector traces and a dragged target's path (False:
-                only the arms, limit marks and target; the traces then follow at the slower
-                rate of the charts, :data:`~fltve_lab.lab.views.SLOW_PERIOD_S`).
-        """
+        ``traces``: also redraw the end-effector traces and a dragged target's path (False: only
+        the arms, limit marks and target; the traces follow at the charts' slower rate,
+        :data:`~fltve_lab.lab.views.SLOW_PERIOD_S`)."""
         if snapshot.robot.robot is not self._robot or tuple(arm.name for arm in snapshot.arms) != self._names:
             self._build_robot(snapshot)
         target_mode = snapshot.settings.path == TARGET_PATH

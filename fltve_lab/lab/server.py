@@ -1,10 +1,5 @@
-"""The running lab: the viser server, the sessions (or the lecture lab), their engines, the display.
-
-Cold start: with ``background=True`` (what ``fltve-lab serve`` uses) the page is served at once
-and says "preparing the controllers …" while a preparing thread builds the engine, whose first
-build compiles the numba kernels (5–30 s with an empty cache, a warm start under a second); the
-controls, Play included, appear when it is done (``LabServer.ready``). Its threads: :class:`LabServer`.
-"""
+"""The running lab (:class:`LabServer`): the viser server, the sessions (or the lecture lab), their
+engines, the display."""
 
 from __future__ import annotations
 
@@ -25,14 +20,7 @@ from fltve_lab.lab.pacing import tick_period
 from fltve_lab.lab.policy import ServePolicy, page_url, serve_policy
 from fltve_lab.lab.security import Guard, harden, live_connections, request_path
 from fltve_lab.lab.sessions import (
-    GRACE_S,
-    IDLE_S,
-    LabFull,
-    LabSession,
-    SessionManager,
-    default_max_sessions,
-    release_memory,
-    route,
+    GRACE_S, IDLE_S, LabFull, LabSession, SessionManager, default_max_sessions, release_memory, route,
 )
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.lab.views import LabView
@@ -48,18 +36,10 @@ PREPARING_NOTICE = (
     "The first start after installing compiles them (about 10 s); later starts load them from the "
     "cache. The controls and Play appear here when they are ready."
 )
-"""What the page shows while the engine is being built in the background."""
-
-_IDLE_WAIT_S = 0.2  # when nothing changes the display thread wakes this often, no more
 
 
 class PortInUseError(ConfigurationError):
-    """The requested port is taken (viser would silently pick the next one; we refuse).
-
-    Attributes:
-        host: The interface asked for.
-        port: The port asked for.
-    """
+    """The requested ``port`` on ``host`` is taken (viser would silently pick the next one; we refuse)."""
 
     def __init__(self, host: str, port: int):
         self.host = host
@@ -92,9 +72,8 @@ def _url(host: str, port: int, token: str | None) -> str:
 
 
 class LabServer:
-    """A running lab: the viser server, the sessions (or the lecture lab), their engines, the display.
-
-    Build it with :func:`fltve_lab.lab.app.serve`. Attributes are for tests and embedding; ``stop`` ends all.
+    """A running lab; build it with :func:`fltve_lab.lab.app.serve`. Attributes are for tests and
+    embedding; ``stop`` ends all.
 
     By default every tab has a session of its own (:mod:`fltve_lab.lab.sessions`): its own
     engine, scene, panel and charts, drawn with viser's per-client APIs. With ``shared`` the
@@ -109,19 +88,20 @@ class LabServer:
     over the page); viser's own threads run the web server and the GUI callbacks, which only
     submit settings.
 
+    Cold start: with ``background=True`` (what ``fltve-lab serve`` uses) the page is served at once
+    and says "preparing the controllers …" while a preparing thread builds the engine, whose first
+    build compiles the numba kernels (5–30 s with an empty cache, a warm start under a second); the
+    controls, Play included, appear when it is done (:attr:`ready`).
+
     Attributes:
-        server: The viser server.
-        sessions: The per-tab sessions.
         engine, scene, gui, plots: The lecture lab's (``shared`` only, once ``ready``).
         lecture: The presenter/viewer rules (``shared`` only).
-        guard: The request policy of :func:`fltve_lab.lab.security.harden`.
-        inputs: The checks every client GUI value passes before viser applies it
-            (:class:`fltve_lab.lab.inputs.ClientInputs`), for the server-wide page and each tab's own.
-        policy: The validated host, port, token and origins (:func:`~fltve_lab.lab.policy.serve_policy`;
-            a bind beyond loopback always has a token, generated if none was given).
+        guard, inputs: The request policy (:func:`fltve_lab.lab.security.harden`) and the checks
+            of every client GUI value, for the server-wide page and each tab's own.
+        policy: The validated host, port, token and origins (:func:`~fltve_lab.lab.policy.serve_policy`).
         url: Where the page is served (with ``?token=`` when a token is required).
-        display_errors: Frames the display thread skipped after an exception (it carries on).
-        last_display_error: The last such exception, or None.
+        display_errors, last_display_error: Frames the display thread skipped after an
+            exception (it carries on), and the last such exception.
         ready: Set once the controllers are compiled and the lab can open sessions (or
             preparing failed).
         startup_error: Why preparing failed (shown in the page), or None.

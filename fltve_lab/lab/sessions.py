@@ -21,12 +21,6 @@ loads and websocket handshakes alike:
 Session ids are unguessable (128 random bits) and validated: the id carries an HMAC of the
 random part under a per-process secret, so a client cannot make up ids, and a link from an
 earlier process (or another lab behind the same proxy) is refused instead of trusted.
-
-:class:`SessionManager` keeps the sessions, with an injectable clock: a session whose tabs are
-gone is kept for :data:`GRACE_S` (a reload or a dropped Wi-Fi resumes it), one without any
-input for ``idle_s`` is closed with a message in its tabs; a closed session's engine is
-stopped and every reference dropped, so its memory is freed. At most ``max_sessions`` exist;
-the next tab is told the lab is full.
 """
 
 from __future__ import annotations
@@ -55,21 +49,8 @@ from fltve_lab.errors import ConfigurationError, FltveError
 from fltve_lab.lab.engine import LabEngine
 from fltve_lab.lab.policy import is_upgrade, own_websocket_param, redirect, response
 
-__all__ = [
-    "SessionIds",
-    "LabSession",
-    "SessionManager",
-    "LabFull",
-    "GRACE_S",
-    "IDLE_S",
-    "default_max_sessions",
-    "SESSION_PREFIX",
-    "full_message",
-    "full_page",
-    "idle_message",
-    "release_memory",
-    "route",
-]
+__all__ = ["SessionIds", "LabSession", "SessionManager", "LabFull", "GRACE_S", "IDLE_S", "default_max_sessions",
+           "SESSION_PREFIX", "full_message", "full_page", "idle_message", "release_memory", "route"]
 
 GRACE_S = 600.0
 """A session whose tabs are all gone is kept this long (s): a reload within it resumes."""
@@ -152,11 +133,7 @@ class SessionIds:
 
 
 class LabFull(FltveError):
-    """No session can be opened: the cap is reached (the message is for the page).
-
-    Attributes:
-        limit: The cap.
-    """
+    """No session can be opened: the cap ``limit`` is reached (the message is for the page)."""
 
     def __init__(self, limit: int):
         self.limit = limit
@@ -168,7 +145,6 @@ class LabSession:
 
     Attributes:
         session_id: The id in the tab's URL (None for the shared lecture lab).
-        engine: The session's engine.
         views: Client id → the view built for that tab.
         last_input: When a tab last sent input (manager clock), for the idle timeout.
         detached_at: When the last tab left (manager clock), or None while a tab shows it.
@@ -186,13 +162,14 @@ class LabSession:
 
 
 class SessionManager:
-    """The sessions of one lab process.
+    """The sessions of one lab process, at most ``max_sessions`` (≥ 1; the next tab is told the
+    lab is full). A session whose tabs are gone is kept for ``grace_s`` seconds (a reload or a
+    dropped Wi-Fi resumes it), one without any input for ``idle_s`` is closed with a message in
+    its tabs; a closed session's engine is stopped and every reference dropped, so its memory
+    is freed.
 
     Args:
         make_engine: Builds a new session's engine (not started).
-        max_sessions: The cap (≥ 1).
-        grace_s: How long a session without tabs is kept (s).
-        idle_s: How long a session without input is kept (s).
         clock: Monotonic clock in seconds (injected in tests: no wall-clock sleeps).
         on_open: Called with a new session (e.g. to start its engine).
         on_close: Called with a session being closed, before its references are dropped

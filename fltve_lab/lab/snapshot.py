@@ -1,4 +1,5 @@
-"""Read-only views the engine publishes for the display thread, the tests and the download.
+"""Read-only views the engine publishes for the display thread, the tests and the download
+(and the download's zip, :func:`export_zip`).
 
 Everything here is built by the engine thread from copies, so a reader can hold a snapshot as
 long as it likes while the engine keeps stepping.
@@ -6,32 +7,25 @@ long as it likes while the engine keeps stepping.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import io
+import json
+import tempfile
+import zipfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from fltve_lab.run.cycles import CycleMetrics
 from fltve_lab.lab.settings import LabSettings
 from fltve_lab.model.robots import Robot
-from fltve_lab.run.config import reach
-from fltve_lab.run.results import RunResult
 from fltve_lab.model.tasks import LinearTask
+from fltve_lab.run.config import reach
+from fltve_lab.run.cycles import CycleMetrics
+from fltve_lab.run.results import RunResult, save_trace
 
-__all__ = [
-    "ArmView",
-    "ArmHistory",
-    "History",
-    "RealTimeStats",
-    "RobotView",
-    "TaskView",
-    "LabSnapshot",
-    "RecordedRun",
-    "robot_view",
-    "task_view",
-    "REACH_FRACTION",
-    "ARM_LABELS",
-]
+__all__ = ["ArmView", "ArmHistory", "History", "RealTimeStats", "RobotView", "TaskView", "LabSnapshot", "RecordedRun",
+           "robot_view", "task_view", "REACH_FRACTION", "ARM_LABELS", "export_zip", "EXPORT_NAME"]
 
 ARM_LABELS = {"fltve": "FLTVE (18)", "conventional": "conventional (19)", "qp": "QP IK (pink)"}
 """Page label of each controller (:attr:`ArmView.label`), with the paper's equation number."""
@@ -51,7 +45,6 @@ class RobotView(NamedTuple):
 
     Attributes:
         robot: The robot (its URDF text is rendered; its kinematics belong to the engine thread).
-        name: The robot's name.
         n: Number of joints n.
         joint_names: Joint names in the order of q.
         planar: Whether it is a planar arm in the x–y plane tracking x, y (Σq is then the last
@@ -92,9 +85,7 @@ class TaskView(NamedTuple):
 
     Attributes:
         name: Preset, "posture", "lock:K", "couple:I,J" or "none".
-        A: A(t), shape (j, n) (j = 0 for "none").
-        B: B(t), shape (j, n).
-        d: d(t), shape (j,).
+        A, B, d: A(t) and B(t), shape (j, n) (j = 0 for "none"), and d(t), shape (j,).
         weights: w with w·q the plotted quantity: A's first row, or 1 (Σq) when there is none.
         quantity: Its name, "Σq", "q3", "q2 − q4".
         since: Simulated time (s) from which its drift is counted: 0 after a restart, the
@@ -131,24 +122,23 @@ class ArmView(NamedTuple):
     """The state of one controller at the snapshot's step.
 
     Attributes:
-        name: "fltve" or "conventional".
-        label: Page label with the paper's equation number.
+        name, label: "fltve", "conventional" or "qp", and its page label (:data:`ARM_LABELS`).
         state: z(t_k) (FLTVE: [q; γ; θ]) or q(t_k) (conventional), a copy.
         q: Joint angles q(t_k), radians.
         link_points: Joint origins then end effector, shape (n + 1, 3), metres.
         position: f(q(t_k)) on the tracked axes, metres.
         error: ‖f(q(t_k)) − l_d(t_k)‖, metres.
         margin: max_i max(q_i − q⁺_i, q⁻_i − q_i) now, radians; > 0 means outside the band.
-        margin_upper: q⁺(t_k) − q(t_k) per joint, radians (< 0: above the upper limit).
-        margin_lower: q(t_k) − q⁻(t_k) per joint, radians (< 0: below the lower limit).
-        slack_upper: γ(t_k) (FLTVE; γ² → q⁺ − q), or None for the conventional controller.
-        slack_lower: θ(t_k) (FLTVE; θ² → q − q⁻), or None.
+        margin_upper, margin_lower: q⁺(t_k) − q(t_k) and q(t_k) − q⁻(t_k) per joint, radians
+            (< 0: beyond that limit).
+        slack_upper, slack_lower: FLTVE's γ(t_k) and θ(t_k) (γ² → q⁺ − q, θ² → q − q⁻), or None
+            for a controller without slacks.
         drift: |w·q(t_k) − w·q_ref| now, radians, for the task's quantity w·q (Σq, q_k,
             q_i − q_j; see :class:`TaskView`); q_ref is q at t₀ or at the last task change.
         max_violation: The run's max of ``margin`` over every step so far (``compute_metrics``).
         max_drift: The max of ``drift`` over every step since t₀ or the last task change.
-        at_limit: Per joint, within the marker tolerance of a limit or beyond, shape (n,).
-        beyond: Per joint, outside the band, shape (n,).
+        at_limit, beyond: Per joint, shape (n,): within the marker tolerance of a limit or beyond
+            it; outside the band.
         steps: Steps this controller has taken since t₀.
         failure: None, or why this controller is paused (it keeps its last good state).
         cycles: Completed periods of the path and ‖q(t_c) − q(t_c − P)‖_∞ over the last one
@@ -205,9 +195,8 @@ class History(NamedTuple):
     Attributes:
         time: Sample times t, shape (k,), seconds.
         desired: l_d(t) in the scene, shape (k, 3), metres.
-        lower: q⁻(t), shape (k, n), radians.
-        upper: q⁺(t), shape (k, n), radians.
-        arms: (FLTVE, conventional) histories.
+        lower, upper: q⁻(t), q⁺(t), shape (k, n), radians.
+        arms: The controllers' histories, FLTVE first.
     """
 
     time: np.ndarray
@@ -224,8 +213,8 @@ class RealTimeStats(NamedTuple):
         ratio: Simulated seconds per (speed × wall second) over the last ~2 s; 1 = real time.
         behind: True when playing and ``ratio`` is below 0.95 (the page says so).
         steps_per_s: Controller steps (of the pair) per wall second over the same window.
-        tick_median_ms: Median wall time of one engine tick's work (apply + steps + publish).
-        tick_p95_ms: 95th percentile of the same.
+        tick_median_ms, tick_p95_ms: Median and 95th percentile of the wall time of one engine
+            tick's work (apply + steps + publish).
         dropped_s: Simulated time skipped since t₀ because the engine could not keep up, s.
     """
 
@@ -244,21 +233,17 @@ class LabSnapshot:
     Attributes:
         version: Increases with every publish.
         epoch: Increases with every restart from q(t₀) (Reset or a restart field).
-        settings: The settings in force.
         step: k, steps of the simulation clock since t₀.
         time: t_k = k ι, seconds.
         target: l_d(t_k) on the tracked axes, metres.
         target_scene: l_d(t_k) in the scene (3-D), metres.
-        lower: q⁻(t_k), radians, shape (n,).
-        upper: q⁺(t_k), radians, shape (n,).
-        arms: (FLTVE, conventional) views.
+        lower, upper: q⁻(t_k), q⁺(t_k), radians, shape (n,).
+        arms: The controllers' views, FLTVE first.
         history: Recent samples, decimated to at most the engine's display point count;
             while playing rebuilt at most every ``HISTORY_PERIOD_S`` (0.2 s), the snapshots
             in between carrying the same object (arms and clock are always current).
         path_curve: The whole desired path in the scene for a fixed path, shape (k, 3); None
             for the draggable target (its history is in ``history.desired``).
-        stats: Real-time figures.
-        robot: The robot in force.
         task: FLTVE's layer-4 task in force.
         target_clamped: Whether the dragged target was pulled back to
             :data:`REACH_FRACTION` × reach from the base.
@@ -293,14 +278,12 @@ class RecordedRun(NamedTuple):
     """What "Download run" writes: the recorded window of every controller and the settings.
 
     Attributes:
-        settings: The settings in force.
         steps: Steps of the simulation clock since t₀.
-        robot_name: The robot's name.
         path_scale: Size of the path relative to the paper's.
         q0: q(t₀), radians.
         arms: Each controller's recorded window (FLTVE first) as the headless
             :class:`~fltve_lab.run.results.RunResult` that ``save_trace`` writes (how it differs
-            from a headless run's: :mod:`fltve_lab.lab.export`).
+            from a headless run's: :func:`export_zip`).
     """
 
     settings: LabSettings
@@ -314,3 +297,42 @@ class RecordedRun(NamedTuple):
     def empty(self) -> bool:
         """Whether nothing is recorded yet (no step since the last restart)."""
         return self.arms[0].time.size == 0
+
+
+EXPORT_NAME = "fltve-lab-run.zip"
+
+# The one statement of how a lab trace differs (the band at each row moves for a moving band).
+_NOTES = (
+    "Rows are recorded samples every max(dt, 0.01 s) over the last 60 s of simulated time. "
+    "'error' is |f(q(t)) - l_d(t)| at each row (empty on the first row). "
+    "max_limit_violation and max_posture_drift cover every step since t0; "
+    "the steady errors cover the last half of the recorded samples. "
+    "The settings line's duration is the simulated time the lab ran; step_us and wall_s are null "
+    "(a lab step's wall time is shared by both controllers and the lab's bookkeeping)."
+)
+
+
+def export_zip(run: RecordedRun) -> bytes:
+    """The zip "Download run" offers: ``fltve.csv`` and one CSV per baseline (``conventional.csv``,
+    ``qp.csv``), each written by :func:`fltve_lab.run.results.save_trace` (its ``# settings: {json}``
+    line, then one row per sample), so a lab run and a ``fltve-lab run`` trace read the same way;
+    and ``lab.json``: the lab's own settings and, in its ``notes``, how the rows and metrics differ
+    from a headless trace's (the recorded window, metrics over every step since t₀, no step timing)."""
+    buffer = io.BytesIO()
+    with tempfile.TemporaryDirectory(prefix="fltve-lab-") as folder, zipfile.ZipFile(
+        buffer, "w", compression=zipfile.ZIP_DEFLATED
+    ) as archive:
+        for result in run.arms:
+            path = save_trace(result, Path(folder) / f"{result.config.algorithm}.csv")
+            archive.write(path, arcname=path.name)
+        lab = {
+            "lab_settings": asdict(run.settings),
+            "h": run.settings.gain,
+            "robot": run.robot_name,
+            "path_scale": run.path_scale,
+            "q0": run.q0.tolist(),
+            "time": run.steps * run.settings.dt,
+            "notes": _NOTES,
+        }
+        archive.writestr("lab.json", json.dumps(lab, indent=2))
+    return buffer.getvalue()
