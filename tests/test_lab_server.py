@@ -336,9 +336,12 @@ def test_a_far_drag_is_clamped_to_the_reach(lab):
     lab.engine.wait_for(lambda s: s.settings.path == "target")
     assert eventually(lambda: lab.scene.gizmo.visible and lab.scene.reach.visible)
     _drag_gizmo(lab, (30.0, 40.0, 0.0))
+    clamped = REACH_FRACTION * 6.0 * np.array([0.6, 0.8])
+    # viser runs the gizmo's callback in its thread pool: step only once the engine has the target.
+    assert eventually(lambda: np.allclose(lab.engine.runtime.path.position(0.0), clamped, rtol=1e-12))
     lab.engine.step(5)
     snapshot = lab.engine.wait_for(lambda s: s.step == 5)
     assert np.linalg.norm(snapshot.target - snapshot.robot.base[:2]) <= REACH_FRACTION * snapshot.robot.reach * (1 + 1e-12)
-    np.testing.assert_allclose(snapshot.target, REACH_FRACTION * 6.0 * np.array([0.6, 0.8]), rtol=1e-12)
+    np.testing.assert_allclose(snapshot.target, clamped, rtol=1e-12)
     assert snapshot.target_clamped
     assert eventually(lambda: "target held at 0.98 × reach" in lab.gui.status.content)

@@ -204,8 +204,8 @@ class LabEngine:
             return None
         view = run.robot_view
         target, clamped = clamp_to_reach(point[run.axes], view.base[run.axes], view.reach)
+        self._target_clamped = clamped  # before the target: a step that sees the new target sees its flag
         run.path.set_target(target)
-        self._target_clamped = clamped
         return run.to_scene(target)
 
     def request_export(self) -> Future:
