@@ -399,11 +399,11 @@ def test_qp_section_reports_independent_qp_runs(quick, dt):
 
 def test_background_qp_runs_equal_serial_ones():
     from fltve_lab.experiments import ForkedCall
-    from fltve_lab.experiments.runs import qp_runs
+    from fltve_lab.experiments.runs import paper_runs
 
     robot = load_robot("planar6")
-    forked = ForkedCall(lambda: qp_runs((0.1, 0.01), 4.0, robot, None), parallel=True).result()
-    serial = ForkedCall(lambda: qp_runs((0.1, 0.01), 4.0, robot, None), parallel=False).result()
+    forked = ForkedCall(lambda: paper_runs(("qp",), (0.1, 0.01), 4.0, robot, None), parallel=True).result()
+    serial = ForkedCall(lambda: paper_runs(("qp",), (0.1, 0.01), 4.0, robot, None), parallel=False).result()
     assert list(forked) == list(serial) == ["qp@0.1", "qp@0.01"]
     for key in forked:
         np.testing.assert_array_equal(forked[key].q, serial[key].q)

@@ -42,8 +42,8 @@ from fltve_lab.experiments.figures import (
 )
 from fltve_lab.experiments.report import write_report, write_results
 from fltve_lab.experiments.runs import (
-    STARTS, _extra_runs, _formula_orders, _main_runs, _overshoot_diagnostics, _robustness, formula_key, long_run_study,
-    noise_key, qp_runs, qp_summary, startup_row, startup_study,
+    STARTS, _extra_runs, _formula_orders, _overshoot_diagnostics, _robustness, formula_key, long_run_study,
+    noise_key, paper_runs, qp_summary, startup_row, startup_study,
 )
 from fltve_lab.model.robots import load_robot
 
@@ -131,9 +131,9 @@ def reproduce(out_dir: str | Path, *, progress: Progress | None = None, quick: b
     duration = QUICK_DURATION if quick else 80.0
     # QP IK's step is Python (pink), ~100× the FLTVE's, so its ι = 0.001 s run is reproduce's longest: on
     # 2+ cores a forked child runs them beside the compiled runs (here where fork is unavailable or it fails).
-    background_qp = ForkedCall(lambda: qp_runs(PAPER_DTS, duration, robot, None), parallel=can_fork())
+    background_qp = ForkedCall(lambda: paper_runs(("qp",), PAPER_DTS, duration, robot, None), parallel=can_fork())
     try:
-        runs = _main_runs(duration, robot, progress)
+        runs = paper_runs(("fltve", "conventional"), PAPER_DTS, duration, robot, progress)
     except BaseException:
         background_qp.close()
         raise

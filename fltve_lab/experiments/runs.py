@@ -21,11 +21,14 @@ from fltve_lab.run.results import RunResult
 from fltve_lab.run.simulate import simulate
 
 
-def _main_runs(duration: float, robot: Robot, progress: Progress | None) -> dict[str, RunResult]:
-    """The six Fig. 4 runs (Figs. 1–3 reuse the ι = 0.01 s pair)."""
+def paper_runs(
+    algorithms: tuple[str, ...], dts: tuple[float, ...], duration: float, robot: Robot, progress: Progress | None
+) -> dict[str, RunResult]:
+    """The paper's experiment (Section V's RunConfig but the algorithm) with each algorithm at each ι, keyed
+    "algorithm@ι": the six Fig. 4 runs (Figs. 1–3 reuse the ι = 0.01 s pair), and QP IK's."""
     runs = {}
-    for dt in PAPER_DTS:
-        for algorithm in ("fltve", "conventional"):
+    for dt in dts:
+        for algorithm in algorithms:
             config = RunConfig(algorithm=algorithm, dt=dt, duration=duration)
             label = f"{ALGORITHM_LABELS[algorithm]}, ι = {dt:g} s"
             runs[run_key(algorithm, dt)] = simulate(config, robot=robot, progress=forward(progress, label))
@@ -341,16 +344,6 @@ def long_run_study(
 EXPECTED_SLOPES = {"fltve": 4, "conventional": 4, "qp": 2}
 """Slopes of the steady error in ι at fixed h, stated before measuring: QP IK's step is first order (Euler),
 so O(ι²) against O(ι⁴); it holds the band and the posture as hard constraints (:func:`qp_summary`)."""
-
-
-def qp_runs(dts: tuple[float, ...], duration: float, robot: Robot, progress: Progress | None) -> dict[str, RunResult]:
-    """QP IK on the paper's experiment at each ι (the same RunConfig as the paper's runs but the algorithm)."""
-    runs = {}
-    for dt in dts:
-        config = RunConfig(algorithm="qp", dt=dt, duration=duration)
-        label = f"{ALGORITHM_LABELS['qp']}, ι = {dt:g} s"
-        runs[run_key("qp", dt)] = simulate(config, robot=robot, progress=forward(progress, label))
-    return runs
 
 
 def qp_summary(runs: dict[str, RunResult], dts: tuple[float, ...]) -> dict:
