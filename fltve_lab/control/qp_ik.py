@@ -173,8 +173,7 @@ class BandLimit(Limit):
         self.upper_next = np.asarray(upper) + dt * np.asarray(upper_rate)
 
     def compute_qp_inequalities(self, configuration: Configuration, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        n = self.q.size
-        eye = np.eye(n)
+        eye = np.eye(self.q.size)
         return np.vstack([eye, -eye]), np.concatenate([self.upper_next - self.q, self.q - self.lower_next])
 
 
@@ -185,13 +184,6 @@ def _weighted_jacobian(task: Task, configuration: Configuration) -> np.ndarray:
     if np.isscalar(cost):
         return float(cost) * jacobian
     return np.asarray(cost, dtype=float)[:, None] * jacobian
-
-
-def _check_backend(name: str) -> str:
-    check_choice("QP backend", name, QP_BACKENDS)
-    if name not in qpsolvers.available_solvers:
-        raise ConfigurationError(f"QP backend {name!r} is not installed; {_INSTALL_HINTS[name]}")
-    return name
 
 
 class QpIkController(MultistepController):
@@ -233,11 +225,12 @@ class QpIkController(MultistepController):
     ):
         q0 = _joint_vector(q0, kinematics.n_joints)
         check_choice("task mode", task_as, TASK_MODES)
-        damping = float(damping)
-        if not (np.isfinite(damping) and damping >= 0):
-            raise ConfigurationError(f"QP damping μ must be a finite number >= 0, got {damping}")
-        self.qp_backend = _check_backend(qp_backend)
-        self.damping = damping
+        self.damping = float(damping)
+        if not (np.isfinite(self.damping) and self.damping >= 0):
+            raise ConfigurationError(f"QP damping μ must be a finite number >= 0, got {self.damping}")
+        self.qp_backend = check_choice("QP backend", qp_backend, QP_BACKENDS)
+        if qp_backend not in qpsolvers.available_solvers:
+            raise ConfigurationError(f"QP backend {qp_backend!r} is not installed; {_INSTALL_HINTS[qp_backend]}")
         self.task_as = task_as
         self.solver_options = {**BACKEND_TOLERANCES[qp_backend], **(solver_options or {})}
         self.model_kinematics = pinocchio_kinematics(kinematics)  # the same joints and tracked axes
@@ -313,10 +306,9 @@ class QpIkController(MultistepController):
         """
         q = state
         self.tracking.gain = self.gain
-        rate = target_rate
         if self.disturbance is not None:
-            rate = rate + self.disturbance.on_nu(t, rate.size)
-        self.tracking.set_target(target + (self.dt / self.gain) * rate)
+            target_rate = target_rate + self.disturbance.on_nu(t, target_rate.size)
+        self.tracking.set_target(target + (self.dt / self.gain) * target_rate)
         self.band.update(t, q, self.dt)
         self._update_layer4(q, t)
         tasks: list = [self.tracking]

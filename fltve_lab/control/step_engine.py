@@ -99,7 +99,7 @@ class StepEngine:
         self.inc = arrays.increment
         self.measured = arrays.measured
         self.nu_disturbance = arrays.nu_disturbance
-        self.home = arrays.home  # the home posture (q(t₀) unless given): set by FltveEngine._sync_home
+        self.home = arrays.home  # the home posture (q(t₀) unless given): set by FltveEngine.sync
         self.pull = arrays.pull
         self._home_set = False
         self._band_mode = 0
@@ -167,10 +167,7 @@ class StepEngine:
     def _kinematics(self) -> tuple[np.ndarray, np.ndarray]:
         q = self.measured if self._noisy else self.hist[0, : self.n]
         position, jacobian = checked_kinematics(self.kinematics, q.copy())
-        return (
-            np.ascontiguousarray(position, dtype=np.float64),
-            np.ascontiguousarray(jacobian, dtype=np.float64),
-        )
+        return np.ascontiguousarray(position, dtype=np.float64), np.ascontiguousarray(jacobian, dtype=np.float64)
 
     def _finish(self, controller: "MultistepController", status: int, target: np.ndarray) -> np.ndarray:
         if status != S.OK:
@@ -183,7 +180,7 @@ class StepEngine:
             raise DivergenceError(controller.step_index, t, divergence_reason(controller, kind, target))
         return self.hist[0, : self.n].copy()
 
-    def _commit_increment(self, controller: "MultistepController", target: np.ndarray, increment) -> int:
+    def _commit_increment(self, target: np.ndarray, increment) -> int:
         self.inc[:] = increment
         return commit(self.state, target)
 
@@ -195,7 +192,7 @@ class StepEngine:
         position, jacobian = (None, None) if self.planar else self._kinematics()
         status = _compiled(self.kernel, self.planar)(self.state, target, position, jacobian, controller.gain, controller.dt)
         if status == S.FALLBACK:
-            status = self._commit_increment(controller, target, self._fallback())
+            status = self._commit_increment(target, self._fallback())
         return self._finish(controller, status, target)
 
 
@@ -209,12 +206,6 @@ class FltveEngine(StepEngine):
         self._limits_source: tuple | None = None
         self._task_source: object = _UNSET
         super().__init__(kinematics, formula, startup, task_rows=0)
-
-    def _sync_home(self, controller: "FltveController") -> None:
-        """The repeatable variant's home posture into the state (fixed: only a rebuilt state needs it again)."""
-        if not self._home_set:
-            self.home[:] = controller.home
-            self._home_set = True
 
     def _sync_limits(self, limits, t: float) -> None:
         if type(limits) is ConstantBand:
@@ -240,13 +231,12 @@ class FltveEngine(StepEngine):
             self._band_mode = mode
             self._written = None
 
-    def _sync_task(self, controller: "FltveController", task, t: float) -> None:
+    def _sync_task(self, task, t: float) -> None:
         if task is self._task_source:
             return
         n = self.n
         if task is None:
-            rows = 0
-            matrices = None
+            rows, block = 0, None
         else:
             a, b, d = (np.asarray(x, dtype=float) for x in task.matrices(t, n))
             rows = a.shape[0] if a.ndim == 2 else -1
@@ -255,13 +245,12 @@ class FltveEngine(StepEngine):
                     f"linear task must give A ({rows}, {n}), B ({rows}, {n}), d ({rows},); "
                     f"got {a.shape}, {b.shape}, {d.shape}"
                 )
-            matrices = (a, b, d)
+            block = np.hstack([a, b, d[:, None]])  # rows [A | B | d]
         if rows != self.j:
             self._build(rows, keep=(self.hist.copy(), self.samples.copy(), step_counters(self.state)))
             self._limits_source = None
-        if matrices is not None:
-            a, b, d = matrices
-            self.task_block[:] = np.hstack([a, b, d[:, None]])  # rows [A | B | d]
+        if block is not None:
+            self.task_block[:] = block
         # Only tasks known to be constant are cached; any other is asked again every step.
         self._task_source = task if (task is None or type(task) is PostureTask) else _UNSET
 
@@ -269,9 +258,11 @@ class FltveEngine(StepEngine):
         """The controller's settings at t_k into the state: task, band, home posture, disturbance, flags."""
         t = controller.time
         # Task first: a change in its row count rebuilds the state (and forgets the band).
-        self._sync_task(controller, controller.task, t)
+        self._sync_task(controller.task, t)
         self._sync_limits(controller.limits, t)
-        self._sync_home(controller)
+        if not self._home_set:  # the home posture is fixed: only a rebuilt state needs it again
+            self.home[:] = controller.home
+            self._home_set = True
         self._disturb(controller, t)
         self._sync_settings(controller.home_gain, controller.solver == "pinv")
 
@@ -330,7 +321,7 @@ class IncrementEngine(StepEngine):
             measured[: self.n] = disturbance.measure(measured[: self.n])
         with np.errstate(all="ignore"):
             increment = self.increment(measured, controller.time, target, self.target_rate(target))
-        return self._finish(controller, self._commit_increment(controller, target, increment), target)
+        return self._finish(controller, self._commit_increment(target, increment), target)
 
 
 @cache

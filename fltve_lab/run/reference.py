@@ -98,9 +98,7 @@ class ContinuousSystem:
         """ż = W⁺(z) ν(z, t), shape (3n,); with a home gain c, ż_b + W⁺(ν − W ż_b)."""
         constraint_rows, gamma, theta, nu = self.nu(t, z)
         controller = self.controller
-        pull = None
-        if controller.home_gain != 0:
-            pull = home_pull(z[: self.n], controller.home, controller.home_gain)
+        pull = home_pull(z[: self.n], controller.home, controller.home_gain) if controller.home_gain != 0 else None
         return nearest_solution(constraint_rows, gamma, theta, nu, pull, solver=controller.solver)
 
     def integrate(self, times: np.ndarray, rtol: float, atol: float, what: str) -> np.ndarray:
