@@ -85,25 +85,26 @@ class LineProgress:
         self.stream.flush()
 
 
+def _bars(stream: TextIO, description: str, *, stages: bool):
+    """rich's progress bars on the terminal ``stream``: a run's bar shows the time remaining and goes
+    when it is done; ``stages`` keep their bars and show the time elapsed."""
+    # deferred: rich draws bars only on a terminal
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return Progress(TextColumn(description), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                    TimeElapsedColumn() if stages else TimeRemainingColumn(), console=Console(file=stream),
+                    transient=not stages)
+
+
 def progress_reporter(label: str, stream: TextIO | None = None) -> tuple[AbstractContextManager, Callable[[int, int], None]]:
     """(context manager, callback(done, total)): rich's bar on a terminal, :class:`LineProgress` otherwise."""
     stream = sys.stderr if stream is None else stream
     if not stream.isatty():
         return nullcontext(), LineProgress(label, stream)
-    # deferred: rich draws bars only on a terminal
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-    progress = Progress(
-        TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-        TimeRemainingColumn(), console=Console(file=stream), transient=True,
-    )
+    progress = _bars(stream, "{task.description}", stages=False)
     task = progress.add_task(label, total=None)
-
-    def update(done: int, total: int) -> None:
-        progress.update(task, completed=done, total=total)
-
-    return progress, update
+    return progress, lambda done, total: progress.update(task, completed=done, total=total)
 
 
 def stage_reporter(
@@ -119,12 +120,7 @@ def stage_reporter(
             lines.setdefault(stage, LineProgress(f"{label}: {stage}", stream, clock=clock))(done, total)
 
         return nullcontext(), report
-    # deferred: rich draws bars only on a terminal
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    progress = Progress(TextColumn("{task.description:<40}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                        TimeElapsedColumn(), console=Console(file=stream))
+    progress = _bars(stream, "{task.description:<40}", stages=True)
     tasks: dict[str, int] = {}
 
     def update(stage: str, done: int, total: int) -> None:
