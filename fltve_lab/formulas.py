@@ -70,15 +70,11 @@ class Formula:
 
         C_j is the coefficient of ι^j x^{(j)}(t_k)/j! in x(t_{k+1}) − Σ a_i x(t_{k−i}) − b ι ẋ(t_k).
         """
-        residuals = []
-        for j in range(up_to + 1):
-            c = Fraction(1) - sum(
-                (a * Fraction(-i) ** j for i, a in enumerate(self.past_coefficients)), Fraction(0)
-            )
-            if j == 1:
-                c -= self.rate_coefficient
-            residuals.append(c)
-        return tuple(residuals)
+        return tuple(
+            Fraction(1) - sum((a * Fraction(-i) ** j for i, a in enumerate(self.past_coefficients)), Fraction(0))
+            - (self.rate_coefficient if j == 1 else 0)
+            for j in range(up_to + 1)
+        )
 
     @cached_property
     def order(self) -> int:
