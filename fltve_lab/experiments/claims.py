@@ -224,11 +224,10 @@ def _claim_conventional_limits(runs: dict[str, RunResult]) -> Claim:
     conv_big = runs["sensitivity/conventional"]
     left = [k for k, v in values.items() if v > 0]
     verdict = "holds" if len(left) == len(values) else ("partly" if left else "does not hold")
-    sens = _sensitivity_text(fltve_big, conv_big)
     explanation = (
         "On the path as printed (with its repeated sin(πt/8)) every joint of the conventional run stays inside the "
         f"band, the closest at {-max(values.values()):.1e} rad. The claim may hold for the path the authors meant "
-        "(two different terms); it cannot be checked without it. " + sens
+        "(two different terms); it cannot be checked without it. " + _sensitivity_text(fltve_big, conv_big)
     )
     return Claim(
         "conventional_limits",

@@ -321,8 +321,7 @@ def long_run_study(
                      "home_gain": HOME_GAIN, "schemes": {}}
     for key, config in configs.items():
         label = "long run, paper's step" if config.home_gain == 0 else f"long run, home gain {config.home_gain:g}/s"
-        result = simulate(config, robot=robot, progress=forward(progress, label))
-        runs[key] = result
+        runs[key] = result = simulate(config, robot=robot, progress=forward(progress, label))
         figures = per_cycle(result.q, result.lower, result.upper, config.dt, PAPER_PATH_PERIOD)
         outside = np.nonzero(figures.worst_margin > 0)[0]
         summary["schemes"][key] = {
