@@ -143,11 +143,8 @@ class OscillatingBand:
         if not (np.isfinite(self.period) and self.period > 0):
             raise ConfigurationError(f"period must be positive seconds, got {self.period}")
 
-    def _shift(self, t: float) -> float:
-        return self.amplitude * np.sin(2 * np.pi * t / self.period)
-
     def bounds(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        middle = self.center + self._shift(t)
+        middle = self.center + self.amplitude * np.sin(2 * np.pi * t / self.period)
         return middle - self.half_width, middle + self.half_width
 
     def rates(self, t: float) -> tuple[np.ndarray, np.ndarray]:
