@@ -162,10 +162,7 @@ class RunConfig(DisturbanceSettings):
         keys = list(own)
         after_axes = keys.index("axes") + 1
         settings = {**{k: own[k] for k in keys[:after_axes]}, **noise, **{k: own[k] for k in keys[after_axes:]}}
-        settings["lam"] = self.gain / self.dt
-        settings["formula"] = self.formula_name
-        settings["task"] = self.task_name
-        return settings
+        return {**settings, "lam": self.gain / self.dt, "formula": self.formula_name, "task": self.task_name}
 
 
 def initial_joints(config: RunConfig, robot: Robot) -> np.ndarray:
