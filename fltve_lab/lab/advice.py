@@ -11,17 +11,10 @@ and on the paper's path the band that held for 80 s is lost after about seven pe
 at speed 1). That is not the limit layers failing but the self-motion wandering; the remedy is
 the home gain c (``FltveController.home_gain``, :func:`band_loss_notice`).
 
-Presets were measured with the core (``fltve-lab run --duration 120``, planar6, ι = 0.01 s,
-h = 0.1; worst margin max(q − q⁺, q⁻ − q) over the run, negative = inside):
-
-=====================================  ==================
-paper's path, ±15°, posture on          −0.0007° (the paper's experiment)
-circle, ±45°, posture on                −0.79°
-circle, ±20°, posture off               −0.25°
-=====================================  ==================
-
-(for contrast: circle ±15° posture on +20.7°, ±20° posture on +6.0°, ±15° posture off +0.003°).
-``tests/test_lab_lecturer.py`` re-runs every preset and checks it stays inside.
+The :data:`PRESETS` were measured with the core (``fltve-lab run --duration 120``, planar6,
+ι = 0.01 s, h = 0.1; their ``margin_deg`` is the worst max(q − q⁺, q⁻ − q) over the run, negative =
+inside; for contrast: circle ±15° posture on +20.7°, ±20° posture on +6.0°, ±15° posture off
++0.003°). ``tests/test_lab_lecturer.py`` re-runs every preset and checks it stays inside.
 """
 
 from __future__ import annotations
@@ -56,7 +49,7 @@ PRESETS: dict[str, Preset] = {
     "circle: ±45°, posture on": Preset("circle", 45.0, True, -0.79),
     "circle: ±20°, posture off": Preset("circle", 20.0, False, -0.25),
 }
-"""Page label → preset (planar arms; see the module docstring for the measurements)."""
+"""Page label → preset (planar arms; see the module docstring for how they were measured)."""
 
 
 def band_exit_advice(snapshot: LabSnapshot, settings: LabSettings) -> str | None:
