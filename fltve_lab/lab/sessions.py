@@ -87,8 +87,7 @@ def full_message(limit: int) -> str:
 
 def idle_message(idle_s: float) -> str:
     """What the tabs of a session closed for idleness are told."""
-    minutes = idle_s / 60.0
-    return (f"This session was closed after {minutes:g} minutes without any input, and its memory freed. "
+    return (f"This session was closed after {idle_s / 60.0:g} minutes without any input, and its memory freed. "
             "Reload the page to start a new one.")
 
 
@@ -126,9 +125,7 @@ class SessionIds:
         bare = path.partition("?")[0]
         if not bare.startswith(SESSION_PREFIX):
             return None
-        rest = bare[len(SESSION_PREFIX):]
-        if rest.endswith("/"):
-            rest = rest[:-1]
+        rest = bare[len(SESSION_PREFIX):].removesuffix("/")
         return rest if rest and "/" not in rest else None
 
 
@@ -248,13 +245,8 @@ class SessionManager:
             with self._lock:
                 self._opening -= 1
         with self._lock:
-            existing = self._sessions.get(session.session_id)
-            if existing is not None:  # two tabs of one link raced: keep the first
-                winner = existing
-            else:
-                self._sessions[session.session_id] = session
-                winner = session
-        if winner is not session:
+            winner = self._sessions.setdefault(session.session_id, session)
+        if winner is not session:  # two tabs of one link raced: keep the first
             self._on_close(session)
         return winner
 
