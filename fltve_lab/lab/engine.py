@@ -417,11 +417,9 @@ class LabEngine:
 
     def _robot_for(self, name: str) -> Robot:
         """The robot called ``name``, loaded once (raises RobotError if it does not load)."""
-        robot = self._robots.get(name)
-        if robot is None:
-            robot = self._loader(name)
-            self._robots[name] = robot
-        return robot
+        if name not in self._robots:
+            self._robots[name] = self._loader(name)
+        return self._robots[name]
 
     def _rebuild(self, settings: LabSettings) -> None:
         """Restart from q(t₀): new controllers, path, band and empty history.

@@ -66,11 +66,6 @@ def check_port_free(host: str, port: int) -> None:
             raise ConfigurationError(f"cannot listen on {host}:{port}: {error.strerror}") from None
 
 
-def _url(host: str, port: int, token: str | None) -> str:
-    shown = "localhost" if host in ("0.0.0.0", "::", "") else host
-    return page_url(shown, port, token)
-
-
 class LabServer:
     """A running lab; build it with :func:`fltve_lab.lab.app.serve`. Attributes are for tests and
     embedding; ``stop`` ends all.
@@ -166,7 +161,7 @@ class LabServer:
         # Per-tab sessions in the URL path: "/" -> a new "/s/<id>/" (sessions.route).
         self.guard.router = functools.partial(route, sessions=self.sessions, shared=self.shared, lecture=self.lecture)
         self.port = self.server.get_port()
-        self.url = _url(host, self.port, token)
+        self.url = page_url("localhost" if host in ("0.0.0.0", "::", "") else host, self.port, token)
         self.presenter_url = (None if self.lecture is None or presenter_token is None
                               else f"{self.url}{'&' if '?' in self.url else '?'}presenter={presenter_token}")
         self.display_errors = 0
@@ -281,7 +276,7 @@ class LabServer:
                 text = f"**The lab could not start:** {self.startup_error}"
                 if self.shared:
                     self._notice.content = text
-                for client_id, notice in list(self._notices.items()):
+                for notice in list(self._notices.values()):
                     try:
                         notice.content = text
                     except Exception:
