@@ -95,15 +95,11 @@ class LabScene:
         self._server = server
         self._on_target = on_target
         self._show_baseline = self._wanted_baseline = True
-        self._layout = self._wanted_layout = SIDE_BY_SIDE
-        self._epoch = -1
+        self._wanted_layout = SIDE_BY_SIDE
         self._robot: Robot | None = None
-        self._names: tuple[str, ...] = ()
         self._framed: tuple[np.ndarray, float | None] | None = None  # (position, aspect) last framed
         self._aspect: float | None = None
         self._placed: deque[np.ndarray] = deque(maxlen=4)  # camera positions the lab set last
-        self._region: BandWorkspace | None = None
-        self._region_key: tuple | None = None
         self.drag_warning: str | None = None
         """Why a dragged target cannot be reached inside the band (shown in the page), or None."""
         self._build_robot(snapshot)
@@ -123,7 +119,7 @@ class LabScene:
                            *self.copies, *self._labels, self._cloud):
                 handle.remove()
         self._robot = view.robot
-        self._names = tuple(arm.name for arm in snapshot.arms)
+        self._names: tuple[str, ...] = tuple(arm.name for arm in snapshot.arms)
         self._planar = view.planar
         scale = arm_scale(view)
         self._grid = server.scene.add_grid("/grid", width=60 * scale, height=40 * scale, cell_size=0.5 * scale,
@@ -163,8 +159,8 @@ class LabScene:
                                                      visible=False)
         self._cloud = server.scene.add_point_cloud("/path/band_region", np.zeros((1, 3), np.float32),
                                                    colors=(150, 210, 150), point_size=0.02 * scale, visible=False)
-        self._region = None
-        self._region_key = None
+        self._region: BandWorkspace | None = None
+        self._region_key: tuple | None = None
         tracked = parse_axes(view.robot.axes)
         self.gizmo = server.scene.add_transform_controls(
             "/target_gizmo",
@@ -190,7 +186,7 @@ class LabScene:
         self._arm_reach = view.reach
         self._direction = self._side_direction()
         self._label_height = float(np.max(self._reach_points[:, 1 if self._planar else 2])) + 0.3 * scale
-        self._layout = None  # placed at the next update
+        self._layout: str | None = None  # placed at the next update
         self._epoch = -1  # redraw the path at the next update
         self._new_robot = new_robot
 
@@ -221,8 +217,7 @@ class LabScene:
             arm.place(offset)
             trace.position = tuple(float(v) for v in self._lift + offset)
             shown = i == 0 or self._show_baseline
-            arm.root.visible = shown
-            trace.visible = shown
+            arm.root.visible = trace.visible = shown
             label = self._labels[i]
             label.visible = side and shown
             top = offset.copy()
@@ -400,8 +395,7 @@ class LabScene:
                 self._new_robot = False
         if snapshot.epoch != self._epoch:
             self._epoch = snapshot.epoch
-            self.gizmo.visible = target_mode
-            self.reach.visible = target_mode
+            self.gizmo.visible = self.reach.visible = target_mode
             if target_mode:
                 self.gizmo.position = tuple(snapshot.target_scene)
             if snapshot.path_curve is not None:
