@@ -367,13 +367,12 @@ class LabGui:
         clamp = f" · target held at {REACH_FRACTION:g} × reach" if snapshot.target_clamped else ""
         # One short line per item, always four lines: a status that rewraps as its numbers
         # change would shift every control below it 25 times a second.
-        status = (
+        self.status.content = (
             f"**t = {snapshot.time:.3f} s** · step k = {snapshot.step}  \n"
             f"{state}{clamp}  \n"
             f"<small>engine tick {_ms(stats.tick_median_ms)} ms (p95 {_ms(stats.tick_p95_ms)} ms)</small>  \n"
             f"<small>{stats.steps_per_s:.0f} steps/s · display {self._display_rate():.0f} Hz</small>"
         )
-        self.status.content = status
         if not full:
             return
         alerts = [arm.failure for arm in snapshot.arms if arm.failure]

@@ -410,11 +410,6 @@ def activity_table(snapshot: LabSnapshot) -> str:
     return "\n".join(lines)
 
 
-def nearest_margin_deg(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """min(q⁺ − q, q − q⁻) in degrees, element-wise (k × n): < 0 means outside the band."""
-    return np.degrees(np.minimum(upper - q, q - lower))
-
-
 class SlackPlots:
     """The margin chart and the per-joint table; :meth:`update` with each snapshot.
 
@@ -453,7 +448,8 @@ class SlackPlots:
     def _data(self, snapshot: LabSnapshot) -> tuple[np.ndarray, ...]:
         history = shown_history(snapshot)
         t = history.time
-        margins = [nearest_margin_deg(arm.q, history.lower, history.upper) for arm in history.arms]
+        # min(q⁺ − q, q − q⁻) in degrees (k × n): < 0 means outside the band
+        margins = [np.degrees(np.minimum(history.upper - arm.q, arm.q - history.lower)) for arm in history.arms]
         return (t, np.zeros_like(t), *[margins[0][:, i] for i in range(self._n)], *[m.min(axis=1) for m in margins[1:]])
 
     def set_baseline_visible(self, visible: bool) -> None:

@@ -77,13 +77,12 @@ class ArmRun:
         self.failure: str | None = None
         self.cycles = CycleTracker(controller.dt, period, q0)
         self.band_loss: BandLoss | None = None
-        self.q0_sum = float(np.sum(q0))
         self.batch = np.empty((batch, q0.size))
         self.batch_time = np.empty(batch)
         self.batch_count = 0
         self.max_violation = -math.inf
         self.max_drift = 0.0
-        self.task_reference = self.q0_sum
+        self.task_reference = float(np.sum(q0))
 
     @property
     def alive(self) -> bool:
