@@ -154,10 +154,9 @@ class LabEngine:
         with self._lock:
             requested = self._requested.with_(**changes)
             if requested.task is not None and requested.robot == self._requested.robot:
-                n = self._run.n
                 task = make_task(requested.task)
                 assert task is not None  # a stored task is never "none"
-                task.matrices(0.0, n)  # raises: joint index out of range, with 1..n
+                task.matrices(0.0, self._run.n)  # raises: joint index out of range, with 1..n
             self._requested = requested
         self._wake.set()
         return requested

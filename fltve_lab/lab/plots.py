@@ -223,8 +223,7 @@ class LabPlots:
         self._choice = ALL_JOINTS
         self._lock = threading.Lock()
         self._wanted = (self._choice, self._show_baseline)
-        choices = joint_choices(tuple(snapshot.robot.joint_names))
-        self._choices = choices
+        self._choices = joint_choices(tuple(snapshot.robot.joint_names))
         empty = (np.array([snapshot.time]), *(np.ones(1) for _ in snapshot.arms))  # one series per arm
         self.error = StripChart(
             server.gui,
@@ -234,7 +233,7 @@ class LabPlots:
             axes=(axis("t (s)", 40), axis("log₁₀ ‖f(q) − l_d‖", 64)),
             height=175,
         )
-        self.joint_selector = server.gui.add_dropdown("Joints shown", choices, initial_value=ALL_JOINTS,
+        self.joint_selector = server.gui.add_dropdown("Joints shown", self._choices, initial_value=ALL_JOINTS,
                                                       hint="All joints normalised to their band (±1 = limits), or one joint in radians")
         self.joints = StripChart(
             server.gui,
@@ -343,7 +342,6 @@ class LabPlots:
         self.joint_selector.options = self._choices
         self.joint_selector.value = ALL_JOINTS
         self._choice = ALL_JOINTS
-        self._last = snapshot
         self._restyle()
 
     def update(self, snapshot: LabSnapshot) -> None:

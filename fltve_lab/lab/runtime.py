@@ -293,8 +293,7 @@ class Runtime:
         at a restart, from each arm's q now at a live task change."""
         t = self.step * self.dt if restart_drift else 0.0
         if restart_drift:
-            for arm in self.arms:
-                self.fold(arm)  # the steps so far count against the old task's quantity
+            self.fold_all()  # the steps so far count against the old task's quantity
         self.task_view: TaskView = task_view(name, task, self.n, t)
         weights = self.task_view.weights
         for arm in self.arms:

@@ -213,12 +213,11 @@ class LabScene:
         """Put every arm, its trace, its path copy and its label where ``layout`` wants them."""
         side = layout == SIDE_BY_SIDE
         offsets = self._offsets(layout)
-        for i, (arm, trace, offset) in enumerate(zip(self.arms, self.traces, offsets)):
+        for i, (arm, trace, label, offset) in enumerate(zip(self.arms, self.traces, self._labels, offsets)):
             arm.place(offset)
             trace.position = tuple(float(v) for v in self._lift + offset)
             shown = i == 0 or self._show_baseline
             arm.root.visible = trace.visible = shown
-            label = self._labels[i]
             label.visible = side and shown
             top = offset.copy()
             if self._planar:  # above the work area's middle, on the screen's vertical
