@@ -69,7 +69,7 @@ def band_exit_advice(snapshot: LabSnapshot, settings: LabSettings) -> str | None
            "minimum-norm solution W⁺ν gives up some limit.")
     helps = [f"a wider band (Limit width > {settings.width_deg:g}°)"]
     if has_task:
-        helps.append(f"{task} off" if snapshot.task.name != "posture" else "the posture task off")
+        helps.append(f"{task} off")
     if settings.limits != "constant":
         helps.append("a constant band (the moving band narrows what is reachable)")
     if settings.path == TARGET_PATH:

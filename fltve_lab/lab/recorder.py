@@ -107,13 +107,12 @@ def end_effectors(kinematics, qs: np.ndarray) -> np.ndarray:
     """The end effector (the last link point, metres, 3-D) of each configuration in ``qs``
     (K × n): one batched f(q) for a planar arm (its points lie at z = 0), else one
     ``link_points`` per row."""
+    ee = np.zeros((qs.shape[0], 3))
     if isinstance(kinematics, PlanarArm):
-        ee = np.zeros((qs.shape[0], 3))
         ee[:, :2] = kinematics.positions(qs)
-        return ee
-    ee = np.empty((qs.shape[0], 3))
-    for k, q in enumerate(qs):
-        ee[k] = kinematics.link_points(q)[-1]
+    else:
+        for k, q in enumerate(qs):
+            ee[k] = kinematics.link_points(q)[-1]
     return ee
 
 
