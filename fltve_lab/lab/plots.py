@@ -181,7 +181,7 @@ def shown_history(snapshot: LabSnapshot) -> History:
     if snapshot.history.time.size:
         return snapshot.history
     arms = tuple(ArmHistory(q=view.q[None], ee=view.link_points[-1:], error=np.array([view.error]),
-                            joint_sum=np.array([view.q.sum()]), task_value=np.array([float(snapshot.task.weights @ view.q)]))
+                            task_value=np.array([float(snapshot.task.weights @ view.q)]))
                  for view in snapshot.arms)
     return History(time=np.array([snapshot.time]), desired=snapshot.target_scene[None], lower=snapshot.lower[None],
                    upper=snapshot.upper[None], arms=arms)

@@ -207,9 +207,8 @@ class Recorder:
         arms = []
         for ring in self.arm_rings:
             rows = ring.rows(picked)
-            q = rows[:, :n]
-            arms.append(ArmHistory(q=q, ee=rows[:, 3 * n + m : 3 * n + m + 3], error=rows[:, -2],
-                                   joint_sum=q.sum(axis=1), task_value=rows[:, -1]))
+            arms.append(ArmHistory(q=rows[:, :n], ee=rows[:, 3 * n + m : 3 * n + m + 3], error=rows[:, -2],
+                                   task_value=rows[:, -1]))
         bands = 1 + m + 3
         return History(time=shared[:, 0], desired=shared[:, 1 + m : bands], lower=shared[:, bands : bands + n],
                        upper=shared[:, bands + n :], arms=tuple(arms))

@@ -177,7 +177,6 @@ class ArmHistory(NamedTuple):
         q: q(t), shape (k, n), radians.
         ee: End-effector position in the scene, shape (k, 3), metres.
         error: ‖f(q(t)) − l_d(t)‖, shape (k,), metres.
-        joint_sum: Σq(t), shape (k,), radians.
         task_value: w·q(t), the layer-4 quantity in force when each sample was taken
             (:attr:`TaskView.weights`), shape (k,), radians.
     """
@@ -185,7 +184,6 @@ class ArmHistory(NamedTuple):
     q: np.ndarray
     ee: np.ndarray
     error: np.ndarray
-    joint_sum: np.ndarray
     task_value: np.ndarray
 
 
