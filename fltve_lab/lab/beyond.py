@@ -132,8 +132,7 @@ class BeyondControls:
         self._n = snapshot.robot.n
         self._robot_name = snapshot.robot.name
         joints = self._joint_options(self._n)
-        kind = settings.task_name.partition(":")[0]
-        k, i, j = self._task_joints(settings.task_name)
+        kind, k, i, j = self._task_selectors(settings.task_name)
         with gui.add_folder("Beyond the paper", expand_by_default=False):
             gui.add_markdown(NOTE)
             self.robot = gui.add_dropdown("Robot · restarts", lab_robot_choices(self._robot_name),
@@ -165,15 +164,15 @@ class BeyondControls:
     def _joint_options(n: int) -> tuple[str, ...]:
         return tuple(str(i + 1) for i in range(n))
 
-    def _task_joints(self, name: str) -> tuple[str, str, str]:
-        """(k, i, j) selector values for a task name; defaults 1, 1, 2 (clipped to n)."""
+    def _task_selectors(self, name: str) -> tuple[str, str, str, str]:
+        """(kind, k, i, j) selector values for a task name; joints default to 1, 1, 2 (clipped to n)."""
         kind, _, argument = name.partition(":")
         k, i, j = "1", "1", str(min(2, self._n))
         if kind == "lock":
             k = argument
         elif kind == "couple":
             i, j = argument.split(",")
-        return k, i, j
+        return kind, k, i, j
 
     def _send_task(self, client: viser.ClientHandle | None, changed, value: str) -> None:
         """The task the selectors describe, ``changed`` (one of them) now at the client's ``value``."""
@@ -216,8 +215,7 @@ class BeyondControls:
             joints = self._joint_options(self._n)
             for control in (self.lock_joint, self.couple_first, self.couple_second):
                 control.options = joints
-        kind = requested.task_name.partition(":")[0]
-        k, i, j = self._task_joints(requested.task_name)
+        kind, k, i, j = self._task_selectors(requested.task_name)
         values = [(self.task, TASK_LABELS[kind]), (self.lock_joint, k), (self.couple_first, i),
                   (self.couple_second, j), (self.robot, requested.robot or snapshot.robot.name),
                   (self.limits, LIMIT_LABELS[requested.limits]), (self.formula, FORMULA_LABELS[requested.formula])]
