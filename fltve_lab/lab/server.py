@@ -295,8 +295,7 @@ class LabServer:
             self._notices[client.client_id] = client.gui.add_markdown(PREPARING_NOTICE)
             if not self.ready.is_set():
                 return
-            self._waiting.pop(client.client_id, None)
-        self._open_page(client)
+        self._open_page(client)  # it takes the tab off the waiting list
 
     def _open_page(self, client: viser.ClientHandle) -> None:
         """Give a tab its page: its session's (a reload resumes it), or the lecture lab's."""
