@@ -97,11 +97,10 @@ class ArmRun:
             return
         q = self.batch[:count]
         lower, upper = sample_bounds(band, self.batch_time[:count], n)
+        metrics = compute_metrics(q, lower, upper, np.empty(0), reference_sum=self.task_reference)
         if np.all(weights == 1.0):  # Σq: the core's posture drift
-            metrics = compute_metrics(q, lower, upper, np.empty(0), reference_sum=self.task_reference)
             drift = metrics.max_posture_drift
         else:
-            metrics = compute_metrics(q, lower, upper, np.empty(0))
             drift = float(np.max(np.abs(q @ weights - self.task_reference)))
         self.max_violation = max(self.max_violation, metrics.max_limit_violation)
         self.max_drift = max(self.max_drift, drift)

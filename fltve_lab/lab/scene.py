@@ -363,10 +363,8 @@ class LabScene:
 
     def _check_drag(self, position: np.ndarray) -> None:
         """Set :attr:`drag_warning` while the dragged target lies outside the band's region."""
-        if self._region is None or self._robot is None:
-            self.drag_warning = None
-            return
-        self.drag_warning = drag_warning_text(self._region, self._region_task, self._robot.axes, position)
+        self.drag_warning = (None if self._region is None or self._robot is None
+                             else drag_warning_text(self._region, self._region_task, self._robot.axes, position))
 
     # ------------------------------------------------------------------ frames
 
