@@ -304,8 +304,7 @@ class Runtime:
         if isinstance(path, TargetPath):
             return None
         period = float(getattr(path, "period", 48.0))  # the paper's path repeats every 48 s
-        times = np.linspace(0.0, period, 961)
-        return np.array([self.to_scene(path.position(t)) for t in times])
+        return np.array([self.to_scene(path.position(t)) for t in np.linspace(0.0, period, 961)])
 
     def to_scene(self, point: np.ndarray) -> np.ndarray:
         """A point of the tracked axes (metres) in the scene."""
@@ -329,7 +328,7 @@ class Runtime:
                 self.record(k * dt, target)
             for arm in arms:
                 if arm.batch_count == arm.batch.shape[0]:
-                    self.fold(arm)
+                    arm.fold(self.band, self.n, self.task_view.weights)
                 try:
                     q = arm.batch[arm.batch_count] = arm.controller.step(target)
                     arm.batch_time[arm.batch_count] = (k + 1) * dt
@@ -350,14 +349,10 @@ class Runtime:
         # worst margin (publishing, recorded_run): once per tick would cost more than the steps.
         return done
 
-    def fold(self, arm: ArmRun) -> None:
-        """Fold ``arm``'s batch into its worst margin and task drift."""
-        arm.fold(self.band, self.n, self.task_view.weights)
-
     def fold_all(self) -> None:
-        """Fold every arm's batch (before anything reads the worst margins)."""
+        """Fold every arm's batch into its worst margin and task drift (before anything reads them)."""
         for arm in self.arms:
-            self.fold(arm)
+            arm.fold(self.band, self.n, self.task_view.weights)
 
     def _failure_hint(self) -> str:
         hints = []
