@@ -118,10 +118,8 @@ def reach_circle(view: RobotView, center: np.ndarray) -> np.ndarray:
     """The circle of radius REACH_FRACTION × reach around the base, through the target's
     height for a spatial arm (in the x–y plane for a planar one), as a closed polyline."""
     angles = np.linspace(0.0, 2 * math.pi, 97)
-    radius = REACH_FRACTION * view.reach
     z = view.base[2] if view.planar else center[2]
-    height = z - view.base[2]
-    radius = math.sqrt(max(radius**2 - height**2, 0.0))
+    radius = math.sqrt(max((REACH_FRACTION * view.reach) ** 2 - (z - view.base[2]) ** 2, 0.0))
     return np.column_stack([view.base[0] + radius * np.cos(angles), view.base[1] + radius * np.sin(angles),
                             np.full(angles.size, z)])
 
@@ -146,11 +144,10 @@ def band_region(snapshot: LabSnapshot) -> tuple[BandWorkspace, str | None, np.nd
         at the target's).
     """
     view = snapshot.robot
-    kinematics = view.robot.kinematics
     task = snapshot.task
     holonomic = task.A.shape[0] > 0 and not np.any(task.B) and not np.any(task.d)
     try:
-        region = band_workspace(kinematics, snapshot.lower, snapshot.upper,
+        region = band_workspace(view.robot.kinematics, snapshot.lower, snapshot.upper,
                                 task_rows=task.A if holonomic else None, anchor=snapshot.arms[0].q,
                                 samples=REGION_SAMPLES)
     except FltveError:

@@ -196,13 +196,12 @@ class LabScene:
             return "FLTVE (18)" if snapshot.settings.formula == "paper" else f"FLTVE ({snapshot.settings.formula})"
         return ARM_LABELS[name]
 
-    def _offsets(self, layout: str | None, direction: np.ndarray | None = None) -> list[np.ndarray]:
-        """Where each arm stands: FLTVE at the origin, baseline i at i × spacing along
-        ``direction`` (default: the one :meth:`_side_direction` chose)."""
+    def _offsets(self, layout: str | None) -> list[np.ndarray]:
+        """Where each arm stands: FLTVE at the origin, baseline i at i × spacing along the
+        direction :meth:`_side_direction` chose."""
         if layout != SIDE_BY_SIDE:
             return [np.zeros(3) for _ in self.arms]
-        direction = self._direction if direction is None else direction
-        return [i * direction for i in range(len(self.arms))]
+        return [i * self._direction for i in range(len(self.arms))]
 
     def _side_direction(self) -> np.ndarray:
         """Beside or below FLTVE (:func:`~fltve_lab.lab.layout.side_direction`) for this arm and canvas."""
