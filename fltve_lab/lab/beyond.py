@@ -97,15 +97,6 @@ def formula_line(settings: LabSettings) -> str:
     return f"<small>{formula.describe()}; h = {settings.gain:.4g} is {state}.</small>"
 
 
-def _task_spec(kind: str, k: str, i: str, j: str) -> dict:
-    """Settings changes for a task selection (joints as the selectors' 1-based strings)."""
-    if kind == "lock":
-        return {"task": f"lock:{k}"}
-    if kind == "couple":
-        return {"task": f"couple:{i},{j}"}
-    return {"task": None, "posture": kind == "posture"}
-
-
 class BeyondControls:
     """The folder's controls; built inside the caller's GUI container, from the engine's
     ``settings`` and first ``snapshot`` (robot, task).
@@ -181,9 +172,13 @@ class BeyondControls:
         kind = next(key for key, label in TASK_LABELS.items() if label == task)
         self.lock_joint.visible = kind == "lock"
         self.couple_first.visible = self.couple_second.visible = kind == "couple"
-        if kind == "couple" and i == j:
-            return  # wait for two different joints
-        self._submit(client, **_task_spec(kind, k, i, j))
+        if kind == "lock":  # joints as the selectors' 1-based strings
+            self._submit(client, task=f"lock:{k}")
+        elif kind == "couple":
+            if i != j:  # else wait for two different joints
+                self._submit(client, task=f"couple:{i},{j}")
+        else:
+            self._submit(client, task=None, posture=kind == "posture")
 
     def _send_robot(self, client: viser.ClientHandle | None, name: str) -> None:
         # name: one of the dropdown's options (ClientInputs refuses others)
