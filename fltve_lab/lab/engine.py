@@ -341,8 +341,9 @@ class LabEngine:
             return ERROR_BACKOFF_S  # never a hot retry loop
         work = self._clock() - started
         pacer.worked(work)
-        if self._has_requests():
-            return 0.0
+        with self._lock:  # a request is waiting: tick again at once
+            if self._pending_steps or self._exports or self._changes_waiting():
+                return 0.0
         return max(0.0, self.tick_s - work) if pacer.playing else None
 
     @property
@@ -369,10 +370,6 @@ class LabEngine:
     def _changes_waiting(self) -> bool:
         """Whether a settings change or a reset is requested but not applied (hold the lock)."""
         return self._requested != self._settings or self._reset_requests != self._applied_resets
-
-    def _has_requests(self) -> bool:
-        with self._lock:
-            return bool(self._pending_steps or self._exports or self._changes_waiting())
 
     def _take_pending_steps(self) -> int:
         with self._lock:
