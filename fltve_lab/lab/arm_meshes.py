@@ -74,11 +74,9 @@ def shared_urdf_model(robot: Robot) -> yourdfpy.URDF:
 
 def urdf_model(robot: Robot) -> yourdfpy.URDF:
     """A yourdfpy model of the robot's (already safety-checked) URDF, meshes resolved."""
-    handler = None
-    if robot.urdf_dir is not None:
-        # Not yourdfpy's magic handler: it also looks in the cwd and every parent folder, so a
-        # mesh missing from the robot folder could be read from outside it.
-        handler = filename_handler(robot.urdf_dir)
+    # Not yourdfpy's magic handler: it also looks in the cwd and every parent folder, so a
+    # mesh missing from the robot folder could be read from outside it.
+    handler = filename_handler(robot.urdf_dir) if robot.urdf_dir is not None else None
     return yourdfpy.URDF.load(
         io.BytesIO(robot.urdf_text.encode("utf-8")),  # lxml refuses str with an encoding line
         build_scene_graph=True,
