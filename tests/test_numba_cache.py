@@ -7,9 +7,12 @@ cache folder, or in ``NUMBA_CACHE_DIR`` when it is set.
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
+
+import numpy as np
 
 import fltve_lab
 
@@ -80,3 +83,38 @@ def test_a_run_writes_no_file_under_the_package_folder():
     after = _package_files()
     assert sorted(set(after) - set(before)) == []
     assert sorted(name for name in after if after[name] != before[name]) == []
+
+
+_HOME_PULL = """
+import json, numpy as np
+from fltve_lab.numerics.state import new_step_state
+from fltve_lab.numerics.step import home_pull_rhs
+state = new_step_state(2, 1, 0, 1, 6, 0)
+arrays = state.arrays()
+arrays.constraint_rows[:] = [1.0, 2.0]
+arrays.nu[:] = [10.0, 0.0, 0.0, 0.0, 0.0]
+home_pull_rhs(state, np.array([1.0, 1.0]), 1.0)
+print(json.dumps(list(arrays.nu)))
+"""
+
+
+def test_an_edit_to_a_called_kernel_is_not_hidden_by_the_cache(tmp_path):
+    """numba re-checks only a kernel's own file: ``home_pull_rhs`` (step.py) has min_norm.py's
+    ``subtract_rows_product`` compiled in, so an edit there must still reach it from a warm cache."""
+    copy = tmp_path / "copy"
+    shutil.copytree(PACKAGE, copy / "fltve_lab", ignore=shutil.ignore_patterns("__pycache__", "assets"))
+    env = _environment(NUMBA_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=str(copy))
+
+    def nu_after_the_pull() -> list[float]:
+        done = subprocess.run([sys.executable, "-c", _HOME_PULL], capture_output=True, text=True, env=env,
+                              timeout=300, cwd=copy)  # cwd: not the checkout, whose fltve_lab ``-c`` would import
+        assert done.returncode == 0, done.stderr
+        return json.loads(done.stdout)
+
+    # p = −(q − q(t₀)) = (−1, −1) with q(t₀) = 0; ν_C − C p = 10 − (1·(−1) + 2·(−1)) = 13.
+    np.testing.assert_allclose(nu_after_the_pull(), [13.0, 1.0, 1.0, -1.0, -1.0])
+    source = copy / "fltve_lab" / "numerics" / "min_norm.py"
+    text = source.read_text()
+    assert "        out[a] = minuend[a] - acc\n" in text
+    source.write_text(text.replace("        out[a] = minuend[a] - acc\n", "        out[a] = minuend[a] - 2.0 * acc\n"))
+    np.testing.assert_allclose(nu_after_the_pull(), [16.0, 1.0, 1.0, -1.0, -1.0])

@@ -14,11 +14,16 @@ decorated, the cache goes to
 4. nowhere: kernels compile without a cache (correct, only slower to start).
 
 Each candidate is tried for writability here, because numba, finding ``CACHE_DIR`` not
-writable, would silently fall back to the source folder again.
+writable, would silently fall back to the source folder again. Inside it the kernels go to a
+subfolder named by a digest of the kernel sources (:func:`kernel_sources_digest`): numba checks
+only a kernel's own file for changes, not the files of the kernels it calls and has compiled
+in, so an edit to ``min_norm.py`` alone would leave ``step.py``'s cached step running the old
+solve. A changed kernel source means a new subfolder, and every kernel compiles afresh.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import sys
 import tempfile
@@ -28,7 +33,7 @@ from pathlib import Path
 import numba
 from numba.core import config as _numba_config
 
-__all__ = ["jit", "specialisation", "cache_dir", "user_cache_dir", "CACHING"]
+__all__ = ["jit", "specialisation", "cache_dir", "user_cache_dir", "kernel_sources_digest", "CACHING"]
 
 CACHING: bool = True
 """Whether kernels are cached on disk (False only if no directory at all was writable)."""
@@ -59,13 +64,21 @@ def _writable(folder: Path) -> bool:
     return True
 
 
+def kernel_sources_digest(folder: Path = Path(__file__).parent) -> str:
+    """16 hex digits of SHA-256 over the names and bytes of the kernel sources (``*.py`` of ``folder``)."""
+    digest = hashlib.sha256()
+    for path in sorted(folder.glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
 def _choose_cache_dir() -> str | None:
-    """Point numba's CACHE_DIR at a writable folder outside the package; None if there is none."""
+    """Point numba's CACHE_DIR into a writable folder outside the package; that folder, or None if there is none."""
     candidates = [Path(os.environ["NUMBA_CACHE_DIR"])] if os.environ.get("NUMBA_CACHE_DIR") else []
     candidates += [user_cache_dir(), _temporary_cache_dir()]
     for folder in candidates:
         if _writable(folder):
-            _numba_config.CACHE_DIR = str(folder)
+            _numba_config.CACHE_DIR = str(folder / f"kernels-{kernel_sources_digest()}")
             return str(folder)
     return None
 
@@ -76,7 +89,7 @@ if _CHOSEN is None:
 
 
 def cache_dir() -> str | None:
-    """The folder numba caches fltve-lab's kernels in (None: caching is off)."""
+    """The folder the kernels are cached in, a subfolder per version of their sources (None: caching is off)."""
     return _CHOSEN
 
 
