@@ -54,8 +54,11 @@ def multistep_update(hist, width, increment, coef, n_past, new):
         new[i] = b * increment[i]
     for s in range(n_past):
         a = coef[1 + s]
+        # A row view, indexed by the loop's own i: numba drops its negative-index test (which a
+        # computed index s · width + i keeps), so the loop vectorises.
+        past = hist[s * width : (s + 1) * width]
         for i in range(width):
-            new[i] += a * hist[s * width + i]
+            new[i] += a * past[i]
     biggest = 0.0
     for i in range(width):
         value = new[i]
@@ -74,8 +77,10 @@ def multistep_update(hist, width, increment, coef, n_past, new):
 def shift_history(hist, width, p, new, samples, m, target):
     """z_{k+1} becomes row 0 of the history, l_d(t_k) the newest path sample."""
     for s in range(p - 1, 0, -1):
+        row = hist[s * width : (s + 1) * width]  # row views: see multistep_update
+        above = hist[(s - 1) * width : s * width]
         for i in range(width):
-            hist[s * width + i] = hist[(s - 1) * width + i]
+            row[i] = above[i]
     for i in range(width):
         hist[i] = new[i]
     for s in range(2, 0, -1):
