@@ -86,15 +86,25 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=1000, help="K: each workload is counted at K and 3K steps")
     parser.add_argument("--inside", type=str, default=None, help=argparse.SUPPRESS)  # the run under valgrind
     args = parser.parse_args()
-    root = Path(__file__).resolve().parent.parent
-    missing = [tool for tool in ("valgrind", "gcc") if shutil.which(tool) is None]
-    if missing and not args.inside:
-        parser.error(f"needs {' and '.join(missing)} on the PATH (Debian: apt-get install valgrind gcc)")
     if args.inside:
-        sys.path.insert(0, str(root))
+        sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
         folder = Path(args.inside)
         _measure(folder / "counting.so", args.sizes, args.steps, folder / "workloads.tsv")
         return 0
+    # Checked here, before minutes under valgrind: the tools, K, and each arm (by load_robot's own rule).
+    missing = [tool for tool in ("valgrind", "gcc") if shutil.which(tool) is None]
+    if missing:
+        parser.error(f"needs {' and '.join(missing)} on the PATH (Debian: apt-get install valgrind gcc)")
+    if args.steps < 1:
+        parser.error(f"--steps must be at least 1, got {args.steps}")
+    from fltve_lab.errors import FltveError
+    from fltve_lab.model.robots import load_robot
+
+    for n in args.sizes:
+        try:
+            load_robot(f"planar{n}")
+        except FltveError as error:
+            parser.error(f"--sizes: {error}")
     with tempfile.TemporaryDirectory() as temporary:
         folder = Path(temporary)
         (folder / "counting.c").write_text(_HELPER_SOURCE)
